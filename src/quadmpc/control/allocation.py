@@ -1,0 +1,309 @@
+"""Optimisation-based control allocation, Sec. 3.4 (Eq. 43).
+
+The attitude controller asks for a body torque and the position controller for a
+thrust; the allocator turns ``b = [tau_x, tau_y, tau_z, T]`` into four motor speeds by
+solving the box-constrained weighted least squares of Eq. (43)::
+
+    min_u (b - D u)^T Q (b - D u)   s.t.  omega_min^2 <= u_i <= omega_max^2
+
+with ``D`` the mixer of Eq. (3) and ``u = omega^2`` in RPM^2.
+
+Eq. (43) is printed with ``D omega`` and ``omega_min <= omega <= omega_max``, but
+``D`` of Eq. (3) acts on the *squared* speeds. We optimise over ``u = omega^2``; as
+the speeds are non-negative and squaring is monotone there, the box on ``omega`` is
+exactly the box ``[omega_min^2, omega_max^2]`` on ``u``, and the problem becomes a
+convex QP with the unique minimiser returned here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..vehicle import Vehicle
+
+__all__ = ["Allocator", "AllocationResult", "AllocationError", "DEFAULT_Q"]
+
+DEFAULT_Q = (5.0, 5.0, 5.0, 10.0)
+"""Diagonal of Q in Eq. (43), Table 2: weights on the squared residuals of tau_x,
+tau_y, tau_z (N m) and T (N), in that order."""
+
+_MAX_ITER = 100
+"""Cap on active-set iterations; 4 variables need a handful. Reaching it is a bug
+and raises :class:`AllocationError` rather than returning a non-optimal point."""
+
+_MULT_RTOL = 1e-12
+"""A bound's Lagrange multiplier counts as negative (release the bound) only below
+``-_MULT_RTOL`` times the problem's gradient scale; this stops rounding from cycling."""
+
+
+class AllocationError(RuntimeError):
+    """The active-set iteration did not terminate (never expected: a bug to report)."""
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    """The solution of Eq. (43) for one demand; arrays are read-only.
+
+    Attributes
+    ----------
+    omega_sq : numpy.ndarray, shape (4,)
+        Squared motor speeds, RPM^2: the exact minimiser of Eq. (43).
+    omega : numpy.ndarray, shape (4,)
+        Motor speed commands, RPM: ``sqrt(omega_sq)``.
+    saturated : bool
+        True if any speed sits at ``omega_min`` or ``omega_max`` (a bound is active),
+        so the demand is in general not met exactly.
+    residual : numpy.ndarray, shape (4,)
+        ``b - D omega_sq``: the unmet [tau_x, tau_y, tau_z] (N m) and T (N).
+    """
+
+    omega_sq: np.ndarray
+    omega: np.ndarray
+    saturated: bool
+    residual: np.ndarray
+
+
+def _validate_Q(Q):
+    try:
+        q = np.array(Q, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"Q: expected 4 numbers (the diagonal of Q), got {Q!r}") from None
+    if q.shape != (4,):
+        raise ValueError(f"Q: expected the 4 diagonal weights [tau_x, tau_y, tau_z, T], got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"Q: weights must be finite, got {q.tolist()}")
+    if not np.all(q > 0.0):
+        raise ValueError(f"Q: weights must be positive, got {q.tolist()}")
+    return q
+
+
+class Allocator:
+    """Motor-speed allocation by the box-constrained least squares of Eq. (43).
+
+    Everything that does not depend on the demand is computed here, so :meth:`solve`
+    costs one 4x4 matrix-vector product (plus the residual) when no motor saturates.
+
+    Parameters
+    ----------
+    vehicle : quadmpc.vehicle.Vehicle
+        Supplies the mixer ``D`` (Eq. 3) and the speed limits ``omega_min``,
+        ``omega_max`` (RPM).
+    Q : sequence of 4 float, optional
+        Diagonal of the weight matrix Q, for [tau_x, tau_y, tau_z, T] (residuals in
+        N m and N). Default ``(5, 5, 5, 10)`` from Table 2. Each must be positive and finite.
+
+    Raises
+    ------
+    TypeError
+        If ``vehicle`` is not a :class:`~quadmpc.vehicle.Vehicle`.
+    ValueError
+        If ``Q`` is not 4 positive finite numbers.
+
+    Notes
+    -----
+    The demand ``b`` usually lies in the image of the box, and then ``u = D^{-1} b``
+    (D is square and invertible for a quadrotor, checked by :class:`Vehicle`) is the
+    minimiser with zero residual. Otherwise a primal active-set method (Nocedal and
+    Wright, *Numerical Optimization*, Alg. 16.3, specialised to bounds) runs on a
+    scaled problem: ``u = omega_max^2 x`` and rows weighted by ``sqrt(Q)``, so that
+    the problem is ``min ||A x - c||^2`` over ``x`` in ``[omega_min^2/omega_max^2, 1]``
+    with ``A = sqrt(Q) D omega_max^2`` of order 1-100. It starts from the clipped
+    unconstrained solution and stops at the KKT point: the free variables solve the
+    least squares on their face (precomputed pseudo-inverses, one per face), the bound
+    ones have multipliers of the right sign.
+    The Hessian ``A^T A`` is positive definite, so that point is the unique minimiser.
+    """
+
+    def __init__(self, vehicle, Q=DEFAULT_Q):
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"vehicle: expected a quadmpc.vehicle.Vehicle, got {type(vehicle).__name__}")
+        self._vehicle = vehicle
+        self._q = _validate_Q(Q)
+        D = np.array(vehicle.mixer, dtype=float)
+        self._D = D
+        self._u_lo = vehicle.omega_min ** 2
+        self._u_hi = vehicle.omega_max ** 2
+        scale = self._u_hi
+        self._scale = scale
+        self._w = np.sqrt(self._q)
+        A = (self._w[:, None] * D) * scale                 # sqrt(Q) D omega_max^2
+        A_inv = np.linalg.inv(A)
+        self._A = A
+        self._A_inv = A_inv
+        self._D_inv = (A_inv * self._w[None, :]) * scale   # D^{-1} via the well-scaled A
+        self._x_lo_list = [self._u_lo / scale] * 4
+        self._x_hi_list = [1.0] * 4
+        self._norm_A = float(np.linalg.norm(A, 2))
+        self._faces = self._face_solvers(A)
+        for arr in (self._D, self._q, self._D_inv):
+            arr.setflags(write=False)
+
+    @staticmethod
+    def _face_solvers(A):
+        """For each set F of free variables (bit mask), M with x_F = M @ [c, x].
+
+        On the face where the others are fixed at x_B, the free ones solve the least
+        squares ``min ||A_F x_F - (c - A_B x_B)||``, so ``M = [A_F^+, -A_F^+ A_B]``
+        padded with zero columns for the free entries of ``x``. The pseudo-inverse of
+        the (full column rank) A_F keeps the conditioning at cond(A), not cond(A)^2 as
+        the normal equations would. Precomputed once: 15 faces of at most 4x4.
+        """
+        faces = {}
+        for mask in range(1, 16):
+            free = [i for i in range(4) if mask >> i & 1]
+            fixed = [i for i in range(4) if not mask >> i & 1]
+            A_F_pinv = np.linalg.pinv(A[:, free])
+            M = np.zeros((len(free), 8))
+            M[:, :4] = A_F_pinv
+            M[:, [4 + i for i in fixed]] = -A_F_pinv @ A[:, fixed]
+            faces[mask] = (tuple(free), M)
+        return faces
+
+    # Read-only views ------------------------------------------------------------
+    @property
+    def vehicle(self):
+        """The vehicle whose mixer and limits are used."""
+        return self._vehicle
+
+    @property
+    def Q(self):
+        """Diagonal of Q, shape (4,) (read-only)."""
+        return self._q
+
+    @property
+    def mixer(self):
+        """D of Eq. (3), shape (4, 4), RPM^2 -> [N m, N m, N m, N] (read-only)."""
+        return self._D
+
+    @property
+    def mixer_inv(self):
+        """D^{-1}, shape (4, 4) (read-only)."""
+        return self._D_inv
+
+    @property
+    def omega_sq_bounds(self):
+        """(omega_min^2, omega_max^2), RPM^2."""
+        return self._u_lo, self._u_hi
+
+    # Solve ------------------------------------------------------------------------
+    def solve(self, torque_B, thrust):
+        """Motor speeds that best produce a body torque and thrust, Eq. (43).
+
+        Parameters
+        ----------
+        torque_B : array_like, shape (3,)
+            Desired body torque [tau_x, tau_y, tau_z], N m, body frame.
+        thrust : float
+            Desired collective thrust T along z_b, N.
+
+        Returns
+        -------
+        AllocationResult
+            The exact minimiser, its speeds, the saturation flag and the residual.
+
+        Raises
+        ------
+        ValueError
+            If ``torque_B`` is not 3 finite numbers or ``thrust`` not a finite number
+            (the message names the argument).
+        AllocationError
+            If the active-set iteration fails to terminate (not expected to happen).
+        """
+        b = self._demand(torque_B, thrust)
+        u = self._D_inv @ b                               # Eq. (3) inverted
+        # strict inequalities: a speed exactly on a limit is reported as saturated
+        ul = u.tolist()
+        if min(ul) > self._u_lo and max(ul) < self._u_hi:
+            saturated = False
+        else:
+            x, state = self._active_set(self._w * b)
+            u = x * self._scale
+            u[state < 0] = self._u_lo                     # bound values exactly
+            u[state > 0] = self._u_hi
+            np.clip(u, self._u_lo, self._u_hi, out=u)     # rounding of free ones
+            saturated = bool(state.any())
+        residual = b - self._D @ u
+        omega = np.sqrt(u)
+        for arr in (u, omega, residual):
+            arr.setflags(write=False)
+        return AllocationResult(omega_sq=u, omega=omega, saturated=saturated, residual=residual)
+
+    @staticmethod
+    def _demand(torque_B, thrust):
+        """b = [tau_x, tau_y, tau_z, T] as floats, validated (cheap: called at 200 Hz)."""
+        tau = np.asarray(torque_B)
+        if tau.dtype.kind not in "fiu":              # no strings, None or objects
+            raise ValueError(f"torque_B: expected 3 numbers (N m), got {torque_B!r}")
+        if tau.shape != (3,):
+            raise ValueError(f"torque_B: expected 3 numbers (N m), got shape {tau.shape}")
+        tx, ty, tz = (float(t) for t in tau.tolist())
+        if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+            raise ValueError(f"torque_B: must be finite, got {[tx, ty, tz]}")
+        if isinstance(thrust, (float, int, np.floating, np.integer)) and not isinstance(thrust, bool):
+            T = float(thrust)
+        else:
+            arr = np.asarray(thrust)
+            if arr.ndim != 0 or arr.dtype.kind not in "fiu":
+                raise ValueError(f"thrust: expected a number (N), got {thrust!r}")
+            T = float(arr)
+        if not math.isfinite(T):
+            raise ValueError(f"thrust: must be finite, got {T}")
+        return np.array((tx, ty, tz, T))
+
+    def _active_set(self, c):
+        """Primal active-set method for min 0.5 ||A x - c||^2, x_lo <= x <= x_hi.
+
+        Returns ``x`` and ``state`` (-1 at lower bound, +1 at upper, 0 free).
+        """
+        lo, hi = self._x_lo_list, self._x_hi_list
+        tol = _MULT_RTOL * self._norm_A * (self._norm_A + float(np.linalg.norm(c)))
+
+        # feasible start: the unconstrained minimiser clipped to the box
+        x = (self._A_inv @ c).tolist()
+        state = [0, 0, 0, 0]
+        for i in range(4):
+            if x[i] <= lo[i]:
+                x[i], state[i] = lo[i], -1
+            elif x[i] >= hi[i]:
+                x[i], state[i] = hi[i], 1
+
+        for _ in range(_MAX_ITER):
+            mask = sum(1 << i for i in range(4) if state[i] == 0)
+            if mask:
+                idx, M = self._faces[mask]
+                # minimiser on the face: least squares in the free variables
+                x_new = (M @ np.concatenate((c, x))).tolist()
+                alpha, block, side = 1.0, -1, 0
+                for k, i in enumerate(idx):           # ratio test against the bounds
+                    if x_new[k] < lo[i]:
+                        a, s = (lo[i] - x[i]) / (x_new[k] - x[i]), -1
+                    elif x_new[k] > hi[i]:
+                        a, s = (hi[i] - x[i]) / (x_new[k] - x[i]), 1
+                    else:
+                        continue
+                    a = max(a, 0.0)                   # x_i may sit a rounding outside
+                    if a < alpha:
+                        alpha, block, side = a, i, s
+                if block >= 0:                        # step to the first bound hit
+                    for k, i in enumerate(idx):
+                        x[i] += alpha * (x_new[k] - x[i])
+                    x[block] = lo[block] if side < 0 else hi[block]
+                    state[block] = side
+                    continue
+                for k, i in enumerate(idx):
+                    x[i] = x_new[k]
+            # at the minimiser of the face: check the bounds' multipliers (KKT)
+            grad = (self._A.T @ (self._A @ x - c)).tolist()   # of 0.5 ||A x - c||^2
+            j, worst = -1, -tol
+            for i in range(4):
+                lam = state[i] * -grad[i]             # lower: grad_i >= 0, upper: grad_i <= 0
+                if state[i] and lam < worst:
+                    j, worst = i, lam
+            if j < 0:
+                return np.array(x), np.array(state, dtype=np.int8)
+            state[j] = 0                              # release the most violated bound
+        raise AllocationError(
+            f"active-set allocation did not terminate in {_MAX_ITER} iterations "
+            f"for demand {(c / self._w).tolist()}; please report this")

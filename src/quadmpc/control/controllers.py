@@ -1,0 +1,180 @@
+"""The controllers of quadmpc, all behind the :class:`~quadmpc.sim.Controller` interface.
+
+* ``proposed``: LMPC on snap (Sec. 3.1) -> flatness (Sec. 3.3) -> Eq. (27) with K_R
+  (Sec. 3.2) -> allocation (Sec. 3.4) -> motor-lag compensation.
+* ``paper-literal``: the same with Eq. (27) exactly as printed (K_R = 1).
+* ``proposed-tuned``: ``proposed`` with the MPC weights of docs/design.md "Tuned weights".
+* the attitude-only controller of Sec. 4.1 (Eq. 44 scenarios).
+
+Motor response (docs/design.md "Motor lag"): the motors follow
+omega' = k_m (omega_cmd - omega) with k_m = 10 1/s, a 0.1 s lag. No motor-speed sensor
+is assumed: :class:`MotorLead` predicts the speeds from its own commands with the same
+first-order model and commands the speed that brings the predicted speed to the
+allocated one by the end of the attitude step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..sim import Command, Controller
+from ..vehicle import G
+from .allocation import Allocator
+from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
+from .flatness import flat_to_attitude
+from .mpc import LinearMPC, MPCSettings
+
+__all__ = ["MotorLead", "AttitudeOnlyController", "MPCController", "make_controller",
+           "CONTROLLER_NAMES", "TUNED_MPC"]
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+class MotorLead:
+    """Motor-lag compensation without a speed sensor.
+
+    Over one held step of length ``dt`` the first-order motor moves as
+    ``omega(t+dt) = c + (omega(t) - c) e^{-k_m dt}`` for a command ``c``. The command
+    that reaches ``omega_des`` at ``t + dt`` is
+    ``c = (omega_des - omega e^{-k_m dt}) / (1 - e^{-k_m dt})``, clipped to the motor
+    limits; the predicted speed is advanced with the clipped command.
+    """
+
+    def __init__(self, vehicle, dt, enabled=True):
+        self.vehicle, self.dt, self.enabled = vehicle, float(dt), enabled
+        self.decay = math.exp(-vehicle.k_m * self.dt)
+        self.reset()
+
+    def reset(self, rpm=None):
+        self.rpm = np.full(4, self.vehicle.hover_rpm) if rpm is None else np.array(rpm, float)
+        self.rate = np.zeros(4)
+
+    def command(self, rpm_des):
+        v = self.vehicle
+        if self.enabled:
+            cmd = (rpm_des - self.rpm * self.decay) / (1.0 - self.decay)
+        else:
+            cmd = np.asarray(rpm_des, dtype=float)
+        cmd = np.clip(cmd, v.omega_min, v.omega_max)
+        new = cmd + (self.rpm - cmd) * self.decay
+        self.rate = (new - self.rpm) / self.dt
+        self.rpm = new
+        return cmd
+
+
+@dataclass(frozen=True)
+class _Desired:
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    j: np.ndarray
+    s: np.ndarray
+
+
+class _CascadeBase(Controller):
+    """Shared tail of every cascade: flatness, an attitude law, allocation, motor lead."""
+
+    def __init__(self, vehicle, attitude_law, dt_attitude=5e-3, Q=(5.0, 5.0, 5.0, 10.0),
+                 motor_lead=True):
+        self.vehicle = vehicle
+        self.attitude = attitude_law
+        self.allocator = Allocator(vehicle, Q)
+        self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead)
+        self._y_prev = None
+
+    def reset(self):
+        self.motors.reset()
+        self._y_prev = None
+
+    def _finish(self, meas, flat, torque_extra=None, **diag):
+        torque = self.attitude.torque(meas.R, meas.w, flat.R, flat.w, flat.dw)
+        if not np.all(np.isfinite(torque)) or not math.isfinite(flat.thrust):
+            raise FloatingPointError("attitude law produced a non-finite torque or thrust")
+        alloc = self.allocator.solve(torque, flat.thrust)
+        rpm = self.motors.command(alloc.omega)
+        return Command(rpm=rpm, thrust=flat.thrust, torque=torque, R_des=flat.R, w_des=flat.w,
+                       dw_des=flat.dw, saturated=bool(alloc.saturated), **diag)
+
+    def _flat(self, a, j, s, yaw, yaw_rate, yaw_acc):
+        flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass, y_prev=self._y_prev)
+        self._y_prev = flat.R[:, 1]
+        return flat
+
+
+class AttitudeOnlyController(_CascadeBase):
+    """Sec. 4.1: Eq. (27) tracking an attitude reference (Eq. 44) with hover thrust.
+
+    The thrust keeps the weight's vertical share, m g / cos(tilt) (floored at cos = 0.5),
+    so the vehicle roughly holds altitude while the attitude law is tested.
+    """
+
+    def __init__(self, vehicle, gains=PROPOSED_GAINS, name="proposed", **kw):
+        super().__init__(vehicle, AttitudeLaw(vehicle.inertia, gains), **kw)
+        self.name = name
+
+    def update(self, t, meas, reference):
+        ref = reference.sample(t)
+        T = self.vehicle.mass * G / max(meas.R[2, 2], 0.5)
+        from .flatness import FlatState
+        flat = FlatState(T, 0.0, 0.0, ref.R, ref.w_B, ref.dw_B, ref.euler)
+        return self._finish(meas, flat)
+
+
+class MPCController(_CascadeBase):
+    """The paper's controller (Fig. 2): LMPC at the position rate, the rest at 200 Hz.
+
+    The MPC's initial state is the measured p, v, a and, since jerk is not measured,
+    the jerk of the previous plan at the current time (docs/design.md "Initial jerk").
+    Between MPC samples the plan is evaluated exactly from its polynomial.
+    """
+
+    def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
+                 dt_attitude=5e-3, **kw):
+        law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
+        super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
+        self.mpc = LinearMPC(vehicle, mpc_settings)
+        self.name = name
+        self.plan_ = None
+
+    def reset(self):
+        super().reset()
+        self.mpc.reset()
+        self.plan_ = None
+        if hasattr(self.attitude, "reset"):
+            self.attitude.reset()
+
+    def plan(self, t, meas, reference):
+        st = self.mpc.settings
+        ts = t + st.Ts * np.arange(1, st.N + 1)
+        j0 = np.zeros(3) if self.plan_ is None else self.plan_.evaluate(t)[3]
+        self.plan_ = self.mpc.solve(t, meas.p, meas.v, meas.a, j0, reference.positions(ts),
+                                    self.motors.rpm, self.motors.rate)
+
+    def update(self, t, meas, reference):
+        p, v, a, j, s = self.plan_.evaluate(t)
+        ref = reference.sample(t)
+        flat = self._flat(a, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
+        return self._finish(meas, flat, p_des=p, v_des=v, a_des=a,
+                            solver_ok=self.plan_.status == "solved",
+                            solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
+
+
+TUNED_MPC = MPCSettings()
+"""Weights of ``proposed-tuned`` (docs/design.md "Tuned weights"); set below once found."""
+
+CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal")
+
+
+def make_controller(name, vehicle, mpc_overrides=None, **kw):
+    """A controller by its CLI name, for the nominal ``vehicle``."""
+    over = dict(mpc_overrides or {})
+    if name == "proposed":
+        return MPCController(vehicle, replace(MPCSettings(), **over), name=name, **kw)
+    if name == "proposed-tuned":
+        return MPCController(vehicle, replace(TUNED_MPC, **over), name=name, **kw)
+    if name == "paper-literal":
+        return MPCController(vehicle, replace(MPCSettings(), **over),
+                             attitude_law=AttitudeLaw(vehicle.inertia, PAPER_LITERAL_GAINS), name=name, **kw)
+    raise ValueError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")

@@ -1,0 +1,132 @@
+"""Differential flatness up to angular acceleration (Sec. 3.3, Eqs. 34-42).
+
+From the flat outputs' derivatives (a, j, s and yaw, yaw rate, yaw acceleration) to
+the thrust and its first two derivatives and to the desired attitude R^d, body rates
+w^d and body angular acceleration dw^d that feed the attitude law of Eq. (27).
+
+Singular places and how they are handled (docs/design.md "Flatness singularities"):
+
+* Eq. (35) divides by |z_b x x_c|, which vanishes when the thrust is horizontal along
+  x_c (the acrobatic loop of Eq. 47 at pitch 90 degrees), and the sign of
+  z_b x x_c flips there, so Eq. (35) as printed turns R^d by 180 degrees about z_b
+  mid-loop. We keep the branch continuous: y_b takes the sign that agrees with the
+  previous y_b (``y_prev``); within ``eps_axis`` of the singular direction y_b is the
+  previous y_b projected onto the plane normal to z_b.
+* Eqs. (38) and (42) divide by cos(theta), zero at pitch 90 degrees. The division is
+  regularised, ``x / c -> x c / (c^2 + eps_cos^2)``, exact to relative eps^2/c^2
+  elsewhere. Along a planar loop both numerators vanish there, so the result is exact.
+* The thrust magnitude T enters Eq. (36) as 1/T. It is floored at ``m * c_min``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..vehicle import G
+
+__all__ = ["FlatState", "flat_to_attitude"]
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class FlatState:
+    """Desired inputs of the attitude loop.
+
+    Attributes
+    ----------
+    thrust, thrust_rate, thrust_acc : float
+        T (N), dT/dt (N/s), d^2T/dt^2 (N/s^2).
+    R : (3, 3)
+        Desired attitude R^d (body to world), Eq. (35).
+    w : (3,)
+        Desired body rates w^d, rad/s (Eqs. 36 and 38).
+    dw : (3,)
+        Desired body angular acceleration dw^d, rad/s^2 (Eqs. 39-42).
+    euler : (3,)
+        Z-X-Y angles (phi, theta, psi) of R^d used in Eqs. (37)-(42).
+    """
+
+    thrust: float
+    thrust_rate: float
+    thrust_acc: float
+    R: np.ndarray
+    w: np.ndarray
+    dw: np.ndarray
+    euler: np.ndarray
+
+
+def _reg_div(num, c, eps):
+    return num * c / (c * c + eps * eps)
+
+
+def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
+                     eps_axis=1e-6, eps_cos=1e-4, c_min=1e-3):
+    """Map flat-output derivatives to thrust, R^d, w^d and dw^d.
+
+    Parameters
+    ----------
+    a, j, s : (3,)
+        Desired acceleration (m/s^2), jerk (m/s^3), snap (m/s^4), world frame.
+    yaw, yaw_rate, yaw_acc : float
+        psi (rad), its rate (rad/s) and acceleration (rad/s^2).
+    mass : float, kg
+    y_prev : (3,), optional
+        The previous desired y_b, to keep R^d on one continuous branch.
+
+    Returns
+    -------
+    FlatState
+    """
+    a, j, s = np.asarray(a, float), np.asarray(j, float), np.asarray(s, float)
+    c = a + g * _E3
+    c_norm = float(np.linalg.norm(c))
+    T = mass * max(c_norm, c_min)
+    if c_norm > 0.0:
+        z_b = c / c_norm                                          # Eq. (35)
+    else:
+        z_b = _E3.copy() if y_prev is None else np.cross(np.cross(y_prev, _E3), y_prev)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    x_c = np.array([cy, sy, 0.0])
+    n = np.cross(z_b, x_c)
+    n_norm = float(np.linalg.norm(n))
+    if n_norm > eps_axis:
+        y_b = n / n_norm                                          # Eq. (35)
+        if y_prev is not None and y_b @ y_prev < 0.0:
+            y_b = -y_b                                            # stay on the continuous branch
+    else:
+        ref = y_prev if y_prev is not None else np.array([-sy, cy, 0.0])
+        y_b = ref - (ref @ z_b) * z_b
+        y_b /= np.linalg.norm(y_b)
+    x_b = np.cross(y_b, z_b)
+    R = np.column_stack((x_b, y_b, z_b))
+
+    # Z-X-Y angles of R^d: R = Rz(psi) Rx(phi) Ry(theta)
+    s_phi = min(1.0, max(-1.0, R[2, 1]))
+    c_phi = np.sqrt(max(0.0, 1.0 - s_phi * s_phi))
+    theta = np.arctan2(-R[2, 0], R[2, 2])
+    psi_R = np.arctan2(-R[0, 1], R[1, 1])
+    s_th, c_th = np.sin(theta), np.cos(theta)
+
+    # Eq. (36): first derivative
+    T_dot = mass * (z_b @ j)
+    h = (mass / T) * (j - (z_b @ j) * z_b)                       # h = w_W x z_b
+    w_x, w_y = -(h @ y_b), h @ x_b
+    w_z = _reg_div(yaw_rate * c_phi + w_x * s_th, c_th, eps_cos)  # Eq. (38)
+    w_B = np.array([w_x, w_y, w_z])
+    w_W = R @ w_B
+
+    # Eqs. (39)-(41): second derivative
+    T_ddot = h @ (mass * j) + z_b @ (mass * s)                   # Eq. (40)
+    zeta = (mass * s - T_ddot * z_b - 2.0 * T_dot * h - T * np.cross(w_W, h)) / T
+    dw_x, dw_y = -(zeta @ y_b), zeta @ x_b                       # Eq. (41)
+
+    # Eq. (37): Euler-angle rates, then Eq. (42) for dw_z
+    phi_dot = c_th * w_x + s_th * w_z
+    t_phi = s_phi / max(c_phi, 1e-12)
+    theta_dot = t_phi * s_th * w_x + w_y - t_phi * c_th * w_z
+    num = yaw_acc * c_phi + dw_x * s_th + theta_dot * phi_dot - phi_dot * yaw_rate * s_phi
+    dw_z = _reg_div(num, c_th, eps_cos)                          # Eq. (42)
+    euler = np.array([np.arcsin(s_phi), theta, psi_R])
+    return FlatState(T, T_dot, T_ddot, R, w_B, np.array([dw_x, dw_y, dw_z]), euler)

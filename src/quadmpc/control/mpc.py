@@ -1,0 +1,746 @@
+"""Linear MPC of the position loop: Sec. 3.1 (Eqs. 8-21) and Table 2.
+
+Each world axis (x, y, z) has its own quadruple integrator, state ``[p, v, a, j]``
+(m, m/s, m/s^2, m/s^3) and input snap (m/s^4), sampled every ``Ts`` (Eqs. 8-10).
+The three axes share one model, one cost and the same constraint matrix, so
+:class:`LinearMPC` builds one condensed QP (Eqs. 12-15 and 21) once and keeps a
+persistent solver per axis; every :meth:`LinearMPC.solve` changes only the vectors
+``q``, ``l`` and ``u``.
+
+Decisions where the paper is ambiguous (docs/design.md "MPC constraints"):
+
+* **Acceleration box (Eqs. 16-17).** Eq. (17) as printed freezes ``z_b`` at hover
+  and would forbid any lateral acceleration. Here the thrust acceleration
+  ``c = a + g z_w`` is boxed instead: with ``Tm = thrust_fraction * thrust_max / m``
+  and unit shares ``(sx, sy, sz)``, ``|a_x| <= sx Tm``, ``|a_y| <= sy Tm`` and
+  ``c_z`` in ``[thrust_min / m, sz Tm]`` (upright) or ``[-sz Tm, sz Tm]``
+  (``inverted``, acrobatic flight). Every corner of the box has
+  ``|c| <= Tm <= thrust_max / m``, so every planned acceleration is producible by a
+  total thrust in ``[4 k_f omega_min^2, 4 k_f omega_max^2]``; upright, ``|c| >=
+  c_z >= thrust_min / m`` too. In inverted mode the box contains ``c = 0``, which
+  is within ``thrust_min / m`` (about 0.05 m/s^2 for Table 1) of producible.
+  The box constrains ``a(k+1) ... a(k+N)``.
+* **Snap box (Eqs. 18-20).** Eq. (19) projected on ``z_b`` frozen at hover would zero
+  the lateral snap. Here Eq. (19) with Eq. (20) bounds the second derivative of the
+  thrust magnitude (``|z_b| = 1``)::
+
+      S_hi = (2/m) sum_i k_f (omega_i k_m (omega_max - omega_i) + omega_dot_i^2)
+      S_lo = (2/m) sum_i k_f (omega_i k_m (omega_min - omega_i) + omega_dot_i^2)
+
+  and every snap ``u(k+i)`` of every axis is boxed in ``[-S, S]`` with
+  ``S = max(S_hi, -S_lo, 0)`` (isotropic reading). Speeds are in RPM and rates in
+  RPM/s, as everywhere in quadmpc; ``k_m (omega_max - omega_i)`` is read as the
+  largest motor acceleration, as Eq. (20) prints it.
+
+Failure handling: the status of every axis's QP is checked. If an axis is not
+``"solved"`` (maximum iterations, infeasible box, inaccurate solution, a solver
+error) or its solution is not finite, that axis falls back to the previous plan's
+snaps shifted by one step (``u[1:]``, the last one repeated), re-propagated from
+the current ``x(k)``, or to zero snap when there is no previous plan (first solve
+after :meth:`LinearMPC.reset`). ``LinearMPC.n_failures`` counts the failed axis
+solves, and the :class:`Plan` carries a readable status, the number of failed axes
+and the per-axis solver status. The shift assumes ``solve()`` is called every ``Ts``.
+A hard acceleration box can be infeasible when ``x(k)`` starts outside it or with
+more jerk than the snap box can stop in time; that is such a failure.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import scipy.sparse as sp
+
+from quadmpc.vehicle import G
+
+__all__ = [
+    "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
+    "discretize", "prediction_matrices", "increment_matrices", "accel_box", "snap_bound",
+    "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "DAQPSolver", "SOLVERS", "AXES",
+]
+
+AXES = ("x", "y", "z")
+"""World axes, in the order of the last-but-one index of every (.., 3, ..) array."""
+
+
+# ---------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of :class:`LinearMPC`, validated on creation (Table 2 defaults).
+
+    Attributes
+    ----------
+    Ts : float
+        Sampling time, s (20 Hz planning, Sec. 4).
+    N : int
+        Prediction horizon, steps (Table 2).
+    g1 : float
+        Tracking-error weight of stages 1 ... N-1, 1/m^2 (G1 of Table 2).
+    g1_terminal : float
+        Tracking-error weight of the terminal stage N, 1/m^2 (G1 of Table 2).
+    g2_first : float
+        Weight of the first snap increment u(k) - u(k-1), s^8/m^2 (G2 of Table 2).
+    g2 : float
+        Weight of the other snap increments, s^8/m^2 (G2 of Table 2).
+    thrust_fraction : float
+        Share of thrust_max the acceleration box may use, in (0, 1].
+    box_shares : tuple of float
+        (sx, sy, sz): the box half-widths as shares of the usable thrust acceleration;
+        positive, norm <= 1 so every box corner is producible.
+    inverted : bool
+        Allow negative thrust-acceleration z components (acrobatic flight).
+    solver : str
+        QP backend, a key of :data:`SOLVERS` ("osqp" or "daqp").
+    eps_abs : float
+        OSQP absolute tolerance.
+    eps_rel : float
+        OSQP relative tolerance.
+    max_iter : int
+        Iteration limit of the QP backend (OSQP ADMM iterations, DAQP active-set changes).
+    polish : bool
+        OSQP solution polishing (an active-set refinement of the ADMM solution).
+    polish_refine_iter : int
+        OSQP iterative-refinement steps of the polished solution.
+    scaling : int
+        OSQP Ruiz-equilibration iterations (the condensed Hessian is badly scaled).
+    warm_start : bool
+        Start each solve from the previous solution shifted by one step.
+    """
+
+    Ts: float = 0.05
+    N: int = 50
+    g1: float = 20.0
+    g1_terminal: float = 200.0
+    g2_first: float = 0.01
+    g2: float = 0.005
+    thrust_fraction: float = 0.9
+    box_shares: tuple = (0.5, 0.5, 0.7071067811865476)
+    inverted: bool = False
+    solver: str = "osqp"
+    eps_abs: float = 1e-7
+    eps_rel: float = 1e-7
+    max_iter: int = 10000
+    polish: bool = True
+    polish_refine_iter: int = 3
+    scaling: int = 10
+    warm_start: bool = True
+
+    def __post_init__(self):
+        def number(name, positive=True):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.floating, np.integer)):
+                raise ValueError(f"{name}: expected a number, got {val!r}")
+            if not math.isfinite(val):
+                raise ValueError(f"{name}: must be finite, got {val}")
+            if positive and val <= 0.0:
+                raise ValueError(f"{name}: must be positive, got {val}")
+            if not positive and val < 0.0:
+                raise ValueError(f"{name}: must be >= 0, got {val}")
+            object.__setattr__(self, name, float(val))
+
+        def integer(name, minimum):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)):
+                raise ValueError(f"{name}: expected an integer, got {val!r}")
+            if val < minimum:
+                raise ValueError(f"{name}: must be >= {minimum}, got {val}")
+            object.__setattr__(self, name, int(val))
+
+        def flag(name):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name}: expected True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
+        for name in ("Ts", "g1", "g1_terminal", "g2_first", "g2", "thrust_fraction", "eps_abs"):
+            number(name)
+        number("eps_rel", positive=False)
+        if self.thrust_fraction > 1.0:
+            raise ValueError(f"thrust_fraction: must be <= 1, got {self.thrust_fraction}")
+        integer("N", 2)
+        integer("max_iter", 1)
+        integer("polish_refine_iter", 0)
+        integer("scaling", 0)
+        for name in ("inverted", "polish", "warm_start"):
+            flag(name)
+        try:
+            shares = tuple(float(s) for s in self.box_shares)
+        except (TypeError, ValueError):
+            raise ValueError(f"box_shares: expected three numbers, got {self.box_shares!r}") from None
+        if len(shares) != 3 or not all(math.isfinite(s) and s > 0.0 for s in shares):
+            raise ValueError(f"box_shares: expected three positive finite numbers, got {self.box_shares!r}")
+        if math.fsum(s * s for s in shares) > 1.0 + 1e-12:
+            raise ValueError(f"box_shares: norm must be <= 1 (corners producible), got {math.hypot(*shares)}")
+        object.__setattr__(self, "box_shares", shares)
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver: unknown solver {self.solver!r} (known: {', '.join(SOLVERS)})")
+
+
+# ---------------------------------------------------------------------------
+# Model and condensed prediction
+# ---------------------------------------------------------------------------
+def discretize(Ts):
+    """A (4, 4) and B (4, 1) of Eq. (10) for one axis.
+
+    The exact zero-order-hold discretisation of the quadruple integrator
+    ``d/dt [p, v, a, j] = [v, a, j, s]`` with the snap ``s`` constant over ``Ts`` (s).
+    """
+    A = np.array([[1.0, Ts, Ts ** 2 / 2.0, Ts ** 3 / 6.0],
+                  [0.0, 1.0, Ts, Ts ** 2 / 2.0],
+                  [0.0, 0.0, 1.0, Ts],
+                  [0.0, 0.0, 0.0, 1.0]])  # Eq. (10)
+    B = np.array([[Ts ** 4 / 24.0], [Ts ** 3 / 6.0], [Ts ** 2 / 2.0], [Ts]])  # Eq. (10)
+    return A, B
+
+
+def prediction_matrices(A, B, N):
+    """P (4N, N) and M (4N, 4) of Eq. (12): ``X = P U + M x(k)`` for one axis."""
+    n = A.shape[0]
+    powers = [np.eye(n)]
+    for _ in range(N):
+        powers.append(A @ powers[-1])
+    P = np.zeros((n * N, N))
+    for i in range(N):          # row block: x(k+i+1)
+        for l in range(i + 1):  # column: u(k+l)
+            P[n * i:n * (i + 1), l] = (powers[i - l] @ B)[:, 0]  # Eq. (12)
+    M = np.vstack(powers[1:])  # Eq. (12)
+    return P, M
+
+
+def increment_matrices(N):
+    """S (N, N) and H (N,) of Eq. (14): ``Delta U = S U + H u(k-1)`` for one axis."""
+    S = np.eye(N) - np.eye(N, k=-1)  # Eq. (14)
+    H = np.zeros(N)
+    H[0] = -1.0                      # Eq. (14)
+    return S, H
+
+
+def accel_box(vehicle, settings):
+    """Bounds on the acceleration a (m/s^2), shapes (3,): the reinterpreted Eqs. (16)-(17).
+
+    ``|a_x| <= sx Tm``, ``|a_y| <= sy Tm`` and ``c_z = a_z + g`` in
+    ``[thrust_min / m, sz Tm]`` (upright) or ``[-sz Tm, sz Tm]`` (inverted), with
+    ``Tm = thrust_fraction * thrust_max / m`` (module docstring).
+    """
+    Tm = settings.thrust_fraction * vehicle.thrust_max / vehicle.mass
+    sx, sy, sz = settings.box_shares
+    cz_lo = -sz * Tm if settings.inverted else vehicle.thrust_min / vehicle.mass
+    lo = np.array([-sx * Tm, -sy * Tm, cz_lo - G])
+    hi = np.array([sx * Tm, sy * Tm, sz * Tm - G])
+    return lo, hi
+
+
+def snap_bound(vehicle, motor_rpm, motor_rate):
+    """Half-width S of the per-axis snap box (m/s^4), Eqs. (18)-(20) on the thrust magnitude.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    motor_rpm : array_like, shape (4,)
+        Motor speeds omega_i, RPM.
+    motor_rate : array_like, shape (4,)
+        Motor accelerations omega_dot_i, RPM/s.
+
+    Returns
+    -------
+    S, S_hi, S_lo : float
+        ``S = max(S_hi, -S_lo, 0)`` and the two bounds of Eq. (19), m/s^4.
+    """
+    w = np.asarray(motor_rpm, dtype=float)
+    wd = np.asarray(motor_rate, dtype=float)
+    k = 2.0 * vehicle.k_f / vehicle.mass
+    wdd_max = vehicle.k_m * (vehicle.omega_max - w)  # Eq. (20)
+    wdd_min = vehicle.k_m * (vehicle.omega_min - w)  # Eq. (20)
+    S_hi = k * float(np.sum(w * wdd_max + wd ** 2))  # Eq. (19)
+    S_lo = k * float(np.sum(w * wdd_min + wd ** 2))  # Eq. (19)
+    return max(S_hi, -S_lo, 0.0), S_hi, S_lo
+
+
+def motor_inputs_for_thrust(vehicle, a, j):
+    """Equal motor speeds (RPM) and rates (RPM/s) producing the thrust of acceleration ``a``.
+
+    The thrust is ``T = m |c|`` with ``c = a + g z_w`` (Eq. 5), shared by four equal
+    rotors, ``T = 4 k_f omega^2``; its rate is ``dT/dt = m (c . j) / |c|``, so
+    ``omega_dot = dT/dt / (8 k_f omega)``. The speed is clipped to
+    ``[omega_min, omega_max]`` (which also keeps the rate finite at ``c = 0``).
+
+    Parameters
+    ----------
+    a, j : array_like, shape (3,)
+        Acceleration (m/s^2) and jerk (m/s^3) in the world frame.
+    """
+    c = np.asarray(a, dtype=float) + np.array([0.0, 0.0, G])
+    norm_c = float(np.linalg.norm(c))
+    T = vehicle.mass * norm_c
+    w = min(max(math.sqrt(T / (4.0 * vehicle.k_f)), vehicle.omega_min), vehicle.omega_max)
+    dT = vehicle.mass * float(c @ np.asarray(j, dtype=float)) / norm_c if norm_c > 0.0 else 0.0
+    wd = dT / (8.0 * vehicle.k_f * w) if w > 0.0 else 0.0
+    return np.full(4, w), np.full(4, wd)
+
+
+# ---------------------------------------------------------------------------
+# QP backends:  min 0.5 U' H U + q' U  s.t.  l <= A U <= u
+# ---------------------------------------------------------------------------
+class QPSolver(Protocol):
+    """A persistent QP: matrices set once, vectors changed at every solve."""
+
+    def setup(self, H, A):
+        """Set the Hessian H (n, n) and the constraint matrix A (m, n), dense arrays."""
+
+    def solve(self, q, l, u):
+        """Solve; returns ``(x, status_ok, status_text, iterations)``."""
+
+    def reset(self):
+        """Forget the warm start."""
+
+    def warm_start(self, x):
+        """Start the next solve from the primal guess ``x`` (may be ignored)."""
+
+
+class OSQPSolver:
+    """OSQP 1.x backend: one persistent workspace, ``update(q=, l=, u=)`` per solve."""
+
+    def __init__(self, settings):
+        self.settings = settings
+        self._solver = None
+        self._x_guess = None
+
+    def _osqp_settings(self):
+        s = self.settings
+        return dict(verbose=False, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+                    polishing=s.polish, polish_refine_iter=s.polish_refine_iter,
+                    scaling=s.scaling, warm_starting=s.warm_start)
+
+    def setup(self, H, A):
+        import osqp
+
+        self._osqp = osqp
+        n, m = H.shape[0], A.shape[0]
+        self._m = m
+        self._solver = osqp.OSQP()
+        self._solver.setup(sp.triu(sp.csc_matrix(H), format="csc"), np.zeros(n), sp.csc_matrix(A),
+                           np.full(m, -np.inf), np.full(m, np.inf), **self._osqp_settings())
+
+    def reset(self):
+        self._x_guess = None
+        if self._solver is not None:
+            n = self._solver.n
+            self._solver.warm_start(x=np.zeros(n), y=np.zeros(self._m))
+
+    def warm_start(self, x):
+        self._x_guess = np.asarray(x, dtype=float)
+
+    def solve(self, q, l, u):
+        self._solver.update(q=q, l=l, u=u)
+        if self._x_guess is not None:
+            self._solver.warm_start(x=self._x_guess)
+            self._x_guess = None
+        res = self._solver.solve(raise_error=False)
+        ok = res.info.status_val == self._osqp.SolverStatus.OSQP_SOLVED
+        return np.array(res.x, dtype=float), bool(ok), str(res.info.status), int(res.info.iter)
+
+
+_DAQP_EXIT = {1: "solved", 2: "solved (soft constraints violated)", -1: "primal infeasible",
+              -2: "cycling", -3: "unbounded", -4: "maximum iterations reached",
+              -5: "nonconvex", -6: "initial point infeasible"}
+
+
+class DAQPSolver:
+    """DAQP backend (dual active set, exact up to round-off): a persistent ``daqp.Model``."""
+
+    def __init__(self, settings):
+        self.settings = settings
+        self._model = None
+
+    def setup(self, H, A):
+        import daqp
+
+        self._daqp = daqp
+        self._H = np.ascontiguousarray(H, dtype=float)
+        self._A = np.ascontiguousarray(A, dtype=float)
+        self._new_model()
+
+    def _new_model(self):
+        m, n = self._A.shape
+        self._model = self._daqp.Model()
+        flag, _ = self._model.setup(self._H, np.zeros(n), self._A, np.full(m, 1e30), np.full(m, -1e30))
+        if flag < 0:
+            raise RuntimeError(f"DAQP setup failed (exit flag {flag})")
+        self._model.settings = {"iter_limit": self.settings.max_iter}
+
+    def reset(self):
+        if self._model is not None:
+            self._new_model()
+
+    def warm_start(self, x):
+        """DAQP warm-starts from its previous active set; a primal guess is not used."""
+
+    def solve(self, q, l, u):
+        # DAQP wants finite bounds; 1e30 is its "no bound".
+        l = np.maximum(np.asarray(l, dtype=float), -1e30)
+        u = np.minimum(np.asarray(u, dtype=float), 1e30)
+        flag = self._model.update(f=np.asarray(q, dtype=float), bupper=u, blower=l)
+        if flag < 0:
+            return np.full(self._A.shape[1], np.nan), False, f"update failed (exit flag {flag})", 0
+        x, _, exitflag, info = self._model.solve()
+        ok = exitflag == 1
+        text = _DAQP_EXIT.get(int(exitflag), f"exit flag {exitflag}")
+        return np.array(x, dtype=float), ok, text, int(info["iterations"])
+
+
+SOLVERS = {"osqp": OSQPSolver, "daqp": DAQPSolver}
+"""QP backends by name; each takes an :class:`MPCSettings` and follows :class:`QPSolver`."""
+
+
+# ---------------------------------------------------------------------------
+# Plan
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Plan:
+    """One MPC solution: per-axis quadruple-integrator trajectories with piecewise-constant snap.
+
+    Attributes
+    ----------
+    t0 : float
+        Time of x(k), s.
+    Ts : float
+        Interval of each constant snap, s.
+    x0 : ndarray, shape (3, 4)
+        Per axis [p, v, a, j] at t0 (m, m/s, m/s^2, m/s^3).
+    snaps : ndarray, shape (N, 3)
+        Snap over [t0 + k Ts, t0 + (k+1) Ts), m/s^4.
+    status : str
+        "solved", or the failed axes with their solver status and fallback.
+    n_failed_axes : int
+        Axes whose QP failed and which use the fallback.
+    axis_status : tuple of str
+        Solver status text per axis.
+    iterations : tuple of int
+        Solver iterations per axis.
+    solve_time : float
+        Wall time of the whole :meth:`LinearMPC.solve` (3 axes, vectors included), s.
+    accel_lo, accel_hi : ndarray, shape (3,)
+        Acceleration box used, m/s^2.
+    snap_bound : float
+        Half-width S of the snap box used, m/s^4.
+    """
+
+    t0: float
+    Ts: float
+    x0: np.ndarray
+    snaps: np.ndarray
+    status: str
+    n_failed_axes: int
+    axis_status: tuple
+    iterations: tuple
+    solve_time: float
+    accel_lo: np.ndarray
+    accel_hi: np.ndarray
+    snap_bound: float
+    _states: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        x0 = np.array(self.x0, dtype=float)
+        snaps = np.array(self.snaps, dtype=float)
+        A, B = discretize(self.Ts)
+        states = np.empty((snaps.shape[0] + 1, 3, 4))
+        states[0] = x0
+        for k, s in enumerate(snaps):  # Eq. (9), per axis
+            states[k + 1] = states[k] @ A.T + s[:, None] * B[:, 0]
+        for name, val in (("x0", x0), ("snaps", snaps), ("_states", states),
+                          ("accel_lo", np.array(self.accel_lo, dtype=float)),
+                          ("accel_hi", np.array(self.accel_hi, dtype=float))):
+            val.setflags(write=False)
+            object.__setattr__(self, name, val)
+
+    @property
+    def N(self):
+        """Horizon, steps."""
+        return self.snaps.shape[0]
+
+    @property
+    def first_snap(self):
+        """u(k), the snap applied until the next solve, m/s^4, shape (3,)."""
+        return self.snaps[0]
+
+    def states(self):
+        """Predicted states at t0 + k Ts, k = 0 ... N: shape (N+1, 3, 4), per axis [p, v, a, j]."""
+        return self._states.copy()
+
+    def evaluate(self, t):
+        """Position, velocity, acceleration, jerk and snap of the plan at time ``t`` (s).
+
+        Exact: over ``[t0 + k Ts, t0 + (k+1) Ts)`` the snap is constant and ``p`` a
+        quartic. Beyond the horizon the last snap is held; before ``t0`` the first
+        interval's polynomial is extended.
+
+        Parameters
+        ----------
+        t : float or array_like, shape (n,)
+
+        Returns
+        -------
+        p, v, a, j, s : ndarray, shape (3,) or (n, 3)
+            m, m/s, m/s^2, m/s^3, m/s^4.
+        """
+        t_arr = np.asarray(t, dtype=float)
+        scalar = t_arr.ndim == 0
+        t_arr = np.atleast_1d(t_arr)
+        N = self.N
+        k = np.clip(np.floor((t_arr - self.t0) / self.Ts).astype(int), 0, N)
+        tau = (t_arr - (self.t0 + k * self.Ts))[:, None]
+        x = self._states[k]                     # (n, 3, 4)
+        s = self.snaps[np.minimum(k, N - 1)]    # (n, 3)
+        p0, v0, a0, j0 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        p = p0 + tau * (v0 + tau * (a0 / 2.0 + tau * (j0 / 6.0 + tau * s / 24.0)))
+        v = v0 + tau * (a0 + tau * (j0 / 2.0 + tau * s / 6.0))
+        a = a0 + tau * (j0 + tau * s / 2.0)
+        j = j0 + tau * s
+        out = (p, v, a, j, s.copy())
+        return tuple(o[0] for o in out) if scalar else out
+
+
+# ---------------------------------------------------------------------------
+# The controller
+# ---------------------------------------------------------------------------
+class LinearMPC:
+    """The LMPC of Sec. 3.1: three identical condensed QPs (x, y, z), built once.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Mass, thrust limits and motor model for the constraints.
+    settings : MPCSettings
+
+    Attributes
+    ----------
+    A, B : ndarray
+        Eq. (10), shapes (4, 4) and (4, 1).
+    P, M : ndarray
+        Eq. (12), shapes (4N, N) and (4N, 4).
+    S, H : ndarray
+        Eq. (14), shapes (N, N) and (N,).
+    hessian : ndarray, shape (N, N)
+        ``2 (P' E' G1 E P + S' G2 S)``, Eq. (21) in the solver's ``0.5 U' H U`` form.
+    constraint_matrix : ndarray, shape (2N, N)
+        Rows 0 ... N-1: a(k+1) ... a(k+N) (Eq. 17); rows N ... 2N-1: U (Eq. 19).
+    n_failures : int
+        Failed axis solves since the last :meth:`reset`.
+    n_solves : int
+        Calls of :meth:`solve` since the last :meth:`reset`.
+    """
+
+    def __init__(self, vehicle, settings=MPCSettings()):
+        if not isinstance(settings, MPCSettings):
+            raise TypeError(f"settings: expected MPCSettings, got {type(settings).__name__}")
+        self.vehicle = vehicle
+        self.settings = settings
+        N = settings.N
+        self.A, self.B = discretize(settings.Ts)
+        self.P, self.M = prediction_matrices(self.A, self.B, N)
+        self.S, self.H = increment_matrices(N)
+        self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
+        self._Pa, self._Ma = self.P[2::4], self.M[2::4]  # accelerations a(k+1) ... a(k+N)
+        g1 = np.full(N, settings.g1)
+        g1[-1] = settings.g1_terminal                     # Table 2
+        g2 = np.full(N, settings.g2)
+        g2[0] = settings.g2_first                         # Table 2
+        self._g1, self._g2 = g1, g2
+        G1Pp = g1[:, None] * self._Pp
+        self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+        self.hessian = 0.5 * (self.hessian + self.hessian.T)
+        # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
+        self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
+        self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
+        self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
+        self.constraint_matrix = np.vstack([self._Pa, np.eye(N)])
+        self._accel_lo, self._accel_hi = accel_box(vehicle, settings)
+        if self._accel_hi[2] <= self._accel_lo[2]:
+            raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
+        self._solvers = []
+        for _ in AXES:
+            backend = SOLVERS[settings.solver](settings)
+            backend.setup(self.hessian, self.constraint_matrix)
+            self._solvers.append(backend)
+        self.reset()
+
+    def reset(self):
+        """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
+        self._prev_snaps = None
+        self._u_prev = np.zeros(3)
+        self.n_failures = 0
+        self.n_solves = 0
+        for backend in self._solvers:
+            backend.reset()
+
+    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width):
+        """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
+
+        Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4.
+        """
+        N = self.settings.N
+        x = np.stack([p, v, a, j], axis=1)                               # (3, 4)
+        gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
+        q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
+        a_free = x @ self._Ma.T                                          # (3, N)
+        l = np.empty((3, 2 * N))
+        u = np.empty((3, 2 * N))
+        l[:, :N] = self._accel_lo[:, None] - a_free                     # Eq. (17)
+        u[:, :N] = self._accel_hi[:, None] - a_free
+        l[:, N:] = -snap_half_width                                     # Eq. (19)
+        u[:, N:] = snap_half_width
+        return q, l, u
+
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate):
+        """Plan the next N snaps per axis from the current state.
+
+        Parameters
+        ----------
+        t : float
+            Current time, s.
+        p, v, a, j : array_like, shape (3,)
+            Position (m), velocity (m/s), acceleration (m/s^2) and jerk (m/s^3) in the
+            world frame; the jerk is the caller's (the previous plan's at ``t``).
+        ref_positions : array_like, shape (N, 3)
+            Reference positions at t + Ts, ..., t + N Ts, m (Gamma of Eq. 11).
+        motor_rpm, motor_rate : array_like, shape (4,)
+            Motor speeds (RPM) and their rates (RPM/s) for the snap box (Eq. 19).
+
+        Returns
+        -------
+        Plan
+        """
+        t_start = time.perf_counter()
+        N = self.settings.N
+        p, v, a, j = (_vec(name, val, (3,)) for name, val in
+                      (("p", p), ("v", v), ("a", a), ("j", j)))
+        ref = _vec("ref_positions", ref_positions, (N, 3))
+        rpm = _vec("motor_rpm", motor_rpm, (4,))
+        rate = _vec("motor_rate", motor_rate, (4,))
+        S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
+        q, l, u = self.qp_vectors(p, v, a, j, ref, S_half)
+
+        snaps = np.empty((N, 3))
+        axis_status, iterations, failed = [], [], []
+        for i, backend in enumerate(self._solvers):
+            if self.settings.warm_start and self._prev_snaps is not None:
+                backend.warm_start(_shifted(self._prev_snaps[:, i]))
+            try:
+                U, ok, text, iters = backend.solve(q[i], l[i], u[i])
+            except (ValueError, RuntimeError, ArithmeticError) as e:  # a solver error is a failure
+                U, ok, text, iters = None, False, f"solver error: {e}", 0
+            if ok and not np.all(np.isfinite(U)):
+                ok, text = False, f"{text} but not finite"
+            axis_status.append(text)
+            iterations.append(iters)
+            if ok:
+                snaps[:, i] = U
+                continue
+            if self._prev_snaps is not None:
+                snaps[:, i] = _shifted(self._prev_snaps[:, i])
+                failed.append(f"{AXES[i]}: {text} -> shifted previous plan")
+            else:
+                snaps[:, i] = 0.0
+                failed.append(f"{AXES[i]}: {text} -> zero snap")
+            backend.reset()  # a failed iterate is a poor warm start
+
+        self.n_solves += 1
+        self.n_failures += len(failed)
+        self._prev_snaps = snaps.copy()
+        self._u_prev = snaps[0].copy()
+        return Plan(t0=float(t), Ts=self.settings.Ts, x0=np.stack([p, v, a, j], axis=1),
+                    snaps=snaps, status="; ".join(failed) if failed else "solved",
+                    n_failed_axes=len(failed), axis_status=tuple(axis_status),
+                    iterations=tuple(iterations), solve_time=time.perf_counter() - t_start,
+                    accel_lo=self._accel_lo.copy(), accel_hi=self._accel_hi.copy(),
+                    snap_bound=S_half)
+
+
+def _vec(name, val, shape):
+    arr = np.asarray(val, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite")
+    return arr
+
+
+def _shifted(u):
+    """The snaps u[1:] with the last one repeated: the previous plan one step on."""
+    return np.concatenate([u[1:], u[-1:]])
+
+
+# ---------------------------------------------------------------------------
+# Plan-only floor
+# ---------------------------------------------------------------------------
+class PlanOnlyResult(NamedTuple):
+    """A plan-only run; unpacks as ``ts, positions, status_counts``.
+
+    Attributes
+    ----------
+    ts : ndarray, shape (n,)
+        Log times, s.
+    positions : ndarray, shape (n, 3)
+        Positions of the model at ``ts``, m.
+    status_counts : dict
+        How many plans ended with each :attr:`Plan.status`.
+    """
+
+    ts: np.ndarray
+    positions: np.ndarray
+    status_counts: dict
+
+
+def simulate_plan_only(mpc, reference, t_final, p0=None, dt_log=0.005):
+    """The plan-only floor: the vehicle follows the MPC's own model exactly.
+
+    Every ``Ts`` the MPC replans from the model state and the first snap is applied,
+    ``x(k+1) = A x(k) + B u(k)`` (Eq. 9); the positions at ``dt_log`` in between come
+    from the plan's exact polynomial. The motor inputs of the snap box are the equal
+    speeds producing the planned thrust ``m |a + g z_w|`` and their rates from
+    ``d|c|/dt = (c . j) / |c|`` (:func:`motor_inputs_for_thrust`).
+
+    Parameters
+    ----------
+    mpc : LinearMPC
+        Reset before the run.
+    reference : object
+        ``reference.positions(ts)`` gives the reference positions (n, 3), m, at times ts (s).
+    t_final : float
+        Duration, s.
+    p0 : array_like, shape (3,), optional
+        Start position, m, at rest; default the reference position at t = 0.
+    dt_log : float
+        Log interval, s; ``Ts`` should be a whole multiple of it.
+
+    Returns
+    -------
+    PlanOnlyResult
+    """
+    Ts, N = mpc.settings.Ts, mpc.settings.N
+    n_log = int(round(Ts / dt_log))
+    if n_log < 1 or not math.isclose(n_log * dt_log, Ts, rel_tol=1e-9):
+        raise ValueError(f"dt_log: Ts ({Ts}) must be a whole multiple of dt_log ({dt_log})")
+    if p0 is None:
+        p0 = np.asarray(reference.positions(np.array([0.0])), dtype=float)[0]
+    x = np.zeros((3, 4))
+    x[:, 0] = np.asarray(p0, dtype=float)
+    mpc.reset()
+    n_steps = int(math.floor(t_final / Ts + 1e-9))
+    ts = np.arange(n_steps * n_log + 1) * dt_log
+    positions = np.empty((ts.size, 3))
+    counts = {}
+    offsets = np.arange(1, N + 1) * Ts
+    for k in range(n_steps):
+        t = k * Ts
+        rpm, rate = motor_inputs_for_thrust(mpc.vehicle, x[:, 2], x[:, 3])
+        plan = mpc.solve(t, x[:, 0], x[:, 1], x[:, 2], x[:, 3],
+                         reference.positions(t + offsets), rpm, rate)
+        counts[plan.status] = counts.get(plan.status, 0) + 1
+        positions[k * n_log:(k + 1) * n_log] = plan.evaluate(ts[k * n_log:(k + 1) * n_log])[0]
+        x = x @ mpc.A.T + plan.first_snap[:, None] * mpc.B[:, 0]  # Eq. (9)
+    positions[-1] = x[:, 0]
+    return PlanOnlyResult(ts, positions, counts)

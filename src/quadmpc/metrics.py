@@ -1,0 +1,62 @@
+"""Position-error metrics of Tables 3-7: per-axis MSE over time windows, RMSE, max error."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["window_mse", "parse_windows", "format_window", "TrackingMetrics", "tracking_metrics"]
+
+
+def parse_windows(text):
+    """``"0-10,10-20"`` -> ``[(0.0, 10.0), (10.0, 20.0)]``; ValueError names a bad window."""
+    out = []
+    for part in str(text).split(","):
+        part = part.strip()
+        try:
+            a, b = (float(s) for s in part.split("-"))
+        except ValueError:
+            raise ValueError(f"window '{part}': expected START-END in seconds, e.g. 0-10") from None
+        if not (np.isfinite(a) and np.isfinite(b) and b > a >= 0):
+            raise ValueError(f"window '{part}': need 0 <= START < END")
+        out.append((a, b))
+    if not out:
+        raise ValueError("no windows given")
+    return out
+
+
+def format_window(w):
+    """``(0.0, 10.0)`` -> ``"0-10"``, as the paper writes its table headers."""
+    return "-".join(f"{v:g}" for v in w)
+
+
+def window_mse(t, err, t0, t1):
+    """Per-axis mean of ``err**2`` over samples with ``t0 <= t <= t1`` (m^2)."""
+    t = np.asarray(t)
+    sel = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+    if not np.any(sel):
+        return np.full(np.shape(err)[1], np.nan)
+    return np.mean(np.asarray(err)[sel] ** 2, axis=0)
+
+
+@dataclass(frozen=True)
+class TrackingMetrics:
+    """Per-axis position tracking errors.
+
+    Attributes
+    ----------
+    mse : dict window-label -> (3,) m^2
+    rmse : (3,) m, over the whole flight
+    max_error : (3,) m, over the whole flight
+    """
+
+    mse: dict
+    rmse: np.ndarray
+    max_error: np.ndarray
+
+
+def tracking_metrics(t, p, p_ref, windows):
+    """MSE over each window, RMSE and max |error| over all samples, per axis [x, y, z]."""
+    err = np.asarray(p) - np.asarray(p_ref)
+    mse = {format_window(w): window_mse(t, err, *w) for w in windows}
+    return TrackingMetrics(mse, np.sqrt(np.mean(err ** 2, axis=0)), np.max(np.abs(err), axis=0))

@@ -1,0 +1,162 @@
+"""Rotations: SO(3) maps, unit quaternions and the Z-X-Y Euler angles of Sec. 2.
+
+Conventions used throughout quadmpc
+-----------------------------------
+* ``R_WB`` maps body-frame vectors to the world frame (the paper's ``^w_b R``).
+* Quaternions are ``[w, x, y, z]``, Hamilton product, body to world.
+* Euler angles follow the paper's Z-X-Y sequence (Sec. 2, Eq. 7):
+  ``R_WB = Rz(psi) @ Rx(phi) @ Ry(theta)`` with roll ``phi``, pitch ``theta``
+  and yaw ``psi``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "hat", "vee", "exp_so3", "log_so3", "rotation_angle", "project_to_so3",
+    "quat_to_rot", "rot_to_quat", "quat_multiply", "euler_zxy_to_rot",
+    "rot_to_euler_zxy", "rot_x", "rot_y", "rot_z",
+]
+
+
+def hat(v):
+    """Skew-symmetric matrix of ``v`` so that ``hat(c) @ d == cross(c, d)`` (Eq. 29)."""
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def vee(S):
+    """Inverse of :func:`hat` (the paper's vee operator, Eq. 28)."""
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def exp_so3(phi):
+    """Rotation matrix ``exp(hat(phi))`` (Rodrigues), exact also for ``|phi| -> 0``."""
+    phi = np.asarray(phi, dtype=float)
+    theta2 = float(phi @ phi)
+    K = hat(phi)
+    if theta2 < 1e-12:
+        # Taylor series: sin(t)/t = 1 - t^2/6, (1-cos t)/t^2 = 1/2 - t^2/24
+        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = np.sqrt(theta2)
+        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta2
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def rotation_angle(R):
+    """Angle of ``R`` in [0, pi], Eq. (25) read as ``arccos((tr(R) - 1) / 2)`` and clipped."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    return float(np.arccos(min(1.0, max(-1.0, c))))
+
+
+def log_so3(R):
+    """Rotation vector ``vee(log(R))`` of Eq. (28), exact at ``theta -> 0`` and ``theta -> pi``.
+
+    Eq. (28), ``theta / (2 sin theta) (R - R^T)^vee``, is 0/0 at both ends: near 0 the
+    series ``theta/sin(theta) = 1 + theta^2/6`` is used; near pi, where ``R - R^T``
+    vanishes, the axis is read from the symmetric part ``(R + I) / 2 = n n^T``
+    (docs/design.md, "Log map").
+    """
+    theta = rotation_angle(R)
+    w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(theta) n
+    if theta < 1e-4:
+        return (1.0 + theta * theta / 6.0) * w
+    if np.pi - theta > 1e-3:
+        return theta / np.sin(theta) * w
+    # Near pi: n n^T = (R + I)/2 up to O(pi - theta); take the largest column, then fix
+    # its sign with the (small but reliable) antisymmetric part.
+    B = 0.5 * (R + np.eye(3))
+    k = int(np.argmax(np.diag(B)))
+    n = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
+    n /= np.linalg.norm(n)
+    if n @ w < 0.0:
+        n = -n
+    return theta * n
+
+
+def project_to_so3(M):
+    """Nearest rotation matrix to ``M`` in the Frobenius norm (SVD)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def quat_multiply(q, r):
+    """Hamilton product ``q * r`` of ``[w, x, y, z]`` quaternions."""
+    w0, x0, y0, z0 = q
+    w1, x1, y1, z1 = r
+    return np.array([
+        w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+        w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+        w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+        w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+    ])
+
+
+def quat_to_rot(q):
+    """Rotation matrix of the unit quaternion ``q = [w, x, y, z]`` (body to world)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rot_to_quat(R):
+    """Unit quaternion ``[w, x, y, z]`` with ``w >= 0`` of the rotation matrix ``R`` (Shepperd)."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0.0 else q
+
+
+def rot_x(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def euler_zxy_to_rot(phi, theta, psi):
+    """``R_WB = Rz(psi) Rx(phi) Ry(theta)``: the Z-X-Y sequence of Sec. 2."""
+    return rot_z(psi) @ rot_x(phi) @ rot_y(theta)
+
+
+def rot_to_euler_zxy(R):
+    """Roll, pitch, yaw ``(phi, theta, psi)`` of ``R`` in the Z-X-Y sequence.
+
+    ``phi`` is in [-pi/2, pi/2]; ``theta`` and ``psi`` in (-pi, pi]. Singular at
+    ``phi = +-pi/2`` (gimbal lock of this sequence), where ``psi`` is set to 0.
+    """
+    # R = Rz Rx Ry: R[2,1] = sin(phi); R[2,0] = -cos(phi) sin(theta); R[2,2] = cos(phi) cos(theta)
+    # R[0,1] = -sin(psi) cos(phi); R[1,1] = cos(psi) cos(phi)
+    phi = float(np.arcsin(min(1.0, max(-1.0, R[2, 1]))))
+    if abs(np.cos(phi)) > 1e-9:
+        theta = float(np.arctan2(-R[2, 0], R[2, 2]))
+        psi = float(np.arctan2(-R[0, 1], R[1, 1]))
+    else:
+        theta = float(np.arctan2(R[0, 2], R[0, 0]))
+        psi = 0.0
+    return phi, theta, psi

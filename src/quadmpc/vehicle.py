@@ -1,0 +1,259 @@
+"""Vehicle parameters (Table 1) and the mixer of Eqs. (3)-(4).
+
+Motor speeds are in RPM everywhere in quadmpc, because Table 1 gives ``k_f`` and
+``k_n`` per RPM^2; the flight log keeps RPM too.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Vehicle", "VehicleError", "PAPER", "EGO_PLANNER", "PRESETS", "load_vehicle",
+           "vehicle_from_dict", "mixer_matrix", "plus_layout", "x_layout", "G"]
+
+G = 9.81
+"""Gravitational acceleration (m/s^2), Sec. 2 with the world z axis up."""
+
+
+class VehicleError(ValueError):
+    """An invalid vehicle parameter; the message names the parameter."""
+
+
+def plus_layout(arm):
+    """Rotor positions and spin signs of the '+' frame of Figure 1 and Eq. (4).
+
+    Motor 1 on +x, 2 on +y, 3 on -x, 4 on -y. ``spin = +1`` means the rotor turns
+    counter-clockwise seen from above, so its drag torque on the body is
+    ``-k_n omega^2`` about z_b: motors 1 and 3, as the signs of Eq. (4)'s third row say.
+    """
+    pos = ((arm, 0.0, 0.0), (0.0, arm, 0.0), (-arm, 0.0, 0.0), (0.0, -arm, 0.0))
+    return pos, (1, -1, 1, -1)
+
+
+def x_layout(arm):
+    """An 'x' frame with the arms at 45 degrees: motors front-left, front-right... in turn.
+
+    Motor 1 at (+,+)/sqrt2 (CCW), 2 at (-,+) (CW), 3 at (-,-) (CCW), 4 at (+,-) (CW).
+    """
+    a = arm / math.sqrt(2.0)
+    pos = ((a, a, 0.0), (-a, a, 0.0), (-a, -a, 0.0), (a, -a, 0.0))
+    return pos, (1, -1, 1, -1)
+
+
+def _as_tuple3x3(J):
+    J = np.asarray(J, dtype=float)
+    if J.shape == (3,):
+        J = np.diag(J)
+    if J.shape != (3, 3):
+        raise VehicleError(f"J: expected 3 values (diagonal) or a 3x3 matrix, got shape {J.shape}")
+    return tuple(tuple(float(x) for x in row) for row in J)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """A quadrotor's rigid-body, motor and geometry parameters, validated on creation.
+
+    Attributes
+    ----------
+    mass : float
+        m, kg (Table 1).
+    J : tuple of tuples
+        Inertia tensor in the body frame, kg m^2 (Table 1), symmetric positive definite.
+    k_f : float
+        Thrust coefficient, N/RPM^2: f_i = k_f omega_i^2 (Eq. 1).
+    k_n : float
+        Drag-torque coefficient, N m/RPM^2: n_i = k_n omega_i^2 (Eq. 1).
+    k_m : float
+        Motor response rate, 1/s: omega_dot = k_m (omega_cmd - omega) (Eq. 1 read as
+        first order, docs/design.md "Motor model").
+    arm : float
+        l, distance from a rotor axis to the centre of mass, m (Eq. 4).
+    omega_min, omega_max : float
+        Motor speed limits, RPM (Eq. 2 and Eq. 43).
+    rotor_positions : tuple
+        Rotor positions in the body frame, m; ``None`` gives the '+' frame of Figure 1.
+    rotor_spins : tuple
+        +1 for a counter-clockwise rotor (drag torque -k_n omega^2 about z_b), -1 otherwise.
+    name : str
+        A label for logs and reports.
+    """
+
+    mass: float = 0.98
+    J: tuple = ((2.64e-3, 0.0, 0.0), (0.0, 2.64e-3, 0.0), (0.0, 0.0, 4.96e-3))
+    k_f: float = 8.98132e-9
+    k_n: float = 1.1694e-10
+    k_m: float = 10.0
+    arm: float = 0.26
+    omega_min: float = 1200.0
+    omega_max: float = 42000.0
+    rotor_positions: tuple | None = None
+    rotor_spins: tuple = (1, -1, 1, -1)
+    name: str = "paper"
+    _J: np.ndarray = field(init=False, repr=False, compare=False)
+    _J_inv: np.ndarray = field(init=False, repr=False, compare=False)
+    _D: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass
+        set_("J", _as_tuple3x3(self.J))
+        if self.rotor_positions is None:
+            set_("rotor_positions", plus_layout(self.arm)[0])
+        for name in ("mass", "k_f", "k_n", "k_m", "arm", "omega_min", "omega_max"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float)):
+                raise VehicleError(f"{name}: expected a number, got {val!r}")
+            if not math.isfinite(val):
+                raise VehicleError(f"{name}: must be finite, got {val}")
+            set_(name, float(val))
+        for name in ("mass", "k_f", "k_n", "k_m", "arm", "omega_max"):
+            if getattr(self, name) <= 0.0:
+                raise VehicleError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.omega_min < 0.0:
+            raise VehicleError(f"omega_min: must be >= 0, got {self.omega_min}")
+        if self.omega_min >= self.omega_max:
+            raise VehicleError(f"omega_min ({self.omega_min}) must be < omega_max ({self.omega_max})")
+        J = np.array(self.J)
+        if not np.all(np.isfinite(J)):
+            raise VehicleError("J: must be finite")
+        if not np.allclose(J, J.T, rtol=1e-9, atol=1e-15):
+            raise VehicleError("J: must be symmetric")
+        if np.min(np.linalg.eigvalsh(J)) <= 0.0:
+            raise VehicleError("J: must be positive definite")
+        pos = np.asarray(self.rotor_positions, dtype=float)
+        if pos.shape != (4, 3) or not np.all(np.isfinite(pos)):
+            raise VehicleError(f"rotor_positions: expected 4 finite (x, y, z) rows, got {self.rotor_positions!r}")
+        if len(self.rotor_spins) != 4 or any(s not in (1, -1) for s in self.rotor_spins):
+            raise VehicleError(f"rotor_spins: expected four values of +1 or -1, got {self.rotor_spins!r}")
+        set_("rotor_positions", tuple(tuple(float(c) for c in r) for r in pos))
+        set_("rotor_spins", tuple(int(s) for s in self.rotor_spins))
+        D = _mixer(pos, self.rotor_spins, self.k_f, self.k_n)
+        Dn = D / np.linalg.norm(D, axis=1, keepdims=True)  # rows scaled: units differ by 1e2
+        if np.linalg.cond(Dn) > 1e8:
+            raise VehicleError("rotor_positions: the layout cannot produce independent thrust and torques")
+        set_("_J", J)
+        set_("_J_inv", np.linalg.inv(J))
+        set_("_D", D)
+
+    # Derived quantities -------------------------------------------------------
+    @property
+    def inertia(self):
+        """J as a 3x3 array, kg m^2."""
+        return self._J
+
+    @property
+    def inertia_inv(self):
+        return self._J_inv
+
+    @property
+    def mixer(self):
+        """D of Eq. (3): maps squared speeds (RPM^2) to [tau_x, tau_y, tau_z, T] (N m, N)."""
+        return self._D
+
+    @property
+    def thrust_min(self):
+        """Smallest total thrust, N: 4 k_f omega_min^2."""
+        return 4.0 * self.k_f * self.omega_min ** 2
+
+    @property
+    def thrust_max(self):
+        """Largest total thrust, N: 4 k_f omega_max^2."""
+        return 4.0 * self.k_f * self.omega_max ** 2
+
+    @property
+    def hover_rpm(self):
+        """Speed at which four equal rotors carry the weight, RPM."""
+        return math.sqrt(self.mass * G / (4.0 * self.k_f))
+
+    def with_(self, **changes):
+        """A copy with some parameters changed (validated again)."""
+        if changes.get("arm") is not None and "rotor_positions" not in changes:
+            # keep the layout's shape, scaled to the new arm
+            scale = changes["arm"] / self.arm
+            changes["rotor_positions"] = tuple(tuple(c * scale for c in r) for r in self.rotor_positions)
+        return replace(self, **changes)
+
+
+def _mixer(pos, spins, k_f, k_n):
+    """D of Eq. (3) from the geometry: tau_i = r_i x (0, 0, k_f w^2) - spin_i k_n w^2 z_b."""
+    D = np.zeros((4, 4))
+    for i, (r, s) in enumerate(zip(pos, spins)):
+        D[0, i] = r[1] * k_f           # (r x f z_b)_x = y f
+        D[1, i] = -r[0] * k_f          # (r x f z_b)_y = -x f
+        D[2, i] = -s * k_n             # rotor drag reacts against the spin
+        D[3, i] = k_f
+    return D
+
+
+def mixer_matrix(vehicle):
+    """D of Eqs. (3)-(4) for ``vehicle``."""
+    return vehicle.mixer
+
+
+PAPER = Vehicle()
+"""Table 1 of the paper. omega_min = 1200 RPM, from the simulator of reference [28]
+that Table 1 comes from (the paper gives none; docs/design.md "omega_min")."""
+
+EGO_PLANNER = Vehicle(k_m=30.0, omega_min=1200.0, omega_max=35000.0, name="ego-planner")
+"""The simulator of reference [28]: Table 1's body, motors with a 1/30 s lag, 1200-35000 RPM."""
+
+PRESETS = {"paper": PAPER, "ego-planner": EGO_PLANNER}
+
+_TOML_KEYS = {f.name for f in fields(Vehicle) if not f.name.startswith("_")} | {"preset", "layout"}
+
+
+def vehicle_from_dict(data, source="vehicle"):
+    """Build a :class:`Vehicle` from a mapping (a parsed TOML file).
+
+    Keys are the :class:`Vehicle` fields, plus ``preset`` (a name of :data:`PRESETS`
+    to start from) and ``layout`` ("+" or "x", rotor positions from ``arm``).
+    """
+    data = dict(data)
+    for key in data:
+        if key not in _TOML_KEYS:
+            raise VehicleError(f"{source}: unknown key '{key}' (known: {', '.join(sorted(_TOML_KEYS))})")
+    preset = data.pop("preset", "paper")
+    if preset not in PRESETS:
+        raise VehicleError(f"{source}: unknown preset '{preset}' (known: {', '.join(PRESETS)})")
+    base = PRESETS[preset]
+    layout = data.pop("layout", None)
+    arm = data.get("arm", base.arm)
+    if layout is not None:
+        if layout == "+":
+            data.setdefault("rotor_positions", plus_layout(arm)[0])
+        elif layout == "x":
+            data.setdefault("rotor_positions", x_layout(arm)[0])
+        else:
+            raise VehicleError(f"{source}: layout: expected '+' or 'x', got {layout!r}")
+    try:
+        if "arm" in data and "rotor_positions" not in data:
+            data["rotor_positions"] = tuple(tuple(c * arm / base.arm for c in r) for r in base.rotor_positions)
+        return replace(base, **data)
+    except VehicleError as e:
+        raise VehicleError(f"{source}: {e}") from None
+    except (TypeError, ValueError) as e:
+        raise VehicleError(f"{source}: {e}") from None
+
+
+def load_vehicle(path):
+    """Read a vehicle from a TOML file; any problem raises :class:`VehicleError` naming it."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise VehicleError(f"{path}: cannot read ({e.strerror or e})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise VehicleError(f"{path}: not valid TOML ({e})") from None
+    for key, val in data.items():
+        if isinstance(val, float) and not math.isfinite(val):
+            raise VehicleError(f"{path}: {key}: must be finite, got {val}")
+    return vehicle_from_dict(data, source=str(path))
