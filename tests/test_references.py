@@ -9,7 +9,7 @@ import pytest
 from quadmpc.references import (
     AcrobaticLoopReference, AggressiveReference, AttitudeReference, HelixReference,
     LemniscateReference, ReferenceError, ReferenceSample, WaypointReference,
-    load_waypoints_csv, _Jet,
+    load_waypoints_csv, _Jet, _sin,
 )
 from quadmpc.so3 import euler_zxy_to_rot, vee
 
@@ -53,7 +53,8 @@ def _smooth_csv(tmp_path, name="smooth.csv"):
     p = np.stack([np.sin(t), np.cos(0.7 * t), 1.0 + 0.1 * t + 0.2 * np.sin(0.5 * t)], -1)
     yaw = 0.3 * np.sin(t)
     lines = ["# a comment line", " yaw , z, t, x , y"]
-    lines += [f"{yw:.17g}, {pp[2]:.17g}, {tt:.17g}, {pp[0]:.17g}, {pp[1]:.17g}" for tt, pp, yw in zip(t, p, yaw)]
+    lines += [f"{yw:.17g}, {pp[2]:.17g}, {tt:.17g}, {pp[0]:.17g}, {pp[1]:.17g}"
+              for tt, pp, yw in zip(t, p, yaw)]
     path = tmp_path / name
     path.write_text("\n".join(lines) + "\n\n")
     return path, t, p, yaw
@@ -220,7 +221,8 @@ def test_loop_start_step_and_holds():
     ref = AcrobaticLoopReference()
     s0 = ref.sample(0.0)
     np.testing.assert_allclose(s0.p, [0.0, 0.0, 1.0], atol=1e-15)
-    assert np.linalg.norm(s0.v) == pytest.approx(math.sqrt(36 + 4 * G * 2), rel=LOOP_START_SPEED_RTOL)
+    speed0 = math.sqrt(6.0 ** 2 + 4 * G * 2.0)
+    assert np.linalg.norm(s0.v) == pytest.approx(speed0, rel=LOOP_START_SPEED_RTOL)
     before = ref.sample(-0.2)
     np.testing.assert_allclose(before.p, [0.0, 0.0, 1.0], atol=1e-15)
     for d in (before.v, before.a, before.j, before.s):
@@ -252,19 +254,35 @@ def test_attitude_euler_and_rotation():
         np.testing.assert_allclose(s.R, euler_zxy_to_rot(phi, theta, 0.0), atol=1e-15)
 
 
-def test_attitude_body_rate_matches_rotation_finite_difference():
-    ref = AttitudeReference()
+class _YawingAttitude(AttitudeReference):
+    """Eq. (44) plus psi = 0.8 sin(1.3 t): exercises Eq. (7)'s third column, which
+    multiplies psi_dot and so is invisible with the paper's psi = 0."""
 
-    def R(t):  # independent of the module: Eq. (44) into Rz Rx Ry
-        return euler_zxy_to_rot(np.pi / 9 * np.sin(np.pi * t), np.pi / 9 * np.cos(np.pi * t), 0.0)
+    def _euler(self, t):
+        phi, theta, _ = super()._euler(t)
+        return phi, theta, 0.8 * _sin(1.3 * t)
 
+
+def _att_rotation(ref_cls):
+    def R(t):  # independent of Eq. (7): the Euler angles into Rz Rx Ry
+        psi = 0.8 * np.sin(1.3 * t) if ref_cls is _YawingAttitude else 0.0
+        return euler_zxy_to_rot(np.pi / 9 * np.sin(np.pi * t), np.pi / 9 * np.cos(np.pi * t), psi)
+    return R
+
+
+@pytest.mark.parametrize("ref_cls", [AttitudeReference, _YawingAttitude])
+def test_attitude_body_rate_matches_rotation_finite_difference(ref_cls):
+    ref = ref_cls()
+    R = _att_rotation(ref_cls)
     for t in ATT_TIMES:
+        np.testing.assert_allclose(ref.sample(t).R, R(t), atol=1e-15)
         dR = (R(t + FD_H) - R(t - FD_H)) / (2 * FD_H)
         np.testing.assert_allclose(ref.sample(t).w_B, vee(R(t).T @ dR), rtol=0, atol=ATT_RATE_ATOL)
 
 
-def test_attitude_angular_acceleration_matches_finite_difference():
-    ref = AttitudeReference()
+@pytest.mark.parametrize("ref_cls", [AttitudeReference, _YawingAttitude])
+def test_attitude_angular_acceleration_matches_finite_difference(ref_cls):
+    ref = ref_cls()
     ana = np.array([ref.sample(t).dw_B for t in ATT_TIMES])
     fd = np.array([(ref.sample(t + FD_H).w_B - ref.sample(t - FD_H).w_B) / (2 * FD_H)
                    for t in ATT_TIMES])

@@ -109,7 +109,7 @@ class Allocator:
     Wright, *Numerical Optimization*, Alg. 16.3, specialised to bounds) runs on a
     scaled problem: ``u = omega_max^2 x`` and rows weighted by ``sqrt(Q)``, so that
     the problem is ``min ||A x - c||^2`` over ``x`` in ``[omega_min^2/omega_max^2, 1]``
-    with ``A = sqrt(Q) D omega_max^2`` of order 1-100. It starts from the clipped
+    with ``A = sqrt(Q) D omega_max^2`` (entries 0.5-50 for the paper's vehicle). It starts from the clipped
     unconstrained solution and stops at the KKT point: the free variables solve the
     least squares on their face (precomputed pseudo-inverses, one per face), the bound
     ones have multipliers of the right sign.
@@ -179,7 +179,7 @@ class Allocator:
 
     @property
     def mixer_inv(self):
-        """D^{-1}, shape (4, 4) (read-only)."""
+        """D^{-1}, shape (4, 4), [N m, N m, N m, N] -> RPM^2 (read-only)."""
         return self._D_inv
 
     @property

@@ -45,7 +45,7 @@ class AttitudeGains:
 
     K1: float = 10.0
     K2: float = 10.0
-    K_R: float = 25.0
+    K_R: float = 50.0
     h_max: float = 1.0
     sign_boundary: float = 0.1
     w_reg: float = 0.5

@@ -45,7 +45,10 @@ more jerk than the snap box can stop in time; that is such a failure.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
@@ -125,7 +128,7 @@ class MPCSettings:
     eps_rel: float = 1e-7
     max_iter: int = 10000
     polish: bool = True
-    polish_refine_iter: int = 3
+    polish_refine_iter: int = 30
     scaling: int = 10
     warm_start: bool = True
 
@@ -338,9 +341,21 @@ class OSQPSolver:
         if self._x_guess is not None:
             self._solver.warm_start(x=self._x_guess)
             self._x_guess = None
-        res = self._solver.solve(raise_error=False)
+        with contextlib.redirect_stdout(io.StringIO()) as out:
+            res = self._solver.solve(raise_error=False)
+        _pass_on(out.getvalue())
         ok = res.info.status_val == self._osqp.SolverStatus.OSQP_SOLVED
         return np.array(res.x, dtype=float), bool(ok), str(res.info.status), int(res.info.iter)
+
+
+_OSQP_CHATTER = "Polishing not needed - no active set detected at optimal point"
+
+
+def _pass_on(text):
+    """Print what OSQP wrote except its unguarded polishing note (osqp/osqp#785)."""
+    rest = "".join(line for line in text.splitlines(keepends=True) if not line.startswith(_OSQP_CHATTER))
+    if rest:
+        sys.stdout.write(rest)
 
 
 _DAQP_EXIT = {1: "solved", 2: "solved (soft constraints violated)", -1: "primal infeasible",
