@@ -67,10 +67,14 @@ def test_loop_is_continuous_through_a_full_pitch_turn():
 
 
 def test_eq35_as_printed_would_flip_mid_loop():
-    """Without the branch tracking, y_b flips sign where z_b crosses x_c: the test above
-    has teeth."""
+    """Eq. (35) computed literally flips y_b where z_b crosses x_c: the continuity test
+    above has teeth."""
     ref = AcrobaticLoopReference()
-    ys = [_flat(ref, t, None)[0].R[:, 1] for t in np.arange(0.3, 1.2, 0.001)]
+    ys = []
+    for t in np.arange(0.3, 1.2, 0.001):
+        c = ref.sample(t).a + [0, 0, G]
+        n = np.cross(c / np.linalg.norm(c), [1.0, 0.0, 0.0])
+        ys.append(n / np.linalg.norm(n))
     assert min(a @ b for a, b in zip(ys, ys[1:])) < 0
 
 

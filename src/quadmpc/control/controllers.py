@@ -82,23 +82,30 @@ class _CascadeBase(Controller):
         self.attitude = attitude_law
         self.allocator = Allocator(vehicle, Q)
         self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead)
+        self.dt = float(dt_attitude)
         self._y_prev = None
 
     def reset(self):
         self.motors.reset()
         self._y_prev = None
 
-    def _finish(self, meas, flat, torque_extra=None, **diag):
+    def _finish(self, meas, flat, logged=None, **diag):
+        """Torque, allocation and motor lead for the desired ``flat``; ``logged`` is the
+        desired state recorded in the log (at the log's time), ``flat`` by default."""
         torque = self.attitude.torque(meas.R, meas.w, flat.R, flat.w, flat.dw)
         if not np.all(np.isfinite(torque)) or not math.isfinite(flat.thrust):
             raise FloatingPointError("attitude law produced a non-finite torque or thrust")
         alloc = self.allocator.solve(torque, flat.thrust)
         rpm = self.motors.command(alloc.omega)
-        return Command(rpm=rpm, thrust=flat.thrust, torque=torque, R_des=flat.R, w_des=flat.w,
-                       dw_des=flat.dw, saturated=bool(alloc.saturated), **diag)
+        logged = logged or flat
+        return Command(rpm=rpm, thrust=flat.thrust, torque=torque, R_des=logged.R, w_des=logged.w,
+                       dw_des=logged.dw, saturated=bool(alloc.saturated), **diag)
+
+    continuous_branch = False  # True where inverted flight is planned (docs/design.md)
 
     def _flat(self, a, j, s, yaw, yaw_rate, yaw_acc):
-        flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass, y_prev=self._y_prev)
+        y_prev = self._y_prev if self.continuous_branch else None
+        flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass, y_prev=y_prev)
         self._y_prev = flat.R[:, 1]
         return flat
 
@@ -131,10 +138,12 @@ class MPCController(_CascadeBase):
     """
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
-                 dt_attitude=5e-3, **kw):
+                 dt_attitude=5e-3, lead=True, **kw):
         law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.mpc = LinearMPC(vehicle, mpc_settings)
+        self.continuous_branch = mpc_settings.inverted
+        self.lead_time = dt_attitude if lead else 0.0
         self.name = name
         self.plan_ = None
 
@@ -153,10 +162,19 @@ class MPCController(_CascadeBase):
                                     self.motors.rpm, self.motors.rate)
 
     def update(self, t, meas, reference):
-        p, v, a, j, s = self.plan_.evaluate(t)
-        ref = reference.sample(t)
+        # The motor lead reaches the allocated speeds one attitude step after the command,
+        # so the loops below the MPC aim at the plan one step ahead (docs/design.md "Motor lag").
+        te = t + self.lead_time
+        _, _, a, j, s = self.plan_.evaluate(te)
+        ref = reference.sample(te)
         flat = self._flat(a, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
-        return self._finish(meas, flat, p_des=p, v_des=v, a_des=a,
+        p, v, a_now, j_now, s_now = self.plan_.evaluate(t)
+        logged = None
+        if self.lead_time:
+            r0 = reference.sample(t)
+            logged = flat_to_attitude(a_now, j_now, s_now, r0.yaw, r0.yaw_rate, r0.yaw_acc,
+                                      self.vehicle.mass, y_prev=self._y_prev if self.continuous_branch else None)
+        return self._finish(meas, flat, logged, p_des=p, v_des=v, a_des=a_now,
                             solver_ok=self.plan_.status == "solved",
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 

@@ -12,7 +12,12 @@ Singular places and how they are handled (docs/design.md "Flatness singularities
   mid-loop. We keep the branch continuous: y_b takes the sign that agrees with the
   previous y_b (``y_prev``); within ``eps_axis`` of the singular direction y_b is the
   previous y_b projected onto the plane normal to z_b.
-* Eqs. (38) and (42) divide by cos(theta), zero at pitch 90 degrees. The division is
+* Eqs. (38) and (42) are evaluated as the first and second time derivatives of the
+  yaw constraint x_c . y_b = 0 that Eq. (35) imposes; in Z-X-Y angles they are Eqs.
+  (38) and (42) exactly, but written with dot products they lose the spurious
+  singularity at roll 90 degrees (Z-X-Y gimbal lock, reached when the thrust is
+  horizontal across x_c). They still divide by x_c . x_b = cos(theta), zero at pitch
+  90 degrees (z_b parallel to x_c, the genuine singularity). The division is
   regularised, ``x / c -> x c / (c^2 + eps_cos^2)``, exact to relative eps^2/c^2
   elsewhere. Along a planar loop both numerators vanish there, so the result is exact.
 * The thrust magnitude T enters Eq. (36) as 1/T. It is floored at ``m * c_min``.
@@ -73,7 +78,9 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
         psi (rad), its rate (rad/s) and acceleration (rad/s^2).
     mass : float, kg
     y_prev : (3,), optional
-        The previous desired y_b, to keep R^d on one continuous branch.
+        The previous desired y_b. Given, R^d stays on the branch continuous with it
+        (inverted flight, Eq. 47); omitted, Eq. (35) is used as printed, on its
+        upright branch, with the vertical thrust component kept >= ``c_min``.
 
     Returns
     -------
@@ -81,6 +88,10 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
     """
     a, j, s = np.asarray(a, float), np.asarray(j, float), np.asarray(s, float)
     c = a + g * _E3
+    if y_prev is None and c[2] < c_min:
+        # Upright flight: Eq. (35) as printed, whose branch flips if the thrust dips below
+        # the horizon; keep it just above (only a between-samples dip of a plan does this).
+        c[2] = c_min
     c_norm = float(np.linalg.norm(c))
     T = mass * max(c_norm, c_min)
     if c_norm > 0.0:
@@ -102,18 +113,18 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
     x_b = np.cross(y_b, z_b)
     R = np.column_stack((x_b, y_b, z_b))
 
-    # Z-X-Y angles of R^d: R = Rz(psi) Rx(phi) Ry(theta)
-    s_phi = min(1.0, max(-1.0, R[2, 1]))
-    c_phi = np.sqrt(max(0.0, 1.0 - s_phi * s_phi))
-    theta = np.arctan2(-R[2, 0], R[2, 2])
-    psi_R = np.arctan2(-R[0, 1], R[1, 1])
-    s_th, c_th = np.sin(theta), np.cos(theta)
+    # Eq. (38) is the derivative of the yaw constraint of Eq. (35), x_c . y_b = 0, written
+    # with Z-X-Y angles (y_c . y_b = cos(phi), x_c . z_b = sin(theta), x_c . x_b = cos(theta)).
+    # We use those dot products directly: the same equation, without the spurious
+    # singularity of the Euler-angle form at roll 90 degrees (docs/design.md).
+    y_c = np.array([-sy, cy, 0.0])
+    xc_xb, xc_zb, yc_yb = x_c @ x_b, x_c @ z_b, y_c @ y_b
 
     # Eq. (36): first derivative
     T_dot = mass * (z_b @ j)
     h = (mass / T) * (j - (z_b @ j) * z_b)                       # h = w_W x z_b
     w_x, w_y = -(h @ y_b), h @ x_b
-    w_z = _reg_div(yaw_rate * c_phi + w_x * s_th, c_th, eps_cos)  # Eq. (38)
+    w_z = _reg_div(yaw_rate * yc_yb + w_x * xc_zb, xc_xb, eps_cos)  # Eq. (38)
     w_B = np.array([w_x, w_y, w_z])
     w_W = R @ w_B
 
@@ -122,11 +133,14 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
     zeta = (mass * s - T_ddot * z_b - 2.0 * T_dot * h - T * np.cross(w_W, h)) / T
     dw_x, dw_y = -(zeta @ y_b), zeta @ x_b                       # Eq. (41)
 
-    # Eq. (37): Euler-angle rates, then Eq. (42) for dw_z
-    phi_dot = c_th * w_x + s_th * w_z
-    t_phi = s_phi / max(c_phi, 1e-12)
-    theta_dot = t_phi * s_th * w_x + w_y - t_phi * c_th * w_z
-    num = yaw_acc * c_phi + dw_x * s_th + theta_dot * phi_dot - phi_dot * yaw_rate * s_phi
-    dw_z = _reg_div(num, c_th, eps_cos)                          # Eq. (42)
-    euler = np.array([np.arcsin(s_phi), theta, psi_R])
+    # Eq. (42): second derivative of x_c . y_b = 0, with dy_b = R (w x e_y) and
+    # ddy_b = R (w x (w x e_y)) + R (dw x e_y).
+    w_x_ey = np.array([-w_z, 0.0, w_x])
+    dy_b = R @ w_x_ey
+    ddx_c = yaw_acc * y_c - yaw_rate * yaw_rate * x_c
+    num = (ddx_c @ y_b + 2.0 * yaw_rate * (y_c @ dy_b) + x_c @ (R @ np.cross(w_B, w_x_ey))
+           + dw_x * xc_zb)
+    dw_z = _reg_div(num, xc_xb, eps_cos)                         # Eq. (42)
+    euler = np.array([np.arcsin(min(1.0, max(-1.0, R[2, 1]))), np.arctan2(-R[2, 0], R[2, 2]),
+                      np.arctan2(-R[0, 1], R[1, 1])])
     return FlatState(T, T_dot, T_ddot, R, w_B, np.array([dw_x, dw_y, dw_z]), euler)

@@ -34,7 +34,9 @@ Decisions where the paper is ambiguous (docs/design.md "MPC constraints"):
 
 Failure handling: the status of every axis's QP is checked. If an axis is not
 ``"solved"`` (maximum iterations, infeasible box, inaccurate solution, a solver
-error) or its solution is not finite, that axis falls back to the previous plan's
+error) or its solution is not finite, the axis is first re-solved with the
+acceleration box dropped (the snap box alone is always feasible); only if that
+fails too does it fall back to the previous plan's
 snaps shifted by one step (``u[1:]``, the last one repeated), re-propagated from
 the current ``x(k)``, or to zero snap when there is no previous plan (first solve
 after :meth:`LinearMPC.reset`). ``LinearMPC.n_failures`` counts the failed axis
@@ -54,6 +56,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 import numpy as np
+import osqp
 import scipy.sparse as sp
 
 from quadmpc.vehicle import G
@@ -112,6 +115,18 @@ class MPCSettings:
         OSQP Ruiz-equilibration iterations (the condensed Hessian is badly scaled).
     warm_start : bool
         Start each solve from the previous solution shifted by one step.
+
+    Notes
+    -----
+    The condensed Hessian has a condition number of about 6.5e5 (late snaps barely
+    move positions within the horizon), and OSQP's defaults (eps 1e-3, no polishing)
+    give first snaps off by up to 100 % against an exact solve. With eps 1e-7,
+    polishing and 30 refinement steps (3 are not enough for polishing to succeed
+    here), the first snap is within 1.1e-4 of DAQP's (relative, floor 1 m/s^4) on
+    plan-only runs of Eq. (45), the lemniscate and 3 m / 10 m steps; the whole
+    sequence is within 2e-6, except on the saturated 10 m step, where polishing can
+    miss a degenerate active set (2e-3). Median 1.1 ms for the three axes.
+    DAQP is exact and about 0.3 ms.
     """
 
     Ts: float = 0.05
@@ -318,9 +333,6 @@ class OSQPSolver:
                     scaling=s.scaling, warm_starting=s.warm_start)
 
     def setup(self, H, A):
-        import osqp
-
-        self._osqp = osqp
         n, m = H.shape[0], A.shape[0]
         self._m = m
         self._solver = osqp.OSQP()
@@ -341,10 +353,11 @@ class OSQPSolver:
         if self._x_guess is not None:
             self._solver.warm_start(x=self._x_guess)
             self._x_guess = None
+        # OSQP 1.x prints one line per solve through sys.stdout even when not verbose
         with contextlib.redirect_stdout(io.StringIO()) as out:
             res = self._solver.solve(raise_error=False)
         _pass_on(out.getvalue())
-        ok = res.info.status_val == self._osqp.SolverStatus.OSQP_SOLVED
+        ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
         return np.array(res.x, dtype=float), bool(ok), str(res.info.status), int(res.info.iter)
 
 
@@ -364,7 +377,10 @@ _DAQP_EXIT = {1: "solved", 2: "solved (soft constraints violated)", -1: "primal 
 
 
 class DAQPSolver:
-    """DAQP backend (dual active set, exact up to round-off): a persistent ``daqp.Model``."""
+    """DAQP backend (dual active set, exact up to round-off): a persistent ``daqp.Model``.
+
+    ``daqp`` is imported on setup, so it is needed only when this backend is chosen.
+    """
 
     def __init__(self, settings):
         self.settings = settings
@@ -505,7 +521,8 @@ class Plan:
         scalar = t_arr.ndim == 0
         t_arr = np.atleast_1d(t_arr)
         N = self.N
-        k = np.clip(np.floor((t_arr - self.t0) / self.Ts).astype(int), 0, N)
+        # a time within round-off of a sample belongs to the interval it starts
+        k = np.clip(np.floor((t_arr - self.t0) / self.Ts + 1e-9).astype(int), 0, N)
         tau = (t_arr - (self.t0 + k * self.Ts))[:, None]
         x = self._states[k]                     # (n, 3, 4)
         s = self.snaps[np.minimum(k, N - 1)]    # (n, 3)
@@ -643,10 +660,14 @@ class LinearMPC:
         for i, backend in enumerate(self._solvers):
             if self.settings.warm_start and self._prev_snaps is not None:
                 backend.warm_start(_shifted(self._prev_snaps[:, i]))
-            try:
-                U, ok, text, iters = backend.solve(q[i], l[i], u[i])
-            except (ValueError, RuntimeError, ArithmeticError) as e:  # a solver error is a failure
-                U, ok, text, iters = None, False, f"solver error: {e}", 0
+            bad = _invalid_qp_data(q[i], l[i], u[i])
+            if bad:  # OSQP would reject the update and quietly re-solve the previous QP
+                U, ok, text, iters = None, False, bad, 0
+            else:
+                try:
+                    U, ok, text, iters = backend.solve(q[i], l[i], u[i])
+                except (ValueError, RuntimeError, ArithmeticError) as e:  # a solver error is a failure
+                    U, ok, text, iters = None, False, f"solver error: {e}", 0
             if ok and not np.all(np.isfinite(U)):
                 ok, text = False, f"{text} but not finite"
             axis_status.append(text)
@@ -654,6 +675,20 @@ class LinearMPC:
             if ok:
                 snaps[:, i] = U
                 continue
+            if not bad and np.isfinite(l[i, :N]).any():
+                # The hard acceleration box with a bounded snap can be infeasible from the
+                # measured (a, j); the snap box alone always is feasible (U = 0 is in it).
+                l_r, u_r = l[i].copy(), u[i].copy()
+                l_r[:N], u_r[:N] = -np.inf, np.inf
+                backend.reset()
+                try:
+                    U, ok, text2, _ = backend.solve(q[i], l_r, u_r)
+                except (ValueError, RuntimeError, ArithmeticError):
+                    ok = False
+                if ok and np.all(np.isfinite(U)):
+                    snaps[:, i] = U
+                    failed.append(f"{AXES[i]}: {text} -> acceleration box relaxed")
+                    continue
             if self._prev_snaps is not None:
                 snaps[:, i] = _shifted(self._prev_snaps[:, i])
                 failed.append(f"{AXES[i]}: {text} -> shifted previous plan")
@@ -681,6 +716,17 @@ def _vec(name, val, shape):
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: must be finite")
     return arr
+
+
+def _invalid_qp_data(q, l, u):
+    """A reason why (q, l, u) is not a valid QP, or "" if it is."""
+    if not np.all(np.isfinite(q)):
+        return "invalid QP data: non-finite cost"
+    if np.any(np.isnan(l)) or np.any(np.isnan(u)):
+        return "invalid QP data: NaN bound"
+    if np.any(l > u):
+        return "invalid QP data: lower bound above upper bound"
+    return ""
 
 
 def _shifted(u):
