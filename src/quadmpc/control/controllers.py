@@ -179,8 +179,10 @@ class MPCController(_CascadeBase):
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 
 
-TUNED_MPC = MPCSettings()
-"""Weights of ``proposed-tuned`` (docs/design.md "Tuned weights"); set below once found."""
+TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6)
+"""Weights of ``proposed-tuned``: Table 2 with G2 scaled by 1e-3, the largest decade of a
+plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under 1e-4 m^2 over 6-12 s
+(docs/design.md "Tuned weights")."""
 
 CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal")
 

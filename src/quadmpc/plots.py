@@ -1,0 +1,88 @@
+"""Figures in the manner of the paper's Figs. 3-6, 8 and 9 (PNG, matplotlib)."""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["trajectory_figure", "attitude_figure"]
+
+_AXES = ("x", "y", "z")
+_COLORS = {"proposed": "tab:red", "proposed-tuned": "tab:purple", "paper-literal": "tab:orange",
+           "mpc-pid": "tab:green", "pid-ff": "black"}
+
+
+def _series(ax, t, ys, labels, style="-", color=None, lw=1.2):
+    for y, lab, c in zip(ys.T, labels, ("tab:blue", "tab:orange", "tab:green")):
+        ax.plot(t, y, style, color=color or c, lw=lw, label=lab)
+
+
+def trajectory_figure(scenario, results, path):
+    """(a) 3D path of every controller against the waypoints; (b)-(f) position, velocity,
+    acceleration, attitude and body rates of ``proposed``, actual against desired."""
+    fig = plt.figure(figsize=(15, 9))
+    fig.suptitle(f"{scenario.title}")
+    ax3 = fig.add_subplot(2, 3, 1, projection="3d")
+    main = results.get("proposed") or next(iter(results.values()))
+    L = main.log
+    ref = L.reference_position()
+    ax3.plot(*ref.T, "b-", lw=1.0, label="waypoints")
+    for name, r in results.items():
+        P = r.log.position()
+        ax3.plot(*P.T, color=_COLORS.get(name), lw=1.0, ls="--" if name == "pid-ff" else "-", label=name)
+    ax3.set_xlabel("x (m)"), ax3.set_ylabel("y (m)"), ax3.set_zlabel("z (m)")
+    ax3.set_title("(a) path")
+    ax3.legend(fontsize=7)
+    t = L.t
+    panels = [
+        ("(b) position (m)", L.position(), ref, ("x", "y", "z")),
+        ("(c) velocity (m/s)", L[["vx", "vy", "vz"]], L[["vx_des", "vy_des", "vz_des"]], ("vx", "vy", "vz")),
+        ("(d) acceleration (m/s$^2$)", L[["ax", "ay", "az"]], L[["ax_des", "ay_des", "az_des"]], ("ax", "ay", "az")),
+        ("(e) attitude (rad)", L[["roll", "pitch", "yaw"]], L[["roll_des", "pitch_des", "yaw_des"]],
+         ("roll", "pitch", "yaw")),
+        ("(f) body rate (rad/s)", L[["wx", "wy", "wz"]], L[["wx_des", "wy_des", "wz_des"]], ("wx", "wy", "wz")),
+    ]
+    for i, (title, act, des, labels) in enumerate(panels):
+        ax = fig.add_subplot(2, 3, i + 2)
+        _series(ax, t, des, [f"{l} desired" for l in labels], "-", lw=2.0)
+        for y, c in zip(act.T, ("tab:red", "tab:purple", "tab:brown")):
+            ax.plot(t, y, "--", color=c, lw=1.0)
+        ax.plot([], [], "k--", lw=1.0, label="actual (proposed)")
+        ax.set_title(title)
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def attitude_figure(scenario, result, path):
+    """Figs. 3-4: attitude and body rates, actual against desired."""
+    L = result.log
+    t = L.t
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    fig.suptitle(scenario.title)
+    for k, (a, d, unit) in enumerate((("roll", "roll_des", "rad"), ("pitch", "pitch_des", "rad"),
+                                      ("yaw", "yaw_des", "rad"))):
+        ax = axes[0, k]
+        ax.plot(t, L[d], "b-", lw=2, label="desired")
+        ax.plot(t, L[a], "r--", lw=1, label="actual")
+        ax.set_ylabel(f"{a} ({unit})")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    for k, (a, d) in enumerate((("wx", "wx_des"), ("wy", "wy_des"), ("wz", "wz_des"))):
+        ax = axes[1, k]
+        ax.plot(t, L[d], "b-", lw=2, label="desired")
+        ax.plot(t, L[a], "r--", lw=1, label="actual")
+        ax.set_ylabel(f"{a} (rad/s)")
+        ax.set_xlabel("t (s)")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
