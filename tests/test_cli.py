@@ -1,0 +1,62 @@
+"""The command line: JSON shape, one-line errors with exit status 2."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from quadmpc.cli import main
+
+
+def test_scenarios_lists_every_scenario(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("attitude", "attitude-disturbed", "aggressive", "lemniscate", "acrobatic", "aggressive-disturbed"):
+        assert name in out
+
+
+def test_run_plan_only_json_shape(capsys):
+    assert main(["run", "aggressive", "--plan-only", "--json", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    obj = json.loads(out)
+    assert obj["scenario"] == "aggressive" and obj["seed"] == 0
+    c = obj["controllers"]["proposed"]
+    assert c["status"] == "ok"
+    assert set(c["mse"]) == {"0-10", "10-20", "0-20"}
+    assert all(len(v) == 3 for v in c["mse"].values())
+    assert len(c["rmse"]) == 3 and len(c["max_error"]) == 3
+    assert c["mse"]["10-20"][0] < 1e-4  # the plan-only floor of Eq. (45)
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["run", "nope"], "unknown scenario 'nope'"),
+    (["run", "aggressive", "--controller", "bogus"], "unknown controller 'bogus'"),
+    (["run", "aggressive", "--windows", "9-3"], "window '9-3'"),
+    (["run", "aggressive", "--bogus-option"], "unrecognized arguments"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_is_one_line_exit_2(capsys, argv, word):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert word in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_bad_vehicle_file_names_the_key(tmp_path, capsys):
+    f = tmp_path / "v.toml"
+    f.write_text("mass = 1.0\nwheels = 4\n")
+    assert main(["run", "aggressive", "--vehicle", str(f), "--plan-only"]) == 2
+    err = capsys.readouterr().err
+    assert "wheels" in err and str(f) in err
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    assert main(["run", "aggressive", "--plan-only", "--out", str(blocker / "sub")]) == 2
+    assert "cannot be written" in capsys.readouterr().err
+    assert blocker.read_text() == "keep me"
+
+
+def test_console_entry_point_runs():
+    r = subprocess.run([sys.executable, "-m", "quadmpc.cli", "run", "nope"], capture_output=True, text=True)
+    assert r.returncode == 2 and "unknown scenario" in r.stderr and "Traceback" not in r.stderr
