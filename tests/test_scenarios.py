@@ -16,11 +16,18 @@ def aggressive():
 def test_aggressive_flies_and_tracks(aggressive):
     r, floor = aggressive
     assert r.status == "ok"
-    # Steady state of Eq. (45): at most 1e-4 m^2 per axis (issue 3 target for 10-20 s)
+    # Issue 3: the loops below the MPC realise its plan, steady state within 2 x floor + 2e-5
+    assert np.all(r.mse["10-20"] <= 2 * floor.mse["10-20"] + 2e-5), (r.mse["10-20"], floor.mse["10-20"])
     assert np.all(r.mse["10-20"] < 1e-4), r.mse["10-20"]
-    # The transient 0-10 s: x and z within twice the MPC's own floor (issue 3 asks this of
-    # every axis; y is not met yet: about 1.5x the floor's double, see the issue note).
-    assert np.all(r.mse["0-10"][[0, 2]] <= 2 * floor.mse["0-10"][[0, 2]]), (r.mse["0-10"], floor.mse["0-10"])
+    # and the transient 0-10 s within twice the MPC's own floor
+    assert np.all(r.mse["0-10"] <= 2 * floor.mse["0-10"]), (r.mse["0-10"], floor.mse["0-10"])
+
+
+def test_aggressive_disturbed_recovers_after_the_force():
+    # Issue 4: 12-20 s at most 1e-3 m^2 per axis under Table 6 errors (paper [1.5e-4, 1.1e-4, 4.9e-5])
+    r = run_scenario("aggressive-disturbed", "proposed", seed=0)
+    assert r.status == "ok"
+    assert np.all(r.mse["12-20"] <= 1e-3), r.mse["12-20"]
 
 
 def test_plan_only_floor_of_eq45_matches_the_weights(aggressive):

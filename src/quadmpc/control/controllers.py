@@ -132,18 +132,22 @@ class AttitudeOnlyController(_CascadeBase):
 class MPCController(_CascadeBase):
     """The paper's controller (Fig. 2): LMPC at the position rate, the rest at 200 Hz.
 
-    The MPC's initial state is the measured p, v, a and, since jerk is not measured,
-    the jerk of the previous plan at the current time (docs/design.md "Initial jerk").
+    The MPC's initial state is the measured p and v and, for a and j, the previous plan's
+    values at the current time (``accel_source="measured"`` takes the measured a instead);
+    docs/design.md "Initial state of the MPC" gives the measurements behind this choice.
     Between MPC samples the plan is evaluated exactly from its polynomial.
     """
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
-                 dt_attitude=5e-3, lead=True, **kw):
+                 dt_attitude=5e-3, lead=False, accel_source="plan", **kw):
         law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.mpc = LinearMPC(vehicle, mpc_settings)
         self.continuous_branch = mpc_settings.inverted
         self.lead_time = dt_attitude if lead else 0.0
+        if accel_source not in ("plan", "measured"):
+            raise ValueError(f"accel_source: expected 'plan' or 'measured', got {accel_source!r}")
+        self.accel_source = accel_source
         self.name = name
         self.plan_ = None
 
@@ -157,13 +161,17 @@ class MPCController(_CascadeBase):
     def plan(self, t, meas, reference):
         st = self.mpc.settings
         ts = t + st.Ts * np.arange(1, st.N + 1)
-        j0 = np.zeros(3) if self.plan_ is None else self.plan_.evaluate(t)[3]
-        self.plan_ = self.mpc.solve(t, meas.p, meas.v, meas.a, j0, reference.positions(ts),
+        if self.plan_ is None:
+            a0, j0 = meas.a, np.zeros(3)
+        else:
+            _, _, a_plan, j0, _ = self.plan_.evaluate(t)
+            a0 = a_plan if self.accel_source == "plan" else meas.a
+        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts),
                                     self.motors.rpm, self.motors.rate)
 
     def update(self, t, meas, reference):
-        # The motor lead reaches the allocated speeds one attitude step after the command,
-        # so the loops below the MPC aim at the plan one step ahead (docs/design.md "Motor lag").
+        # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
+        # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
         te = t + self.lead_time
         _, _, a, j, s = self.plan_.evaluate(te)
         ref = reference.sample(te)
