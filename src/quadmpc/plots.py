@@ -32,6 +32,8 @@ def trajectory_figure(scenario, results, path):
     for name, r in results.items():
         P = r.log.position()
         ax3.plot(*P.T, color=_COLORS.get(name), lw=1.0, ls="--" if name == "pid-ff" else "-", label=name)
+    lo, hi = np.nanmin(ref, axis=0) - 1.0, np.nanmax(ref, axis=0) + 1.0  # a diverged run must not hide the rest
+    ax3.set_xlim(lo[0], hi[0]), ax3.set_ylim(lo[1], hi[1]), ax3.set_zlim(lo[2], hi[2])
     ax3.set_xlabel("x (m)"), ax3.set_ylabel("y (m)"), ax3.set_zlabel("z (m)")
     ax3.set_title("(a) path")
     ax3.legend(fontsize=7)
