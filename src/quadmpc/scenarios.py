@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from .metrics import format_window, tracking_metrics
+from .metrics import tracking_metrics
 from .plant import NO_DISTURBANCE, Disturbance, constant_force_window, make_state
 from .references import (AcrobaticLoopReference, AggressiveReference, AttitudeReference,
                          LemniscateReference)
@@ -169,12 +169,11 @@ def _disturbance(sc, vehicle, reference, seed):
 
 def attitude_errors(log):
     """Per-sample attitude error of a log as a rotation vector (rad), body frame."""
-    from .so3 import euler_zxy_to_rot as e2r
     out = np.empty((len(log), 3))
     q = log[["qw", "qx", "qy", "qz"]]
     des = log[["roll_des", "pitch_des", "yaw_des"]]
     for i in range(len(log)):
-        out[i] = log_so3(quat_to_rot(q[i]).T @ e2r(*des[i]))
+        out[i] = log_so3(quat_to_rot(q[i]).T @ euler_zxy_to_rot(*des[i]))
     return out
 
 

@@ -124,7 +124,6 @@ LOG_COLUMNS = (
     "motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm",
     "solver_ok", "solve_ms", "saturated", "mpc_failures",
 )
-_COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
 
 class FlightLog:

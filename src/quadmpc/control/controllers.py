@@ -23,7 +23,7 @@ from ..sim import Command, Controller
 from ..vehicle import G
 from .allocation import Allocator
 from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
-from .flatness import flat_to_attitude
+from .flatness import FlatState, flat_to_attitude
 from .mpc import LinearMPC, MPCSettings
 
 __all__ = ["MotorLead", "AttitudeOnlyController", "MPCController", "make_controller",
@@ -124,7 +124,6 @@ class AttitudeOnlyController(_CascadeBase):
     def update(self, t, meas, reference):
         ref = reference.sample(t)
         T = self.vehicle.mass * G / max(meas.R[2, 2], 0.5)
-        from .flatness import FlatState
         flat = FlatState(T, 0.0, 0.0, ref.R, ref.w_B, ref.dw_B, ref.euler)
         return self._finish(meas, flat)
 
@@ -172,17 +171,17 @@ class MPCController(_CascadeBase):
     def update(self, t, meas, reference):
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
         # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
-        te = t + self.lead_time
-        _, _, a, j, s = self.plan_.evaluate(te)
-        ref = reference.sample(te)
+        p, v, a, j, s = self.plan_.evaluate(t)
+        ref = reference.sample(t)
         flat = self._flat(a, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
-        p, v, a_now, j_now, s_now = self.plan_.evaluate(t)
         logged = None
-        if self.lead_time:
-            r0 = reference.sample(t)
-            logged = flat_to_attitude(a_now, j_now, s_now, r0.yaw, r0.yaw_rate, r0.yaw_acc,
-                                      self.vehicle.mass, y_prev=self._y_prev if self.continuous_branch else None)
-        return self._finish(meas, flat, logged, p_des=p, v_des=v, a_des=a_now,
+        if self.lead_time:  # control aims ahead; the log keeps the desired values at t
+            logged = flat
+            te = t + self.lead_time
+            _, _, a_e, j_e, s_e = self.plan_.evaluate(te)
+            ref_e = reference.sample(te)
+            flat = self._flat(a_e, j_e, s_e, ref_e.yaw, ref_e.yaw_rate, ref_e.yaw_acc)
+        return self._finish(meas, flat, logged, p_des=p, v_des=v, a_des=a,
                             solver_ok=self.plan_.status == "solved",
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 
