@@ -118,3 +118,39 @@ def test_external_force_accelerates_as_newton_says():
     d1 = state_derivative(1.5, x, np.full(4, v.hover_rpm), v, dist)[V]
     np.testing.assert_allclose(d0, 0, atol=1e-12)
     np.testing.assert_allclose(d1, f / v.mass, rtol=1e-12)
+
+
+def test_compiled_and_numpy_backends_agree_on_random_flights():
+    """The numba kernel integrates the same equations as rk4_step (independent code paths)."""
+    rng = np.random.default_rng(3)
+    v = PAPER
+    dist = Disturbance(force_W=lambda t: np.array([np.sin(7 * t), 0.5, -0.2 * t]),
+                       torque_B=lambda t: 1e-3 * np.array([np.cos(5 * t), t, -1.0]))
+    fast = Plant(v, 1e-3, dist, backend="numba")
+    slow = Plant(v, 1e-3, dist, backend="numpy")
+    for trial in range(5):
+        q = rng.normal(size=4)
+        x = make_state(p=rng.normal(size=3), v=rng.normal(size=3), q=q, w=rng.normal(size=3),
+                       rpm=rng.uniform(v.omega_min, v.omega_max, 4))
+        xa = xb = x
+        t = 0.0
+        for k in range(40):
+            cmd = rng.uniform(0.0, 1.2 * v.omega_max, 4)   # outside the limits too (Eq. 2 clip)
+            xa = fast.advance(t, xa, cmd, 5)
+            xb = slow.advance(t, xb, cmd, 5)
+            t += 5e-3
+        np.testing.assert_allclose(xa, xb, rtol=1e-10, atol=1e-10)
+
+
+def test_acceleration_is_the_derivative_of_velocity():
+    v = PAPER
+    dist = Disturbance(force_W=lambda t: np.array([1.0, -2.0, 0.5]))
+    plant = Plant(v, 1e-3, dist)
+    x = make_state(q=(0.9, 0.2, -0.3, 0.1), rpm=[9000, 12000, 15000, 11000])
+    np.testing.assert_allclose(plant.acceleration(0.0, x), plant.derivative(0.0, x, x[RPM])[V],
+                               rtol=1e-13, atol=1e-13)
+
+
+def test_unknown_plant_backend_is_refused():
+    with pytest.raises(ValueError, match="backend"):
+        Plant(PAPER, 1e-3, backend="fortran")

@@ -30,7 +30,7 @@ from .so3 import quat_to_rot, rot_to_quat
 from .vehicle import G
 
 __all__ = ["P", "V", "Q", "W", "RPM", "STATE_SIZE", "Disturbance", "NO_DISTURBANCE",
-           "make_state", "state_derivative", "rk4_step", "Plant", "constant_force_window"]
+           "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window"]
 
 P, V, Q, W, RPM = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 STATE_SIZE = 17
@@ -122,6 +122,9 @@ def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE):
     return xn
 
 
+PLANT_BACKENDS = ("numba", "numpy")
+
+
 class Plant:
     """The vehicle, its disturbances and a fixed-step RK4 integrator.
 
@@ -131,19 +134,61 @@ class Plant:
     dt : float
         Physics step, s (1 ms by default).
     disturbance : Disturbance
+    backend : "numba" (compiled, :mod:`quadmpc._plant_kernel`) or "numpy"
+        (:func:`rk4_step`, the readable reference). Both integrate the same equations
+        with the disturbance evaluated at the same stage times.
     """
 
-    def __init__(self, vehicle, dt=1e-3, disturbance=NO_DISTURBANCE):
+    def __init__(self, vehicle, dt=1e-3, disturbance=NO_DISTURBANCE, backend="numba"):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive number, got {dt}")
+        if backend not in PLANT_BACKENDS:
+            raise ValueError(f"plant backend: expected one of {PLANT_BACKENDS}, got {backend!r}")
         self.vehicle, self.dt, self.disturbance = vehicle, float(dt), disturbance
+        self.backend = backend
+        v = vehicle
+        self._consts = (v.mass, G, np.ascontiguousarray(v.inertia), np.ascontiguousarray(v.inertia_inv),
+                        np.ascontiguousarray(v.mixer), float(v.k_m), float(v.omega_min), float(v.omega_max))
+        self._quiet = disturbance.force_W is None and disturbance.torque_B is None
+        self._zeros = {}
+
+    def _disturbance_samples(self, t, n):
+        """Force and torque at the RK4 stage times t + i dt / 2, i = 0..2n."""
+        if self._quiet:
+            z = self._zeros.get(n)
+            if z is None:
+                z = self._zeros[n] = np.zeros((2 * n + 1, 3))
+            return z, z
+        d, h = self.disturbance, 0.5 * self.dt
+        ts = [t + i * h for i in range(2 * n + 1)]
+        return (np.array([d.force(s) for s in ts], dtype=float),
+                np.array([d.torque(s) for s in ts], dtype=float))
+
+    def advance(self, t, x, rpm_cmd, n):
+        """``n`` physics steps from ``(t, x)`` with the motor command held."""
+        if self.backend == "numpy":
+            for i in range(n):
+                x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance)
+            return x
+        from ._plant_kernel import rk4_steps
+        f, tau = self._disturbance_samples(t, n)
+        return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
+                         f, tau, *self._consts)
 
     def derivative(self, t, x, rpm_cmd):
         return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance)
 
     def step(self, t, x, rpm_cmd):
-        return rk4_step(t, x, rpm_cmd, self.dt, self.vehicle, self.disturbance)
+        return self.advance(t, x, rpm_cmd, 1)
 
     def acceleration(self, t, x):
-        """World-frame kinematic acceleration v' at ``(t, x)`` (independent of the command)."""
-        return self.derivative(t, x, x[RPM])[V]
+        """World-frame kinematic acceleration v' at ``(t, x)`` (independent of the command):
+        Eq. (5), T R z_b / m - g z_w plus the external force."""
+        v = self.vehicle
+        rpm = x[RPM]
+        T = float(v.mixer[3] @ (rpm * rpm))
+        qw, qx, qy, qz = x[Q]
+        zb = np.array([2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)])
+        a = (T * zb + self.disturbance.force(t)) / v.mass
+        a[2] -= G
+        return a

@@ -89,6 +89,7 @@ class SimConfig:
     max_position : float, m (a run beyond it has diverged)
     max_speed : float, m/s
     max_rate : float, rad/s
+    plant_backend : "numba" (compiled) or "numpy" (the plain reference), see Plant
     """
 
     t_final: float = 20.0
@@ -98,6 +99,7 @@ class SimConfig:
     max_position: float = 1e3
     max_speed: float = 100.0
     max_rate: float = 200.0
+    plant_backend: str = "numba"
 
     def __post_init__(self):
         for k in ("t_final", "dt_physics", "dt_attitude", "dt_position"):
@@ -269,7 +271,7 @@ def simulate(vehicle, controller, reference, x0, config=SimConfig(), noise=NO_NO
         Never raises for a flight that goes wrong: the status says what happened.
     """
     cfg = config
-    plant = Plant(vehicle, cfg.dt_physics, disturbance)
+    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend)
     if sensor is None:
         sensor = Sensor(noise, rng_streams(seed, 1)[0])
     n_sub = int(round(cfg.dt_attitude / cfg.dt_physics))
@@ -301,7 +303,6 @@ def simulate(vehicle, controller, reference, x0, config=SimConfig(), noise=NO_NO
                          disturbance.force(t), disturbance.torque(t)))
         if k == n_steps:
             break
-        for i in range(n_sub):
-            x = plant.step(t + i * cfg.dt_physics, x, cmd.rpm)
+        x = plant.advance(t, x, cmd.rpm, n_sub)
     wall = time.perf_counter() - wall0
     return FlightResult(FlightLog(np.array(rows)), status, getattr(controller, "name", ""), wall)
