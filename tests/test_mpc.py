@@ -249,14 +249,18 @@ def test_daqp_backend_agrees_with_osqp_on_constrained_transient():
         assert_snaps_close(plans[0].snaps[:, i], plans[1].snaps[:, i], SNAP_RTOL, AXES[i], SATURATED_U_RTOL)
 
 
-def test_qp_is_set_up_once_and_only_vectors_change(monkeypatch):
-    calls = []
-    original = mpc_mod.OSQPSolver.setup
-    monkeypatch.setattr(mpc_mod.OSQPSolver, "setup", lambda self, H, A: (calls.append(1), original(self, H, A)))
-    mpc = LinearMPC(PAPER)
+@pytest.mark.parametrize("solver, cls", [("osqp", "OSQPSolver"), ("daqp", "DAQPSolver")])
+def test_qp_is_set_up_once_and_only_vectors_change(monkeypatch, solver, cls):
+    calls, solves = [], []
+    backend = getattr(mpc_mod, cls)
+    setup, solve = backend.setup, backend.solve
+    monkeypatch.setattr(backend, "setup", lambda self, H, A: (calls.append(1), setup(self, H, A))[1])
+    monkeypatch.setattr(backend, "solve", lambda self, q, l, u: (solves.append(1), solve(self, q, l, u))[1])
+    mpc = LinearMPC(PAPER, MPCSettings(solver=solver, shortcut=False))
     for k in range(5):
         mpc.solve(k * TS, Z3, Z3, Z3, Z3, horizon(CIRCLE_45, k * TS), HOVER, ZERO4)
     assert len(calls) == 3  # one per axis, at construction
+    assert len(solves) == 15
 
 
 # 3. Constraints ---------------------------------------------------------------------------------
@@ -348,7 +352,8 @@ def test_plan_evaluate_is_the_exact_polynomial_between_samples():
 
 # 5. Failures -------------------------------------------------------------------------------------
 def test_max_iterations_without_previous_plan_gives_zero_snap():
-    mpc = LinearMPC(PAPER, MPCSettings(max_iter=1, eps_abs=1e-12, eps_rel=1e-12, polish=False))
+    mpc = LinearMPC(PAPER, MPCSettings(solver="osqp", shortcut=False, max_iter=1, eps_abs=1e-12,
+                                       eps_rel=1e-12, polish=False))
     plan = mpc.solve(0.0, Z3, Z3, Z3, Z3, step_reference([3.0, 3.0, 3.0]), HOVER, ZERO4)
     assert plan.n_failed_axes == 3 and mpc.n_failures == 3
     assert "maximum iterations reached" in plan.status and "zero snap" in plan.status
@@ -380,7 +385,7 @@ def test_infeasible_axis_is_resolved_with_the_acceleration_box_relaxed():
 
 
 def test_failed_axis_without_relaxation_falls_back_to_shifted_previous_plan():
-    mpc = LinearMPC(PAPER)
+    mpc = LinearMPC(PAPER, MPCSettings(shortcut=False))  # every axis goes to the backend
     ref = step_reference([3.0, 3.0, 3.0])
     first = mpc.solve(0.0, Z3, Z3, Z3, Z3, ref, HOVER, ZERO4)
     x1 = first.states()[1]
@@ -447,3 +452,96 @@ def test_inconsistent_bounds_are_a_failure_not_a_stale_solve(monkeypatch):
     assert plan.n_failed_axes == 3 and mpc.n_failures == 3
     assert plan.status.count("lower bound above upper bound -> shifted previous plan") == 3
     np.testing.assert_array_equal(plan.snaps[:-1], first.snaps[1:])
+
+
+# 7. Exactness of the default path (DAQP + unconstrained shortcut) on every step ----------------
+FIRST_SNAP_ABS_TOL = 1e-4   # m/s^4 (issue 5)
+ACTIVE_TOLS = (1e-10, 1e-9, 1e-8, 1e-7)  # a constraint this close to its bound (relative to
+                            # max(1, |bound|)) is taken as active; the first that certifies wins
+MULTIPLIER_TOL = 1e-7       # KKT multipliers of the wrong sign, relative to max |q|
+
+
+def kkt_certificate(Hi, qi, Acon, l, u, U):
+    """The exact optimum on the active set of ``U`` and whether it satisfies the KKT
+    conditions (primal feasibility, multiplier signs): an optimality certificate
+    independent of the solver that produced ``U``. Weakly active constraints (zero
+    multiplier) make the guessed set depend on the tolerance, so several are tried."""
+    for tol in ACTIVE_TOLS:
+        out = _kkt_on_active_set(Hi, qi, Acon, l, u, U, tol)
+        if out[1]:
+            return out
+    return out
+
+
+def _kkt_on_active_set(Hi, qi, Acon, l, u, U, active_tol):
+    r = Acon @ U
+    scale = np.maximum(1.0, np.maximum(np.abs(l), np.abs(u)))
+    upper = np.abs(r - u) <= active_tol * scale
+    lower = np.abs(r - l) <= active_tol * scale
+    act = np.flatnonzero(upper | lower)
+    n, m = Hi.shape[0], act.size
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = Hi
+    K[:n, n:] = Acon[act].T
+    K[n:, :n] = Acon[act]
+    rhs = np.concatenate([-qi, np.where(upper[act], u[act], l[act])])
+    sol = np.linalg.solve(K, rhs)
+    U_kkt, lam = sol[:n], sol[n:]       # H U + q + A_act' lam = 0
+    tol = MULTIPLIER_TOL * max(1.0, np.max(np.abs(qi)))
+    signs_ok = np.all(lam[upper[act]] >= -tol) and np.all(lam[lower[act] & ~upper[act]] <= tol)
+    r_kkt = Acon @ U_kkt
+    feasible = np.all(r_kkt >= l - 1e-6 * scale) and np.all(r_kkt <= u + 1e-6 * scale)
+    return U_kkt, bool(signs_ok and feasible), m
+
+
+@pytest.mark.parametrize("label, settings, reference, t_final, p0", [
+    ("Eq. (45)", MPCSettings(), CIRCLE_45, 20.0, Z3),
+    ("Eq. (46)", MPCSettings(), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
+    ("Eq. (46) G2 x 1e-3", MPCSettings(g2=5e-6, g2_first=1e-5), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
+    ("10 m step", MPCSettings(), FunctionReference(lambda t: np.tile([10.0, -10.0, 10.0], (t.size, 1))), 4.0, Z3),
+])
+def test_default_solver_first_snap_is_exact_on_every_step(label, settings, reference, t_final, p0):
+    mpc = LinearMPC(PAPER, settings)
+    assert settings.solver == "daqp" and settings.shortcut
+    calls = []
+    solve = mpc.solve
+
+    def recording(t, p, v, a, j, ref, rpm, rate):
+        u_prev = mpc._u_prev.copy()
+        plan = solve(t, p, v, a, j, ref, rpm, rate)
+        calls.append((np.stack([p, v, a, j], axis=1), np.array(ref), u_prev, plan))
+        return plan
+
+    mpc.solve = recording
+    simulate_plan_only(mpc, reference, t_final, p0)
+    worst, n_active_steps, n_relaxed = 0.0, 0, 0
+    for x, ref, u_prev, plan in calls:
+        assert plan.status == "solved" or "acceleration box relaxed" in plan.status, plan.status
+        lo, hi, S = independent_bounds(PAPER, settings, plan.snap_bound)
+        for i in range(3):
+            Hi, qi, Pa, a_free, _, _ = independent_qp(x[i], ref[:, i], u_prev[i], settings)
+            Acon = np.vstack([Pa, np.eye(settings.N)])
+            l = np.concatenate([lo[i] - a_free, np.full(settings.N, -S)])
+            u = np.concatenate([hi[i] - a_free, np.full(settings.N, S)])
+            if f"{AXES[i]}: " in plan.status:   # infeasible box: the documented relaxed QP
+                Acon, l, u = Acon[settings.N:], l[settings.N:], u[settings.N:]
+                n_relaxed += 1
+            U_kkt, certified, m = kkt_certificate(Hi, qi, Acon, l, u, plan.snaps[:, i])
+            assert certified, f"{label} t={plan.t0:.2f} axis {AXES[i]}: KKT conditions fail"
+            worst = max(worst, abs(U_kkt[0] - plan.snaps[0, i]))
+            n_active_steps += m > 0
+    print(f"\n{label}: worst first-snap error {worst:.2e} m/s^4 over {len(calls)} steps, "
+          f"{n_active_steps} axis solves with active constraints, {n_relaxed} relaxed")
+    assert worst <= FIRST_SNAP_ABS_TOL
+    assert n_relaxed <= 0.05 * 3 * len(calls)
+
+
+def test_shortcut_is_used_only_when_it_is_the_solution():
+    """With no active constraint the shortcut equals the QP solve; with one it is not used."""
+    fast = LinearMPC(PAPER)
+    full = LinearMPC(PAPER, MPCSettings(shortcut=False))
+    for ref in (horizon(CIRCLE_45, 0.0), step_reference([10.0, -10.0, 10.0])):
+        a, b = (m.solve(0.0, Z3, Z3, Z3, Z3, ref, HOVER, ZERO4) for m in (fast, full))
+        np.testing.assert_allclose(a.snaps, b.snaps, rtol=1e-8, atol=1e-8)
+    assert sum(fast.solve(0.0, Z3, Z3, Z3, Z3, step_reference([10.0, -10.0, 10.0]),
+                          HOVER, ZERO4).iterations) > 0   # the saturated step reached the solver

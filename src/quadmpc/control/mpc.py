@@ -57,14 +57,18 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 import osqp
+import scipy.linalg
 import scipy.sparse as sp
 
 from quadmpc.vehicle import G
 
+from ._mpc_kernel import propagate, snap_bounds, unconstrained
+
 __all__ = [
     "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
     "discretize", "prediction_matrices", "increment_matrices", "accel_box", "snap_bound",
-    "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "DAQPSolver", "SOLVERS", "AXES",
+    "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "OSQPFreshSolver", "DAQPSolver", "SOLVERS",
+    "AXES",
 ]
 
 AXES = ("x", "y", "z")
@@ -100,7 +104,13 @@ class MPCSettings:
     inverted : bool
         Allow negative thrust-acceleration z components (acrobatic flight).
     solver : str
-        QP backend, a key of :data:`SOLVERS` ("osqp" or "daqp").
+        QP backend, a key of :data:`SOLVERS`: "daqp" (default, exact dual active set),
+        "osqp" (the paper's solver, persistent workspace and warm start) or
+        "osqp-fresh" (the paper's setup: OSQP at its default settings, built afresh
+        and solved cold at every step; the benchmark's reference).
+    shortcut : bool
+        Try the unconstrained minimiser first (a precomputed linear gain); when it
+        satisfies every constraint it is the exact solution and the QP is skipped.
     eps_abs : float
         OSQP absolute tolerance.
     eps_rel : float
@@ -138,7 +148,8 @@ class MPCSettings:
     thrust_fraction: float = 0.9
     box_shares: tuple = (0.5, 0.5, 0.7071067811865476)
     inverted: bool = False
-    solver: str = "osqp"
+    solver: str = "daqp"
+    shortcut: bool = True
     eps_abs: float = 1e-7
     eps_rel: float = 1e-7
     max_iter: int = 10000
@@ -182,7 +193,7 @@ class MPCSettings:
         integer("max_iter", 1)
         integer("polish_refine_iter", 0)
         integer("scaling", 0)
-        for name in ("inverted", "polish", "warm_start"):
+        for name in ("inverted", "polish", "warm_start", "shortcut"):
             flag(name)
         try:
             shares = tuple(float(s) for s in self.box_shares)
@@ -269,11 +280,10 @@ def snap_bound(vehicle, motor_rpm, motor_rate):
     """
     w = np.asarray(motor_rpm, dtype=float)
     wd = np.asarray(motor_rate, dtype=float)
-    k = 2.0 * vehicle.k_f / vehicle.mass
-    wdd_max = vehicle.k_m * (vehicle.omega_max - w)  # Eq. (20)
-    wdd_min = vehicle.k_m * (vehicle.omega_min - w)  # Eq. (20)
-    S_hi = k * float(np.sum(w * wdd_max + wd ** 2))  # Eq. (19)
-    S_lo = k * float(np.sum(w * wdd_min + wd ** 2))  # Eq. (19)
+    # (2/m) sum_i k_f (omega_i omega_ddot_i + omega_dot_i^2), Eq. (19), with the extreme
+    # motor accelerations k_m (omega_max - omega_i), k_m (omega_min - omega_i) of Eq. (20)
+    S_hi, S_lo = snap_bounds(w, wd, vehicle.k_f, vehicle.mass, vehicle.k_m, vehicle.omega_min,
+                             vehicle.omega_max)
     return max(S_hi, -S_lo, 0.0), S_hi, S_lo
 
 
@@ -361,6 +371,30 @@ class OSQPSolver:
         return np.array(res.x, dtype=float), bool(ok), str(res.info.status), int(res.info.iter)
 
 
+class OSQPFreshSolver(OSQPSolver):
+    """The paper's setup as a reference: OSQP at its default settings, the QP built afresh
+    and solved cold at every step (no warm start, no persistent workspace)."""
+
+    def setup(self, H, A):
+        self._H = sp.triu(sp.csc_matrix(H), format="csc")
+        self._A = sp.csc_matrix(A)
+
+    def reset(self):
+        pass
+
+    def warm_start(self, x):
+        pass
+
+    def solve(self, q, l, u):
+        solver = osqp.OSQP()
+        solver.setup(self._H, q, self._A, l, u, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()) as out:
+            res = solver.solve(raise_error=False)
+        _pass_on(out.getvalue())
+        ok = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        return np.array(res.x, dtype=float), bool(ok), str(res.info.status), int(res.info.iter)
+
+
 _OSQP_CHATTER = "Polishing not needed - no active set detected at optimal point"
 
 
@@ -422,13 +456,26 @@ class DAQPSolver:
         return np.array(x, dtype=float), ok, text, int(info["iterations"])
 
 
-SOLVERS = {"osqp": OSQPSolver, "daqp": DAQPSolver}
+SOLVERS = {"daqp": DAQPSolver, "osqp": OSQPSolver, "osqp-fresh": OSQPFreshSolver}
 """QP backends by name; each takes an :class:`MPCSettings` and follows :class:`QPSolver`."""
 
 
 # ---------------------------------------------------------------------------
 # Plan
 # ---------------------------------------------------------------------------
+_MODEL_CACHE = {}
+
+
+def _model(Ts):
+    """A and B (flattened) of Eq. (10) for ``Ts``, computed once per value."""
+    key = float(Ts)
+    ab = _MODEL_CACHE.get(key)
+    if ab is None:
+        A, B = discretize(key)
+        ab = _MODEL_CACHE[key] = (A, np.ascontiguousarray(B[:, 0]))
+    return ab
+
+
 @dataclass(frozen=True)
 class Plan:
     """One MPC solution: per-axis quadruple-integrator trajectories with piecewise-constant snap.
@@ -473,14 +520,29 @@ class Plan:
     snap_bound: float
     _states: np.ndarray = field(init=False, repr=False, compare=False)
 
+    @classmethod
+    def _owned(cls, t0, Ts, x0, snaps, status, n_failed_axes, axis_status, iterations, solve_time,
+               accel_lo, accel_hi, snap_bound):
+        """A plan from arrays the caller hands over (no copies; the MPC's fast path)."""
+        plan = object.__new__(cls)
+        A, B = _model(Ts)
+        states = np.empty((snaps.shape[0] + 1, 3, 4))
+        propagate(x0, snaps, A, B, states)  # Eq. (9), per axis
+        for name, val in (("t0", t0), ("Ts", Ts), ("x0", x0), ("snaps", snaps), ("status", status),
+                          ("n_failed_axes", n_failed_axes), ("axis_status", axis_status),
+                          ("iterations", iterations), ("solve_time", solve_time), ("accel_lo", accel_lo),
+                          ("accel_hi", accel_hi), ("snap_bound", snap_bound), ("_states", states)):
+            if isinstance(val, np.ndarray):
+                val.setflags(write=False)
+            object.__setattr__(plan, name, val)
+        return plan
+
     def __post_init__(self):
         x0 = np.array(self.x0, dtype=float)
         snaps = np.array(self.snaps, dtype=float)
-        A, B = discretize(self.Ts)
+        A, B = _model(self.Ts)
         states = np.empty((snaps.shape[0] + 1, 3, 4))
-        states[0] = x0
-        for k, s in enumerate(snaps):  # Eq. (9), per axis
-            states[k + 1] = states[k] @ A.T + s[:, None] * B[:, 0]
+        propagate(x0, snaps, A, B, states)  # Eq. (9), per axis
         for name, val in (("x0", x0), ("snaps", snaps), ("_states", states),
                           ("accel_lo", np.array(self.accel_lo, dtype=float)),
                           ("accel_hi", np.array(self.accel_hi, dtype=float))):
@@ -575,7 +637,8 @@ class LinearMPC:
         self.P, self.M = prediction_matrices(self.A, self.B, N)
         self.S, self.H = increment_matrices(N)
         self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
-        self._Pa, self._Ma = self.P[2::4], self.M[2::4]  # accelerations a(k+1) ... a(k+N)
+        self._Pa = np.ascontiguousarray(self.P[2::4])     # accelerations a(k+1) ... a(k+N)
+        self._Ma = np.ascontiguousarray(self.M[2::4])
         g1 = np.full(N, settings.g1)
         g1[-1] = settings.g1_terminal                     # Table 2
         g2 = np.full(N, settings.g2)
@@ -589,6 +652,12 @@ class LinearMPC:
         self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
         self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self.constraint_matrix = np.vstack([self._Pa, np.eye(N)])
+        # The unconstrained minimiser U* = -H^-1 q is linear in (Gamma, x, u(k-1)): three gains.
+        chol = scipy.linalg.cho_factor(self.hessian)
+        self._K_ref = -scipy.linalg.cho_solve(chol, self._q_ref)   # (N, N), times Gamma
+        self._K_x = -scipy.linalg.cho_solve(chol, self._q_x)       # (N, 4), times x(k)
+        self._K_u = -scipy.linalg.cho_solve(chol, self._q_u)       # (N,), times u(k-1)
+        self._K_ref, self._K_x = np.ascontiguousarray(self._K_ref), np.ascontiguousarray(self._K_x)
         self._accel_lo, self._accel_hi = accel_box(vehicle, settings)
         if self._accel_hi[2] <= self._accel_lo[2]:
             raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
@@ -647,17 +716,22 @@ class LinearMPC:
         """
         t_start = time.perf_counter()
         N = self.settings.N
-        p, v, a, j = (_vec(name, val, (3,)) for name, val in
-                      (("p", p), ("v", v), ("a", a), ("j", j)))
-        ref = _vec("ref_positions", ref_positions, (N, 3))
-        rpm = _vec("motor_rpm", motor_rpm, (4,))
-        rate = _vec("motor_rate", motor_rate, (4,))
+        x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
-        q, l, u = self.qp_vectors(p, v, a, j, ref, S_half)
-
         snaps = np.empty((N, 3))
-        axis_status, iterations, failed = [], [], []
-        for i, backend in enumerate(self._solvers):
+        todo = range(3)
+        axis_status, iterations = ["solved"] * 3, [0] * 3
+        if self.settings.shortcut:
+            # Without an active constraint the unconstrained minimiser is the exact solution.
+            free = np.empty(3, dtype=np.bool_)
+            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, self._accel_lo,
+                          self._accel_hi, S_half, ref, x, self._u_prev, snaps, free)
+            todo = [i for i in range(3) if not free[i]]
+        failed = []
+        if todo:
+            q, l, u = self.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S_half)
+        for i in todo:
+            backend = self._solvers[i]
             if self.settings.warm_start and self._prev_snaps is not None:
                 backend.warm_start(_shifted(self._prev_snaps[:, i]))
             bad = _invalid_qp_data(q[i], l[i], u[i])
@@ -670,8 +744,8 @@ class LinearMPC:
                     U, ok, text, iters = None, False, f"solver error: {e}", 0
             if ok and not np.all(np.isfinite(U)):
                 ok, text = False, f"{text} but not finite"
-            axis_status.append(text)
-            iterations.append(iters)
+            axis_status[i] = text
+            iterations[i] = iters
             if ok:
                 snaps[:, i] = U
                 continue
@@ -701,12 +775,30 @@ class LinearMPC:
         self.n_failures += len(failed)
         self._prev_snaps = snaps.copy()
         self._u_prev = snaps[0].copy()
-        return Plan(t0=float(t), Ts=self.settings.Ts, x0=np.stack([p, v, a, j], axis=1),
-                    snaps=snaps, status="; ".join(failed) if failed else "solved",
-                    n_failed_axes=len(failed), axis_status=tuple(axis_status),
-                    iterations=tuple(iterations), solve_time=time.perf_counter() - t_start,
-                    accel_lo=self._accel_lo.copy(), accel_hi=self._accel_hi.copy(),
-                    snap_bound=S_half)
+        return Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
+                           len(failed), tuple(axis_status), tuple(iterations),
+                           time.perf_counter() - t_start, self._accel_lo, self._accel_hi, S_half)
+
+
+def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):
+    """The inputs of :meth:`LinearMPC.solve` as float arrays, x(k) as (3, 4), checked;
+    the per-argument checks run only to name the argument that is wrong."""
+    try:
+        x = np.empty((3, 4))
+        x[:, 0], x[:, 1], x[:, 2], x[:, 3] = p, v, a, j
+        ref = np.ascontiguousarray(ref_positions, dtype=float)
+        rpm = np.asarray(motor_rpm, dtype=float)
+        rate = np.asarray(motor_rate, dtype=float)
+        good = (ref.shape == (N, 3) and rpm.shape == (4,) and rate.shape == (4,)
+                and math.isfinite(x.sum() + ref.sum() + rpm.sum() + rate.sum()))
+    except (TypeError, ValueError):
+        good = False
+    if not good:
+        for name, val, shape in (("p", p, (3,)), ("v", v, (3,)), ("a", a, (3,)), ("j", j, (3,)),
+                                 ("ref_positions", ref_positions, (N, 3)),
+                                 ("motor_rpm", motor_rpm, (4,)), ("motor_rate", motor_rate, (4,))):
+            _vec(name, val, shape)
+    return x, ref, rpm, rate
 
 
 def _vec(name, val, shape):

@@ -1,0 +1,73 @@
+"""Compiled hot path of :class:`quadmpc.control.mpc.LinearMPC` (numba).
+
+* :func:`unconstrained` -- the unconstrained minimiser of the three axis QPs of
+  Eq. (21), ``U* = K_ref Gamma + K_x x(k) + K_u u(k-1)``, and per axis whether it
+  satisfies the acceleration box (Eq. 17, on ``a(k+1) = Pa U + Ma x(k)``) and the
+  snap box (Eq. 19). Where it does it is the exact solution of the constrained QP.
+* :func:`propagate` -- the plan's states ``x(k+1) = A x(k) + B u(k)`` (Eq. 9).
+
+The readable equivalents are the matrix expressions in ``mpc.py``; the tests compare
+the plans of both paths.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["unconstrained", "propagate"]
+
+
+@njit(cache=True)
+def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
+    N = K_ref.shape[0]
+    for i in range(3):
+        for r in range(N):
+            acc = K_u[r] * u_prev[i]
+            for c in range(4):
+                acc += K_x[r, c] * x[i, c]
+            for c in range(N):
+                acc += K_ref[r, c] * ref[c, i]
+            U[r, i] = acc
+        ok = True
+        for r in range(N):
+            if abs(U[r, i]) > S:
+                ok = False
+                break
+        if ok:
+            for r in range(N):
+                a = Ma[r, 0] * x[i, 0] + Ma[r, 1] * x[i, 1] + Ma[r, 2] * x[i, 2] + Ma[r, 3] * x[i, 3]
+                for c in range(r + 1):   # Pa is lower triangular: a(k+r+1) depends on u(k) ... u(k+r)
+                    a += Pa[r, c] * U[c, i]
+                if a < lo[i] or a > hi[i]:
+                    ok = False
+                    break
+        free[i] = ok
+
+
+@njit(cache=True)
+def propagate(x0, snaps, A, B, states):
+    N = snaps.shape[0]
+    for i in range(3):
+        for c in range(4):
+            states[0, i, c] = x0[i, c]
+    for k in range(N):
+        for i in range(3):
+            u = snaps[k, i]
+            for r in range(4):
+                acc = B[r] * u
+                for c in range(4):
+                    acc += A[r, c] * states[k, i, c]
+                states[k + 1, i, r] = acc
+
+
+@njit(cache=True)
+def snap_bounds(w, wd, k_f, mass, k_m, w_min, w_max):
+    """S_hi and S_lo of Eq. (19) with Eq. (20), as in ``mpc.snap_bound``."""
+    hi = 0.0
+    lo = 0.0
+    for i in range(4):
+        d2 = wd[i] * wd[i]
+        hi += w[i] * k_m * (w_max - w[i]) + d2
+        lo += w[i] * k_m * (w_min - w[i]) + d2
+    k = 2.0 * k_f / mass
+    return k * hi, k * lo
