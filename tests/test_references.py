@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from quadmpc.references import (
+from quadmpc.references import (TabulatedReference, 
     AcrobaticLoopReference, AggressiveReference, AttitudeReference, HelixReference,
     LemniscateReference, ReferenceError, ReferenceSample, WaypointReference,
     load_waypoints_csv, _Jet, _sin,
@@ -390,3 +390,22 @@ def test_waypoint_yaw_is_unwrapped():
 def test_waypoint_reference_rejects_bad_arrays(kwargs):
     with pytest.raises(ReferenceError):
         WaypointReference(**kwargs)
+
+
+@pytest.mark.parametrize("make", [AggressiveReference, LemniscateReference, HelixReference,
+                                  AcrobaticLoopReference])
+def test_sample_many_equals_sample_and_the_table_serves_it(make):
+    ref = make()
+    ts = np.array([-0.5, 0.0, 0.013, 1.0, 3.3, 7.9, 8.0, 30.0])
+    D, Y = ref.sample_many(ts)
+    for k, t in enumerate(ts):
+        s = ref.sample(t)
+        for i, name in enumerate(("p", "v", "a", "j", "s")):
+            np.testing.assert_allclose(D[i, k], getattr(s, name), rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(Y[:, k], [s.yaw, s.yaw_rate, s.yaw_acc], rtol=1e-12, atol=1e-12)
+    table = TabulatedReference(ref, 0.0, 0.005, 1000)
+    for t in (0.0, 0.005 * 417, 2.5, 0.0031, 6.0):   # grid and off-grid times
+        a, b = table.sample(t), ref.sample(t)
+        np.testing.assert_allclose(np.concatenate([a.p, a.v, a.a, a.j, a.s, [a.yaw, a.yaw_rate, a.yaw_acc]]),
+                                   np.concatenate([b.p, b.v, b.a, b.j, b.s, [b.yaw, b.yaw_rate, b.yaw_acc]]),
+                                   rtol=1e-12, atol=1e-12)

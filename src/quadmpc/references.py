@@ -30,7 +30,7 @@ from .so3 import euler_zxy_to_rot
 from .vehicle import G
 
 __all__ = [
-    "ReferenceSample", "AttitudeSample", "Reference", "ReferenceError",
+    "ReferenceSample", "TabulatedReference", "AttitudeSample", "Reference", "ReferenceError",
     "AggressiveReference", "LemniscateReference", "HelixReference",
     "AcrobaticLoopReference", "WaypointReference", "AttitudeReference",
     "load_waypoints_csv", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE",
@@ -264,6 +264,45 @@ class Reference(ABC):
     def yaws(self, ts) -> np.ndarray:
         """(len(ts),) yaw angles (rad) at the times ``ts`` (s), vectorised."""
 
+    def sample_many(self, ts):
+        """``(D, Y)``: D (5, n, 3) position up to snap, Y (3, n) yaw up to yaw acceleration,
+        at the times ``ts``; the same numbers as :meth:`sample` at each time."""
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        out = [self.sample(t) for t in ts]
+        D = np.array([[getattr(o, k) for o in out] for k in ("p", "v", "a", "j", "s")]).reshape(5, ts.size, 3)
+        Y = np.array([[getattr(o, k) for o in out] for k in ("yaw", "yaw_rate", "yaw_acc")]).reshape(3, ts.size)
+        return D, Y
+
+
+class TabulatedReference:
+    """A reference with its samples on a time grid computed once (:meth:`Reference.sample_many`).
+
+    ``sample(t)`` at a grid time ``t0 + k dt`` returns the stored sample; any other time,
+    and ``positions``/``yaws``, go to the wrapped reference. The simulator wraps position
+    references this way, so a flight costs one vectorised evaluation of the reference.
+    """
+
+    def __init__(self, reference, t0, dt, n):
+        self.reference, self.t0, self.dt, self.n = reference, float(t0), float(dt), int(n)
+        self.duration = getattr(reference, "duration", None)
+        D, Y = reference.sample_many(self.t0 + self.dt * np.arange(self.n))
+        self._D, self._Y = D, Y
+
+    def sample(self, t):
+        x = (t - self.t0) / self.dt
+        k = int(round(x))
+        if 0 <= k < self.n and abs(x - k) < 1e-9:
+            D, Y = self._D, self._Y
+            return ReferenceSample(t=float(t), p=D[0, k], v=D[1, k], a=D[2, k], j=D[3, k], s=D[4, k],
+                                   yaw=float(Y[0, k]), yaw_rate=float(Y[1, k]), yaw_acc=float(Y[2, k]))
+        return self.reference.sample(t)
+
+    def positions(self, ts):
+        return self.reference.positions(ts)
+
+    def yaws(self, ts):
+        return self.reference.yaws(ts)
+
 
 class _ClosedFormReference(Reference):
     """A reference given by a formula of ``t``, valid for any ``t`` (no clamping)."""
@@ -283,6 +322,17 @@ class _ClosedFormReference(Reference):
         y = _as_jet(self._yaw(_Jet.variable(t, _YAW_ORDER)), _YAW_ORDER).derivatives()
         return ReferenceSample(t=t, p=d[0], v=d[1], a=d[2], j=d[3], s=d[4],
                                yaw=float(y[0]), yaw_rate=float(y[1]), yaw_acc=float(y[2]))
+
+    def sample_many(self, ts):
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        def table(value, order):  # a constant component has no time axis: broadcast it
+            d = _as_jet(value, order).derivatives()
+            return np.broadcast_to(d.reshape(order + 1, -1), (order + 1, ts.size))
+
+        tj = _Jet.variable(ts, _POS_ORDER)
+        D = np.stack([table(c, _POS_ORDER) for c in self._position(tj)], axis=-1)  # (5, n, 3)
+        Y = table(self._yaw(_Jet.variable(ts, _YAW_ORDER)), _YAW_ORDER)
+        return np.array(D), np.array(Y)
 
     def positions(self, ts) -> np.ndarray:
         ts = np.atleast_1d(np.asarray(ts, dtype=float))
@@ -436,6 +486,24 @@ class _SplineReference(Reference):
             y[0] = self.yaw_waypoints[i]
         return ReferenceSample(t=t, p=d[0], v=d[1], a=d[2], j=d[3], s=d[4],
                                yaw=float(y[0]), yaw_rate=float(y[1]), yaw_acc=float(y[2]))
+
+    def sample_many(self, ts):
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        D = np.zeros((_POS_ORDER + 1, ts.size, 3))
+        Y = np.zeros((_YAW_ORDER + 1, ts.size))
+        inside = (ts >= self.times[0]) & (ts <= self.times[-1]) & (self.times.size > 1)
+        ti = ts[inside]
+        for nu, f in enumerate(self._p_splines):
+            if f is not None:
+                D[nu, inside] = f(ti)
+        for nu, f in enumerate(self._yaw_splines):
+            if f is not None:
+                Y[nu, inside] = f(ti)
+        before = ~inside & (ts < self.times[0])
+        after = ~inside & ~before  # hold the first / last waypoint at rest
+        D[0, before], Y[0, before] = self.waypoints[0], self.yaw_waypoints[0]
+        D[0, after], Y[0, after] = self.waypoints[-1], self.yaw_waypoints[-1]
+        return D, Y
 
     def positions(self, ts) -> np.ndarray:
         ts = np.atleast_1d(np.asarray(ts, dtype=float))

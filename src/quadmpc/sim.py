@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant import NO_DISTURBANCE, P, Plant, Q, RPM, V, W
+from .references import TabulatedReference
 from .sensors import NO_NOISE, Sensor, rng_streams
 from .so3 import quat_to_rot, rot_to_euler_zxy
 
@@ -277,6 +278,8 @@ def simulate(vehicle, controller, reference, x0, config=SimConfig(), noise=NO_NO
     n_sub = int(round(cfg.dt_attitude / cfg.dt_physics))
     n_plan = int(round(cfg.dt_position / cfg.dt_attitude))
     n_steps = int(round(cfg.t_final / cfg.dt_attitude))
+    if hasattr(reference, "sample_many"):  # one vectorised evaluation on the attitude grid
+        reference = TabulatedReference(reference, 0.0, cfg.dt_attitude, n_steps + 1)
     controller.reset()
     x = np.array(x0, dtype=float)
     rows, status = [], "ok"
