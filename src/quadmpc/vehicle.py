@@ -17,7 +17,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = ["Vehicle", "VehicleError", "PAPER", "EGO_PLANNER", "PRESETS", "load_vehicle",
-           "vehicle_from_dict", "mixer_matrix", "plus_layout", "x_layout", "G"]
+           "vehicle_from_dict", "vehicle_from_rotorpy", "mixer_matrix", "plus_layout", "x_layout", "G",
+           "RAD_S_TO_RPM"]
 
 G = 9.81
 """Gravitational acceleration (m/s^2), Sec. 2 with the world z axis up."""
@@ -257,3 +258,67 @@ def load_vehicle(path):
         if isinstance(val, float) and not math.isfinite(val):
             raise VehicleError(f"{path}: {key}: must be finite, got {val}")
     return vehicle_from_dict(data, source=str(path))
+
+
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+"""RPM per rad/s: RotorPy gives rotor speeds in rad/s, quadmpc in RPM."""
+
+_ROTORPY_KEYS = ("mass", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "num_rotors", "rotor_pos",
+                 "rotor_directions", "k_eta", "k_m", "tau_m", "rotor_speed_min", "rotor_speed_max")
+
+
+def vehicle_from_rotorpy(quad_params, name="rotorpy"):
+    """Our :class:`Vehicle` from a RotorPy vehicle parameter dictionary.
+
+    The same vehicle then flies in both simulators (docs/design.md "RotorPy adapter").
+
+    Parameters
+    ----------
+    quad_params : mapping
+        A RotorPy ``quad_params`` dict (``rotorpy.vehicles.crazyflie_params.quad_params``
+        and the like): rotor speeds in rad/s, ``k_eta`` in N/(rad/s)^2, ``k_m`` in
+        N m/(rad/s)^2, ``tau_m`` in s, ``rotor_pos`` a dict of four body-frame vectors, m.
+    name : str
+        Label of the vehicle.
+
+    Returns
+    -------
+    Vehicle
+
+    Notes
+    -----
+    * Units: ``k_f = k_eta (2 pi / 60)^2`` and ``k_n = k_m (2 pi / 60)^2`` (per RPM^2),
+      ``omega = omega_rad_s * 60 / (2 pi)``, motor rate ``k_m = 1 / tau_m``.
+    * Spins: RotorPy's yaw moment of rotor i is ``+rotor_directions[i] k_m omega_i^2`` about
+      z_b; ours is ``-rotor_spins[i] k_n omega_i^2``, so ``rotor_spins = -rotor_directions``.
+    * Rotors keep RotorPy's order (the order of ``rotor_pos``), so motor i is RotorPy's motor i.
+    * RotorPy's aerodynamic terms (``c_D*``, ``k_d``, ``k_z``, ``k_h``, ``k_flap``) and motor
+      noise have no counterpart in our plant and are ignored.
+    """
+    missing = [k for k in _ROTORPY_KEYS if k not in quad_params]
+    if missing:
+        raise VehicleError(f"{name}: RotorPy parameters lack {', '.join(missing)}")
+    q = quad_params
+    if q["num_rotors"] != 4:
+        raise VehicleError(f"{name}: num_rotors: quadmpc flies quadrotors, got {q['num_rotors']}")
+    pos = [np.asarray(r, dtype=float) for r in q["rotor_pos"].values()]
+    dirs = [float(d) for d in np.asarray(q["rotor_directions"]).ravel()]
+    if len(pos) != 4 or len(dirs) != 4:
+        raise VehicleError(f"{name}: rotor_pos and rotor_directions: expected 4 entries each")
+    if any(d not in (1.0, -1.0) for d in dirs):
+        raise VehicleError(f"{name}: rotor_directions: expected +1 or -1, got {dirs}")
+    J = ((q["Ixx"], q["Ixy"], q["Ixz"]), (q["Ixy"], q["Iyy"], q["Iyz"]), (q["Ixz"], q["Iyz"], q["Izz"]))
+    per_rpm2 = (1.0 / RAD_S_TO_RPM) ** 2  # (rad/s)^2 per RPM^2
+    try:
+        return Vehicle(
+            mass=float(q["mass"]), J=J,
+            k_f=float(q["k_eta"]) * per_rpm2, k_n=float(q["k_m"]) * per_rpm2,
+            k_m=1.0 / float(q["tau_m"]),
+            arm=float(np.mean([math.hypot(r[0], r[1]) for r in pos])),
+            omega_min=float(q["rotor_speed_min"]) * RAD_S_TO_RPM,
+            omega_max=float(q["rotor_speed_max"]) * RAD_S_TO_RPM,
+            rotor_positions=tuple(tuple(r) for r in pos),
+            rotor_spins=tuple(-int(d) for d in dirs),
+            name=name)
+    except (VehicleError, TypeError, ValueError, ZeroDivisionError) as e:
+        raise VehicleError(f"{name}: {e}") from None

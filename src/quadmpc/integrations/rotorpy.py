@@ -1,0 +1,319 @@
+"""quadmpc's controllers behind RotorPy's controller interface.
+
+RotorPy (spencerfolk/rotorpy) calls ``controller.update(t, state, flat_output)`` once per
+simulation step and reads a command dictionary back. :class:`RotorPyController` answers
+that call with the paper's cascade (Fig. 2): the LMPC of Sec. 3.1 at 20 Hz, the attitude
+law of Sec. 3.2, allocation (Sec. 3.4) and the motor lead at every RotorPy step.
+
+RotorPy's ``update`` gives the flat outputs at ``t`` only, while the MPC tracks positions
+over its whole horizon (2.5 s with Table 2's N = 50, Ts = 0.05 s). Pass RotorPy's
+trajectory object (``trajectory=traj``) and the horizon is sampled from it; without one
+the horizon is extrapolated from the current flat outputs, which costs tracking accuracy
+(docs/design.md "RotorPy adapter" gives the measured cost).
+
+This module does not import RotorPy: it reads RotorPy's dictionaries and calls the
+trajectory's ``update(t)``. Install the extra (``pip install 'quadmpc[rotorpy]'``) to
+have RotorPy to fly in. Conventions on RotorPy's side: quaternions are scalar-last
+``[i, j, k, w]``, rotor speeds rad/s, body rates in the body frame, world z up.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..control.controllers import make_controller
+from ..references import Reference, ReferenceSample
+from ..sensors import Measurement
+from ..so3 import quat_to_rot, rot_to_quat
+from ..vehicle import G, RAD_S_TO_RPM, vehicle_from_rotorpy
+
+__all__ = ["RotorPyController", "TrajectoryReference", "FlatOutputExtrapolation",
+           "measurement_from_rotorpy", "DEFAULT_SIM_RATE", "COMMAND_KEYS"]
+
+DEFAULT_SIM_RATE = 100.0
+"""RotorPy's ``Environment(sim_rate=100)`` default, Hz: the step ``dt`` assumed when none is given."""
+
+COMMAND_KEYS = ("cmd_motor_speeds", "cmd_motor_thrusts", "cmd_thrust", "cmd_moment", "cmd_q",
+                "cmd_w", "cmd_v", "cmd_acc")
+"""The keys of :meth:`RotorPyController.update`'s dictionary: those of RotorPy's own
+``SE3Control``, so every control abstraction of RotorPy's ``Multirotor`` and its
+plotting and CSV export find what they read."""
+
+_STEP_RTOL = 1e-6  # relative slack on RotorPy's step (it accumulates t += t_step)
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _flat_sample(t, flat):
+    """A :class:`ReferenceSample` from a RotorPy flat-output dict (``yaw_ddot`` may be absent)."""
+    vec = lambda k: np.asarray(flat[k], dtype=float).reshape(3)  # noqa: E731
+    return ReferenceSample(t=float(t), p=vec("x"), v=vec("x_dot"), a=vec("x_ddot"), j=vec("x_dddot"),
+                           s=vec("x_ddddot"), yaw=float(flat["yaw"]),
+                           yaw_rate=float(flat.get("yaw_dot", 0.0)),
+                           yaw_acc=float(flat.get("yaw_ddot", 0.0)))
+
+
+class TrajectoryReference(Reference):
+    """A RotorPy trajectory object (anything with ``update(t) -> flat-output dict``) as our reference.
+
+    Parameters
+    ----------
+    trajectory : object
+        E.g. ``rotorpy.trajectories.circular_traj.ThreeDCircularTraj``; ``update`` is called
+        once per time (RotorPy's trajectories are not vectorised).
+    """
+
+    duration = math.inf
+
+    def __init__(self, trajectory):
+        if not callable(getattr(trajectory, "update", None)):
+            raise TypeError(f"trajectory: expected an object with update(t), got {type(trajectory).__name__}")
+        self.trajectory = trajectory
+
+    def sample(self, t):
+        return _flat_sample(t, self.trajectory.update(float(t)))
+
+    def positions(self, ts):
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        return np.array([np.asarray(self.trajectory.update(float(t))["x"], dtype=float).reshape(3)
+                         for t in ts]).reshape(len(ts), 3)
+
+    def yaws(self, ts):
+        ts = np.atleast_1d(np.asarray(ts, dtype=float))
+        return np.array([float(self.trajectory.update(float(t))["yaw"]) for t in ts])
+
+
+class FlatOutputExtrapolation(Reference):
+    """The flat outputs of one instant continued as a Taylor polynomial in time.
+
+    The fallback when RotorPy's trajectory object is not at hand: with the sample of time
+    ``t0`` (position up to snap, yaw up to its second derivative)::
+
+        p(t0 + tau) = sum_{k <= order} p^(k)(t0) tau^k / k!      for tau <= horizon
+        p(t0 + tau) = p(t0 + horizon)                            beyond (held)
+
+    and yaw likewise up to second order (at most ``order``). The hold can stop the
+    polynomial from running away over a long horizon; on RotorPy's circle and Lissajous
+    curves holding cost more than it saved, so :class:`RotorPyController` follows the
+    cubic over the whole MPC horizon (docs/design.md "RotorPy adapter" has the measurements).
+
+    Parameters
+    ----------
+    order : int
+        Highest derivative used, 0 (hold the position) ... 4 (up to snap).
+    horizon : float
+        Length over which the polynomial is followed, s (2.5 s: Table 2's N Ts).
+    """
+
+    duration = math.inf
+
+    def __init__(self, order=3, horizon=2.5):
+        if order not in (0, 1, 2, 3, 4):
+            raise ValueError(f"extrapolation order: expected 0 ... 4, got {order!r}")
+        if not (math.isfinite(horizon) and horizon >= 0):
+            raise ValueError(f"extrapolation horizon: must be a finite number >= 0 s, got {horizon}")
+        self.order, self.horizon = int(order), float(horizon)
+        self._s = None
+
+    def set(self, sample):
+        """Take ``sample`` (a :class:`ReferenceSample`) as the expansion point."""
+        self._s = sample
+
+    def _expansion(self):
+        if self._s is None:
+            raise RuntimeError("FlatOutputExtrapolation: no flat output given yet (call set first)")
+        s = self._s
+        pos = [s.p, s.v, s.a, s.j, s.s][:self.order + 1]
+        yaw = [s.yaw, s.yaw_rate, s.yaw_acc][:min(self.order, 2) + 1]
+        return s.t, pos, yaw
+
+    def _tau(self, t0, ts):
+        return np.clip(np.asarray(ts, dtype=float) - t0, 0.0, self.horizon)
+
+    def sample(self, t):
+        t0, pos, yaw = self._expansion()
+        tau = float(self._tau(t0, t))
+        moving = float(t) - t0 <= self.horizon  # beyond the horizon the point is held
+        p = [_taylor(pos, tau, nu) if (nu == 0 or moving) else np.zeros(3) for nu in range(5)]
+        y = [_taylor(yaw, tau, nu) if (nu == 0 or moving) else 0.0 for nu in range(3)]
+        return ReferenceSample(t=float(t), p=p[0], v=p[1], a=p[2], j=p[3], s=p[4],
+                               yaw=float(y[0]), yaw_rate=float(y[1]), yaw_acc=float(y[2]))
+
+    def positions(self, ts):
+        t0, pos, _ = self._expansion()
+        tau = self._tau(t0, np.atleast_1d(ts))[:, None]
+        return _taylor([c[None, :] for c in pos], tau, 0)
+
+    def yaws(self, ts):
+        t0, _, yaw = self._expansion()
+        return _taylor(yaw, self._tau(t0, np.atleast_1d(ts)), 0)
+
+
+def _taylor(coeffs, tau, nu):
+    """Derivative ``nu`` at ``tau`` of ``sum_k coeffs[k] tau^k / k!`` (0 for nu beyond the order)."""
+    out = 0.0 * coeffs[0] * tau
+    for k in range(nu, len(coeffs)):
+        out = out + coeffs[k] * tau ** (k - nu) / math.factorial(k - nu)
+    return out
+
+
+def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None):
+    """Our :class:`~quadmpc.sensors.Measurement` from a RotorPy state dict.
+
+    ``q`` is RotorPy's scalar-last ``[i, j, k, w]``, turned into our ``[w, x, y, z]``.
+    RotorPy passes no acceleration: with ``rotor_speeds`` in the state it is the thrust
+    model's, ``a = k_f sum(omega_i^2) R z_b / m - g z_w`` (RotorPy's aerodynamic forces
+    left out); without them, the difference of the velocity over the last step (zero at
+    the first call).
+    """
+    x = np.asarray(state["x"], dtype=float).reshape(3)
+    v = np.asarray(state["v"], dtype=float).reshape(3)
+    qi, qj, qk, qw = np.asarray(state["q"], dtype=float).reshape(4)
+    q = np.array([qw, qi, qj, qk])
+    R = quat_to_rot(q / np.linalg.norm(q))
+    w = np.asarray(state["w"], dtype=float).reshape(3)
+    if "rotor_speeds" in state:
+        rpm = np.asarray(state["rotor_speeds"], dtype=float).reshape(4) * RAD_S_TO_RPM
+        thrust = float(vehicle.mixer[3] @ (rpm * rpm))
+        a = thrust / vehicle.mass * R[:, 2] - G * _E3
+    elif v_prev is not None and dt:
+        a = (v - v_prev) / dt
+    else:
+        a = np.zeros(3)
+    return Measurement(float(t), x, v, a, R, w)
+
+
+class RotorPyController:
+    """A quadmpc controller with RotorPy's controller interface.
+
+    Parameters
+    ----------
+    quad_params : mapping
+        RotorPy vehicle parameters (``rotorpy.vehicles.crazyflie_params.quad_params`` ...);
+        our vehicle is built from them by :func:`quadmpc.vehicle.vehicle_from_rotorpy`.
+    controller : str
+        A name of :data:`quadmpc.control.controllers.CONTROLLER_NAMES`.
+    trajectory : object, optional
+        RotorPy's trajectory object (``update(t)`` returns flat outputs), the same one
+        given to the ``Environment``; the MPC horizon is sampled from it. Without it the
+        horizon is extrapolated from the flat outputs of each call.
+    dt : float, optional
+        RotorPy's simulation step, s: ``1 / sim_rate`` of the ``Environment``
+        (1 / :data:`DEFAULT_SIM_RATE` if not given). The attitude level and the motor lead
+        run at this step; a call whose step differs raises ``ValueError``.
+    extrapolation_order, extrapolation_horizon : int, float
+        The fallback without ``trajectory`` (:class:`FlatOutputExtrapolation`): the highest
+        derivative followed (3, jerk, by default) and for how long (s) before the position
+        is held (the whole MPC horizon by default, i.e. never held).
+    **options
+        Passed on to :func:`quadmpc.control.controllers.make_controller`
+        (``mpc_overrides``, ``lead``, ``accel_source``, ``motor_lead``, ``Q`` ...).
+
+    Notes
+    -----
+    RotorPy calls ``update`` at every step, starting at ``t = 0``; the MPC is solved at
+    the first step of every MPC period (0.05 s, 20 Hz) and the attitude law at every
+    step. A call at ``t`` not later than the previous one starts a new flight (reset).
+    The motors' predicted speeds start from the state's ``rotor_speeds`` where given;
+    afterwards the motor lead predicts them from its own commands, as it does in quadmpc
+    (no motor-speed sensor is assumed).
+
+    Use it with the ``Multirotor``'s default control abstraction ``'cmd_motor_speeds'``;
+    the other keys of the command (:data:`COMMAND_KEYS`) are the cascade's desired values,
+    for RotorPy's logs and its other abstractions.
+    """
+
+    def __init__(self, quad_params, controller="proposed", trajectory=None, dt=None,
+                 extrapolation_order=3, extrapolation_horizon=None, **options):
+        if "dt_attitude" in options:
+            raise TypeError("RotorPyController: pass RotorPy's step as dt, not dt_attitude")
+        self.quad_params = quad_params
+        self.vehicle = vehicle_from_rotorpy(quad_params, name=str(quad_params.get("name", "rotorpy")))
+        self.dt = 1.0 / DEFAULT_SIM_RATE if dt is None else float(dt)
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
+        self.controller = make_controller(controller, self.vehicle, dt_attitude=self.dt, **options)
+        self.name = self.controller.name
+        self.plan_period = float(self.controller.mpc.settings.Ts)
+        self.k_eta = float(quad_params["k_eta"])
+        if trajectory is not None:
+            self.reference = TrajectoryReference(trajectory)
+            self._extrapolation = None
+        else:
+            st = self.controller.mpc.settings
+            horizon = st.N * st.Ts if extrapolation_horizon is None else extrapolation_horizon
+            self._extrapolation = FlatOutputExtrapolation(extrapolation_order, horizon)
+            self.reference = self._extrapolation
+        self.trajectory = trajectory
+        self.reset()
+
+    def reset(self):
+        """Forget the flight: the MPC's plan and warm start, the motor prediction, the clock."""
+        self.controller.reset()
+        self._t_prev = None
+        self._v_prev = None
+        self._plan_index = None
+        self.last_command = None
+        self.n_plans = 0
+
+    def _check_step(self, t):
+        if self._t_prev is None or t <= self._t_prev:
+            return True
+        step = t - self._t_prev
+        if abs(step - self.dt) > _STEP_RTOL * self.dt + 1e-12:
+            raise ValueError(f"RotorPyController: RotorPy stepped {step:.6g} s, the controller was built "
+                             f"for dt = {self.dt:.6g} s: pass dt = 1 / sim_rate")
+        return False
+
+    def update(self, t, state, flat_output):
+        """RotorPy's controller call: the command for the step from ``t``.
+
+        Parameters
+        ----------
+        t : float, s
+        state : dict
+            RotorPy's state (``x``, ``v``, ``q`` as [i, j, k, w], ``w``, ``rotor_speeds``
+            in rad/s ...), true or from its motion capture.
+        flat_output : dict
+            RotorPy's flat outputs at ``t`` (``x``, ``x_dot`` ... ``x_ddddot``, ``yaw``,
+            ``yaw_dot``, ``yaw_ddot``).
+
+        Returns
+        -------
+        dict
+            :data:`COMMAND_KEYS`: ``cmd_motor_speeds`` (rad/s), ``cmd_motor_thrusts`` (N,
+            what those speeds give), ``cmd_thrust`` (N), ``cmd_moment`` (N m, body),
+            ``cmd_q`` ([i, j, k, w]), ``cmd_w`` (rad/s, body), ``cmd_v`` (m/s, world) and
+            ``cmd_acc`` (m/s^2, world, the mass-normalised thrust vector).
+        """
+        t = float(t)
+        if self._check_step(t):
+            self.reset()
+            if "rotor_speeds" in state:
+                self.controller.motors.reset(
+                    np.asarray(state["rotor_speeds"], dtype=float).reshape(4) * RAD_S_TO_RPM)
+        meas = measurement_from_rotorpy(t, state, self.vehicle, self._v_prev, self.dt)
+        if self._extrapolation is not None:
+            self._extrapolation.set(_flat_sample(t, flat_output))
+        k = math.floor(t / self.plan_period + _STEP_RTOL)
+        if k != self._plan_index:
+            self.controller.plan(t, meas, self.reference)
+            self._plan_index = k
+            self.n_plans += 1
+        cmd = self.controller.update(t, meas, self.reference)
+        if not np.all(np.isfinite(cmd.rpm)):
+            raise FloatingPointError(f"RotorPyController: non-finite motor command at t={t:.3f} s")
+        self._t_prev, self._v_prev = t, meas.v
+        self.last_command = cmd
+        omega = cmd.rpm / RAD_S_TO_RPM
+        qw, qx, qy, qz = rot_to_quat(cmd.R_des)
+        return {
+            "cmd_motor_speeds": omega,
+            "cmd_motor_thrusts": self.k_eta * omega * omega,
+            "cmd_thrust": float(cmd.thrust),
+            "cmd_moment": np.array(cmd.torque, dtype=float),
+            "cmd_q": np.array([qx, qy, qz, qw]),
+            "cmd_w": np.array(cmd.w_des, dtype=float),
+            "cmd_v": np.array(cmd.v_des, dtype=float),
+            "cmd_acc": np.asarray(cmd.a_des, dtype=float) + G * _E3,
+        }
