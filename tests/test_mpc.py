@@ -1,4 +1,5 @@
 """Tests of the linear MPC (Sec. 3.1, Eqs. 8-21): closed forms, independent solvers, structure, scenarios."""
+import re
 from dataclasses import replace
 
 import daqp
@@ -30,6 +31,7 @@ FD_TOL = 1e-5               # relative to max(1, |derivative|)
 FD_TOL3 = 1e-4
 PLAN_ONLY_MSE_MAX = 1e-4    # m^2, Eq. (45) plan-only steady state (10-20 s), per axis
 
+ISO = MPCSettings(snap_box="isotropic")  # Eq. (19) on every axis, as the independent bounds build it
 N = MPCSettings().N
 TS = MPCSettings().Ts
 HOVER = np.full(4, PAPER.hover_rpm)
@@ -223,7 +225,7 @@ def test_three_metre_step_matches_daqp_with_active_accel_box():
 
 def test_aggressive_transient_matches_daqp_with_accel_and_snap_boxes_active():
     """A 10 m step, replanned along the MPC's own model: both boxes are active."""
-    mpc = LinearMPC(PAPER)
+    mpc = LinearMPC(PAPER, ISO)
     x = np.zeros((3, 4))
     plan_ref_cache["10 m step"] = step_reference([10.0, -10.0, 10.0])
     totals = {"accel": 0, "snap": 0}
@@ -303,7 +305,7 @@ def test_thrust_along_aggressive_plan_is_producible(inverted):
     c = plan.states()[:, :, 2] + [0.0, 0.0, G]       # (N+1, 3) thrust accelerations
     thrust = PAPER.mass * np.linalg.norm(c, axis=1)
     assert np.all(thrust <= PAPER.thrust_max * (1 + THRUST_TOL))
-    assert np.max(np.abs(plan.snaps)) <= plan.snap_bound * (1 + CONSTRAINT_TOL)
+    assert np.all(np.abs(plan.snaps) <= plan.snap_limits * (1 + CONSTRAINT_TOL))
     if inverted:
         assert np.min(c[:, 2]) < 0.0, "inverted mode should use negative c_z on this dive"
     else:
@@ -373,7 +375,7 @@ def test_infeasible_axis_is_resolved_with_the_acceleration_box_relaxed():
     assert plan.n_failed_axes == 1 and mpc.n_failures == 1
     assert plan.status.startswith("z:") and "acceleration box relaxed" in plan.status
     assert plan.axis_status[:2] == ("solved", "solved")
-    assert np.all(np.abs(plan.snaps[:, 2]) <= plan.snap_bound * (1 + 1e-6))
+    assert np.all(np.abs(plan.snaps[:, 2]) <= plan.snap_limits[:, 2] * (1 + 1e-6))
     # the relaxed plan brings the acceleration back down, not further up
     assert plan.states()[-1][2, 2] < a_meas[2]
     np.testing.assert_array_equal(plan.x0[:, 2], a_meas)
@@ -442,7 +444,7 @@ def test_plan_only_lemniscate_report(g2_scale):
 
 def test_inconsistent_bounds_are_a_failure_not_a_stale_solve(monkeypatch):
     """OSQP rejects l > u in update() and would re-solve the previous QP: it must be caught."""
-    mpc = LinearMPC(PAPER)
+    mpc = LinearMPC(PAPER, ISO)
     ref = step_reference([3.0, 3.0, 3.0])
     first = mpc.solve(0.0, Z3, Z3, Z3, Z3, ref, HOVER, ZERO4)
     assert first.status == "solved"
@@ -521,10 +523,12 @@ def test_default_solver_first_snap_is_exact_on_every_step(label, settings, refer
         for i in range(3):
             Hi, qi, Pa, a_free, _, _ = independent_qp(x[i], ref[:, i], u_prev[i], settings)
             Acon = np.vstack([Pa, np.eye(settings.N)])
-            l = np.concatenate([lo[i] - a_free, np.full(settings.N, -S)])
-            u = np.concatenate([hi[i] - a_free, np.full(settings.N, S)])
+            l = np.concatenate([lo[i] - a_free, -plan.snap_limits[:, i]])
+            u = np.concatenate([hi[i] - a_free, plan.snap_limits[:, i]])
             if f"{AXES[i]}: " in plan.status:   # infeasible box: the documented relaxed QP
-                Acon, l, u = Acon[settings.N:], l[settings.N:], u[settings.N:]
+                m = re.search(AXES[i] + r": [^;]*relaxed(?: on (\d+) stages)?", plan.status)
+                drop = int(m.group(1)) if m.group(1) else settings.N
+                Acon, l, u = Acon[drop:], l[drop:], u[drop:]
                 n_relaxed += 1
             U_kkt, certified, m = kkt_certificate(Hi, qi, Acon, l, u, plan.snaps[:, i])
             assert certified, f"{label} t={plan.t0:.2f} axis {AXES[i]}: KKT conditions fail"
@@ -545,3 +549,18 @@ def test_shortcut_is_used_only_when_it_is_the_solution():
         np.testing.assert_allclose(a.snaps, b.snaps, rtol=1e-8, atol=1e-8)
     assert sum(fast.solve(0.0, Z3, Z3, Z3, Z3, step_reference([10.0, -10.0, 10.0]),
                           HOVER, ZERO4).iterations) > 0   # the saturated step reached the solver
+
+
+def test_thrust_aligned_snap_box_bounds_eq19_along_the_thrust_only():
+    """At hover the thrust is vertical: z keeps the Eq. (19) bound, x and y get the thrust
+    turning at rotation_share of the largest roll/pitch angular acceleration (|c| = g)."""
+    st = MPCSettings()
+    assert st.snap_box == "thrust-aligned"
+    mpc = LinearMPC(PAPER, st)
+    plan = mpc.solve(0.0, Z3, Z3, Z3, Z3, step_reference(Z3), HOVER, ZERO4)
+    tau = PAPER.k_f * PAPER.arm * (PAPER.omega_max ** 2 - PAPER.omega_min ** 2)  # '+' frame, Eq. (4)
+    alpha = tau / PAPER.inertia[0, 0]
+    np.testing.assert_allclose(plan.snap_limits[:, 2], plan.snap_bound, rtol=1e-9)
+    np.testing.assert_allclose(plan.snap_limits[:, :2], G * st.rotation_share * alpha, rtol=1e-9)
+    iso = LinearMPC(PAPER, ISO).solve(0.0, Z3, Z3, Z3, Z3, step_reference(Z3), HOVER, ZERO4)
+    np.testing.assert_allclose(iso.snap_limits, iso.snap_bound, rtol=0)

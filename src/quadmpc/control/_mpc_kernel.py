@@ -2,7 +2,7 @@
 
 * :func:`unconstrained` -- the unconstrained minimiser of the three axis QPs of
   Eq. (21), ``U* = K_ref Gamma + K_x x(k) + K_u u(k-1)``, and per axis whether it
-  satisfies the acceleration box (Eq. 17, on ``a(k+1) = Pa U + Ma x(k)``) and the
+  satisfies the per-stage acceleration bounds (N, 3) (Eq. 17, on ``a(k+1) = Pa U + Ma x(k)``) and the
   snap box (Eq. 19). Where it does it is the exact solution of the constrained QP.
 * :func:`propagate` -- the plan's states ``x(k+1) = A x(k) + B u(k)`` (Eq. 9).
 
@@ -30,7 +30,7 @@ def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
             U[r, i] = acc
         ok = True
         for r in range(N):
-            if abs(U[r, i]) > S:
+            if abs(U[r, i]) > S[r, i]:
                 ok = False
                 break
         if ok:
@@ -38,7 +38,7 @@ def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
                 a = Ma[r, 0] * x[i, 0] + Ma[r, 1] * x[i, 1] + Ma[r, 2] * x[i, 2] + Ma[r, 3] * x[i, 3]
                 for c in range(r + 1):   # Pa is lower triangular: a(k+r+1) depends on u(k) ... u(k+r)
                     a += Pa[r, c] * U[c, i]
-                if a < lo[i] or a > hi[i]:
+                if a < lo[r, i] or a > hi[r, i]:
                     ok = False
                     break
         free[i] = ok

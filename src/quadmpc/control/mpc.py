@@ -66,7 +66,8 @@ from ._mpc_kernel import propagate, snap_bounds, unconstrained
 
 __all__ = [
     "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
-    "discretize", "prediction_matrices", "increment_matrices", "accel_box", "snap_bound",
+    "discretize", "prediction_matrices", "increment_matrices", "accel_box", "adaptive_accel_box",
+    "snap_bound",
     "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "OSQPFreshSolver", "DAQPSolver", "SOLVERS",
     "AXES",
 ]
@@ -103,6 +104,19 @@ class MPCSettings:
         positive, norm <= 1 so every box corner is producible.
     inverted : bool
         Allow negative thrust-acceleration z components (acrobatic flight).
+    box : str
+        "fixed": the same acceleration box at every stage, shares ``box_shares``;
+        "adaptive": per stage, shares fitted around a predicted thrust acceleration
+        (:func:`adaptive_accel_box`), still with every corner producible.
+    snap_box : str
+        "isotropic": every axis's snap within +-S of Eq. (19); "thrust-aligned": per stage
+        and axis ``S |d_i| + S_rot sqrt(1 - d_i^2)`` with ``d`` the predicted thrust
+        direction -- Eq. (19) bounds the snap along the thrust, the rest is the thrust
+        turning, bounded by ``S_rot = |c| rotation_share * alpha_max`` (docs/design.md
+        "Snap box").
+    rotation_share : float
+        Share of the largest roll/pitch angular acceleration the rotors can give that the
+        plan may ask of the thrust direction (thrust-aligned snap box).
     solver : str
         QP backend, a key of :data:`SOLVERS`: "daqp" (default, exact dual active set),
         "osqp" (the paper's solver, persistent workspace and warm start) or
@@ -148,6 +162,9 @@ class MPCSettings:
     thrust_fraction: float = 0.9
     box_shares: tuple = (0.5, 0.5, 0.7071067811865476)
     inverted: bool = False
+    box: str = "fixed"
+    snap_box: str = "thrust-aligned"
+    rotation_share: float = 0.25
     solver: str = "daqp"
     shortcut: bool = True
     eps_abs: float = 1e-7
@@ -184,7 +201,8 @@ class MPCSettings:
                 raise ValueError(f"{name}: expected True or False, got {getattr(self, name)!r}")
             object.__setattr__(self, name, bool(getattr(self, name)))
 
-        for name in ("Ts", "g1", "g1_terminal", "g2_first", "g2", "thrust_fraction", "eps_abs"):
+        for name in ("Ts", "g1", "g1_terminal", "g2_first", "g2", "thrust_fraction", "eps_abs",
+                     "rotation_share"):
             number(name)
         number("eps_rel", positive=False)
         if self.thrust_fraction > 1.0:
@@ -204,6 +222,10 @@ class MPCSettings:
         if math.fsum(s * s for s in shares) > 1.0 + 1e-12:
             raise ValueError(f"box_shares: norm must be <= 1 (corners producible), got {math.hypot(*shares)}")
         object.__setattr__(self, "box_shares", shares)
+        if self.snap_box not in ("isotropic", "thrust-aligned"):
+            raise ValueError(f"snap_box: expected 'isotropic' or 'thrust-aligned', got {self.snap_box!r}")
+        if self.box not in ("fixed", "adaptive"):
+            raise ValueError(f"box: expected 'fixed' or 'adaptive', got {self.box!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver: unknown solver {self.solver!r} (known: {', '.join(SOLVERS)})")
 
@@ -260,6 +282,36 @@ def accel_box(vehicle, settings):
     lo = np.array([-sx * Tm, -sy * Tm, cz_lo - G])
     hi = np.array([sx * Tm, sy * Tm, sz * Tm - G])
     return lo, hi
+
+
+def adaptive_accel_box(vehicle, settings, c_pred):
+    """Per-stage bounds on a (m/s^2), shapes (N, 3), fitted around predicted thrust
+    accelerations ``c_pred`` (N, 3) (docs/design.md "Adaptive acceleration box").
+
+    With ``Tm`` as in :func:`accel_box` and ``d = |c_pred| / Tm`` (scaled to norm
+    ``ADAPTIVE_MAX_SHARE`` when larger), the shares are ``s_i = sqrt(d_i^2 + (1 - |d|^2) / 3)``:
+    the predicted vector fits in the box and the remaining budget is spread evenly, so
+    ``|s| = 1`` and every corner is producible, as for the fixed box. The z bounds follow
+    :func:`accel_box` (``c_z >= thrust_min / m`` upright).
+    """
+    Tm = settings.thrust_fraction * vehicle.thrust_max / vehicle.mass
+    d = np.abs(np.asarray(c_pred, dtype=float)) / Tm
+    norm = np.sqrt(np.sum(d * d, axis=1, keepdims=True))
+    d = np.where(norm > ADAPTIVE_MAX_SHARE, d * (ADAPTIVE_MAX_SHARE / np.maximum(norm, 1e-300)), d)
+    slack = 1.0 - np.sum(d * d, axis=1, keepdims=True)
+    shares = np.sqrt(d * d + slack / 3.0)
+    hi = shares * Tm
+    lo = -hi
+    if not settings.inverted:
+        lo[:, 2] = vehicle.thrust_min / vehicle.mass
+    hi[:, 2] -= G
+    lo[:, 2] -= G
+    return lo, hi
+
+
+ADAPTIVE_MAX_SHARE = 0.98
+"""Largest share of the usable thrust a predicted vector may take in the adaptive box; the
+rest keeps every axis of the box at least sqrt(0.04 / 3) = 0.115 of it wide."""
 
 
 def snap_bound(vehicle, motor_rpm, motor_rate):
@@ -500,10 +552,13 @@ class Plan:
         Solver iterations per axis.
     solve_time : float
         Wall time of the whole :meth:`LinearMPC.solve` (3 axes, vectors included), s.
-    accel_lo, accel_hi : ndarray, shape (3,)
-        Acceleration box used, m/s^2.
+    accel_lo, accel_hi : ndarray, shape (N, 3)
+        Acceleration bounds used at the stages a(k+1) ... a(k+N), m/s^2.
     snap_bound : float
-        Half-width S of the snap box used, m/s^4.
+        S of Eq. (19) at this solve, m/s^4.
+    snap_limits : ndarray, shape (N, 3)
+        Half-widths of the snap box used per stage and axis, m/s^4 (``snap_bound`` everywhere
+        for the isotropic box).
     """
 
     t0: float
@@ -518,11 +573,12 @@ class Plan:
     accel_lo: np.ndarray
     accel_hi: np.ndarray
     snap_bound: float
+    snap_limits: np.ndarray = None
     _states: np.ndarray = field(init=False, repr=False, compare=False)
 
     @classmethod
     def _owned(cls, t0, Ts, x0, snaps, status, n_failed_axes, axis_status, iterations, solve_time,
-               accel_lo, accel_hi, snap_bound):
+               accel_lo, accel_hi, snap_bound, snap_limits):
         """A plan from arrays the caller hands over (no copies; the MPC's fast path)."""
         plan = object.__new__(cls)
         A, B = _model(Ts)
@@ -531,7 +587,8 @@ class Plan:
         for name, val in (("t0", t0), ("Ts", Ts), ("x0", x0), ("snaps", snaps), ("status", status),
                           ("n_failed_axes", n_failed_axes), ("axis_status", axis_status),
                           ("iterations", iterations), ("solve_time", solve_time), ("accel_lo", accel_lo),
-                          ("accel_hi", accel_hi), ("snap_bound", snap_bound), ("_states", states)):
+                          ("accel_hi", accel_hi), ("snap_bound", snap_bound), ("snap_limits", snap_limits),
+                          ("_states", states)):
             if isinstance(val, np.ndarray):
                 val.setflags(write=False)
             object.__setattr__(plan, name, val)
@@ -658,9 +715,17 @@ class LinearMPC:
         self._K_x = -scipy.linalg.cho_solve(chol, self._q_x)       # (N, 4), times x(k)
         self._K_u = -scipy.linalg.cho_solve(chol, self._q_u)       # (N,), times u(k-1)
         self._K_ref, self._K_x = np.ascontiguousarray(self._K_ref), np.ascontiguousarray(self._K_x)
-        self._accel_lo, self._accel_hi = accel_box(vehicle, settings)
-        if self._accel_hi[2] <= self._accel_lo[2]:
+        lo, hi = accel_box(vehicle, settings)
+        if hi[2] <= lo[2]:
             raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
+        self._accel_lo, self._accel_hi = np.tile(lo, (N, 1)), np.tile(hi, (N, 1))  # per stage
+        # largest roll/pitch angular acceleration the rotors can give (each torque row of the
+        # mixer at its extreme speeds), rad/s^2: the thrust-aligned snap box's rotation limit
+        D = vehicle.mixer[:2]
+        tau = np.sum(np.maximum(D * vehicle.omega_max ** 2, D * vehicle.omega_min ** 2), axis=1)
+        self._alpha_max = float(np.min(tau / np.diag(vehicle.inertia)[:2]))
+        for arr in (self._accel_lo, self._accel_hi):
+            arr.setflags(write=False)
         self._solvers = []
         for _ in AXES:
             backend = SOLVERS[settings.solver](settings)
@@ -671,17 +736,53 @@ class LinearMPC:
     def reset(self):
         """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
         self._prev_snaps = None
+        self._prev_accel = None
         self._u_prev = np.zeros(3)
         self.n_failures = 0
         self.n_solves = 0
         for backend in self._solvers:
             backend.reset()
 
-    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width):
+    def predicted_thrust_accel(self, ref_positions):
+        """|c| per stage and axis (N, 3) expected at a(k+1) ... a(k+N): the larger of the
+        reference's (second differences of ``ref_positions``) and the previous plan's, one
+        step on; c = a + g z_w."""
+        Ts = self.settings.Ts
+        ref = np.asarray(ref_positions, dtype=float)
+        c = np.empty_like(ref)
+        c[1:-1] = (ref[2:] - 2.0 * ref[1:-1] + ref[:-2]) / Ts ** 2
+        c[0], c[-1] = c[1], c[-2]
+        c[:, 2] += G
+        c = np.abs(c)
+        if self._prev_accel is not None:
+            np.maximum(c, np.abs(self._prev_accel), out=c)
+        return c
+
+    def stage_bounds(self, ref_positions, S):
+        """Acceleration bounds (N, 3) each and snap half-widths (N, 3) for the next solve,
+        from the settings ``box`` and ``snap_box`` and the Eq. (19) bound ``S``."""
+        st = self.settings
+        if st.box == "fixed" and st.snap_box == "isotropic":
+            return self._accel_lo, self._accel_hi, np.full((st.N, 3), S)
+        c = self.predicted_thrust_accel(ref_positions)
+        lo, hi = ((self._accel_lo, self._accel_hi) if st.box == "fixed"
+                  else adaptive_accel_box(self.vehicle, st, c))
+        if st.snap_box == "isotropic":
+            return lo, hi, np.full((st.N, 3), S)
+        norm = np.sqrt(np.sum(c * c, axis=1, keepdims=True))
+        d = c / np.maximum(norm, 1e-9)
+        S_rot = norm * (st.rotation_share * self._alpha_max)
+        return lo, hi, S * d + S_rot * np.sqrt(np.clip(1.0 - d * d, 0.0, 1.0))
+
+    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
 
-        Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4.
+        Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4, a number or per
+        stage and axis (N, 3); ``accel_lo`` and ``accel_hi`` (N, 3) the per-stage
+        acceleration bounds (default: the fixed box).
         """
+        accel_lo = self._accel_lo if accel_lo is None else accel_lo
+        accel_hi = self._accel_hi if accel_hi is None else accel_hi
         N = self.settings.N
         x = np.stack([p, v, a, j], axis=1)                               # (3, 4)
         gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
@@ -689,10 +790,11 @@ class LinearMPC:
         a_free = x @ self._Ma.T                                          # (3, N)
         l = np.empty((3, 2 * N))
         u = np.empty((3, 2 * N))
-        l[:, :N] = self._accel_lo[:, None] - a_free                     # Eq. (17)
-        u[:, :N] = self._accel_hi[:, None] - a_free
-        l[:, N:] = -snap_half_width                                     # Eq. (19)
-        u[:, N:] = snap_half_width
+        l[:, :N] = accel_lo.T - a_free                                  # Eq. (17)
+        u[:, :N] = accel_hi.T - a_free
+        S = np.broadcast_to(np.asarray(snap_half_width, dtype=float), (N, 3)).T
+        l[:, N:] = -S                                                   # Eq. (19)
+        u[:, N:] = S
         return q, l, u
 
     def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate):
@@ -718,18 +820,19 @@ class LinearMPC:
         N = self.settings.N
         x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
+        lo, hi, S_stage = self.stage_bounds(ref, S_half)
         snaps = np.empty((N, 3))
         todo = range(3)
         axis_status, iterations = ["solved"] * 3, [0] * 3
         if self.settings.shortcut:
             # Without an active constraint the unconstrained minimiser is the exact solution.
             free = np.empty(3, dtype=np.bool_)
-            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, self._accel_lo,
-                          self._accel_hi, S_half, ref, x, self._u_prev, snaps, free)
+            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, ref, x,
+                          self._u_prev, snaps, free)
             todo = [i for i in range(3) if not free[i]]
         failed = []
         if todo:
-            q, l, u = self.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S_half)
+            q, l, u = self.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S_stage, lo, hi)
         for i in todo:
             backend = self._solvers[i]
             if self.settings.warm_start and self._prev_snaps is not None:
@@ -751,17 +854,22 @@ class LinearMPC:
                 continue
             if not bad and np.isfinite(l[i, :N]).any():
                 # The hard acceleration box with a bounded snap can be infeasible from the
-                # measured (a, j); the snap box alone always is feasible (U = 0 is in it).
-                l_r, u_r = l[i].copy(), u[i].copy()
-                l_r[:N], u_r[:N] = -np.inf, np.inf
-                backend.reset()
-                try:
-                    U, ok, text2, _ = backend.solve(q[i], l_r, u_r)
-                except (ValueError, RuntimeError, ArithmeticError):
-                    ok = False
+                # measured (a, j): drop it on the first m stages, m growing until the QP is
+                # feasible; with m = N the snap box alone always is (U = 0 is in it).
+                for m in _relaxed_stages(N):
+                    l_r, u_r = l[i].copy(), u[i].copy()
+                    l_r[:m], u_r[:m] = -np.inf, np.inf
+                    backend.reset()
+                    try:
+                        U, ok, text2, _ = backend.solve(q[i], l_r, u_r)
+                    except (ValueError, RuntimeError, ArithmeticError):
+                        ok = False
+                    if ok and np.all(np.isfinite(U)):
+                        break
                 if ok and np.all(np.isfinite(U)):
                     snaps[:, i] = U
-                    failed.append(f"{AXES[i]}: {text} -> acceleration box relaxed")
+                    what = "acceleration box relaxed" if m == N else f"acceleration box relaxed on {m} stages"
+                    failed.append(f"{AXES[i]}: {text} -> {what}")
                     continue
             if self._prev_snaps is not None:
                 snaps[:, i] = _shifted(self._prev_snaps[:, i])
@@ -775,9 +883,20 @@ class LinearMPC:
         self.n_failures += len(failed)
         self._prev_snaps = snaps.copy()
         self._u_prev = snaps[0].copy()
-        return Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
+        plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
                            len(failed), tuple(axis_status), tuple(iterations),
-                           time.perf_counter() - t_start, self._accel_lo, self._accel_hi, S_half)
+                           time.perf_counter() - t_start, lo, hi, S_half, S_stage)
+        if self.settings.box == "adaptive" or self.settings.snap_box != "isotropic":
+            # c(k+2) ... c(k+N+1) of this plan: the next solve's stages
+            acc = plan._states[:, :, 2]
+            self._prev_accel = np.concatenate([acc[2:], acc[-1:]])
+            self._prev_accel[:, 2] += G
+        return plan
+
+
+def _relaxed_stages(N):
+    """How many leading stages lose the acceleration box on successive retries."""
+    return sorted({min(N, m) for m in (2, 5, 10, N // 2)} | {N})
 
 
 def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):
