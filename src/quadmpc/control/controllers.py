@@ -24,6 +24,7 @@ from ..vehicle import G
 from .allocation import Allocator
 from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
 from .flatness import FlatState, flat_to_attitude
+from ._fast import attitude_step, plan_arrays, step_constants
 from .mpc import LinearMPC, MPCSettings
 
 __all__ = ["MotorLead", "AttitudeOnlyController", "MPCController", "make_controller",
@@ -138,7 +139,7 @@ class MPCController(_CascadeBase):
     """
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
-                 dt_attitude=5e-3, lead=False, accel_source="plan", **kw):
+                 dt_attitude=5e-3, lead=False, accel_source="plan", compiled=True, **kw):
         law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.mpc = LinearMPC(vehicle, mpc_settings)
@@ -149,11 +150,19 @@ class MPCController(_CascadeBase):
         self.accel_source = accel_source
         self.name = name
         self.plan_ = None
+        # The attitude-rate chain in one compiled call (control/_fast.py, the same numbers as
+        # the Python chain to round-off) when the attitude law is Eq. (27) itself.
+        self.compiled = bool(compiled) and type(self.attitude) is AttitudeLaw
+        self._consts = None
+        self._fast_plan, self._y_buf, self._have_prev = None, np.zeros(3), False
 
     def reset(self):
         super().reset()
         self.mpc.reset()
         self.plan_ = None
+        self._fast_plan = None
+        self._y_buf = np.zeros(3)
+        self._have_prev = False
         if hasattr(self.attitude, "reset"):
             self.attitude.reset()
 
@@ -167,8 +176,32 @@ class MPCController(_CascadeBase):
             a0 = a_plan if self.accel_source == "plan" else meas.a
         self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts),
                                     self.motors.rpm, self.motors.rate)
+        if self.compiled:
+            self._fast_plan = plan_arrays(self.plan_)
+
+    def _update_compiled(self, t, meas, reference):
+        if self._consts is None:
+            self._consts = tuple(step_constants(self))
+        ref = reference.sample(t)
+        ref_e = reference.sample(t + self.lead_time) if self.lead_time else ref
+        m = self.motors
+        m.rpm, m.rate = np.ascontiguousarray(m.rpm, dtype=float), np.ascontiguousarray(m.rate, dtype=float)
+        rpm, torque, R_des = np.empty(4), np.empty(3), np.empty((3, 3))
+        w_des, dw_des, p_des, v_des, a_des = (np.empty(3) for _ in range(5))
+        thrust, saturated = attitude_step(
+            t, meas.R, meas.w, ref.yaw, ref.yaw_rate, ref.yaw_acc, ref_e.yaw, ref_e.yaw_rate,
+            ref_e.yaw_acc, *self._fast_plan, self._have_prev, self._y_buf, m.rpm, m.rate,
+            rpm, torque, R_des, w_des, dw_des, p_des, v_des, a_des, *self._consts)
+        self._have_prev = True
+        plan = self.plan_
+        return Command(rpm=rpm, thrust=thrust, torque=torque, R_des=R_des, w_des=w_des, dw_des=dw_des,
+                       p_des=p_des, v_des=v_des, a_des=a_des, saturated=bool(saturated),
+                       solver_ok=plan.status == "solved", solve_ms=1e3 * plan.solve_time,
+                       mpc_failures=self.mpc.n_failures)
 
     def update(self, t, meas, reference):
+        if self.compiled:
+            return self._update_compiled(t, meas, reference)
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
         # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
         p, v, a, j, s = self.plan_.evaluate(t)
@@ -191,7 +224,7 @@ TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6)
 plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under 1e-4 m^2 over 6-12 s
 (docs/design.md "Tuned weights")."""
 
-CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal")
+CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff")
 
 
 def make_controller(name, vehicle, mpc_overrides=None, **kw):
@@ -204,4 +237,8 @@ def make_controller(name, vehicle, mpc_overrides=None, **kw):
     if name == "paper-literal":
         return MPCController(vehicle, replace(MPCSettings(), **over),
                              attitude_law=AttitudeLaw(vehicle.inertia, PAPER_LITERAL_GAINS), name=name, **kw)
+    if name in ("mpc-pid", "pid-ff"):  # the baselines of Sec. 4.2 (pid.py imports this module)
+        from .pid import make_mpc_pid, make_pid_ff
+        factory = make_mpc_pid if name == "mpc-pid" else make_pid_ff
+        return factory(vehicle, mpc_overrides=over, **kw)
     raise ValueError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")
