@@ -123,6 +123,13 @@ def cmd_reproduce(args):
     return 0
 
 
+def cmd_bench(args):
+    from .bench import format_bench, run_bench
+    result = run_bench(quick=args.quick, progress=lambda s: _progress(args.quiet or args.json, s))
+    print(json.dumps(result) if args.json else format_bench(result))
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -142,6 +149,13 @@ def build_parser():
     rp.add_argument("--out", default="out")
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_reproduce)
+    b = sub.add_parser("bench", help="speed of the MPC, the attitude step and the closed loop")
+    b.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    from .campaign import add_campaign_parser
+    add_campaign_parser(sub)
     return p
 
 

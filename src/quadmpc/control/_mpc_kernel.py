@@ -71,3 +71,33 @@ def snap_bounds(w, wd, k_f, mass, k_m, w_min, w_max):
         lo += w[i] * k_m * (w_min - w[i]) + d2
     k = 2.0 * k_f / mass
     return k * hi, k * lo
+
+
+@njit(cache=True)
+def predicted_thrust_accel(ref, prev_accel, have_prev, Ts, g, out):
+    """|c| per stage and axis (N, 3), as ``LinearMPC.predicted_thrust_accel``: the larger of
+    the reference's second differences (plus g on z) and the previous plan's, in ``out``."""
+    N = ref.shape[0]
+    h2 = Ts * Ts
+    for r in range(N):
+        k = min(max(r, 1), N - 2)
+        for i in range(3):
+            c = (ref[k + 1, i] - 2.0 * ref[k, i] + ref[k - 1, i]) / h2
+            if i == 2:
+                c += g
+            c = abs(c)
+            if have_prev:
+                c = max(c, abs(prev_accel[r, i]))
+            out[r, i] = c
+
+
+@njit(cache=True)
+def thrust_aligned_limits(c, S, rot, out):
+    """Snap half-widths ``S |d_i| + |c| rot sqrt(1 - d_i^2)`` (N, 3), d = c / |c|."""
+    N = c.shape[0]
+    for r in range(N):
+        n = np.sqrt(c[r, 0] * c[r, 0] + c[r, 1] * c[r, 1] + c[r, 2] * c[r, 2])
+        m = max(n, 1e-9)
+        for i in range(3):
+            d = c[r, i] / m
+            out[r, i] = S * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))

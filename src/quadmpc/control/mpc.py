@@ -62,7 +62,8 @@ import scipy.sparse as sp
 
 from quadmpc.vehicle import G
 
-from ._mpc_kernel import propagate, snap_bounds, unconstrained
+from ._mpc_kernel import (predicted_thrust_accel, propagate, snap_bounds, thrust_aligned_limits,
+                          unconstrained)
 
 __all__ = [
     "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
@@ -379,9 +380,14 @@ class QPSolver(Protocol):
     def warm_start(self, x):
         """Start the next solve from the primal guess ``x`` (may be ignored)."""
 
+    uses_primal_guess: bool
+    """Whether :meth:`warm_start` is used (the shifted previous plan is built only then)."""
+
 
 class OSQPSolver:
     """OSQP 1.x backend: one persistent workspace, ``update(q=, l=, u=)`` per solve."""
+
+    uses_primal_guess = True
 
     def __init__(self, settings):
         self.settings = settings
@@ -468,6 +474,8 @@ class DAQPSolver:
     ``daqp`` is imported on setup, so it is needed only when this backend is chosen.
     """
 
+    uses_primal_guess = False
+
     def __init__(self, settings):
         self.settings = settings
         self._model = None
@@ -489,8 +497,8 @@ class DAQPSolver:
         self._model.settings = {"iter_limit": self.settings.max_iter}
 
     def reset(self):
-        if self._model is not None:
-            self._new_model()
+        """Nothing to forget: DAQP is exact from any starting working set, and rebuilding the
+        model costs about 1.4 ms. A failed solve is retried once on a fresh model instead."""
 
     def warm_start(self, x):
         """DAQP warm-starts from its previous active set; a primal guess is not used."""
@@ -503,6 +511,10 @@ class DAQPSolver:
         if flag < 0:
             return np.full(self._A.shape[1], np.nan), False, f"update failed (exit flag {flag})", 0
         x, _, exitflag, info = self._model.solve()
+        if exitflag != 1 and exitflag != -1:  # not infeasible: retry once from scratch
+            self._new_model()
+            self._model.update(f=np.asarray(q, dtype=float), bupper=u, blower=l)
+            x, _, exitflag, info = self._model.solve()
         ok = exitflag == 1
         text = _DAQP_EXIT.get(int(exitflag), f"exit flag {exitflag}")
         return np.array(x, dtype=float), ok, text, int(info["iterations"])
@@ -745,18 +757,13 @@ class LinearMPC:
 
     def predicted_thrust_accel(self, ref_positions):
         """|c| per stage and axis (N, 3) expected at a(k+1) ... a(k+N): the larger of the
-        reference's (second differences of ``ref_positions``) and the previous plan's, one
-        step on; c = a + g z_w."""
-        Ts = self.settings.Ts
-        ref = np.asarray(ref_positions, dtype=float)
-        c = np.empty_like(ref)
-        c[1:-1] = (ref[2:] - 2.0 * ref[1:-1] + ref[:-2]) / Ts ** 2
-        c[0], c[-1] = c[1], c[-2]
-        c[:, 2] += G
-        c = np.abs(c)
-        if self._prev_accel is not None:
-            np.maximum(c, np.abs(self._prev_accel), out=c)
-        return c
+        reference's (second differences of ``ref_positions``, the end rows repeated) and
+        the previous plan's, one step on; c = a + g z_w."""
+        ref = np.ascontiguousarray(ref_positions, dtype=float)
+        out = np.empty_like(ref)
+        have = self._prev_accel is not None
+        predicted_thrust_accel(ref, self._prev_accel if have else out, have, self.settings.Ts, G, out)
+        return out
 
     def stage_bounds(self, ref_positions, S):
         """Acceleration bounds (N, 3) each and snap half-widths (N, 3) for the next solve,
@@ -769,10 +776,9 @@ class LinearMPC:
                   else adaptive_accel_box(self.vehicle, st, c))
         if st.snap_box == "isotropic":
             return lo, hi, np.full((st.N, 3), S)
-        norm = np.sqrt(np.sum(c * c, axis=1, keepdims=True))
-        d = c / np.maximum(norm, 1e-9)
-        S_rot = norm * (st.rotation_share * self._alpha_max)
-        return lo, hi, S * d + S_rot * np.sqrt(np.clip(1.0 - d * d, 0.0, 1.0))
+        limits = np.empty_like(c)
+        thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
+        return lo, hi, limits
 
     def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
@@ -833,11 +839,13 @@ class LinearMPC:
         failed = []
         if todo:
             q, l, u = self.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S_stage, lo, hi)
+            valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
+                     & ~(l > u).any(axis=1))
         for i in todo:
             backend = self._solvers[i]
-            if self.settings.warm_start and self._prev_snaps is not None:
+            if self.settings.warm_start and self._prev_snaps is not None and backend.uses_primal_guess:
                 backend.warm_start(_shifted(self._prev_snaps[:, i]))
-            bad = _invalid_qp_data(q[i], l[i], u[i])
+            bad = "" if valid[i] else _invalid_qp_data(q[i], l[i], u[i])
             if bad:  # OSQP would reject the update and quietly re-solve the previous QP
                 U, ok, text, iters = None, False, bad, 0
             else:

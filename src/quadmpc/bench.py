@@ -1,0 +1,220 @@
+"""``quadmpc bench``: how fast the controller and the closed loop are, against a reference.
+
+Everything runs in one process, on the paper's vehicle and the ``aggressive`` scenario
+(Eq. 45), after a warm-up flight (numba compilation is timed separately):
+
+1. the MPC step (three axes, vectors built, plan made): median and p99 over the 400
+   steps of the 20 s flight, from :attr:`Plan.solve_time`;
+2. one attitude-rate step of the controller (plan evaluation, flatness, attitude law,
+   allocation, motor-lag handling), median, timed call by call: ours is the compiled step
+   as the compiled loop calls it; ``controller_update_us`` is the Python-facing
+   ``MPCController.update`` (reference sampling and the ``Command`` included);
+3. the closed loop's real-time factor (simulated s per wall-clock s) at the 1 ms step;
+4. the same for the reference implementation, the paper's setup: OSQP at its default
+   settings on the QP of Eq. (21), built afresh and solved cold at every step
+   (``solver="osqp-fresh"``, no shortcut), with the plant and the controller in plain
+   numpy; ratios reference / ours;
+5. MPC step time against the horizon N (plan-only runs) and wall time against flight length;
+6. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed.
+
+Speed claims live here, never in unit tests.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from .control.controllers import MPCController
+from .control.mpc import LinearMPC, MPCSettings, simulate_plan_only
+from .scenarios import SCENARIOS, _initial_state
+from .sim import SimConfig, simulate
+from .vehicle import PAPER
+
+__all__ = ["run_bench", "format_bench"]
+
+REFERENCE_MPC = MPCSettings(solver="osqp-fresh", shortcut=False)
+"""The paper's setup: OSQP defaults, the QP built and solved cold at every step."""
+
+
+class _TimedController:
+    """Delegates to a controller and times each ``update`` call."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.update_times = inner, inner.name, []
+
+    def reset(self):
+        self.inner.reset()
+        self.update_times = []
+
+    def plan(self, t, meas, reference):
+        self.inner.plan(t, meas, reference)
+
+    def update(self, t, meas, reference):
+        t0 = time.perf_counter()
+        cmd = self.inner.update(t, meas, reference)
+        self.update_times.append(time.perf_counter() - t0)
+        return cmd
+
+
+def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=False):
+    """One ``aggressive`` flight; returns (wall s, MPC solve times s, update times s)."""
+    sc = SCENARIOS["aggressive"]
+    ref = sc.make_reference()
+    ctrl = MPCController(PAPER, settings, compiled=compiled)
+    solves = []
+    solve = ctrl.mpc.solve
+
+    def recording(*args):
+        plan = solve(*args)
+        solves.append(plan.solve_time)
+        return plan
+
+    ctrl.mpc.solve = recording
+    runner = _TimedController(ctrl) if timed else ctrl
+    cfg = _config(t_final, plant_backend, fast_loop)
+    t0 = time.perf_counter()
+    res = simulate(PAPER, runner, ref, _initial_state(sc, PAPER, ref), cfg)
+    wall = time.perf_counter() - t0
+    if not res.ok:
+        raise RuntimeError(f"benchmark flight failed: {res.status}")
+    return wall, np.array(solves), np.array(getattr(runner, "update_times", []))
+
+
+def _config(t_final, plant_backend, fast_loop):
+    fields = dict(t_final=t_final, plant_backend=plant_backend)
+    if "fast_loop" in SimConfig.__dataclass_fields__:
+        fields["fast_loop"] = fast_loop
+    return SimConfig(**fields)
+
+
+def _kernel_step_times(n_calls=4000):
+    """The compiled attitude-rate step as the compiled loop calls it (plan evaluation,
+    flatness, Eq. 27, allocation, motor lead), s per call, on a real mid-flight plan."""
+    from .control import _fast as F
+    from .references import AggressiveReference
+    ref = AggressiveReference()
+    ctrl = MPCController(PAPER, MPCSettings())
+    ctrl.reset()
+    sc = SCENARIOS["aggressive"]
+    x0 = _initial_state(sc, PAPER, ref)
+    res = simulate(PAPER, ctrl, ref, x0, _config(1.3, "numba", True))
+    meas_R = np.eye(3)
+    times = 1.3 + ctrl.dt * np.arange(10)
+    samples = [ref.sample(t) for t in times]
+    consts = tuple(F.step_constants(ctrl))
+    pa = F.plan_arrays(ctrl.plan_)
+    y_prev, rpm, rate = np.zeros(3), np.array(ctrl.motors.rpm, float), np.array(ctrl.motors.rate, float)
+    outs = (np.empty(4), np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.empty(3))
+    w = np.array(res.log[["wx", "wy", "wz"]][-1])
+    out = np.empty(n_calls)
+    clock = time.perf_counter_ns
+    for i in range(n_calls + 100):
+        k = i % 10
+        r = samples[k]
+        t0 = clock()
+        F.attitude_step(times[k], meas_R, w, r.yaw, r.yaw_rate, r.yaw_acc, 0.0, 0.0, 0.0, *pa, True, y_prev,
+                        rpm, rate, *outs, *consts)
+        if i >= 100:
+            out[i - 100] = clock() - t0
+    return out * 1e-9
+
+
+def _side(settings, compiled, plant_backend, t_final):
+    wall, solves, _ = _flight(settings, compiled, plant_backend, t_final)
+    _, _, updates = _flight(settings, compiled, plant_backend, min(t_final, 5.0), fast_loop=False, timed=True)
+    step = _kernel_step_times() if compiled else updates
+    return {"mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},
+            "attitude_step_us": {"median": 1e6 * float(np.median(step))},
+            "controller_update_us": {"median": 1e6 * float(np.median(updates))},
+            "realtime_factor": t_final / wall}
+
+
+def _horizon_scaling(Ns, t_final):
+    ref = SCENARIOS["aggressive"].make_reference()
+    out = {}
+    for N in Ns:
+        mpc = LinearMPC(PAPER, replace(MPCSettings(), N=N))
+        times = []
+        solve = mpc.solve
+
+        def recording(*args, _solve=solve, _times=times):
+            plan = _solve(*args)
+            _times.append(plan.solve_time)
+            return plan
+
+        mpc.solve = recording
+        simulate_plan_only(mpc, ref, t_final, p0=np.zeros(3))
+        out[str(N)] = 1e3 * float(np.median(times))
+    return out
+
+
+def _rotorpy_realtime_factor(t_final):
+    try:
+        from rotorpy.controllers.quadrotor_control import SE3Control
+        from rotorpy.environments import Environment
+        from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+        from rotorpy.vehicles.crazyflie_params import quad_params
+        from rotorpy.vehicles.multirotor import Multirotor
+    except ImportError:
+        return None
+    traj = ThreeDCircularTraj(center=np.zeros(3), radius=np.array([1.0, 1.0, 0.0]), freq=np.array([0.2, 0.2, 0.0]))
+    x0 = {"x": traj.update(0.0)["x"], "v": np.zeros(3), "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3),
+          "wind": np.zeros(3), "rotor_speeds": np.full(4, 1788.53)}
+    env = Environment(vehicle=Multirotor(quad_params, initial_state=x0), controller=SE3Control(quad_params),
+                      trajectory=traj, sim_rate=1000)
+    t0 = time.perf_counter()
+    env.run(t_final=t_final, terminate=False, plot=False, animate_bool=False, verbose=False)
+    return t_final / (time.perf_counter() - t0)
+
+
+def run_bench(quick=False, progress=None):
+    """Run the benchmark; returns the JSON-ready dict of ``quadmpc bench --json``."""
+    say = progress or (lambda s: None)
+    t_final = 5.0 if quick else 20.0
+    say("warm-up (compiles the kernels) ...")
+    t0 = time.perf_counter()
+    _flight(MPCSettings(), True, "numba", 0.5)
+    compile_s = time.perf_counter() - t0
+    say("proposed: MPC, attitude step, closed loop ...")
+    ours = _side(MPCSettings(), True, "numba", t_final)
+    say("reference (OSQP defaults built afresh, plain numpy) ...")
+    ref = _side(REFERENCE_MPC, False, "numpy", t_final)
+    speedup = {"mpc_step_ms": {k: ref["mpc_step_ms"][k] / ours["mpc_step_ms"][k] for k in ("median", "p99")},
+               "attitude_step_us": {"median": ref["attitude_step_us"]["median"] / ours["attitude_step_us"]["median"]},
+               "realtime_factor": ours["realtime_factor"] / ref["realtime_factor"]}
+    say("horizon scaling ...")
+    scaling = _horizon_scaling((25, 50, 100, 200), 5.0 if quick else 20.0)
+    say("flight length ...")
+    lengths = {}
+    for T in ((5.0, 10.0) if quick else (10.0, 20.0, 40.0)):
+        wall, _, _ = _flight(MPCSettings(), True, "numba", T)
+        lengths[f"{T:g}"] = wall
+    say("RotorPy SE3Control (if installed) ...")
+    rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
+    return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling,
+            "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
+            "rotorpy_realtime_factor": rotorpy, "quick": bool(quick)}
+
+
+def format_bench(b):
+    """The benchmark as a short table."""
+    r, s = b["reference"], b["speedup"]
+    lines = [f"{'':28} {'quadmpc':>12} {'reference':>12} {'ratio':>8}",
+             f"{'MPC step median (ms)':28} {b['mpc_step_ms']['median']:12.4f} {r['mpc_step_ms']['median']:12.4f} "
+             f"{s['mpc_step_ms']['median']:8.1f}",
+             f"{'MPC step p99 (ms)':28} {b['mpc_step_ms']['p99']:12.4f} {r['mpc_step_ms']['p99']:12.4f} "
+             f"{s['mpc_step_ms']['p99']:8.1f}",
+             f"{'attitude step median (us)':28} {b['attitude_step_us']['median']:12.1f} "
+             f"{r['attitude_step_us']['median']:12.1f} {s['attitude_step_us']['median']:8.1f}",
+             f"{'real-time factor':28} {b['realtime_factor']:12.1f} {r['realtime_factor']:12.2f} "
+             f"{s['realtime_factor']:8.1f}",
+             "MPC step median (ms) by horizon N: " + ", ".join(f"N={k}: {v:.3f}" for k, v in b["horizon_scaling"].items()),
+             "wall time (s) by flight length: " + ", ".join(f"{k} s: {v:.3f}"
+                                                           for k, v in b["wall_time_s_by_flight_length"].items()),
+             f"compilation (first flight): {b['compile_s']:.1f} s",
+             "RotorPy SE3Control real-time factor at 1 ms: " +
+             ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]
+    return "\n".join(lines)
