@@ -224,7 +224,7 @@ TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6)
 plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under 1e-4 m^2 over 6-12 s
 (docs/design.md "Tuned weights")."""
 
-CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff")
+CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff", "proposed-dob")
 
 
 def make_controller(name, vehicle, mpc_overrides=None, **kw):
@@ -241,4 +241,7 @@ def make_controller(name, vehicle, mpc_overrides=None, **kw):
         from .pid import make_mpc_pid, make_pid_ff
         factory = make_mpc_pid if name == "mpc-pid" else make_pid_ff
         return factory(vehicle, mpc_overrides=over, **kw)
+    if name == "proposed-dob":  # ours, beyond the paper (issue 8)
+        from .dob import DOBController
+        return DOBController(vehicle, replace(MPCSettings(), **over), name=name, **kw)
     raise ValueError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")

@@ -803,7 +803,7 @@ class LinearMPC:
         u[:, N:] = S
         return q, l, u
 
-    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate):
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None):
         """Plan the next N snaps per axis from the current state.
 
         Parameters
@@ -817,6 +817,11 @@ class LinearMPC:
             Reference positions at t + Ts, ..., t + N Ts, m (Gamma of Eq. 11).
         motor_rpm, motor_rate : array_like, shape (4,)
             Motor speeds (RPM) and their rates (RPM/s) for the snap box (Eq. 19).
+        accel_offset : array_like, shape (3,), optional
+            A known external acceleration f / m (m/s^2, world frame) that the thrust does not
+            have to produce: the planned kinematic acceleration is a = c - g z_w + offset,
+            so the acceleration bounds, which bound the thrust acceleration c, shift by it
+            (``proposed-dob``; docs/design.md "Disturbance observer").
 
         Returns
         -------
@@ -827,6 +832,9 @@ class LinearMPC:
         x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
         lo, hi, S_stage = self.stage_bounds(ref, S_half)
+        if accel_offset is not None:
+            off = np.asarray(accel_offset, dtype=float)
+            lo, hi = lo + off, hi + off
         snaps = np.empty((N, 3))
         todo = range(3)
         axis_status, iterations = ["solved"] * 3, [0] * 3

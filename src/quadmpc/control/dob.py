@@ -1,0 +1,140 @@
+"""Beyond the paper: reject the disturbance instead of riding it out (issue 8).
+
+The paper's position loop has no integral action and no disturbance estimate, and its
+attitude law meets the torque disturbance with a blind sliding-mode term, h_max sgn(w_e)
+(Eq. 27). ``proposed-dob`` adds a disturbance observer and uses its estimates:
+
+* **Force (world frame).** Eq. (5) with the disturbance, m a = T R z_b - m g z_w + f,
+  solved for f with the measured acceleration and attitude and the thrust of the motor
+  speeds the controller's own motor model predicts (no motor-speed sensor), then a
+  first-order low-pass filter with time constant ``force_tau``:
+  ``f_hat += (dt / (force_tau + dt)) (m a_meas - T_pred R_meas z_b + m g z_w - f_hat)``.
+  The acceleration is measured (Table 6: 0.03 m/s^2), so this is the momentum observer's
+  result without differentiating the velocity (0.05 m/s noise).
+* **Torque (body frame).** A momentum observer on Eq. (22): with L = J w,
+  ``r = K (L - L(0) - integral(tau_pred - w x J w + r) dt)``, so ``r' = K (tau_ext - r)``:
+  a first-order estimate of the external torque that needs no angular acceleration
+  (the integral by the trapezoid rule over each attitude step).
+* **Use.** The force estimate enters the MPC as a known acceleration offset (the bounds on
+  the thrust acceleration shift by f_hat / m, :meth:`LinearMPC.solve` ``accel_offset``) and
+  the thrust direction of Eq. (35): T z_b = m (a + g z_w) - f_hat. The torque estimate
+  replaces the sliding-mode term: u = Eq. (27) with h_max = 0, minus tau_hat.
+
+The choice and its measured behaviour are in docs/design.md "Disturbance observer".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..vehicle import G
+from .attitude import PROPOSED_GAINS, AttitudeLaw
+from .controllers import MPCController
+from .mpc import MPCSettings
+
+__all__ = ["ObserverSettings", "DisturbanceObserver", "DOBAttitudeLaw", "DOBController"]
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """Bandwidths of the disturbance observer.
+
+    Attributes
+    ----------
+    force_tau : float, s. Time constant of the force estimate's low-pass filter.
+    torque_gain : float, 1/s. Bandwidth K of the momentum observer of the torque.
+    """
+
+    force_tau: float = 0.05
+    torque_gain: float = 20.0
+
+    def __post_init__(self):
+        for name in ("force_tau", "torque_gain"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"observer {name}: must be a positive number, got {v}")
+
+
+class DisturbanceObserver:
+    """Estimates of the external force (world, N) and torque (body, N m), updated once per
+    attitude step from the measurement and the predicted motor speeds."""
+
+    def __init__(self, vehicle, dt, settings=ObserverSettings()):
+        self.vehicle, self.dt, self.settings = vehicle, float(dt), settings
+        self._alpha = self.dt / (settings.force_tau + self.dt)
+        self.reset()
+
+    def reset(self):
+        self.force = np.zeros(3)
+        self.torque = np.zeros(3)
+        self._L0 = None
+        self._integral = np.zeros(3)
+
+    def update(self, meas, rpm):
+        """One step with the measurement ``meas`` and the motor speeds ``rpm`` (RPM) that
+        produced the current thrust and torque (the motor model's prediction)."""
+        v = self.vehicle
+        wrench = v.mixer @ (np.asarray(rpm, dtype=float) ** 2)     # Eq. (3): [tau, T]
+        R = meas.R
+        f_raw = v.mass * meas.a - wrench[3] * R[:, 2] + v.mass * G * _E3   # Eq. (5) for f
+        self.force = self.force + self._alpha * (f_raw - self.force)
+        L = v.inertia @ meas.w
+        drive = wrench[:3] - np.cross(meas.w, L)                       # tau - w x J w, Eq. (22)
+        if self._L0 is None:
+            self._L0 = L.copy()
+        else:  # trapezoid over the last step (the motor speeds move within it), r explicit
+            self._integral = self._integral + self.dt * (0.5 * (self._drive + drive) + self.torque)
+        self._drive = drive
+        self.torque = self.settings.torque_gain * (L - self._L0 - self._integral)   # momentum observer
+        return self.force, self.torque
+
+
+class DOBAttitudeLaw(AttitudeLaw):
+    """Eq. (27) with the sliding-mode term replaced by the torque estimate:
+    u = J [dw^d - zeta + K1 w_e + robust w_e + K_R log R_e] - tau_hat."""
+
+    def __init__(self, J, gains=PROPOSED_GAINS):
+        super().__init__(J, replace(gains, h_max=0.0))
+        self.tau_hat = np.zeros(3)
+
+    def torque(self, R, w, R_des, w_des, dw_des):
+        return super().torque(R, w, R_des, w_des, dw_des) - self.tau_hat
+
+
+class DOBController(MPCController):
+    """``proposed`` (Table 2 MPC, Eq. 27 with K_R) plus the disturbance observer."""
+
+    def __init__(self, vehicle, mpc_settings=MPCSettings(), name="proposed-dob", observer=ObserverSettings(),
+                 dt_attitude=5e-3, **kw):
+        super().__init__(vehicle, mpc_settings, attitude_law=DOBAttitudeLaw(vehicle.inertia), name=name,
+                         dt_attitude=dt_attitude, compiled=False, **kw)
+        self.observer = DisturbanceObserver(vehicle, dt_attitude, observer)
+
+    def reset(self):
+        super().reset()
+        self.observer.reset()
+        self.attitude.tau_hat = np.zeros(3)
+
+    def plan(self, t, meas, reference):
+        st = self.mpc.settings
+        ts = t + st.Ts * np.arange(1, st.N + 1)
+        if self.plan_ is None:
+            a0, j0 = meas.a, np.zeros(3)
+        else:
+            _, _, a0, j0, _ = self.plan_.evaluate(t)
+        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts), self.motors.rpm,
+                                    self.motors.rate, accel_offset=self.observer.force / self.vehicle.mass)
+
+    def update(self, t, meas, reference):
+        # the motors now run at the speeds predicted after the previous command
+        f_hat, tau_hat = self.observer.update(meas, self.motors.rpm)
+        self.attitude.tau_hat = tau_hat
+        p, v, a, j, s = self.plan_.evaluate(t)
+        ref = reference.sample(t)
+        flat = self._flat(a - f_hat / self.vehicle.mass, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)  # Eq. (35)
+        return self._finish(meas, flat, None, p_des=p, v_des=v, a_des=a,
+                            solver_ok=self.plan_.status == "solved",
+                            solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
