@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .plant import NO_DISTURBANCE, P, Plant, Q, RPM, V, W
+from .control.allocation import AllocationError
 from .references import TabulatedReference
 from .sensors import NO_NOISE, Sensor, rng_streams
 from .so3 import quat_to_rot, rot_to_euler_zxy
@@ -91,6 +92,11 @@ class SimConfig:
     max_speed : float, m/s
     max_rate : float, rad/s
     plant_backend : "numba" (compiled) or "numpy" (the plain reference), see Plant
+    fast_loop : bool
+        Let :func:`simulate` fly a compiled ``MPCController`` through the compiled loop of
+        :mod:`quadmpc._loop` (the same log to round-off and the same status, about 5x
+        faster, benchmarks/closed_loop.py) when it can: a position reference, the built-in
+        sensor, the numba plant. False forces the Python loop below.
     """
 
     t_final: float = 20.0
@@ -101,6 +107,7 @@ class SimConfig:
     max_speed: float = 100.0
     max_rate: float = 200.0
     plant_backend: str = "numba"
+    fast_loop: bool = True
 
     def __post_init__(self):
         for k in ("t_final", "dt_physics", "dt_attitude", "dt_position"):
@@ -272,6 +279,10 @@ def simulate(vehicle, controller, reference, x0, config=SimConfig(), noise=NO_NO
         Never raises for a flight that goes wrong: the status says what happened.
     """
     cfg = config
+    if (cfg.fast_loop and getattr(controller, "compiled", False) and sensor is None
+            and cfg.plant_backend == "numba" and hasattr(reference, "sample_many")):
+        from ._loop import simulate_compiled  # the 200 Hz level compiled (issue 5)
+        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed)
     plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend)
     if sensor is None:
         sensor = Sensor(noise, rng_streams(seed, 1)[0])
@@ -296,7 +307,7 @@ def simulate(vehicle, controller, reference, x0, config=SimConfig(), noise=NO_NO
             if k % n_plan == 0:
                 controller.plan(t, meas, reference)
             cmd = controller.update(t, meas, reference)
-        except FloatingPointError as e:  # a stage detected a non-finite number
+        except (FloatingPointError, AllocationError) as e:  # a stage detected a non-finite number
             status = f"controller stopped at t={t:.3f} s: {e}"
             break
         if not np.all(np.isfinite(cmd.rpm)):

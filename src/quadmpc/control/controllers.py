@@ -24,7 +24,7 @@ from ..vehicle import G
 from .allocation import Allocator
 from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
 from .flatness import FlatState, flat_to_attitude
-from ._fast import attitude_step, plan_arrays, step_constants
+from ._fast import attitude_step, plan_arrays, plan_eval, step_constants
 from .mpc import LinearMPC, MPCSettings
 
 __all__ = ["MotorLead", "AttitudeOnlyController", "MPCController", "make_controller",
@@ -172,7 +172,12 @@ class MPCController(_CascadeBase):
         if self.plan_ is None:
             a0, j0 = meas.a, np.zeros(3)
         else:
-            _, _, a_plan, j0, _ = self.plan_.evaluate(t)
+            if self._fast_plan is not None:  # the same numbers as Plan.evaluate, compiled
+                out = [np.empty(3) for _ in range(5)]
+                plan_eval(t, *self._fast_plan, *out)
+                a_plan, j0 = out[2], out[3]
+            else:
+                _, _, a_plan, j0, _ = self.plan_.evaluate(t)
             a0 = a_plan if self.accel_source == "plan" else meas.a
         self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts),
                                     self.motors.rpm, self.motors.rate)

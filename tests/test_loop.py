@@ -1,0 +1,192 @@
+"""The compiled closed loop (quadmpc._loop) against the Python loop of quadmpc.sim.simulate.
+
+Both fly the same controller on the same flight; the logs must agree column by column
+to LOOP_RTOL of the column's scale (``solve_ms`` is wall-clock time and is left out)
+and the statuses must be the same string, on: the Table 6 noise with the 9-11 s force,
+inverted flight, the motor lead, a divergence, a non-finite plant state and a controller
+that raises FloatingPointError mid-interval. The controller's state after the flight
+(motor lead, y_prev, plan) must agree too.
+
+The remaining differences are BLAS round-off (numpy's ``@`` of the attitude noise,
+``dot``), a few ulp per step; the noise-free flights agree bit for bit today, but only
+LOOP_RTOL is asserted.
+"""
+import numpy as np
+import pytest
+
+import quadmpc._loop as loop
+from quadmpc.control.controllers import make_controller
+from quadmpc.plant import Disturbance, make_state
+from quadmpc.references import AggressiveReference
+from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, run_scenario
+from quadmpc.sensors import TABLE6, Sensor, rng_streams
+from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
+from quadmpc.vehicle import PAPER
+
+LOOP_RTOL = 1e-8
+"""Agreement of a log column, relative to the column's largest magnitude."""
+
+_COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c != "solve_ms"]
+
+
+def _assert_same_log(fast, slow):
+    assert fast.log.columns == slow.log.columns
+    assert fast.log.data.shape == slow.log.data.shape
+    for i in _COMPARED:
+        a, b = fast.log.data[:, i], slow.log.data[:, i]
+        assert np.array_equal(np.isnan(a), np.isnan(b)), LOG_COLUMNS[i]
+        ok = ~np.isnan(b)
+        if not ok.any():
+            continue
+        scale = np.max(np.abs(b[ok]))
+        err = np.max(np.abs(a[ok] - b[ok]))
+        assert err <= LOOP_RTOL * scale, f"{LOG_COLUMNS[i]}: {err:.3g} above {LOOP_RTOL:g} x {scale:.3g}"
+
+
+def _both(run):
+    """``run(fast_loop)`` for the compiled and the Python loop; checks the compiled one
+    is really taken. Returns (compiled, python) results."""
+    calls = []
+    real = loop.simulate_compiled
+
+    def counting(*args):
+        calls.append(1)
+        return real(*args)
+
+    loop.simulate_compiled = counting
+    try:
+        fast = run(True)
+        assert calls, "simulate did not take the compiled loop"
+        slow = run(False)
+        assert len(calls) == 1, "SimConfig(fast_loop=False) still took the compiled loop"
+    finally:
+        loop.simulate_compiled = real
+    return fast, slow
+
+
+def _fly(reference, t_final, disturbance, x0=None, noise=None, **controller_kw):
+    """A ``proposed`` flight with the controllers kept, for both loops."""
+    ctrls = []
+
+    def run(fast):
+        ctrl = make_controller("proposed", PAPER, **controller_kw)
+        ctrls.append(ctrl)
+        kw = {} if noise is None else {"noise": noise, "seed": 4}
+        return simulate(PAPER, ctrl, reference, make_state(vehicle=PAPER) if x0 is None else x0,
+                        SimConfig(t_final=t_final, fast_loop=fast), disturbance=disturbance, **kw)
+
+    fast, slow = _both(run)
+    return fast, slow, ctrls
+
+
+def _assert_same_controller_state(a, b):
+    np.testing.assert_allclose(a.motors.rpm, b.motors.rpm, rtol=LOOP_RTOL)
+    np.testing.assert_allclose(a.motors.rate, b.motors.rate, rtol=LOOP_RTOL, atol=LOOP_RTOL * 1e4)
+    np.testing.assert_allclose(a._y_buf, b._y_buf, rtol=0, atol=LOOP_RTOL)
+    assert a._have_prev == b._have_prev
+    assert a.plan_.t0 == b.plan_.t0 and a.mpc.n_solves == b.mpc.n_solves
+
+
+def test_block_of_uniforms_is_the_per_step_stream():
+    block = rng_streams(5, 1)[0].uniform(-1.0, 1.0, size=(300, 15))
+    g = rng_streams(5, 1)[0]
+    assert np.array_equal(block, np.array([g.uniform(-1.0, 1.0, size=15) for _ in range(300)]))
+    # and the Sensor draws exactly these, 15 per measured step
+    s = Sensor(TABLE6, rng_streams(5, 1)[0])
+    x = make_state(vehicle=PAPER)
+    m = [s.measure(0.0, x, np.zeros(3)) for _ in range(3)]
+    np.testing.assert_array_equal([mi.p for mi in m], x[:3] + TABLE6.position * block[:3, 0:3])
+
+
+@pytest.mark.parametrize("name, t_final", [("aggressive-disturbed", 12.0), ("acrobatic", 2.0)])
+def test_scenarios_agree(name, t_final):
+    fast, slow = _both(lambda f: run_scenario(name, config=SimConfig(t_final=t_final, fast_loop=f)))
+    assert fast.status == slow.status == "ok"
+    _assert_same_log(fast, slow)
+    assert len(fast.log) == round(t_final / 5e-3) + 1
+    if name == "aggressive-disturbed":  # the force really is in the log, and the noise
+        assert np.max(fast.log["f_ext_x"]) == 2.5
+        assert 0.02 < np.max(np.abs(fast.log["x_meas"] - fast.log["x"])) <= 0.05
+
+
+def test_inverted_flight_and_controller_state_agree():
+    sc = SCENARIOS["acrobatic"]
+    ref = sc.make_reference()
+    fast, slow, (cf, cs) = _fly(ref, 1.5, _disturbance(sc, PAPER, ref, 0), x0=_initial_state(sc, PAPER, ref),
+                                mpc_overrides=sc.mpc_overrides)
+    assert fast.status == slow.status == "ok"
+    _assert_same_log(fast, slow)
+    _assert_same_controller_state(cf, cs)
+
+
+def test_motor_lead_and_noise_agree():
+    fast, slow, (cf, cs) = _fly(AggressiveReference(), 1.0, Disturbance(), noise=TABLE6, lead=True)
+    assert fast.status == slow.status == "ok"
+    _assert_same_log(fast, slow)
+    _assert_same_controller_state(cf, cs)
+
+
+def test_divergence_agrees():
+    push = np.array([0.0, 400.0, 0.0])  # N: 400 m/s^2 sideways, far beyond the thrust
+    fast, slow, _ = _fly(AggressiveReference(), 2.0, Disturbance(force_W=lambda t: push))
+    assert fast.status.startswith("diverged at t=") and "speed" in fast.status
+    assert fast.status == slow.status
+    _assert_same_log(fast, slow)
+
+
+def test_non_finite_state_agrees():
+    def force(t):  # NaN from t = 1.0125 s: inside the RK4 stages of the step at 1.010 s
+        return np.full(3, np.nan) if t >= 1.0125 else np.zeros(3)
+
+    fast, slow, _ = _fly(AggressiveReference(), 2.0, Disturbance(force_W=force))
+    assert fast.status == slow.status == "non-finite state at t=1.015 s"
+    assert len(fast.log) == len(slow.log) == 203
+    _assert_same_log(fast, slow)
+
+
+class _YawGoesNaN(AggressiveReference):
+    """Eq. (45) whose yaw is NaN from 1.0125 s: the attitude law then raises
+    FloatingPointError inside the compiled step, mid MPC interval (step 203)."""
+
+    def sample_many(self, ts):
+        D, Y = super().sample_many(ts)
+        Y[:, np.asarray(ts) >= 1.0125] = np.nan
+        return D, Y
+
+
+def test_controller_error_mid_interval_agrees():
+    fast, slow, (cf, cs) = _fly(_YawGoesNaN(), 2.0, Disturbance())
+    assert fast.status == slow.status
+    assert fast.status == ("controller stopped at t=1.015 s: attitude law produced a non-finite "
+                           "torque or thrust")
+    assert len(fast.log) == len(slow.log) == 203
+    _assert_same_log(fast, slow)
+    np.testing.assert_allclose(cf.motors.rpm, cs.motors.rpm, rtol=LOOP_RTOL)
+    assert cf._have_prev and cs._have_prev
+
+
+@pytest.mark.parametrize("case", ["numpy plant", "sensor", "python controller"])
+def test_hook_keeps_the_python_loop_where_it_must(case, monkeypatch):
+    def refuse(*args):
+        raise AssertionError("compiled loop taken")
+
+    monkeypatch.setattr(loop, "simulate_compiled", refuse)
+    ctrl = make_controller("proposed", PAPER, compiled=case != "python controller")
+    kw = {"sensor": Sensor()} if case == "sensor" else {}
+    cfg = SimConfig(t_final=0.1, plant_backend="numpy" if case == "numpy plant" else "numba")
+    r = simulate(PAPER, ctrl, AggressiveReference(), make_state(vehicle=PAPER), cfg, **kw)
+    assert r.status == "ok" and len(r.log) == 21
+
+
+def test_a_controller_that_overrides_update_is_refused_loudly():
+    from quadmpc.control.controllers import MPCController
+
+    class Custom(MPCController):
+        def update(self, t, meas, reference):
+            return super().update(t, meas, reference)
+
+    with pytest.raises(TypeError, match="overrides update"):
+        simulate(PAPER, Custom(PAPER), AggressiveReference(), make_state(vehicle=PAPER), SimConfig(t_final=0.1))
+    r = simulate(PAPER, Custom(PAPER), AggressiveReference(), make_state(vehicle=PAPER),
+                 SimConfig(t_final=0.1, fast_loop=False))
+    assert r.status == "ok"
