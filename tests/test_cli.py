@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from quadmpc.cli import main
@@ -60,3 +61,51 @@ def test_unwritable_output_folder(tmp_path, capsys):
 def test_console_entry_point_runs():
     r = subprocess.run([sys.executable, "-m", "quadmpc.cli", "run", "nope"], capture_output=True, text=True)
     assert r.returncode == 2 and "unknown scenario" in r.stderr and "Traceback" not in r.stderr
+
+
+def _waypoints_csv(tmp_path, rows=None):
+    f = tmp_path / "wp.csv"
+    rows = rows or ["t,x,y,z,yaw"] + [f"{t},{np.cos(t / 2)},{np.sin(t / 2)},{1 + 0.1 * t},0" for t in range(0, 9)]
+    f.write_text("\n".join(rows) + "\n")
+    return f
+
+
+def test_run_waypoints_json_halves_and_start(tmp_path, capsys):
+    f = _waypoints_csv(tmp_path)
+    assert main(["run", "--waypoints", str(f), "--json", "--quiet", "--start", "0,0,0.5", "--out",
+                 str(tmp_path / "out")]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    c = obj["controllers"]["proposed"]
+    assert c["status"] == "ok" and set(c["mse"]) == {"0-4", "4-8"}
+    assert c["mse"]["4-8"][2] < 1e-2            # tracks the climb after the start offset
+    assert (tmp_path / "out" / "wp_proposed.csv").exists() and (tmp_path / "out" / "wp.png").exists()
+
+
+@pytest.mark.parametrize("rows, word", [
+    (["t,x,y,z", "0,0,0,1", "1,1,0,nan"], "not finite"),
+    (["t,x,y,z", "0,0,0,1", "0,1,0,1"], "is not greater than"),
+    (["t,x,y", "0,0,0"], "line"),
+])
+def test_bad_waypoint_file_is_one_line_exit_2(tmp_path, capsys, rows, word):
+    f = _waypoints_csv(tmp_path, rows)
+    assert main(["run", "--waypoints", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert word in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["run"], "either a SCENARIO or --waypoints"),
+    (["run", "aggressive", "--start", "1,2,3"], "--start applies"),
+    (["run", "aggressive", "--windows", "0-30"], "lasts 20 s"),
+])
+def test_run_argument_combinations_are_checked(capsys, argv, word):
+    assert main(argv) == 2
+    assert word in capsys.readouterr().err
+
+
+def test_run_baseline_json_shape(capsys):
+    assert main(["run", "lemniscate", "--controller", "pid-ff", "--json", "--quiet"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    c = obj["controllers"]["pid-ff"]
+    assert c["status"] == "ok" and set(c) == {"status", "mse", "rmse", "max_error", "mpc_solve_ms"}
+    assert c["mpc_solve_ms"] is None   # no MPC in pid-ff

@@ -47,3 +47,41 @@ def test_a_broken_controller_fails_these_thresholds():
     res = simulate(PAPER, ctrl, sc.make_reference(), make_state(vehicle=PAPER), SimConfig(t_final=20.0))
     m = tracking_metrics(res.log.t, res.log.position(), res.log.reference_position(), sc.windows)
     assert res.status != "ok" or np.any(m.mse["10-20"] > 1e-4)
+
+
+# End to end, one per scenario (issue 4): thresholds a broken controller fails ------------------
+def test_attitude_scenario_converges_and_paper_literal_does_not():
+    """Fig. 3: proposed below 1e-4 rad^2 after 2 s; Eq. (27) as printed (K_R = 1) is far off."""
+    good = run_scenario("attitude", "proposed")
+    literal = run_scenario("attitude", "paper-literal")
+    assert good.status == literal.status == "ok"
+    assert np.all(good.mse["2-10"] < 1e-4), good.mse["2-10"]
+    assert np.any(literal.mse["2-10"] > 1e-2), literal.mse["2-10"]
+
+
+def test_attitude_disturbed_stays_close_under_noise_and_torque():
+    r = run_scenario("attitude-disturbed", "proposed")
+    assert r.status == "ok"
+    assert np.all(r.mse["2-10"] < 1e-3), r.mse["2-10"]   # measured ~1.5e-4 (observation errors 0.1)
+
+
+def test_lemniscate_loops_realise_the_plan_and_pid_ff_tracks():
+    r = run_scenario("lemniscate", "proposed")
+    floor = run_scenario("lemniscate", "proposed", plan_only=True)
+    assert r.status == "ok"
+    assert np.all(r.mse["6-12"] <= 2 * floor.mse["6-12"] + 2e-5), (r.mse["6-12"], floor.mse["6-12"])
+    pid = run_scenario("lemniscate", "pid-ff")
+    assert pid.status == "ok" and np.all(pid.mse["6-12"] < 0.02), pid.mse["6-12"]
+
+
+def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
+    """Issue 3: the 2 pi pitch manoeuvre with no singularity and no crash (tracking accuracy
+    on the loop is not yet met: docs/design.md Status)."""
+    from quadmpc.so3 import quat_to_rot
+    r = run_scenario("acrobatic", "proposed")
+    assert r.status == "ok"
+    q = r.log[["qw", "qx", "qy", "qz"]]
+    zb = np.array([quat_to_rot(qi)[:, 2] for qi in q])
+    pitch = np.unwrap(np.arctan2(zb[:, 0], zb[:, 2]))
+    assert np.ptp(pitch) > 2 * np.pi
+    assert np.all(np.isfinite(r.log.data[:, 1:14]))

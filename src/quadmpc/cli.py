@@ -29,6 +29,25 @@ def _progress(quiet, text):
         print(text, file=sys.stderr, flush=True)
 
 
+class Progress:
+    """A one-line progress display on stderr: ``[k/n] what ... elapsed, ETA``."""
+
+    def __init__(self, total, quiet=False):
+        import time
+        self.total, self.quiet, self.done, self._clock = max(int(total), 1), quiet, 0, time.perf_counter
+        self.t0 = self._clock()
+
+    def __call__(self, text):
+        if self.quiet:
+            return
+        elapsed = self._clock() - self.t0
+        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        eta_txt = f", ETA {eta:.0f} s" if self.done else ""
+        print(f"[{self.done + 1}/{self.total}] {text} ({elapsed:.0f} s elapsed{eta_txt})",
+              file=sys.stderr, flush=True)
+        self.done += 1
+
+
 def _out_dir(path):
     out = Path(path)
     try:
@@ -44,8 +63,10 @@ def _out_dir(path):
 def _controllers(arg, scenario):
     from .control.controllers import CONTROLLER_NAMES
     if arg == "all":
+        if scenario.attitude_only:
+            return ["proposed", "paper-literal"]
         return list(dict.fromkeys(list(scenario.controllers) + ["proposed-tuned", "paper-literal"]))
-    known = set(CONTROLLER_NAMES) | {"mpc-pid", "pid-ff"}
+    known = set(CONTROLLER_NAMES)
     if arg not in known:
         raise UsageError(f"unknown controller '{arg}' (known: {', '.join(sorted(known))}, all)")
     return [arg]
@@ -79,32 +100,80 @@ def cmd_scenarios(args):
 
 def _run_one(sc, name, args, vehicle, windows, out):
     from .scenarios import run_scenario
-    if name in ("mpc-pid", "pid-ff"):
+    if args.plan_only and name in ("pid-ff", "paper-literal", "mpc-pid"):
         from .scenarios import RunResult
-        return RunResult(sc.name, name, "not implemented yet (issue 4)", {}, np.full(3, np.nan),
-                         np.full(3, np.nan), None)
+        floor = {"paper-literal": "proposed", "mpc-pid": "proposed"}.get(name)
+        if floor is None:
+            return RunResult(sc.name, name, "no plan-only floor (pid-ff has no MPC)", {},
+                             np.full(3, np.nan), np.full(3, np.nan), None)
+        r = run_scenario(sc, floor, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=True)
+        r.controller = name   # the same MPC and weights as proposed: the same floor
+        return r
     r = run_scenario(sc, name, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=args.plan_only)
     if out is not None and r.log is not None:
         r.log.to_csv(out / f"{sc.name}_{name}.csv")
     return r
 
 
+def _parse_start(text):
+    try:
+        start = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise UsageError(f"--start '{text}': expected x,y,z in metres") from None
+    if start.shape != (3,) or not np.all(np.isfinite(start)):
+        raise UsageError(f"--start '{text}': expected three finite numbers x,y,z")
+    return tuple(start)
+
+
+def _waypoint_scenario(args):
+    """A scenario from the user's CSV: at rest at the first waypoint (or --start), windows
+    the first and second half of the flight."""
+    from .references import load_waypoints_csv
+    from .scenarios import Scenario
+    ref = load_waypoints_csv(args.waypoints)
+    if ref.duration <= 0.0:
+        raise UsageError(f"{args.waypoints}: the waypoints span no time (last t = {ref.duration:g} s)")
+    start = _parse_start(args.start) if args.start else tuple(ref.positions([0.0])[0])
+    half = ref.duration / 2.0
+    name = Path(args.waypoints).stem
+    return Scenario(name, f"Waypoints from {args.waypoints}", "user", lambda: ref, start, ref.duration,
+                    ((0.0, half), (half, ref.duration)), ("proposed",))
+
+
 def cmd_run(args):
     from .metrics import format_window, parse_windows
     from .scenarios import get_scenario
     from .vehicle import PAPER, load_vehicle
-    try:
-        sc = get_scenario(args.scenario)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    if (args.scenario is None) == (args.waypoints is None):
+        raise UsageError("give either a SCENARIO or --waypoints FILE.csv (see 'quadmpc scenarios')")
+    if args.start and not args.waypoints:
+        raise UsageError("--start applies to --waypoints flights only")
+    if args.waypoints:
+        sc = _waypoint_scenario(args)
+    else:
+        try:
+            sc = get_scenario(args.scenario)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
     vehicle = load_vehicle(args.vehicle) if args.vehicle else PAPER
     windows = parse_windows(args.windows) if args.windows else None
+    if windows and any(b > sc.t_final + 1e-9 for _, b in windows):
+        raise UsageError(f"--windows: the flight lasts {sc.t_final:g} s")
     names = _controllers(args.controller, sc)
     out = _out_dir(args.out) if args.out else None
     results = []
+    progress = Progress(len(names), args.quiet or args.json)
     for name in names:
-        _progress(args.quiet or args.json, f"flying {name} on {sc.name} ...")
+        progress(f"flying {name} on {sc.name}")
         results.append(_run_one(sc, name, args, vehicle, windows, out))
+    if out is not None and not args.plan_only:
+        from .plots import attitude_figure, trajectory_figure
+        flown = {r.controller: r for r in results if r.log is not None}
+        if flown:
+            if sc.attitude_only:
+                attitude_figure(sc, flown, out / f"{sc.name}.png")
+            else:
+                trajectory_figure(sc, flown, out / f"{sc.name}.png")
     labels = [format_window(w) for w in (windows or sc.windows)]
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": args.seed,
@@ -118,7 +187,7 @@ def cmd_run(args):
 def cmd_reproduce(args):
     from .report import reproduce
     out = _out_dir(args.out)
-    path = reproduce(out, progress=lambda s: _progress(args.quiet, s))
+    path = reproduce(out, progress=lambda total: Progress(total, args.quiet))
     print(f"report written to {path}")
     return 0
 
@@ -135,8 +204,11 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("scenarios", help="list the paper's scenarios").set_defaults(func=cmd_scenarios)
     r = sub.add_parser("run", help="fly a scenario")
-    r.add_argument("scenario")
-    r.add_argument("--controller", default="proposed")
+    r.add_argument("scenario", nargs="?", help="a scenario of 'quadmpc scenarios'")
+    r.add_argument("--waypoints", help="CSV of t,x,y,z[,yaw] waypoints instead of a scenario")
+    r.add_argument("--start", help="x,y,z start (m) of a --waypoints flight; default the first waypoint")
+    r.add_argument("--controller", default="proposed",
+                   help="proposed, proposed-tuned, paper-literal, mpc-pid, pid-ff or all")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--vehicle", help="vehicle TOML file")
     r.add_argument("--windows", help="MSE windows, e.g. 0-10,10-20")

@@ -48,10 +48,10 @@ def trajectory_figure(scenario, results, path):
     ]
     for i, (title, act, des, labels) in enumerate(panels):
         ax = fig.add_subplot(2, 3, i + 2)
-        _series(ax, t, des, [f"{l} desired" for l in labels], "-", lw=2.0)
-        for y, c in zip(act.T, ("tab:red", "tab:purple", "tab:brown")):
-            ax.plot(t, y, "--", color=c, lw=1.0)
-        ax.plot([], [], "k--", lw=1.0, label="actual (proposed)")
+        for y, d, lab, c in zip(act.T, des.T, labels, ("tab:blue", "tab:orange", "tab:green")):
+            ax.plot(t, d, "-", color=c, lw=3.0, alpha=0.35, label=f"{lab} desired")
+            ax.plot(t, y, "--", color=c, lw=1.1, label=f"{lab} actual")
+        ax.text(0.01, 0.02, f"actual: {main.controller}", transform=ax.transAxes, fontsize=7)
         ax.set_title(title)
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
@@ -62,28 +62,28 @@ def trajectory_figure(scenario, results, path):
     return path
 
 
-def attitude_figure(scenario, result, path):
-    """Figs. 3-4: attitude and body rates, actual against desired."""
-    L = result.log
-    t = L.t
+def attitude_figure(scenario, results, path):
+    """Figs. 3-4: attitude and body rates of each controller (a dict name -> result, or
+    one result), actual against desired."""
+    if not isinstance(results, dict):
+        results = {getattr(results, "controller", "proposed"): results}
+    first = next(iter(results.values())).log
+    t = first.t
     fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     fig.suptitle(scenario.title)
-    for k, (a, d, unit) in enumerate((("roll", "roll_des", "rad"), ("pitch", "pitch_des", "rad"),
-                                      ("yaw", "yaw_des", "rad"))):
-        ax = axes[0, k]
-        ax.plot(t, L[d], "b-", lw=2, label="desired")
-        ax.plot(t, L[a], "r--", lw=1, label="actual")
-        ax.set_ylabel(f"{a} ({unit})")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    for k, (a, d) in enumerate((("wx", "wx_des"), ("wy", "wy_des"), ("wz", "wz_des"))):
-        ax = axes[1, k]
-        ax.plot(t, L[d], "b-", lw=2, label="desired")
-        ax.plot(t, L[a], "r--", lw=1, label="actual")
-        ax.set_ylabel(f"{a} (rad/s)")
-        ax.set_xlabel("t (s)")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
+    rows = ((("roll", "roll_des"), ("pitch", "pitch_des"), ("yaw", "yaw_des")),
+            (("wx", "wx_des"), ("wy", "wy_des"), ("wz", "wz_des")))
+    for i, row in enumerate(rows):
+        for k, (a, d) in enumerate(row):
+            ax = axes[i, k]
+            ax.plot(t, first[d], "b-", lw=2, label="desired")
+            for name, r in results.items():
+                ax.plot(r.log.t, r.log[a], "--", color=_COLORS.get(name, "tab:red"), lw=1, label=f"actual ({name})")
+            ax.set_ylabel(f"{a} ({'rad' if i == 0 else 'rad/s'})")
+            if i == 1:
+                ax.set_xlabel("t (s)")
+            ax.legend(fontsize=8)
+            ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -1,4 +1,12 @@
-"""``quadmpc reproduce``: every scenario, the paper's numbers beside ours, in report.md."""
+"""``quadmpc reproduce``: every scenario of Sec. 4, the paper's numbers beside ours, in report.md.
+
+For each scenario: every controller the paper compares there plus ``proposed-tuned``
+(the attitude tests: ``proposed`` and ``paper-literal``, Eq. 27 as printed), the plan-only
+floor of each MPC configuration (``mpc-pid`` has the MPC and weights of ``proposed``, so
+the same floor), flight logs (CSV) and a figure. The report answers, per table, how close
+we are to the paper, checks the paper's ranking, and lists every number that differs from
+the paper's by more than a factor of 2 with the likely reason.
+"""
 from __future__ import annotations
 
 import time
@@ -8,10 +16,22 @@ import numpy as np
 
 from .scenarios import SCENARIOS, run_scenario
 
-__all__ = ["reproduce", "REPORT_CONTROLLERS"]
+__all__ = ["reproduce", "report_controllers", "FLOOR_OF"]
 
-REPORT_CONTROLLERS = ("proposed", "proposed-tuned", "paper-literal")
-"""Controllers quadmpc has today; the baselines pid-ff and mpc-pid come with issue 4."""
+FLOOR_OF = {"proposed": "proposed", "mpc-pid": "proposed", "paper-literal": "proposed",
+            "proposed-tuned": "proposed-tuned"}
+"""Which plan-only floor bounds each MPC-based controller (the same MPC and weights)."""
+
+EXTRA_CONTROLLERS = {"aggressive-disturbed": ("proposed-dob",)}
+"""Scenario name -> extra controllers of ours (not the paper's) shown under its table."""
+
+
+def report_controllers(sc):
+    """The controllers ``reproduce`` flies on scenario ``sc``."""
+    if sc.attitude_only:
+        return ("proposed", "paper-literal")
+    names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ()))
+    return tuple(dict.fromkeys(names))
 
 
 def _fmt(v):
@@ -20,70 +40,164 @@ def _fmt(v):
     return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
 
 
-def _ratio_notes(sc, ours, paper_rows):
+def _total(v):
+    return float(np.sum(v)) if v is not None else float("nan")
+
+
+def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
+    """The likely reason a number differs from the paper's by more than a factor of 2."""
+    r = ours[ctrl]
+    if r.status != "ok":
+        return f"the flight did not finish: {r.status}"
+    o = r.mse[w][axis]
+    if o < paper_value:
+        return "ours is lower"
+    floor = floors.get(FLOOR_OF.get(ctrl))
+    if floor is not None:
+        f = floor.mse[w][axis]
+        if f > 2.0 * paper_value:
+            return (f"the MPC's own plan-only floor is already {f:.3g}: its weights smooth this reference "
+                    f"(Table 2 as printed cannot give the paper's number, docs/design.md)")
+        if not sc.noise.is_zero:
+            return (f"the observation errors (Table 6) enter the closed loop, not the noise-free plan-only floor "
+                    f"({f:.3g}); the paper does not say how its random values were drawn")
+        if o > 2.0 * f + 2e-5:
+            return f"the loops below the MPC add error (floor {f:.3g}): the attitude/motor response does not realise the plan"
+        return (f"the loops below the MPC add {o - f:.2g} to the floor {f:.3g}, within the 2 x floor + 2e-5 "
+                f"they are allowed (issue 3)")
+    if w.startswith("0-"):
+        return "start-up transient from rest: depends on the paper's unstated initial-state and motor handling"
+    if ctrl == "pid-ff":
+        return "our pid-ff gains come from a fixed-budget search on a helix (docs/design.md Baselines); the paper's are unpublished"
+    return "not diagnosed"
+
+
+def _differences(sc, ours, floors):
     notes = []
-    for ctrl, rows in paper_rows.items():
-        r = ours.get(ctrl)
-        if r is None or r.status != "ok":
+    for ctrl, rows in sc.paper.items():
+        if ctrl not in ours:
             continue
         for w, pv in rows.items():
-            ov = r.mse.get(w)
-            if ov is None:
-                continue
-            for axis, p_, o_ in zip("xyz", pv, ov):
-                if p_ == 0 and o_ < 1e-6:
-                    continue
-                ratio = o_ / p_ if p_ > 0 else np.inf
-                if not (0.5 <= ratio <= 2.0):
-                    notes.append(f"Table {sc.table}, {ctrl}, {w} s, {axis}: ours {o_:.3g} vs paper {p_:.3g} "
-                                 f"(x{ratio:.3g})")
+            r = ours[ctrl]
+            ov = r.mse.get(w) if r.status == "ok" else None
+            for axis, name in enumerate("xyz"):
+                p_ = pv[axis]
+                if ov is not None:
+                    o_ = ov[axis]
+                    if p_ == 0 and o_ < 1e-6:
+                        continue
+                    ratio = o_ / p_ if p_ > 0 else np.inf
+                    if 0.5 <= ratio <= 2.0:
+                        continue
+                    text = f"ours {o_:.3g} vs paper {p_:.3g} (x{ratio:.3g})"
+                else:
+                    text = f"ours: no number, paper {p_:.3g}"
+                why = (_reason(sc, ctrl, w, axis, ours, p_, floors) if p_ > 0 else
+                       "the paper reports 0 (the manoeuvre is planar); ours leaves the plane: the attitude loop "
+                       "does not hold the plan through the loop (docs/design.md Status)")
+                notes.append(f"Table {sc.table}, {ctrl}, {w} s, {name}: {text}; {why}")
     return notes
 
 
-def reproduce(out, progress=print):
-    """Run every scenario with the controllers quadmpc has and write ``out/report.md``."""
+def _ranking(sc, ours, floors):
+    """The paper's claims for this scenario, checked on our numbers."""
+    lines = []
+    steady = f"{sc.windows[1][0]:g}-{sc.windows[1][1]:g}"
+    have = {c: ours[c] for c in ("proposed", "mpc-pid", "pid-ff") if c in ours and ours[c].status == "ok"}
+    if sc.table in ("3", "4") and len(have) == 3:
+        tot = {c: _total(r.mse[steady]) for c, r in have.items()}
+        holds = tot["proposed"] <= tot["mpc-pid"] <= tot["pid-ff"]
+        order = " <= ".join(sorted(tot, key=tot.get))
+        lines.append(f"- Ranking over {steady} s (sum over axes): {order} "
+                     f"({', '.join(f'{c} {v:.3g}' for c, v in tot.items())}). The paper's order "
+                     f"proposed <= mpc-pid <= pid-ff {'holds' if holds else 'does not hold'}.")
+        if not holds:
+            f = floors.get("proposed")
+            if f is not None:
+                ft = _total(f.mse[steady])
+                cause = ("the plan-only floor of Table 2's weights is itself above pid-ff's closed loop: "
+                         "the MPC's own smoothing, not the loops below it, is the cause"
+                         if ft > tot["pid-ff"] else
+                         "the plan-only floor is below pid-ff's, so the loops below the MPC cost the rank")
+                lines.append(f"  Floor of proposed / mpc-pid over {steady} s: {ft:.3g}; {cause}.")
+    if "proposed" in have and "mpc-pid" in have:
+        for w in (f"{a:g}-{b:g}" for a, b in sc.windows):
+            p, m = _total(have["proposed"].mse[w]), _total(have["mpc-pid"].mse[w])
+            lines.append(f"- Same MPC, attitude law only: mpc-pid / proposed over {w} s = {m / p:.3g} "
+                         f"(Eq. 27 {'gains' if m > p else 'loses'} a factor {max(m / p, p / m):.3g}).")
+    if sc.name == "acrobatic" and "mpc-pid" in ours:
+        r = ours["mpc-pid"]
+        lines.append(f"- mpc-pid on the loop: {r.status}" + ("" if r.status != "ok" else
+                     f", MSE 4-8 s {_fmt(r.mse.get('4-8'))} against proposed {_fmt(ours['proposed'].mse.get('4-8'))}"
+                     " (the paper: mpc-pid fails to track)."))
+    return lines
+
+
+def reproduce(out, progress=None, seed=0):
+    """Fly every scenario (Sec. 4) and write ``out/report.md`` with figures and logs.
+
+    ``progress(total)`` returns a callable taking a line of text per flight (the CLI's
+    progress display); None runs silently.
+    """
     from .plots import attitude_figure, trajectory_figure
     out = Path(out)
+    jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc)]
+    jobs += [(sc, c, True) for sc in SCENARIOS.values() if not sc.attitude_only
+             for c in ("proposed", "proposed-tuned")]
+    tick = progress(len(jobs)) if progress else (lambda text: None)
     t0 = time.perf_counter()
+    results = {}
+    for sc, ctrl, plan_only in jobs:
+        tick(f"{sc.name}: {ctrl}{' plan-only floor' if plan_only else ''}")
+        r = run_scenario(sc, ctrl, seed=seed, plan_only=plan_only)
+        results[(sc.name, ctrl, plan_only)] = r
+        if r.log is not None and not plan_only:
+            r.log.to_csv(out / f"{sc.name}_{ctrl}.csv")
     lines = ["# quadmpc: reproduction of Xu et al., Drones 2023, 7, 557 (Sec. 4)", "",
-             "MSE of position per axis [x, y, z] in m^2 (attitude scenarios: attitude error, rad^2, "
-             "roll/pitch/yaw axes of the body-frame error vector). 'plan-only' is the floor the "
-             "MPC and its weights give when the vehicle follows the MPC's own model exactly.", "",
-             "Baselines `pid-ff` and `mpc-pid` are not implemented yet (issue 4): their rows show the "
-             "paper's numbers only.", ""]
+             "MSE per axis [x, y, z]: position in m^2; for the attitude scenarios the attitude error "
+             "(body-frame rotation vector, rad^2). *plan-only floor*: the MSE when the vehicle follows the "
+             "MPC's own model exactly, i.e. what the MPC and its weights alone give (`mpc-pid` has the MPC "
+             "and weights of `proposed`, so the same floor). `proposed` keeps Table 2's weights; "
+             "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
+             "printed. Flight logs: `SCENARIO_CONTROLLER.csv` beside this file.", ""]
     differ = []
     for sc in SCENARIOS.values():
-        progress(f"{sc.name}: flying {', '.join(REPORT_CONTROLLERS)} ...")
-        ours = {}
-        for ctrl in REPORT_CONTROLLERS:
-            ours[ctrl] = run_scenario(sc, ctrl)
-            ours[ctrl].log.to_csv(out / f"{sc.name}_{ctrl}.csv")
+        ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
+        floors = {c: results[(sc.name, c, True)] for c in ("proposed", "proposed-tuned")
+                  if (sc.name, c, True) in results}
         labels = [f"{a:g}-{b:g}" for a, b in sc.windows]
-        lines += [f"## {sc.title}", "", "| controller | source | " + " | ".join(f"{w} s" for w in labels) + " |",
+        table = f"Table {sc.table}: " if sc.table else ""
+        lines += [f"## {table}{sc.title}", "",
+                  "| controller | source | " + " | ".join(f"{w} s" for w in labels) + " |",
                   "|---|---|" + "---|" * len(labels)]
         for ctrl, rows in sc.paper.items():
             lines.append(f"| {ctrl} | paper | " + " | ".join(_fmt(rows.get(w)) for w in labels) + " |")
         for ctrl, r in ours.items():
-            cells = " | ".join(_fmt(r.mse.get(w)) for w in labels)
+            src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else "")
             status = "" if r.status == "ok" else f" ({r.status})"
-            lines.append(f"| {ctrl} | quadmpc{status} | {cells} |")
-        if not sc.attitude_only:
-            for ctrl in ("proposed", "proposed-tuned"):
-                p = run_scenario(sc, ctrl, plan_only=True)
-                lines.append(f"| {ctrl} | plan-only floor | " + " | ".join(_fmt(p.mse.get(w)) for w in labels) + " |")
+            lines.append(f"| {ctrl} | {src}{status} | " + " | ".join(_fmt(r.mse.get(w)) for w in labels) + " |")
+        for ctrl, f in floors.items():
+            lines.append(f"| {ctrl} | plan-only floor | " + " | ".join(_fmt(f.mse.get(w)) for w in labels) + " |")
         lines.append("")
+        if "proposed-tuned" in ours and "proposed-tuned" in floors:
+            t_, f_ = ours["proposed-tuned"], floors["proposed-tuned"]
+            w2 = labels[1]
+            if t_.status != "ok" or np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5):
+                lines.append(f"- `proposed-tuned` meets its plan-only floor but the loops below the MPC do not "
+                             f"realise its plans ({w2} s: {_fmt(t_.mse.get(w2))} against the floor "
+                             f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design.md Status).")
+        lines += _ranking(sc, ours, floors)
+        lines.append("")
+        flown = {c: r for c, r in ours.items() if r.log is not None and len(r.log)}
         if sc.attitude_only:
-            fig = attitude_figure(sc, ours["proposed"], out / f"{sc.name}.png")
+            fig = attitude_figure(sc, flown, out / f"{sc.name}.png")
         else:
-            fig = trajectory_figure(sc, ours, out / f"{sc.name}.png")
+            fig = trajectory_figure(sc, flown, out / f"{sc.name}.png")
         lines += [f"![{sc.name}]({fig.name})", ""]
-        differ += _ratio_notes(sc, ours, sc.paper)
+        differ += _differences(sc, ours, floors)
     lines += ["## Where ours and the paper's differ by more than a factor of 2", ""]
     lines += [f"- {d}" for d in differ] or ["- none"]
-    lines += ["", "Likely reasons, per docs/design.md: Table 2's G2 on snap increments smooths fast "
-              "references (the plan-only floor shows how much of the error is the MPC's own); the "
-              "paper's transients depend on its unpublished motor and initial-state handling.", "",
-              f"Run time: {time.perf_counter() - t0:.0f} s."]
+    lines += ["", f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s."]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
