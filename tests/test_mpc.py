@@ -12,6 +12,7 @@ from quadmpc.control.mpc import (
     AXES, LinearMPC, MPCSettings, accel_box, discretize, increment_matrices,
     motor_inputs_for_thrust, prediction_matrices, simulate_plan_only, snap_bound,
 )
+from quadmpc.references import AcrobaticLoopReference
 from quadmpc.vehicle import G, PAPER
 
 # Named tolerances ------------------------------------------------------------------------
@@ -75,14 +76,24 @@ def propagate(A, B, x0, U):
     return np.array(xs)  # (N, 4)
 
 
+_COLUMNS = {}
+
+
+def _impulse_columns(Ts, n):
+    """Responses to a unit snap at each stage, by propagation (cached per (Ts, N))."""
+    if (Ts, n) not in _COLUMNS:
+        A, B = discretize(Ts)
+        cols = [propagate(A, B, np.zeros(4), np.eye(n)[i]) for i in range(n)]
+        _COLUMNS[(Ts, n)] = (np.stack([c[:, 0] for c in cols], axis=1), np.stack([c[:, 2] for c in cols], axis=1))
+    return _COLUMNS[(Ts, n)]
+
+
 def independent_qp(x0, ref, u_prev, settings=MPCSettings()):
     """Hessian, q and the prediction rows of one axis, built column by column from propagation."""
     A, B = discretize(settings.Ts)
     n = settings.N
     free = propagate(A, B, x0, np.zeros(n))
-    cols = [propagate(A, B, np.zeros(4), np.eye(n)[i]) for i in range(n)]
-    Pp = np.stack([c[:, 0] for c in cols], axis=1)
-    Pa = np.stack([c[:, 2] for c in cols], axis=1)
+    Pp, Pa = _impulse_columns(settings.Ts, n)
     w1 = np.full(n, settings.g1)
     w1[-1] = settings.g1_terminal
     w2 = np.full(n, settings.g2)
@@ -501,6 +512,9 @@ def _kkt_on_active_set(Hi, qi, Acon, l, u, U, active_tol):
     ("Eq. (46)", MPCSettings(), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
     ("Eq. (46) G2 x 1e-3", MPCSettings(g2=5e-6, g2_first=1e-5), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
     ("10 m step", MPCSettings(), FunctionReference(lambda t: np.tile([10.0, -10.0, 10.0], (t.size, 1))), 4.0, Z3),
+    ("Eq. (47) inverted", MPCSettings(inverted=True), AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0])),
+    ("Eq. (47) inverted, G2 x 1e-3", MPCSettings(inverted=True, g2=5e-6, g2_first=1e-5), AcrobaticLoopReference(),
+     8.0, np.array([0.0, 0.0, 1.0])),
 ])
 def test_default_solver_first_snap_is_exact_on_every_step(label, settings, reference, t_final, p0):
     mpc = LinearMPC(PAPER, settings)

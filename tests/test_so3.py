@@ -65,3 +65,14 @@ def test_projection_returns_rotation():
     R = project_to_so3(M)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
     assert np.linalg.det(R) > 0
+
+
+@pytest.mark.parametrize("gap", [9e-4, 5e-4, 1e-4, 1e-5])
+def test_log_is_exact_inside_the_near_pi_branch(gap):
+    """Inside the near-pi switch (pi - theta < 1e-3) the rotation vector itself, not only
+    exp of it, must come back: (R + I)/2 was off by up to 2e-3 rad there."""
+    for _ in range(20):
+        axis = RNG.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        phi = (np.pi - gap) * axis
+        np.testing.assert_allclose(log_so3(exp_so3(phi)), phi, atol=1e-8)

@@ -126,10 +126,15 @@ def _ranking(sc, ours, floors):
             lines.append(f"- Same MPC, attitude law only: mpc-pid / proposed over {w} s = {m / p:.3g} "
                          f"(Eq. 27 {'gains' if m > p else 'loses'} a factor {max(m / p, p / m):.3g}).")
     if sc.name == "acrobatic" and "mpc-pid" in ours:
-        r = ours["mpc-pid"]
-        lines.append(f"- mpc-pid on the loop: {r.status}" + ("" if r.status != "ok" else
-                     f", MSE 4-8 s {_fmt(r.mse.get('4-8'))} against proposed {_fmt(ours['proposed'].mse.get('4-8'))}"
-                     " (the paper: mpc-pid fails to track)."))
+        r, p = ours["mpc-pid"], ours["proposed"]
+        if r.status != "ok":
+            lines.append(f"- mpc-pid on the loop fails, as the paper reports: {r.status}.")
+        else:
+            worse = _total(r.mse.get("4-8")) > _total(p.mse.get("4-8"))
+            lines.append(f"- mpc-pid on the loop: MSE 4-8 s {_fmt(r.mse.get('4-8'))} against proposed "
+                         f"{_fmt(p.mse.get('4-8'))}. The paper reports that mpc-pid fails to track while proposed "
+                         f"tracks; here {'mpc-pid degrades more than proposed, but ' if worse else ''}neither "
+                         f"tracks the loop (docs/design.md Status), so the paper's contrast is not reproduced.")
     return lines
 
 

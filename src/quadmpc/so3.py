@@ -55,8 +55,8 @@ def log_so3(R):
 
     Eq. (28), ``theta / (2 sin theta) (R - R^T)^vee``, is 0/0 at both ends: near 0 the
     series ``theta/sin(theta) = 1 + theta^2/6`` is used; near pi, where ``R - R^T``
-    vanishes, the axis is read from the symmetric part ``(R + I) / 2 = n n^T``
-    (docs/design.md, "Log map").
+    vanishes, the axis is read from the symmetric part,
+    ``n n^T = ((R + R^T)/2 - cos(theta) I) / (1 - cos(theta))`` (docs/design.md, "Log map").
     """
     theta = rotation_angle(R)
     w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(theta) n
@@ -64,9 +64,12 @@ def log_so3(R):
         return (1.0 + theta * theta / 6.0) * w
     if np.pi - theta > 1e-3:
         return theta / np.sin(theta) * w
-    # Near pi: n n^T = (R + I)/2 up to O(pi - theta); take the largest column, then fix
-    # its sign with the (small but reliable) antisymmetric part.
-    B = 0.5 * (R + np.eye(3))
+    # Near pi: with the symmetric part S = (R + R^T)/2 = cos(theta) I + (1 - cos(theta)) n n^T,
+    # n n^T = (S - cos(theta) I) / (1 - cos(theta)) exactly; take its largest column, then fix
+    # the sign with the (small but reliable) antisymmetric part.
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    c = min(1.0, max(-1.0, c))
+    B = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)
     k = int(np.argmax(np.diag(B)))
     n = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
     n /= np.linalg.norm(n)

@@ -358,20 +358,23 @@ def _torque_core(R, w, d0, d1, d2, w_d, dw_d, J, K1, K2, K_R, h_max, boundary, w
         f = theta / math.sin(theta)
         log_Re = (f * sw[0], f * sw[1], f * sw[2])
     else:
-        # near pi: the axis from the largest column of (R_e + I) / 2 = n n^T
-        b00, b11, b22 = 0.5 * (e00 + 1.0), 0.5 * (e11 + 1.0), 0.5 * (e22 + 1.0)
+        # near pi: the axis from the largest column of n n^T = (sym(R_e) - cos I) / (1 - cos)
+        cc = _pymin(1.0, _pymax(-1.0, ct))
+        den = 1.0 - cc
+        b00, b11, b22 = (e00 - cc) / den, (e11 - cc) / den, (e22 - cc) / den
         k, best = 0, b00                     # np.argmax: first maximum, first NaN
         if best == best:
             if b11 > best or b11 != b11:
                 k, best = 1, b11
             if best == best and (b22 > best or b22 != b22):
                 k, best = 2, b22
+        s01, s02, s12 = 0.5 * (e01 + e10) / den, 0.5 * (e02 + e20) / den, 0.5 * (e12 + e21) / den
         if k == 0:
-            col = (b00, 0.5 * e10, 0.5 * e20)
+            col = (b00, s01, s02)
         elif k == 1:
-            col = (0.5 * e01, b11, 0.5 * e21)
+            col = (s01, b11, s12)
         else:
-            col = (0.5 * e02, 0.5 * e12, b22)
+            col = (s02, s12, b22)
         r = math.sqrt(_pymax(best, 1e-300))
         n = (col[0] / r, col[1] / r, col[2] / r)
         nn = _norm(n)
