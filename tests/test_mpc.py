@@ -578,3 +578,19 @@ def test_thrust_aligned_snap_box_bounds_eq19_along_the_thrust_only():
     np.testing.assert_allclose(plan.snap_limits[:, :2], G * st.rotation_share * alpha, rtol=1e-9)
     iso = LinearMPC(PAPER, ISO).solve(0.0, Z3, Z3, Z3, Z3, step_reference(Z3), HOVER, ZERO4)
     np.testing.assert_allclose(iso.snap_limits, iso.snap_bound, rtol=0)
+
+
+def test_compiled_axis_vectors_equal_qp_vectors():
+    rng = np.random.default_rng(4)
+    mpc = LinearMPC(PAPER)
+    mpc._u_prev = rng.normal(size=3) * 50
+    x = rng.normal(size=(3, 4)) * [1.0, 2.0, 5.0, 20.0]
+    ref = rng.normal(size=(N, 3))
+    lo, hi, S = mpc.stage_bounds(ref, 250.0)
+    q, l, u = mpc.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S, lo, hi)
+    for i in range(3):
+        qi, li, ui = np.empty(N), np.empty(2 * N), np.empty(2 * N)
+        mpc_mod.qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui)
+        np.testing.assert_allclose(qi, q[i], rtol=1e-12, atol=1e-9 * np.max(np.abs(q[i])))
+        np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-12)

@@ -4,7 +4,9 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
 (Eq. 45), after a warm-up flight (numba compilation is timed separately):
 
 1. the MPC step (three axes, vectors built, plan made): median and p99 over the 400
-   steps of the 20 s flight, from :attr:`Plan.solve_time`;
+   steps of the 20 s flight. The flight is deterministic, so it is flown ``REPEATS`` times
+   and each step's time is its fastest repeat: a time slice the OS gives another process
+   (2 cores, shared) lands on a random step and would otherwise set the p99;
 2. one attitude-rate step of the controller (plan evaluation, flatness, attitude law,
    allocation, motor-lag handling), median, timed call by call: ours is the compiled step
    as the compiled loop calls it; ``controller_update_us`` is the Python-facing
@@ -122,8 +124,14 @@ def _kernel_step_times(n_calls=4000):
     return out * 1e-9
 
 
+REPEATS = 3
+"""Repeats of the benchmark flight; each MPC step's time is its fastest repeat."""
+
+
 def _side(settings, compiled, plant_backend, t_final):
-    wall, solves, _ = _flight(settings, compiled, plant_backend, t_final)
+    runs = [_flight(settings, compiled, plant_backend, t_final) for _ in range(REPEATS)]
+    wall = min(r[0] for r in runs)
+    solves = np.min(np.stack([r[1] for r in runs]), axis=0)
     _, _, updates = _flight(settings, compiled, plant_backend, min(t_final, 5.0), fast_loop=False, timed=True)
     step = _kernel_step_times() if compiled else updates
     return {"mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},

@@ -17,7 +17,7 @@ from numba import njit
 __all__ = ["unconstrained", "propagate"]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)  # reassociated sums (SIMD): round-off only, far below the 1e-4 asked
 def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
     N = K_ref.shape[0]
     for i in range(3):
@@ -74,21 +74,34 @@ def snap_bounds(w, wd, k_f, mass, k_m, w_min, w_max):
 
 
 @njit(cache=True)
-def predicted_thrust_accel(ref, prev_accel, have_prev, Ts, g, out):
+def predicted_thrust_accel(ref, prev_states, have_prev, Ts, g, out):
     """|c| per stage and axis (N, 3), as ``LinearMPC.predicted_thrust_accel``: the larger of
-    the reference's second differences (plus g on z) and the previous plan's, in ``out``."""
+    the reference's second differences (plus g on z) and the previous plan's c one step on
+    (its states (N+1, 3, 4) at samples 2 ... N, the last repeated), in ``out``."""
     N = ref.shape[0]
     h2 = Ts * Ts
     for r in range(N):
         k = min(max(r, 1), N - 2)
+        kp = min(r + 2, N)
         for i in range(3):
             c = (ref[k + 1, i] - 2.0 * ref[k, i] + ref[k - 1, i]) / h2
             if i == 2:
                 c += g
             c = abs(c)
             if have_prev:
-                c = max(c, abs(prev_accel[r, i]))
+                cp = prev_states[kp, i, 2] + (g if i == 2 else 0.0)
+                c = max(c, abs(cp))
             out[r, i] = c
+
+
+@njit(cache=True)
+def all_finite(x, ref, rpm, rate):
+    """Whether every entry of the solve's inputs is finite."""
+    for a in (x.ravel(), ref.ravel(), rpm, rate):
+        for v in a:
+            if not np.isfinite(v):
+                return False
+    return True
 
 
 @njit(cache=True)
@@ -101,3 +114,22 @@ def thrust_aligned_limits(c, S, rot, out):
         for i in range(3):
             d = c[r, i] / m
             out[r, i] = S * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))
+
+
+@njit(cache=True)
+def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u):
+    """q (N,), l and u (2N,) of axis ``i``'s QP, as ``LinearMPC.qp_vectors``: Eq. (21)'s
+    linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19)."""
+    N = q_ref.shape[0]
+    for r in range(N):
+        acc = q_u[r] * u_prev[i]
+        for c in range(4):
+            acc += q_x[r, c] * x[i, c]
+        for c in range(N):
+            acc += q_ref[r, c] * ref[c, i]
+        q[r] = acc
+        a_free = Ma[r, 0] * x[i, 0] + Ma[r, 1] * x[i, 1] + Ma[r, 2] * x[i, 2] + Ma[r, 3] * x[i, 3]
+        l[r] = lo[r, i] - a_free
+        u[r] = hi[r, i] - a_free
+        l[N + r] = -S[r, i]
+        u[N + r] = S[r, i]

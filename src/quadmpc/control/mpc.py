@@ -62,7 +62,7 @@ import scipy.sparse as sp
 
 from quadmpc.vehicle import G
 
-from ._mpc_kernel import (predicted_thrust_accel, propagate, snap_bounds, thrust_aligned_limits,
+from ._mpc_kernel import (all_finite, predicted_thrust_accel, qp_axis, propagate, snap_bounds, thrust_aligned_limits,
                           unconstrained)
 
 __all__ = [
@@ -596,14 +596,12 @@ class Plan:
         A, B = _model(Ts)
         states = np.empty((snaps.shape[0] + 1, 3, 4))
         propagate(x0, snaps, A, B, states)  # Eq. (9), per axis
-        for name, val in (("t0", t0), ("Ts", Ts), ("x0", x0), ("snaps", snaps), ("status", status),
-                          ("n_failed_axes", n_failed_axes), ("axis_status", axis_status),
-                          ("iterations", iterations), ("solve_time", solve_time), ("accel_lo", accel_lo),
-                          ("accel_hi", accel_hi), ("snap_bound", snap_bound), ("snap_limits", snap_limits),
-                          ("_states", states)):
-            if isinstance(val, np.ndarray):
-                val.setflags(write=False)
-            object.__setattr__(plan, name, val)
+        for arr in (x0, snaps, accel_lo, accel_hi, snap_limits, states):
+            arr.setflags(write=False)
+        plan.__dict__.update(t0=t0, Ts=Ts, x0=x0, snaps=snaps, status=status, n_failed_axes=n_failed_axes,
+                             axis_status=axis_status, iterations=iterations, solve_time=solve_time,
+                             accel_lo=accel_lo, accel_hi=accel_hi, snap_bound=snap_bound,
+                             snap_limits=snap_limits, _states=states)  # frozen: no setattr after this
         return plan
 
     def __post_init__(self):
@@ -720,6 +718,7 @@ class LinearMPC:
         self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
         self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
         self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
+        self._q_ref, self._q_x = np.ascontiguousarray(self._q_ref), np.ascontiguousarray(self._q_x)
         self.constraint_matrix = np.vstack([self._Pa, np.eye(N)])
         # The unconstrained minimiser U* = -H^-1 q is linear in (Gamma, x, u(k-1)): three gains.
         chol = scipy.linalg.cho_factor(self.hessian)
@@ -748,7 +747,8 @@ class LinearMPC:
     def reset(self):
         """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
         self._prev_snaps = None
-        self._prev_accel = None
+        self._prev_states = None
+        self._no_states = np.zeros((self.settings.N + 1, 3, 4))
         self._u_prev = np.zeros(3)
         self.n_failures = 0
         self.n_solves = 0
@@ -761,8 +761,8 @@ class LinearMPC:
         the previous plan's, one step on; c = a + g z_w."""
         ref = np.ascontiguousarray(ref_positions, dtype=float)
         out = np.empty_like(ref)
-        have = self._prev_accel is not None
-        predicted_thrust_accel(ref, self._prev_accel if have else out, have, self.settings.Ts, G, out)
+        have = self._prev_states is not None
+        predicted_thrust_accel(ref, self._prev_states if have else self._no_states, have, self.settings.Ts, G, out)
         return out
 
     def stage_bounds(self, ref_positions, S):
@@ -845,8 +845,11 @@ class LinearMPC:
                           self._u_prev, snaps, free)
             todo = [i for i in range(3) if not free[i]]
         failed = []
-        if todo:
-            q, l, u = self.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S_stage, lo, hi)
+        if todo:  # the vectors of the axes the shortcut did not settle (compiled qp_vectors)
+            q, l, u = np.empty((3, N)), np.empty((3, 2 * N)), np.empty((3, 2 * N))
+            for i in todo:
+                qp_axis(i, x, ref, self._u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
+                        S_stage, q[i], l[i], u[i])
             valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
                      & ~(l > u).any(axis=1))
         for i in todo:
@@ -902,11 +905,7 @@ class LinearMPC:
         plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
                            len(failed), tuple(axis_status), tuple(iterations),
                            time.perf_counter() - t_start, lo, hi, S_half, S_stage)
-        if self.settings.box == "adaptive" or self.settings.snap_box != "isotropic":
-            # c(k+2) ... c(k+N+1) of this plan: the next solve's stages
-            acc = plan._states[:, :, 2]
-            self._prev_accel = np.concatenate([acc[2:], acc[-1:]])
-            self._prev_accel[:, 2] += G
+        self._prev_states = plan._states   # its c one step on bounds the next solve's stages
         return plan
 
 
@@ -925,7 +924,7 @@ def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):
         rpm = np.asarray(motor_rpm, dtype=float)
         rate = np.asarray(motor_rate, dtype=float)
         good = (ref.shape == (N, 3) and rpm.shape == (4,) and rate.shape == (4,)
-                and math.isfinite(x.sum() + ref.sum() + rpm.sum() + rate.sum()))
+                and all_finite(x, ref, rpm, rate))
     except (TypeError, ValueError):
         good = False
     if not good:

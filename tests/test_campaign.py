@@ -1,0 +1,316 @@
+"""Campaigns (issue 6): seeded draws, the Dask engine, the SQLite store, resume and faults.
+
+Every campaign here runs through a real dask.distributed cluster of processes: a shared
+two-worker LocalCluster (reached by its address, as ``--scheduler`` does) or one that
+:func:`run_campaign` starts itself (``workers=K``). Most flights are shortened to
+``T_SHORT`` seconds (the draws scale with the flight's duration); the CLI flies the
+paper's 20 s.
+"""
+import functools
+import io
+import json
+import os
+import re
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import cloudpickle
+import dask
+import numpy as np
+import pytest
+
+from quadmpc import campaign
+from quadmpc.campaign import (WALL_CLOCK_FIELDS, CampaignStore, ProgressBar, campaign_config,
+                              draw_flight, row_columns, run_campaign)
+from quadmpc.cli import main
+from quadmpc.scenarios import get_scenario
+from quadmpc.sensors import TABLE6
+from quadmpc.vehicle import PAPER
+
+# the fault-injecting flight functions below must reach the workers, which cannot import tests/
+cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+SC = "aggressive-disturbed"
+T_SHORT = 3.0          # s, flight length of the engine tests
+PAPER_FORCE = np.linalg.norm([2.5, 2.0, 1.5])  # N, Sec. 4.2.4
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from dask.distributed import LocalCluster
+    with dask.config.set({"distributed.scheduler.allowed-failures": 3,
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
+    yield c
+    c.close()
+
+
+def _table(path, drop=WALL_CLOCK_FIELDS):
+    """Every row of a store, without the wall-clock fields, ordered by key."""
+    db = sqlite3.connect(path)
+    try:
+        cur = db.execute("SELECT * FROM flights ORDER BY scenario, controller, seed")
+        names = [d[0] for d in cur.description]
+        return [{k: v for k, v in zip(names, r) if k not in drop} for r in cur.fetchall()]
+    finally:
+        db.close()
+
+
+def _count(path):
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return db.execute("SELECT COUNT(*) FROM flights").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.OperationalError:  # not created yet
+        return 0
+
+
+# ---------------------------------------------------------------------------
+# The draw
+# ---------------------------------------------------------------------------
+def test_draw_is_the_same_in_any_order_and_any_process():
+    forward = [draw_flight(SC, s) for s in range(8)]
+    backward = [draw_flight(SC, s) for s in reversed(range(8))][::-1]
+    assert forward == backward
+    assert forward[3] != forward[4]
+    code = ("import json; from quadmpc.campaign import draw_flight; "
+            "print(json.dumps([draw_flight('aggressive-disturbed', s).as_row() for s in (5, 2)]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert json.loads(out) == [forward[5].as_row(), forward[2].as_row()]  # bit for bit through JSON
+
+
+def test_draw_distributions_are_the_documented_ones():
+    sc = get_scenario(SC)
+    draws = [draw_flight(sc, s) for s in range(400)]
+    for d in draws:
+        for k in ("position", "velocity", "acceleration", "attitude", "rate"):
+            assert 0.5 * getattr(TABLE6, k) <= getattr(d.noise, k) <= 1.5 * getattr(TABLE6, k)
+        assert 0.0 <= d.force_magnitude <= 2.0 * PAPER_FORCE + 1e-12
+        assert 2.0 <= d.t_on <= 14.0 and 0.5 <= d.t_off - d.t_on <= 4.0
+        assert abs(d.mass_error) <= 0.1 and abs(d.k_f_error) <= 0.05
+        assert max(abs(e) for e in d.inertia_error) <= 0.1
+    units = np.array([np.array(d.force_W) / d.force_magnitude for d in draws])
+    assert np.all(np.abs(np.linalg.norm(units, axis=1) - 1.0) < 1e-12)
+    # uniform on the sphere: mean ~ 0 (sd 1/sqrt(3 n) = 0.029), each axis component uniform in [-1, 1]
+    assert np.all(np.abs(units.mean(axis=0)) < 0.12)
+    assert np.all(np.abs(np.mean(units ** 2, axis=0) - 1.0 / 3.0) < 0.06)
+    mags = np.array([d.force_magnitude for d in draws])
+    assert abs(mags.mean() - PAPER_FORCE) < 0.15 * PAPER_FORCE
+    # the true vehicle carries the errors; the controller's stays Table 1's
+    d = draws[7]
+    v = d.vehicle(PAPER)
+    assert v.mass == pytest.approx(PAPER.mass * (1 + d.mass_error), rel=1e-12)
+    assert v.k_f == pytest.approx(PAPER.k_f * (1 + d.k_f_error), rel=1e-12)
+    np.testing.assert_allclose(np.diag(v.inertia), np.diag(PAPER.inertia) * (1 + np.array(d.inertia_error)),
+                               rtol=1e-12)
+    # a scenario without a force or noise keeps none; its vehicle draws are the same seed's
+    calm = draw_flight("aggressive", 7)
+    assert calm.force_W is None and calm.noise.is_zero and calm.mass_error == d.mass_error
+
+
+def test_fly_gives_the_true_vehicle_to_the_plant_and_the_nominal_one_to_the_controller(monkeypatch):
+    import quadmpc.scenarios as scenarios
+    seen = {}
+
+    def fake_run(sc, controller, seed, vehicle, controller_vehicle, config):
+        seen.update(sc=sc, seed=seed, vehicle=vehicle, controller_vehicle=controller_vehicle, config=config)
+        raise RuntimeError("stop here")
+    monkeypatch.setattr(scenarios, "run_scenario", fake_run)
+    row = campaign.fly(SC, "proposed", 4)
+    d = draw_flight(SC, 4)
+    assert seen["controller_vehicle"] is PAPER
+    assert seen["vehicle"].mass == pytest.approx(PAPER.mass * (1 + d.mass_error))
+    assert seen["sc"].force == (d.force_W, d.t_on, d.t_off) and seen["sc"].noise == d.noise
+    assert seen["config"].t_final == 20.0 and seen["seed"] == 4
+    # fly never raises; the row has every column and says what happened
+    assert row["status"] == "error: RuntimeError: stop here" and row["success"] == 0
+    assert set(row) == {c for c, _ in row_columns(("0-8", "8-12", "12-20"))}
+    assert row["force_magnitude"] == d.force_magnitude
+    json.dumps(row)
+
+
+# ---------------------------------------------------------------------------
+# The engine
+# ---------------------------------------------------------------------------
+def test_small_campaign_through_a_process_cluster(cluster, tmp_path):
+    res = run_campaign(SC, 4, scheduler=cluster.scheduler_address, out=tmp_path, t_final=T_SHORT)
+    rows = _table(tmp_path / "campaign.sqlite", drop=())
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3]
+    assert all(r["status"] == "ok" and r["t_end"] == pytest.approx(T_SHORT) for r in rows)
+    assert all(int(r["worker"].rsplit(":", 1)[1]) != os.getpid() for r in rows)  # flown by the workers
+    short = replace(get_scenario(SC), t_final=T_SHORT)
+    for r in rows:
+        drawn = draw_flight(short, r["seed"]).as_row()
+        assert {k: r[k] for k in drawn} == drawn
+        assert r["solve_ms_p50"] > 0 and r["solve_ms_p99"] >= r["solve_ms_p50"]
+        assert 0.0 <= r["saturation_s"] <= T_SHORT and r["mpc_failures"] == 0
+        assert r["mse_0_8_x"] > 0 and r["mse_8_12_x"] is None  # 8-12 s lies beyond a 3 s flight
+    assert res.workers == 2 and res.computed == 4 and res.throughput_flights_per_min > 0
+    s = res.summary["proposed"]
+    assert s["flights"] == 4 and s["success_rate"] == 1.0
+    x = np.array([r["mse_0_8_x"] for r in rows])
+    assert s["mse"]["0-8"]["p50"][0] == pytest.approx(np.percentile(x, 50))
+    assert s["mse"]["0-8"]["p99"][0] == pytest.approx(np.percentile(x, 99))
+    assert s["mse"]["8-12"]["p90"] is None
+    for p in res.plots.values():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    json.dumps(res.to_json())
+    # the same campaign again: nothing to fly, the same table
+    again = run_campaign(SC, 4, scheduler="tcp://127.0.0.1:1", out=tmp_path, t_final=T_SHORT, plots=False)
+    assert again.computed == 0 and again.workers is None  # never connected: nothing was missing
+    assert _table(tmp_path / "campaign.sqlite", drop=()) == rows
+    # a different campaign into the same folder is refused
+    with pytest.raises(ValueError, match="different campaign.*t_final"):
+        run_campaign(SC, 4, out=tmp_path, t_final=T_SHORT + 1)
+
+
+def test_killed_campaign_resumes_to_the_table_of_an_uninterrupted_one(tmp_path):
+    runs = 10
+    ref = run_campaign(SC, runs, workers=2, out=tmp_path / "ref", plots=False)  # its own 2-process cluster
+    assert ref.computed == runs
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "quadmpc.cli", "campaign", SC, "--runs", str(runs), "--workers", "1",
+            "--out", str(out), "--quiet"]
+    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while _count(out / "campaign.sqlite") < 1 and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGKILL)  # the CLI and its worker process, at once
+    p.wait()
+    p.stderr.close()
+    n_kept = _count(out / "campaign.sqlite")
+    assert 1 <= n_kept < runs, "the kill must land midway"
+    again = subprocess.run(argv[:-1] + ["--json"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    obj = json.loads(again.stdout)
+    assert obj["computed"] == runs - n_kept  # only what was missing
+    assert obj["controllers"]["proposed"]["flights"] == runs
+    # the same rows as the uninterrupted run with two workers: resume and worker count change nothing
+    assert _table(out / "campaign.sqlite") == _table(tmp_path / "ref" / "campaign.sqlite")
+
+
+def _crash_once(scenario, controller, seed, *, marker, victim):
+    """A flight that kills its worker process the first time it flies ``victim``."""
+    if seed == victim and not os.path.exists(marker):
+        with open(marker, "w") as f:
+            f.write(str(os.getpid()))
+        os._exit(1)
+    return campaign.fly(scenario, controller, seed)
+
+
+def _crash_always(scenario, controller, seed, *, victim):
+    if seed == victim:
+        os._exit(1)
+    return campaign.fly(scenario, controller, seed)
+
+
+def test_worker_killed_mid_flight_is_flown_again_once(cluster, tmp_path):
+    marker = tmp_path / "crashed"
+    flight = functools.partial(_crash_once, marker=str(marker), victim=1)
+    res = run_campaign(SC, 4, scheduler=cluster.scheduler_address, out=tmp_path / "c", t_final=T_SHORT,
+                       flight=flight, plots=False)
+    assert marker.exists()  # a worker did die in flight 1
+    rows = _table(tmp_path / "c" / "campaign.sqlite", drop=())
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3] and all(r["status"] == "ok" for r in rows)
+    assert res.computed == 4 and res.lost == []
+    assert rows[1]["worker"] != f"{socket.gethostname()}:{marker.read_text()}"  # flown by another process
+
+
+def test_flight_that_always_kills_its_worker_is_not_stored_and_is_retried_next_time(tmp_path):
+    # 5 flights on 1 worker: the scheduler queues them (more than 2 per thread), so the worker
+    # holds only the flight it flies and its death charges that flight alone
+    flight = functools.partial(_crash_always, victim=0)
+    res = run_campaign(SC, 5, workers=1, out=tmp_path, t_final=T_SHORT, flight=flight, allowed_failures=0,
+                       plots=False, quiet=True)
+    assert [(c, s) for c, s, _ in res.lost] == [("proposed", 0)] and "KilledWorker" in res.lost[0][2]
+    assert [r["seed"] for r in _table(tmp_path / "campaign.sqlite")] == [1, 2, 3, 4]
+    assert res.summary["proposed"]["flights"] == 4
+    res = run_campaign(SC, 5, workers=1, out=tmp_path, t_final=T_SHORT, plots=False, quiet=True)
+    assert res.computed == 1 and [r["seed"] for r in _table(tmp_path / "campaign.sqlite")] == [0, 1, 2, 3, 4]
+
+
+def _absurd_force_on_seed_1(scenario, controller, seed):
+    if seed == 1:
+        scenario = replace(scenario, force=((1e5, 0.0, 0.0),) + tuple(scenario.force[1:]))
+    return campaign.fly(scenario, controller, seed)
+
+
+def test_diverging_flight_is_reported_and_the_campaign_goes_on(cluster, tmp_path):
+    res = run_campaign(SC, 3, scheduler=cluster.scheduler_address, out=tmp_path, t_final=T_SHORT,
+                       flight=_absurd_force_on_seed_1, plots=False)
+    rows = _table(tmp_path / "campaign.sqlite")
+    assert [r["status"] == "ok" for r in rows] == [True, False, True]
+    bad = rows[1]
+    m = re.match(r"diverged at t=(\d+\.\d+) s: \w+", bad["status"])
+    assert m, bad["status"]
+    assert bad["force_t_on"] <= float(m.group(1)) < T_SHORT  # it left the envelope once pushed
+    assert bad["force_magnitude"] > 1e3 and bad["success"] == 0 and bad["t_end"] < T_SHORT
+    s = res.summary["proposed"]
+    assert s["success_rate"] == pytest.approx(2 / 3) and s["failures"] == {"diverged": 1}
+
+
+def test_qp_failures_use_the_fallback_and_are_counted_in_the_row(cluster, tmp_path):
+    t_final = 2.0
+    over = {"solver": "osqp", "shortcut": False, "max_iter": 1}
+    res = run_campaign(SC, 2, scheduler=cluster.scheduler_address, out=tmp_path, t_final=t_final,
+                       mpc_overrides=over, plots=False)
+    rows = _table(tmp_path / "campaign.sqlite")
+    n_solves = round(t_final / 0.05) + 1
+    for r in rows:
+        assert r["t_end"] == pytest.approx(t_final), r["status"]  # the flight went on to the end
+        assert 0 < r["mpc_failures"] <= 3 * n_solves  # failed axis solves (three axes per solve)
+    assert res.summary["proposed"]["mpc_failures_total"] == sum(r["mpc_failures"] for r in rows)
+    with pytest.raises(ValueError, match="different campaign.*mpc_overrides"):
+        run_campaign(SC, 2, out=tmp_path, t_final=t_final)  # the same folder without the overrides
+
+
+def test_cli_json_is_one_object(cluster, tmp_path, capsys):
+    assert main(["campaign", SC, "--runs", "2", "--scheduler", cluster.scheduler_address,
+                 "--out", str(tmp_path), "--json", "--quiet"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["scenario"] == SC and obj["runs"] == 2 and obj["workers"] == 2
+    c = obj["controllers"]["proposed"]
+    assert c["flights"] == 2 and c["success_rate"] == 1.0
+    assert set(c["mse"]) == {"0-8", "8-12", "12-20"}
+    assert all(len(c["mse"][w][p]) == 3 for w in c["mse"] for p in ("p50", "p90", "p99"))
+    assert obj["throughput_flights_per_min"] > 0
+    assert (tmp_path / "mse_distribution.png").exists() and (tmp_path / "success_vs_force.png").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["campaign", "nope", "--runs", "2"], "unknown scenario 'nope'"),
+    (["campaign", SC, "--runs", "2", "--controller", "proposed", "bogus"], "unknown controller 'bogus'"),
+    (["campaign", SC, "--runs", "0"], "runs: must be an integer >= 1"),
+    (["campaign", SC, "--runs", "2", "--workers", "0"], "workers: must be an integer >= 1"),
+    (["campaign", SC, "--runs", "2", "--workers", "1", "--scheduler", "tcp://x:1"], "not allowed with"),
+    (["campaign", SC], "--runs"),
+    (["campaign", SC, "--runs", "2", "--out", "{tmp}/a-file/sub"], "cannot be written"),
+    (["campaign", SC, "--runs", "2", "--out", "{tmp}/other"], "holds a different campaign"),
+    (["campaign", SC, "--runs", "2", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach the Dask scheduler"),
+])
+def test_bad_input_is_one_line_exit_2(capsys, tmp_path, argv, words):
+    (tmp_path / "a-file").write_text("")
+    CampaignStore(tmp_path / "other", campaign_config(replace(get_scenario(SC), t_final=1.0))).close()
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("quadmpc: error: ") and words in err[0], err
+
+
+def test_progress_bar_shows_counts_and_eta():
+    buf = io.StringIO()
+    bar = ProgressBar(stream=buf, min_interval=0.0)
+    for done in range(4):
+        bar(done, 3, failed=int(done == 3))
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("[") and "0/3 flights" in lines[0] and "ETA --" in lines[0]
+    assert "3/3 flights 100%" in lines[-1] and "ETA 0m00s" in lines[-1] and "(1 not ok)" in lines[-1]
