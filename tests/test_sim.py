@@ -85,3 +85,24 @@ def test_config_is_validated():
         SimConfig(dt_attitude=0.0033)
     with pytest.raises(ValueError, match="t_final"):
         SimConfig(t_final=-1)
+
+
+def test_a_nan_measurement_stops_the_flight_naming_the_stage():
+    """Issue 6: non-finite numbers never reach the motors; the stage that sees one is named."""
+    from quadmpc.control.controllers import make_controller
+    from quadmpc.references import AggressiveReference
+    from quadmpc.sensors import Measurement, Sensor
+    from quadmpc.vehicle import PAPER
+
+    class NaNAfterOneSecond(Sensor):
+        def measure(self, t, x, a_true):
+            m = super().measure(t, x, a_true)
+            if t >= 1.0:
+                return Measurement(m.t, m.p * np.nan, m.v, m.a, m.R, m.w)
+            return m
+
+    res = simulate(PAPER, make_controller("proposed", PAPER), AggressiveReference(), make_state(vehicle=PAPER),
+                   SimConfig(t_final=3.0), sensor=NaNAfterOneSecond())
+    assert res.status == "controller stopped at t=1.000 s: MPC input p: must be finite", res.status
+    assert np.all(np.isfinite(res.log["motor1_cmd_rpm"]))
+    assert res.log.t[-1] < 1.0

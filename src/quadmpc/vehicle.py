@@ -221,10 +221,12 @@ def vehicle_from_dict(data, source="vehicle"):
         if key not in _TOML_KEYS:
             raise VehicleError(f"{source}: unknown key '{key}' (known: {', '.join(sorted(_TOML_KEYS))})")
     preset = data.pop("preset", "paper")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise VehicleError(f"{source}: unknown preset '{preset}' (known: {', '.join(PRESETS)})")
     base = PRESETS[preset]
     layout = data.pop("layout", None)
+    if "name" in data and not isinstance(data["name"], str):
+        raise VehicleError(f"{source}: name: expected a string, got {data['name']!r}")
     arm = data.get("arm", base.arm)
     if layout is not None:
         if layout == "+":

@@ -70,7 +70,7 @@ __all__ = [
     "discretize", "prediction_matrices", "increment_matrices", "accel_box", "adaptive_accel_box",
     "snap_bound",
     "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "OSQPFreshSolver", "DAQPSolver", "SOLVERS",
-    "AXES",
+    "AXES", "NonFiniteInput",
 ]
 
 AXES = ("x", "y", "z")
@@ -940,8 +940,14 @@ def _vec(name, val, shape):
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: must be finite")
+        raise NonFiniteInput(f"MPC input {name}: must be finite")
     return arr
+
+
+class NonFiniteInput(FloatingPointError, ValueError):
+    """A NaN or inf reached the MPC (a faulty measurement, say): a ValueError for a caller
+    of :meth:`LinearMPC.solve`, a FloatingPointError that ends a simulated flight with a
+    status naming the input."""
 
 
 def _invalid_qp_data(q, l, u):
