@@ -85,3 +85,19 @@ def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
     pitch = np.unwrap(np.arctan2(zb[:, 0], zb[:, 2]))
     assert np.ptp(pitch) > 2 * np.pi
     assert np.all(np.isfinite(r.log.data[:, 1:14]))
+
+
+def test_proposed_tuned_meets_the_papers_steady_state_on_eqs_45_and_46():
+    """Issue 3: proposed-tuned realises its plan (2 x floor + 2e-5), Eq. (46) 6-12 s <= 1e-4,
+    and Eq. (45) is no worse than proposed's."""
+    for name, w in (("aggressive", "10-20"), ("lemniscate", "6-12")):
+        r = run_scenario(name, "proposed-tuned")
+        floor = run_scenario(name, "proposed-tuned", plan_only=True)
+        assert r.status == "ok"
+        assert np.all(r.mse[w] <= 2 * floor.mse[w] + 2e-5), (name, r.mse[w], floor.mse[w])
+        if name == "lemniscate":
+            assert np.all(r.mse[w] <= 1e-4), r.mse[w]
+        else:
+            base = run_scenario(name, "proposed")
+            for win in r.mse:
+                assert np.all(r.mse[win] <= base.mse[win]), (win, r.mse[win], base.mse[win])

@@ -224,10 +224,12 @@ class MPCController(_CascadeBase):
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 
 
-TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6)
-"""Weights of ``proposed-tuned``: Table 2 with G2 scaled by 1e-3, the largest decade of a
-plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under 1e-4 m^2 over 6-12 s
-(docs/design.md "Tuned weights")."""
+TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6, thrust_fraction=0.55, rotation_share=0.05)
+"""Settings of ``proposed-tuned`` (docs/design.md "Tuned weights"): Table 2 with G2 scaled by
+1e-3, the largest decade of a plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under
+1e-4 m^2 over 6-12 s; then a torque margin (thrust_fraction 0.55, rotation_share 0.05), the one
+point of a closed-loop grid (benchmarks/tune_proposed.py) that keeps Eq. (45) no worse than
+``proposed`` and Eq. (46) under 1e-4."""
 
 CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff", "proposed-dob")
 
