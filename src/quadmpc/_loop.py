@@ -56,7 +56,7 @@ import numpy as np
 from numba import njit
 
 from ._plant_kernel import rk4_steps
-from .control._fast import attitude_step, step_constants
+from .control._fast import _pymax, _pymin, attitude_step, step_constants
 from .control.allocation import AllocationError
 from .plant import Plant
 from .references import TabulatedReference
@@ -74,18 +74,6 @@ _OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM = 0, 1, 2, 3, 4, 5
 # ---------------------------------------------------------------------------
 # Small kernels: the Python functions of so3, plant and sensors, in their order
 # ---------------------------------------------------------------------------
-@njit(**_NB)
-def _pymax(a, b):
-    """Python's ``max(a, b)``."""
-    return b if b > a else a
-
-
-@njit(**_NB)
-def _pymin(a, b):
-    """Python's ``min(a, b)``."""
-    return b if b < a else a
-
-
 @njit(**_NB)
 def _quat_to_rot(x, out):
     """so3.quat_to_rot of the quaternion ``x[6:10]``."""

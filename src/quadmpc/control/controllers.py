@@ -166,20 +166,26 @@ class MPCController(_CascadeBase):
         if hasattr(self.attitude, "reset"):
             self.attitude.reset()
 
-    def plan(self, t, meas, reference):
-        st = self.mpc.settings
-        ts = t + st.Ts * np.arange(1, st.N + 1)
+    def _initial_accel_jerk(self, t, meas):
+        """a and j of the MPC's x(k): the previous plan's at ``t`` (or the measured a),
+        the measured a and zero jerk at the first solve (docs/design.md)."""
         if self.plan_ is None:
-            a0, j0 = meas.a, np.zeros(3)
+            return meas.a, np.zeros(3)
+        if self._fast_plan is not None:  # the same numbers as Plan.evaluate, compiled
+            out = [np.empty(3) for _ in range(5)]
+            plan_eval(t, *self._fast_plan, *out)
+            a_plan, j0 = out[2], out[3]
         else:
-            if self._fast_plan is not None:  # the same numbers as Plan.evaluate, compiled
-                out = [np.empty(3) for _ in range(5)]
-                plan_eval(t, *self._fast_plan, *out)
-                a_plan, j0 = out[2], out[3]
-            else:
-                _, _, a_plan, j0, _ = self.plan_.evaluate(t)
-            a0 = a_plan if self.accel_source == "plan" else meas.a
-        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts),
+            _, _, a_plan, j0, _ = self.plan_.evaluate(t)
+        return (a_plan if self.accel_source == "plan" else meas.a), j0
+
+    def _horizon(self, t):
+        st = self.mpc.settings
+        return t + st.Ts * np.arange(1, st.N + 1)
+
+    def plan(self, t, meas, reference):
+        a0, j0 = self._initial_accel_jerk(t, meas)
+        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(self._horizon(t)),
                                     self.motors.rpm, self.motors.rate)
         if self.compiled:
             self._fast_plan = plan_arrays(self.plan_)

@@ -119,14 +119,10 @@ class DOBController(MPCController):
         self.attitude.tau_hat = np.zeros(3)
 
     def plan(self, t, meas, reference):
-        st = self.mpc.settings
-        ts = t + st.Ts * np.arange(1, st.N + 1)
-        if self.plan_ is None:
-            a0, j0 = meas.a, np.zeros(3)
-        else:
-            _, _, a0, j0, _ = self.plan_.evaluate(t)
-        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(ts), self.motors.rpm,
-                                    self.motors.rate, accel_offset=self.observer.force / self.vehicle.mass)
+        a0, j0 = self._initial_accel_jerk(t, meas)
+        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(self._horizon(t)),
+                                    self.motors.rpm, self.motors.rate,
+                                    accel_offset=self.observer.force / self.vehicle.mass)
 
     def update(self, t, meas, reference):
         # the motors now run at the speeds predicted after the previous command
