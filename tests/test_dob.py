@@ -9,7 +9,7 @@ from quadmpc.sensors import TABLE6, Sensor, rng_streams
 from quadmpc.vehicle import PAPER
 
 DT = 5e-3
-SETTLE = 0.3            # s: 6 force time constants (0.05 s), 6 torque ones (1/20 s)
+SETTLE = 0.3            # s: 15 force time constants (0.02 s), 6 torque ones (1/20 s)
 CONVERGED = 0.01        # relative error of the estimate after SETTLE
 
 
