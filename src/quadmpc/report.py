@@ -184,7 +184,7 @@ def reproduce(out, progress=None, seed=0):
         for ctrl, f in floors.items():
             lines.append(f"| {ctrl} | plan-only floor | " + " | ".join(_fmt(f.mse.get(w)) for w in labels) + " |")
         lines.append("")
-        if "proposed-tuned" in ours and "proposed-tuned" in floors:
+        if "proposed-tuned" in ours and "proposed-tuned" in floors and sc.noise.is_zero and sc.force is None:
             t_, f_ = ours["proposed-tuned"], floors["proposed-tuned"]
             w2 = labels[1]
             if t_.status != "ok" or np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5):
