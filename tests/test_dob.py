@@ -60,6 +60,16 @@ def test_dob_rejects_the_sec424_force(disturbed):
     plain, dob = disturbed
     assert plain.status == dob.status == "ok"
     assert np.all(dob.mse["8-12"] * 10.0 <= plain.mse["8-12"]), (dob.mse["8-12"], plain.mse["8-12"])
+    for w in ("0-8", "12-20"):   # and no worse before and after the force
+        assert np.all(dob.mse[w] <= plain.mse[w]), (w, dob.mse[w], plain.mse[w])
+
+
+def test_dob_leaves_undisturbed_flights_as_they_were():
+    """Issue 8: no worse than proposed by more than 10 % without disturbance."""
+    for name in ("aggressive", "lemniscate"):
+        plain, dob = run_scenario(name, "proposed"), run_scenario(name, "proposed-dob")
+        for w in plain.mse:
+            assert np.all(dob.mse[w] <= 1.1 * plain.mse[w]), (name, w, dob.mse[w], plain.mse[w])
 
 
 def test_dob_estimate_follows_the_true_force_in_the_log():

@@ -17,8 +17,10 @@ attitude law meets the torque disturbance with a blind sliding-mode term, h_max 
   (the integral by the trapezoid rule over each attitude step).
 * **Use.** The force estimate enters the MPC as a known acceleration offset (the bounds on
   the thrust acceleration shift by f_hat / m, :meth:`LinearMPC.solve` ``accel_offset``) and
-  the thrust direction of Eq. (35): T z_b = m (a + g z_w) - f_hat. The torque estimate is
-  subtracted from Eq. (27)'s torque (:class:`DOBAttitudeLaw`).
+  the thrust direction of Eq. (35): T z_b = m (a + g z_w) - f_hat, and half its rate (from
+  the lag of a second 0.02 s filter) the jerk of Eq. (36), so the thrust re-tilts while the
+  force changes. The torque estimate is subtracted from Eq. (27)'s torque
+  (:class:`DOBAttitudeLaw`).
 
 The choice and its measured behaviour are in docs/design.md "Disturbance observer".
 """
@@ -46,13 +48,20 @@ class ObserverSettings:
     ----------
     force_tau : float, s. Time constant of the force estimate's low-pass filter.
     torque_gain : float, 1/s. Bandwidth K of the momentum observer of the torque.
+    rate_tau : float, s. Time constant of the second filter whose lag gives the force
+        estimate's rate, (f_hat - f_slow) / rate_tau.
+    rate_gain : float. Share of that rate fed forward to the jerk of Eq. (36) (0: none).
     """
 
     force_tau: float = 0.02
     torque_gain: float = 20.0
+    rate_tau: float = 0.02
+    rate_gain: float = 0.5
 
     def __post_init__(self):
-        for name in ("force_tau", "torque_gain"):
+        if not (np.isfinite(self.rate_gain) and self.rate_gain >= 0):
+            raise ValueError(f"observer rate_gain: must be a number >= 0, got {self.rate_gain}")
+        for name in ("force_tau", "torque_gain", "rate_tau"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"observer {name}: must be a positive number, got {v}")
@@ -65,10 +74,13 @@ class DisturbanceObserver:
     def __init__(self, vehicle, dt, settings=ObserverSettings()):
         self.vehicle, self.dt, self.settings = vehicle, float(dt), settings
         self._alpha = self.dt / (settings.force_tau + self.dt)
+        self._alpha_rate = self.dt / (settings.rate_tau + self.dt)
         self.reset()
 
     def reset(self):
         self.force = np.zeros(3)
+        self.force_rate = np.zeros(3)
+        self._force_slow = np.zeros(3)
         self.torque = np.zeros(3)
         self._L0 = None
         self._integral = np.zeros(3)
@@ -81,6 +93,8 @@ class DisturbanceObserver:
         R = meas.R
         f_raw = v.mass * meas.a - wrench[3] * R[:, 2] + v.mass * G * _E3   # Eq. (5) for f
         self.force = self.force + self._alpha * (f_raw - self.force)
+        self._force_slow = self._force_slow + self._alpha_rate * (self.force - self._force_slow)
+        self.force_rate = (self.force - self._force_slow) / self.settings.rate_tau
         L = v.inertia @ meas.w
         drive = wrench[:3] - np.cross(meas.w, L)                       # tau - w x J w, Eq. (22)
         if self._L0 is None:
@@ -135,7 +149,11 @@ class DOBController(MPCController):
         self.attitude.tau_hat = tau_hat
         p, v, a, j, s = self.plan_.evaluate(t)
         ref = reference.sample(t)
-        flat = self._flat(a - f_hat / self.vehicle.mass, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)  # Eq. (35)
+        m, k = self.vehicle.mass, self.observer.settings.rate_gain
+        # Eq. (35) with the force estimate; Eq. (36) with its rate, so the thrust re-tilts as the
+        # force comes and goes instead of one attitude lag later
+        flat = self._flat(a - f_hat / m, j - k * self.observer.force_rate / m, s, ref.yaw, ref.yaw_rate,
+                          ref.yaw_acc)
         return self._finish(meas, flat, None, p_des=p, v_des=v, a_des=a,
                             solver_ok=self.plan_.status == "solved",
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
