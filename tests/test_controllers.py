@@ -14,7 +14,8 @@ WALL_CLOCK = {"solve_ms"}
 
 @pytest.mark.parametrize("name, t_final, overrides", [
     ("aggressive-disturbed", 12.0, {}),            # Table 6 noise and the 9-11 s force
-    ("acrobatic", 2.0, {"inverted": True}),         # the branch-continuous flatness
+    ("lemniscate", 6.0, {"snap_box": "isotropic"}),
+    ("acrobatic", 2.0, {"inverted": True}),         # the heading-transport flatness
 ])
 def test_compiled_and_python_paths_fly_the_same_flight(name, t_final, overrides):
     sc = SCENARIOS[name]
@@ -36,7 +37,8 @@ def test_compiled_and_python_paths_fly_the_same_flight(name, t_final, overrides)
         assert np.nanmax(np.abs(x - y)) <= SAME_FLIGHT_RTOL * scale, col
 
 
-def test_only_eq27_takes_the_compiled_path():
+def test_only_eq27_upright_takes_the_compiled_path():
     assert make_controller("proposed", PAPER).compiled
     assert make_controller("paper-literal", PAPER).compiled
     assert not make_controller("mpc-pid", PAPER).compiled   # a cascaded PID attitude law
+    assert make_controller("proposed", PAPER, mpc_overrides={"inverted": True}).compiled

@@ -84,3 +84,67 @@ def test_hover_and_pure_yaw_closed_form():
     np.testing.assert_allclose(f.w, [0, 0, 0.3], atol=1e-14)
     np.testing.assert_allclose(f.dw, [0, 0, 0.1], atol=1e-14)
     np.testing.assert_allclose(rot_to_euler_zxy(f.R), [0, 0, 0.7], atol=1e-14)
+
+
+# Heading transport through acrobatic flight -----------------------------------------------
+from quadmpc.control.flatness import flat_to_attitude_transported  # noqa: E402
+
+
+def _transported_along(ref, ts, perturb=None):
+    y_prev, out = None, []
+    for t in ts:
+        s = ref.sample(t)
+        a, j, sn = s.a, s.j, s.s
+        if perturb is not None:
+            a, j, sn = a + perturb(t, 0), j + perturb(t, 1), sn + perturb(t, 2)
+        if y_prev is None:
+            f = flat_to_attitude(a, j, sn, s.yaw, s.yaw_rate, s.yaw_acc, M)
+        else:
+            f = flat_to_attitude_transported(a, j, sn, M, y_prev)
+        y_prev = f.R[:, 1]
+        out.append((f, a))
+    return out
+
+
+def _bump(t, k):
+    """An out-of-plane acceleration 0.3 sin(3 t) m/s^2 and its first two derivatives."""
+    return np.array([0.0, 0.3 * [np.sin(3 * t), 3 * np.cos(3 * t), -9 * np.sin(3 * t)][k], 0.0])
+
+
+def test_transported_heading_equals_eq35_on_the_planar_loop():
+    ref = AcrobaticLoopReference()
+    ts = np.arange(0.2, 7.8, 0.01)
+    y_prev = None
+    for t, (f, _) in zip(ts, _transported_along(ref, ts)):
+        s = ref.sample(t)
+        g = flat_to_attitude(s.a, s.j, s.s, s.yaw, s.yaw_rate, s.yaw_acc, M, y_prev=y_prev)
+        y_prev = g.R[:, 1]
+        np.testing.assert_allclose(f.R, g.R, atol=1e-9)
+        np.testing.assert_allclose(f.w[:2], g.w[:2], atol=1e-7)
+
+
+def test_transported_rates_match_finite_differences_off_the_plane():
+    """With an out-of-plane component the yaw constraint spikes at pitch 90 degrees; the
+    transported frame stays smooth, its w^d matches vee(R^T dR/dt), w_z^d = 0."""
+    ref = AcrobaticLoopReference()
+    h = 1e-4
+    ts = np.arange(0.3, 7.7, h)
+    states = _transported_along(ref, ts, _bump)
+    worst_w, worst_f = 0.0, 0.0
+    for k in range(1, len(states) - 1, 50):
+        f, a = states[k]
+        w_fd = vee(f.R.T @ (states[k + 1][0].R - states[k - 1][0].R) / (2 * h))
+        worst_w = max(worst_w, np.max(np.abs(w_fd - f.w)))
+        worst_f = max(worst_f, np.max(np.abs(f.thrust * f.R[:, 2] - M * (a + [0, 0, G]))))
+        assert f.w[2] == 0.0 and f.dw[2] == 0.0
+    assert worst_w < 1e-3, worst_w        # the discrete transport is first order in the step
+    assert worst_f < 1e-10, worst_f
+    # the yaw constraint on the same input: w_z spikes where cos(theta) -> 0
+    y_prev, peak = None, 0.0
+    for t in ts[::10]:
+        s = ref.sample(t)
+        g = flat_to_attitude(s.a + _bump(t, 0), s.j + _bump(t, 1), s.s + _bump(t, 2), s.yaw, s.yaw_rate,
+                             s.yaw_acc, M, y_prev=y_prev)
+        y_prev = g.R[:, 1]
+        peak = max(peak, abs(g.w[2]))
+    assert peak > 10.0 * max(abs(st[0].w[2]) for st in states[::10]) + 1.0

@@ -74,9 +74,21 @@ def test_lemniscate_loops_realise_the_plan_and_pid_ff_tracks():
     assert pid.status == "ok" and np.all(pid.mse["6-12"] < 0.02), pid.mse["6-12"]
 
 
+@pytest.mark.parametrize("name", ["proposed", "proposed-tuned"])
+def test_acrobatic_loop_stays_in_its_plane_and_realises_the_plan(name):
+    """With the heading transported through the loop (flatness), the loops below the MPC
+    realise its plan in x and z, and y stays in the plane (the yaw constraint gave 5.6 m^2)."""
+    r = run_scenario("acrobatic", name)
+    floor = run_scenario("acrobatic", name, plan_only=True)
+    assert r.status == "ok"
+    x, y, z = r.mse["4-8"]
+    fx, _, fz = floor.mse["4-8"]
+    assert x <= 2 * fx + 2e-5 and z <= 2 * fz + 2e-5, (r.mse["4-8"], floor.mse["4-8"])
+    assert y < 1e-4, y
+
+
 def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
-    """Issue 3: the 2 pi pitch manoeuvre with no singularity and no crash (tracking accuracy
-    on the loop is not yet met: docs/design.md Status)."""
+    """Issue 3: the 2 pi pitch manoeuvre with no singularity and no crash."""
     from quadmpc.so3 import quat_to_rot
     r = run_scenario("acrobatic", "proposed")
     assert r.status == "ok"

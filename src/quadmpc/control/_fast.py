@@ -221,9 +221,43 @@ def _reg_div(num, c, eps):
 
 
 @njit(**_NB)
+def _flat_transported(z_b, j, s, mass, T, y_prev):
+    """flatness.flat_to_attitude_transported after z_b and T: the heading carried along."""
+    nz = _norm(z_b)
+    z_b = (z_b[0] / nz, z_b[1] / nz, z_b[2] / nz)
+    pz = _dot(y_prev, z_b)
+    yb = (y_prev[0] - pz * z_b[0], y_prev[1] - pz * z_b[1], y_prev[2] - pz * z_b[2])
+    n = _norm(yb)
+    if n < 1e-9:
+        yb = _cross(z_b, (1.0, 0.0, 0.0))
+        n = _norm(yb)
+    y_b = (yb[0] / n, yb[1] / n, yb[2] / n)
+    x_b = _cross(y_b, z_b)
+    zj = _dot(z_b, j)
+    T_dot = mass * zj                                                # Eq. (36)
+    mT = mass / T
+    h = (mT * (j[0] - zj * z_b[0]), mT * (j[1] - zj * z_b[1]), mT * (j[2] - zj * z_b[2]))
+    w_B = (-_dot(h, y_b), _dot(h, x_b), 0.0)
+    w_W = _mat_cols_vec(x_b, y_b, z_b, w_B)
+    mj = (mass * j[0], mass * j[1], mass * j[2])
+    ms = (mass * s[0], mass * s[1], mass * s[2])
+    T_ddot = _dot(h, mj) + _dot(z_b, ms)                             # Eq. (40)
+    wh = _cross(w_W, h)
+    tT = 2.0 * T_dot
+    zeta = ((ms[0] - T_ddot * z_b[0] - tT * h[0] - T * wh[0]) / T,
+            (ms[1] - T_ddot * z_b[1] - tT * h[1] - T * wh[1]) / T,
+            (ms[2] - T_ddot * z_b[2] - tT * h[2] - T * wh[2]) / T)
+    dw_B = (-_dot(zeta, y_b), _dot(zeta, x_b), 0.0)                 # Eq. (41)
+    euler = (math.asin(_pymin(1.0, _pymax(-1.0, y_b[2]))), math.atan2(-x_b[2], z_b[2]),
+             math.atan2(-y_b[0], y_b[1]))
+    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler
+
+
+@njit(**_NB)
 def _flat_core(a, j, s, yaw, yaw_rate, yaw_acc, mass, g, y_prev, use_prev,
-               eps_axis, eps_cos, c_min):
-    """flat_to_attitude on tuples; returns (T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler)."""
+               eps_axis, eps_cos, c_min, transport=False):
+    """flat_to_attitude on tuples; returns (T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler).
+    With ``transport`` (and ``use_prev``) flat_to_attitude_transported instead."""
     cx, cy, cz = a[0] + 0.0, a[1] + 0.0, a[2] + g      # c = a + g e3
     if not use_prev and cz < c_min:
         cz = c_min                                      # the upright clamp
@@ -235,6 +269,8 @@ def _flat_core(a, j, s, yaw, yaw_rate, yaw_acc, mass, g, y_prev, use_prev,
         z_b = (0.0, 0.0, 1.0)
     else:
         z_b = _cross(_cross(y_prev, (0.0, 0.0, 1.0)), y_prev)
+    if transport and use_prev:  # acrobatic flight: flatness.flat_to_attitude_transported
+        return _flat_transported(z_b, j, s, mass, T, y_prev)
     cyaw, syaw = math.cos(yaw), math.sin(yaw)
     x_c = (cyaw, syaw, 0.0)
     n = _cross(z_b, x_c)
@@ -702,7 +738,7 @@ def attitude_step(t, R_WB, w_B, yaw, yaw_rate, yaw_acc, yaw_lead, yaw_rate_lead,
     yp = (y_prev[0], y_prev[1], y_prev[2])
     T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = _flat_core(
         a, j, s, yaw, yaw_rate, yaw_acc, mass, g, yp, continuous_branch and have_prev,
-        eps_axis, eps_cos, c_min)
+        eps_axis, eps_cos, c_min, True)
     _write_cols(out_R_des, x_b, y_b, z_b)     # the logged desired state, at t
     _write3(out_w_des, w_d)
     _write3(out_dw_des, dw_d)
@@ -710,7 +746,7 @@ def attitude_step(t, R_WB, w_B, yaw, yaw_rate, yaw_acc, yaw_lead, yaw_rate_lead,
         _, _, a_e, j_e, s_e = _plan_core(t + lead_time, t0, Ts, states, snaps)
         T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = _flat_core(
             a_e, j_e, s_e, yaw_lead, yaw_rate_lead, yaw_acc_lead, mass, g, y_b,
-            continuous_branch, eps_axis, eps_cos, c_min)
+            continuous_branch, eps_axis, eps_cos, c_min, True)
     _write3(y_prev, y_b)
     tq = _torque_core(R_WB, (w_B[0], w_B[1], w_B[2]), x_b, y_b, z_b, w_d, dw_d, J, K1, K2, K_R,
                       h_max, sign_boundary, w_reg)

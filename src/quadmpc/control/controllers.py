@@ -23,7 +23,7 @@ from ..sim import Command, Controller
 from ..vehicle import G
 from .allocation import Allocator
 from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
-from .flatness import FlatState, flat_to_attitude
+from .flatness import FlatState, flat_to_attitude, flat_to_attitude_transported
 from ._fast import attitude_step, plan_arrays, plan_eval, step_constants
 from .mpc import LinearMPC, MPCSettings
 
@@ -105,9 +105,12 @@ class _CascadeBase(Controller):
     continuous_branch = False  # True where inverted flight is planned (docs/design.md)
 
     def _flat(self, a, j, s, yaw, yaw_rate, yaw_acc):
-        y_prev = self._y_prev if self.continuous_branch else None
-        flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass, y_prev=y_prev)
-        self._y_prev = flat.R[:, 1]
+        if self.continuous_branch and self._y_prev is not None:
+            # acrobatic flight: the heading is transported, not held by the yaw constraint
+            flat = flat_to_attitude_transported(a, j, s, self.vehicle.mass, self._y_prev)
+        else:
+            flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass)
+        self._y_prev = flat.R[:, 1].copy()
         return flat
 
 

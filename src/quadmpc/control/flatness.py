@@ -21,6 +21,10 @@ Singular places and how they are handled (docs/design.md "Flatness singularities
   regularised, ``x / c -> x c / (c^2 + eps_cos^2)``, exact to relative eps^2/c^2
   elsewhere. Along a planar loop both numerators vanish there, so the result is exact.
 * The thrust magnitude T enters Eq. (36) as 1/T. It is floored at ``m * c_min``.
+* In acrobatic (inverted) flight the yaw constraint itself is dropped and the heading is
+  transported with the thrust (:func:`flat_to_attitude_transported`): at pitch 90 degrees
+  the regularised Eq. (38) still turned any out-of-plane component of the plan into a yaw
+  spike that took the vehicle out of the loop's plane (docs/design.md).
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ import numpy as np
 
 from ..vehicle import G
 
-__all__ = ["FlatState", "flat_to_attitude"]
+__all__ = ["FlatState", "flat_to_attitude", "flat_to_attitude_transported"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -64,6 +68,43 @@ class FlatState:
 
 def _reg_div(num, c, eps):
     return num * c / (c * c + eps * eps)
+
+
+def flat_to_attitude_transported(a, j, s, mass, y_prev, g=G, c_min=1e-3):
+    """Thrust, R^d, w^d and dw^d for acrobatic flight, with the heading transported.
+
+    Eq. (35) fixes the heading by the yaw constraint x_c . y_b = 0, which is ill-posed where
+    the thrust is horizontal along x_c (pitch 90 degrees): Eqs. (38) and (42) divide by
+    cos(theta) there, and any out-of-plane component of the plan turns into a yaw spike.
+    Through a loop the heading is instead carried along with the thrust direction (parallel
+    transport): y_b is the previous y_b made orthogonal to the new z_b, and the body does not
+    rotate about its own z axis, w_z^d = dw_z^d = 0. Eqs. (35)-(37) and (39)-(41) are
+    unchanged; on a planar loop with constant yaw this is the same attitude as Eq. (35).
+    """
+    a, j, s = np.asarray(a, float), np.asarray(j, float), np.asarray(s, float)
+    c = a + g * _E3
+    c_norm = float(np.linalg.norm(c))
+    T = mass * max(c_norm, c_min)
+    z_b = c / c_norm if c_norm > 0.0 else np.cross(np.cross(y_prev, _E3), y_prev)
+    z_b = z_b / np.linalg.norm(z_b)
+    y_b = y_prev - (y_prev @ z_b) * z_b
+    n = float(np.linalg.norm(y_b))
+    if n < 1e-9:  # y_prev along the thrust: any y_b orthogonal to z_b continues
+        y_b = np.cross(z_b, np.array([1.0, 0.0, 0.0]))
+        n = float(np.linalg.norm(y_b))
+    y_b = y_b / n
+    x_b = np.cross(y_b, z_b)
+    R = np.column_stack((x_b, y_b, z_b))
+    T_dot = mass * (z_b @ j)                                     # Eq. (36)
+    h = (mass / T) * (j - (z_b @ j) * z_b)
+    w_B = np.array([-(h @ y_b), h @ x_b, 0.0])
+    w_W = R @ w_B
+    T_ddot = h @ (mass * j) + z_b @ (mass * s)                   # Eq. (40)
+    zeta = (mass * s - T_ddot * z_b - 2.0 * T_dot * h - T * np.cross(w_W, h)) / T
+    dw = np.array([-(zeta @ y_b), zeta @ x_b, 0.0])              # Eq. (41), no turn about z_b
+    euler = np.array([np.arcsin(min(1.0, max(-1.0, R[2, 1]))), np.arctan2(-R[2, 0], R[2, 2]),
+                      np.arctan2(-R[0, 1], R[1, 1])])
+    return FlatState(T, T_dot, T_ddot, R, w_B, dw, euler)
 
 
 def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
