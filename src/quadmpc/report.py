@@ -130,11 +130,13 @@ def _ranking(sc, ours, floors):
         if r.status != "ok":
             lines.append(f"- mpc-pid on the loop fails, as the paper reports: {r.status}.")
         else:
-            worse = _total(r.mse.get("4-8")) > _total(p.mse.get("4-8"))
+            ratio = _total(r.mse.get("4-8")) / _total(p.mse.get("4-8"))
+            verdict = ("mpc-pid is clearly worse, as the paper describes" if ratio > 2.0 else
+                       "mpc-pid flies the loop about as well as proposed (both realise the MPC's plan), so the "
+                       "paper's contrast is not reproduced")
             lines.append(f"- mpc-pid on the loop: MSE 4-8 s {_fmt(r.mse.get('4-8'))} against proposed "
-                         f"{_fmt(p.mse.get('4-8'))}. The paper reports that mpc-pid fails to track while proposed "
-                         f"tracks; here {'mpc-pid degrades more than proposed, but ' if worse else ''}neither "
-                         f"tracks the loop (docs/design.md Status), so the paper's contrast is not reproduced.")
+                         f"{_fmt(p.mse.get('4-8'))} (x{ratio:.2g}). The paper reports that mpc-pid fails to track "
+                         f"while proposed tracks; here {verdict}.")
     return lines
 
 
