@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from quadmpc.control.attitude import (PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeGains,
+from quadmpc.control.attitude import (PROPOSED_GAINS, AttitudeGains,
                                       AttitudeLaw, lyapunov)
 from quadmpc.scenarios import attitude_errors, run_scenario
 from quadmpc.so3 import euler_zxy_to_rot, exp_so3, quat_to_rot

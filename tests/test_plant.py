@@ -5,7 +5,7 @@ import pytest
 from quadmpc.plant import (P, Q, RPM, V, W, Disturbance, Plant, make_state, rk4_step,
                            state_derivative, constant_force_window)
 from quadmpc.so3 import quat_to_rot
-from quadmpc.vehicle import PAPER, G, Vehicle, x_layout
+from quadmpc.vehicle import PAPER, Vehicle, x_layout
 
 HOVER_TOL = 1e-9          # m over 10 s (issue 2)
 CONSERVATION_TOL = 1e-6   # relative, over 10 s

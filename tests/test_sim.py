@@ -4,8 +4,8 @@ import pytest
 
 from quadmpc.plant import make_state
 from quadmpc.references import AggressiveReference
-from quadmpc.sensors import TABLE6, ObservationNoise
-from quadmpc.sim import Command, Controller, FlightLog, LOG_COLUMNS, SimConfig, read_log_csv, simulate
+from quadmpc.sensors import TABLE6
+from quadmpc.sim import Command, Controller, LOG_COLUMNS, SimConfig, read_log_csv, simulate
 from quadmpc.vehicle import PAPER
 
 REQUIRED = ("t, x, y, z, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, x_ref, y_ref, z_ref, motor1_rpm, "
