@@ -507,33 +507,31 @@ def _kkt_on_active_set(Hi, qi, Acon, l, u, U, active_tol):
     return U_kkt, bool(signs_ok and feasible), m
 
 
-@pytest.mark.parametrize("label, settings, reference, t_final, p0", [
-    ("Eq. (45)", MPCSettings(), CIRCLE_45, 20.0, Z3),
-    ("Eq. (46)", MPCSettings(), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
-    ("Eq. (46) G2 x 1e-3", MPCSettings(g2=5e-6, g2_first=1e-5), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
-    ("10 m step", MPCSettings(), FunctionReference(lambda t: np.tile([10.0, -10.0, 10.0], (t.size, 1))), 4.0, Z3),
-    ("Eq. (47) inverted", MPCSettings(inverted=True), AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0])),
-    ("Eq. (47) inverted, G2 x 1e-3", MPCSettings(inverted=True, g2=5e-6, g2_first=1e-5), AcrobaticLoopReference(),
-     8.0, np.array([0.0, 0.0, 1.0])),
-])
-def test_default_solver_first_snap_is_exact_on_every_step(label, settings, reference, t_final, p0):
-    mpc = LinearMPC(PAPER, settings)
-    assert settings.solver == "daqp" and settings.shortcut
+def _recorder(mpc):
+    """Wrap ``mpc.solve`` to keep (x(k), Gamma, u(k-1), plan) of every solve."""
     calls = []
     solve = mpc.solve
 
-    def recording(t, p, v, a, j, ref, rpm, rate):
+    def recording(t, p, v, a, j, ref, rpm, rate, **kw):
         u_prev = mpc._u_prev.copy()
-        plan = solve(t, p, v, a, j, ref, rpm, rate)
+        plan = solve(t, p, v, a, j, ref, rpm, rate, **kw)
         calls.append((np.stack([p, v, a, j], axis=1), np.array(ref), u_prev, plan))
         return plan
 
     mpc.solve = recording
-    simulate_plan_only(mpc, reference, t_final, p0)
+    return calls
+
+
+def _certify(label, settings, calls):
+    """KKT-certify every recorded solve; returns the worst first-snap error (m/s^4)."""
     worst, n_active_steps, n_relaxed = 0.0, 0, 0
     for x, ref, u_prev, plan in calls:
         assert plan.status == "solved" or "acceleration box relaxed" in plan.status, plan.status
-        lo, hi, S = independent_bounds(PAPER, settings, plan.snap_bound)
+        if settings.box == "fixed":
+            lo, hi, _ = independent_bounds(PAPER, settings, plan.snap_bound)
+            lo, hi = np.tile(lo, (settings.N, 1)).T, np.tile(hi, (settings.N, 1)).T
+        else:  # the adaptive box's per-stage bounds, as the plan used them
+            lo, hi = plan.accel_lo.T, plan.accel_hi.T
         for i in range(3):
             Hi, qi, Pa, a_free, _, _ = independent_qp(x[i], ref[:, i], u_prev[i], settings)
             Acon = np.vstack([Pa, np.eye(settings.N)])
@@ -550,8 +548,57 @@ def test_default_solver_first_snap_is_exact_on_every_step(label, settings, refer
             n_active_steps += m > 0
     print(f"\n{label}: worst first-snap error {worst:.2e} m/s^4 over {len(calls)} steps, "
           f"{n_active_steps} axis solves with active constraints, {n_relaxed} relaxed")
-    assert worst <= FIRST_SNAP_ABS_TOL
     assert n_relaxed <= 0.05 * 3 * len(calls)
+    return worst
+
+
+@pytest.mark.parametrize("label, settings, reference, t_final, p0", [
+    ("Eq. (45)", MPCSettings(), CIRCLE_45, 20.0, Z3),
+    ("Eq. (46)", MPCSettings(), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
+    ("Eq. (46) G2 x 1e-3", MPCSettings(g2=5e-6, g2_first=1e-5), LEMNISCATE, 12.0, np.array([0.0, 4.0, 1.0])),
+    ("10 m step", MPCSettings(), FunctionReference(lambda t: np.tile([10.0, -10.0, 10.0], (t.size, 1))), 4.0, Z3),
+    ("Eq. (47) inverted", MPCSettings(inverted=True), AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0])),
+    ("Eq. (47) inverted, G2 x 1e-3", MPCSettings(inverted=True, g2=5e-6, g2_first=1e-5), AcrobaticLoopReference(),
+     8.0, np.array([0.0, 0.0, 1.0])),
+])
+def test_default_solver_first_snap_is_exact_on_every_step(label, settings, reference, t_final, p0):
+    mpc = LinearMPC(PAPER, settings)
+    assert settings.solver == "daqp" and settings.shortcut
+    calls = _recorder(mpc)
+    simulate_plan_only(mpc, reference, t_final, p0)
+    assert _certify(label, settings, calls) <= FIRST_SNAP_ABS_TOL
+
+
+@pytest.mark.parametrize("scenario, controller", [
+    ("aggressive", "proposed"), ("lemniscate", "proposed-tuned"), ("acrobatic", "proposed"),
+    ("aggressive-disturbed", "proposed"), ("aggressive-disturbed", "proposed-dob"),
+])
+def test_first_snap_is_exact_on_every_closed_loop_step_of_every_scenario(scenario, controller):
+    """Issue 5: the same first snap as a high-accuracy solve on every step of every scenario,
+    here the MPC steps of the closed-loop flights themselves (measured noise, disturbance,
+    adaptive box, the DOB's acceleration offset included)."""
+    from quadmpc.control import controllers as C
+    from quadmpc.scenarios import SCENARIOS, run_scenario
+    sc = SCENARIOS[scenario]
+    recorded = {}
+    make = C.make_controller
+
+    def making(name, vehicle, mpc_overrides=None, **kw):
+        ctrl = make(name, vehicle, mpc_overrides=mpc_overrides, **kw)
+        recorded["calls"], recorded["settings"] = _recorder(ctrl.mpc), ctrl.mpc.settings
+        return ctrl
+
+    C.make_controller = making
+    try:
+        r = run_scenario(sc, controller)
+    finally:
+        C.make_controller = make
+    assert r.status == "ok"
+    calls = recorded["calls"]
+    if controller == "proposed-dob":   # the offset shifts the bounds: certify against the plan's own
+        recorded["settings"] = replace(recorded["settings"], box="adaptive")
+    assert len(calls) == int(round(sc.t_final / 0.05)) + 1
+    assert _certify(f"{scenario} {controller}", recorded["settings"], calls) <= FIRST_SNAP_ABS_TOL
 
 
 def test_shortcut_is_used_only_when_it_is_the_solution():
