@@ -62,10 +62,10 @@ def _out_dir(path):
 
 def _controllers(arg, scenario):
     from .control.controllers import CONTROLLER_NAMES
-    if arg == "all":
+    if arg == "all":  # the attitude tests fly Eq. (27) only; a position flight every controller
         if scenario.attitude_only:
             return ["proposed", "paper-literal"]
-        return list(dict.fromkeys(list(scenario.controllers) + ["proposed-tuned", "paper-literal"]))
+        return list(dict.fromkeys(list(scenario.controllers) + list(CONTROLLER_NAMES)))
     known = set(CONTROLLER_NAMES)
     if arg not in known:
         raise UsageError(f"unknown controller '{arg}' (known: {', '.join(sorted(known))}, all)")
