@@ -85,10 +85,7 @@ def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=Fa
 
 
 def _config(t_final, plant_backend, fast_loop):
-    fields = dict(t_final=t_final, plant_backend=plant_backend)
-    if "fast_loop" in SimConfig.__dataclass_fields__:
-        fields["fast_loop"] = fast_loop
-    return SimConfig(**fields)
+    return SimConfig(t_final=t_final, plant_backend=plant_backend, fast_loop=fast_loop)
 
 
 def _kernel_step_times(n_calls=4000):

@@ -914,41 +914,15 @@ def lead_params(motors):
                       float(v.omega_max), float(motors.dt))
 
 
-class StepConstants(NamedTuple):
-    """All constant arguments of :func:`attitude_step`, in its order (pass as ``*consts``):
-    ``lead_time`` (s), ``continuous_branch``, then the fields of :class:`FlatParams`,
-    :class:`LawParams`, :class:`AllocatorArrays` and :class:`LeadParams`."""
-
-    lead_time: float
-    continuous_branch: bool
-    mass: float
-    g: float
-    eps_axis: float
-    eps_cos: float
-    c_min: float
-    J: np.ndarray
-    K1: float
-    K2: float
-    K_R: float
-    h_max: float
-    sign_boundary: float
-    w_reg: float
-    D_inv: np.ndarray
-    A: np.ndarray
-    A_inv: np.ndarray
-    w_sqrt: np.ndarray
-    faces: np.ndarray
-    u_lo: float
-    u_hi: float
-    scale: float
-    norm_A: float
-    mult_rtol: float
-    max_iter: int
-    decay: float
-    lead_enabled: bool
-    omega_min: float
-    omega_max: float
-    dt: float
+StepConstants = NamedTuple("StepConstants", [
+    ("lead_time", float), ("continuous_branch", bool),
+    *FlatParams.__annotations__.items(), *LawParams.__annotations__.items(),
+    *AllocatorArrays.__annotations__.items(),
+    *(("lead_enabled" if k == "enabled" else k, t) for k, t in LeadParams.__annotations__.items())])
+StepConstants.__doc__ = """All constant arguments of :func:`attitude_step`, in its order (pass as
+``*consts``): ``lead_time`` (s), ``continuous_branch``, then the fields of :class:`FlatParams`,
+:class:`LawParams`, :class:`AllocatorArrays` and :class:`LeadParams` (``enabled`` named
+``lead_enabled``)."""
 
 
 def step_constants(controller):

@@ -17,17 +17,24 @@ from numba import njit
 __all__ = ["unconstrained", "propagate"]
 
 
-@njit(cache=True, fastmath=True)  # reassociated sums (SIMD): round-off only, far below the 1e-4 asked
+@njit(cache=True)
+def _affine_row(r, i, M_ref, M_x, m_u, ref, x, u_prev):
+    """Row r, axis i of M_ref Gamma + M_x x(k) + m_u u(k-1): the shape both the unconstrained
+    minimiser (the gains K) and the QP's linear term (Eq. 21) share."""
+    acc = m_u[r] * u_prev[i]
+    for c in range(4):
+        acc += M_x[r, c] * x[i, c]
+    for c in range(M_ref.shape[1]):
+        acc += M_ref[r, c] * ref[c, i]
+    return acc
+
+
+@njit(cache=True)
 def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
     N = K_ref.shape[0]
     for i in range(3):
         for r in range(N):
-            acc = K_u[r] * u_prev[i]
-            for c in range(4):
-                acc += K_x[r, c] * x[i, c]
-            for c in range(N):
-                acc += K_ref[r, c] * ref[c, i]
-            U[r, i] = acc
+            U[r, i] = _affine_row(r, i, K_ref, K_x, K_u, ref, x, u_prev)
         ok = True
         for r in range(N):
             if abs(U[r, i]) > S[r, i]:
@@ -122,12 +129,7 @@ def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u):
     linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19)."""
     N = q_ref.shape[0]
     for r in range(N):
-        acc = q_u[r] * u_prev[i]
-        for c in range(4):
-            acc += q_x[r, c] * x[i, c]
-        for c in range(N):
-            acc += q_ref[r, c] * ref[c, i]
-        q[r] = acc
+        q[r] = _affine_row(r, i, q_ref, q_x, q_u, ref, x, u_prev)
         a_free = Ma[r, 0] * x[i, 0] + Ma[r, 1] * x[i, 1] + Ma[r, 2] * x[i, 2] + Ma[r, 3] * x[i, 3]
         l[r] = lo[r, i] - a_free
         u[r] = hi[r, i] - a_free

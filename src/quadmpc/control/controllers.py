@@ -198,8 +198,7 @@ class MPCController(_CascadeBase):
             self._consts = tuple(step_constants(self))
         ref = reference.sample(t)
         ref_e = reference.sample(t + self.lead_time) if self.lead_time else ref
-        m = self.motors
-        m.rpm, m.rate = np.ascontiguousarray(m.rpm, dtype=float), np.ascontiguousarray(m.rate, dtype=float)
+        m = self.motors  # MotorLead keeps rpm and rate as float64 arrays, updated in place here
         rpm, torque, R_des = np.empty(4), np.empty(3), np.empty((3, 3))
         w_des, dw_des, p_des, v_des, a_des = (np.empty(3) for _ in range(5))
         thrust, saturated = attitude_step(
@@ -216,18 +215,24 @@ class MPCController(_CascadeBase):
     def update(self, t, meas, reference):
         if self.compiled:
             return self._update_compiled(t, meas, reference)
+        return self._update_python(t, meas, reference)
+
+    def _update_python(self, t, meas, reference, accel_offset=0.0, jerk_offset=0.0):
+        """The attitude-rate chain in Python; the offsets are subtracted from the plan's
+        acceleration and jerk before flatness (``proposed-dob``: f_hat / m and its rate)."""
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
         # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
         p, v, a, j, s = self.plan_.evaluate(t)
         ref = reference.sample(t)
-        flat = self._flat(a, j, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
+        flat = self._flat(a - accel_offset, j - jerk_offset, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
         logged = None
         if self.lead_time:  # control aims ahead; the log keeps the desired values at t
             logged = flat
             te = t + self.lead_time
             _, _, a_e, j_e, s_e = self.plan_.evaluate(te)
             ref_e = reference.sample(te)
-            flat = self._flat(a_e, j_e, s_e, ref_e.yaw, ref_e.yaw_rate, ref_e.yaw_acc)
+            flat = self._flat(a_e - accel_offset, j_e - jerk_offset, s_e, ref_e.yaw, ref_e.yaw_rate,
+                              ref_e.yaw_acc)
         return self._finish(meas, flat, logged, p_des=p, v_des=v, a_des=a,
                             solver_ok=self.plan_.status == "solved",
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)

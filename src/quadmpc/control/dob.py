@@ -147,13 +147,7 @@ class DOBController(MPCController):
         # the motors now run at the speeds predicted after the previous command
         f_hat, tau_hat = self.observer.update(meas, self.motors.rpm)
         self.attitude.tau_hat = tau_hat
-        p, v, a, j, s = self.plan_.evaluate(t)
-        ref = reference.sample(t)
         m, k = self.vehicle.mass, self.observer.settings.rate_gain
         # Eq. (35) with the force estimate; Eq. (36) with its rate, so the thrust re-tilts as the
         # force comes and goes instead of one attitude lag later
-        flat = self._flat(a - f_hat / m, j - k * self.observer.force_rate / m, s, ref.yaw, ref.yaw_rate,
-                          ref.yaw_acc)
-        return self._finish(meas, flat, None, p_des=p, v_des=v, a_des=a,
-                            solver_ok=self.plan_.status == "solved",
-                            solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
+        return self._update_python(t, meas, reference, f_hat / m, k * self.observer.force_rate / m)
