@@ -353,3 +353,56 @@ def test_vehicle_must_be_a_vehicle():
 def test_default_Q_is_table_2(paper_alloc):
     np.testing.assert_array_equal(paper_alloc.Q, [5.0, 5.0, 5.0, 10.0])
     np.testing.assert_allclose(paper_alloc.mixer_inv @ paper_alloc.mixer, np.eye(4), atol=1e-12)
+
+
+# --- per-motor bounds: the speeds reachable by the next step (MotorLead.reachable) ------
+
+def reachable_boxes(rng, n, vehicle=PAPER, decay=np.exp(-10.0 * 5e-3)):
+    """Boxes [lo, hi] (RPM^2) the motors can reach in one 5 ms step from random speeds."""
+    w = rng.uniform(vehicle.omega_min, vehicle.omega_max, (n, 4))
+    lo = np.clip(w * decay + vehicle.omega_min * (1 - decay), vehicle.omega_min, vehicle.omega_max)
+    hi = np.clip(w * decay + vehicle.omega_max * (1 - decay), vehicle.omega_min, vehicle.omega_max)
+    return lo ** 2, hi ** 2
+
+
+def test_per_motor_bounds_match_brute_force(paper_alloc):
+    """Eq. (43) over a per-motor box (the reachable speeds) against enumeration of active sets."""
+    rng = np.random.default_rng(SEED + 1)
+    n = 200
+    B = random_demands(rng, n) * np.array([0.2, 0.2, 0.2, 1.0])   # torques the box can nearly give
+    LO, HI = reachable_boxes(rng, n)
+    inside = rng.uniform(LO, HI)                         # half the demands producible exactly
+    B[::2] = inside[::2] @ paper_alloc.mixer.T
+    n_sat = 0
+    for b, lo, hi in zip(B, LO, HI):
+        u_ref, J_ref = allocate_brute_force(paper_alloc.mixer, paper_alloc.Q, lo, hi, b)
+        res = paper_alloc.solve(b[:3], b[3], (lo, hi))
+        J = cost(paper_alloc.mixer, paper_alloc.Q, b, res.omega_sq)
+        assert abs(J - J_ref[0]) <= COST_RTOL * J_ref[0] + COST_ATOL, (b, J, J_ref)
+        np.testing.assert_allclose(res.omega_sq, u_ref[0], rtol=OMEGA_SQ_RTOL,
+                                   atol=OMEGA_SQ_ATOL_REL * PAPER.omega_max ** 2)
+        assert np.all((res.omega_sq >= lo) & (res.omega_sq <= hi))
+        n_sat += res.saturated
+    assert 0.3 * n < n_sat < n, n_sat   # both paths exercised
+
+
+def test_per_motor_bounds_equal_to_the_motor_box_change_nothing(paper_alloc, random_case):
+    B, U, _ = random_case
+    lo, hi = paper_alloc.omega_sq_bounds
+    for b in B[:50]:
+        a = paper_alloc.solve(b[:3], b[3])
+        c = paper_alloc.solve(b[:3], b[3], (np.full(4, lo), np.full(4, hi)))
+        np.testing.assert_array_equal(a.omega_sq, c.omega_sq)
+
+
+@pytest.mark.parametrize("bounds", [
+    (np.full(4, 1e6), np.full(4, 1e5)),                       # lo above hi
+    (np.full(4, 0.0), np.full(4, 1e8)),                       # below omega_min^2
+    (np.full(4, 2e6), np.full(4, 1e12)),                      # above omega_max^2
+    (np.full(4, np.nan), np.full(4, 1e8)),
+    (np.full(3, 2e6), np.full(3, 1e8)),                       # wrong shape
+    "box",
+])
+def test_bad_per_motor_bounds_raise(paper_alloc, bounds):
+    with pytest.raises(ValueError, match="bounds"):
+        paper_alloc.solve([0.0, 0.0, 0.0], 10.0, bounds)

@@ -361,7 +361,7 @@ def test_motor_lead_kernel_matches_motor_lead(enabled):
     for _ in range(N_RANDOM):
         des = rng.uniform(0.0, 1.2 * PAPER.omega_max, 4)
         ref = lead.command(des)
-        F.motor_lead_nb(des, rpm, rate, *lp, cmd)
+        F.motor_lead_nb(des, rpm, rate, lp.decay, lp.enabled, lp.omega_min, lp.omega_max, lp.dt, cmd)
         worst = max(worst, rel_err(cmd, ref, PAPER.omega_max), rel_err(rpm, lead.rpm, PAPER.omega_max),
                     rel_err(rate, lead.rate, PAPER.omega_max / lead.dt))
     assert worst <= RTOL, worst

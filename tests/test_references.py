@@ -201,11 +201,25 @@ def test_loop_recursion_is_the_printed_explicit_euler():
     assert ref.betas[0] == 0.0
     assert ref.betas[1] == pytest.approx(_w(0.0) * 0.05, rel=1e-15, abs=0)
     np.testing.assert_allclose(np.diff(ref.betas), _w(ref.betas[:-1]) * 0.05, rtol=1e-13)
-    assert ref.times.size == 161 and ref.times[-1] == pytest.approx(8.0)
+    assert ref.times.size == 261 and ref.times[-1] == pytest.approx(13.0)   # 8 s + 5 s preview
     p = np.stack([2 * np.sin(ref.betas), 0 * ref.betas, 2 * (1 - np.cos(ref.betas)) + 1], -1)
     np.testing.assert_allclose(ref.waypoints, p, atol=1e-15)
     np.testing.assert_allclose(ref.positions(ref.times), p, atol=INTERP_ATOL)
-    assert ref.betas[-1] > 2 * np.pi * 4  # the loop keeps repeating until 8 s
+    assert ref.betas[160] > 2 * np.pi * 4  # the loop keeps repeating until 8 s
+
+
+def test_loop_goes_on_past_the_flight_for_the_mpc_preview():
+    """The MPC previews N Ts = 2.5 s: past 8 s it must see the recursion go on, not a stop."""
+    ref = AcrobaticLoopReference()
+    longer = AcrobaticLoopReference(duration=13.0, preview=0.0)
+    np.testing.assert_array_equal(ref.waypoints, longer.waypoints)
+    ts = np.arange(8.0, 10.5, 0.05)
+    speed = np.linalg.norm([ref.sample(t).v for t in ts], axis=1)
+    assert speed.min() > 5.9   # at least v_min all along the preview
+    stopped = AcrobaticLoopReference(preview=0.0)
+    assert np.linalg.norm(stopped.sample(8.5).v) == 0.0   # the reading this replaces
+    with pytest.raises(ValueError, match="preview"):
+        AcrobaticLoopReference(preview=-1.0)
 
 
 def test_loop_energy_relation():
@@ -227,7 +241,7 @@ def test_loop_start_step_and_holds():
     np.testing.assert_allclose(before.p, [0.0, 0.0, 1.0], atol=1e-15)
     for d in (before.v, before.a, before.j, before.s):
         np.testing.assert_array_equal(d, 0.0)
-    after = ref.sample(9.0)
+    after = ref.sample(14.0)   # past the preview
     np.testing.assert_allclose(after.p, ref.waypoints[-1], atol=1e-15)
     np.testing.assert_array_equal(after.v, 0.0)
 

@@ -525,7 +525,9 @@ class AcrobaticLoopReference(_SplineReference):
     ``beta_{k+1} = beta_k + w_k dt`` with ``w_k = sqrt(v_min^2 + 2 g R (1 + cos beta_k)) / R``
     and ``beta_0 = 0``, at the position-loop period ``dt``;
     ``p_k = [R sin beta_k, 0, R (1 - cos beta_k) + 1]``. The loop repeats until
-    ``duration``. Velocity up to snap come from a degree-7 (C^6) interpolating B-spline
+    ``duration`` (the flight) and on for ``preview`` seconds more: the recursion defines
+    the loop for every k, and an MPC that previews the reference beyond the flight's end
+    must see the loop go on, not an abrupt stop (docs/design.md "References"). Velocity up to snap come from a degree-7 (C^6) interpolating B-spline
     through ``(t_k, p_k)`` (``scipy.interpolate.make_interp_spline``, not-a-knot ends),
     chosen so that snap, the MPC input, is continuous.
 
@@ -545,12 +547,15 @@ class AcrobaticLoopReference(_SplineReference):
     g : float
         Gravitational acceleration (m/s^2).
     duration : float
-        Time span of the waypoints (s); Table 5 reports 0-8 s.
+        The flight's length (s); Table 5 reports 0-8 s.
+    preview : float
+        Seconds of loop generated beyond ``duration`` (s), at least the MPC's horizon
+        N Ts (2.5 s for Table 2); the default covers N = 100 at 20 Hz.
 
     Attributes
     ----------
     times, betas : numpy.ndarray
-        (N,) waypoint times (s) and loop angles ``beta_k`` (rad).
+        (N,) waypoint times (s) and loop angles ``beta_k`` (rad), 0 to ``duration + preview``.
     waypoints : numpy.ndarray
         (N, 3) waypoint positions (m).
 
@@ -561,16 +566,19 @@ class AcrobaticLoopReference(_SplineReference):
         parameter is not positive.
     """
 
-    def __init__(self, R=2.0, v_min=6.0, dt=0.05, g=G, duration=8.0):
+    def __init__(self, R=2.0, v_min=6.0, dt=0.05, g=G, duration=8.0, preview=5.0):
         self.R = _positive("R", R)
         self.v_min = _positive("v_min", v_min)
         self.dt = _positive("dt", dt)
         self.g = _positive("g", g)
         self.duration = _positive("duration", duration)
+        self.preview = _finite("preview", preview)
+        if self.preview < 0.0:
+            raise ValueError(f"preview must be >= 0 s, got {preview!r}")
         if self.v_min < math.sqrt(self.g * self.R):  # Eq. (47), last line
             raise ValueError(f"Eq. (47) needs v_min >= sqrt(g R) = "
                              f"{math.sqrt(self.g * self.R):.4g} m/s, got v_min = {self.v_min:g}")
-        n = int(math.floor(self.duration / self.dt + 1e-9)) + 1
+        n = int(math.floor((self.duration + self.preview) / self.dt + 1e-9)) + 1
         if n < SPLINE_DEGREE + 1:
             raise ValueError(f"duration / dt gives {n} waypoints, the degree-{SPLINE_DEGREE} "
                              f"spline needs at least {SPLINE_DEGREE + 1}")

@@ -478,12 +478,11 @@ def _mat4_vec(M, v):
 
 
 @njit(**_NB)
-def _active_set(c, A, A_inv, faces, x_lo, norm_A, mult_rtol, max_iter):
-    """Allocator._active_set on tuples: min 0.5 ||A x - c||^2 over x in [x_lo, 1]^4.
+def _active_set(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
+    """Allocator._active_set on tuples: min 0.5 ||A x - c||^2 over x in [lo, hi] (4-tuples).
 
     Returns ``x`` and ``state`` (-1 at the lower bound, +1 at the upper, 0 free).
     """
-    lo, hi = x_lo, 1.0
     c_norm = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
     tol = mult_rtol * norm_A * (norm_A + c_norm)
 
@@ -491,11 +490,11 @@ def _active_set(c, A, A_inv, faces, x_lo, norm_A, mult_rtol, max_iter):
     x = _mat4_vec(A_inv, c)
     state = (0, 0, 0, 0)
     for i in range(4):
-        if x[i] <= lo:
-            x = _set4(x, i, lo)
+        if x[i] <= lo[i]:
+            x = _set4(x, i, lo[i])
             state = _set4(state, i, -1)
-        elif x[i] >= hi:
-            x = _set4(x, i, hi)
+        elif x[i] >= hi[i]:
+            x = _set4(x, i, hi[i])
             state = _set4(state, i, 1)
 
     for _ in range(max_iter):
@@ -518,10 +517,10 @@ def _active_set(c, A, A_inv, faces, x_lo, norm_A, mult_rtol, max_iter):
             for i in range(4):                 # ratio test against the bounds
                 if state[i] != 0:
                     continue
-                if x_new[i] < lo:
-                    a, sd = (lo - x[i]) / (x_new[i] - x[i]), -1
-                elif x_new[i] > hi:
-                    a, sd = (hi - x[i]) / (x_new[i] - x[i]), 1
+                if x_new[i] < lo[i]:
+                    a, sd = (lo[i] - x[i]) / (x_new[i] - x[i]), -1
+                elif x_new[i] > hi[i]:
+                    a, sd = (hi[i] - x[i]) / (x_new[i] - x[i]), 1
                 else:
                     continue
                 a = _pymax(a, 0.0)             # x_i may sit a rounding outside
@@ -531,7 +530,7 @@ def _active_set(c, A, A_inv, faces, x_lo, norm_A, mult_rtol, max_iter):
                 for i in range(4):
                     if state[i] == 0:
                         x = _set4(x, i, x[i] + alpha * (x_new[i] - x[i]))
-                x = _set4(x, block, lo if side < 0 else hi)
+                x = _set4(x, block, lo[block] if side < 0 else hi[block])
                 state = _set4(state, block, side)
                 continue
             for i in range(4):
@@ -555,7 +554,8 @@ def _active_set(c, A, A_inv, faces, x_lo, norm_A, mult_rtol, max_iter):
 @njit(**_NB)
 def _allocate_core(tau, thrust, D_inv, A, A_inv, w_sqrt, faces, u_lo, u_hi, scale, norm_A,
                    mult_rtol, max_iter):
-    """Allocator.solve on tuples; returns (omega 4-tuple, saturated)."""
+    """Allocator.solve on tuples, ``u_lo``, ``u_hi`` the per-motor bounds (4-tuples, RPM^2);
+    returns (omega 4-tuple, saturated)."""
     if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])
             and math.isfinite(thrust)):
         raise ValueError("allocation: torque_B and thrust must be finite")
@@ -563,19 +563,21 @@ def _allocate_core(tau, thrust, D_inv, A, A_inv, w_sqrt, faces, u_lo, u_hi, scal
     u = _mat4_vec(D_inv, b)                                     # Eq. (3) inverted
     inside = True
     for i in range(4):
-        if not (u[i] > u_lo and u[i] < u_hi):  # strict: a speed on a limit is saturated
+        if not (u[i] > u_lo[i] and u[i] < u_hi[i]):  # strict: a speed on a limit is saturated
             inside = False
     saturated = False
     if not inside:
         c = (w_sqrt[0] * b[0], w_sqrt[1] * b[1], w_sqrt[2] * b[2], w_sqrt[3] * b[3])
-        x, state = _active_set(c, A, A_inv, faces, u_lo / scale, norm_A, mult_rtol, max_iter)
+        lo = (u_lo[0] / scale, u_lo[1] / scale, u_lo[2] / scale, u_lo[3] / scale)
+        hi = (u_hi[0] / scale, u_hi[1] / scale, u_hi[2] / scale, u_hi[3] / scale)
+        x, state = _active_set(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter)
         for i in range(4):
             if state[i] < 0:
-                ui = u_lo                                       # bound values exactly
+                ui = u_lo[i]                                    # bound values exactly
             elif state[i] > 0:
-                ui = u_hi
+                ui = u_hi[i]
             else:
-                ui = _npclip(x[i] * scale, u_lo, u_hi)          # rounding of free ones
+                ui = _npclip(x[i] * scale, u_lo[i], u_hi[i])    # rounding of free ones
             u = _set4(u, i, ui)
             if state[i] != 0:
                 saturated = True
@@ -612,15 +614,31 @@ def allocate_nb(torque, thrust, D_inv, A, A_inv, w_sqrt, faces, u_lo, u_hi, scal
         The iteration did not terminate within ``max_iter``.
     """
     om, sat = _allocate_core((torque[0], torque[1], torque[2]), thrust, D_inv, A, A_inv, w_sqrt,
-                             faces, u_lo, u_hi, scale, norm_A, mult_rtol, max_iter)
+                             faces, (u_lo, u_lo, u_lo, u_lo), (u_hi, u_hi, u_hi, u_hi), scale,
+                             norm_A, mult_rtol, max_iter)
     for i in range(4):
         out_omega[i] = om[i]
     return sat
 
 
 # ---------------------------------------------------------------------------
-# 5. Motor lead (MotorLead.command)
+# 5. Motor lead (MotorLead.reachable, MotorLead.command)
 # ---------------------------------------------------------------------------
+@njit(**_NB)
+def _reachable_core(rpm_pred, decay, enabled, w_min, w_max):
+    """MotorLead.reachable: per-motor bounds (lo, hi) on the squared speeds, RPM^2."""
+    if not enabled:
+        lo2, hi2 = w_min * w_min, w_max * w_max
+        return (lo2, lo2, lo2, lo2), (hi2, hi2, hi2, hi2)
+    lo, hi = (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)
+    for i in range(4):
+        base = rpm_pred[i] * decay
+        a = _npclip(base + w_min * (1.0 - decay), w_min, w_max)
+        b = _npclip(base + w_max * (1.0 - decay), w_min, w_max)
+        lo, hi = _set4(lo, i, a * a), _set4(hi, i, b * b)
+    return lo, hi
+
+
 @njit(**_NB)
 def _lead_core(rpm_des, rpm_pred, rpm_rate, decay, enabled, w_min, w_max, dt):
     """MotorLead.command; updates ``rpm_pred`` and ``rpm_rate`` in place, returns the command."""
@@ -676,7 +694,7 @@ def attitude_step(t, R_WB, w_B, yaw, yaw_rate, yaw_acc, yaw_lead, yaw_rate_lead,
                   mass, g, eps_axis, eps_cos, c_min,
                   J, K1, K2, K_R, h_max, sign_boundary, w_reg,
                   D_inv, A, A_inv, w_sqrt, faces, u_lo, u_hi, scale, norm_A, mult_rtol, max_iter,
-                  decay, lead_enabled, omega_min, omega_max, dt):
+                  decay, lead_enabled, omega_min, omega_max, dt, reachable):
     """One attitude-rate step of MPCController.update: plan -> flatness -> Eq. (27) ->
     Eq. (43) -> motor lead, in one call.
 
@@ -753,7 +771,11 @@ def attitude_step(t, R_WB, w_B, yaw, yaw_rate, yaw_acc, yaw_lead, yaw_rate_lead,
     if not (math.isfinite(tq[0]) and math.isfinite(tq[1]) and math.isfinite(tq[2])
             and math.isfinite(T)):
         raise FloatingPointError("attitude law produced a non-finite torque or thrust")
-    omega, saturated = _allocate_core(tq, T, D_inv, A, A_inv, w_sqrt, faces, u_lo, u_hi, scale,
+    if reachable:  # the speeds the motors can reach by the next step (MotorLead.reachable)
+        lo4, hi4 = _reachable_core(rpm_pred, decay, lead_enabled, omega_min, omega_max)
+    else:
+        lo4, hi4 = (u_lo, u_lo, u_lo, u_lo), (u_hi, u_hi, u_hi, u_hi)
+    omega, saturated = _allocate_core(tq, T, D_inv, A, A_inv, w_sqrt, faces, lo4, hi4, scale,
                                       norm_A, mult_rtol, max_iter)
     cmd = _lead_core(omega, rpm_pred, rpm_rate, decay, lead_enabled, omega_min, omega_max, dt)
     for i in range(4):
@@ -898,20 +920,22 @@ def allocator_arrays(allocator):
 
 class LeadParams(NamedTuple):
     """MotorLead constants: ``decay`` = exp(-k_m dt), ``enabled``, motor limits
-    ``omega_min``, ``omega_max`` (RPM) and the step ``dt`` (s)."""
+    ``omega_min``, ``omega_max`` (RPM), the step ``dt`` (s) and ``reachable`` (allocate
+    within the speeds reachable by the next step)."""
 
     decay: float
     enabled: bool
     omega_min: float
     omega_max: float
     dt: float
+    reachable: bool
 
 
 def lead_params(motors):
     """:class:`LeadParams` of a :class:`~quadmpc.control.controllers.MotorLead`."""
     v = motors.vehicle
     return LeadParams(float(motors.decay), bool(motors.enabled), float(v.omega_min),
-                      float(v.omega_max), float(motors.dt))
+                      float(v.omega_max), float(motors.dt), bool(motors.reachable_allocation))
 
 
 StepConstants = NamedTuple("StepConstants", [

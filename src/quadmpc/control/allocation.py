@@ -188,7 +188,7 @@ class Allocator:
         return self._u_lo, self._u_hi
 
     # Solve ------------------------------------------------------------------------
-    def solve(self, torque_B, thrust):
+    def solve(self, torque_B, thrust, bounds=None):
         """Motor speeds that best produce a body torque and thrust, Eq. (43).
 
         Parameters
@@ -197,6 +197,10 @@ class Allocator:
             Desired body torque [tau_x, tau_y, tau_z], N m, body frame.
         thrust : float
             Desired collective thrust T along z_b, N.
+        bounds : tuple of two array_like, shape (4,), optional
+            Per-motor bounds ``(lo, hi)`` on the squared speeds, RPM^2, inside
+            ``[omega_min^2, omega_max^2]``: the speeds the motors can reach by the next
+            step (:class:`~quadmpc.control.controllers.MotorLead`); default the motor box.
 
         Returns
         -------
@@ -213,16 +217,20 @@ class Allocator:
         """
         b = self._demand(torque_B, thrust)
         u = self._D_inv @ b                               # Eq. (3) inverted
+        if bounds is None:
+            u_lo, u_hi = np.full(4, self._u_lo), np.full(4, self._u_hi)
+        else:
+            u_lo, u_hi = self._bounds(bounds)
         # strict inequalities: a speed exactly on a limit is reported as saturated
-        ul = u.tolist()
-        if min(ul) > self._u_lo and max(ul) < self._u_hi:
+        if np.all(u > u_lo) and np.all(u < u_hi):
             saturated = False
         else:
-            x, state = self._active_set(self._w * b)
+            x, state = self._active_set(self._w * b, (u_lo / self._scale).tolist(),
+                                        (u_hi / self._scale).tolist())
             u = x * self._scale
-            u[state < 0] = self._u_lo                     # bound values exactly
-            u[state > 0] = self._u_hi
-            np.clip(u, self._u_lo, self._u_hi, out=u)     # rounding of free ones
+            u[state < 0] = u_lo[state < 0]                # bound values exactly
+            u[state > 0] = u_hi[state > 0]
+            np.clip(u, u_lo, u_hi, out=u)                 # rounding of free ones
             saturated = bool(state.any())
         residual = b - self._D @ u
         omega = np.sqrt(u)
@@ -252,12 +260,25 @@ class Allocator:
             raise ValueError(f"thrust: must be finite, got {T}")
         return np.array((tx, ty, tz, T))
 
-    def _active_set(self, c):
+    def _bounds(self, bounds):
+        """Per-motor bounds (lo, hi), RPM^2, checked: finite, lo <= hi, inside the motor box."""
+        try:
+            lo, hi = (np.asarray(b, dtype=float).reshape(4) for b in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds: expected (lo, hi), 4 squared speeds each, got {bounds!r}") from None
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)
+                and np.all(lo >= self._u_lo * (1 - 1e-12)) and np.all(hi <= self._u_hi * (1 + 1e-12))):
+            raise ValueError(f"bounds: need omega_min^2 <= lo <= hi <= omega_max^2, got lo {lo}, hi {hi}")
+        return np.maximum(lo, self._u_lo), np.minimum(hi, self._u_hi)
+
+    def _active_set(self, c, lo=None, hi=None):
         """Primal active-set method for min 0.5 ||A x - c||^2, x_lo <= x <= x_hi.
 
+        ``lo``, ``hi``: per-motor bounds on x (lists of 4), default the motor box.
         Returns ``x`` and ``state`` (-1 at lower bound, +1 at upper, 0 free).
         """
-        lo, hi = self._x_lo_list, self._x_hi_list
+        lo = self._x_lo_list if lo is None else lo
+        hi = self._x_hi_list if hi is None else hi
         tol = _MULT_RTOL * self._norm_A * (self._norm_A + float(np.linalg.norm(c)))
 
         # feasible start: the unconstrained minimiser clipped to the box

@@ -41,16 +41,34 @@ class MotorLead:
     that reaches ``omega_des`` at ``t + dt`` is
     ``c = (omega_des - omega e^{-k_m dt}) / (1 - e^{-k_m dt})``, clipped to the motor
     limits; the predicted speed is advanced with the clipped command.
+
+    With ``reachable_allocation`` (``proposed-tuned``) the allocation of Eq. (43) is solved over
+    the speeds the motors can reach by ``t + dt`` (:meth:`reachable`), so the command is
+    never clipped and a saturated demand keeps the wrench Eq. (43) chose; clipping each
+    motor's command on its own instead adds a torque nobody asked for (docs/design.md
+    "Motor lag").
     """
 
-    def __init__(self, vehicle, dt, enabled=True):
+    def __init__(self, vehicle, dt, enabled=True, reachable_allocation=False):
         self.vehicle, self.dt, self.enabled = vehicle, float(dt), enabled
+        self.reachable_allocation = bool(reachable_allocation)
         self.decay = math.exp(-vehicle.k_m * self.dt)
         self.reset()
 
     def reset(self, rpm=None):
         self.rpm = np.full(4, self.vehicle.hover_rpm) if rpm is None else np.array(rpm, float)
         self.rate = np.zeros(4)
+
+    def reachable(self):
+        """Squared speeds (lo, hi), RPM^2, the motors can reach by the next step from the
+        predicted speeds: the commands omega_min and omega_max held for ``dt``."""
+        v = self.vehicle
+        if not self.enabled:
+            return np.full(4, v.omega_min ** 2), np.full(4, v.omega_max ** 2)
+        base = self.rpm * self.decay
+        lo = np.clip(base + v.omega_min * (1.0 - self.decay), v.omega_min, v.omega_max)
+        hi = np.clip(base + v.omega_max * (1.0 - self.decay), v.omega_min, v.omega_max)
+        return lo * lo, hi * hi
 
     def command(self, rpm_des):
         v = self.vehicle
@@ -78,11 +96,12 @@ class _CascadeBase(Controller):
     """Shared tail of every cascade: flatness, an attitude law, allocation, motor lead."""
 
     def __init__(self, vehicle, attitude_law, dt_attitude=5e-3, Q=(5.0, 5.0, 5.0, 10.0),
-                 motor_lead=True):
+                 motor_lead=True, reachable_allocation=False):
         self.vehicle = vehicle
         self.attitude = attitude_law
         self.allocator = Allocator(vehicle, Q)
-        self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead)
+        self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead,
+                                reachable_allocation=reachable_allocation)
         self.dt = float(dt_attitude)
         self._y_prev = None
 
@@ -96,7 +115,8 @@ class _CascadeBase(Controller):
         torque = self.attitude.torque(meas.R, meas.w, flat.R, flat.w, flat.dw)
         if not np.all(np.isfinite(torque)) or not math.isfinite(flat.thrust):
             raise FloatingPointError("attitude law produced a non-finite torque or thrust")
-        alloc = self.allocator.solve(torque, flat.thrust)
+        bounds = self.motors.reachable() if self.motors.reachable_allocation else None
+        alloc = self.allocator.solve(torque, flat.thrust, bounds)
         rpm = self.motors.command(alloc.omega)
         logged = logged or flat
         return Command(rpm=rpm, thrust=flat.thrust, torque=torque, R_des=logged.R, w_des=logged.w,
@@ -238,12 +258,13 @@ class MPCController(_CascadeBase):
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 
 
-TUNED_MPC = MPCSettings(g2_first=1e-5, g2=5e-6, thrust_fraction=0.55, rotation_share=0.05)
-"""Settings of ``proposed-tuned`` (docs/design.md "Tuned weights"): Table 2 with G2 scaled by
-1e-3, the largest decade of a plan-only sweep (1, 0.1, ..., 1e-4) that brings Eq. (46) under
-1e-4 m^2 over 6-12 s; then a torque margin (thrust_fraction 0.55, rotation_share 0.05), the one
-point of a closed-loop grid (benchmarks/tune_proposed.py) that keeps Eq. (45) no worse than
-``proposed`` and Eq. (46) under 1e-4."""
+TUNED_MPC = MPCSettings(g2_first=5e-6, g2=2.5e-6, thrust_fraction=0.45, rotation_share=0.25)
+"""Settings of ``proposed-tuned`` (docs/design.md "Tuned weights"), which also allocates within
+the motor speeds reachable by the next step (``reachable_allocation``): Table 2 with G2 scaled by
+5e-4 and the acceleration box at 0.45 of the thrust, chosen by benchmarks/tune_proposed.py: of
+a closed-loop grid (G2 scale x thrust fraction x rotation share) the points that keep Eq. (45)
+no worse than ``proposed``, Eq. (46) 6-12 s under 1e-4 and Eq. (47) 4-8 s under 5e-3 m^2, and
+that still fly vehicles 2 % and 4 % lighter or heavier, the one with the largest G2."""
 
 CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff", "proposed-dob")
 
@@ -254,6 +275,7 @@ def make_controller(name, vehicle, mpc_overrides=None, **kw):
     if name == "proposed":
         return MPCController(vehicle, replace(MPCSettings(), **over), name=name, **kw)
     if name == "proposed-tuned":
+        kw.setdefault("reachable_allocation", True)   # part of its tuning (docs/design.md)
         return MPCController(vehicle, replace(TUNED_MPC, **over), name=name, **kw)
     if name == "paper-literal":
         return MPCController(vehicle, replace(MPCSettings(), **over),
