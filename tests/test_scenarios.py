@@ -99,6 +99,15 @@ def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
     assert np.all(np.isfinite(r.log.data[:, 1:14]))
 
 
+def test_proposed_tuned_meets_issue_3_on_the_acrobatic_loop():
+    """Issue 3: proposed-tuned, Eq. (47) over 4-8 s at most 5e-3 on x and z (measured
+    [4.3e-3, 1e-9, 4.2e-3]); the previous weights (G2 x 1e-3) gave 1.1e-2 on z."""
+    r = run_scenario("acrobatic", "proposed-tuned")
+    assert r.status == "ok"
+    x, y, z = r.mse["4-8"]
+    assert x <= 5e-3 and z <= 5e-3, r.mse["4-8"]
+
+
 def test_proposed_tuned_meets_the_papers_steady_state_on_eqs_45_and_46():
     """Issue 3: proposed-tuned realises its plan (2 x floor + 2e-5), Eq. (46) 6-12 s <= 1e-4,
     and Eq. (45) is no worse than proposed's."""
