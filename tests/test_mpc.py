@@ -88,6 +88,12 @@ def _impulse_columns(Ts, n):
     return _COLUMNS[(Ts, n)]
 
 
+def _jerk_columns(Ts, n):
+    """Jerk responses j(k+1) ... j(k+N) to a unit snap at each stage, by propagation."""
+    A, B = discretize(Ts)
+    return np.stack([propagate(A, B, np.zeros(4), np.eye(n)[i])[:, 3] for i in range(n)], axis=1)
+
+
 def independent_qp(x0, ref, u_prev, settings=MPCSettings()):
     """Hessian, q and the prediction rows of one axis, built column by column from propagation."""
     A, B = discretize(settings.Ts)
@@ -532,15 +538,26 @@ def _certify(label, settings, calls):
             lo, hi = np.tile(lo, (settings.N, 1)).T, np.tile(hi, (settings.N, 1)).T
         else:  # the adaptive box's per-stage bounds, as the plan used them
             lo, hi = plan.accel_lo.T, plan.accel_hi.T
+        n = settings.N
         for i in range(3):
             Hi, qi, Pa, a_free, _, _ = independent_qp(x[i], ref[:, i], u_prev[i], settings)
-            Acon = np.vstack([Pa, np.eye(settings.N)])
+            Acon = np.vstack([Pa, np.eye(n)])
             l = np.concatenate([lo[i] - a_free, -plan.snap_limits[:, i]])
             u = np.concatenate([hi[i] - a_free, plan.snap_limits[:, i]])
+            if plan.jerk_limits is not None:   # the jerk box (rate_limit), j = Pj U + free jerk
+                A_, B_ = discretize(settings.Ts)
+                j_free = propagate(A_, B_, x[i], np.zeros(n))[:, 3]
+                Acon = np.vstack([Acon, _jerk_columns(settings.Ts, n)])
+                l = np.concatenate([l, -plan.jerk_limits[:, i] - j_free])
+                u = np.concatenate([u, plan.jerk_limits[:, i] - j_free])
             if f"{AXES[i]}: " in plan.status:   # infeasible box: the documented relaxed QP
                 m = re.search(AXES[i] + r": [^;]*relaxed(?: on (\d+) stages)?", plan.status)
-                drop = int(m.group(1)) if m.group(1) else settings.N
-                Acon, l, u = Acon[drop:], l[drop:], u[drop:]
+                drop = int(m.group(1)) if m.group(1) else n
+                keep = np.ones(Acon.shape[0], dtype=bool)
+                keep[:drop] = False                      # the acceleration rows of the first stages
+                if plan.jerk_limits is not None:
+                    keep[2 * n:2 * n + drop] = False     # and their jerk rows
+                Acon, l, u = Acon[keep], l[keep], u[keep]
                 n_relaxed += 1
             U_kkt, certified, m = kkt_certificate(Hi, qi, Acon, l, u, plan.snaps[:, i])
             assert certified, f"{label} t={plan.t0:.2f} axis {AXES[i]}: KKT conditions fail"
@@ -560,6 +577,8 @@ def _certify(label, settings, calls):
     ("Eq. (47) inverted", MPCSettings(inverted=True), AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0])),
     ("Eq. (47) inverted, G2 x 1e-3", MPCSettings(inverted=True, g2=5e-6, g2_first=1e-5), AcrobaticLoopReference(),
      8.0, np.array([0.0, 0.0, 1.0])),
+    ("Eq. (47) inverted, jerk box", MPCSettings(inverted=True, box="adaptive", thrust_fraction=1.0, rate_limit=3.0),
+     AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0])),
 ])
 def test_default_solver_first_snap_is_exact_on_every_step(label, settings, reference, t_final, p0):
     mpc = LinearMPC(PAPER, settings)
@@ -637,7 +656,47 @@ def test_compiled_axis_vectors_equal_qp_vectors():
     q, l, u = mpc.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S, lo, hi)
     for i in range(3):
         qi, li, ui = np.empty(N), np.empty(2 * N), np.empty(2 * N)
-        mpc_mod.qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui)
+        mpc_mod.qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
+                        mpc._Mj, mpc._no_jerk)
         np.testing.assert_allclose(qi, q[i], rtol=1e-12, atol=1e-9 * np.max(np.abs(q[i])))
         np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-12)
+
+
+def test_jerk_box_holds_along_every_plan_and_binds():
+    """rate_limit: every stage's jerk within rate_limit |c| of the previous plan, on a
+    plan-only loop where the box is active; the compiled QP vectors equal qp_vectors."""
+    st = MPCSettings(inverted=True, box="adaptive", thrust_fraction=1.0, rate_limit=3.0)
+    mpc = LinearMPC(PAPER, st)
+    calls = _recorder(mpc)
+    simulate_plan_only(mpc, AcrobaticLoopReference(), 8.0, np.array([0.0, 0.0, 1.0]))
+    n_bind = 0
+    for x, ref, u_prev, plan in calls:
+        j = plan.states()[1:, :, 3]                     # j(k+1) ... j(k+N)
+        assert plan.jerk_limits.shape == (N, 3)
+        relaxed = "relaxed" in plan.status
+        if not relaxed:
+            assert np.all(np.abs(j) <= plan.jerk_limits * (1 + 1e-6) + 1e-6), plan.t0
+        n_bind += np.any(np.abs(j) >= plan.jerk_limits * (1 - 1e-6))
+    assert n_bind > 10, n_bind                          # the box is active on the loop
+    free = LinearMPC(PAPER, replace(st, rate_limit=0.0))
+    assert free.constraint_matrix.shape == (2 * N, N) and mpc.constraint_matrix.shape == (3 * N, N)
+    rng = np.random.default_rng(5)
+    xr = rng.normal(size=(3, 4)) * [1.0, 2.0, 5.0, 20.0]
+    ref = rng.normal(size=(N, 3))
+    lo, hi, S = mpc.stage_bounds(ref, 250.0)
+    J = mpc.jerk_bounds(ref)
+    q, l, u = mpc.qp_vectors(xr[:, 0], xr[:, 1], xr[:, 2], xr[:, 3], ref, S, lo, hi, jerk_half_width=J)
+    for i in range(3):
+        qi, li, ui = np.empty(N), np.empty(3 * N), np.empty(3 * N)
+        mpc_mod.qp_axis(i, xr, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
+                        mpc._Mj, J)
+        np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-9)
+
+
+def test_rate_limit_is_validated():
+    with pytest.raises(ValueError, match="rate_limit"):
+        MPCSettings(rate_limit=-1.0)
+    with pytest.raises(ValueError, match="rate_limit"):
+        MPCSettings(rate_limit=float("nan"))

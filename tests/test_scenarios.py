@@ -81,10 +81,24 @@ def test_acrobatic_loop_stays_in_its_plane_and_realises_the_plan(name):
     r = run_scenario("acrobatic", name)
     floor = run_scenario("acrobatic", name, plan_only=True)
     assert r.status == "ok"
-    x, y, z = r.mse["4-8"]
-    fx, _, fz = floor.mse["4-8"]
-    assert x <= 2 * fx + 2e-5 and z <= 2 * fz + 2e-5, (r.mse["4-8"], floor.mse["4-8"])
-    assert y < 1e-4, y
+    assert np.all(r.mse["4-8"] <= 2 * floor.mse["4-8"] + 2e-5), (r.mse["4-8"], floor.mse["4-8"])
+
+
+def test_jerk_box_keeps_proposed_in_the_plane_of_the_loop():
+    """docs/design.md "Jerk box": without it the loop's entry swings a 3.5 m/s^2 thrust
+    through 90 degrees in 0.1 s (desired rate 21 rad/s), saturates the motors and leaves y
+    at 3.3e-5 m^2 over 4-8 s, above issue 3's 2e-5; with rate_limit = 10 1/s the plan turns
+    at most 14 rad/s and y stays under 1e-6."""
+    from dataclasses import replace
+    sc = get_scenario("acrobatic")
+    free = replace(sc, mpc_overrides={**sc.mpc_overrides, "rate_limit": 0.0})
+    out = {}
+    for label, s in (("box", sc), ("none", free)):
+        r = run_scenario(s, "proposed")
+        w = np.hypot(r.log["wx_des"], r.log["wy_des"]).max()
+        out[label] = (r.mse["4-8"][1], w)
+    assert out["box"][0] < 1e-6 and out["box"][1] < 14.2 * 1.01, out
+    assert out["none"][0] > 2e-5 and out["none"][1] > 18.0, out
 
 
 def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():

@@ -30,7 +30,9 @@ def _affine_row(r, i, M_ref, M_x, m_u, ref, x, u_prev):
 
 
 @njit(cache=True)
-def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
+def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free, Pj, Mj, J, has_jerk):
+    """U* per axis and whether it meets every bound: snap ``|U| <= S``, acceleration
+    ``lo <= Pa U + Ma x <= hi`` and, if ``has_jerk``, jerk ``|Pj U + Mj x| <= J``."""
     N = K_ref.shape[0]
     for i in range(3):
         for r in range(N):
@@ -46,6 +48,14 @@ def unconstrained(K_ref, K_x, K_u, Pa, Ma, lo, hi, S, ref, x, u_prev, U, free):
                 for c in range(r + 1):   # Pa is lower triangular: a(k+r+1) depends on u(k) ... u(k+r)
                     a += Pa[r, c] * U[c, i]
                 if a < lo[r, i] or a > hi[r, i]:
+                    ok = False
+                    break
+        if ok and has_jerk:
+            for r in range(N):
+                jr = Mj[r, 0] * x[i, 0] + Mj[r, 1] * x[i, 1] + Mj[r, 2] * x[i, 2] + Mj[r, 3] * x[i, 3]
+                for c in range(r + 1):   # lower triangular as Pa
+                    jr += Pj[r, c] * U[c, i]
+                if abs(jr) > J[r, i]:
                     ok = False
                     break
         free[i] = ok
@@ -124,10 +134,12 @@ def thrust_aligned_limits(c, S, rot, out):
 
 
 @njit(cache=True)
-def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u):
-    """q (N,), l and u (2N,) of axis ``i``'s QP, as ``LinearMPC.qp_vectors``: Eq. (21)'s
-    linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19)."""
+def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u, Mj, J):
+    """q (N,), l and u (2N or 3N,) of axis ``i``'s QP, as ``LinearMPC.qp_vectors``: Eq. (21)'s
+    linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19), and
+    (when ``l`` has 3N rows) the jerk box less the free response."""
     N = q_ref.shape[0]
+    jerk = l.shape[0] > 2 * N
     for r in range(N):
         q[r] = _affine_row(r, i, q_ref, q_x, q_u, ref, x, u_prev)
         a_free = Ma[r, 0] * x[i, 0] + Ma[r, 1] * x[i, 1] + Ma[r, 2] * x[i, 2] + Ma[r, 3] * x[i, 3]
@@ -135,3 +147,7 @@ def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u):
         u[r] = hi[r, i] - a_free
         l[N + r] = -S[r, i]
         u[N + r] = S[r, i]
+        if jerk:
+            j_free = Mj[r, 0] * x[i, 0] + Mj[r, 1] * x[i, 1] + Mj[r, 2] * x[i, 2] + Mj[r, 3] * x[i, 3]
+            l[2 * N + r] = -J[r, i] - j_free
+            u[2 * N + r] = J[r, i] - j_free

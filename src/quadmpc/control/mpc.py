@@ -62,8 +62,8 @@ import scipy.sparse as sp
 
 from quadmpc.vehicle import G
 
-from ._mpc_kernel import (all_finite, predicted_thrust_accel, qp_axis, propagate, snap_bounds, thrust_aligned_limits,
-                          unconstrained)
+from ._mpc_kernel import (all_finite, predicted_thrust_accel, qp_axis, propagate, snap_bounds,
+                          thrust_aligned_limits, unconstrained)
 
 __all__ = [
     "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
@@ -118,6 +118,12 @@ class MPCSettings:
     rotation_share : float
         Share of the largest roll/pitch angular acceleration the rotors can give that the
         plan may ask of the thrust direction (thrust-aligned snap box).
+    rate_limit : float
+        Largest rate (1/s) at which the plan may change its thrust acceleration c relative to
+        its size: a per-stage jerk box ``|j_i| <= rate_limit |c|`` with c predicted from the
+        previous plan, which bounds both the thrust direction's turning rate (rad/s) and the
+        thrust's relative rate; 0 (default) for none. It keeps plans from swinging a small
+        thrust through large angles near free fall (docs/design.md "Jerk box").
     solver : str
         QP backend, a key of :data:`SOLVERS`: "daqp" (default, exact dual active set),
         "osqp" (the paper's solver, persistent workspace and warm start) or
@@ -166,6 +172,7 @@ class MPCSettings:
     box: str = "fixed"
     snap_box: str = "thrust-aligned"
     rotation_share: float = 0.25
+    rate_limit: float = 0.0
     solver: str = "daqp"
     shortcut: bool = True
     eps_abs: float = 1e-7
@@ -206,6 +213,7 @@ class MPCSettings:
                      "rotation_share"):
             number(name)
         number("eps_rel", positive=False)
+        number("rate_limit", positive=False)
         if self.thrust_fraction > 1.0:
             raise ValueError(f"thrust_fraction: must be <= 1, got {self.thrust_fraction}")
         integer("N", 2)
@@ -571,6 +579,9 @@ class Plan:
     snap_limits : ndarray, shape (N, 3)
         Half-widths of the snap box used per stage and axis, m/s^4 (``snap_bound`` everywhere
         for the isotropic box).
+    jerk_limits : ndarray, shape (N, 3), or None
+        Half-widths of the jerk box at j(k+1) ... j(k+N), m/s^3 (``MPCSettings.rate_limit``);
+        None without one.
     """
 
     t0: float
@@ -586,11 +597,12 @@ class Plan:
     accel_hi: np.ndarray
     snap_bound: float
     snap_limits: np.ndarray = None
+    jerk_limits: np.ndarray = None
     _states: np.ndarray = field(init=False, repr=False, compare=False)
 
     @classmethod
     def _owned(cls, t0, Ts, x0, snaps, status, n_failed_axes, axis_status, iterations, solve_time,
-               accel_lo, accel_hi, snap_bound, snap_limits):
+               accel_lo, accel_hi, snap_bound, snap_limits, jerk_limits=None):
         """A plan from arrays the caller hands over (no copies; the MPC's fast path)."""
         plan = object.__new__(cls)
         A, B = _model(Ts)
@@ -598,10 +610,13 @@ class Plan:
         propagate(x0, snaps, A, B, states)  # Eq. (9), per axis
         for arr in (x0, snaps, accel_lo, accel_hi, snap_limits, states):
             arr.setflags(write=False)
+        if jerk_limits is not None:
+            jerk_limits.setflags(write=False)
         plan.__dict__.update(t0=t0, Ts=Ts, x0=x0, snaps=snaps, status=status, n_failed_axes=n_failed_axes,
                              axis_status=axis_status, iterations=iterations, solve_time=solve_time,
                              accel_lo=accel_lo, accel_hi=accel_hi, snap_bound=snap_bound,
-                             snap_limits=snap_limits, _states=states)  # frozen: no setattr after this
+                             snap_limits=snap_limits, jerk_limits=jerk_limits,
+                             _states=states)  # frozen: no setattr after this
         return plan
 
     def __post_init__(self):
@@ -686,8 +701,9 @@ class LinearMPC:
         Eq. (14), shapes (N, N) and (N,).
     hessian : ndarray, shape (N, N)
         ``2 (P' E' G1 E P + S' G2 S)``, Eq. (21) in the solver's ``0.5 U' H U`` form.
-    constraint_matrix : ndarray, shape (2N, N)
-        Rows 0 ... N-1: a(k+1) ... a(k+N) (Eq. 17); rows N ... 2N-1: U (Eq. 19).
+    constraint_matrix : ndarray, shape (2N, N), or (3N, N) with a jerk box
+        Rows 0 ... N-1: a(k+1) ... a(k+N) (Eq. 17); rows N ... 2N-1: U (Eq. 19); rows
+        2N ... 3N-1: j(k+1) ... j(k+N) (``rate_limit``).
     n_failures : int
         Failed axis solves since the last :meth:`reset`.
     n_solves : int
@@ -706,6 +722,9 @@ class LinearMPC:
         self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
         self._Pa = np.ascontiguousarray(self.P[2::4])     # accelerations a(k+1) ... a(k+N)
         self._Ma = np.ascontiguousarray(self.M[2::4])
+        self._Pj = np.ascontiguousarray(self.P[3::4])     # jerks j(k+1) ... j(k+N)
+        self._Mj = np.ascontiguousarray(self.M[3::4])
+        self._has_jerk = settings.rate_limit > 0.0
         g1 = np.full(N, settings.g1)
         g1[-1] = settings.g1_terminal                     # Table 2
         g2 = np.full(N, settings.g2)
@@ -719,7 +738,8 @@ class LinearMPC:
         self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
         self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self._q_ref, self._q_x = np.ascontiguousarray(self._q_ref), np.ascontiguousarray(self._q_x)
-        self.constraint_matrix = np.vstack([self._Pa, np.eye(N)])
+        rows = [self._Pa, np.eye(N)] + ([self._Pj] if self._has_jerk else [])
+        self.constraint_matrix = np.vstack(rows)
         # The unconstrained minimiser U* = -H^-1 q is linear in (Gamma, x, u(k-1)): three gains.
         chol = scipy.linalg.cho_factor(self.hessian)
         self._K_ref = -scipy.linalg.cho_solve(chol, self._q_ref)   # (N, N), times Gamma
@@ -730,6 +750,7 @@ class LinearMPC:
         if hi[2] <= lo[2]:
             raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
         self._accel_lo, self._accel_hi = np.tile(lo, (N, 1)), np.tile(hi, (N, 1))  # per stage
+        self._no_jerk = np.full((N, 3), np.inf)
         # largest roll/pitch angular acceleration the rotors can give (each torque row of the
         # mixer at its extreme speeds), rad/s^2: the thrust-aligned snap box's rotation limit
         D = vehicle.mixer[:2]
@@ -780,7 +801,24 @@ class LinearMPC:
         thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
         return lo, hi, limits
 
-    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None):
+    def jerk_bounds(self, ref_positions):
+        """Jerk half-widths (N, 3), m/s^3, of the jerk box (``rate_limit``): per stage and axis
+        ``rate_limit |c|`` with c the previous plan's thrust acceleration one step on (the
+        reference's at the first solve), at least ``thrust_min / m``."""
+        st = self.settings
+        N = st.N
+        if self._prev_states is not None:
+            c = self._prev_states[np.minimum(np.arange(N) + 2, N), :, 2].copy()
+        else:
+            r = np.asarray(ref_positions, dtype=float)
+            k = np.clip(np.arange(N), 1, N - 2)
+            c = (r[k + 1] - 2.0 * r[k] + r[k - 1]) / st.Ts ** 2
+        c[:, 2] += G
+        n = np.maximum(np.sqrt(np.sum(c * c, axis=1)), self.vehicle.thrust_min / self.vehicle.mass)
+        return np.repeat((st.rate_limit * n)[:, None], 3, axis=1)
+
+    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
+                   jerk_half_width=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
 
         Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4, a number or per
@@ -794,13 +832,19 @@ class LinearMPC:
         gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
         q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
         a_free = x @ self._Ma.T                                          # (3, N)
-        l = np.empty((3, 2 * N))
-        u = np.empty((3, 2 * N))
+        l = np.empty((3, 3 * N))
+        u = np.empty((3, 3 * N))
         l[:, :N] = accel_lo.T - a_free                                  # Eq. (17)
         u[:, :N] = accel_hi.T - a_free
         S = np.broadcast_to(np.asarray(snap_half_width, dtype=float), (N, 3)).T
-        l[:, N:] = -S                                                   # Eq. (19)
-        u[:, N:] = S
+        l[:, N:2 * N] = -S                                              # Eq. (19)
+        u[:, N:2 * N] = S
+        if jerk_half_width is None:
+            return q, l[:, :2 * N], u[:, :2 * N]
+        j_free = x @ self._Mj.T                                          # (3, N)
+        J = np.asarray(jerk_half_width, dtype=float).T
+        l[:, 2 * N:] = -J - j_free                                      # the jerk box
+        u[:, 2 * N:] = J - j_free
         return q, l, u
 
     def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None):
@@ -832,6 +876,7 @@ class LinearMPC:
         x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
         lo, hi, S_stage = self.stage_bounds(ref, S_half)
+        J_stage = self.jerk_bounds(ref) if self._has_jerk else self._no_jerk
         if accel_offset is not None:
             off = np.asarray(accel_offset, dtype=float)
             lo, hi = lo + off, hi + off
@@ -842,14 +887,15 @@ class LinearMPC:
             # Without an active constraint the unconstrained minimiser is the exact solution.
             free = np.empty(3, dtype=np.bool_)
             unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, ref, x,
-                          self._u_prev, snaps, free)
+                          self._u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
             todo = [i for i in range(3) if not free[i]]
         failed = []
         if todo:  # the vectors of the axes the shortcut did not settle (compiled qp_vectors)
-            q, l, u = np.empty((3, N)), np.empty((3, 2 * N)), np.empty((3, 2 * N))
+            n_rows = self.constraint_matrix.shape[0]
+            q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
             for i in todo:
                 qp_axis(i, x, ref, self._u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
-                        S_stage, q[i], l[i], u[i])
+                        S_stage, q[i], l[i], u[i], self._Mj, J_stage)
             valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
                      & ~(l > u).any(axis=1))
         for i in todo:
@@ -878,6 +924,8 @@ class LinearMPC:
                 for m in _relaxed_stages(N):
                     l_r, u_r = l[i].copy(), u[i].copy()
                     l_r[:m], u_r[:m] = -np.inf, np.inf
+                    if self._has_jerk:   # the jerk box goes with it (the measured jerk may be outside)
+                        l_r[2 * N:2 * N + m], u_r[2 * N:2 * N + m] = -np.inf, np.inf
                     backend.reset()
                     try:
                         U, ok, text2, _ = backend.solve(q[i], l_r, u_r)
@@ -904,7 +952,8 @@ class LinearMPC:
         self._u_prev = snaps[0].copy()
         plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
                            len(failed), tuple(axis_status), tuple(iterations),
-                           time.perf_counter() - t_start, lo, hi, S_half, S_stage)
+                           time.perf_counter() - t_start, lo, hi, S_half, S_stage,
+                           J_stage if self._has_jerk else None)
         self._prev_states = plan._states   # its c one step on bounds the next solve's stages
         return plan
 
