@@ -96,7 +96,7 @@ def _differences(sc, ours, floors):
                     why = _reason(sc, ctrl, w, axis, ours, p_, floors)
                 elif ov is not None and ov[axis] < 1e-3:
                     why = (f"the paper reports 0 (a planar manoeuvre); ours stays within {1e3 * np.sqrt(ov[axis]):.2g} mm "
-                           f"rms of the plane (a motor saturation in the first second)")
+                           f"rms of the plane")
                 else:
                     why = "the paper reports 0 (a planar manoeuvre); ours leaves the plane"
                 notes.append(f"Table {sc.table}, {ctrl}, {w} s, {name}: {text}; {why}")
