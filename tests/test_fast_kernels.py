@@ -392,11 +392,14 @@ class FusedRunner:
         return thrust, sat
 
 
-STEP_CONTROLLERS = {
-    "proposed": lambda: MPCController(PAPER, MPCSettings()),
+STEP_CONTROLLERS = {   # compiled=False: update() runs the Python chain the fused kernel must equal
+    "proposed": lambda: MPCController(PAPER, MPCSettings(), compiled=False),
     "paper-literal, no motor lead": lambda: MPCController(
-        PAPER, MPCSettings(), attitude_law=AttitudeLaw(PAPER.inertia, PAPER_LITERAL_GAINS), motor_lead=False),
-    "inverted branch, lead": lambda: MPCController(PAPER, MPCSettings(inverted=True), lead=True),
+        PAPER, MPCSettings(), attitude_law=AttitudeLaw(PAPER.inertia, PAPER_LITERAL_GAINS), motor_lead=False,
+        compiled=False),
+    "inverted branch, lead": lambda: MPCController(PAPER, MPCSettings(inverted=True), lead=True, compiled=False),
+    "reachable allocation": lambda: MPCController(PAPER, MPCSettings(), reachable_allocation=True,
+                                                  compiled=False),
 }
 
 

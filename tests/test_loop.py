@@ -126,6 +126,21 @@ def test_motor_lead_and_noise_agree():
     _assert_same_controller_state(cf, cs)
 
 
+def test_reachable_allocation_agrees_with_the_python_chain():
+    """proposed-tuned's allocation within the reachable speeds, saturating in the transient:
+    the compiled step in the compiled loop against the Python modules (Allocator.solve with
+    per-motor bounds, MotorLead.reachable) in the Python loop."""
+    def run(fast):
+        ctrl = make_controller("proposed", PAPER, reachable_allocation=True, compiled=fast)
+        return simulate(PAPER, ctrl, AggressiveReference(), make_state(vehicle=PAPER),
+                        SimConfig(t_final=1.0, fast_loop=fast), disturbance=Disturbance())
+
+    fast, slow = _both(run)
+    assert fast.status == slow.status == "ok"
+    assert fast.log["saturated"].sum() > 10
+    _assert_same_log(fast, slow)
+
+
 def test_divergence_agrees():
     push = np.array([0.0, 400.0, 0.0])  # N: 400 m/s^2 sideways, far beyond the thrust
     fast, slow, _ = _fly(AggressiveReference(), 2.0, Disturbance(force_W=lambda t: push))

@@ -221,6 +221,36 @@ def _reg_div(num, c, eps):
 
 
 @njit(**_NB)
+def _first_derivative(z_b, j, mass, T):
+    """Eq. (36): T_dot and h = (m / T) (j - (z_b . j) z_b), the rate of z_b (w x z_b)."""
+    zj = _dot(z_b, j)
+    mT = mass / T
+    h = (mT * (j[0] - zj * z_b[0]), mT * (j[1] - zj * z_b[1]), mT * (j[2] - zj * z_b[2]))
+    return mass * zj, h
+
+
+@njit(**_NB)
+def _second_derivative(z_b, h, j, s, mass, T, T_dot, w_W):
+    """Eqs. (39)-(40): T_ddot and zeta, the part of d^2 z_b / dt^2 that dw x z_b makes."""
+    mj = (mass * j[0], mass * j[1], mass * j[2])
+    ms = (mass * s[0], mass * s[1], mass * s[2])
+    T_ddot = _dot(h, mj) + _dot(z_b, ms)                             # Eq. (40)
+    wh = _cross(w_W, h)
+    tT = 2.0 * T_dot
+    zeta = ((ms[0] - T_ddot * z_b[0] - tT * h[0] - T * wh[0]) / T,
+            (ms[1] - T_ddot * z_b[1] - tT * h[1] - T * wh[1]) / T,
+            (ms[2] - T_ddot * z_b[2] - tT * h[2] - T * wh[2]) / T)
+    return T_ddot, zeta
+
+
+@njit(**_NB)
+def _euler(x_b, y_b, z_b):
+    """Z-X-Y Euler angles (roll, pitch, yaw) of the frame, Sec. 2."""
+    return (math.asin(_pymin(1.0, _pymax(-1.0, y_b[2]))), math.atan2(-x_b[2], z_b[2]),
+            math.atan2(-y_b[0], y_b[1]))
+
+
+@njit(**_NB)
 def _flat_transported(z_b, j, s, mass, T, y_prev):
     """flatness.flat_to_attitude_transported after z_b and T: the heading carried along."""
     nz = _norm(z_b)
@@ -233,24 +263,12 @@ def _flat_transported(z_b, j, s, mass, T, y_prev):
         n = _norm(yb)
     y_b = (yb[0] / n, yb[1] / n, yb[2] / n)
     x_b = _cross(y_b, z_b)
-    zj = _dot(z_b, j)
-    T_dot = mass * zj                                                # Eq. (36)
-    mT = mass / T
-    h = (mT * (j[0] - zj * z_b[0]), mT * (j[1] - zj * z_b[1]), mT * (j[2] - zj * z_b[2]))
+    T_dot, h = _first_derivative(z_b, j, mass, T)                    # Eq. (36)
     w_B = (-_dot(h, y_b), _dot(h, x_b), 0.0)
     w_W = _mat_cols_vec(x_b, y_b, z_b, w_B)
-    mj = (mass * j[0], mass * j[1], mass * j[2])
-    ms = (mass * s[0], mass * s[1], mass * s[2])
-    T_ddot = _dot(h, mj) + _dot(z_b, ms)                             # Eq. (40)
-    wh = _cross(w_W, h)
-    tT = 2.0 * T_dot
-    zeta = ((ms[0] - T_ddot * z_b[0] - tT * h[0] - T * wh[0]) / T,
-            (ms[1] - T_ddot * z_b[1] - tT * h[1] - T * wh[1]) / T,
-            (ms[2] - T_ddot * z_b[2] - tT * h[2] - T * wh[2]) / T)
+    T_ddot, zeta = _second_derivative(z_b, h, j, s, mass, T, T_dot, w_W)
     dw_B = (-_dot(zeta, y_b), _dot(zeta, x_b), 0.0)                 # Eq. (41)
-    euler = (math.asin(_pymin(1.0, _pymax(-1.0, y_b[2]))), math.atan2(-x_b[2], z_b[2]),
-             math.atan2(-y_b[0], y_b[1]))
-    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler
+    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, _euler(x_b, y_b, z_b)
 
 
 @njit(**_NB)
@@ -291,24 +309,14 @@ def _flat_core(a, j, s, yaw, yaw_rate, yaw_acc, mass, g, y_prev, use_prev,
     xc_xb, xc_zb, yc_yb = _dot(x_c, x_b), _dot(x_c, z_b), _dot(y_c, y_b)
 
     # Eq. (36): first derivative
-    zj = _dot(z_b, j)
-    T_dot = mass * zj
-    mT = mass / T
-    h = (mT * (j[0] - zj * z_b[0]), mT * (j[1] - zj * z_b[1]), mT * (j[2] - zj * z_b[2]))
+    T_dot, h = _first_derivative(z_b, j, mass, T)
     w_x, w_y = -_dot(h, y_b), _dot(h, x_b)
     w_z = _reg_div(yaw_rate * yc_yb + w_x * xc_zb, xc_xb, eps_cos)   # Eq. (38)
     w_B = (w_x, w_y, w_z)
     w_W = _mat_cols_vec(x_b, y_b, z_b, w_B)
 
     # Eqs. (39)-(41): second derivative
-    mj = (mass * j[0], mass * j[1], mass * j[2])
-    ms = (mass * s[0], mass * s[1], mass * s[2])
-    T_ddot = _dot(h, mj) + _dot(z_b, ms)                             # Eq. (40)
-    wh = _cross(w_W, h)
-    tT = 2.0 * T_dot
-    zeta = ((ms[0] - T_ddot * z_b[0] - tT * h[0] - T * wh[0]) / T,
-            (ms[1] - T_ddot * z_b[1] - tT * h[1] - T * wh[1]) / T,
-            (ms[2] - T_ddot * z_b[2] - tT * h[2] - T * wh[2]) / T)
+    T_ddot, zeta = _second_derivative(z_b, h, j, s, mass, T, T_dot, w_W)
     dw_x, dw_y = -_dot(zeta, y_b), _dot(zeta, x_b)                   # Eq. (41)
 
     # Eq. (42): second derivative of x_c . y_b = 0
@@ -320,9 +328,7 @@ def _flat_core(a, j, s, yaw, yaw_rate, yaw_acc, mass, g, y_prev, use_prev,
     num = (_dot(ddx_c, y_b) + 2.0 * yaw_rate * _dot(y_c, dy_b)
            + _dot(x_c, _mat_cols_vec(x_b, y_b, z_b, _cross(w_B, w_x_ey))) + dw_x * xc_zb)
     dw_z = _reg_div(num, xc_xb, eps_cos)                             # Eq. (42)
-    euler = (math.asin(_pymin(1.0, _pymax(-1.0, y_b[2]))), math.atan2(-x_b[2], z_b[2]),
-             math.atan2(-y_b[0], y_b[1]))
-    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, (dw_x, dw_y, dw_z), euler
+    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, (dw_x, dw_y, dw_z), _euler(x_b, y_b, z_b)
 
 
 @njit(**_NB)

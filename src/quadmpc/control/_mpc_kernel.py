@@ -91,20 +91,23 @@ def snap_bounds(w, wd, k_f, mass, k_m, w_min, w_max):
 
 
 @njit(cache=True)
-def predicted_thrust_accel(ref, prev_states, have_prev, Ts, g, out):
+def predicted_thrust_accel(ref, prev_states, have_prev, Ts, g, out, use_ref=True):
     """|c| per stage and axis (N, 3), as ``LinearMPC.predicted_thrust_accel``: the larger of
     the reference's second differences (plus g on z) and the previous plan's c one step on
-    (its states (N+1, 3, 4) at samples 2 ... N, the last repeated), in ``out``."""
+    (its states (N+1, 3, 4) at samples 2 ... N, the last repeated), in ``out``. Without
+    ``use_ref`` (and with a previous plan) the plan's alone."""
     N = ref.shape[0]
     h2 = Ts * Ts
     for r in range(N):
         k = min(max(r, 1), N - 2)
         kp = min(r + 2, N)
         for i in range(3):
-            c = (ref[k + 1, i] - 2.0 * ref[k, i] + ref[k - 1, i]) / h2
-            if i == 2:
-                c += g
-            c = abs(c)
+            c = 0.0
+            if use_ref or not have_prev:
+                c = (ref[k + 1, i] - 2.0 * ref[k, i] + ref[k - 1, i]) / h2
+                if i == 2:
+                    c += g
+                c = abs(c)
             if have_prev:
                 cp = prev_states[kp, i, 2] + (g if i == 2 else 0.0)
                 c = max(c, abs(cp))

@@ -217,19 +217,21 @@ class Allocator:
         """
         b = self._demand(torque_B, thrust)
         u = self._D_inv @ b                               # Eq. (3) inverted
+        # strict inequalities: a speed exactly on a limit is reported as saturated
         if bounds is None:
-            u_lo, u_hi = np.full(4, self._u_lo), np.full(4, self._u_hi)
+            u_lo, u_hi, lo, hi = self._u_lo, self._u_hi, None, None
+            ul = u.tolist()
+            inside = min(ul) > u_lo and max(ul) < u_hi
         else:
             u_lo, u_hi = self._bounds(bounds)
-        # strict inequalities: a speed exactly on a limit is reported as saturated
-        if np.all(u > u_lo) and np.all(u < u_hi):
+            lo, hi = (u_lo / self._scale).tolist(), (u_hi / self._scale).tolist()
+            inside = bool(np.all(u > u_lo) and np.all(u < u_hi))
+        if inside:
             saturated = False
         else:
-            x, state = self._active_set(self._w * b, (u_lo / self._scale).tolist(),
-                                        (u_hi / self._scale).tolist())
+            x, state = self._active_set(self._w * b, lo, hi)
             u = x * self._scale
-            u[state < 0] = u_lo[state < 0]                # bound values exactly
-            u[state > 0] = u_hi[state > 0]
+            u = np.where(state < 0, u_lo, np.where(state > 0, u_hi, u))   # bound values exactly
             np.clip(u, u_lo, u_hi, out=u)                 # rounding of free ones
             saturated = bool(state.any())
         residual = b - self._D @ u

@@ -776,14 +776,16 @@ class LinearMPC:
         for backend in self._solvers:
             backend.reset()
 
-    def predicted_thrust_accel(self, ref_positions):
+    def predicted_thrust_accel(self, ref_positions, use_ref=True):
         """|c| per stage and axis (N, 3) expected at a(k+1) ... a(k+N): the larger of the
         reference's (second differences of ``ref_positions``, the end rows repeated) and
-        the previous plan's, one step on; c = a + g z_w."""
+        the previous plan's, one step on; c = a + g z_w. Without ``use_ref`` the previous
+        plan's alone (the reference's at the first solve)."""
         ref = np.ascontiguousarray(ref_positions, dtype=float)
         out = np.empty_like(ref)
         have = self._prev_states is not None
-        predicted_thrust_accel(ref, self._prev_states if have else self._no_states, have, self.settings.Ts, G, out)
+        predicted_thrust_accel(ref, self._prev_states if have else self._no_states, have, self.settings.Ts, G, out,
+                               use_ref)
         return out
 
     def stage_bounds(self, ref_positions, S):
@@ -805,17 +807,9 @@ class LinearMPC:
         """Jerk half-widths (N, 3), m/s^3, of the jerk box (``rate_limit``): per stage and axis
         ``rate_limit |c|`` with c the previous plan's thrust acceleration one step on (the
         reference's at the first solve), at least ``thrust_min / m``."""
-        st = self.settings
-        N = st.N
-        if self._prev_states is not None:
-            c = self._prev_states[np.minimum(np.arange(N) + 2, N), :, 2].copy()
-        else:
-            r = np.asarray(ref_positions, dtype=float)
-            k = np.clip(np.arange(N), 1, N - 2)
-            c = (r[k + 1] - 2.0 * r[k] + r[k - 1]) / st.Ts ** 2
-        c[:, 2] += G
+        c = self.predicted_thrust_accel(ref_positions, use_ref=False)
         n = np.maximum(np.sqrt(np.sum(c * c, axis=1)), self.vehicle.thrust_min / self.vehicle.mass)
-        return np.repeat((st.rate_limit * n)[:, None], 3, axis=1)
+        return np.repeat((self.settings.rate_limit * n)[:, None], 3, axis=1)
 
     def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
                    jerk_half_width=None):
@@ -832,15 +826,16 @@ class LinearMPC:
         gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
         q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
         a_free = x @ self._Ma.T                                          # (3, N)
-        l = np.empty((3, 3 * N))
-        u = np.empty((3, 3 * N))
+        n_rows = 2 * N if jerk_half_width is None else 3 * N
+        l = np.empty((3, n_rows))
+        u = np.empty((3, n_rows))
         l[:, :N] = accel_lo.T - a_free                                  # Eq. (17)
         u[:, :N] = accel_hi.T - a_free
         S = np.broadcast_to(np.asarray(snap_half_width, dtype=float), (N, 3)).T
         l[:, N:2 * N] = -S                                              # Eq. (19)
         u[:, N:2 * N] = S
         if jerk_half_width is None:
-            return q, l[:, :2 * N], u[:, :2 * N]
+            return q, l, u
         j_free = x @ self._Mj.T                                          # (3, N)
         J = np.asarray(jerk_half_width, dtype=float).T
         l[:, 2 * N:] = -J - j_free                                      # the jerk box
