@@ -7,14 +7,16 @@ inverted flight, the motor lead, a divergence, a non-finite plant state and a co
 that raises FloatingPointError mid-interval. The controller's state after the flight
 (motor lead, y_prev, plan) must agree too.
 
-The remaining differences are BLAS round-off (numpy's ``@`` of the attitude noise,
-``dot``), a few ulp per step; the noise-free flights agree bit for bit today, but only
-LOOP_RTOL is asserted.
+The remaining differences are round-off: numpy's ``@`` and ``dot`` (its BLAS, of whatever
+kernel it meets) in the Python chain against the compiled chain's scalar sums (tests/
+roundoff.py): per attitude step at most about 1e-14 relative (the chain's bound away from
+its singular branches, test_fast_kernels.py), carried on by a stable closed loop.
 """
 import numpy as np
 import pytest
 
 import quadmpc._loop as loop
+from roundoff import allocation_tie
 from quadmpc.control.controllers import make_controller
 from quadmpc.plant import Disturbance, make_state
 from quadmpc.references import AggressiveReference
@@ -24,14 +26,47 @@ from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
 from quadmpc.vehicle import PAPER
 
 LOOP_RTOL = 1e-8
-"""Agreement of a log column, relative to the column's largest magnitude."""
+"""Agreement of a log column, relative to the column's largest magnitude. Per step the loops
+differ by at most about 1e-14 relative; the closed loop is stable and every stage is a
+Lipschitz function of its inputs (the QPs and the allocation are strictly convex, so a tie
+in an active set or a saturated flag moves nothing), so the difference stays within the
+per-step bound times the loop's gain from a disturbance of one step to the state: about
+1e3 for the loops flown here (settling in about 1 s at 200 Hz, once through saturated
+transients). 1e-14 x 1e3 = 1e-11 leaves three orders to 1e-8; measured worst on every
+OpenBLAS kernel and numba target tried: 4e-12 (docs/design.md "Portable tests")."""
 
-_COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c != "solve_ms"]
+_COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c not in ("solve_ms", "saturated")]
 
 
-def _assert_same_log(fast, slow):
+def _saturation_ties(log, vehicle, reachable):
+    """The steps at which the demand of the log (tau_*_cmd, thrust_cmd) is within round-off of
+    a motor limit, where the saturated flag may go either way (roundoff.allocation_tie). With
+    ``reachable`` the limits are the speeds the motors can reach by the next step, from the
+    motor lead's prediction, which the logged commands determine (MotorLead.command)."""
+    D_inv = np.linalg.inv(vehicle.mixer)
+    b = log[["tau_x_cmd", "tau_y_cmd", "tau_z_cmd", "thrust_cmd"]]
+    cmds = log[["motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm"]]
+    decay = np.exp(-vehicle.k_m * 5e-3)
+    w_lo, w_hi = vehicle.omega_min, vehicle.omega_max
+    pred = np.full(4, vehicle.hover_rpm)
+    ties = np.zeros(len(b), dtype=bool)
+    for k in range(len(b)):
+        if reachable:
+            lo = np.clip(pred * decay + w_lo * (1 - decay), w_lo, w_hi) ** 2
+            hi = np.clip(pred * decay + w_hi * (1 - decay), w_lo, w_hi) ** 2
+        else:
+            lo, hi = w_lo ** 2, w_hi ** 2
+        ties[k] = allocation_tie(D_inv, b[k], lo, hi)
+        pred = cmds[k] + (pred - cmds[k]) * decay
+    return ties
+
+
+def _assert_same_log(fast, slow, vehicle=PAPER, reachable=False):
     assert fast.log.columns == slow.log.columns
     assert fast.log.data.shape == slow.log.data.shape
+    differ = fast.log["saturated"] != slow.log["saturated"]
+    if differ.any():
+        assert np.all(_saturation_ties(slow.log, vehicle, reachable)[differ]), "saturated differs off a tie"
     for i in _COMPARED:
         a, b = fast.log.data[:, i], slow.log.data[:, i]
         assert np.array_equal(np.isnan(a), np.isnan(b)), LOG_COLUMNS[i]
@@ -138,7 +173,27 @@ def test_reachable_allocation_agrees_with_the_python_chain():
     fast, slow = _both(run)
     assert fast.status == slow.status == "ok"
     assert fast.log["saturated"].sum() > 10
-    _assert_same_log(fast, slow)
+    _assert_same_log(fast, slow, reachable=True)
+
+
+def test_saturation_ties_are_the_demands_on_a_motor_limit():
+    """The flag comparison's escape is narrow: in a saturating flight almost no step is a tie
+    (the demands lie inside the box or well outside it), a demand placed on a motor limit is
+    one, and the same demand 1e-9 of the range inside is not."""
+    res = simulate(PAPER, make_controller("proposed", PAPER), AggressiveReference(), make_state(vehicle=PAPER),
+                   SimConfig(t_final=1.0), disturbance=Disturbance())
+    log = res.log
+    assert log["saturated"].sum() > 10
+    assert _saturation_ties(log, PAPER, False).mean() < 0.01
+    from quadmpc.sim import FlightLog
+    lo, hi = PAPER.omega_min ** 2, PAPER.omega_max ** 2
+    row = log.data[:1].copy()
+    cols = {c: i for i, c in enumerate(LOG_COLUMNS)}
+    for u1, tie in ((hi, True), (hi - 1e-9 * (hi - lo), False)):
+        b = PAPER.mixer @ np.array([u1, 0.5 * (lo + hi), 0.5 * (lo + hi), 0.5 * (lo + hi)])
+        for name, val in zip(("tau_x_cmd", "tau_y_cmd", "tau_z_cmd", "thrust_cmd"), b):
+            row[0, cols[name]] = val
+        assert _saturation_ties(FlightLog(row), PAPER, False)[0] == tie
 
 
 def test_divergence_agrees():

@@ -646,6 +646,21 @@ def test_thrust_aligned_snap_box_bounds_eq19_along_the_thrust_only():
     np.testing.assert_allclose(iso.snap_limits, iso.snap_bound, rtol=0)
 
 
+def _vector_tolerances(mpc, x, ref, lo, hi, J=None):
+    """Per-entry bounds on two evaluations of the QP vectors (tests/roundoff.py): q is an
+    (N + 5)-term sum, q_ref Gamma + q_x x + q_u u(k-1), within 2 gamma_{N+5} of its terms'
+    magnitudes; l and u subtract a 4-term product M_a x (or M_j x) from a bound."""
+    from roundoff import gamma
+    ax = np.abs(x)
+    tq = 2 * gamma(N + 5) * (np.abs(ref).T @ np.abs(mpc._q_ref).T + ax @ np.abs(mpc._q_x).T
+                             + np.abs(mpc._u_prev)[:, None] * np.abs(mpc._q_u))
+    ta = 2 * gamma(5) * (ax @ np.abs(mpc._Ma).T + np.maximum(np.abs(lo), np.abs(hi)).T)
+    rows = [ta, np.zeros_like(ta)]
+    if J is not None:
+        rows.append(2 * gamma(5) * (ax @ np.abs(mpc._Mj).T + np.abs(J).T))
+    return tq, np.concatenate(rows, axis=1)
+
+
 def test_compiled_axis_vectors_equal_qp_vectors():
     rng = np.random.default_rng(4)
     mpc = LinearMPC(PAPER)
@@ -658,9 +673,9 @@ def test_compiled_axis_vectors_equal_qp_vectors():
         qi, li, ui = np.empty(N), np.empty(2 * N), np.empty(2 * N)
         mpc_mod.qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
                         mpc._Mj, mpc._no_jerk)
-        np.testing.assert_allclose(qi, q[i], rtol=1e-12, atol=1e-9 * np.max(np.abs(q[i])))
-        np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-12)
+        tq, tb = _vector_tolerances(mpc, x, ref, lo, hi)
+        assert np.all(np.abs(qi - q[i]) <= tq[i])
+        assert np.all(np.abs(li - l[i]) <= tb[i]) and np.all(np.abs(ui - u[i]) <= tb[i])
 
 
 def test_jerk_box_holds_along_every_plan_and_binds():
@@ -691,8 +706,9 @@ def test_jerk_box_holds_along_every_plan_and_binds():
         qi, li, ui = np.empty(N), np.empty(3 * N), np.empty(3 * N)
         mpc_mod.qp_axis(i, xr, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
                         mpc._Mj, J)
-        np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-9)
+        tq, tb = _vector_tolerances(mpc, xr, ref, lo, hi, J)
+        assert np.all(np.abs(qi - q[i]) <= tq[i])
+        assert np.all(np.abs(li - l[i]) <= tb[i]) and np.all(np.abs(ui - u[i]) <= tb[i])
 
 
 def test_rate_limit_is_validated():

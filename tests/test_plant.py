@@ -121,7 +121,14 @@ def test_external_force_accelerates_as_newton_says():
 
 
 def test_compiled_and_numpy_backends_agree_on_random_flights():
-    """The numba kernel integrates the same equations as rk4_step (independent code paths)."""
+    """The numba kernel integrates the same equations as rk4_step (independent code paths).
+
+    Tolerance: per RK4 step the two evaluations differ by round-off in the wrench D omega^2
+    (gamma_4, numpy's BLAS against scalar sums), in J w and J^-1 (...) (gamma_3) and in the
+    quaternion's normalisation, about 20 U relative per state entry (tests/roundoff.py). The
+    motors contract (k_m = 10 1/s) and 0.2 s of rigid-body motion at these rates (|w| ~ 2 rad/s)
+    grows a perturbation by less than e^{|w| t} = 1.5, so 200 steps stay within
+    200 x 20 U x 1.5 = 1.3e-12 relative; measured 6e-16 on every OpenBLAS kernel."""
     rng = np.random.default_rng(3)
     v = PAPER
     dist = Disturbance(force_W=lambda t: np.array([np.sin(7 * t), 0.5, -0.2 * t]),
@@ -139,7 +146,7 @@ def test_compiled_and_numpy_backends_agree_on_random_flights():
             xa = fast.advance(t, xa, cmd, 5)
             xb = slow.advance(t, xb, cmd, 5)
             t += 5e-3
-        np.testing.assert_allclose(xa, xb, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(xa, xb, rtol=2e-12, atol=2e-12)
 
 
 def test_acceleration_is_the_derivative_of_velocity():

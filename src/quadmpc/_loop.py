@@ -34,9 +34,10 @@ What is done beforehand so that the numbers are the Python loop's:
   ``simulate``; its ``_D``, ``_Y`` tables are read directly, and the horizon positions
   of every MPC solve are evaluated in one vectorised call (:class:`_PlanReference`).
 
-The few differences from the Python loop are BLAS round-off (numpy's ``@`` in the
-attitude noise ``R exp(delta^)``, the ``dot`` of the thrust and of the norms): at most
-a few ulp per step, 1e-8 relative being the test's bound.
+The differences from the Python loop are round-off: numpy's ``@`` and ``dot`` (the
+attitude noise ``R exp(delta^)``, the thrust, the norms, the Python attitude chain) go
+through whatever BLAS numpy meets, with its own summation order; the compiled code sums
+left to right. ``tests/test_loop.py`` states the bound and why.
 
 If ``attitude_step`` raises inside the kernel (a non-finite torque or thrust), the
 kernel's progress counter tells Python the step, so the log keeps the rows written

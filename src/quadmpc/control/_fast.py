@@ -16,12 +16,15 @@ function, and all of it fused in :func:`attitude_step`:
    pseudo-inverses (same tie-breaking: first index wins);
 5. :func:`motor_lead_nb`: :meth:`MotorLead.command <quadmpc.control.controllers.MotorLead.command>`.
 
-Every operation is written in the order the Python code evaluates it, so results agree
-to round-off; ``tests/test_fast_kernels.py`` checks 1e-9 (relative to each quantity's
-scale) against the Python reference on random and singular inputs and on a real plan.
-The remaining differences come from numpy's BLAS (OpenBLAS dot/gemv/gemm may use FMA and
-another summation order), amplified only where the Python code is ill-conditioned
-itself (``arccos`` near theta_e = 0 and pi, Eq. 25).
+Each stage evaluates the same formulas as its Python reference, in IEEE double with no
+reassociation and no fused multiply-add, every sum left to right. The Python chain's numpy
+products (``@``, ``dot``) go through whatever BLAS kernel numpy meets, with its own
+summation order and FMA use, so the two agree to round-off, not bit for bit; the tests
+(``tests/test_fast_kernels.py``) judge the agreement against round-off bounds derived from
+each quantity's conditioning at the input (``tests/roundoff.py``), which grow near the
+singular branches: the regularised 1 / cos(theta) of Eqs. (38) and (42), arccos of Eq. (25)
+near theta_e = 0 and pi, a demand on a motor limit in Eq. (43). Nothing here imitates a
+particular BLAS's summation order.
 
 Inside, 3- and 4-vectors are numba tuples (registers, no heap); the public functions
 take plain float64 arrays and scalars and write into caller-provided ``out`` arrays, so
@@ -469,18 +472,11 @@ def attitude_torque_nb(R, w, R_d, w_d, dw_d, J, K1, K2, K_R, h_max, boundary, w_
 # ---------------------------------------------------------------------------
 @njit(**_NB)
 def _mat4_vec(M, v):
-    """``M @ v`` for a (4, 4) array, summed as (0 + 2) + (1 + 3).
-
-    Any order agrees to round-off. This one is the order of the OpenBLAS dgemv kernel
-    behind numpy's 4x4 ``@`` on the machines quadmpc is developed on (numpy 2.4, its
-    bundled OpenBLAS 0.3.31, Haswell kernels), so there ``D^-1 b`` is bit for bit
-    Allocator.solve's, and a demand exactly on a motor limit is called saturated or not
-    the same way (with plain left-to-right sums a few per cent of such exact ties flip).
-    """
-    return ((M[0, 0] * v[0] + M[0, 2] * v[2]) + (M[0, 1] * v[1] + M[0, 3] * v[3]),
-            (M[1, 0] * v[0] + M[1, 2] * v[2]) + (M[1, 1] * v[1] + M[1, 3] * v[3]),
-            (M[2, 0] * v[0] + M[2, 2] * v[2]) + (M[2, 1] * v[1] + M[2, 3] * v[3]),
-            (M[3, 0] * v[0] + M[3, 2] * v[2]) + (M[3, 1] * v[1] + M[3, 3] * v[3]))
+    """``M @ v`` for a (4, 4) array, each row summed left to right."""
+    return (M[0, 0] * v[0] + M[0, 1] * v[1] + M[0, 2] * v[2] + M[0, 3] * v[3],
+            M[1, 0] * v[0] + M[1, 1] * v[1] + M[1, 2] * v[2] + M[1, 3] * v[3],
+            M[2, 0] * v[0] + M[2, 1] * v[1] + M[2, 2] * v[2] + M[2, 3] * v[3],
+            M[3, 0] * v[0] + M[3, 1] * v[1] + M[3, 2] * v[2] + M[3, 3] * v[3])
 
 
 @njit(**_NB)
