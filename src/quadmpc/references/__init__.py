@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-from .so3 import euler_zxy_to_rot
-from .vehicle import G
+from ..so3 import euler_zxy_to_rot
+from ..vehicle import G
 
 __all__ = [
     "ReferenceSample", "TabulatedReference", "AttitudeSample", "Reference", "ReferenceError",
