@@ -9,8 +9,9 @@ import pytest
 from quadmpc.references import (TabulatedReference, 
     AcrobaticLoopReference, AggressiveReference, AttitudeReference, HelixReference,
     LemniscateReference, ReferenceError, ReferenceSample, WaypointReference,
-    load_waypoints_csv, _Jet, _sin,
+    load_waypoints_csv,
 )
+from quadmpc.references.jets import _Jet, _sin
 from quadmpc.so3 import euler_zxy_to_rot, vee
 
 FD_H = 1e-4
