@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from quadmpc.cli import main
-from quadmpc.references import ReferenceError, WaypointReference, load_waypoints_csv
+from quadmpc.references import InvalidReferenceError, WaypointReference, load_waypoints_csv
 from quadmpc.vehicle import Vehicle, VehicleError, load_vehicle
 
 
@@ -88,7 +88,7 @@ def test_waypoint_loader_accepts_or_refuses_clearly(tmp_path, text):
     f.write_text(text)
     try:
         ref = load_waypoints_csv(f)
-    except ReferenceError as e:
+    except InvalidReferenceError as e:
         msg = str(e)
         assert "\n" not in msg and str(f) in msg
         return

@@ -8,7 +8,7 @@ import pytest
 
 from quadmpc.references import (TabulatedReference, 
     AcrobaticLoopReference, AggressiveReference, AttitudeReference, HelixReference,
-    LemniscateReference, ReferenceError, ReferenceSample, WaypointReference,
+    LemniscateReference, InvalidReferenceError, ReferenceSample, WaypointReference,
     load_waypoints_csv,
 )
 from quadmpc.references.jets import _Jet, _sin
@@ -355,7 +355,7 @@ def test_bad_csv_raises_reference_error_naming_file_and_line(tmp_path, case, con
         path.write_bytes(content)
     else:
         path.write_text(content)
-    with pytest.raises(ReferenceError) as info:
+    with pytest.raises(InvalidReferenceError) as info:
         load_waypoints_csv(path)
     msg = str(info.value)
     assert path.name in msg and f"line {line}:" in msg
@@ -364,7 +364,7 @@ def test_bad_csv_raises_reference_error_naming_file_and_line(tmp_path, case, con
 
 def test_missing_csv_file(tmp_path):
     path = tmp_path / "nowhere.csv"
-    with pytest.raises(ReferenceError, match="nowhere.csv"):
+    with pytest.raises(InvalidReferenceError, match="nowhere.csv"):
         load_waypoints_csv(path)
 
 
@@ -403,7 +403,7 @@ def test_waypoint_yaw_is_unwrapped():
     dict(t=[0.0, 1.0], p=np.zeros((2, 3)), yaw=[0.0]),
 ])
 def test_waypoint_reference_rejects_bad_arrays(kwargs):
-    with pytest.raises(ReferenceError):
+    with pytest.raises(InvalidReferenceError):
         WaypointReference(**kwargs)
 
 

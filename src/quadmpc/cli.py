@@ -232,12 +232,12 @@ def build_parser():
 
 
 def main(argv=None):
-    from .references import ReferenceError
+    from .references import InvalidReferenceError
     from .vehicle import VehicleError
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, VehicleError, ReferenceError, ValueError) as e:
+    except (UsageError, VehicleError, InvalidReferenceError, ValueError) as e:
         print(f"quadmpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -5,7 +5,7 @@ their derivatives: position up to snap (the MPC of Sec. 3.1 plans snap, and Eqs.
 (35)-(42) map ``a, j, s`` to ``R^d, w^d, dw^d``) and yaw up to its second derivative.
 
 * :mod:`.base`: the samples, the :class:`Reference` interface, :class:`TabulatedReference`
-  and :class:`ReferenceError`.
+  and :class:`InvalidReferenceError`.
 * :mod:`.closed_form`: Eq. (45), Eq. (46) and a yawing helix, exact through the jet
   arithmetic of :mod:`.jets`, defined for all ``t``; :class:`AttitudeReference`, the
   attitude-only test of Sec. 4.1 (Eq. 44).
@@ -16,13 +16,13 @@ their derivatives: position up to snap (the MPC of Sec. 3.1 plans snap, and Eqs.
 
 Units: s, m, rad throughout; world frame with z up.
 """
-from .base import AttitudeSample, ReferenceError, Reference, ReferenceSample, TabulatedReference
+from .base import AttitudeSample, InvalidReferenceError, Reference, ReferenceSample, TabulatedReference
 from .closed_form import AggressiveReference, AttitudeReference, HelixReference, LemniscateReference
 from .files import load_waypoints_csv
 from .splines import SPLINE_DEGREE, YAW_SPLINE_DEGREE, AcrobaticLoopReference, WaypointReference
 
 __all__ = [
-    "ReferenceSample", "TabulatedReference", "AttitudeSample", "Reference", "ReferenceError",
+    "ReferenceSample", "TabulatedReference", "AttitudeSample", "Reference", "InvalidReferenceError",
     "AggressiveReference", "LemniscateReference", "HelixReference",
     "AcrobaticLoopReference", "WaypointReference", "AttitudeReference",
     "load_waypoints_csv", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE",

@@ -13,13 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ReferenceSample", "AttitudeSample", "Reference", "TabulatedReference",
-           "ReferenceError"]
+           "InvalidReferenceError"]
 
 _POS_ORDER = 4  # position derivatives up to snap
 _YAW_ORDER = 2  # yaw derivatives up to yaw acceleration
 
 
-class ReferenceError(ValueError):
+class InvalidReferenceError(ValueError):
     """An invalid reference input; for files the message names the file and line."""
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import ReferenceError
+from .base import InvalidReferenceError
 from .splines import WaypointReference
 
 __all__ = ["load_waypoints_csv"]
@@ -36,7 +36,7 @@ def load_waypoints_csv(path) -> WaypointReference:
 
     Raises
     ------
-    ReferenceError
+    InvalidReferenceError
         For an unreadable or empty file, a header with a missing, unknown or repeated
         column, a row with the wrong number of fields, a non-numeric, NaN or inf field,
         fewer than 2 rows, or times not strictly increasing. The message is one line,
@@ -45,12 +45,12 @@ def load_waypoints_csv(path) -> WaypointReference:
     path = Path(path)
 
     def fail(line, msg):
-        return ReferenceError(f"{path}, line {line}: {msg}")
+        return InvalidReferenceError(f"{path}, line {line}: {msg}")
 
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise ReferenceError(f"{path}: cannot read file ({exc.strerror or exc})") from None
+        raise InvalidReferenceError(f"{path}: cannot read file ({exc.strerror or exc})") from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 
 from ..vehicle import G
-from .base import _POS_ORDER, _YAW_ORDER, ReferenceError, Reference, ReferenceSample, _finite, _positive
+from .base import _POS_ORDER, _YAW_ORDER, InvalidReferenceError, Reference, ReferenceSample, _finite, _positive
 
 __all__ = ["AcrobaticLoopReference", "WaypointReference", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE"]
 
@@ -201,7 +201,7 @@ class WaypointReference(_SplineReference):
 
     Raises
     ------
-    ReferenceError
+    InvalidReferenceError
         On wrong shapes, non-finite values or times not strictly increasing.
     """
 
@@ -210,18 +210,18 @@ class WaypointReference(_SplineReference):
         p = np.asarray(p, dtype=float)
         yaw = np.zeros(t.shape) if yaw is None else np.atleast_1d(np.asarray(yaw, dtype=float))
         if t.ndim != 1 or t.size == 0:
-            raise ReferenceError(f"t must be a non-empty 1-D array, got shape {t.shape}")
+            raise InvalidReferenceError(f"t must be a non-empty 1-D array, got shape {t.shape}")
         if p.shape != (t.size, 3):
-            raise ReferenceError(f"p must have shape ({t.size}, 3), got {p.shape}")
+            raise InvalidReferenceError(f"p must have shape ({t.size}, 3), got {p.shape}")
         if yaw.shape != t.shape:
-            raise ReferenceError(f"yaw must have shape {t.shape}, got {yaw.shape}")
+            raise InvalidReferenceError(f"yaw must have shape {t.shape}, got {yaw.shape}")
         for name, arr in (("t", t), ("p", p), ("yaw", yaw)):
             if not np.all(np.isfinite(arr)):
-                raise ReferenceError(f"{name} contains NaN or inf")
+                raise InvalidReferenceError(f"{name} contains NaN or inf")
         bad = np.flatnonzero(np.diff(t) <= 0.0)
         if bad.size:
             i = int(bad[0]) + 1
-            raise ReferenceError(f"times must be strictly increasing: t[{i}] = {t[i]:g} "
+            raise InvalidReferenceError(f"times must be strictly increasing: t[{i}] = {t[i]:g} "
                                  f"after t[{i - 1}] = {t[i - 1]:g}")
         self.duration = max(float(t[-1]), 0.0)
         self._setup(t, p, np.unwrap(yaw))
