@@ -62,7 +62,7 @@ import scipy.sparse as sp
 
 from quadmpc.vehicle import G
 
-from ._mpc_kernel import (all_finite, predicted_thrust_accel, qp_axis, propagate, snap_bounds,
+from ._kernel import (all_finite, predicted_thrust_accel, qp_axis, propagate, snap_bounds,
                           thrust_aligned_limits, unconstrained)
 
 __all__ = [
