@@ -74,7 +74,6 @@ class AttitudeSample:
     euler: np.ndarray
 
 
-
 class Reference(ABC):
     """A position-and-yaw reference: the flat outputs of Eq. (34) as functions of time.
 
