@@ -1,5 +1,7 @@
 """Tests of the linear MPC (Sec. 3.1, Eqs. 8-21): closed forms, independent solvers, structure, scenarios."""
 import re
+import subprocess
+import sys
 from dataclasses import replace
 
 import daqp
@@ -8,10 +10,12 @@ import pytest
 import scipy.linalg
 
 import quadmpc.control.mpc as mpc_mod
+import quadmpc.control.mpc.linear_mpc as linear_mpc_mod
 from quadmpc.control.mpc import (
     AXES, LinearMPC, MPCSettings, accel_box, discretize, increment_matrices,
     motor_inputs_for_thrust, prediction_matrices, simulate_plan_only, snap_bound,
 )
+from quadmpc.control.mpc._kernel import qp_axis
 from quadmpc.references import AcrobaticLoopReference
 from quadmpc.vehicle import G, PAPER
 
@@ -282,6 +286,24 @@ def test_qp_is_set_up_once_and_only_vectors_change(monkeypatch, solver, cls):
     assert len(solves) == 15
 
 
+def test_osqp_is_imported_only_when_an_osqp_backend_is_set_up():
+    """DAQP is the default: importing the MPC and solving with it leave osqp unimported."""
+    code = ("import sys\n"
+            "import numpy as np\n"
+            "import quadmpc.control.mpc as m\n"
+            "from quadmpc.vehicle import PAPER\n"
+            "seen = ['osqp' in sys.modules]\n"
+            "mpc = m.LinearMPC(PAPER)\n"
+            "z = np.zeros(3)\n"
+            "mpc.solve(0.0, z, z, z, z, np.ones((mpc.settings.N, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4))\n"
+            "seen.append('osqp' in sys.modules)\n"
+            "m.LinearMPC(PAPER, m.MPCSettings(solver='osqp'))\n"
+            "seen.append('osqp' in sys.modules)\n"
+            "print(seen)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[False, False, True]"
+
+
 # 3. Constraints ---------------------------------------------------------------------------------
 def test_accel_box_corners_are_producible_and_snap_bound_closed_form():
     for inverted in (False, True):
@@ -465,7 +487,7 @@ def test_inconsistent_bounds_are_a_failure_not_a_stale_solve(monkeypatch):
     ref = step_reference([3.0, 3.0, 3.0])
     first = mpc.solve(0.0, Z3, Z3, Z3, Z3, ref, HOVER, ZERO4)
     assert first.status == "solved"
-    monkeypatch.setattr(mpc_mod, "snap_bound", lambda *args: (-1.0, -1.0, 1.0))  # box [1, -1]
+    monkeypatch.setattr(linear_mpc_mod, "snap_bound", lambda *args: (-1.0, -1.0, 1.0))  # box [1, -1]
     x1 = first.states()[1]
     plan = mpc.solve(TS, *x1.T, ref, HOVER, ZERO4)
     assert plan.n_failed_axes == 3 and mpc.n_failures == 3
@@ -656,8 +678,8 @@ def test_compiled_axis_vectors_equal_qp_vectors():
     q, l, u = mpc.qp_vectors(x[:, 0], x[:, 1], x[:, 2], x[:, 3], ref, S, lo, hi)
     for i in range(3):
         qi, li, ui = np.empty(N), np.empty(2 * N), np.empty(2 * N)
-        mpc_mod.qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
-                        mpc._Mj, mpc._no_jerk)
+        qp_axis(i, x, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
+                mpc._Mj, mpc._no_jerk)
         np.testing.assert_allclose(qi, q[i], rtol=1e-12, atol=1e-9 * np.max(np.abs(q[i])))
         np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-12)
@@ -689,8 +711,8 @@ def test_jerk_box_holds_along_every_plan_and_binds():
     q, l, u = mpc.qp_vectors(xr[:, 0], xr[:, 1], xr[:, 2], xr[:, 3], ref, S, lo, hi, jerk_half_width=J)
     for i in range(3):
         qi, li, ui = np.empty(N), np.empty(3 * N), np.empty(3 * N)
-        mpc_mod.qp_axis(i, xr, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
-                        mpc._Mj, J)
+        qp_axis(i, xr, ref, mpc._u_prev, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S, qi, li, ui,
+                mpc._Mj, J)
         np.testing.assert_allclose(li, l[i], rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(ui, u[i], rtol=1e-12, atol=1e-9)
 

@@ -6,8 +6,8 @@
   snap box (Eq. 19). Where it does it is the exact solution of the constrained QP.
 * :func:`propagate` -- the plan's states ``x(k+1) = A x(k) + B u(k)`` (Eq. 9).
 
-The readable equivalents are the matrix expressions in ``mpc.py``; the tests compare
-the plans of both paths.
+The readable equivalents are the matrix expressions in ``linear_mpc.py`` and ``plan.py``;
+the tests compare the plans of both paths.
 """
 from __future__ import annotations
 
@@ -79,7 +79,7 @@ def propagate(x0, snaps, A, B, states):
 
 @njit(cache=True)
 def snap_bounds(w, wd, k_f, mass, k_m, w_min, w_max):
-    """S_hi and S_lo of Eq. (19) with Eq. (20), as in ``mpc.snap_bound``."""
+    """S_hi and S_lo of Eq. (19) with Eq. (20), as in ``constraints.snap_bound``."""
     hi = 0.0
     lo = 0.0
     for i in range(4):

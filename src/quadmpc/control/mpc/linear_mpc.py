@@ -1,0 +1,311 @@
+"""The linear MPC of the position loop: Sec. 3.1 (Eqs. 8-21) and Table 2.
+
+Each world axis (x, y, z) has its own quadruple integrator (:mod:`.model`). The three axes
+share one model, one cost and the same constraint matrix, so :class:`LinearMPC` builds one
+condensed QP (Eqs. 12-15 and 21) once and keeps a persistent solver per axis
+(:mod:`.backends`); every :meth:`LinearMPC.solve` changes only the vectors ``q``, ``l`` and
+``u``. The constraints are those of :mod:`.constraints`; a failed axis solve is handled by
+:mod:`.fallback`.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg
+
+from quadmpc.vehicle import G
+
+from ._kernel import all_finite, predicted_thrust_accel, qp_axis, thrust_aligned_limits, unconstrained
+from .backends import SOLVERS
+from .constraints import accel_box, adaptive_accel_box, snap_bound
+from .fallback import invalid_qp_data, recover_axis, shifted
+from .model import AXES, discretize, increment_matrices, prediction_matrices
+from .plan import Plan
+from .settings import MPCSettings
+
+__all__ = ["LinearMPC", "NonFiniteInput"]
+
+
+class LinearMPC:
+    """The LMPC of Sec. 3.1: three identical condensed QPs (x, y, z), built once.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Mass, thrust limits and motor model for the constraints.
+    settings : MPCSettings
+
+    Attributes
+    ----------
+    A, B : ndarray
+        Eq. (10), shapes (4, 4) and (4, 1).
+    P, M : ndarray
+        Eq. (12), shapes (4N, N) and (4N, 4).
+    S, H : ndarray
+        Eq. (14), shapes (N, N) and (N,).
+    hessian : ndarray, shape (N, N)
+        ``2 (P' E' G1 E P + S' G2 S)``, Eq. (21) in the solver's ``0.5 U' H U`` form.
+    constraint_matrix : ndarray, shape (2N, N), or (3N, N) with a jerk box
+        Rows 0 ... N-1: a(k+1) ... a(k+N) (Eq. 17); rows N ... 2N-1: U (Eq. 19); rows
+        2N ... 3N-1: j(k+1) ... j(k+N) (``rate_limit``).
+    n_failures : int
+        Failed axis solves since the last :meth:`reset`.
+    n_solves : int
+        Calls of :meth:`solve` since the last :meth:`reset`.
+    """
+
+    def __init__(self, vehicle, settings=MPCSettings()):
+        if not isinstance(settings, MPCSettings):
+            raise TypeError(f"settings: expected MPCSettings, got {type(settings).__name__}")
+        self.vehicle = vehicle
+        self.settings = settings
+        N = settings.N
+        self.A, self.B = discretize(settings.Ts)
+        self.P, self.M = prediction_matrices(self.A, self.B, N)
+        self.S, self.H = increment_matrices(N)
+        self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
+        self._Pa = np.ascontiguousarray(self.P[2::4])     # accelerations a(k+1) ... a(k+N)
+        self._Ma = np.ascontiguousarray(self.M[2::4])
+        self._Pj = np.ascontiguousarray(self.P[3::4])     # jerks j(k+1) ... j(k+N)
+        self._Mj = np.ascontiguousarray(self.M[3::4])
+        self._has_jerk = settings.rate_limit > 0.0
+        g1 = np.full(N, settings.g1)
+        g1[-1] = settings.g1_terminal                     # Table 2
+        g2 = np.full(N, settings.g2)
+        g2[0] = settings.g2_first                         # Table 2
+        self._g1, self._g2 = g1, g2
+        G1Pp = g1[:, None] * self._Pp
+        self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+        self.hessian = 0.5 * (self.hessian + self.hessian.T)
+        # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
+        self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
+        self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
+        self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
+        self._q_ref, self._q_x = np.ascontiguousarray(self._q_ref), np.ascontiguousarray(self._q_x)
+        rows = [self._Pa, np.eye(N)] + ([self._Pj] if self._has_jerk else [])
+        self.constraint_matrix = np.vstack(rows)
+        # The unconstrained minimiser U* = -H^-1 q is linear in (Gamma, x, u(k-1)): three gains.
+        chol = scipy.linalg.cho_factor(self.hessian)
+        self._K_ref = -scipy.linalg.cho_solve(chol, self._q_ref)   # (N, N), times Gamma
+        self._K_x = -scipy.linalg.cho_solve(chol, self._q_x)       # (N, 4), times x(k)
+        self._K_u = -scipy.linalg.cho_solve(chol, self._q_u)       # (N,), times u(k-1)
+        self._K_ref, self._K_x = np.ascontiguousarray(self._K_ref), np.ascontiguousarray(self._K_x)
+        lo, hi = accel_box(vehicle, settings)
+        if hi[2] <= lo[2]:
+            raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
+        self._accel_lo, self._accel_hi = np.tile(lo, (N, 1)), np.tile(hi, (N, 1))  # per stage
+        self._no_jerk = np.full((N, 3), np.inf)
+        # largest roll/pitch angular acceleration the rotors can give (each torque row of the
+        # mixer at its extreme speeds), rad/s^2: the thrust-aligned snap box's rotation limit
+        D = vehicle.mixer[:2]
+        tau = np.sum(np.maximum(D * vehicle.omega_max ** 2, D * vehicle.omega_min ** 2), axis=1)
+        self._alpha_max = float(np.min(tau / np.diag(vehicle.inertia)[:2]))
+        for arr in (self._accel_lo, self._accel_hi):
+            arr.setflags(write=False)
+        self._solvers = []
+        for _ in AXES:
+            backend = SOLVERS[settings.solver](settings)
+            backend.setup(self.hessian, self.constraint_matrix)
+            self._solvers.append(backend)
+        self.reset()
+
+    def reset(self):
+        """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
+        self._prev_snaps = None
+        self._prev_states = None
+        self._no_states = np.zeros((self.settings.N + 1, 3, 4))
+        self._u_prev = np.zeros(3)
+        self.n_failures = 0
+        self.n_solves = 0
+        for backend in self._solvers:
+            backend.reset()
+
+    def predicted_thrust_accel(self, ref_positions, use_ref=True):
+        """|c| per stage and axis (N, 3) expected at a(k+1) ... a(k+N): the larger of the
+        reference's (second differences of ``ref_positions``, the end rows repeated) and
+        the previous plan's, one step on; c = a + g z_w. Without ``use_ref`` the previous
+        plan's alone (the reference's at the first solve)."""
+        ref = np.ascontiguousarray(ref_positions, dtype=float)
+        out = np.empty_like(ref)
+        have = self._prev_states is not None
+        predicted_thrust_accel(ref, self._prev_states if have else self._no_states, have, self.settings.Ts, G, out,
+                               use_ref)
+        return out
+
+    def stage_bounds(self, ref_positions, S):
+        """Acceleration bounds (N, 3) each and snap half-widths (N, 3) for the next solve,
+        from the settings ``box`` and ``snap_box`` and the Eq. (19) bound ``S``."""
+        st = self.settings
+        if st.box == "fixed" and st.snap_box == "isotropic":
+            return self._accel_lo, self._accel_hi, np.full((st.N, 3), S)
+        c = self.predicted_thrust_accel(ref_positions)
+        lo, hi = ((self._accel_lo, self._accel_hi) if st.box == "fixed"
+                  else adaptive_accel_box(self.vehicle, st, c))
+        if st.snap_box == "isotropic":
+            return lo, hi, np.full((st.N, 3), S)
+        limits = np.empty_like(c)
+        thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
+        return lo, hi, limits
+
+    def jerk_bounds(self, ref_positions):
+        """Jerk half-widths (N, 3), m/s^3, of the jerk box (``rate_limit``): per stage and axis
+        ``rate_limit |c|`` with c the previous plan's thrust acceleration one step on (the
+        reference's at the first solve), at least ``thrust_min / m``."""
+        c = self.predicted_thrust_accel(ref_positions, use_ref=False)
+        n = np.maximum(np.sqrt(np.sum(c * c, axis=1)), self.vehicle.thrust_min / self.vehicle.mass)
+        return np.repeat((self.settings.rate_limit * n)[:, None], 3, axis=1)
+
+    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
+                   jerk_half_width=None):
+        """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
+
+        Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4, a number or per
+        stage and axis (N, 3); ``accel_lo`` and ``accel_hi`` (N, 3) the per-stage
+        acceleration bounds (default: the fixed box).
+        """
+        accel_lo = self._accel_lo if accel_lo is None else accel_lo
+        accel_hi = self._accel_hi if accel_hi is None else accel_hi
+        N = self.settings.N
+        x = np.stack([p, v, a, j], axis=1)                               # (3, 4)
+        gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
+        q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
+        a_free = x @ self._Ma.T                                          # (3, N)
+        n_rows = 2 * N if jerk_half_width is None else 3 * N
+        l = np.empty((3, n_rows))
+        u = np.empty((3, n_rows))
+        l[:, :N] = accel_lo.T - a_free                                  # Eq. (17)
+        u[:, :N] = accel_hi.T - a_free
+        S = np.broadcast_to(np.asarray(snap_half_width, dtype=float), (N, 3)).T
+        l[:, N:2 * N] = -S                                              # Eq. (19)
+        u[:, N:2 * N] = S
+        if jerk_half_width is None:
+            return q, l, u
+        j_free = x @ self._Mj.T                                          # (3, N)
+        J = np.asarray(jerk_half_width, dtype=float).T
+        l[:, 2 * N:] = -J - j_free                                      # the jerk box
+        u[:, 2 * N:] = J - j_free
+        return q, l, u
+
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None):
+        """Plan the next N snaps per axis from the current state.
+
+        Parameters
+        ----------
+        t : float
+            Current time, s.
+        p, v, a, j : array_like, shape (3,)
+            Position (m), velocity (m/s), acceleration (m/s^2) and jerk (m/s^3) in the
+            world frame; the jerk is the caller's (the previous plan's at ``t``).
+        ref_positions : array_like, shape (N, 3)
+            Reference positions at t + Ts, ..., t + N Ts, m (Gamma of Eq. 11).
+        motor_rpm, motor_rate : array_like, shape (4,)
+            Motor speeds (RPM) and their rates (RPM/s) for the snap box (Eq. 19).
+        accel_offset : array_like, shape (3,), optional
+            A known external acceleration f / m (m/s^2, world frame) that the thrust does not
+            have to produce: the planned kinematic acceleration is a = c - g z_w + offset,
+            so the acceleration bounds, which bound the thrust acceleration c, shift by it
+            (``proposed-dob``; docs/design.md "Disturbance observer").
+
+        Returns
+        -------
+        Plan
+        """
+        t_start = time.perf_counter()
+        N = self.settings.N
+        x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
+        S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
+        lo, hi, S_stage = self.stage_bounds(ref, S_half)
+        J_stage = self.jerk_bounds(ref) if self._has_jerk else self._no_jerk
+        if accel_offset is not None:
+            off = np.asarray(accel_offset, dtype=float)
+            lo, hi = lo + off, hi + off
+        snaps = np.empty((N, 3))
+        todo = range(3)
+        axis_status, iterations = ["solved"] * 3, [0] * 3
+        if self.settings.shortcut:
+            # Without an active constraint the unconstrained minimiser is the exact solution.
+            free = np.empty(3, dtype=np.bool_)
+            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, ref, x,
+                          self._u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
+            todo = [i for i in range(3) if not free[i]]
+        failed = []
+        if todo:  # the vectors of the axes the shortcut did not settle (compiled qp_vectors)
+            n_rows = self.constraint_matrix.shape[0]
+            q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
+            for i in todo:
+                qp_axis(i, x, ref, self._u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
+                        S_stage, q[i], l[i], u[i], self._Mj, J_stage)
+            valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
+                     & ~(l > u).any(axis=1))
+        for i in todo:
+            backend = self._solvers[i]
+            if self.settings.warm_start and self._prev_snaps is not None and backend.uses_primal_guess:
+                backend.warm_start(shifted(self._prev_snaps[:, i]))
+            bad = "" if valid[i] else invalid_qp_data(q[i], l[i], u[i])
+            if bad:  # OSQP would reject the update and quietly re-solve the previous QP
+                U, ok, text, iters = None, False, bad, 0
+            else:
+                try:
+                    U, ok, text, iters = backend.solve(q[i], l[i], u[i])
+                except (ValueError, RuntimeError, ArithmeticError) as e:  # a solver error is a failure
+                    U, ok, text, iters = None, False, f"solver error: {e}", 0
+            if ok and not np.all(np.isfinite(U)):
+                ok, text = False, f"{text} but not finite"
+            axis_status[i] = text
+            iterations[i] = iters
+            if ok:
+                snaps[:, i] = U
+                continue
+            U, status = recover_axis(backend, q[i], l[i], u[i], N, self._has_jerk, AXES[i], text,
+                                     None if self._prev_snaps is None else self._prev_snaps[:, i],
+                                     relax=not bad)
+            snaps[:, i] = U
+            failed.append(status)
+
+        self.n_solves += 1
+        self.n_failures += len(failed)
+        self._prev_snaps = snaps.copy()
+        self._u_prev = snaps[0].copy()
+        plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
+                           len(failed), tuple(axis_status), tuple(iterations),
+                           time.perf_counter() - t_start, lo, hi, S_half, S_stage,
+                           J_stage if self._has_jerk else None)
+        self._prev_states = plan._states   # its c one step on bounds the next solve's stages
+        return plan
+
+
+def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):
+    """The inputs of :meth:`LinearMPC.solve` as float arrays, x(k) as (3, 4), checked;
+    the per-argument checks run only to name the argument that is wrong."""
+    try:
+        x = np.empty((3, 4))
+        x[:, 0], x[:, 1], x[:, 2], x[:, 3] = p, v, a, j
+        ref = np.ascontiguousarray(ref_positions, dtype=float)
+        rpm = np.asarray(motor_rpm, dtype=float)
+        rate = np.asarray(motor_rate, dtype=float)
+        good = (ref.shape == (N, 3) and rpm.shape == (4,) and rate.shape == (4,)
+                and all_finite(x, ref, rpm, rate))
+    except (TypeError, ValueError):
+        good = False
+    if not good:
+        for name, val, shape in (("p", p, (3,)), ("v", v, (3,)), ("a", a, (3,)), ("j", j, (3,)),
+                                 ("ref_positions", ref_positions, (N, 3)),
+                                 ("motor_rpm", motor_rpm, (4,)), ("motor_rate", motor_rate, (4,))):
+            _vec(name, val, shape)
+    return x, ref, rpm, rate
+
+
+def _vec(name, val, shape):
+    arr = np.asarray(val, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteInput(f"MPC input {name}: must be finite")
+    return arr
+
+
+class NonFiniteInput(FloatingPointError, ValueError):
+    """A NaN or inf reached the MPC (a faulty measurement, say): a ValueError for a caller
+    of :meth:`LinearMPC.solve`, a FloatingPointError that ends a simulated flight with a
+    status naming the input."""
