@@ -144,7 +144,7 @@ class FlightDraw:
 
 
 def _scenario(scenario):
-    from .scenarios import Scenario, get_scenario
+    from ..scenarios import Scenario, get_scenario
     if isinstance(scenario, Scenario):
         return scenario
     return get_scenario(scenario)
@@ -171,7 +171,7 @@ def draw_flight(scenario, seed, settings=DEFAULT_DRAW):
     FlightDraw
         The same for the same (scenario, seed, settings) in any process on any machine.
     """
-    from .sensors import ObservationNoise
+    from ..sensors import ObservationNoise
     sc = _scenario(scenario)
     seed = _check_seed(seed)
     s = settings
@@ -212,7 +212,7 @@ def mse_column(label, axis):
 
 
 def _labels(scenario):
-    from .metrics import format_window
+    from ..metrics import format_window
     return tuple(format_window(w) for w in scenario.windows)
 
 
@@ -280,9 +280,9 @@ def fly(scenario, controller, seed):
         ``mpc_failures`` is the final ``LinearMPC.n_failures`` (failed axis solves that used
         the fallback of :mod:`quadmpc.control.mpc`).
     """
-    from .sim import SimConfig
-    from .scenarios import run_scenario
-    from .vehicle import PAPER
+    from ..sim import SimConfig
+    from ..scenarios import run_scenario
+    from ..vehicle import PAPER
     wall0 = time.perf_counter()
     row = None
     try:
@@ -396,7 +396,7 @@ class CampaignStore:
         if stored:
             self._check(config, {k: json.loads(v) for k, v in stored.items()})
         self.config = config
-        from .metrics import format_window
+        from ..metrics import format_window
         spec = row_columns([format_window(w) for w in config["windows"]])
         self.columns = [c for c, _ in spec]
         cols = ", ".join(f"{c} {t}" for c, t in spec)
@@ -772,7 +772,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         Unknown scenario or controller, bad counts, an unwritable ``out``, a store holding
         a different campaign, an unreachable scheduler.
     """
-    from .control.controllers import CONTROLLER_NAMES
+    from ..control.controllers import CONTROLLER_NAMES
     wall0 = time.perf_counter()
     sc = _scenario(scenario)
     runs = _check_count("runs", runs)
@@ -798,7 +798,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
             raise ValueError(f"t_final: must be a positive number of seconds, got {t_final!r}")
         sc = replace(sc, t_final=float(t_final))
     if mpc_overrides:
-        from .control.mpc import MPCSettings
+        from ..control.mpc import MPCSettings
         replace(MPCSettings(), **{**sc.mpc_overrides, **mpc_overrides})  # unknown or bad fields raise here
         sc = replace(sc, mpc_overrides={**sc.mpc_overrides, **mpc_overrides})
     flight = flight or fly
@@ -930,7 +930,7 @@ def add_campaign_parser(subparsers):
 
 def cmd_campaign(args):
     """``quadmpc campaign``: run (or resume) a campaign and print its summary."""
-    from .scenarios import get_scenario
+    from ..scenarios import get_scenario
     sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
     out = args.out or f"campaign-{sc.name}"
     quiet = args.quiet
