@@ -199,6 +199,45 @@ def cmd_bench(args):
     return 0
 
 
+def add_campaign_parser(subparsers):
+    """Register ``quadmpc campaign`` on the CLI's subparsers."""
+    p = subparsers.add_parser("campaign", help="many seeded flights around a scenario, on a Dask cluster")
+    p.add_argument("scenario")
+    p.add_argument("--runs", type=int, required=True, help="flights per controller (seeds 0..N-1)")
+    p.add_argument("--controller", nargs="+", action="extend", metavar="NAME",
+                   help="controllers to fly (default: proposed)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no cluster warnings")
+    p.set_defaults(func=cmd_campaign)
+    return p
+
+
+def cmd_campaign(args):
+    """``quadmpc campaign``: run (or resume) a campaign and print its summary."""
+    from .campaign import ProgressBar, format_summary, run_campaign
+    from .scenarios import get_scenario
+    sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
+    out = args.out or f"campaign-{sc.name}"
+    quiet = args.quiet
+    note = None if quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
+                          scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
+                          log=note, quiet=quiet)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(format_summary(result))
+    if result.lost:
+        print(f"quadmpc: {len(result.lost)} flights could not be run; run the same command again to retry them",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -226,7 +265,6 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_bench)
-    from .campaign import add_campaign_parser
     add_campaign_parser(sub)
     return p
 

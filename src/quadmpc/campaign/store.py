@@ -1,0 +1,244 @@
+"""The campaign's results: one row per flight, kept in a SQLite store.
+
+:func:`row_columns` names a row's columns, :func:`campaign_config` what determines a row's
+content, and :class:`CampaignStore` keeps the rows of a campaign as they arrive, so an
+interrupted campaign resumes where it stopped (docs/design.md "Campaigns").
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sqlite3
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .draws import AXES, DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, NOISE_FIELDS, as_scenario
+
+__all__ = ["CampaignStore", "campaign_config", "row_columns", "mse_column", "WALL_CLOCK_FIELDS"]
+
+
+WALL_CLOCK_FIELDS = ("solve_ms_p50", "solve_ms_p99", "wall_s", "finished_at", "worker")
+"""Row fields that depend on the machine and the moment, not on the flight (the MPC's solve
+times are wall-clock measurements too); every other field is the same for the same flight."""
+
+
+def mse_column(label, axis):
+    """Column of the MSE of window ``label`` ("8-12") on ``axis``: ``mse_8_12_x``."""
+    return "mse_" + label.replace("-", "_").replace(".", "p") + "_" + axis
+
+
+def window_labels(scenario):
+    """The scenario's MSE window labels ("0-8", ...)."""
+    from ..metrics import format_window
+    return tuple(format_window(w) for w in scenario.windows)
+
+
+def row_columns(labels):
+    """The columns of a results row, in store order: (name, SQL type) pairs.
+
+    ``labels`` are the scenario's MSE window labels ("0-8", ...), one column per axis each.
+    """
+    cols = [("scenario", "TEXT"), ("controller", "TEXT"), ("seed", "INTEGER")]
+    cols += [(f"noise_{k}", "REAL") for k in NOISE_FIELDS]
+    cols += [(f"force_{a}", "REAL") for a in AXES]
+    cols += [("force_magnitude", "REAL"), ("force_t_on", "REAL"), ("force_t_off", "REAL"),
+             ("mass_error", "REAL")]
+    cols += [(f"inertia_error_{a}", "REAL") for a in AXES]
+    cols += [("k_f_error", "REAL"), ("status", "TEXT"), ("success", "INTEGER"), ("t_end", "REAL")]
+    cols += [(mse_column(lab, a), "REAL") for lab in labels for a in AXES]
+    cols += [(f"max_error_{a}", "REAL") for a in AXES]
+    cols += [(f"rmse_{a}", "REAL") for a in AXES]
+    cols += [("saturation_s", "REAL"), ("mpc_failures", "INTEGER"), ("solve_ms_p50", "REAL"),
+             ("solve_ms_p99", "REAL"), ("wall_s", "REAL"), ("finished_at", "REAL"), ("worker", "TEXT")]
+    return cols
+
+
+def finite_or_none(x):
+    """``float(x)``, or None for NaN and inf (a row holds no non-finite number)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def result_fields(r, dt_attitude):
+    """The row columns of a flight's :class:`~quadmpc.scenarios.RunResult` (status, MSE, errors,
+    saturation time with attitude step ``dt_attitude`` s, MPC failures and solve times)."""
+    row = {"status": r.status, "success": int(r.status == "ok")}
+    for lab, v in r.mse.items():
+        for i, a in enumerate(AXES):
+            row[mse_column(lab, a)] = finite_or_none(v[i])
+    for i, a in enumerate(AXES):
+        row[f"max_error_{a}"] = finite_or_none(r.max_error[i])
+        row[f"rmse_{a}"] = finite_or_none(r.rmse[i])
+    log = r.log
+    if log is not None and len(log):
+        row["t_end"] = float(log.t[-1])
+        row["saturation_s"] = float(np.sum(log["saturated"] > 0.5) * dt_attitude)
+        fails = log["mpc_failures"]
+        row["mpc_failures"] = int(np.nanmax(fails)) if np.any(np.isfinite(fails)) else 0
+    else:
+        row.update(t_end=0.0, saturation_s=0.0, mpc_failures=0)
+    if r.mpc_solve_ms is not None:
+        row["solve_ms_p50"], row["solve_ms_p99"] = (finite_or_none(v) for v in r.mpc_solve_ms)
+    return row
+
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x)
+    if x is None or isinstance(x, str):
+        return x
+    if isinstance(x, type) or callable(x):
+        return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
+    return repr(x)
+
+
+def campaign_config(scenario, settings=DEFAULT_DRAW):
+    """What determines a row's content, as stored in (and compared with) a campaign store.
+
+    The number of runs and the controllers are not part of it: a store can be extended
+    with more seeds or more controllers.
+    """
+    sc = as_scenario(scenario)
+    return {
+        "schema": 1,
+        "draw_version": DRAW_VERSION,
+        "draw_salt": DRAW_SALT,
+        "draw": _jsonable(asdict(settings)),
+        "nominal_vehicle": "paper",
+        "scenario": sc.name,
+        "reference": _jsonable(sc.make_reference),
+        "p0": _jsonable(sc.p0),
+        "t_final": float(sc.t_final),
+        "windows": [list(map(float, w)) for w in sc.windows],
+        "noise": _jsonable(asdict(sc.noise)),
+        "force": _jsonable(sc.force),
+        "torque_noise_share": float(sc.torque_noise_share),
+        "attitude_only": bool(sc.attitude_only),
+        "initial_pitch_error": float(sc.initial_pitch_error),
+        "mpc_overrides": _jsonable(dict(sorted(sc.mpc_overrides.items()))),
+    }
+
+
+class CampaignStore:
+    """The results of a campaign: ``DIR/campaign.sqlite``, one row per flight.
+
+    Tables
+    ------
+    ``flights``: the columns of :func:`row_columns`, primary key (scenario, controller, seed).
+    ``campaign_config``: (key, JSON value) pairs of :func:`campaign_config`; opening a store
+    whose configuration differs raises ValueError naming the differing keys.
+
+    The database is in WAL mode with ``synchronous=FULL``; each row is inserted and
+    committed in its own transaction, so a crash loses no row that :meth:`insert` returned
+    for. A second insert of the same flight is ignored (flights are deterministic).
+    """
+
+    FILENAME = "campaign.sqlite"
+
+    def __init__(self, out, config):
+        self.out = Path(out)
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            probe = self.out / f".quadmpc-write-test-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as e:
+            raise ValueError(f"output folder '{self.out}' cannot be written ({e.strerror or e})") from None
+        self.path = self.out / self.FILENAME
+        try:
+            self._db = sqlite3.connect(self.path, timeout=30.0)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            with self._db:
+                self._db.execute("CREATE TABLE IF NOT EXISTS campaign_config "
+                                 "(key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+                stored = dict(self._db.execute("SELECT key, value FROM campaign_config"))
+                if not stored:
+                    self._db.executemany("INSERT INTO campaign_config VALUES (?, ?)",
+                                         [(k, json.dumps(v, sort_keys=True)) for k, v in config.items()])
+        except sqlite3.DatabaseError as e:
+            raise ValueError(f"campaign store '{self.path}' cannot be used ({e})") from None
+        if stored:
+            self._check(config, {k: json.loads(v) for k, v in stored.items()})
+        self.config = config
+        from ..metrics import format_window
+        spec = row_columns([format_window(w) for w in config["windows"]])
+        self.columns = [c for c, _ in spec]
+        cols = ", ".join(f"{c} {t}" for c, t in spec)
+        with self._db:
+            self._db.execute(f"CREATE TABLE IF NOT EXISTS flights ({cols}, "
+                             "PRIMARY KEY (scenario, controller, seed))")
+
+    def _check(self, config, stored):
+        diff = [k for k in sorted(set(config) | set(stored)) if config.get(k) != stored.get(k)]
+        if diff:
+            parts = [f"{k} {json.dumps(stored.get(k))} in the store, {json.dumps(config.get(k))} now" for k in diff[:3]]
+            more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
+            self.close()
+            raise ValueError(f"campaign store '{self.path}' holds a different campaign: " + "; ".join(parts)
+                             + more + " (choose another --out)")
+
+    def close(self):
+        if getattr(self, "_db", None) is not None:
+            self._db.close()
+            self._db = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def done(self, scenario):
+        """The (controller, seed) pairs of ``scenario`` that are in the store and were flown
+        (a row whose status is ``"error: ..."`` failed to fly and is flown again)."""
+        cur = self._db.execute("SELECT controller, seed FROM flights WHERE scenario = ? "
+                               "AND status NOT LIKE 'error:%'", (scenario,))
+        return set(cur.fetchall())
+
+    def missing(self, scenario, controllers, runs):
+        """The (controller, seed) pairs of the campaign not yet in the store, seed-major."""
+        done = self.done(scenario)
+        return [(c, s) for s in range(runs) for c in controllers if (c, s) not in done]
+
+    def insert(self, row):
+        """Insert one flight's row in its own transaction; False if it was already there.
+
+        A row already there is kept (flights are deterministic), unless it is an error row.
+        """
+        if set(row) != set(self.columns):
+            extra, lack = sorted(set(row) - set(self.columns)), sorted(set(self.columns) - set(row))
+            raise ValueError(f"row of {row.get('controller')} seed {row.get('seed')} does not fit the store "
+                             f"(unknown: {extra}, missing: {lack})")
+        marks = ", ".join("?" for _ in self.columns)
+        with self._db:
+            self._db.execute("DELETE FROM flights WHERE scenario = ? AND controller = ? AND seed = ? "
+                             "AND status LIKE 'error:%'", (row["scenario"], row["controller"], row["seed"]))
+            cur = self._db.execute(f"INSERT OR IGNORE INTO flights ({', '.join(self.columns)}) VALUES ({marks})",
+                                   [row[c] for c in self.columns])
+        return cur.rowcount == 1
+
+    def rows(self, scenario=None, controllers=None, runs=None):
+        """Rows as dicts, ordered by controller then seed; optionally only a campaign's."""
+        cur = self._db.execute("SELECT * FROM flights ORDER BY controller, seed")
+        names = [d[0] for d in cur.description]
+        out = [dict(zip(names, r)) for r in cur.fetchall()]
+        if scenario is not None:
+            out = [r for r in out if r["scenario"] == scenario]
+        if controllers is not None:
+            out = [r for r in out if r["controller"] in controllers]
+        if runs is not None:
+            out = [r for r in out if r["seed"] < runs]
+        return out
