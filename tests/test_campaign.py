@@ -136,6 +136,17 @@ def test_fly_gives_the_true_vehicle_to_the_plant_and_the_nominal_one_to_the_cont
     json.dumps(row)
 
 
+def test_store_config_names_the_reference_by_its_public_path():
+    """A store records the scenario's reference as module.name; that name is the public one, so
+    stores stay valid whatever file of quadmpc.references defines the class."""
+    import quadmpc.references as references
+    for name in ("aggressive", "lemniscate", "acrobatic", "attitude"):
+        sc = get_scenario(name)
+        path = campaign_config(sc)["reference"]
+        assert path == f"quadmpc.references.{sc.make_reference.__name__}"
+        assert getattr(references, path.rsplit(".", 1)[1]) is sc.make_reference
+
+
 # ---------------------------------------------------------------------------
 # The engine
 # ---------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import json
 import math
 import os
 import sqlite3
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -100,8 +101,23 @@ def _jsonable(x):
     if x is None or isinstance(x, str):
         return x
     if isinstance(x, type) or callable(x):
-        return f"{getattr(x, '__module__', '?')}.{getattr(x, '__qualname__', repr(x))}"
+        return _public_name(x)
     return repr(x)
+
+
+def _public_name(x):
+    """``module.qualname`` of a class or function; for quadmpc's own, the module is the
+    outermost package that re-exports it (``quadmpc.references.AggressiveReference``, not the
+    file that defines it), so a store's configuration does not change when a package of
+    quadmpc is reorganised."""
+    module = str(getattr(x, "__module__", "?"))
+    name = getattr(x, "__qualname__", repr(x))
+    parts = module.split(".") if module.startswith("quadmpc.") else []
+    for i in range(2, len(parts)):
+        parent = sys.modules.get(".".join(parts[:i]))
+        if parent is not None and getattr(parent, name, None) is x:
+            return f"{'.'.join(parts[:i])}.{name}"
+    return f"{module}.{name}"
 
 
 def campaign_config(scenario, settings=DEFAULT_DRAW):
