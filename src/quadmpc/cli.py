@@ -48,6 +48,20 @@ class Progress:
         self.done += 1
 
 
+def _use_agg():
+    """Draw without a display: the CLI only writes PNG files."""
+    import matplotlib
+    matplotlib.use("Agg")
+
+
+def _save_figure(fig, path):
+    import matplotlib.pyplot as plt
+
+    from .plots import FIGURE_DPI
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+
+
 def _out_dir(path):
     out = Path(path)
     try:
@@ -167,13 +181,12 @@ def cmd_run(args):
         progress(f"flying {name} on {sc.name}")
         results.append(_run_one(sc, name, args, vehicle, windows, out))
     if out is not None and not args.plan_only:
-        from .plots import attitude_figure, trajectory_figure
         flown = {r.controller: r for r in results if r.log is not None}
         if flown:
-            if sc.attitude_only:
-                attitude_figure(sc, flown, out / f"{sc.name}.png")
-            else:
-                trajectory_figure(sc, flown, out / f"{sc.name}.png")
+            _use_agg()
+            from .plots import attitude_figure, trajectory_figure
+            figure = attitude_figure if sc.attitude_only else trajectory_figure
+            _save_figure(figure(sc, flown), out / f"{sc.name}.png")
     labels = [format_window(w) for w in (windows or sc.windows)]
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": args.seed,
@@ -187,6 +200,7 @@ def cmd_run(args):
 def cmd_reproduce(args):
     from .report import reproduce
     out = _out_dir(args.out)
+    _use_agg()
     path = reproduce(out, progress=lambda total: Progress(total, args.quiet))
     print(f"report written to {path}")
     return 0
@@ -221,6 +235,7 @@ def cmd_campaign(args):
     from .campaign import ProgressBar, format_summary, run_campaign
     from .scenarios import get_scenario
     sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
+    _use_agg()
     out = args.out or f"campaign-{sc.name}"
     quiet = args.quiet
     note = None if quiet else (lambda text: print(text, file=sys.stderr, flush=True))

@@ -1,13 +1,18 @@
-"""Figures in the manner of the paper's Figs. 3-6, 8 and 9 (PNG, matplotlib)."""
+"""Figures in the manner of the paper's Figs. 3-6, 8 and 9 (matplotlib).
+
+Each function returns the :class:`matplotlib.figure.Figure`; the caller saves it (at
+:data:`FIGURE_DPI`) and closes it. No backend is chosen here: that is the application's
+choice (the CLI uses Agg).
+"""
 from __future__ import annotations
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+__all__ = ["trajectory_figure", "attitude_figure", "FIGURE_DPI"]
 
-__all__ = ["trajectory_figure", "attitude_figure"]
+FIGURE_DPI = 90
+"""Resolution (dots per inch) at which the CLI and the report save these figures."""
 
 _AXES = ("x", "y", "z")
 _COLORS = {"proposed": "tab:red", "proposed-tuned": "tab:purple", "paper-literal": "tab:orange",
@@ -19,9 +24,20 @@ def _series(ax, t, ys, labels, style="-", color=None, lw=1.2):
         ax.plot(t, y, style, color=color or c, lw=lw, label=lab)
 
 
-def trajectory_figure(scenario, results, path):
+def trajectory_figure(scenario, results):
     """(a) 3D path of every controller against the waypoints; (b)-(f) position, velocity,
-    acceleration, attitude and body rates of ``proposed``, actual against desired."""
+    acceleration, attitude and body rates of ``proposed``, actual against desired.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    results : dict
+        Controller name -> :class:`~quadmpc.scenarios.RunResult` with a flight log.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig = plt.figure(figsize=(15, 9))
     fig.suptitle(f"{scenario.title}")
     ax3 = fig.add_subplot(2, 3, 1, projection="3d")
@@ -57,14 +73,22 @@ def trajectory_figure(scenario, results, path):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def attitude_figure(scenario, results, path):
-    """Figs. 3-4: attitude and body rates of each controller (a dict name -> result, or
-    one result), actual against desired."""
+def attitude_figure(scenario, results):
+    """Figs. 3-4: attitude and body rates of each controller, actual against desired.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    results : dict or RunResult
+        Controller name -> :class:`~quadmpc.scenarios.RunResult` with a flight log, or one result.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     if not isinstance(results, dict):
         results = {getattr(results, "controller", "proposed"): results}
     first = next(iter(results.values())).log
@@ -85,6 +109,4 @@ def attitude_figure(scenario, results, path):
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return fig

@@ -150,7 +150,9 @@ def reproduce(out, progress=None, seed=0):
     ``progress(total)`` returns a callable taking a line of text per flight (the CLI's
     progress display); None runs silently.
     """
-    from .plots import attitude_figure, trajectory_figure
+    import matplotlib.pyplot as plt
+
+    from .plots import FIGURE_DPI, attitude_figure, trajectory_figure
     out = Path(out)
     jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc)]
     jobs += [(sc, c, True) for sc in SCENARIOS.values() if not sc.attitude_only
@@ -200,11 +202,11 @@ def reproduce(out, progress=None, seed=0):
         lines += _ranking(sc, ours, floors)
         lines.append("")
         flown = {c: r for c, r in ours.items() if r.log is not None and len(r.log)}
-        if sc.attitude_only:
-            fig = attitude_figure(sc, flown, out / f"{sc.name}.png")
-        else:
-            fig = trajectory_figure(sc, flown, out / f"{sc.name}.png")
-        lines += [f"![{sc.name}]({fig.name})", ""]
+        fig = attitude_figure(sc, flown) if sc.attitude_only else trajectory_figure(sc, flown)
+        png = out / f"{sc.name}.png"
+        fig.savefig(png, dpi=FIGURE_DPI)
+        plt.close(fig)
+        lines += [f"![{sc.name}]({png.name})", ""]
         differ += _differences(sc, ours, floors)
     lines += ["## Where ours and the paper's differ by more than a factor of 2", ""]
     lines += [f"- {d}" for d in differ] or ["- none"]
