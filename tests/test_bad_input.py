@@ -1,4 +1,4 @@
-"""Bad input (issue 6): one clear line naming the problem, exit status 2, no traceback,
+"""Bad input: one clear line naming the problem, exit status 2, no traceback,
 nothing already written destroyed; and property-based tests of the file loaders."""
 import math
 

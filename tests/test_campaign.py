@@ -1,4 +1,4 @@
-"""Campaigns (issue 6): seeded draws, the Dask engine, the SQLite store, resume and faults.
+"""Campaigns: seeded draws, the Dask engine, the SQLite store, resume and faults.
 
 Every campaign here runs through a real dask.distributed cluster of processes: a shared
 two-worker LocalCluster (reached by its address, as ``--scheduler`` does) or one that

@@ -496,7 +496,7 @@ def test_inconsistent_bounds_are_a_failure_not_a_stale_solve(monkeypatch):
 
 
 # 7. Exactness of the default path (DAQP + unconstrained shortcut) on every step ----------------
-FIRST_SNAP_ABS_TOL = 1e-4   # m/s^4 (issue 5)
+FIRST_SNAP_ABS_TOL = 1e-4   # m/s^4, the required accuracy of the first snap
 ACTIVE_TOLS = (1e-10, 1e-9, 1e-8, 1e-7)  # a constraint this close to its bound (relative to
                             # max(1, |bound|)) is taken as active; the first that certifies wins
 MULTIPLIER_TOL = 1e-7       # KKT multipliers of the wrong sign, relative to max |q|
@@ -615,9 +615,9 @@ def test_default_solver_first_snap_is_exact_on_every_step(label, settings, refer
     ("aggressive-disturbed", "proposed"), ("aggressive-disturbed", "proposed-dob"),
 ])
 def test_first_snap_is_exact_on_every_closed_loop_step_of_every_scenario(scenario, controller):
-    """Issue 5: the same first snap as a high-accuracy solve on every step of every scenario,
-    here the MPC steps of the closed-loop flights themselves (measured noise, disturbance,
-    adaptive box, the DOB's acceleration offset included)."""
+    """The same first snap (within FIRST_SNAP_ABS_TOL) as a high-accuracy solve on every step of
+    every scenario, here the MPC steps of the closed-loop flights themselves (measured noise,
+    disturbance, adaptive box, the DOB's acceleration offset included)."""
     from quadmpc.control import controllers as C
     from quadmpc.scenarios import SCENARIOS, run_scenario
     sc = SCENARIOS[scenario]
