@@ -1,4 +1,4 @@
-"""Campaigns (issue 6): seeded draws, the Dask engine, the SQLite store, resume and faults.
+"""Campaigns: seeded draws, the Dask engine, the SQLite store, resume and faults.
 
 Every campaign here runs through a real dask.distributed cluster of processes: a shared
 two-worker LocalCluster (reached by its address, as ``--scheduler`` does) or one that
@@ -134,6 +134,17 @@ def test_fly_gives_the_true_vehicle_to_the_plant_and_the_nominal_one_to_the_cont
     assert set(row) == {c for c, _ in row_columns(("0-8", "8-12", "12-20"))}
     assert row["force_magnitude"] == d.force_magnitude
     json.dumps(row)
+
+
+def test_store_config_names_the_reference_by_its_public_path():
+    """A store records the scenario's reference as module.name; that name is the public one, so
+    stores stay valid whatever file of quadmpc.references defines the class."""
+    import quadmpc.references as references
+    for name in ("aggressive", "lemniscate", "acrobatic", "attitude"):
+        sc = get_scenario(name)
+        path = campaign_config(sc)["reference"]
+        assert path == f"quadmpc.references.{sc.make_reference.__name__}"
+        assert getattr(references, path.rsplit(".", 1)[1]) is sc.make_reference
 
 
 # ---------------------------------------------------------------------------

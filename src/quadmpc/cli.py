@@ -48,6 +48,20 @@ class Progress:
         self.done += 1
 
 
+def _use_agg():
+    """Draw without a display: the CLI only writes PNG files."""
+    import matplotlib
+    matplotlib.use("Agg")
+
+
+def _save_figure(fig, path):
+    import matplotlib.pyplot as plt
+
+    from .plots import FIGURE_DPI
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+
+
 def _out_dir(path):
     out = Path(path)
     try:
@@ -167,13 +181,12 @@ def cmd_run(args):
         progress(f"flying {name} on {sc.name}")
         results.append(_run_one(sc, name, args, vehicle, windows, out))
     if out is not None and not args.plan_only:
-        from .plots import attitude_figure, trajectory_figure
         flown = {r.controller: r for r in results if r.log is not None}
         if flown:
-            if sc.attitude_only:
-                attitude_figure(sc, flown, out / f"{sc.name}.png")
-            else:
-                trajectory_figure(sc, flown, out / f"{sc.name}.png")
+            _use_agg()
+            from .plots import attitude_figure, trajectory_figure
+            figure = attitude_figure if sc.attitude_only else trajectory_figure
+            _save_figure(figure(sc, flown), out / f"{sc.name}.png")
     labels = [format_window(w) for w in (windows or sc.windows)]
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": args.seed,
@@ -187,6 +200,7 @@ def cmd_run(args):
 def cmd_reproduce(args):
     from .report import reproduce
     out = _out_dir(args.out)
+    _use_agg()
     path = reproduce(out, progress=lambda total: Progress(total, args.quiet))
     print(f"report written to {path}")
     return 0
@@ -196,6 +210,46 @@ def cmd_bench(args):
     from .bench import format_bench, run_bench
     result = run_bench(quick=args.quick, progress=lambda s: _progress(args.quiet or args.json, s))
     print(json.dumps(result) if args.json else format_bench(result))
+    return 0
+
+
+def add_campaign_parser(subparsers):
+    """Register ``quadmpc campaign`` on the CLI's subparsers."""
+    p = subparsers.add_parser("campaign", help="many seeded flights around a scenario, on a Dask cluster")
+    p.add_argument("scenario")
+    p.add_argument("--runs", type=int, required=True, help="flights per controller (seeds 0..N-1)")
+    p.add_argument("--controller", nargs="+", action="extend", metavar="NAME",
+                   help="controllers to fly (default: proposed)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no cluster warnings")
+    p.set_defaults(func=cmd_campaign)
+    return p
+
+
+def cmd_campaign(args):
+    """``quadmpc campaign``: run (or resume) a campaign and print its summary."""
+    from .campaign import ProgressBar, format_summary, run_campaign
+    from .scenarios import get_scenario
+    sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
+    _use_agg()
+    out = args.out or f"campaign-{sc.name}"
+    quiet = args.quiet
+    note = None if quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
+                          scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
+                          log=note, quiet=quiet)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(format_summary(result))
+    if result.lost:
+        print(f"quadmpc: {len(result.lost)} flights could not be run; run the same command again to retry them",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -226,18 +280,17 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_bench)
-    from .campaign import add_campaign_parser
     add_campaign_parser(sub)
     return p
 
 
 def main(argv=None):
-    from .references import ReferenceError
+    from .references import InvalidReferenceError
     from .vehicle import VehicleError
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, VehicleError, ReferenceError, ValueError) as e:
+    except (UsageError, VehicleError, InvalidReferenceError, ValueError) as e:
         print(f"quadmpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
