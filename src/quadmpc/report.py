@@ -34,10 +34,23 @@ def report_controllers(sc):
     return tuple(dict.fromkeys(names))
 
 
+ROUNDOFF_MSE = 1e-20
+"""MSEs below this (m^2, 1e-10 m rms) are round-off, not tracking error: a plan-only flight of
+a constant height (Eq. 46's z) tracks it exactly in exact arithmetic, and in double its error is
+at most U x the position scale x the condensed QP's condition number, 1.1e-16 x 4 m x 6.5e5 =
+3e-10 m, i.e. 1e-19 m^2; measured 1e-31 to 1e-25 m^2, different on every BLAS kernel. Printed as
+"<1e-20", so the report's tables are the same on every machine (docs/design.md "Portable tests")."""
+
+
+def _g(x, spec=".3g"):
+    """An MSE (m^2) for the report: ``format(x, spec)``, or "<1e-20" where it is round-off."""
+    return "<1e-20" if 0.0 <= x < ROUNDOFF_MSE else format(x, spec)
+
+
 def _fmt(v):
     if v is None:
         return "-"
-    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
+    return "[" + ", ".join(_g(x) for x in v) + "]"
 
 
 def _total(v):
@@ -56,15 +69,15 @@ def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
     if floor is not None:
         f = floor.mse[w][axis]
         if f > 2.0 * paper_value:
-            return (f"the MPC's own plan-only floor is already {f:.3g}: its weights smooth this reference "
+            return (f"the MPC's own plan-only floor is already {_g(f)}: its weights smooth this reference "
                     f"(Table 2 as printed cannot give the paper's number, docs/design.md)")
         if not sc.noise.is_zero:
             return (f"the observation errors (Table 6) enter the closed loop, not the noise-free plan-only floor "
-                    f"({f:.3g}); the paper does not say how its random values were drawn")
+                    f"({_g(f)}); the paper does not say how its random values were drawn")
         if o > 2.0 * f + 2e-5:
-            return f"the loops below the MPC add error (floor {f:.3g}): the attitude/motor response does not realise the plan"
-        return (f"the loops below the MPC add {o - f:.2g} to the floor {f:.3g}, within the 2 x floor + 2e-5 "
-                f"they are allowed (issue 3)")
+            return f"the loops below the MPC add error (floor {_g(f)}): the attitude/motor response does not realise the plan"
+        return (f"the loops below the MPC add {o - f:.2g} to the floor {_g(f)}, within the 2 x floor + 2e-5 "
+                f"the closed loop may add to its plan")
     if w.startswith("0-"):
         return "start-up transient from rest: depends on the paper's unstated initial-state and motor handling"
     if ctrl == "pid-ff":
@@ -89,7 +102,7 @@ def _differences(sc, ours, floors):
                     ratio = o_ / p_ if p_ > 0 else np.inf
                     if 0.5 <= ratio <= 2.0:
                         continue
-                    text = f"ours {o_:.3g} vs paper {p_:.3g} (x{ratio:.3g})"
+                    text = f"ours {_g(o_)} vs paper {p_:.3g} (x{ratio:.3g})"
                 else:
                     text = f"ours: no number, paper {p_:.3g}"
                 if p_ > 0:
@@ -123,7 +136,7 @@ def _ranking(sc, ours, floors):
                          "the MPC's own smoothing, not the loops below it, is the cause"
                          if ft > tot["pid-ff"] else
                          "the plan-only floor is below pid-ff's, so the loops below the MPC cost the rank")
-                lines.append(f"  Floor of proposed / mpc-pid over {steady} s: {ft:.3g}; {cause}.")
+                lines.append(f"  Floor of proposed / mpc-pid over {steady} s: {_g(ft)}; {cause}.")
     if "proposed" in have and "mpc-pid" in have:
         for w in (f"{a:g}-{b:g}" for a, b in sc.windows):
             p, m = _total(have["proposed"].mse[w]), _total(have["mpc-pid"].mse[w])
