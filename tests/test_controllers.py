@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from quadmpc.control.controllers import MPCController, make_controller
+from quadmpc.control.controllers import MPCController
+from quadmpc.control.registry import make_controller
 from quadmpc.control.mpc import MPCSettings
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
 from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
@@ -37,10 +38,12 @@ def test_compiled_and_python_paths_fly_the_same_flight(name, t_final, overrides)
         assert np.nanmax(np.abs(x - y)) <= SAME_FLIGHT_RTOL * scale, col
 
 
-def test_only_eq27_upright_takes_the_compiled_path():
-    assert make_controller("proposed", PAPER).compiled
-    assert make_controller("paper-literal", PAPER).compiled
-    assert not make_controller("mpc-pid", PAPER).compiled   # a cascaded PID attitude law
+def test_every_registered_controller_takes_the_compiled_path():
+    from quadmpc.control.registry import CONTROLLER_NAMES
+    for name in CONTROLLER_NAMES:
+        ctrl = make_controller(name, PAPER)
+        assert ctrl.compiled and ctrl.compiled_step().kernel is not None, name
+        assert not make_controller(name, PAPER, compiled=False).compiled, name
     assert make_controller("proposed", PAPER, mpc_overrides={"inverted": True}).compiled
 
 
@@ -79,7 +82,7 @@ def test_reachable_allocation_keeps_a_lighter_vehicle_flying_proposed_tuned():
     feeds on itself); allocating within the reachable speeds keeps the flight (1.8e-4, the
     offset a mass error leaves without integral action)."""
     from dataclasses import replace
-    from quadmpc.control.controllers import TUNED_MPC
+    from quadmpc.control.registry import TUNED_MPC
     sc = SCENARIOS["lemniscate"]
     ref = sc.make_reference()
     light = PAPER.with_(mass=0.98 * PAPER.mass)

@@ -73,12 +73,12 @@ def test_dob_leaves_undisturbed_flights_as_they_were():
 
 
 def test_dob_estimate_follows_the_true_force_in_the_log():
-    from quadmpc.control.controllers import make_controller
+    from quadmpc.control.registry import make_controller
     from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
     from quadmpc.sim import SimConfig, simulate
     sc = SCENARIOS["aggressive-disturbed"]
     ref = sc.make_reference()
-    ctrl = make_controller("proposed-dob", PAPER)
+    ctrl = make_controller("proposed-dob", PAPER, compiled=False)   # the Python path calls observer.update
     seen = []
     update = ctrl.observer.update
     ctrl.observer.update = lambda meas, rpm: seen.append(update(meas, rpm)[0].copy()) or (seen[-1], ctrl.observer.torque)

@@ -1,4 +1,4 @@
-"""The compiled closed loop (quadmpc._loop) against the Python loop of quadmpc.sim.simulate.
+"""The compiled closed loop (quadmpc.sim.compiled) against the Python loop of quadmpc.sim.simulate.
 
 Both fly the same controller on the same flight; the logs must agree column by column
 to LOOP_RTOL of the column's scale (``solve_ms`` is wall-clock time and is left out)
@@ -15,9 +15,9 @@ its singular branches, test_fast_kernels.py), carried on by a stable closed loop
 import numpy as np
 import pytest
 
-import quadmpc._loop as loop
+import quadmpc.sim.compiled as loop
 from roundoff import allocation_tie
-from quadmpc.control.controllers import make_controller
+from quadmpc.control.registry import make_controller
 from quadmpc.plant import Disturbance, make_state
 from quadmpc.references import AggressiveReference
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, run_scenario
@@ -117,8 +117,8 @@ def _fly(reference, t_final, disturbance, x0=None, noise=None, **controller_kw):
 def _assert_same_controller_state(a, b):
     np.testing.assert_allclose(a.motors.rpm, b.motors.rpm, rtol=LOOP_RTOL)
     np.testing.assert_allclose(a.motors.rate, b.motors.rate, rtol=LOOP_RTOL, atol=LOOP_RTOL * 1e4)
-    np.testing.assert_allclose(a._y_buf, b._y_buf, rtol=0, atol=LOOP_RTOL)
-    assert a._have_prev == b._have_prev
+    np.testing.assert_allclose(a.state.y_prev, b.state.y_prev, rtol=0, atol=LOOP_RTOL)
+    assert a.state.flags[0] == b.state.flags[0]
     assert a.plan_.t0 == b.plan_.t0 and a.mpc.n_solves == b.mpc.n_solves
 
 
@@ -130,7 +130,7 @@ def test_block_of_uniforms_is_the_per_step_stream():
     s = Sensor(TABLE6, rng_streams(5, 1)[0])
     x = make_state(vehicle=PAPER)
     m = [s.measure(0.0, x, np.zeros(3)) for _ in range(3)]
-    np.testing.assert_array_equal([mi.p for mi in m], x[:3] + TABLE6.position * block[:3, 0:3])
+    np.testing.assert_array_equal([mi.p_W for mi in m], x[:3] + TABLE6.position * block[:3, 0:3])
 
 
 @pytest.mark.parametrize("name, t_final", [("aggressive-disturbed", 12.0), ("acrobatic", 2.0)])
@@ -232,7 +232,7 @@ def test_controller_error_mid_interval_agrees():
     assert len(fast.log) == len(slow.log) == 203
     _assert_same_log(fast, slow)
     np.testing.assert_allclose(cf.motors.rpm, cs.motors.rpm, rtol=LOOP_RTOL)
-    assert cf._have_prev and cs._have_prev
+    assert cf.state.flags[0] and cs.state.flags[0]
 
 
 @pytest.mark.parametrize("case", ["numpy plant", "sensor", "python controller"])

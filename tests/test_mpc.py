@@ -618,7 +618,7 @@ def test_first_snap_is_exact_on_every_closed_loop_step_of_every_scenario(scenari
     """The same first snap (within FIRST_SNAP_ABS_TOL) as a high-accuracy solve on every step of
     every scenario, here the MPC steps of the closed-loop flights themselves (measured noise,
     disturbance, adaptive box, the DOB's acceleration offset included)."""
-    from quadmpc.control import controllers as C
+    from quadmpc.control import registry as C
     from quadmpc.scenarios import SCENARIOS, run_scenario
     sc = SCENARIOS[scenario]
     recorded = {}

@@ -5,7 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from quadmpc.control.controllers import CONTROLLER_NAMES, MPCController, make_controller
+from quadmpc.control.controllers import MPCController
+from quadmpc.control.registry import CONTROLLER_NAMES, make_controller
 from quadmpc.control.pid import (BaselineGainsError, CascadedPIDAttitude, PIDFFController, PIDGains,
                                  PositionPIDGains, load_baseline_gains, parse_baseline_gains)
 from quadmpc.metrics import tracking_metrics

@@ -201,10 +201,10 @@ def test_measurement_reads_rotorpys_scalar_last_quaternion():
     hover = _hover_rad_s(CRAZYFLIE)
     s = _rotorpy_state([1, 2, 3], [0.1, 0, 0], rot.as_quat(), [0.1, 0.2, 0.3], np.full(4, hover))
     m = measurement_from_rotorpy(0.5, s, v)
-    np.testing.assert_allclose(m.R, rot.as_matrix(), atol=1e-14)
-    np.testing.assert_allclose(m.w, s["w"])
+    np.testing.assert_allclose(m.R_WB, rot.as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(m.w_B, s["w"])
     # the thrust model: hover thrust along the tilted z_b
-    np.testing.assert_allclose(m.a, G * rot.as_matrix()[:, 2] - [0, 0, G], atol=1e-12)
+    np.testing.assert_allclose(m.a_W, G * rot.as_matrix()[:, 2] - [0, 0, G], atol=1e-12)
 
 
 def test_hover_command_dict():
@@ -219,7 +219,7 @@ def test_hover_command_dict():
     np.testing.assert_allclose(out["cmd_motor_speeds"], hover, rtol=1e-6)
     assert out["cmd_thrust"] == pytest.approx(CRAZYFLIE["mass"] * G, rel=1e-9)
     np.testing.assert_allclose(out["cmd_motor_thrusts"], CRAZYFLIE["k_eta"] * out["cmd_motor_speeds"] ** 2)
-    np.testing.assert_allclose(Rotation.from_quat(out["cmd_q"]).as_matrix(), c.last_command.R_des, atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(out["cmd_q"]).as_matrix(), c.last_command.R_WB_des, atol=1e-12)
     np.testing.assert_allclose(out["cmd_acc"], [0, 0, G], atol=1e-9)
 
 

@@ -16,7 +16,7 @@ def _errors(noise, seed=1):
     e = []
     for k in range(N):
         m = s.measure(k * 5e-3, x, a)
-        e.append(np.concatenate([m.p - x[0:3], m.v - x[3:6], m.a - a, log_so3(np.eye(3).T @ m.R), m.w - x[10:13]]))
+        e.append(np.concatenate([m.p_W - x[0:3], m.v_W - x[3:6], m.a_W - a, log_so3(np.eye(3).T @ m.R_WB), m.w_B - x[10:13]]))
     return np.array(e)
 
 

@@ -29,8 +29,8 @@ class Recorder(Controller):
         self.updates.append(t)
         self.meas.append(meas)
         rpm = np.full(4, PAPER.hover_rpm) if self.rpm is None else self.rpm
-        return Command(rpm=rpm, thrust=0.0, torque=np.zeros(3), R_des=np.eye(3),
-                       w_des=np.zeros(3), dw_des=np.zeros(3))
+        return Command(rpm=rpm, thrust=0.0, torque_B=np.zeros(3), R_WB_des=np.eye(3),
+                       w_B_des=np.zeros(3), dw_B_des=np.zeros(3))
 
 
 def test_rates_and_log_shape():
@@ -48,9 +48,9 @@ def test_controller_sees_measured_not_true_state():
     c = Recorder()
     r = simulate(PAPER, c, AggressiveReference(), make_state(vehicle=PAPER), SimConfig(t_final=0.2),
                  noise=TABLE6, seed=3)
-    diffs = np.array([m.p for m in c.meas]) - r.log.position()
+    diffs = np.array([m.p_W for m in c.meas]) - r.log.position()
     assert np.all(np.abs(diffs) <= 0.05 + 1e-12) and np.max(np.abs(diffs)) > 0.01
-    np.testing.assert_allclose(r.log[["x_meas", "y_meas", "z_meas"]], [m.p for m in c.meas])
+    np.testing.assert_allclose(r.log[["x_meas", "y_meas", "z_meas"]], [m.p_W for m in c.meas])
 
 
 def test_same_seed_same_log_bit_for_bit():
@@ -89,16 +89,17 @@ def test_config_is_validated():
 
 def test_a_nan_measurement_stops_the_flight_naming_the_stage():
     """Issue 6: non-finite numbers never reach the motors; the stage that sees one is named."""
-    from quadmpc.control.controllers import make_controller
+    from quadmpc.control.registry import make_controller
     from quadmpc.references import AggressiveReference
-    from quadmpc.sensors import Measurement, Sensor
+    from quadmpc.interfaces import Measurement
+    from quadmpc.sensors import Sensor
     from quadmpc.vehicle import PAPER
 
     class NaNAfterOneSecond(Sensor):
         def measure(self, t, x, a_true):
             m = super().measure(t, x, a_true)
             if t >= 1.0:
-                return Measurement(m.t, m.p * np.nan, m.v, m.a, m.R, m.w)
+                return Measurement(m.t, m.p_W * np.nan, m.v_W, m.a_W, m.R_WB, m.w_B)
             return m
 
     res = simulate(PAPER, make_controller("proposed", PAPER), AggressiveReference(), make_state(vehicle=PAPER),

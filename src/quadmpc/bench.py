@@ -8,16 +8,21 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
    and each step's time is its fastest repeat: a time slice the OS gives another process
    (2 cores, shared) lands on a random step and would otherwise set the p99;
 2. one attitude-rate step of the controller (plan evaluation, flatness, attitude law,
-   allocation, motor-lag handling), median, timed call by call: ours is the compiled step
-   as the compiled loop calls it; ``controller_update_us`` is the Python-facing
-   ``MPCController.update`` (reference sampling and the ``Command`` included);
+   allocation, motor-lag handling), median: ours is the compiled step as the compiled loop
+   calls it (through its function pointer, in a compiled loop of calls);
+   ``controller_update_us`` is the Python-facing ``update`` (reference sampling and the
+   ``Command`` included), timed call by call; the MPC step's unconstrained-gain floor (the
+   precomputed gain U* = K_ref Gamma + K_x x + K_u u(k-1) for the three axes, no QP, no
+   checks), so the MPC's distance from its floor is a ratio measured in one run;
 3. the closed loop's real-time factor (simulated s per wall-clock s) at the 1 ms step;
 4. the same for the reference implementation, the paper's setup: OSQP at its default
    settings on the QP of Eq. (21), built afresh and solved cold at every step
    (``solver="osqp-fresh"``, no shortcut), with the plant and the controller in plain
    numpy; ratios reference / ours;
 5. MPC step time against the horizon N (plan-only runs) and wall time against flight length;
-6. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed.
+6. every registered controller (:data:`~quadmpc.control.registry.CONTROLLER_NAMES`) on the
+   same flight in the compiled loop: real-time factor and compiled step time;
+7. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed.
 
 Speed claims live here, never in unit tests.
 """
@@ -28,8 +33,13 @@ from dataclasses import replace
 
 import numpy as np
 
+from numba import njit, types, typeof
+
+from ._nbvec import NB
 from .control.controllers import MPCController
 from .control.mpc import LinearMPC, MPCSettings, simulate_plan_only
+from .control.registry import CONTROLLER_NAMES, make_controller
+from .interfaces import ReferenceRow, command_buffers, measurement_buffers
 from .scenarios import SCENARIOS, _initial_state
 from .sim import SimConfig, simulate
 from .vehicle import PAPER
@@ -88,37 +98,87 @@ def _config(t_final, plant_backend, fast_loop):
     return SimConfig(t_final=t_final, plant_backend=plant_backend, fast_loop=fast_loop)
 
 
-def _kernel_step_times(n_calls=4000):
-    """The compiled attitude-rate step as the compiled loop calls it (plan evaluation,
-    flatness, Eq. 27, allocation, motor lead), s per call, on a real mid-flight plan."""
-    from .control import _fast as F
-    from .references import AggressiveReference
-    ref = AggressiveReference()
-    ctrl = MPCController(PAPER, MPCSettings())
-    ctrl.reset()
+@njit(**NB)
+def _repeat_kernel(kernel, n, t0, dt, mb, ref, consts, state, out):
+    """Calls ``kernel`` n times (every 10th call back at t0) through its function pointer, as
+    the compiled loop does."""
+    for i in range(n):
+        kernel(t0 + dt * (i % 10), mb, ref, consts, state, out)
+
+
+def _copy_state(state):
+    """A deep copy of a (nested) named tuple of arrays."""
+    if isinstance(state, tuple) and hasattr(state, "_fields"):
+        return type(state)(*(_copy_state(v) for v in state))
+    return np.array(state, copy=True) if isinstance(state, np.ndarray) else state
+
+
+def _kernel_step_times(name="proposed", n_calls=2000, blocks=20):
+    """The controller's compiled attitude-rate step as the compiled loop calls it (through
+    its function pointer), s per call, on a real mid-flight state of Eq. (45)."""
+    from .sim.compiled import _KernelPointer
     sc = SCENARIOS["aggressive"]
-    x0 = _initial_state(sc, PAPER, ref)
-    res = simulate(PAPER, ctrl, ref, x0, _config(1.3, "numba", True))
-    meas_R = np.eye(3)
-    times = 1.3 + ctrl.dt * np.arange(10)
-    samples = [ref.sample(t) for t in times]
-    consts = tuple(F.step_constants(ctrl))
-    pa = F.plan_arrays(ctrl.plan_)
-    y_prev, rpm, rate = np.zeros(3), np.array(ctrl.motors.rpm, float), np.array(ctrl.motors.rate, float)
-    outs = (np.empty(4), np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
-            np.empty(3))
-    w = np.array(res.log[["wx", "wy", "wz"]][-1])
-    out = np.empty(n_calls)
-    clock = time.perf_counter_ns
-    for i in range(n_calls + 100):
-        k = i % 10
-        r = samples[k]
-        t0 = clock()
-        F.attitude_step(times[k], meas_R, w, r.yaw, r.yaw_rate, r.yaw_acc, 0.0, 0.0, 0.0, *pa, True, y_prev,
-                        rpm, rate, *outs, *consts)
-        if i >= 100:
-            out[i - 100] = clock() - t0
-    return out * 1e-9
+    ref = sc.make_reference()
+    ctrl = make_controller(name, PAPER)
+    simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(1.3, "numba", True))
+    step = ctrl.compiled_step()
+    state = _copy_state(step.state)
+    mb, out = measurement_buffers(), command_buffers()
+    mb.R_WB[:, :] = np.eye(3)
+    s = ref.sample(1.3)
+    row = ReferenceRow(np.stack([s.p, s.v, s.a, s.j, s.s]), np.array([s.yaw, s.yaw_rate, s.yaw_acc]),
+                       np.array([s.yaw, s.yaw_rate, s.yaw_acc]))
+    args = (mb, row, step.consts, state, out)
+    ksig = types.int64(types.float64, typeof(mb), typeof(row), typeof(step.consts), typeof(state), typeof(out))
+    pointer = _KernelPointer(step.kernel, ksig)
+    sig = types.void(types.FunctionType(ksig), types.int64, types.float64, types.float64,
+                     *(typeof(a) for a in args))
+    _repeat_kernel.compile(sig)
+    run = _repeat_kernel.overloads[sig.args].entry_point
+    run(pointer, 100, 1.3, ctrl.dt, *args)   # warm-up
+    per_call = []
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        run(pointer, n_calls, 1.3, ctrl.dt, *args)
+        per_call.append((time.perf_counter() - t0) / n_calls)
+    return np.array(per_call)
+
+
+def _gain_floor_times(n=2000):
+    """The MPC step's unconstrained-gain floor: U* = K_ref Gamma + K_x x + K_u u(k-1) for the
+    three axes (the precomputed gains of the shortcut), no QP, no bound checks; s per step."""
+    mpc = LinearMPC(PAPER, MPCSettings())
+    rng = np.random.default_rng(0)
+    gamma = rng.normal(size=(MPCSettings().N, 3))
+    x = rng.normal(size=(3, 4))
+    u_prev = rng.normal(size=3)
+    K_ref, K_x, K_u = mpc._K_ref, mpc._K_x, mpc._K_u
+    out = []
+    for _ in range(n + 50):
+        t0 = time.perf_counter()
+        U = K_ref @ gamma + K_x @ x.T + np.outer(K_u, u_prev)
+        out.append(time.perf_counter() - t0)
+    assert U.shape == (MPCSettings().N, 3)
+    return np.array(out[50:])
+
+
+def _controllers(t_final):
+    """Every registered controller on the benchmark flight, in the compiled loop."""
+    sc = SCENARIOS["aggressive"]
+    ref = sc.make_reference()
+    out = {}
+    for name in CONTROLLER_NAMES:
+        ctrl = make_controller(name, PAPER)
+        simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(0.5, "numba", True))  # warm-up
+        walls, status = [], "ok"
+        for _ in range(REPEATS):
+            res = simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(t_final, "numba", True))
+            walls.append(res.wall_time)
+            status = res.status
+        step = _kernel_step_times(name, n_calls=1000, blocks=10)
+        out[name] = {"realtime_factor": t_final / min(walls), "update_us": {"median": 1e6 * float(np.median(step))},
+                     "status": status}
+    return out
 
 
 REPEATS = 3
@@ -131,7 +191,12 @@ def _side(settings, compiled, plant_backend, t_final):
     solves = np.min(np.stack([r[1] for r in runs]), axis=0)
     _, _, updates = _flight(settings, compiled, plant_backend, min(t_final, 5.0), fast_loop=False, timed=True)
     step = _kernel_step_times() if compiled else updates
-    return {"mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},
+    floor = _gain_floor_times() if compiled else None
+    extra = {} if floor is None else {
+        "mpc_gain_floor_us": {"median": 1e6 * float(np.median(floor))},
+        "mpc_step_over_gain_floor": float(np.median(solves) / np.median(floor))}
+    return {**extra,
+            "mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},
             "attitude_step_us": {"median": 1e6 * float(np.median(step))},
             "controller_update_us": {"median": 1e6 * float(np.median(updates))},
             "realtime_factor": t_final / wall}
@@ -197,9 +262,11 @@ def run_bench(quick=False, progress=None):
     for T in ((5.0, 10.0) if quick else (10.0, 20.0, 40.0)):
         wall, _, _ = _flight(MPCSettings(), True, "numba", T)
         lengths[f"{T:g}"] = wall
+    say("every registered controller ...")
+    controllers = _controllers(t_final)
     say("RotorPy SE3Control (if installed) ...")
     rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
-    return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling,
+    return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling, "controllers": controllers,
             "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
             "rotorpy_realtime_factor": rotorpy, "quick": bool(quick)}
 
@@ -219,6 +286,11 @@ def format_bench(b):
              "MPC step median (ms) by horizon N: " + ", ".join(f"N={k}: {v:.3f}" for k, v in b["horizon_scaling"].items()),
              "wall time (s) by flight length: " + ", ".join(f"{k} s: {v:.3f}"
                                                            for k, v in b["wall_time_s_by_flight_length"].items()),
+             f"MPC step's unconstrained-gain floor (us): {b['mpc_gain_floor_us']['median']:.2f}; the MPC step is "
+             f"{b['mpc_step_over_gain_floor']:.1f} x its floor",
+             "controllers (compiled loop): " + "; ".join(
+                 f"{n} {c['realtime_factor']:.0f}x real time, step {c['update_us']['median']:.1f} us"
+                 for n, c in b["controllers"].items()),
              f"compilation (first flight): {b['compile_s']:.1f} s",
              "RotorPy SE3Control real-time factor at 1 ms: " +
              ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]

@@ -75,7 +75,7 @@ def _out_dir(path):
 
 
 def _controllers(arg, scenario):
-    from .control.controllers import CONTROLLER_NAMES
+    from .control.registry import CONTROLLER_NAMES
     if arg == "all":  # the attitude tests fly Eq. (27) only; a position flight every controller
         if scenario.attitude_only:
             return ["proposed", "paper-literal"]

@@ -22,15 +22,19 @@ first-order reading is used. The plant is a pure function; time is the simulator
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
+from numba import njit
+
+from ._nbvec import NB
 from .so3 import quat_to_rot, rot_to_quat
 from .vehicle import G
 
 __all__ = ["P", "V", "Q", "W", "RPM", "STATE_SIZE", "Disturbance", "NO_DISTURBANCE",
-           "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window"]
+           "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window",
+           "PlantConstants", "plant_constants", "rk4_steps", "acceleration_nb"]
 
 P, V, Q, W, RPM = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 STATE_SIZE = 17
@@ -125,6 +129,37 @@ def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE):
 PLANT_BACKENDS = ("numba", "numpy")
 
 
+class PlantConstants(NamedTuple):
+    """The vehicle's constants as the compiled plant reads them (:func:`rk4_steps`).
+
+    Attributes
+    ----------
+    mass : float, kg
+    g : float, m/s^2
+    J, J_inv : ndarray, shape (3, 3), kg m^2 and its inverse
+    D : ndarray, shape (4, 4), the mixer of Eq. (3), RPM^2 -> [N m, N m, N m, N]
+    k_m : float, 1/s, motor response rate
+    omega_min, omega_max : float, RPM
+    """
+
+    mass: float
+    g: float
+    J: np.ndarray
+    J_inv: np.ndarray
+    D: np.ndarray
+    k_m: float
+    omega_min: float
+    omega_max: float
+
+
+def plant_constants(vehicle):
+    """:class:`PlantConstants` of a :class:`~quadmpc.vehicle.Vehicle`."""
+    v = vehicle
+    return PlantConstants(float(v.mass), float(G), np.array(v.inertia, dtype=float),
+                          np.array(v.inertia_inv, dtype=float), np.array(v.mixer, dtype=float),
+                          float(v.k_m), float(v.omega_min), float(v.omega_max))
+
+
 class Plant:
     """The vehicle, its disturbances and a fixed-step RK4 integrator.
 
@@ -134,7 +169,7 @@ class Plant:
     dt : float
         Physics step, s (1 ms by default).
     disturbance : Disturbance
-    backend : "numba" (compiled, :mod:`quadmpc._plant_kernel`) or "numpy"
+    backend : "numba" (compiled, :func:`rk4_steps`) or "numpy"
         (:func:`rk4_step`, the readable reference). Both integrate the same equations
         with the disturbance evaluated at the same stage times.
     """
@@ -147,12 +182,11 @@ class Plant:
         self.vehicle, self.dt, self.disturbance = vehicle, float(dt), disturbance
         self.backend = backend
         v = vehicle
-        self._consts = (v.mass, G, np.ascontiguousarray(v.inertia), np.ascontiguousarray(v.inertia_inv),
-                        np.ascontiguousarray(v.mixer), float(v.k_m), float(v.omega_min), float(v.omega_max))
+        self.constants = plant_constants(vehicle)
         self._quiet = disturbance.force_W is None and disturbance.torque_B is None
         self._zeros = {}
 
-    def _disturbance_samples(self, t, n):
+    def disturbance_samples(self, t, n):
         """Force and torque at the RK4 stage times t + i dt / 2, i = 0..2n."""
         if self._quiet:
             z = self._zeros.get(n)
@@ -170,10 +204,9 @@ class Plant:
             for i in range(n):
                 x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance)
             return x
-        from ._plant_kernel import rk4_steps
-        f, tau = self._disturbance_samples(t, n)
+        f, tau = self.disturbance_samples(t, n)
         return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
-                         f, tau, *self._consts)
+                         f, tau, *self.constants)
 
     def derivative(self, t, x, rpm_cmd):
         return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance)
@@ -192,3 +225,100 @@ class Plant:
         a = (T * zb + self.disturbance.force(t)) / v.mass
         a[2] -= G
         return a
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): the same equations as state_derivative and rk4_step, written in
+# scalars. Disturbances stay Python callables; the caller evaluates them at the RK4 stage
+# times (Plant.disturbance_samples) and passes them in as arrays, so any function of time is
+# integrated exactly as the numpy path integrates it. tests/test_plant.py checks both agree.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out):
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    wx, wy, wz = x[10], x[11], x[12]
+    s0 = x[13] * x[13]
+    s1 = x[14] * x[14]
+    s2 = x[15] * x[15]
+    s3 = x[16] * x[16]
+    tx = D[0, 0] * s0 + D[0, 1] * s1 + D[0, 2] * s2 + D[0, 3] * s3
+    ty = D[1, 0] * s0 + D[1, 1] * s1 + D[1, 2] * s2 + D[1, 3] * s3
+    tz = D[2, 0] * s0 + D[2, 1] * s1 + D[2, 2] * s2 + D[2, 3] * s3
+    T = D[3, 0] * s0 + D[3, 1] * s1 + D[3, 2] * s2 + D[3, 3] * s3
+    # third column of R(q): the body z axis in the world frame
+    zx = 2.0 * (qx * qz + qw * qy)
+    zy = 2.0 * (qy * qz - qw * qx)
+    zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = (T * zx + f[0]) / mass
+    out[4] = (T * zy + f[1]) / mass
+    out[5] = (T * zz + f[2]) / mass - g
+    out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
+    out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
+    out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
+    out[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
+    hx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
+    hy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
+    hz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
+    mx = tx + tau[0] - (wy * hz - wz * hy)
+    my = ty + tau[1] - (wz * hx - wx * hz)
+    mz = tz + tau[2] - (wx * hy - wy * hx)
+    out[10] = Jinv[0, 0] * mx + Jinv[0, 1] * my + Jinv[0, 2] * mz
+    out[11] = Jinv[1, 0] * mx + Jinv[1, 1] * my + Jinv[1, 2] * mz
+    out[12] = Jinv[2, 0] * mx + Jinv[2, 1] * my + Jinv[2, 2] * mz
+    for i in range(4):
+        out[13 + i] = k_m * (cmd[i] - x[13 + i])
+
+
+@njit(**NB)
+def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max):
+    """``n`` RK4 steps of length ``dt`` from ``x0`` under a held motor command.
+
+    ``forces`` and ``torques`` are (2 n + 1, 3): the disturbance at t0 + i dt / 2.
+    Returns the new state (quaternion re-normalised, motor speeds clipped each step).
+    """
+    cmd = np.empty(4)
+    for i in range(4):
+        cmd[i] = min(max(rpm_cmd[i], w_min), w_max)  # Eq. (2)
+    x = x0.copy()
+    k1 = np.empty(17)
+    k2 = np.empty(17)
+    k3 = np.empty(17)
+    k4 = np.empty(17)
+    y = np.empty(17)
+    h = 0.5 * dt
+    for s in range(n):
+        a, b, c = forces[2 * s], forces[2 * s + 1], forces[2 * s + 2]
+        ta, tb, tc = torques[2 * s], torques[2 * s + 1], torques[2 * s + 2]
+        _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1)
+        for i in range(17):
+            y[i] = x[i] + h * k1[i]
+        _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2)
+        for i in range(17):
+            y[i] = x[i] + h * k2[i]
+        _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3)
+        for i in range(17):
+            y[i] = x[i] + dt * k3[i]
+        _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4)
+        for i in range(17):
+            x[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        nq = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        for i in range(6, 10):
+            x[i] /= nq
+        for i in range(13, 17):
+            x[i] = min(max(x[i], w_min), w_max)
+    return x
+
+
+@njit(**NB)
+def acceleration_nb(x, f, mass, D, g, out):
+    """:meth:`Plant.acceleration` into ``out``: Eq. (5), T R z_b / m - g z_w plus the external
+    force ``f`` (3,), N, world frame."""
+    T = (D[3, 0] * (x[13] * x[13]) + D[3, 1] * (x[14] * x[14])
+         + D[3, 2] * (x[15] * x[15]) + D[3, 3] * (x[16] * x[16]))
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    out[0] = (T * (2.0 * (qx * qz + qw * qy)) + f[0]) / mass
+    out[1] = (T * (2.0 * (qy * qz - qw * qx)) + f[1]) / mass
+    out[2] = (T * (1.0 - 2.0 * (qx * qx + qy * qy)) + f[2]) / mass - g

@@ -182,7 +182,8 @@ def attitude_errors(log):
 def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
                  plan_only=False, controller_vehicle=None, config=None):
     """Fly one controller on scenario ``sc`` and measure it as the paper's tables do."""
-    from .control.controllers import AttitudeOnlyController, make_controller
+    from .control.controllers import AttitudeOnlyController
+    from .control.registry import make_controller
     from .control.attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS
     sc = get_scenario(sc) if isinstance(sc, str) else sc
     windows = tuple(windows) if windows else sc.windows
@@ -213,7 +214,7 @@ def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
 
 
 def _run_plan_only(sc, controller, reference, vehicle, windows):
-    from .control.controllers import TUNED_MPC
+    from .control.registry import TUNED_MPC
     from .control.mpc import LinearMPC, MPCSettings, simulate_plan_only
     if sc.attitude_only:
         raise ValueError(f"--plan-only needs a position scenario; '{sc.name}' is an attitude test")

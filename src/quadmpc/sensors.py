@@ -16,32 +16,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from ._nbvec import NB
+from .interfaces import Measurement
 from .plant import P, Q, V, W
-from .so3 import exp_so3, quat_to_rot
+from .so3 import exp_so3, exp_so3_nb, quat_to_rot
 
 __all__ = ["Measurement", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41", "Sensor",
-           "SampledTorqueNoise", "rng_streams"]
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """What a controller sees at time ``t`` (possibly noisy).
-
-    Attributes
-    ----------
-    t : float, s
-    p, v, a : (3,) world frame, m, m/s, m/s^2
-    R : (3, 3) body-to-world rotation
-    w : (3,) body rates in the body frame, rad/s
-    """
-
-    t: float
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    R: np.ndarray
-    w: np.ndarray
+           "SampledTorqueNoise", "rng_streams", "measure_nb"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +56,11 @@ class ObservationNoise:
     def is_zero(self):
         return not any((self.position, self.velocity, self.acceleration, self.attitude, self.rate))
 
+    def amplitudes(self):
+        """The five amplitudes as an array, in the order of :data:`quadmpc.interfaces.CHANNELS`."""
+        return np.array([self.position, self.velocity, self.acceleration, self.attitude, self.rate],
+                        dtype=float)
+
 
 NO_NOISE = ObservationNoise()
 TABLE6 = ObservationNoise(0.05, 0.05, 0.03, 0.02, 0.01)
@@ -100,6 +88,8 @@ class Sensor:
         n = self.noise
         if n.is_zero:
             return Measurement(t, p, v, a, R, w)
+        # 15 uniforms per measured step, in this order; the compiled loop draws the whole
+        # flight's block at once from the same generator (row k = step k, C order)
         e = self.rng.uniform(-1.0, 1.0, size=15)
         return Measurement(
             t,
@@ -136,3 +126,31 @@ class SampledTorqueNoise:
     def __call__(self, t):
         k = min(max(int(t / self.period), 0), len(self.samples) - 1)
         return self.samples[k]
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): Sensor.measure with the step's 15 uniforms drawn beforehand.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def measure_nb(x, a_true, R, e, noisy, amp, mb):
+    """:meth:`Sensor.measure` into the :class:`~quadmpc.interfaces.MeasurementBuffers` ``mb``.
+
+    ``x`` the state (17,), ``a_true`` (3,) its kinematic acceleration, ``R`` (3, 3) its
+    attitude, ``e`` (15,) the step's uniforms in [-1, 1] (read only if ``noisy``), ``amp`` (5,)
+    the amplitudes of :class:`ObservationNoise`. ``mb.valid`` is left as it is.
+    """
+    if not noisy:
+        for i in range(3):
+            mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i] = x[i], x[3 + i], a_true[i], x[10 + i]
+        mb.R_WB[:, :] = R
+        return
+    for i in range(3):
+        mb.p_W[i] = x[i] + amp[0] * e[i]
+        mb.v_W[i] = x[3 + i] + amp[1] * e[3 + i]
+        mb.a_W[i] = a_true[i] + amp[2] * e[6 + i]
+        mb.w_B[i] = x[10 + i] + amp[4] * e[12 + i]
+    Ex = np.empty((3, 3))
+    exp_so3_nb(amp[3] * e[9], amp[3] * e[10], amp[3] * e[11], Ex)
+    for i in range(3):
+        for j in range(3):
+            mb.R_WB[i, j] = R[i, 0] * Ex[0, j] + R[i, 1] * Ex[1, j] + R[i, 2] * Ex[2, j]

@@ -10,12 +10,18 @@ Conventions used throughout quadmpc
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
+
+from ._nbvec import NB, dot, norm, pymax, pymin
 
 __all__ = [
     "hat", "vee", "exp_so3", "log_so3", "rotation_angle", "project_to_so3",
     "quat_to_rot", "rot_to_quat", "quat_multiply", "euler_zxy_to_rot",
     "rot_to_euler_zxy", "rot_x", "rot_y", "rot_z",
+    "quat_to_rot_nb", "exp_so3_nb", "euler_zxy_nb", "rotation_error_nb", "angle_log_nb",
 ]
 
 
@@ -163,3 +169,101 @@ def rot_to_euler_zxy(R):
         theta = float(np.arctan2(R[0, 2], R[0, 0]))
         psi = 0.0
     return phi, theta, psi
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled forms (numba), for the kernels of the loops and the controllers. Each is the
+# function above written in scalars; tests/test_so3.py checks them against it.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def quat_to_rot_nb(w, x, y, z, out):
+    """:func:`quat_to_rot` of ``[w, x, y, z]`` into the (3, 3) array ``out``."""
+    out[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    out[0, 1] = 2.0 * (x * y - w * z)
+    out[0, 2] = 2.0 * (x * z + w * y)
+    out[1, 0] = 2.0 * (x * y + w * z)
+    out[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    out[1, 2] = 2.0 * (y * z - w * x)
+    out[2, 0] = 2.0 * (x * z - w * y)
+    out[2, 1] = 2.0 * (y * z + w * x)
+    out[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(**NB)
+def exp_so3_nb(p0, p1, p2, out):
+    """:func:`exp_so3` of ``(p0, p1, p2)`` into ``out``: ``I + a K + b K K`` (Rodrigues)."""
+    theta2 = p0 * p0 + p1 * p1 + p2 * p2
+    if theta2 < 1e-12:
+        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    K = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
+    for i in range(3):
+        for j in range(3):
+            kk = K[i][0] * K[0][j] + K[i][1] * K[1][j] + K[i][2] * K[2][j]
+            out[i, j] = ((1.0 if i == j else 0.0) + a * K[i][j]) + b * kk
+
+
+@njit(**NB)
+def euler_zxy_nb(R, out, i0):
+    """:func:`rot_to_euler_zxy` of ``R`` into ``out[i0:i0 + 3]``."""
+    phi = math.asin(pymin(1.0, pymax(-1.0, R[2, 1])))
+    if abs(math.cos(phi)) > 1e-9:
+        theta = math.atan2(-R[2, 0], R[2, 2])
+        psi = math.atan2(-R[0, 1], R[1, 1])
+    else:
+        theta = math.atan2(R[0, 2], R[0, 0])
+        psi = 0.0
+    out[i0], out[i0 + 1], out[i0 + 2] = phi, theta, psi
+
+
+@njit(**NB)
+def rotation_error_nb(R, d0, d1, d2):
+    """The entries of R_e = R^T R^d (Eq. 24) as a 9-tuple, row by row; ``R`` a (3, 3)
+    array, ``d0, d1, d2`` the columns of R^d as tuples: e_ij = (column i of R) . d_j."""
+    r0 = (R[0, 0], R[1, 0], R[2, 0])
+    r1 = (R[0, 1], R[1, 1], R[2, 1])
+    r2 = (R[0, 2], R[1, 2], R[2, 2])
+    return (dot(r0, d0), dot(r0, d1), dot(r0, d2), dot(r1, d0), dot(r1, d1), dot(r1, d2),
+            dot(r2, d0), dot(r2, d1), dot(r2, d2))
+
+
+@njit(**NB)
+def angle_log_nb(e):
+    """:func:`rotation_angle` and :func:`log_so3` of the rotation with entries ``e`` (a
+    9-tuple, row by row): returns (theta, log as a 3-tuple), Eqs. (25) and (28)."""
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = e
+    ct = 0.5 * (e00 + e11 + e22 - 1.0)
+    theta = math.acos(pymin(1.0, pymax(-1.0, ct)))
+    sw = (0.5 * (e21 - e12), 0.5 * (e02 - e20), 0.5 * (e10 - e01))   # sin(theta) n
+    if theta < 1e-4:
+        f = 1.0 + theta * theta / 6.0
+        return theta, (f * sw[0], f * sw[1], f * sw[2])
+    if math.pi - theta > 1e-3:
+        f = theta / math.sin(theta)
+        return theta, (f * sw[0], f * sw[1], f * sw[2])
+    # near pi: the axis from the largest column of n n^T = (sym(R) - cos I) / (1 - cos)
+    cc = pymin(1.0, pymax(-1.0, ct))
+    den = 1.0 - cc
+    b00, b11, b22 = (e00 - cc) / den, (e11 - cc) / den, (e22 - cc) / den
+    k, best = 0, b00                     # np.argmax: first maximum, first NaN
+    if best == best:
+        if b11 > best or b11 != b11:
+            k, best = 1, b11
+        if best == best and (b22 > best or b22 != b22):
+            k, best = 2, b22
+    s01, s02, s12 = 0.5 * (e01 + e10) / den, 0.5 * (e02 + e20) / den, 0.5 * (e12 + e21) / den
+    if k == 0:
+        col = (b00, s01, s02)
+    elif k == 1:
+        col = (s01, b11, s12)
+    else:
+        col = (s02, s12, b22)
+    r = math.sqrt(pymax(best, 1e-300))
+    n = (col[0] / r, col[1] / r, col[2] / r)
+    nn = norm(n)
+    n = (n[0] / nn, n[1] / nn, n[2] / nn)
+    if dot(n, sw) < 0.0:
+        n = (-n[0], -n[1], -n[2])
+    return theta, (theta * n[0], theta * n[1], theta * n[2])

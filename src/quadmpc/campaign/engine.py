@@ -207,7 +207,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         Unknown scenario or controller, bad counts, an unwritable ``out``, a store holding
         a different campaign, an unreachable scheduler.
     """
-    from ..control.controllers import CONTROLLER_NAMES
+    from ..control.registry import CONTROLLER_NAMES
     wall0 = time.perf_counter()
     sc = as_scenario(scenario)
     runs = _check_count("runs", runs)

@@ -18,12 +18,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
+from .._nbvec import NB, npclip, pymax, set4
+from ..interfaces import AllocationError
 from ..vehicle import Vehicle
 
-__all__ = ["Allocator", "AllocationResult", "AllocationError", "DEFAULT_Q"]
+__all__ = ["Allocator", "AllocationResult", "AllocationError", "AllocatorArrays", "DEFAULT_Q",
+           "allocate_core", "allocate_nb"]
 
 DEFAULT_Q = (5.0, 5.0, 5.0, 10.0)
 """Diagonal of Q in Eq. (43), Table 2: weights on the squared residuals of tau_x,
@@ -36,10 +41,6 @@ and raises :class:`AllocationError` rather than returning a non-optimal point.""
 _MULT_RTOL = 1e-12
 """A bound's Lagrange multiplier counts as negative (release the bound) only below
 ``-_MULT_RTOL`` times the problem's gradient scale; this stops rounding from cycling."""
-
-
-class AllocationError(RuntimeError):
-    """The active-set iteration did not terminate (never expected: a bug to report)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,45 @@ def _validate_Q(Q):
     if not np.all(q > 0.0):
         raise ValueError(f"Q: weights must be positive, got {q.tolist()}")
     return q
+
+
+class AllocatorArrays(NamedTuple):
+    """The precomputed data of an :class:`~quadmpc.control.allocation.Allocator`.
+
+    Attributes
+    ----------
+    D_inv : ndarray, shape (4, 4)
+        D^-1, [N m, N m, N m, N] -> RPM^2.
+    A, A_inv : ndarray, shape (4, 4)
+        The scaled problem's matrix sqrt(Q) D omega_max^2 and its inverse.
+    w_sqrt : ndarray, shape (4,)
+        sqrt of the diagonal of Q.
+    faces : ndarray, shape (16, 4, 8)
+        For each bit mask F of free variables, the rows (in increasing variable order,
+        zero-padded to 4) of M with x_F = M @ [c, x] (mask 0 unused).
+    u_lo, u_hi : float
+        omega_min^2, omega_max^2, RPM^2.
+    scale : float
+        u = scale x (omega_max^2).
+    norm_A : float
+        Spectral norm of A.
+    mult_rtol : float
+        Relative tolerance on a negative multiplier (allocation._MULT_RTOL).
+    max_iter : int
+        Active-set iteration cap (allocation._MAX_ITER).
+    """
+
+    D_inv: np.ndarray
+    A: np.ndarray
+    A_inv: np.ndarray
+    w_sqrt: np.ndarray
+    faces: np.ndarray
+    u_lo: float
+    u_hi: float
+    scale: float
+    norm_A: float
+    mult_rtol: float
+    max_iter: int
 
 
 class Allocator:
@@ -139,6 +179,13 @@ class Allocator:
         self._faces = self._face_solvers(A)
         for arr in (self._D, self._q, self._D_inv):
             arr.setflags(write=False)
+        faces = np.zeros((16, 4, 8))
+        for mask, (free, M) in self._faces.items():
+            faces[mask, :len(free)] = M
+        self.arrays = AllocatorArrays(np.array(self._D_inv), np.array(A), np.array(A_inv), np.array(self._w),
+                                      faces, float(self._u_lo), float(self._u_hi), float(scale),
+                                      float(self._norm_A), float(_MULT_RTOL), int(_MAX_ITER))
+        """:class:`AllocatorArrays`: the same precomputed numbers for :func:`allocate_core`."""
 
     @staticmethod
     def _face_solvers(A):
@@ -330,3 +377,172 @@ class Allocator:
         raise AllocationError(
             f"active-set allocation did not terminate in {_MAX_ITER} iterations "
             f"for demand {(c / self._w).tolist()}; please report this")
+
+
+ALLOC_NONFINITE, ALLOC_NOT_TERMINATED = 1, 2
+"""Codes of :func:`allocate_core`."""
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): Allocator.solve on tuples, the same active-set iteration on the
+# same precomputed face pseudo-inverses (Allocator.arrays), ties broken the same way (first
+# index wins); sums left to right.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def mat4_vec(M, v):
+    """``M @ v`` for a (4, 4) array, each row summed left to right."""
+    return (M[0, 0] * v[0] + M[0, 1] * v[1] + M[0, 2] * v[2] + M[0, 3] * v[3],
+            M[1, 0] * v[0] + M[1, 1] * v[1] + M[1, 2] * v[2] + M[1, 3] * v[3],
+            M[2, 0] * v[0] + M[2, 1] * v[1] + M[2, 2] * v[2] + M[2, 3] * v[3],
+            M[3, 0] * v[0] + M[3, 1] * v[1] + M[3, 2] * v[2] + M[3, 3] * v[3])
+
+
+@njit(**NB)
+def active_set_nb(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
+    """Allocator.active_set_nb on tuples: min 0.5 ||A x - c||^2 over x in [lo, hi] (4-tuples).
+
+    Returns ``x`` and ``state`` (-1 at the lower bound, +1 at the upper, 0 free).
+    """
+    c_norm = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3])
+    tol = mult_rtol * norm_A * (norm_A + c_norm)
+
+    # feasible start: the unconstrained minimiser clipped to the box
+    x = mat4_vec(A_inv, c)
+    state = (0, 0, 0, 0)
+    for i in range(4):
+        if x[i] <= lo[i]:
+            x = set4(x, i, lo[i])
+            state = set4(state, i, -1)
+        elif x[i] >= hi[i]:
+            x = set4(x, i, hi[i])
+            state = set4(state, i, 1)
+
+    for _ in range(max_iter):
+        mask = 0
+        for i in range(4):
+            if state[i] == 0:
+                mask |= 1 << i
+        if mask:
+            M = faces[mask]
+            # minimiser on the face, x_new (indexed by variable; rows of M by free rank)
+            x_new = (0.0, 0.0, 0.0, 0.0)
+            k = 0
+            for i in range(4):
+                if state[i] == 0:
+                    val = (M[k, 0] * c[0] + M[k, 1] * c[1] + M[k, 2] * c[2] + M[k, 3] * c[3]
+                           + M[k, 4] * x[0] + M[k, 5] * x[1] + M[k, 6] * x[2] + M[k, 7] * x[3])
+                    x_new = set4(x_new, i, val)
+                    k += 1
+            alpha, block, side = 1.0, -1, 0
+            for i in range(4):                 # ratio test against the bounds
+                if state[i] != 0:
+                    continue
+                if x_new[i] < lo[i]:
+                    a, sd = (lo[i] - x[i]) / (x_new[i] - x[i]), -1
+                elif x_new[i] > hi[i]:
+                    a, sd = (hi[i] - x[i]) / (x_new[i] - x[i]), 1
+                else:
+                    continue
+                a = pymax(a, 0.0)             # x_i may sit a rounding outside
+                if a < alpha:
+                    alpha, block, side = a, i, sd
+            if block >= 0:                     # step to the first bound hit
+                for i in range(4):
+                    if state[i] == 0:
+                        x = set4(x, i, x[i] + alpha * (x_new[i] - x[i]))
+                x = set4(x, block, lo[block] if side < 0 else hi[block])
+                state = set4(state, block, side)
+                continue
+            for i in range(4):
+                if state[i] == 0:
+                    x = set4(x, i, x_new[i])
+        # at the minimiser of the face: the bounds' multipliers (KKT)
+        Ax = mat4_vec(A, x)
+        r = (Ax[0] - c[0], Ax[1] - c[1], Ax[2] - c[2], Ax[3] - c[3])
+        jj, worst = -1, -tol
+        for i in range(4):
+            grad_i = A[0, i] * r[0] + A[1, i] * r[1] + A[2, i] * r[2] + A[3, i] * r[3]
+            lam = float(state[i]) * -grad_i    # lower: grad_i >= 0, upper: grad_i <= 0
+            if state[i] != 0 and lam < worst:
+                jj, worst = i, lam
+        if jj < 0:
+            return x, state, True
+        state = set4(state, jj, 0)            # release the most violated bound
+    return x, state, False                     # did not terminate (a bug to report)
+
+
+@njit(**NB)
+def allocate_core(tau, thrust, al, u_lo, u_hi):
+    """Allocator.solve on tuples: ``al`` the :class:`AllocatorArrays`, ``u_lo``, ``u_hi`` the
+    per-motor bounds (4-tuples, RPM^2); returns (omega 4-tuple, saturated, code): code 0, or
+    :data:`ALLOC_NONFINITE` (a non-finite demand) or :data:`ALLOC_NOT_TERMINATED` (never
+    expected). Kernels called through a function pointer cannot raise, hence the code."""
+    w_sqrt, scale = al.w_sqrt, al.scale
+    if not (math.isfinite(tau[0]) and math.isfinite(tau[1]) and math.isfinite(tau[2])
+            and math.isfinite(thrust)):
+        return (0.0, 0.0, 0.0, 0.0), False, ALLOC_NONFINITE
+    b = (tau[0], tau[1], tau[2], thrust)
+    u = mat4_vec(al.D_inv, b)                                  # Eq. (3) inverted
+    inside = True
+    for i in range(4):
+        if not (u[i] > u_lo[i] and u[i] < u_hi[i]):  # strict: a speed on a limit is saturated
+            inside = False
+    saturated = False
+    if not inside:
+        c = (w_sqrt[0] * b[0], w_sqrt[1] * b[1], w_sqrt[2] * b[2], w_sqrt[3] * b[3])
+        lo = (u_lo[0] / scale, u_lo[1] / scale, u_lo[2] / scale, u_lo[3] / scale)
+        hi = (u_hi[0] / scale, u_hi[1] / scale, u_hi[2] / scale, u_hi[3] / scale)
+        x, state, done = active_set_nb(c, al.A, al.A_inv, al.faces, lo, hi, al.norm_A, al.mult_rtol,
+                                       al.max_iter)
+        if not done:
+            return (0.0, 0.0, 0.0, 0.0), False, ALLOC_NOT_TERMINATED
+        for i in range(4):
+            if state[i] < 0:
+                ui = u_lo[i]                                    # bound values exactly
+            elif state[i] > 0:
+                ui = u_hi[i]
+            else:
+                ui = npclip(x[i] * scale, u_lo[i], u_hi[i])    # rounding of free ones
+            u = set4(u, i, ui)
+            if state[i] != 0:
+                saturated = True
+    return (math.sqrt(u[0]), math.sqrt(u[1]), math.sqrt(u[2]), math.sqrt(u[3])), saturated, 0
+
+
+@njit(**NB)
+def allocate_nb(torque, thrust, al, out_omega):
+    """Motor speeds of Eq. (43): Allocator.solve, the same active-set iteration.
+
+    Parameters
+    ----------
+    torque : ndarray, shape (3,)
+        Desired body torque, N m.
+    thrust : float
+        Desired collective thrust, N.
+    al : AllocatorArrays
+        The allocator's precomputed data (:attr:`Allocator.arrays`).
+    out_omega : ndarray, shape (4,)
+        Written: motor speeds, RPM.
+
+    Returns
+    -------
+    saturated : bool
+        A bound is active (Allocator.solve's ``saturated``).
+
+    Raises
+    ------
+    ValueError
+        Non-finite demand (as Allocator.solve).
+    AllocationError
+        The iteration did not terminate within ``max_iter``.
+    """
+    lo, hi = al.u_lo, al.u_hi
+    om, sat, code = allocate_core((torque[0], torque[1], torque[2]), thrust, al, (lo, lo, lo, lo),
+                                  (hi, hi, hi, hi))
+    if code == ALLOC_NONFINITE:
+        raise ValueError("allocation: torque_B and thrust must be finite")
+    if code == ALLOC_NOT_TERMINATED:
+        raise AllocationError("active-set allocation did not terminate; please report this")
+    for i in range(4):
+        out_omega[i] = om[i]
+    return sat

@@ -20,13 +20,18 @@ Departures from the printed law, each in docs/design.md "Attitude law":
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from ..so3 import log_so3, rotation_angle
+from .._nbvec import NB, cross, dot, mat_vec, vec3, write3
+from ..so3 import angle_log_nb, log_so3, rotation_angle, rotation_error_nb
 
-__all__ = ["AttitudeGains", "PROPOSED_GAINS", "PAPER_LITERAL_GAINS", "AttitudeLaw", "lyapunov"]
+__all__ = ["AttitudeGains", "PROPOSED_GAINS", "PAPER_LITERAL_GAINS", "AttitudeLaw", "lyapunov", "LawParams",
+           "torque_core", "attitude_torque_nb"]
 
 
 @dataclass(frozen=True)
@@ -70,12 +75,32 @@ def lyapunov(R, R_des, w, w_des, K_R=1.0):
     return 0.5 * K_R * th * th + 0.5 * float(w_e @ w_e)
 
 
+class LawParams(NamedTuple):
+    """Eq. (27) constants as the compiled law reads them: inertia ``J`` (3, 3) kg m^2 and the
+    :class:`AttitudeGains` (K1 1/s, K2, K_R 1/s^2, h_max rad/s^2, sign_boundary rad/s, w_reg rad/s)."""
+
+    J: np.ndarray
+    K1: float
+    K2: float
+    K_R: float
+    h_max: float
+    sign_boundary: float
+    w_reg: float
+
+
 class AttitudeLaw:
     """Eq. (27) for a vehicle with inertia ``J``."""
 
     def __init__(self, J, gains=PROPOSED_GAINS):
         self.J = np.asarray(J, dtype=float)
         self.gains = gains
+
+    @property
+    def params(self):
+        """:class:`LawParams` of this law, for :func:`torque_core`."""
+        g = self.gains
+        return LawParams(np.array(self.J, dtype=float), float(g.K1), float(g.K2), float(g.K_R), float(g.h_max),
+                         float(g.sign_boundary), float(g.w_reg))
 
     def torque(self, R, w, R_des, w_des, dw_des):
         """Body torque (N m) from the measured attitude R and rates w (rad/s)."""
@@ -90,3 +115,35 @@ class AttitudeLaw:
         dw_cmd = (dw_des + g.h_max * np.tanh(w_e / g.sign_boundary) + g.K1 * w_e
                   + robust * w_e + g.K_R * log_Re)          # Eq. (27)
         return self.J @ dw_cmd - zeta_J
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): Eq. (27) on tuples, for the controllers' kernels.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def torque_core(R, w, d0, d1, d2, w_d, dw_d, law):
+    """Eq. (27): the body torque (N m) as a 3-tuple. ``R`` the measured attitude (3, 3);
+    ``d0, d1, d2`` the columns of R^d, ``w`` the measured rates, ``w_d``, ``dw_d`` as tuples;
+    ``law`` a :class:`LawParams`."""
+    theta, log_Re = angle_log_nb(rotation_error_nb(R, d0, d1, d2))   # Eqs. (24), (25), (28)
+    w_e = (w_d[0] - w[0], w_d[1] - w[1], w_d[2] - w[2])               # Eq. (26)
+    J = law.J
+    cr = cross(w, mat_vec(J, w))
+    zeta_J = (-cr[0], -cr[1], -cr[2])                                 # J zeta, Eq. (23)
+    robust = (theta * math.sqrt(dot(w_d, w_d)) + law.K2 * theta * theta) / (dot(w_e, w_e) + law.w_reg * law.w_reg)
+    hb, K1, K_R = law.h_max, law.K1, law.K_R
+    b = law.sign_boundary
+    dw_cmd = (dw_d[0] + hb * math.tanh(w_e[0] / b) + K1 * w_e[0] + robust * w_e[0] + K_R * log_Re[0],
+              dw_d[1] + hb * math.tanh(w_e[1] / b) + K1 * w_e[1] + robust * w_e[1] + K_R * log_Re[1],
+              dw_d[2] + hb * math.tanh(w_e[2] / b) + K1 * w_e[2] + robust * w_e[2] + K_R * log_Re[2])
+    Jd = mat_vec(J, dw_cmd)                                           # Eq. (27)
+    return (Jd[0] - zeta_J[0], Jd[1] - zeta_J[1], Jd[2] - zeta_J[2])
+
+
+@njit(**NB)
+def attitude_torque_nb(R, w, R_d, w_d, dw_d, law, out):
+    """:meth:`AttitudeLaw.torque` into ``out`` (3,), N m: arrays in, ``law`` a :class:`LawParams`."""
+    d0 = (R_d[0, 0], R_d[1, 0], R_d[2, 0])
+    d1 = (R_d[0, 1], R_d[1, 1], R_d[2, 1])
+    d2 = (R_d[0, 2], R_d[1, 2], R_d[2, 2])
+    write3(out, torque_core(R, vec3(w), d0, d1, d2, vec3(w_d), vec3(dw_d), law))

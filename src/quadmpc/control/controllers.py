@@ -1,10 +1,16 @@
-"""The controllers of quadmpc, all behind the :class:`~quadmpc.sim.Controller` interface.
+"""The paper's cascade (Fig. 2) behind the :class:`~quadmpc.interfaces.Controller` interface.
 
-* ``proposed``: LMPC on snap (Sec. 3.1) -> flatness (Sec. 3.3) -> Eq. (27) with K_R
-  (Sec. 3.2) -> allocation (Sec. 3.4) -> motor-lag compensation.
-* ``paper-literal``: the same with Eq. (27) exactly as printed (K_R = 1).
-* ``proposed-tuned``: ``proposed`` with the MPC weights of docs/design.md "Tuned weights".
-* the attitude-only controller of Sec. 4.1 (Eq. 44 scenarios).
+* :class:`MPCController`: LMPC on snap (Sec. 3.1) -> flatness (Sec. 3.3) -> Eq. (27)
+  with K_R (Sec. 3.2) -> allocation (Sec. 3.4) -> motor-lag compensation; ``proposed``,
+  ``proposed-tuned`` and ``paper-literal`` of the registry (:mod:`.registry`).
+* :class:`AttitudeOnlyController`: the attitude-only test of Sec. 4.1 (Eq. 44 scenarios).
+* :class:`MotorLead`: the motor-lag compensation every cascade ends with.
+
+Each controller has a readable Python path (``compiled=False``) and a compiled step
+(:meth:`MPCController.compiled_step`, a numba kernel with named-tuple constants and state
+arrays, :class:`~quadmpc.interfaces.CompiledStep`) that every loop drives the same way;
+the tests compare the two. Both paths keep their state in the same arrays
+(:class:`CascadeState`), so either can continue the other.
 
 Motor response (docs/design.md "Motor lag"): the motors follow
 omega' = k_m (omega_cmd - omega) with k_m = 10 1/s, a 0.1 s lag. No motor-speed sensor
@@ -15,22 +21,41 @@ allocated one by the end of the attitude step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from ..sim import Command, Controller
+from .._nbvec import NB, npclip, set4, vec3, write3, write_cols
+from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, THRUST,
+                          Command, CompiledStep, ControllerError, command_buffers, measurement_buffers,
+                          run_compiled_step)
 from ..vehicle import G
-from .allocation import Allocator
-from .attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS, AttitudeLaw
-from .flatness import FlatState, flat_to_attitude, flat_to_attitude_transported
-from ._fast import attitude_step, plan_arrays, plan_eval, step_constants
+from .allocation import Allocator, AllocatorArrays, allocate_core
+from .attitude import PROPOSED_GAINS, AttitudeLaw, torque_core
+from .flatness import FlatParams, FlatState, flat_core, flat_params, flat_to_attitude, flat_to_attitude_transported
 from .mpc import LinearMPC, MPCSettings
+from .mpc.plan import plan_core, plan_eval
 
-__all__ = ["MotorLead", "AttitudeOnlyController", "MPCController", "make_controller",
-           "CONTROLLER_NAMES", "TUNED_MPC"]
+__all__ = ["MotorLead", "LeadParams", "CascadeState", "MPCStepConstants", "AttitudeOnlyController",
+           "MPCController", "mpc_step", "finish_nb"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
+HAVE_PREV = 0
+"""Slot of :attr:`CascadeState.flags`: 1 once flatness has given a desired y_b (``y_prev``)."""
+
+
+class LeadParams(NamedTuple):
+    """MotorLead constants: ``decay`` = exp(-k_m dt), ``enabled``, motor limits ``omega_min``,
+    ``omega_max`` (RPM), the step ``dt`` (s) and ``reachable`` (allocate within the speeds
+    reachable by the next step)."""
+
+    decay: float
+    enabled: bool
+    omega_min: float
+    omega_max: float
+    dt: float
+    reachable: bool
 
 
 class MotorLead:
@@ -47,17 +72,23 @@ class MotorLead:
     never clipped and a saturated demand keeps the wrench Eq. (43) chose; clipping each
     motor's command on its own instead adds a torque nobody asked for (docs/design.md
     "Motor lag").
+
+    ``rpm`` (predicted speeds, RPM) and ``rate`` (their rates, RPM/s) are updated in place,
+    so a compiled step that holds them sees the same state.
     """
 
     def __init__(self, vehicle, dt, enabled=True, reachable_allocation=False):
         self.vehicle, self.dt, self.enabled = vehicle, float(dt), enabled
         self.reachable_allocation = bool(reachable_allocation)
         self.decay = math.exp(-vehicle.k_m * self.dt)
+        self.rpm, self.rate = np.empty(4), np.empty(4)
+        self.params = LeadParams(float(self.decay), bool(enabled), float(vehicle.omega_min),
+                                 float(vehicle.omega_max), float(self.dt), self.reachable_allocation)
         self.reset()
 
     def reset(self, rpm=None):
-        self.rpm = np.full(4, self.vehicle.hover_rpm) if rpm is None else np.array(rpm, float)
-        self.rate = np.zeros(4)
+        self.rpm[:] = self.vehicle.hover_rpm if rpm is None else np.asarray(rpm, float)
+        self.rate[:] = 0.0
 
     def reachable(self):
         """Squared speeds (lo, hi), RPM^2, the motors can reach by the next step from the
@@ -78,22 +109,45 @@ class MotorLead:
             cmd = np.asarray(rpm_des, dtype=float)
         cmd = np.clip(cmd, v.omega_min, v.omega_max)
         new = cmd + (self.rpm - cmd) * self.decay
-        self.rate = (new - self.rpm) / self.dt
-        self.rpm = new
+        self.rate[:] = (new - self.rpm) / self.dt
+        self.rpm[:] = new
         return cmd
 
 
-@dataclass(frozen=True)
-class _Desired:
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    j: np.ndarray
-    s: np.ndarray
+class CascadeState(NamedTuple):
+    """What a cascade carries from one attitude step to the next, as arrays (both paths).
+
+    Attributes
+    ----------
+    y_prev : (3,) the last desired y_b (flatness's branch continuity, heading transport)
+    flags : (1,) slot :data:`HAVE_PREV`: 1 once ``y_prev`` holds a value
+    rpm_pred, rpm_rate : (4,) the motor lead's predicted speeds (RPM) and rates (RPM/s)
+    plan_t : (2,) the plan's t0 and Ts, s
+    plan_states : (N+1, 3, 4) [p, v, a, j] per sample and axis (``Plan.states()``)
+    plan_snaps : (N, 3) snap per interval and axis, m/s^4
+    info : (3,) solver_ok (0/1), solve_ms, mpc_failures of the last plan
+    """
+
+    y_prev: np.ndarray
+    flags: np.ndarray
+    rpm_pred: np.ndarray
+    rpm_rate: np.ndarray
+    plan_t: np.ndarray
+    plan_states: np.ndarray
+    plan_snaps: np.ndarray
+    info: np.ndarray
 
 
-class _CascadeBase(Controller):
+def _cascade_state(motors, N=1):
+    return CascadeState(np.zeros(3), np.zeros(1), motors.rpm, motors.rate, np.array([0.0, 1.0]),
+                        np.zeros((N + 1, 3, 4)), np.zeros((N, 3)), np.array([1.0, np.nan, 0.0]))
+
+
+class _CascadeBase:
     """Shared tail of every cascade: flatness, an attitude law, allocation, motor lead."""
+
+    plan_period = None
+    compiled = False
 
     def __init__(self, vehicle, attitude_law, dt_attitude=5e-3, Q=(5.0, 5.0, 5.0, 10.0),
                  motor_lead=True, reachable_allocation=False):
@@ -103,43 +157,64 @@ class _CascadeBase(Controller):
         self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead,
                                 reachable_allocation=reachable_allocation)
         self.dt = float(dt_attitude)
-        self._y_prev = None
+        self.state = _cascade_state(self.motors)
 
     def reset(self):
         self.motors.reset()
-        self._y_prev = None
+        self.state.y_prev[:] = 0.0
+        self.state.flags[HAVE_PREV] = 0.0
+
+    def plan(self, t, meas, reference):
+        """No slow-rate part by default."""
+
+    @property
+    def y_prev(self):
+        """The last desired y_b, or None before the first flatness evaluation."""
+        return self.state.y_prev.copy() if self.state.flags[HAVE_PREV] else None
 
     def _finish(self, meas, flat, logged=None, **diag):
         """Torque, allocation and motor lead for the desired ``flat``; ``logged`` is the
         desired state recorded in the log (at the log's time), ``flat`` by default."""
-        torque = self.attitude.torque(meas.R, meas.w, flat.R, flat.w, flat.dw)
+        torque = self.attitude.torque(meas.R_WB, meas.w_B, flat.R, flat.w, flat.dw)
         if not np.all(np.isfinite(torque)) or not math.isfinite(flat.thrust):
-            raise FloatingPointError("attitude law produced a non-finite torque or thrust")
+            raise ControllerError("attitude law produced a non-finite torque or thrust")
         bounds = self.motors.reachable() if self.motors.reachable_allocation else None
         alloc = self.allocator.solve(torque, flat.thrust, bounds)
         rpm = self.motors.command(alloc.omega)
         logged = logged or flat
-        return Command(rpm=rpm, thrust=flat.thrust, torque=torque, R_des=logged.R, w_des=logged.w,
-                       dw_des=logged.dw, saturated=bool(alloc.saturated), **diag)
+        return Command(rpm=rpm, thrust=flat.thrust, torque_B=torque, R_WB_des=logged.R, w_B_des=logged.w,
+                       dw_B_des=logged.dw, saturated=bool(alloc.saturated), **diag)
 
     continuous_branch = False  # True where inverted flight is planned (docs/design.md)
 
     def _flat(self, a, j, s, yaw, yaw_rate, yaw_acc):
-        if self.continuous_branch and self._y_prev is not None:
+        y_prev = self.y_prev
+        if self.continuous_branch and y_prev is not None:
             # acrobatic flight: the heading is transported, not held by the yaw constraint
-            flat = flat_to_attitude_transported(a, j, s, self.vehicle.mass, self._y_prev)
+            flat = flat_to_attitude_transported(a, j, s, self.vehicle.mass, y_prev)
         else:
             flat = flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, self.vehicle.mass)
-        self._y_prev = flat.R[:, 1].copy()
+        self.state.y_prev[:] = flat.R[:, 1]
+        self.state.flags[HAVE_PREV] = 1.0
         return flat
+
+    # The compiled path: a CompiledStep, called from Python in a Python loop -----------
+    def _run_compiled(self, t, meas, reference):
+        step = self.compiled_step()
+        if getattr(self, "_bufs", None) is None:
+            self._bufs = (measurement_buffers(), command_buffers())
+        return run_compiled_step(step, t, meas, reference, *self._bufs)
 
 
 class AttitudeOnlyController(_CascadeBase):
     """Sec. 4.1: Eq. (27) tracking an attitude reference (Eq. 44) with hover thrust.
 
     The thrust keeps the weight's vertical share, m g / cos(tilt) (floored at cos = 0.5),
-    so the vehicle roughly holds altitude while the attitude law is tested.
+    so the vehicle roughly holds altitude while the attitude law is tested. Python only:
+    its reference is an attitude, which the compiled loops do not tabulate.
     """
+
+    name = "proposed"
 
     def __init__(self, vehicle, gains=PROPOSED_GAINS, name="proposed", **kw):
         super().__init__(vehicle, AttitudeLaw(vehicle.inertia, gains), **kw)
@@ -147,9 +222,21 @@ class AttitudeOnlyController(_CascadeBase):
 
     def update(self, t, meas, reference):
         ref = reference.sample(t)
-        T = self.vehicle.mass * G / max(meas.R[2, 2], 0.5)
+        T = self.vehicle.mass * G / max(meas.R_WB[2, 2], 0.5)
         flat = FlatState(T, 0.0, 0.0, ref.R, ref.w_B, ref.dw_B, ref.euler)
         return self._finish(meas, flat)
+
+
+class MPCStepConstants(NamedTuple):
+    """Constants of :func:`mpc_step`: the flatness, the attitude law, the allocator and the
+    motor lead, ``lead_time`` (s) and whether inverted flight is planned."""
+
+    flat: FlatParams
+    law: tuple
+    alloc: AllocatorArrays
+    lead: LeadParams
+    lead_time: float
+    continuous_branch: bool
 
 
 class MPCController(_CascadeBase):
@@ -159,6 +246,11 @@ class MPCController(_CascadeBase):
     values at the current time (``accel_source="measured"`` takes the measured a instead);
     docs/design.md "Initial state of the MPC" gives the measurements behind this choice.
     Between MPC samples the plan is evaluated exactly from its polynomial.
+
+    ``compiled`` (default) runs the attitude-rate chain as the compiled step of
+    :meth:`compiled_step` also in a Python loop; ``compiled=False`` runs the readable numpy
+    chain. Subclasses change the attitude law (``mpc-pid``) or add an observer
+    (``proposed-dob``) and give their own kernel.
     """
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
@@ -166,6 +258,7 @@ class MPCController(_CascadeBase):
         law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.mpc = LinearMPC(vehicle, mpc_settings)
+        self.plan_period = float(mpc_settings.Ts)
         self.continuous_branch = mpc_settings.inverted
         self.lead_time = dt_attitude if lead else 0.0
         if accel_source not in ("plan", "measured"):
@@ -173,72 +266,62 @@ class MPCController(_CascadeBase):
         self.accel_source = accel_source
         self.name = name
         self.plan_ = None
-        # The attitude-rate chain in one compiled call (control/_fast.py, the same numbers as
-        # the Python chain to round-off) when the attitude law is Eq. (27) itself.
-        self.compiled = bool(compiled) and type(self.attitude) is AttitudeLaw
-        self._consts = None
-        self._fast_plan, self._y_buf, self._have_prev = None, np.zeros(3), False
+        self.state = _cascade_state(self.motors, mpc_settings.N)
+        self.compiled = bool(compiled)
+        self._step = None
+        self._plan_out = tuple(np.empty(3) for _ in range(5))
 
     def reset(self):
         super().reset()
         self.mpc.reset()
         self.plan_ = None
-        self._fast_plan = None
-        self._y_buf = np.zeros(3)
-        self._have_prev = False
         if hasattr(self.attitude, "reset"):
             self.attitude.reset()
 
+    # The position level (both paths) ------------------------------------------------
     def _initial_accel_jerk(self, t, meas):
         """a and j of the MPC's x(k): the previous plan's at ``t`` (or the measured a),
         the measured a and zero jerk at the first solve (docs/design.md)."""
         if self.plan_ is None:
-            return meas.a, np.zeros(3)
-        if self._fast_plan is not None:  # the same numbers as Plan.evaluate, compiled
-            out = [np.empty(3) for _ in range(5)]
-            plan_eval(t, *self._fast_plan, *out)
-            a_plan, j0 = out[2], out[3]
+            return meas.a_W, np.zeros(3)
+        if self.compiled:  # the same Horner forms as Plan.evaluate, compiled
+            s, out = self.state, self._plan_out
+            plan_eval(t, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps, *out)
+            a_plan, j0 = out[2].copy(), out[3].copy()
         else:
             _, _, a_plan, j0, _ = self.plan_.evaluate(t)
-        return (a_plan if self.accel_source == "plan" else meas.a), j0
+        return (a_plan if self.accel_source == "plan" else meas.a_W), j0
 
     def _horizon(self, t):
         st = self.mpc.settings
         return t + st.Ts * np.arange(1, st.N + 1)
 
+    def _accel_offset(self):
+        """A known external acceleration for the MPC's bounds (none here; the observer's)."""
+        return None
+
     def plan(self, t, meas, reference):
         a0, j0 = self._initial_accel_jerk(t, meas)
-        self.plan_ = self.mpc.solve(t, meas.p, meas.v, a0, j0, reference.positions(self._horizon(t)),
-                                    self.motors.rpm, self.motors.rate)
-        if self.compiled:
-            self._fast_plan = plan_arrays(self.plan_)
+        self.plan_ = self.mpc.solve(t, meas.p_W, meas.v_W, a0, j0, reference.positions(self._horizon(t)),
+                                    self.motors.rpm, self.motors.rate, accel_offset=self._accel_offset())
+        self._store_plan(self.plan_)
 
-    def _update_compiled(self, t, meas, reference):
-        if self._consts is None:
-            self._consts = tuple(step_constants(self))
-        ref = reference.sample(t)
-        ref_e = reference.sample(t + self.lead_time) if self.lead_time else ref
-        m = self.motors  # MotorLead keeps rpm and rate as float64 arrays, updated in place here
-        rpm, torque, R_des = np.empty(4), np.empty(3), np.empty((3, 3))
-        w_des, dw_des, p_des, v_des, a_des = (np.empty(3) for _ in range(5))
-        thrust, saturated = attitude_step(
-            t, meas.R, meas.w, ref.yaw, ref.yaw_rate, ref.yaw_acc, ref_e.yaw, ref_e.yaw_rate,
-            ref_e.yaw_acc, *self._fast_plan, self._have_prev, self._y_buf, m.rpm, m.rate,
-            rpm, torque, R_des, w_des, dw_des, p_des, v_des, a_des, *self._consts)
-        self._have_prev = True
-        plan = self.plan_
-        return Command(rpm=rpm, thrust=thrust, torque=torque, R_des=R_des, w_des=w_des, dw_des=dw_des,
-                       p_des=p_des, v_des=v_des, a_des=a_des, saturated=bool(saturated),
-                       solver_ok=plan.status == "solved", solve_ms=1e3 * plan.solve_time,
-                       mpc_failures=self.mpc.n_failures)
+    def _store_plan(self, plan):
+        """The plan into the state arrays the compiled step reads."""
+        s = self.state
+        s.plan_t[0], s.plan_t[1] = plan.t0, plan.Ts
+        s.plan_states[:] = plan._states
+        s.plan_snaps[:] = plan.snaps
+        s.info[0], s.info[1], s.info[2] = plan.status == "solved", 1e3 * plan.solve_time, self.mpc.n_failures
 
+    # The attitude level ------------------------------------------------------------
     def update(self, t, meas, reference):
         if self.compiled:
-            return self._update_compiled(t, meas, reference)
+            return self._run_compiled(t, meas, reference)
         return self._update_python(t, meas, reference)
 
     def _update_python(self, t, meas, reference, accel_offset=0.0, jerk_offset=0.0):
-        """The attitude-rate chain in Python; the offsets are subtracted from the plan's
+        """The attitude-rate chain in numpy; the offsets are subtracted from the plan's
         acceleration and jerk before flatness (``proposed-dob``: f_hat / m and its rate)."""
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
         # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
@@ -253,38 +336,127 @@ class MPCController(_CascadeBase):
             ref_e = reference.sample(te)
             flat = self._flat(a_e - accel_offset, j_e - jerk_offset, s_e, ref_e.yaw, ref_e.yaw_rate,
                               ref_e.yaw_acc)
-        return self._finish(meas, flat, logged, p_des=p, v_des=v, a_des=a,
+        return self._finish(meas, flat, logged, p_W_des=p, v_W_des=v, a_W_des=a,
                             solver_ok=self.plan_.status == "solved",
                             solve_ms=1e3 * self.plan_.solve_time, mpc_failures=self.mpc.n_failures)
 
+    # The compiled step -------------------------------------------------------------
+    def _kernel(self):
+        return mpc_step
 
-TUNED_MPC = MPCSettings(g2_first=5e-6, g2=2.5e-6, thrust_fraction=0.45, rotation_share=0.25)
-"""Settings of ``proposed-tuned`` (docs/design.md "Tuned weights"), which also allocates within
-the motor speeds reachable by the next step (``reachable_allocation``): Table 2 with G2 scaled by
-5e-4 and the acceleration box at 0.45 of the thrust, chosen by benchmarks/tune_proposed.py: of
-a closed-loop grid (G2 scale x thrust fraction x rotation share) the points that keep Eq. (45)
-no worse than ``proposed``, Eq. (46) 6-12 s under 1e-4 and Eq. (47) 4-8 s under 5e-3 m^2, and
-that still fly vehicles 2 % and 4 % lighter or heavier, the one with the largest G2."""
+    def _constants(self):
+        return MPCStepConstants(flat_params(self.vehicle.mass), self.attitude.params, self.allocator.arrays,
+                                self.motors.params, float(self.lead_time), bool(self.continuous_branch))
 
-CONTROLLER_NAMES = ("proposed", "proposed-tuned", "paper-literal", "mpc-pid", "pid-ff", "proposed-dob")
+    def compiled_step(self):
+        """The :class:`~quadmpc.interfaces.CompiledStep` of this controller (built once)."""
+        if self._step is None:
+            st = self.mpc.settings
+            self._step = CompiledStep(self._kernel(), self._constants(), self.state, self.plan,
+                                      self.plan_period, self.dt, float(self.lead_time),
+                                      st.Ts * np.arange(1, st.N + 1))
+        return self._step
 
 
-def make_controller(name, vehicle, mpc_overrides=None, **kw):
-    """A controller by its CLI name, for the nominal ``vehicle``."""
-    over = dict(mpc_overrides or {})
-    if name == "proposed":
-        return MPCController(vehicle, replace(MPCSettings(), **over), name=name, **kw)
-    if name == "proposed-tuned":
-        kw.setdefault("reachable_allocation", True)   # part of its tuning (docs/design.md)
-        return MPCController(vehicle, replace(TUNED_MPC, **over), name=name, **kw)
-    if name == "paper-literal":
-        return MPCController(vehicle, replace(MPCSettings(), **over),
-                             attitude_law=AttitudeLaw(vehicle.inertia, PAPER_LITERAL_GAINS), name=name, **kw)
-    if name in ("mpc-pid", "pid-ff"):  # the baselines of Sec. 4.2 (pid.py imports this module)
-        from .pid import make_mpc_pid, make_pid_ff
-        factory = make_mpc_pid if name == "mpc-pid" else make_pid_ff
-        return factory(vehicle, mpc_overrides=over, **kw)
-    if name == "proposed-dob":  # ours, beyond the paper (issue 8)
-        from .dob import DOBController
-        return DOBController(vehicle, replace(MPCSettings(), **over), name=name, **kw)
-    raise ValueError(f"unknown controller '{name}' (known: {', '.join(CONTROLLER_NAMES)})")
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba)
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def reachable_core(rpm_pred, lead):
+    """MotorLead.reachable: per-motor bounds (lo, hi) on the squared speeds, RPM^2."""
+    w_min, w_max, decay = lead.omega_min, lead.omega_max, lead.decay
+    if not lead.enabled:
+        lo2, hi2 = w_min * w_min, w_max * w_max
+        return (lo2, lo2, lo2, lo2), (hi2, hi2, hi2, hi2)
+    lo, hi = (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)
+    for i in range(4):
+        base = rpm_pred[i] * decay
+        a = npclip(base + w_min * (1.0 - decay), w_min, w_max)
+        b = npclip(base + w_max * (1.0 - decay), w_min, w_max)
+        lo, hi = set4(lo, i, a * a), set4(hi, i, b * b)
+    return lo, hi
+
+
+@njit(**NB)
+def lead_core(rpm_des, rpm_pred, rpm_rate, lead):
+    """MotorLead.command; updates ``rpm_pred`` and ``rpm_rate`` in place, returns the command."""
+    decay = lead.decay
+    cmd = (0.0, 0.0, 0.0, 0.0)
+    for i in range(4):
+        if lead.enabled:
+            ci = (rpm_des[i] - rpm_pred[i] * decay) / (1.0 - decay)
+        else:
+            ci = rpm_des[i]
+        ci = npclip(ci, lead.omega_min, lead.omega_max)
+        new = ci + (rpm_pred[i] - ci) * decay
+        rpm_rate[i] = (new - rpm_pred[i]) / lead.dt
+        rpm_pred[i] = new
+        cmd = set4(cmd, i, ci)
+    return cmd
+
+
+@njit(**NB)
+def finish_nb(tq, T, al, lead, rpm_pred, rpm_rate, out):
+    """_CascadeBase._finish after the torque: the finite check, Eq. (43), the motor lead;
+    writes ``out.rpm``, ``out.torque_B``, the thrust and the saturated flag. Returns a kernel
+    code (the motor state is untouched on an error)."""
+    if not (math.isfinite(tq[0]) and math.isfinite(tq[1]) and math.isfinite(tq[2]) and math.isfinite(T)):
+        return KERNEL_NONFINITE
+    if lead.reachable:  # the speeds the motors can reach by the next step
+        lo4, hi4 = reachable_core(rpm_pred, lead)
+    else:
+        lo4, hi4 = (al.u_lo, al.u_lo, al.u_lo, al.u_lo), (al.u_hi, al.u_hi, al.u_hi, al.u_hi)
+    omega, saturated, code = allocate_core(tq, T, al, lo4, hi4)
+    if code != 0:
+        return KERNEL_ALLOCATION
+    cmd = lead_core(omega, rpm_pred, rpm_rate, lead)
+    for i in range(4):
+        out.rpm[i] = cmd[i]
+    write3(out.torque_B, tq)
+    out.scalars[THRUST] = T
+    out.scalars[SATURATED] = 1.0 if saturated else 0.0
+    return KERNEL_OK
+
+
+@njit(**NB)
+def desired_attitude_nb(t, ref, k, s, accel_offset, jerk_offset, out):
+    """The plan at ``t`` through flatness (Sec. 3.3), offsets subtracted from a and j: writes
+    the logged desired state and the plan into ``out``, updates ``y_prev``; returns what the
+    attitude law aims at (T, x_b, y_b, z_b, w^d, dw^d), at ``t + lead_time`` with a lead."""
+    p, v, a, j, sn = plan_core(t, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
+    f = k.flat
+    a_ = (a[0] - accel_offset[0], a[1] - accel_offset[1], a[2] - accel_offset[2])
+    j_ = (j[0] - jerk_offset[0], j[1] - jerk_offset[1], j[2] - jerk_offset[2])
+    T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = flat_core(
+        a_, j_, sn, ref.Y[0], ref.Y[1], ref.Y[2], f.mass, f.g, vec3(s.y_prev),
+        k.continuous_branch and s.flags[HAVE_PREV] != 0.0, f.eps_axis, f.eps_cos, f.c_min, True)
+    write_cols(out.R_WB_des, x_b, y_b, z_b)     # the logged desired state, at t
+    write3(out.w_B_des, w_d)
+    write3(out.dw_B_des, dw_d)
+    write3(out.p_W_des, p)
+    write3(out.v_W_des, v)
+    write3(out.a_W_des, a)
+    if k.lead_time:  # control aims ahead (lead=True)
+        _, _, a, j, sn = plan_core(t + k.lead_time, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
+        a_ = (a[0] - accel_offset[0], a[1] - accel_offset[1], a[2] - accel_offset[2])
+        j_ = (j[0] - jerk_offset[0], j[1] - jerk_offset[1], j[2] - jerk_offset[2])
+        T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = flat_core(
+            a_, j_, sn, ref.Y_lead[0], ref.Y_lead[1], ref.Y_lead[2], f.mass, f.g, y_b, k.continuous_branch,
+            f.eps_axis, f.eps_cos, f.c_min, True)
+    write3(s.y_prev, y_b)
+    s.flags[HAVE_PREV] = 1.0
+    out.scalars[SOLVER_OK] = s.info[0]
+    out.scalars[SOLVE_MS] = s.info[1]
+    out.scalars[MPC_FAILURES] = s.info[2]
+    return T, x_b, y_b, z_b, w_d, dw_d
+
+
+@njit(**NB)
+def mpc_step(t, meas, ref, k, s, out):
+    """One attitude step of :class:`MPCController`: plan -> flatness -> Eq. (27) -> Eq. (43)
+    -> motor lead (the :class:`~quadmpc.interfaces.CompiledStep` calling convention)."""
+    zero = (0.0, 0.0, 0.0)
+    T, x_b, y_b, z_b, w_d, dw_d = desired_attitude_nb(t, ref, k, s, zero, zero, out)
+    tq = torque_core(meas.R_WB, vec3(meas.w_B), x_b, y_b, z_b, w_d, dw_d, k.law)
+    return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
+

@@ -28,13 +28,19 @@ Singular places and how they are handled (docs/design.md "Flatness singularities
 """
 from __future__ import annotations
 
+import inspect
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
+from .._nbvec import NB, cross, dot, mat_cols_vec, norm, pymax, pymin, vec3, write3, write_cols
 from ..vehicle import G
 
-__all__ = ["FlatState", "flat_to_attitude", "flat_to_attitude_transported"]
+__all__ = ["FlatState", "flat_to_attitude", "flat_to_attitude_transported", "FlatParams", "flat_params",
+           "flat_core", "flat_to_attitude_nb"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -185,3 +191,186 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
     euler = np.array([np.arcsin(min(1.0, max(-1.0, R[2, 1]))), np.arctan2(-R[2, 0], R[2, 2]),
                       np.arctan2(-R[0, 1], R[1, 1])])
     return FlatState(T, T_dot, T_ddot, R, w_B, np.array([dw_x, dw_y, dw_z]), euler)
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): the same formulas on tuples, for the controllers' kernels.
+# flat_core is flat_to_attitude (and, with ``transport``, flat_to_attitude_transported);
+# tests/test_flatness.py compares them with round-off bounds derived at each input.
+# ---------------------------------------------------------------------------------------
+class FlatParams(NamedTuple):
+    """Flatness constants: ``mass`` (kg) and flat_to_attitude's ``g`` (m/s^2),
+    ``eps_axis`` (-), ``eps_cos`` (-) and ``c_min`` (m/s^2)."""
+
+    mass: float
+    g: float
+    eps_axis: float
+    eps_cos: float
+    c_min: float
+
+
+def flat_params(mass, **overrides):
+    """:class:`FlatParams` with flat_to_attitude's own defaults (read from its signature,
+    so they cannot drift), optionally overridden by keyword."""
+    sig = inspect.signature(flat_to_attitude).parameters
+    vals = {k: float(overrides.pop(k, sig[k].default)) for k in ("g", "eps_axis", "eps_cos", "c_min")}
+    if overrides:
+        raise TypeError(f"flat_params: unknown parameter(s) {', '.join(overrides)}")
+    return FlatParams(float(mass), **vals)
+
+
+@njit(**NB)
+def reg_div_nb(num, c, eps):
+    return num * c / (c * c + eps * eps)
+
+
+@njit(**NB)
+def first_derivative_nb(z_b, j, mass, T):
+    """Eq. (36): T_dot and h = (m / T) (j - (z_b . j) z_b), the rate of z_b (w x z_b)."""
+    zj = dot(z_b, j)
+    mT = mass / T
+    h = (mT * (j[0] - zj * z_b[0]), mT * (j[1] - zj * z_b[1]), mT * (j[2] - zj * z_b[2]))
+    return mass * zj, h
+
+
+@njit(**NB)
+def second_derivative_nb(z_b, h, j, s, mass, T, T_dot, w_W):
+    """Eqs. (39)-(40): T_ddot and zeta, the part of d^2 z_b / dt^2 that dw x z_b makes."""
+    mj = (mass * j[0], mass * j[1], mass * j[2])
+    ms = (mass * s[0], mass * s[1], mass * s[2])
+    T_ddot = dot(h, mj) + dot(z_b, ms)                             # Eq. (40)
+    wh = cross(w_W, h)
+    tT = 2.0 * T_dot
+    zeta = ((ms[0] - T_ddot * z_b[0] - tT * h[0] - T * wh[0]) / T,
+            (ms[1] - T_ddot * z_b[1] - tT * h[1] - T * wh[1]) / T,
+            (ms[2] - T_ddot * z_b[2] - tT * h[2] - T * wh[2]) / T)
+    return T_ddot, zeta
+
+
+@njit(**NB)
+def frame_euler_nb(x_b, y_b, z_b):
+    """Z-X-Y Euler angles (roll, pitch, yaw) of the frame, Sec. 2."""
+    return (math.asin(pymin(1.0, pymax(-1.0, y_b[2]))), math.atan2(-x_b[2], z_b[2]),
+            math.atan2(-y_b[0], y_b[1]))
+
+
+@njit(**NB)
+def flat_transported_nb(z_b, j, s, mass, T, y_prev):
+    """flatness.flat_to_attitude_transported after z_b and T: the heading carried along."""
+    nz = norm(z_b)
+    z_b = (z_b[0] / nz, z_b[1] / nz, z_b[2] / nz)
+    pz = dot(y_prev, z_b)
+    yb = (y_prev[0] - pz * z_b[0], y_prev[1] - pz * z_b[1], y_prev[2] - pz * z_b[2])
+    n = norm(yb)
+    if n < 1e-9:
+        yb = cross(z_b, (1.0, 0.0, 0.0))
+        n = norm(yb)
+    y_b = (yb[0] / n, yb[1] / n, yb[2] / n)
+    x_b = cross(y_b, z_b)
+    T_dot, h = first_derivative_nb(z_b, j, mass, T)                    # Eq. (36)
+    w_B = (-dot(h, y_b), dot(h, x_b), 0.0)
+    w_W = mat_cols_vec(x_b, y_b, z_b, w_B)
+    T_ddot, zeta = second_derivative_nb(z_b, h, j, s, mass, T, T_dot, w_W)
+    dw_B = (-dot(zeta, y_b), dot(zeta, x_b), 0.0)                 # Eq. (41)
+    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, frame_euler_nb(x_b, y_b, z_b)
+
+
+@njit(**NB)
+def flat_core(a, j, s, yaw, yaw_rate, yaw_acc, mass, g, y_prev, use_prev,
+               eps_axis, eps_cos, c_min, transport=False):
+    """flat_to_attitude on tuples; returns (T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler).
+    With ``transport`` (and ``use_prev``) flat_to_attitude_transported instead."""
+    cx, cy, cz = a[0] + 0.0, a[1] + 0.0, a[2] + g      # c = a + g e3
+    if not use_prev and cz < c_min:
+        cz = c_min                                      # the upright clamp
+    c_norm = math.sqrt(cx * cx + cy * cy + cz * cz)
+    T = mass * pymax(c_norm, c_min)
+    if c_norm > 0.0:
+        z_b = (cx / c_norm, cy / c_norm, cz / c_norm)   # Eq. (35)
+    elif not use_prev:
+        z_b = (0.0, 0.0, 1.0)
+    else:
+        z_b = cross(cross(y_prev, (0.0, 0.0, 1.0)), y_prev)
+    if transport and use_prev:  # acrobatic flight: flatness.flat_to_attitude_transported
+        return flat_transported_nb(z_b, j, s, mass, T, y_prev)
+    cyaw, syaw = math.cos(yaw), math.sin(yaw)
+    x_c = (cyaw, syaw, 0.0)
+    n = cross(z_b, x_c)
+    n_norm = norm(n)
+    if n_norm > eps_axis:
+        y_b = (n[0] / n_norm, n[1] / n_norm, n[2] / n_norm)   # Eq. (35)
+        if use_prev and dot(y_b, y_prev) < 0.0:
+            y_b = (-y_b[0], -y_b[1], -y_b[2])           # stay on the continuous branch
+    else:
+        ref = y_prev if use_prev else (-syaw, cyaw, 0.0)
+        rz = dot(ref, z_b)
+        yb = (ref[0] - rz * z_b[0], ref[1] - rz * z_b[1], ref[2] - rz * z_b[2])
+        nb = norm(yb)
+        y_b = (yb[0] / nb, yb[1] / nb, yb[2] / nb)
+    x_b = cross(y_b, z_b)
+
+    y_c = (-syaw, cyaw, 0.0)
+    xc_xb, xc_zb, yc_yb = dot(x_c, x_b), dot(x_c, z_b), dot(y_c, y_b)
+
+    # Eq. (36): first derivative
+    T_dot, h = first_derivative_nb(z_b, j, mass, T)
+    w_x, w_y = -dot(h, y_b), dot(h, x_b)
+    w_z = reg_div_nb(yaw_rate * yc_yb + w_x * xc_zb, xc_xb, eps_cos)   # Eq. (38)
+    w_B = (w_x, w_y, w_z)
+    w_W = mat_cols_vec(x_b, y_b, z_b, w_B)
+
+    # Eqs. (39)-(41): second derivative
+    T_ddot, zeta = second_derivative_nb(z_b, h, j, s, mass, T, T_dot, w_W)
+    dw_x, dw_y = -dot(zeta, y_b), dot(zeta, x_b)                   # Eq. (41)
+
+    # Eq. (42): second derivative of x_c . y_b = 0
+    w_x_ey = (-w_z, 0.0, w_x)
+    dy_b = mat_cols_vec(x_b, y_b, z_b, w_x_ey)
+    r2 = yaw_rate * yaw_rate
+    ddx_c = (yaw_acc * y_c[0] - r2 * x_c[0], yaw_acc * y_c[1] - r2 * x_c[1],
+             yaw_acc * y_c[2] - r2 * x_c[2])
+    num = (dot(ddx_c, y_b) + 2.0 * yaw_rate * dot(y_c, dy_b)
+           + dot(x_c, mat_cols_vec(x_b, y_b, z_b, cross(w_B, w_x_ey))) + dw_x * xc_zb)
+    dw_z = reg_div_nb(num, xc_xb, eps_cos)                             # Eq. (42)
+    return T, T_dot, T_ddot, x_b, y_b, z_b, w_B, (dw_x, dw_y, dw_z), frame_euler_nb(x_b, y_b, z_b)
+
+
+@njit(**NB)
+def flat_to_attitude_nb(a, j, s, yaw, yaw_rate, yaw_acc, mass, y_prev, use_prev,
+                        out_R, out_w, out_dw, out_euler, g, eps_axis, eps_cos, c_min):
+    """Thrust, R^d, w^d and dw^d from the flat outputs: flat_to_attitude (Eqs. 35-42).
+
+    Parameters
+    ----------
+    a, j, s : ndarray, shape (3,)
+        Desired acceleration (m/s^2), jerk (m/s^3), snap (m/s^4), world frame.
+    yaw, yaw_rate, yaw_acc : float
+        rad, rad/s, rad/s^2.
+    mass : float
+        kg.
+    y_prev : ndarray, shape (3,)
+        Previous desired y_b; read only if ``use_prev`` (Python's ``y_prev=None`` is
+        ``use_prev=False``). Copied before any output is written, so it may be a view
+        of ``out_R`` (``out_R[:, 1]``).
+    use_prev : bool
+    out_R : ndarray, shape (3, 3)
+        Written: R^d, body to world (FlatState.R).
+    out_w, out_dw, out_euler : ndarray, shape (3,)
+        Written: w^d (rad/s), dw^d (rad/s^2), Z-X-Y angles (rad), as in FlatState.
+    g, eps_axis, eps_cos, c_min : float
+        flat_to_attitude's keyword arguments (:func:`flat_params` gives its defaults).
+
+    Returns
+    -------
+    thrust, thrust_rate, thrust_acc : float
+        N, N/s, N/s^2.
+    """
+    yp = (y_prev[0], y_prev[1], y_prev[2])
+    T, T_dot, T_ddot, x_b, y_b, z_b, w_B, dw_B, euler = flat_core(
+        vec3(a), vec3(j), vec3(s), yaw, yaw_rate, yaw_acc, mass, g, yp, use_prev,
+        eps_axis, eps_cos, c_min)
+    write_cols(out_R, x_b, y_b, z_b)
+    write3(out_w, w_B)
+    write3(out_dw, dw_B)
+    write3(out_euler, euler)
+    return T, T_dot, T_ddot

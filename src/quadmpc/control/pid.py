@@ -1,4 +1,4 @@
-"""The two baselines of Sec. 4.2: ``pid-ff`` and ``mpc-pid`` (issue 4).
+"""The two baselines of Sec. 4.2: ``pid-ff`` and ``mpc-pid``.
 
 * ``pid-ff`` -- "a differential flatness-based cascaded PID controller with velocity and
   acceleration feedforward [24]" (Sec. 4.2.1), in the Mellinger/Faessler form: at the
@@ -19,12 +19,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from importlib import resources
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from ..so3 import log_so3
+from .._nbvec import NB, cross, mat_vec, norm, vec3, write3, write_cols
+from ..interfaces import CompiledStep
+from ..so3 import angle_log_nb, log_so3, rotation_error_nb
 from ..vehicle import G
-from .controllers import MPCController, _CascadeBase
+from .allocation import AllocatorArrays
+from .controllers import (HAVE_PREV, CascadeState, LeadParams, MPCController, _CascadeBase, desired_attitude_nb,
+                          finish_nb)
+from .flatness import FlatParams, flat_core, flat_params
 from .mpc import MPCSettings
 
 try:  # Python >= 3.11
@@ -32,9 +39,10 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["PIDGains", "PositionPIDGains", "CascadedPIDAttitude", "PIDFFController",
+__all__ = ["PIDGains", "PositionPIDGains", "CascadedPIDAttitude", "PIDFFController", "MPCPIDController",
            "make_mpc_pid", "make_pid_ff", "load_baseline_gains", "BaselineGainsError",
-           "GAINS_RESOURCE", "BASELINE_NAMES"]
+           "GAINS_RESOURCE", "BASELINE_NAMES", "PIDParams", "PIDState", "pid_torque_core", "pid_ff_step",
+           "mpc_pid_step"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 _ZERO3 = np.zeros(3)
@@ -179,16 +187,30 @@ class CascadedPIDAttitude:
         with np.errstate(divide="ignore", invalid="ignore"):
             self._i_max = np.where(self._ki > 0.0, np.array(g.i_limit) / self._ki, 0.0)
         self._alpha = self.dt / (g.d_tau + self.dt)
+        self.state = PIDState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(1))
+        self.params = PIDParams(np.array(self.J), self._kR.copy(), self._kp.copy(), self._ki.copy(),
+                                self._kd.copy(), self._i_max.copy(), float(g.max_rate), float(self.dt),
+                                float(self._alpha), self.rate_feedforward, self.accel_feedforward)
         self.reset()
+
+    @property
+    def integral(self):
+        return self.state.integral
+
+    @property
+    def dw_filt(self):
+        return self.state.dw_filt
 
     def reset(self):
         """Clear the integrators and the derivative filter."""
-        self.integral = np.zeros(3)
-        self.dw_filt = np.zeros(3)
-        self._w_prev = None
+        self.state.integral[:] = 0.0
+        self.state.dw_filt[:] = 0.0
+        self.state.w_prev[:] = 0.0
+        self.state.flags[0] = 0.0
 
     def torque(self, R, w, R_des, w_des, dw_des):
         """Body torque (N m) from the measured R and w (rad/s) and the desired state."""
+        st = self.state
         R_e = R.T @ R_des
         w_sp = self._kR * log_so3(R_e)
         n = float(np.linalg.norm(w_sp))
@@ -197,14 +219,43 @@ class CascadedPIDAttitude:
         if self.rate_feedforward:
             w_sp = w_sp + R_e @ w_des
         e_w = w_sp - w
-        self.integral = np.clip(self.integral + e_w * self.dt, -self._i_max, self._i_max)
-        if self._w_prev is not None:
-            self.dw_filt = self.dw_filt + self._alpha * ((w - self._w_prev) / self.dt - self.dw_filt)
-        self._w_prev = np.array(w, dtype=float)
-        dw_cmd = self._kp * e_w + self._ki * self.integral - self._kd * self.dw_filt
+        st.integral[:] = np.clip(st.integral + e_w * self.dt, -self._i_max, self._i_max)
+        if st.flags[0]:
+            st.dw_filt[:] = st.dw_filt + self._alpha * ((w - st.w_prev) / self.dt - st.dw_filt)
+        st.w_prev[:] = w
+        st.flags[0] = 1.0
+        dw_cmd = self._kp * e_w + self._ki * st.integral - self._kd * st.dw_filt
         if self.accel_feedforward:
             dw_cmd = dw_cmd + dw_des
         return self.J @ dw_cmd + np.cross(w, self.J @ w)
+
+
+class PIDParams(NamedTuple):
+    """Constants of the compiled attitude PID (:func:`pid_torque_core`): inertia ``J``, the
+    per-axis gains ``k_angle``, ``kp``, ``ki``, ``kd`` and integral bound ``i_max`` (3,),
+    ``max_rate`` (rad/s), ``dt`` (s), the D filter's ``alpha`` and the feed-forward switches."""
+
+    J: np.ndarray
+    k_angle: np.ndarray
+    kp: np.ndarray
+    ki: np.ndarray
+    kd: np.ndarray
+    i_max: np.ndarray
+    max_rate: float
+    dt: float
+    alpha: float
+    rate_feedforward: bool
+    accel_feedforward: bool
+
+
+class PIDState(NamedTuple):
+    """The attitude PID's state: rate-error ``integral`` (rad), filtered ``dw_filt``
+    (rad/s^2), the previous measured rate ``w_prev`` and ``flags[0]`` = 1 once it holds one."""
+
+    integral: np.ndarray
+    dw_filt: np.ndarray
+    w_prev: np.ndarray
+    flags: np.ndarray
 
 
 class PIDFFController(_CascadeBase):
@@ -219,30 +270,36 @@ class PIDFFController(_CascadeBase):
     The clamp keeps the thrust producible, vertical first: c = a_des + g z_w has
     c_z in [c_z_min, c_max] and its horizontal part at most min(c_z tan(max_tilt),
     sqrt(c_max^2 - c_z^2)), with c_max = thrust_fraction T_max / m. On the continuous
-    (inverted) branch only |c| <= c_max is applied.
+    (inverted) branch only |c| <= c_max is applied. It has no slow-rate part; its compiled
+    step (:func:`pid_ff_step`) flies a whole flight in one call of the compiled loop.
     """
 
     name = "pid-ff"
 
     def __init__(self, vehicle, position_gains=PositionPIDGains(), attitude_gains=PIDGains(),
-                 dt_attitude=5e-3, continuous_branch=False, name="pid-ff", **kw):
+                 dt_attitude=5e-3, continuous_branch=False, name="pid-ff", compiled=True, **kw):
         law = CascadedPIDAttitude(vehicle.inertia, attitude_gains, dt_attitude)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.gains = position_gains
         self.continuous_branch = bool(continuous_branch)
         self.name = name
+        self.compiled = bool(compiled)
         pg = position_gains
         self._kp, self._kd, self._ki = np.array(pg.kp), np.array(pg.kd), np.array(pg.ki)
         with np.errstate(divide="ignore", invalid="ignore"):
             self._i_max = np.where(self._ki > 0.0, np.array(pg.i_limit) / self._ki, 0.0)
         self.c_max = pg.thrust_fraction * vehicle.thrust_max / vehicle.mass
+        if self.c_max <= G:
+            raise ValueError(f"thrust_fraction: {pg.thrust_fraction:g} of {vehicle.name}'s thrust gives at most "
+                             f"{self.c_max:.3g} m/s^2, below g: pid-ff could not hold the vehicle up")
         self._tan_tilt = math.tan(math.radians(pg.max_tilt_deg))
         self.integral = np.zeros(3)
+        self._step = None
 
     def reset(self):
         super().reset()
         self.attitude.reset()
-        self.integral = np.zeros(3)
+        self.integral[:] = 0.0
 
     def clamp(self, a_des):
         """The producible acceleration closest to ``a_des`` in the vertical-first sense."""
@@ -260,14 +317,50 @@ class PIDFFController(_CascadeBase):
         return np.array([h[0], h[1], cz - G])
 
     def update(self, t, meas, reference):
+        if self.compiled:
+            return self._run_compiled(t, meas, reference)
         ref = reference.sample(t)
-        e_p = ref.p - meas.p
-        self.integral = np.clip(self.integral + e_p * self.dt, -self._i_max, self._i_max)
-        a_fb = self._kp * e_p + self._kd * (ref.v - meas.v) + self._ki * self.integral
+        e_p = ref.p - meas.p_W
+        self.integral[:] = np.clip(self.integral + e_p * self.dt, -self._i_max, self._i_max)
+        a_fb = self._kp * e_p + self._kd * (ref.v - meas.v_W) + self._ki * self.integral
         a_des = self.clamp(ref.a + a_fb)
         # Eq. (35) from a_des alone: no jerk, snap or yaw derivatives, so w^d = dw^d = 0
         flat = self._flat(a_des, _ZERO3, _ZERO3, ref.yaw, 0.0, 0.0)
-        return self._finish(meas, flat, p_des=ref.p, v_des=ref.v, a_des=a_des)
+        return self._finish(meas, flat, p_W_des=ref.p, v_W_des=ref.v, a_W_des=a_des)
+
+    def compiled_step(self):
+        """The :class:`~quadmpc.interfaces.CompiledStep` of ``pid-ff`` (no slow-rate part)."""
+        if self._step is None:
+            pg = self.gains
+            pos = PositionPIDParams(self._kp.copy(), self._kd.copy(), self._ki.copy(), self._i_max.copy(),
+                                    float(self.c_max), float(pg.c_z_min), float(self._tan_tilt), float(self.dt))
+            consts = PIDFFConstants(flat_params(self.vehicle.mass), self.attitude.params, pos,
+                                    self.allocator.arrays, self.motors.params, bool(self.continuous_branch))
+            state = PIDFFState(self.state, self.attitude.state, self.integral)
+            self._step = CompiledStep(pid_ff_step, consts, state, None, None, self.dt)
+        return self._step
+
+
+class MPCPIDController(MPCController):
+    """``mpc-pid``: :class:`~quadmpc.control.controllers.MPCController` with the attitude PID
+    (:class:`CascadedPIDAttitude`) in place of Eq. (27); its compiled step is
+    :func:`mpc_pid_step`."""
+
+    def _kernel(self):
+        return mpc_pid_step
+
+    def _constants(self):
+        base = super()._constants()
+        return MPCPIDConstants(base.flat, self.attitude.params, base.alloc, base.lead, base.lead_time,
+                               base.continuous_branch)
+
+    def compiled_step(self):
+        if self._step is None:
+            st = self.mpc.settings
+            state = MPCPIDState(*self.state, *self.attitude.state)
+            self._step = CompiledStep(self._kernel(), self._constants(), state, self.plan, self.plan_period,
+                                      self.dt, float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
+        return self._step
 
 
 # ---------------------------------------------------------------------------
@@ -371,5 +464,159 @@ def make_mpc_pid(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw
     law = CascadedPIDAttitude(vehicle.inertia, g["attitude"], dt_attitude, rate_feedforward=True,
                               accel_feedforward=False)
     settings = replace(MPCSettings(), **dict(mpc_overrides or {}))
-    return MPCController(vehicle, settings, attitude_law=law, name="mpc-pid",
-                         dt_attitude=dt_attitude, **kw)
+    return MPCPIDController(vehicle, settings, attitude_law=law, name="mpc-pid",
+                            dt_attitude=dt_attitude, **kw)
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba)
+# ---------------------------------------------------------------------------------------
+class PositionPIDParams(NamedTuple):
+    """Constants of pid-ff's position PID and clamp (per-axis kp, kd, ki, i_max; c_max,
+    c_z_min (m/s^2), tan of the tilt limit, dt (s))."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    ki: np.ndarray
+    i_max: np.ndarray
+    c_max: float
+    c_z_min: float
+    tan_tilt: float
+    dt: float
+
+
+class PIDFFConstants(NamedTuple):
+    flat: FlatParams
+    pid: PIDParams
+    pos: PositionPIDParams
+    alloc: AllocatorArrays
+    lead: LeadParams
+    continuous_branch: bool
+
+
+class PIDFFState(NamedTuple):
+    cascade: CascadeState
+    pid: PIDState
+    integral: np.ndarray
+
+
+class MPCPIDConstants(NamedTuple):
+    flat: FlatParams
+    law: PIDParams
+    alloc: AllocatorArrays
+    lead: LeadParams
+    lead_time: float
+    continuous_branch: bool
+
+
+class MPCPIDState(NamedTuple):
+    """:class:`~quadmpc.control.controllers.CascadeState`'s fields, then :class:`PIDState`'s."""
+
+    y_prev: np.ndarray
+    flags: np.ndarray
+    rpm_pred: np.ndarray
+    rpm_rate: np.ndarray
+    plan_t: np.ndarray
+    plan_states: np.ndarray
+    plan_snaps: np.ndarray
+    info: np.ndarray
+    integral: np.ndarray
+    dw_filt: np.ndarray
+    w_prev: np.ndarray
+    pid_flags: np.ndarray
+
+
+@njit(**NB)
+def pid_torque_core(R, w, d0, d1, d2, w_d, dw_d, k, integral, dw_filt, w_prev, flags):
+    """CascadedPIDAttitude.torque: the body torque (N m) as a 3-tuple; updates the integral,
+    the D filter and the previous rate in place."""
+    e = rotation_error_nb(R, d0, d1, d2)                      # R_e = R^T R^d
+    _, lg = angle_log_nb(e)
+    w_sp = (k.k_angle[0] * lg[0], k.k_angle[1] * lg[1], k.k_angle[2] * lg[2])
+    n = norm(w_sp)
+    if n > k.max_rate:                                        # keeps the direction of the correction
+        f = k.max_rate / n
+        w_sp = (w_sp[0] * f, w_sp[1] * f, w_sp[2] * f)
+    if k.rate_feedforward:                                    # R_e w^d
+        w_sp = (w_sp[0] + (e[0] * w_d[0] + e[1] * w_d[1] + e[2] * w_d[2]),
+                w_sp[1] + (e[3] * w_d[0] + e[4] * w_d[1] + e[5] * w_d[2]),
+                w_sp[2] + (e[6] * w_d[0] + e[7] * w_d[1] + e[8] * w_d[2]))
+    e_w = (w_sp[0] - w[0], w_sp[1] - w[1], w_sp[2] - w[2])
+    for i in range(3):
+        v = integral[i] + e_w[i] * k.dt
+        integral[i] = min(max(v, -k.i_max[i]), k.i_max[i])
+    if flags[0] != 0.0:
+        for i in range(3):
+            dw_filt[i] = dw_filt[i] + k.alpha * ((w[i] - w_prev[i]) / k.dt - dw_filt[i])
+    for i in range(3):
+        w_prev[i] = w[i]
+    flags[0] = 1.0
+    dw_cmd = (k.kp[0] * e_w[0] + k.ki[0] * integral[0] - k.kd[0] * dw_filt[0],
+              k.kp[1] * e_w[1] + k.ki[1] * integral[1] - k.kd[1] * dw_filt[1],
+              k.kp[2] * e_w[2] + k.ki[2] * integral[2] - k.kd[2] * dw_filt[2])
+    if k.accel_feedforward:
+        dw_cmd = (dw_cmd[0] + dw_d[0], dw_cmd[1] + dw_d[1], dw_cmd[2] + dw_d[2])
+    Jd = mat_vec(k.J, dw_cmd)
+    g = cross(w, mat_vec(k.J, w))
+    return (Jd[0] + g[0], Jd[1] + g[1], Jd[2] + g[2])
+
+
+@njit(**NB)
+def clamp_nb(a, pos, continuous_branch, g):
+    """PIDFFController.clamp of the 3-tuple ``a``."""
+    c = (a[0], a[1], a[2] + g)
+    if continuous_branch:
+        n = norm(c)
+        if n <= pos.c_max:
+            return (c[0], c[1], c[2] - g)
+        f = pos.c_max / n
+        return (c[0] * f, c[1] * f, c[2] * f - g)
+    cz = min(max(c[2], pos.c_z_min), pos.c_max)
+    h0, h1 = c[0], c[1]
+    h_norm = math.sqrt(h0 * h0 + h1 * h1)
+    h_max = min(cz * pos.tan_tilt, math.sqrt(max(pos.c_max * pos.c_max - cz * cz, 0.0)))
+    if h_norm > h_max:
+        h0, h1 = h0 * (h_max / h_norm), h1 * (h_max / h_norm)
+    return (h0, h1, cz - g)
+
+
+@njit(**NB)
+def pid_ff_step(t, meas, ref, k, s, out):
+    """One attitude step of ``pid-ff`` (the CompiledStep calling convention)."""
+    pos, cs = k.pos, s.cascade
+    D = ref.D
+    e_p = (D[0, 0] - meas.p_W[0], D[0, 1] - meas.p_W[1], D[0, 2] - meas.p_W[2])
+    for i in range(3):
+        v = s.integral[i] + e_p[i] * pos.dt
+        s.integral[i] = min(max(v, -pos.i_max[i]), pos.i_max[i])
+    a_ref = (D[2, 0] + pos.kp[0] * e_p[0] + pos.kd[0] * (D[1, 0] - meas.v_W[0]) + pos.ki[0] * s.integral[0],
+             D[2, 1] + pos.kp[1] * e_p[1] + pos.kd[1] * (D[1, 1] - meas.v_W[1]) + pos.ki[1] * s.integral[1],
+             D[2, 2] + pos.kp[2] * e_p[2] + pos.kd[2] * (D[1, 2] - meas.v_W[2]) + pos.ki[2] * s.integral[2])
+    f = k.flat
+    a_des = clamp_nb(a_ref, pos, k.continuous_branch, f.g)
+    zero = (0.0, 0.0, 0.0)
+    T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = flat_core(
+        a_des, zero, zero, ref.Y[0], 0.0, 0.0, f.mass, f.g, vec3(cs.y_prev),
+        k.continuous_branch and cs.flags[HAVE_PREV] != 0.0, f.eps_axis, f.eps_cos, f.c_min, True)
+    write_cols(out.R_WB_des, x_b, y_b, z_b)
+    write3(out.w_B_des, w_d)
+    write3(out.dw_B_des, dw_d)
+    write3(cs.y_prev, y_b)
+    cs.flags[HAVE_PREV] = 1.0
+    for i in range(3):
+        out.p_W_des[i], out.v_W_des[i], out.a_W_des[i] = D[0, i], D[1, i], a_des[i]
+    p = s.pid
+    tq = pid_torque_core(meas.R_WB, vec3(meas.w_B), x_b, y_b, z_b, w_d, dw_d, k.pid, p.integral, p.dw_filt,
+                         p.w_prev, p.flags)
+    return finish_nb(tq, T, k.alloc, k.lead, cs.rpm_pred, cs.rpm_rate, out)
+
+
+@njit(**NB)
+def mpc_pid_step(t, meas, ref, k, s, out):
+    """One attitude step of ``mpc-pid``: the MPC's plan -> flatness -> the attitude PID ->
+    Eq. (43) -> motor lead."""
+    zero = (0.0, 0.0, 0.0)
+    T, x_b, y_b, z_b, w_d, dw_d = desired_attitude_nb(t, ref, k, s, zero, zero, out)
+    tq = pid_torque_core(meas.R_WB, vec3(meas.w_B), x_b, y_b, z_b, w_d, dw_d, k.law, s.integral, s.dw_filt,
+                         s.w_prev, s.pid_flags)
+    return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)

@@ -22,9 +22,9 @@ import math
 
 import numpy as np
 
-from ..control.controllers import make_controller
+from ..control.registry import make_controller
+from ..interfaces import Measurement
 from ..references import Reference, ReferenceSample
-from ..sensors import Measurement
 from ..so3 import quat_to_rot, rot_to_quat
 from ..vehicle import G, RAD_S_TO_RPM, vehicle_from_rotorpy
 
@@ -158,7 +158,7 @@ def _taylor(coeffs, tau, nu):
 
 
 def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None):
-    """Our :class:`~quadmpc.sensors.Measurement` from a RotorPy state dict.
+    """Our :class:`~quadmpc.interfaces.Measurement` from a RotorPy state dict.
 
     ``q`` is RotorPy's scalar-last ``[i, j, k, w]``, turned into our ``[w, x, y, z]``.
     RotorPy passes no acceleration: with ``rotor_speeds`` in the state it is the thrust
@@ -192,31 +192,32 @@ class RotorPyController:
         RotorPy vehicle parameters (``rotorpy.vehicles.crazyflie_params.quad_params`` ...);
         our vehicle is built from them by :func:`quadmpc.vehicle.vehicle_from_rotorpy`.
     controller : str
-        A name of :data:`quadmpc.control.controllers.CONTROLLER_NAMES`.
+        A name of :data:`quadmpc.control.registry.CONTROLLER_NAMES`.
     trajectory : object, optional
         RotorPy's trajectory object (``update(t)`` returns flat outputs), the same one
         given to the ``Environment``; the MPC horizon is sampled from it. Without it the
         horizon is extrapolated from the flat outputs of each call.
     dt : float, optional
-        RotorPy's simulation step, s: ``1 / sim_rate`` of the ``Environment``
-        (1 / :data:`DEFAULT_SIM_RATE` if not given). The attitude level and the motor lead
-        run at this step; a call whose step differs raises ``ValueError``.
+        RotorPy's simulation step, s (``1 / sim_rate``). By default it is taken from the
+        times RotorPy passes: the first call assumes 1 / :data:`DEFAULT_SIM_RATE`, and the
+        second call's time gives the step (the controller is rebuilt for it if it differs).
+        Steps that then change raise ``ValueError``.
     extrapolation_order, extrapolation_horizon : int, float
         The fallback without ``trajectory`` (:class:`FlatOutputExtrapolation`): the highest
         derivative followed (3, jerk, by default) and for how long (s) before the position
         is held (the whole MPC horizon by default, i.e. never held).
     **options
-        Passed on to :func:`quadmpc.control.controllers.make_controller`
+        Passed on to :func:`quadmpc.control.registry.make_controller`
         (``mpc_overrides``, ``lead``, ``accel_source``, ``motor_lead``, ``Q`` ...).
 
     Notes
     -----
-    RotorPy calls ``update`` at every step, starting at ``t = 0``; the MPC is solved at
-    the first step of every MPC period (0.05 s, 20 Hz) and the attitude law at every
-    step. A call at ``t`` not later than the previous one starts a new flight (reset).
-    The motors' predicted speeds start from the state's ``rotor_speeds`` where given;
-    afterwards the motor lead predicts them from its own commands, as it does in quadmpc
-    (no motor-speed sensor is assumed).
+    RotorPy calls ``update`` at every step, starting at ``t = 0``; a controller with a slow
+    part (the MPC) plans at the first step of every plan period (0.05 s, 20 Hz) and the
+    attitude law runs at every step. A call at ``t`` not later than the previous one starts
+    a new flight (reset). The motors' predicted speeds start from the state's
+    ``rotor_speeds`` where given; afterwards the motor lead predicts them from its own
+    commands, as it does in quadmpc (no motor-speed sensor is assumed).
 
     Use it with the ``Multirotor``'s default control abstraction ``'cmd_motor_speeds'``;
     the other keys of the command (:data:`COMMAND_KEYS`) are the cascade's desired values,
@@ -229,23 +230,33 @@ class RotorPyController:
             raise TypeError("RotorPyController: pass RotorPy's step as dt, not dt_attitude")
         self.quad_params = quad_params
         self.vehicle = vehicle_from_rotorpy(quad_params, name=str(quad_params.get("name", "rotorpy")))
-        self.dt = 1.0 / DEFAULT_SIM_RATE if dt is None else float(dt)
-        if not (math.isfinite(self.dt) and self.dt > 0):
+        if dt is not None and not (math.isfinite(float(dt)) and float(dt) > 0):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
-        self.controller = make_controller(controller, self.vehicle, dt_attitude=self.dt, **options)
+        self.fixed_dt = dt is not None
+        self._controller_name, self._options = controller, options
+        self._extrapolation_settings = (extrapolation_order, extrapolation_horizon)
+        self.trajectory = trajectory
+        self._build(1.0 / DEFAULT_SIM_RATE if dt is None else float(dt))
+        self.reset()
+
+    def _build(self, dt):
+        """The inner controller and the horizon reference for the step ``dt``."""
+        self.dt = float(dt)
+        self.controller = make_controller(self._controller_name, self.vehicle, dt_attitude=self.dt,
+                                          **self._options)
         self.name = self.controller.name
-        self.plan_period = float(self.controller.mpc.settings.Ts)
-        self.k_eta = float(quad_params["k_eta"])
-        if trajectory is not None:
-            self.reference = TrajectoryReference(trajectory)
+        self.plan_period = getattr(self.controller, "plan_period", None)
+        self.k_eta = float(self.quad_params["k_eta"])
+        if self.trajectory is not None:
+            self.reference = TrajectoryReference(self.trajectory)
             self._extrapolation = None
         else:
-            st = self.controller.mpc.settings
-            horizon = st.N * st.Ts if extrapolation_horizon is None else extrapolation_horizon
-            self._extrapolation = FlatOutputExtrapolation(extrapolation_order, horizon)
+            order, horizon = self._extrapolation_settings
+            if horizon is None:
+                st = getattr(getattr(self.controller, "mpc", None), "settings", None)
+                horizon = st.N * st.Ts if st is not None else 2.5
+            self._extrapolation = FlatOutputExtrapolation(order, horizon)
             self.reference = self._extrapolation
-        self.trajectory = trajectory
-        self.reset()
 
     def reset(self):
         """Forget the flight: the MPC's plan and warm start, the motor prediction, the clock."""
@@ -253,16 +264,28 @@ class RotorPyController:
         self._t_prev = None
         self._v_prev = None
         self._plan_index = None
+        self._step_known = self.fixed_dt
         self.last_command = None
         self.n_plans = 0
 
     def _check_step(self, t):
+        """True if ``t`` starts a new flight; learns or checks the step."""
         if self._t_prev is None or t <= self._t_prev:
             return True
         step = t - self._t_prev
-        if abs(step - self.dt) > _STEP_RTOL * self.dt + 1e-12:
-            raise ValueError(f"RotorPyController: RotorPy stepped {step:.6g} s, the controller was built "
-                             f"for dt = {self.dt:.6g} s: pass dt = 1 / sim_rate")
+        if abs(step - self.dt) <= _STEP_RTOL * self.dt + 1e-12:
+            self._step_known = True
+            return False
+        if self._step_known:
+            raise ValueError(f"RotorPyController: RotorPy stepped {step:.6g} s after steps of dt = {self.dt:.6g} s; "
+                             "the controller needs regular steps (one sim_rate for the whole flight)")
+        # the second call gives RotorPy's step: rebuild for it, keeping the motor prediction
+        rpm, rate = self.controller.motors.rpm.copy(), self.controller.motors.rate.copy()
+        self._build(step)
+        self.controller.reset()
+        self.controller.motors.rpm[:], self.controller.motors.rate[:] = rpm, rate
+        self._plan_index = None
+        self._step_known = True
         return False
 
     def update(self, t, state, flat_output):
@@ -295,25 +318,26 @@ class RotorPyController:
         meas = measurement_from_rotorpy(t, state, self.vehicle, self._v_prev, self.dt)
         if self._extrapolation is not None:
             self._extrapolation.set(_flat_sample(t, flat_output))
-        k = math.floor(t / self.plan_period + _STEP_RTOL)
-        if k != self._plan_index:
-            self.controller.plan(t, meas, self.reference)
-            self._plan_index = k
-            self.n_plans += 1
+        if self.plan_period is not None:
+            k = math.floor(t / self.plan_period + _STEP_RTOL)
+            if k != self._plan_index:
+                self.controller.plan(t, meas, self.reference)
+                self._plan_index = k
+                self.n_plans += 1
         cmd = self.controller.update(t, meas, self.reference)
         if not np.all(np.isfinite(cmd.rpm)):
             raise FloatingPointError(f"RotorPyController: non-finite motor command at t={t:.3f} s")
-        self._t_prev, self._v_prev = t, meas.v
+        self._t_prev, self._v_prev = t, meas.v_W
         self.last_command = cmd
         omega = cmd.rpm / RAD_S_TO_RPM
-        qw, qx, qy, qz = rot_to_quat(cmd.R_des)
+        qw, qx, qy, qz = rot_to_quat(cmd.R_WB_des)
         return {
             "cmd_motor_speeds": omega,
             "cmd_motor_thrusts": self.k_eta * omega * omega,
             "cmd_thrust": float(cmd.thrust),
-            "cmd_moment": np.array(cmd.torque, dtype=float),
+            "cmd_moment": np.array(cmd.torque_B, dtype=float),
             "cmd_q": np.array([qx, qy, qz, qw]),
-            "cmd_w": np.array(cmd.w_des, dtype=float),
-            "cmd_v": np.array(cmd.v_des, dtype=float),
-            "cmd_acc": np.asarray(cmd.a_des, dtype=float) + G * _E3,
+            "cmd_w": np.array(cmd.w_B_des, dtype=float),
+            "cmd_v": np.array(cmd.v_W_des, dtype=float),
+            "cmd_acc": np.asarray(cmd.a_W_des, dtype=float) + G * _E3,
         }

@@ -114,19 +114,26 @@ class TabulatedReference:
     ``sample(t)`` at a grid time ``t0 + k dt`` returns the stored sample; any other time,
     and ``positions``/``yaws``, go to the wrapped reference. The simulator wraps position
     references this way, so a flight costs one vectorised evaluation of the reference.
+
+    Attributes
+    ----------
+    D : ndarray, shape (5, n, 3)
+        Position and its derivatives up to snap at the grid times (``sample_many``).
+    Y : ndarray, shape (3, n)
+        Yaw, yaw rate and yaw acceleration at the grid times.
     """
 
     def __init__(self, reference, t0, dt, n):
         self.reference, self.t0, self.dt, self.n = reference, float(t0), float(dt), int(n)
         self.duration = getattr(reference, "duration", None)
         D, Y = reference.sample_many(self.t0 + self.dt * np.arange(self.n))
-        self._D, self._Y = D, Y
+        self.D, self.Y = np.ascontiguousarray(D, dtype=float), np.ascontiguousarray(Y, dtype=float)
 
     def sample(self, t):
         x = (t - self.t0) / self.dt
         k = int(round(x))
         if 0 <= k < self.n and abs(x - k) < 1e-9:
-            D, Y = self._D, self._Y
+            D, Y = self.D, self.Y
             return ReferenceSample(t=float(t), p=D[0, k], v=D[1, k], a=D[2, k], j=D[3, k], s=D[4, k],
                                    yaw=float(Y[0, k]), yaw_rate=float(Y[1, k]), yaw_acc=float(Y[2, k]))
         return self.reference.sample(t)

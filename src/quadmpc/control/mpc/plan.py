@@ -3,14 +3,17 @@ piecewise-constant snap, evaluated exactly between samples (docs/design.md "Plan
 samples")."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
+from ..._nbvec import NB, write3
 from ._kernel import propagate
 from .model import cached_model
 
-__all__ = ["Plan"]
+__all__ = ["Plan", "plan_core", "plan_eval"]
 
 
 @dataclass(frozen=True)
@@ -142,3 +145,62 @@ class Plan:
         j = j0 + tau * s
         out = (p, v, a, j, s.copy())
         return tuple(o[0] for o in out) if scalar else out
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): Plan.evaluate at one time, the same Horner forms, for the kernels.
+# ---------------------------------------------------------------------------------------
+@njit(**NB)
+def plan_core(t, t0, Ts, states, snaps):
+    """(p, v, a, j, s) of the plan at ``t``, each a 3-tuple (world frame)."""
+    N = snaps.shape[0]
+    # a time within round-off of a sample belongs to the interval it starts
+    kf = math.floor((t - t0) / Ts + 1e-9)
+    if not kf >= 0.0:   # also NaN: numpy's int cast gives INT_MIN there, clipped to 0
+        kf = 0.0
+    if kf > N:
+        kf = float(N)
+    k = int(kf)
+    tau = t - (t0 + k * Ts)
+    ks = min(k, N - 1)
+    px, vx, ax, jx, sx = plan_axis_nb(states, snaps, k, ks, 0, tau)
+    py, vy, ay, jy, sy = plan_axis_nb(states, snaps, k, ks, 1, tau)
+    pz, vz, az, jz, sz = plan_axis_nb(states, snaps, k, ks, 2, tau)
+    return (px, py, pz), (vx, vy, vz), (ax, ay, az), (jx, jy, jz), (sx, sy, sz)
+
+
+@njit(**NB)
+def plan_axis_nb(states, snaps, k, ks, i, tau):
+    """One axis of Plan.evaluate: exactly its Horner forms."""
+    p0, v0, a0, j0 = states[k, i, 0], states[k, i, 1], states[k, i, 2], states[k, i, 3]
+    s = snaps[ks, i]
+    p = p0 + tau * (v0 + tau * (a0 / 2.0 + tau * (j0 / 6.0 + tau * s / 24.0)))
+    v = v0 + tau * (a0 + tau * (j0 / 2.0 + tau * s / 6.0))
+    a = a0 + tau * (j0 + tau * s / 2.0)
+    j = j0 + tau * s
+    return p, v, a, j, s
+
+
+@njit(**NB)
+def plan_eval(t, t0, Ts, states, snaps, out_p, out_v, out_a, out_j, out_s):
+    """Position, velocity, acceleration, jerk and snap of a plan at ``t``: Plan.evaluate.
+
+    Parameters
+    ----------
+    t : float
+        Time, s.
+    t0, Ts : float
+        The plan's start time and sample interval, s.
+    states : ndarray, shape (N+1, 3, 4)
+        Per sample k and axis (x, y, z): [p, v, a, j] at t0 + k Ts (``Plan.states()``).
+    snaps : ndarray, shape (N, 3)
+        Snap over [t0 + k Ts, t0 + (k+1) Ts), m/s^4 (``Plan.snaps``).
+    out_p, out_v, out_a, out_j, out_s : ndarray, shape (3,)
+        Written: m, m/s, m/s^2, m/s^3, m/s^4 (world frame).
+    """
+    p, v, a, j, s = plan_core(t, t0, Ts, states, snaps)
+    write3(out_p, p)
+    write3(out_v, v)
+    write3(out_a, a)
+    write3(out_j, j)
+    write3(out_s, s)

@@ -1,13 +1,13 @@
-"""The compiled attitude-rate kernels (quadmpc.control._fast) against the Python chain.
+"""The compiled kernels of the laws (beside each law's Python form) against that Python form.
 
 Each kernel is compared with its Python reference (Plan.evaluate, flat_to_attitude,
 AttitudeLaw.torque, Allocator.solve, MotorLead.command) on many random inputs and on
 the singular places each reference treats specially: the upright clamp, inverted flight
 with y_prev, thrust near zero and exactly zero, z_b along x_c, cos(theta) near zero,
-theta_e near 0 and pi, w_e -> 0, saturated and degenerate allocations. The fused
-``attitude_step`` is then run against MPCController.update on a real LinearMPC plan
-near the Eq. (45) reference, state (motor lead, y_prev) carried along. Finally: the hot
-path allocates nothing on the numba heap.
+theta_e near 0 and pi, w_e -> 0, saturated and degenerate allocations. The compiled step
+of MPCController (``mpc_step``) is then run against the Python chain of MPCController.update
+on a real LinearMPC plan near the Eq. (45) reference, state (motor lead, y_prev) carried
+along. Finally: the hot path allocates nothing on the numba heap.
 
 Agreement is judged against round-off bounds (tests/roundoff.py has the error model): RTOL
 of each quantity's natural scale (named below) where every factor of the chain is O(1),
@@ -25,14 +25,15 @@ from numba.core.runtime import _nrt_python as nrt
 from roundoff import (HAS_EXTENDED, U, allocation_tie, fsum_matvec, gamma, matvec_error,
                       sqrt_error)
 
-from quadmpc.control import _fast as F
-from quadmpc.control.allocation import AllocationError, Allocator
-from quadmpc.control.attitude import PAPER_LITERAL_GAINS, AttitudeGains, AttitudeLaw
-from quadmpc.control.controllers import MotorLead, MPCController
-from quadmpc.control.flatness import flat_to_attitude
+from quadmpc.control.allocation import AllocationError, Allocator, allocate_nb, mat4_vec
+from quadmpc.control.attitude import PAPER_LITERAL_GAINS, AttitudeGains, AttitudeLaw, attitude_torque_nb
+from quadmpc.control.controllers import MotorLead, MPCController, lead_core, mpc_step
+from quadmpc.control.flatness import flat_params, flat_to_attitude, flat_to_attitude_nb
 from quadmpc.control.mpc import MPCSettings, Plan
+from quadmpc.control.mpc.plan import plan_eval
+from quadmpc.interfaces import (KERNEL_NONFINITE, KERNEL_OK, SATURATED, THRUST, Measurement, command_buffers,
+                                measurement_buffers, reference_row)
 from quadmpc.references import AggressiveReference
-from quadmpc.sensors import Measurement
 from quadmpc.so3 import exp_so3, rotation_angle
 from quadmpc.vehicle import EGO_PLANNER, G, PAPER, Vehicle, x_layout
 
@@ -48,7 +49,7 @@ N_RANDOM = 400
 SEED = 5
 
 M = PAPER.mass
-FP = F.flat_params(M)
+FP = flat_params(M)
 
 
 def rel_err(fast, ref, floor):
@@ -78,13 +79,13 @@ def test_plan_eval_matches_plan_evaluate_inside_before_and_beyond_the_horizon():
     worst = 0.0
     for _ in range(60):
         plan = random_plan(rng)
-        pa = F.plan_arrays(plan)
+        pa = (plan.t0, plan.Ts, plan.states(), np.ascontiguousarray(plan.snaps))
         ks = np.arange(plan.N + 2)
         samples = plan.t0 + ks * plan.Ts            # samples, and round-off either side of them
         ts = np.concatenate([rng.uniform(plan.t0 - plan.Ts, plan.t0 + (plan.N + 2) * plan.Ts, 30),
                              samples, samples * (1 + 1e-15), samples - 1e-12])
         for t in ts:
-            F.plan_eval(t, *pa, *out)
+            plan_eval(t, *pa, *out)
             for fast, ref in zip(out, plan.evaluate(t)):
                 worst = max(worst, rel_err(fast, ref, RATE_FLOOR))
     assert worst <= RTOL, worst
@@ -96,7 +97,7 @@ def test_plan_eval_matches_plan_evaluate_inside_before_and_beyond_the_horizon():
 def flat_nb(a, j, s, yaw, yaw_rate, yaw_acc, y_prev):
     R, w, dw, eu = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
     yp = np.zeros(3) if y_prev is None else np.asarray(y_prev, float)
-    T, Td, Tdd = F.flat_to_attitude_nb(np.asarray(a, float), np.asarray(j, float), np.asarray(s, float),
+    T, Td, Tdd = flat_to_attitude_nb(np.asarray(a, float), np.asarray(j, float), np.asarray(s, float),
                                        yaw, yaw_rate, yaw_acc, FP.mass, yp, y_prev is not None,
                                        R, w, dw, eu, FP.g, FP.eps_axis, FP.eps_cos, FP.c_min)
     return T, Td, Tdd, R, w, dw, eu
@@ -458,7 +459,7 @@ def law_err(law, R, w, R_d, w_d, dw_d):
     """|compiled - Python| of the torque over its tolerance."""
     ref = law.torque(R, w, R_d, w_d, dw_d)
     out = np.empty(3)
-    F.attitude_torque_nb(R, w, R_d, w_d, dw_d, *F.law_params(law), out)
+    attitude_torque_nb(R, w, R_d, w_d, dw_d, law.params, out)
     return float(np.max(np.abs(out - ref))) / law_tolerance(law, R, w, R_d, w_d, dw_d)
 
 
@@ -541,7 +542,7 @@ def test_attitude_round_off_bound_holds_against_extended_precision(case):
         oracle = torque_ld(law, *args)
         tol = law_tolerance(law, *args, n_evaluations=1)
         out = np.empty(3)
-        F.attitude_torque_nb(*args, *F.law_params(law), out)
+        attitude_torque_nb(*args, law.params, out)
         for got in (law.torque(*args), out):
             diff = np.abs(np.asarray(got, float).astype(np.longdouble) - oracle).astype(float)
             worst = max(worst, float(np.max(diff)) / tol)
@@ -614,7 +615,7 @@ def allocation_speed_tolerance(alloc, arrays, b, omega_ref):
 @pytest.mark.parametrize("name", list(ALLOCATORS))
 def test_allocation_kernel_matches_allocator(name):
     alloc = ALLOCATORS[name]()
-    arrays = F.allocator_arrays(alloc)
+    arrays = alloc.arrays
     rng = np.random.default_rng([SEED, 20 + list(ALLOCATORS).index(name)])
     omega = np.empty(4)
     worst, n_sat, n_not_clip = 0.0, 0, 0
@@ -622,7 +623,7 @@ def test_allocation_kernel_matches_allocator(name):
     w_max = math.sqrt(hi)
     for b in _demands(alloc, rng, 5 * N_RANDOM):
         ref = alloc.solve(b[:3], b[3])
-        sat = F.allocate_nb(b[:3], b[3], *arrays, omega)
+        sat = allocate_nb(b[:3], b[3], arrays, omega)
         if sat != ref.saturated:
             assert allocation_tie(alloc.mixer_inv, b, lo, hi), b
         tol = allocation_speed_tolerance(alloc, arrays, b, ref.omega)
@@ -640,7 +641,7 @@ def test_allocation_tie_bound_holds_against_correctly_rounded_sums():
     on demands placed exactly on the motor limits. And it is not vacuous: a demand moved
     by a thousand times the bound off the limit is no tie."""
     alloc = Allocator(PAPER)
-    arrays = F.allocator_arrays(alloc)
+    arrays = alloc.arrays
     lo, hi = alloc.omega_sq_bounds
     rng = np.random.default_rng(SEED)
     D_inv = alloc.mixer_inv
@@ -649,7 +650,7 @@ def test_allocation_tie_bound_holds_against_correctly_rounded_sums():
         exact = fsum_matvec(D_inv, b)
         half = matvec_error(D_inv, b)
         assert np.all(np.abs(D_inv @ b - exact) <= half)
-        compiled = F._mat4_vec(arrays.D_inv, (b[0], b[1], b[2], b[3]))
+        compiled = mat4_vec(arrays.D_inv, (b[0], b[1], b[2], b[3]))
         assert np.all(np.abs(np.array(compiled) - exact) <= half)
         assert allocation_tie(D_inv, b, lo, hi)
     for i in range(4):   # one motor near its limit, the others mid-range
@@ -664,13 +665,13 @@ def test_allocation_tie_bound_holds_against_correctly_rounded_sums():
 
 def test_allocation_kernel_raises_as_the_allocator_does():
     alloc = Allocator(PAPER)
-    arrays = F.allocator_arrays(alloc)._replace(max_iter=0)
+    arrays = alloc.arrays._replace(max_iter=0)
     omega = np.empty(4)
-    assert not F.allocate_nb(np.zeros(3), PAPER.mass * G, *arrays, omega)   # no iteration needed
+    assert not allocate_nb(np.zeros(3), PAPER.mass * G, arrays, omega)   # no iteration needed
     with pytest.raises(AllocationError):
-        F.allocate_nb(np.array([5.0, 0.0, 0.0]), 10.0, *arrays, omega)
+        allocate_nb(np.array([5.0, 0.0, 0.0]), 10.0, arrays, omega)
     with pytest.raises(ValueError, match="finite"):
-        F.allocate_nb(np.array([np.nan, 0.0, 0.0]), 10.0, *F.allocator_arrays(alloc), omega)
+        allocate_nb(np.array([np.nan, 0.0, 0.0]), 10.0, alloc.arrays, omega)
 
 
 # ---------------------------------------------------------------------------------------
@@ -681,13 +682,13 @@ def test_motor_lead_kernel_matches_motor_lead(enabled):
     rng = np.random.default_rng(SEED)
     lead = MotorLead(PAPER, 5e-3, enabled=enabled)
     lead.reset(rng.uniform(PAPER.omega_min, PAPER.omega_max, 4))
-    rpm, rate, cmd = lead.rpm.copy(), lead.rate.copy(), np.empty(4)
-    lp = F.lead_params(lead)
+    rpm, rate = lead.rpm.copy(), lead.rate.copy()
+    lp = lead.params
     worst = 0.0
     for _ in range(N_RANDOM):
         des = rng.uniform(0.0, 1.2 * PAPER.omega_max, 4)
         ref = lead.command(des)
-        F.motor_lead_nb(des, rpm, rate, lp.decay, lp.enabled, lp.omega_min, lp.omega_max, lp.dt, cmd)
+        cmd = np.array(lead_core(des, rpm, rate, lp))
         worst = max(worst, rel_err(cmd, ref, PAPER.omega_max), rel_err(rpm, lead.rpm, PAPER.omega_max),
                     rel_err(rate, lead.rate, PAPER.omega_max / lead.dt))
     assert worst <= RTOL, worst
@@ -696,26 +697,53 @@ def test_motor_lead_kernel_matches_motor_lead(enabled):
 # ---------------------------------------------------------------------------------------
 # 6. The fused step against MPCController.update on a real plan
 # ---------------------------------------------------------------------------------------
+def _copy_state(state):
+    """A deep copy of a (nested) named tuple of arrays."""
+    return type(state)(*(np.array(v, copy=True) for v in state))
+
+
 class FusedRunner:
-    """Calls attitude_step with the state it keeps, as MPCController.update would."""
+    """Calls the controller's compiled step with a state of its own (a copy), as a compiled
+    loop would; the Python controller keeps its own, so the two chains run side by side."""
+
+    PLAN_FIELDS = ("plan_t", "plan_states", "plan_snaps", "info")
 
     def __init__(self, ctrl):
-        self.k = F.step_constants(ctrl)
-        self.rpm_pred, self.rpm_rate = ctrl.motors.rpm.copy(), ctrl.motors.rate.copy()
-        self.have_prev = ctrl._y_prev is not None
-        self.y_prev = np.zeros(3) if ctrl._y_prev is None else ctrl._y_prev.copy()
-        self.out = dict(rpm=np.empty(4), torque=np.empty(3), R_des=np.empty((3, 3)), w_des=np.empty(3),
-                        dw_des=np.empty(3), p_des=np.empty(3), v_des=np.empty(3), a_des=np.empty(3))
+        step = ctrl.compiled_step()
+        self.ctrl, self.kernel, self.k = ctrl, step.kernel, step.consts
+        self.state = _copy_state(step.state)
+        self.mb, self.buf = measurement_buffers(), command_buffers()
 
-    def step(self, t, meas, reference, plan):
-        r = reference.sample(t)
-        r_e = reference.sample(t + self.k.lead_time) if self.k.lead_time else r
-        thrust, sat = F.attitude_step(t, meas.R, meas.w, r.yaw, r.yaw_rate, r.yaw_acc,
-                                      r_e.yaw, r_e.yaw_rate, r_e.yaw_acc, *F.plan_arrays(plan),
-                                      self.have_prev, self.y_prev, self.rpm_pred, self.rpm_rate,
-                                      *self.out.values(), *self.k)
-        self.have_prev = True
-        return thrust, sat
+    @property
+    def rpm_pred(self):
+        return self.state.rpm_pred
+
+    @property
+    def rpm_rate(self):
+        return self.state.rpm_rate
+
+    @property
+    def y_prev(self):
+        return self.state.y_prev
+
+    @property
+    def out(self):
+        b = self.buf
+        return dict(rpm=b.rpm, torque=b.torque_B, R_des=b.R_WB_des, w_des=b.w_B_des, dw_des=b.dw_B_des,
+                    p_des=b.p_W_des, v_des=b.v_W_des, a_des=b.a_W_des)
+
+    def step(self, t, meas, reference, plan=None):
+        """One call; the controller's latest plan is copied in first (a compiled loop's ``plan``
+        hook writes it into the shared state)."""
+        for f in self.PLAN_FIELDS:
+            getattr(self.state, f)[...] = getattr(self.ctrl.state, f)
+        mb = self.mb
+        mb.p_W[:], mb.v_W[:], mb.a_W[:], mb.R_WB[:, :], mb.w_B[:] = meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B
+        code = self.kernel(float(t), mb, reference_row(reference, t, self.k.lead_time), self.k, self.state,
+                           self.buf)
+        if code != KERNEL_OK:
+            raise FloatingPointError(f"kernel code {code}")
+        return self.buf.scalars[THRUST], bool(self.buf.scalars[SATURATED])
 
 
 STEP_CONTROLLERS = {   # compiled=False: update() runs the Python chain the fused kernel must equal
@@ -733,9 +761,9 @@ def _measurement(rng, t, ref, far):
     s = ref.sample(t)
     R_d = flat_to_attitude(s.a, s.j, s.s, s.yaw, s.yaw_rate, s.yaw_acc, M).R
     tilt = rng.normal(size=3) * (1.0 if far else 0.05)
-    return Measurement(t=t, p=s.p + rng.normal(size=3) * 0.05, v=s.v + rng.normal(size=3) * 0.05,
-                       a=s.a + rng.normal(size=3) * 0.1, R=R_d @ exp_so3(tilt),
-                       w=rng.normal(size=3) * (3.0 if far else 0.1))
+    return Measurement(t=t, p_W=s.p + rng.normal(size=3) * 0.05, v_W=s.v + rng.normal(size=3) * 0.05,
+                       a_W=s.a + rng.normal(size=3) * 0.1, R_WB=R_d @ exp_so3(tilt),
+                       w_B=rng.normal(size=3) * (3.0 if far else 0.1))
 
 
 @pytest.mark.parametrize("name", list(STEP_CONTROLLERS))
@@ -767,24 +795,25 @@ def test_fused_step_matches_mpc_controller_on_a_real_plan(name):
             bounds = (ctrl.motors.reachable() if ctrl.motors.reachable_allocation
                       else ctrl.allocator.omega_sq_bounds)
             cmd = ctrl.update(t, meas, ref)
-            thrust, sat = fused.step(t, meas, ref, ctrl.plan_)
+            thrust, sat = fused.step(t, meas, ref)
             o = fused.out
             if sat != cmd.saturated:   # only where the demand is a tie with a motor limit
-                assert allocation_tie(ctrl.allocator.mixer_inv, np.append(cmd.torque, cmd.thrust), *bounds)
+                assert allocation_tie(ctrl.allocator.mixer_inv, np.append(cmd.torque_B, cmd.thrust), *bounds)
             n_sat += cmd.saturated
             worst["rpm"] = max(worst["rpm"], rel_err(o["rpm"], cmd.rpm, PAPER.omega_max))
             worst["thrust"] = max(worst["thrust"], rel_err(thrust, cmd.thrust, M * G))
             torque_scale = np.linalg.norm(PAPER.inertia, 2) * ctrl.attitude.gains.K_R * np.pi
             torque_tol = RTOL * torque_scale + law_singular_tolerance(
-                ctrl.attitude, meas.R, meas.w, cmd.R_des, cmd.w_des, cmd.dw_des)
-            worst["torque"] = max(worst["torque"], RTOL * float(np.max(np.abs(o["torque"] - cmd.torque)))
+                ctrl.attitude, meas.R_WB, meas.w_B, cmd.R_WB_des, cmd.w_B_des, cmd.dw_B_des)
+            worst["torque"] = max(worst["torque"], RTOL * float(np.max(np.abs(o["torque"] - cmd.torque_B)))
                                   / torque_tol)
-            worst["R_des"] = max(worst["R_des"], rel_err(o["R_des"], cmd.R_des, 1.0))
-            for k in ("w_des", "dw_des", "p_des", "v_des", "a_des"):
-                worst[k] = max(worst[k], rel_err(o[k], getattr(cmd, k), RATE_FLOOR))
+            worst["R_des"] = max(worst["R_des"], rel_err(o["R_des"], cmd.R_WB_des, 1.0))
+            for k, field in (("w_des", "w_B_des"), ("dw_des", "dw_B_des"), ("p_des", "p_W_des"),
+                             ("v_des", "v_W_des"), ("a_des", "a_W_des")):
+                worst[k] = max(worst[k], rel_err(o[k], getattr(cmd, field), RATE_FLOOR))
             worst["state"] = max(worst["state"], rel_err(fused.rpm_pred, ctrl.motors.rpm, PAPER.omega_max),
                                  rel_err(fused.rpm_rate, ctrl.motors.rate, PAPER.omega_max / dt),
-                                 rel_err(fused.y_prev, ctrl._y_prev, 1.0))
+                                 rel_err(fused.y_prev, ctrl.state.y_prev, 1.0))
         t_plan += Ts
     assert n_sat > 0
     assert max(worst.values()) <= RTOL, worst
@@ -796,13 +825,17 @@ def test_fused_step_raises_on_a_non_finite_torque_as_the_controller_does():
     rng = np.random.default_rng(SEED)
     ctrl.plan(0.0, _measurement(rng, 0.0, ref, far=False), ref)
     meas = _measurement(rng, 0.0, ref, far=False)
-    meas = Measurement(meas.t, meas.p, meas.v, meas.a, meas.R, np.array([np.inf, 0.0, 0.0]))
+    meas = Measurement(meas.t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, np.array([np.inf, 0.0, 0.0]))
     fused = FusedRunner(ctrl)
     rpm0 = fused.rpm_pred.copy()
+    python = MPCController(PAPER, compiled=False)
+    python.plan(0.0, Measurement(0.0, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, np.zeros(3)), ref)
     with pytest.raises(FloatingPointError), np.errstate(invalid="ignore"):
-        ctrl.update(0.0, meas, ref)
-    with pytest.raises(FloatingPointError):
-        fused.step(0.0, meas, ref, ctrl.plan_)
+        python.update(0.0, meas, ref)
+    with pytest.raises(FloatingPointError, match="non-finite torque"):
+        ctrl.update(0.0, meas, ref)                           # the compiled path, from Python
+    with pytest.raises(FloatingPointError, match=f"kernel code {KERNEL_NONFINITE}"):
+        fused.step(0.0, meas, ref)
     np.testing.assert_array_equal(fused.rpm_pred, rpm0)   # the motor state is untouched
 
 
@@ -812,13 +845,13 @@ def test_fused_step_raises_on_a_non_finite_torque_as_the_controller_does():
 @njit
 def _repeat_step(n, *args):
     for _ in range(n):
-        F.attitude_step(*args)
+        mpc_step(*args)
 
 
 @njit
 def _repeat_allocate(n, *args):
     for _ in range(n):
-        F.allocate_nb(*args)
+        allocate_nb(*args)
 
 
 def _allocations(fn, n, args):
@@ -842,10 +875,10 @@ def test_fused_step_and_saturated_allocation_allocate_nothing():
     ctrl.plan(0.0, _measurement(rng, 0.0, ref, far=False), ref)
     fused = FusedRunner(ctrl)
     meas = _measurement(rng, 0.0, ref, far=True)
-    step_args = (0.01, meas.R, meas.w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *F.plan_arrays(ctrl.plan_),
-                 True, fused.y_prev, fused.rpm_pred, fused.rpm_rate, *fused.out.values(), *fused.k)
-    alloc_args = (np.array([1.0, -2.0, 0.1]), 60.0, *F.allocator_arrays(ctrl.allocator), np.empty(4))
-    assert F.allocate_nb(*alloc_args)                       # saturated: the active set runs
+    fused.step(0.0, meas, ref)
+    step_args = (0.01, fused.mb, reference_row(ref, 0.01, fused.k.lead_time), fused.k, fused.state, fused.buf)
+    alloc_args = (np.array([1.0, -2.0, 0.1]), 60.0, ctrl.allocator.arrays, np.empty(4))
+    assert allocate_nb(*alloc_args)                       # saturated: the active set runs
     for fn, args in ((_repeat_step, step_args), (_repeat_allocate, alloc_args)):
         fn(1, *args)                                        # compile first
         assert _allocations(fn, 20, args) == _allocations(fn, 0, args), fn

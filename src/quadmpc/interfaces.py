@@ -1,0 +1,323 @@
+"""What controllers, simulators and integrations share (Fig. 2's arrows as types).
+
+A controller sees a :class:`Measurement` and answers a :class:`Command`; the loop that
+drives it (quadmpc's simulator, the compiled loop, RotorPy, a gymnasium environment)
+knows only the :class:`Controller` protocol below, never a concrete class. Frames and
+units are in the names, as in :mod:`quadmpc.plant`: ``_W`` world frame (z up), ``_B``
+body frame, ``R_WB`` the rotation from body to world.
+
+A controller may also hand a loop a :class:`CompiledStep`: its attitude-rate step as a
+numba kernel with its constants and state buffers, and a Python hook for its slow-rate
+part (the MPC's plan). Every compiled loop drives every controller through that one
+protocol; the kernel's calling convention is :data:`KERNEL_SIGNATURE`.
+
+Statuses and errors of a flight are here too, so that every loop reports the same strings.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementBuffers",
+           "ReferenceRow", "CommandBuffers", "command_buffers", "measurement_buffers",
+           "reference_row", "command_from_buffers", "run_compiled_step", "CHANNELS",
+           "ControllerError", "AllocationError", "KERNEL_OK", "KERNEL_NONFINITE", "KERNEL_ALLOCATION",
+           "KERNEL_ERRORS", "STATUS_OK", "controller_stopped", "THRUST", "SATURATED", "SOLVER_OK",
+           "SOLVE_MS", "MPC_FAILURES"]
+
+CHANNELS = ("position", "velocity", "acceleration", "attitude", "rate")
+"""The measured channels of Table 6, in the order of :attr:`Measurement.valid`."""
+
+_ALL_VALID = np.ones(len(CHANNELS), dtype=bool)
+_ALL_VALID.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a controller sees at time ``t`` (Table 6's channels, possibly with errors).
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    p_W, v_W, a_W : ndarray, shape (3,)
+        Position (m), velocity (m/s) and kinematic acceleration (m/s^2), world frame.
+    R_WB : ndarray, shape (3, 3)
+        Attitude, body to world.
+    w_B : ndarray, shape (3,)
+        Body rates, body frame, rad/s.
+    valid : ndarray of bool, shape (5,)
+        Per channel of :data:`CHANNELS`, whether a value arrived at this step. A channel
+        that is off (a sensor fault) is False and its values are NaN: the controller must
+        predict it or stop. A wrong value that arrived (garbage) is True: the sensor does
+        not know it is wrong.
+    """
+
+    t: float
+    p_W: np.ndarray
+    v_W: np.ndarray
+    a_W: np.ndarray
+    R_WB: np.ndarray
+    w_B: np.ndarray
+    valid: np.ndarray = field(default_factory=lambda: _ALL_VALID)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the attitude level returns, held until its next call.
+
+    Attributes
+    ----------
+    rpm : ndarray, shape (4,)
+        Commanded motor speeds, RPM.
+    thrust : float
+        Desired collective thrust, N.
+    torque_B : ndarray, shape (3,)
+        Desired body torque, N m.
+    R_WB_des : ndarray, shape (3, 3)
+        Desired attitude; ``w_B_des`` (rad/s), ``dw_B_des`` (rad/s^2) its body rates and
+        angular acceleration.
+    p_W_des, v_W_des, a_W_des : ndarray, shape (3,)
+        The position level's plan at this time (m, m/s, m/s^2); NaN without one.
+    solver_ok : bool
+        Whether the last position-level solve succeeded.
+    solve_ms : float
+        Wall time of the last position-level solve, ms (NaN if none).
+    saturated : bool
+        Whether the allocation sits at a motor limit.
+    mpc_failures : int
+        Failed position-level solves so far.
+    """
+
+    rpm: np.ndarray
+    thrust: float
+    torque_B: np.ndarray
+    R_WB_des: np.ndarray
+    w_B_des: np.ndarray
+    dw_B_des: np.ndarray
+    p_W_des: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    v_W_des: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    a_W_des: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    solver_ok: bool = True
+    solve_ms: float = float("nan")
+    saturated: bool = False
+    mpc_failures: int = 0
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The interface every controller implements (the paper's, the baselines, ours).
+
+    A loop calls ``reset`` before a flight, ``plan`` every ``plan_period`` seconds (the
+    position level, 20 Hz in Sec. 4.2; never if it is None) and ``update`` at every
+    attitude step (200 Hz). Both see the measurement and the reference; state a
+    controller keeps is cleared by ``reset``.
+
+    Attributes
+    ----------
+    name : str
+        The registry name (:mod:`quadmpc.control.registry`).
+    dt : float
+        The attitude step the controller was built for, s (its motor model and integrators
+        assume it); 5 ms by default (Sec. 4.2).
+    plan_period : float or None
+        Period of ``plan``, s; None for a controller without a slow-rate part; 50 ms by
+        default (Sec. 4.2).
+
+    A class that subclasses this protocol gets these defaults; one that only has the
+    methods is a controller too (``isinstance(c, Controller)`` is structural).
+    """
+
+    name: str = "controller"
+    dt: float = 5e-3
+    plan_period: float | None = 5e-2
+
+    def reset(self) -> None:
+        ...
+
+    def plan(self, t: float, meas: Measurement, reference: Any) -> None:
+        ...
+
+    def update(self, t: float, meas: Measurement, reference: Any) -> Command:
+        ...
+
+
+# ---------------------------------------------------------------------------------------
+# The compiled-step protocol
+# ---------------------------------------------------------------------------------------
+class MeasurementBuffers(NamedTuple):
+    """A :class:`Measurement` as the arrays a kernel reads (same fields; ``valid`` as 0/1)."""
+
+    p_W: np.ndarray
+    v_W: np.ndarray
+    a_W: np.ndarray
+    R_WB: np.ndarray
+    w_B: np.ndarray
+    valid: np.ndarray
+
+
+class ReferenceRow(NamedTuple):
+    """The reference at one attitude step, as a kernel reads it.
+
+    Attributes
+    ----------
+    D : ndarray, shape (5, 3)
+        Position and its derivatives up to snap at t, world frame (m ... m/s^4).
+    Y : ndarray, shape (3,)
+        Yaw, yaw rate, yaw acceleration at t (rad, rad/s, rad/s^2).
+    Y_lead : ndarray, shape (3,)
+        The same at ``t + CompiledStep.lead_time`` (equal to ``Y`` without a lead).
+    """
+
+    D: np.ndarray
+    Y: np.ndarray
+    Y_lead: np.ndarray
+
+
+THRUST, SATURATED, SOLVER_OK, SOLVE_MS, MPC_FAILURES = range(5)
+"""Slots of :attr:`CommandBuffers.scalars`."""
+
+
+class CommandBuffers(NamedTuple):
+    """A :class:`Command` as the arrays a kernel writes; ``scalars`` holds, at the slots
+    :data:`THRUST` ... :data:`MPC_FAILURES`, thrust (N), saturated (0/1), solver_ok (0/1),
+    solve_ms and mpc_failures."""
+
+    rpm: np.ndarray
+    torque_B: np.ndarray
+    R_WB_des: np.ndarray
+    w_B_des: np.ndarray
+    dw_B_des: np.ndarray
+    p_W_des: np.ndarray
+    v_W_des: np.ndarray
+    a_W_des: np.ndarray
+    scalars: np.ndarray
+
+
+def command_buffers():
+    """Fresh :class:`CommandBuffers` (the plan fields NaN, as a Command without a plan)."""
+    nan3 = lambda: np.full(3, np.nan)  # noqa: E731
+    return CommandBuffers(np.zeros(4), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), nan3(), nan3(),
+                          nan3(), np.array([0.0, 0.0, 1.0, np.nan, 0.0]))
+
+
+def measurement_buffers():
+    """Fresh :class:`MeasurementBuffers` (zeros, level, every channel valid)."""
+    return MeasurementBuffers(np.zeros(3), np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.ones(5))
+
+
+def _c(x, shape):
+    return np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(shape))
+
+
+def reference_row(reference, t, lead_time=0.0):
+    """The :class:`ReferenceRow` of a position reference at ``t`` (``reference.sample``)."""
+    s = reference.sample(t)
+    D = np.stack([s.p, s.v, s.a, s.j, s.s]).astype(float)
+    Y = np.array([s.yaw, s.yaw_rate, s.yaw_acc], dtype=float)
+    if lead_time:
+        e = reference.sample(t + lead_time)
+        return ReferenceRow(D, Y, np.array([e.yaw, e.yaw_rate, e.yaw_acc], dtype=float))
+    return ReferenceRow(D, Y, Y)
+
+
+def command_from_buffers(out):
+    """A :class:`Command` (copies) from the buffers a kernel wrote."""
+    sc = out.scalars
+    return Command(rpm=out.rpm.copy(), thrust=float(sc[THRUST]), torque_B=out.torque_B.copy(),
+                   R_WB_des=out.R_WB_des.copy(), w_B_des=out.w_B_des.copy(), dw_B_des=out.dw_B_des.copy(),
+                   p_W_des=out.p_W_des.copy(), v_W_des=out.v_W_des.copy(), a_W_des=out.a_W_des.copy(),
+                   solver_ok=bool(sc[SOLVER_OK]), solve_ms=float(sc[SOLVE_MS]), saturated=bool(sc[SATURATED]),
+                   mpc_failures=int(sc[MPC_FAILURES]))
+
+
+class CompiledStep(NamedTuple):
+    """A controller's attitude-rate step for compiled loops.
+
+    The kernel is a numba function with the calling convention
+    ``kernel(t, meas, ref, consts, state, out) -> code``: ``t`` float (s), ``meas`` a
+    :class:`MeasurementBuffers`, ``ref`` a :class:`ReferenceRow`, ``consts`` and ``state``
+    the two named tuples below, ``out`` a :class:`CommandBuffers` it writes; ``code`` is
+    :data:`KERNEL_OK` or an error code of :data:`KERNEL_ERRORS`. The kernel must be
+    compiled with ``cache=True``; loops call it through a function pointer, which cannot
+    carry an exception, so it must not raise: it reports errors by code.
+
+    Attributes
+    ----------
+    kernel : numba dispatcher
+        The step.
+    consts : NamedTuple
+        Constants (floats, ints, bools, arrays, nested named tuples), never written.
+    state : NamedTuple
+        Arrays the kernel and ``plan`` update in place: everything the controller carries
+        from one step to the next. They are the controller's own arrays, so after a
+        compiled flight the Python object holds the final state.
+    plan : callable or None
+        ``plan(t, meas, reference)``, the Python hook of the slow-rate part, called every
+        ``plan_period``; it writes what the kernel needs into ``state``. None: no slow part.
+    plan_period : float or None
+        s.
+    dt : float
+        The attitude step the kernel was built for, s.
+    lead_time : float
+        The kernel reads the reference's yaw at ``t + lead_time`` too (0: not).
+    preview : ndarray or None
+        Offsets (s) of the reference positions ``plan`` asks for at every call
+        (``reference.positions(t + preview)``), so a loop can tabulate them up front.
+    """
+
+    kernel: Callable
+    consts: tuple
+    state: tuple
+    plan: Callable | None
+    plan_period: float | None
+    dt: float
+    lead_time: float = 0.0
+    preview: np.ndarray | None = None
+
+
+# ---------------------------------------------------------------------------------------
+# Statuses and errors
+# ---------------------------------------------------------------------------------------
+STATUS_OK = "ok"
+"""The status of a flight flown to its end without a stop."""
+
+
+class ControllerError(FloatingPointError):
+    """A controller cannot produce a finite command (a non-finite torque, a failed solve it
+    cannot recover from); a loop ends the flight with :func:`controller_stopped`."""
+
+
+class AllocationError(RuntimeError):
+    """The allocation's active-set iteration did not terminate (never expected: a bug to report)."""
+
+
+KERNEL_OK = 0
+KERNEL_NONFINITE = 1
+KERNEL_ALLOCATION = 2
+KERNEL_ERRORS = {KERNEL_NONFINITE: (ControllerError, "attitude law produced a non-finite torque or thrust"),
+                 KERNEL_ALLOCATION: (AllocationError, "active-set allocation did not terminate; please report this")}
+"""Kernel return codes -> (exception class, message) of the Python path's error."""
+
+
+def controller_stopped(t, reason):
+    """The status of a flight a controller ended: ``controller stopped at t=... s: reason``."""
+    return f"controller stopped at t={t:.3f} s: {reason}"
+
+
+def run_compiled_step(step, t, meas, reference, meas_buf=None, out=None):
+    """One call of a :class:`CompiledStep`'s kernel from Python: the compiled path of a
+    controller's ``update`` in a Python loop (quadmpc's with ``fast_loop=False``, RotorPy, a
+    gymnasium environment). Raises the Python path's error for an error code."""
+    mb = meas_buf if meas_buf is not None else measurement_buffers()
+    mb.p_W[:], mb.v_W[:], mb.a_W[:] = meas.p_W, meas.v_W, meas.a_W
+    mb.R_WB[:, :], mb.w_B[:] = meas.R_WB, meas.w_B
+    mb.valid[:] = meas.valid
+    out = out if out is not None else command_buffers()
+    code = step.kernel(float(t), mb, reference_row(reference, t, step.lead_time), step.consts, step.state, out)
+    if code != KERNEL_OK:
+        cls, message = KERNEL_ERRORS[code]
+        raise cls(message)
+    return command_from_buffers(out)

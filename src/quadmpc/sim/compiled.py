@@ -1,0 +1,348 @@
+"""The closed loop of :func:`quadmpc.sim.simulate` with the attitude level compiled.
+
+:func:`simulate_compiled` flies the same flight as the Python loop (:mod:`quadmpc.sim.loop`)
+and returns the same :class:`~quadmpc.sim.FlightResult` (same log columns and rows, same
+status strings, same ``wall_time`` meaning), for any controller that offers a
+:class:`~quadmpc.interfaces.CompiledStep`, with the built-in sensor and the numba plant.
+``simulate`` takes this path by itself (``SimConfig(fast_loop=False)`` forces the Python loop).
+
+It knows controllers only through that protocol (never a class, never a private field):
+Python calls the step's slow-rate hook (``plan``, the MPC at 20 Hz) at the first attitude
+step of every plan period with that step's :class:`~quadmpc.interfaces.Measurement`; all
+else is one compiled call per period, :func:`_segment`: the period's attitude steps (state
+check, the true acceleration of Eq. 5, the measurement, the reference row, the
+controller's kernel, the motor-command check, the log row, the RK4 substeps) and then the
+first half of the next period's first step (check, acceleration, measurement), whose
+measurement Python hands to ``plan``, so ``plan`` and the kernel see the same measurement,
+as in the Python loop. A controller without a slow part flies in a single call.
+
+The kernel is passed to :func:`_segment` as a first-class function (a typed function
+pointer, ``numba.types.FunctionType``), so the loop is compiled once per type of the
+controller's constants and state and cached on disk, whatever the kernel; a new controller
+needs no change here.
+
+What is done beforehand so that the numbers are the Python loop's:
+
+* observation errors: the Python loop draws ``rng.uniform(-1, 1, size=15)`` at each
+  measured step from ``rng_streams(seed, 1)[0]``; here the whole flight's
+  ``(n_steps + 1, 15)`` block is drawn at once from the same generator (numpy fills it from
+  the same stream in C order, so row k holds step k's numbers; ``tests/test_loop.py``).
+* disturbances: the Python callables are evaluated per period at the RK4 stage times of
+  :meth:`Plant.disturbance_samples <quadmpc.plant.Plant.disturbance_samples>` (the same
+  function, the same times); their stage-0 samples are the log's ``f_ext``, ``tau_ext``.
+* the reference: the same :class:`~quadmpc.references.TabulatedReference` as the Python
+  loop; the positions ``plan`` previews (:attr:`CompiledStep.preview`) are tabulated for
+  every plan time in one vectorised call.
+
+The differences from the Python loop are round-off: numpy's ``@`` and ``dot`` go through
+whatever BLAS numpy meets, the compiled code sums left to right; ``tests/test_loop.py``
+states the bound and why.
+
+If the kernel reports an error code or raises, the progress counter tells Python the
+step, so the log keeps the rows written before it and the status is the Python loop's.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit, types, typeof
+from numba.experimental.function_type import _get_wrapper_address
+
+from .._nbvec import NB
+from ..interfaces import (KERNEL_ERRORS, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
+                          THRUST, AllocationError, Measurement, ReferenceRow, command_buffers, controller_stopped,
+                          measurement_buffers)
+from ..plant import Plant, acceleration_nb, rk4_steps
+from ..references import TabulatedReference
+from ..sensors import measure_nb, rng_streams
+from ..so3 import euler_zxy_nb, quat_to_rot_nb
+from . import log as L
+from .log import LOG_COLUMNS, FlightLog, FlightResult
+from .loop import plan_every
+
+__all__ = ["simulate_compiled"]
+
+# Return codes of _segment: the reasons of loop.check_state, the motor check, a kernel error
+_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL = 0, 1, 2, 3, 4, 5, 6
+
+
+@njit(**NB)
+def _check(x, lim, value):
+    """loop.check_state as a code; ``value[0]`` gets the speed or rate it reports."""
+    for i in range(17):
+        if not math.isfinite(x[i]):
+            return _NONFINITE
+    if max(abs(x[0]), abs(x[1]), abs(x[2])) > lim[0]:
+        return _POSITION
+    speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
+    if speed > lim[1]:
+        value[0] = speed
+        return _SPEED
+    rate = math.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12])
+    if rate > lim[2]:
+        value[0] = rate
+        return _RATE
+    return _OK
+
+
+@njit(**NB)
+def _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value):
+    """The first half of step ``k``: the state check (returns its code), Plant.acceleration
+    into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) into ``mb``; ``R`` gets the true
+    attitude."""
+    code = _check(x, lim, value)
+    if code != _OK:
+        return code
+    acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
+    quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
+    measure_nb(x, a_true, R, E[k], noisy, amp, mb)
+    return _OK
+
+
+@njit(**NB)
+def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
+             F, TAU, lim, n_sub, dt_phys, pc, log, prog, value):
+    """Steps ``k0 .. k1 - 1`` of the loop, then the first half of step ``k1``.
+
+    On entry ``mb`` holds step ``k0``'s measurement (the one ``plan`` saw) and ``x`` (17,)
+    the state at ``k0 dt_att``; on return ``mb`` holds step ``k1``'s (``k1 <= n_steps``).
+    ``k0 == k1`` only senses. ``F``, ``TAU`` (k1 - k0 + 1, 2 n_sub + 1, 3) are the
+    disturbance at the RK4 stage times of steps ``k0 .. k1``. ``prog[0]`` is set to each
+    step as it starts (the rows written are ``log[:prog[0]]`` if the kernel raises);
+    ``value[0]`` is the speed or rate a check reports, or the kernel's error code.
+    """
+    R, a_true = np.empty((3, 3)), np.empty(3)
+    for k in range(k0, k1):
+        prog[0] = k
+        s = k - k0
+        if k > k0:
+            code = _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+            if code != _OK:
+                return code
+        else:
+            quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
+            acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
+        t = k * dt_att
+        for i in range(5):
+            for j in range(3):
+                ref.D[i, j] = D[i, k, j]
+        for i in range(3):
+            ref.Y[i], ref.Y_lead[i] = Y[i, k], YL[i, k]
+        code = kernel(t, mb, ref, consts, state, out)
+        if code != KERNEL_OK:
+            value[0] = code
+            return _KERNEL
+        for i in range(4):
+            if not math.isfinite(out.rpm[i]):
+                return _BAD_RPM
+        r = log[k]
+        r[L.T_] = t
+        for i in range(13):
+            r[L.STATE + i] = x[i]
+        r[L.REF], r[L.REF + 1], r[L.REF + 2], r[L.REF + 3] = D[0, k, 0], D[0, k, 1], D[0, k, 2], Y[0, k]
+        for i in range(4):
+            r[L.RPM + i] = x[13 + i]
+            r[L.RPM_CMD + i] = out.rpm[i]
+        for i in range(3):
+            r[L.F_EXT + i] = F[s, 0, i]
+            r[L.TAU_EXT + i] = TAU[s, 0, i]
+            r[L.ACC + i] = a_true[i]
+            r[L.P_MEAS + i], r[L.V_MEAS + i], r[L.A_MEAS + i] = mb.p_W[i], mb.v_W[i], mb.a_W[i]
+            r[L.W_MEAS + i] = mb.w_B[i]
+            r[L.P_DES + i], r[L.V_DES + i], r[L.A_DES + i] = out.p_W_des[i], out.v_W_des[i], out.a_W_des[i]
+            r[L.W_DES + i], r[L.DW_DES + i] = out.w_B_des[i], out.dw_B_des[i]
+            r[L.TORQUE_CMD + i] = out.torque_B[i]
+        euler_zxy_nb(R, r, L.EULER)
+        euler_zxy_nb(mb.R_WB, r, L.EULER_MEAS)
+        euler_zxy_nb(out.R_WB_des, r, L.EULER_DES)
+        sc = out.scalars
+        r[L.THRUST_CMD] = sc[THRUST]
+        r[L.SOLVER_OK], r[L.SOLVE_MS] = sc[SOLVER_OK], sc[SOLVE_MS]
+        r[L.SATURATED], r[L.MPC_FAILURES] = sc[SATURATED], sc[MPC_FAILURES]
+        if k == n_steps:
+            return _OK
+        x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv, pc.D,
+                         pc.k_m, pc.omega_min, pc.omega_max)
+    prog[0] = k1
+    return _sense(k1, k1 - k0, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+
+
+class _KernelPointer:
+    """A kernel's compiled address for a signature, looked up once (numba's wrapper-address
+    protocol): handing the dispatcher itself to every call of :func:`_segment` would look its
+    compiled version up again each time (0.8 ms for these signatures). The call goes through
+    the kernel's C wrapper, which cannot carry an exception: kernels report errors by code."""
+
+    def __init__(self, kernel, sig):
+        self.kernel, self.address = kernel, _get_wrapper_address(kernel, sig)
+
+    def __wrapper_address__(self):
+        return self.address
+
+
+_ENTRY = {}
+"""Compiled _segment and kernel pointers per argument types: one function-pointer type for
+the kernel, so the loop's machine code is shared by every controller whose constants and
+state have these types, and cached on disk."""
+
+
+def _segment_for(args):
+    """(entry point of :func:`_segment`, kernel pointer) for ``args`` (the kernel first)."""
+    kernel = args[0]
+    arg_types = [typeof(a) for a in args[1:]]    # consts, state, mb, ref, out, k0, ...
+    consts, state, mb, ref, out = arg_types[:5]
+    ksig = types.int64(types.float64, mb, ref, consts, state, out)   # kernel(t, mb, ref, consts, state, out)
+    key = (kernel, ksig, tuple(arg_types))
+    found = _ENTRY.get(key)
+    if found is None:
+        sig = types.int64(types.FunctionType(ksig), *arg_types)
+        _segment.compile(sig)
+        found = _ENTRY[key] = (_segment.overloads[sig.args].entry_point, _KernelPointer(kernel, ksig))
+    return found
+
+
+def _reason(code, t, value, cfg):
+    """The status string of loop.check_state (codes 1-4), of the motor check (5), of a
+    kernel error (6)."""
+    if code == _NONFINITE:
+        return f"non-finite state at t={t:.3f} s"
+    if code == _POSITION:
+        return f"diverged at t={t:.3f} s: position beyond {cfg.max_position:g} m"
+    if code == _SPEED:
+        return f"diverged at t={t:.3f} s: speed {value:.3g} m/s above {cfg.max_speed:g}"
+    if code == _RATE:
+        return f"diverged at t={t:.3f} s: body rate {value:.3g} rad/s above {cfg.max_rate:g}"
+    if code == _KERNEL:
+        return controller_stopped(t, KERNEL_ERRORS[int(value)][1])
+    return controller_stopped(t, "non-finite motor command")
+
+
+def _lead_yaws(reference, lead_time, dt, n):
+    """(3, n) yaw, yaw rate, yaw acceleration at ``k dt + lead_time`` as the controller
+    samples them (``reference.sample``: the table on the grid, the reference off it)."""
+    Y = np.empty((3, n))
+    for k in range(n):
+        s = reference.sample(k * dt + lead_time)
+        Y[:, k] = s.yaw, s.yaw_rate, s.yaw_acc
+    return Y
+
+
+class _PreviewReference:
+    """The flight's :class:`~quadmpc.references.TabulatedReference` with the positions every
+    ``plan`` previews computed up front in one vectorised call.
+
+    ``plan`` at ``t`` asks ``positions(t + preview)``; that block is precomputed for each plan
+    time (the same floats, and ``positions`` is elementwise) and handed out only when the asked
+    times equal it bit for bit; other times go to the reference.
+    """
+
+    def __init__(self, tab, plan_times, preview):
+        self._tab = tab
+        self.duration = tab.duration
+        self.sample, self.yaws = tab.sample, tab.yaws
+        self._ts = plan_times[:, None] + np.asarray(preview, dtype=float)
+        self._pos = tab.positions(self._ts.ravel()).reshape(self._ts.shape + (3,))
+        self.i = 0  # the current plan
+
+    def positions(self, ts):
+        ts = np.asarray(ts, dtype=float)
+        if ts.shape == self._ts.shape[1:] and np.array_equal(ts, self._ts[self.i]):
+            return self._pos[self.i].copy()
+        return self._tab.positions(ts)
+
+
+def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed):
+    """:func:`quadmpc.sim.simulate` for a controller with a compiled step and the built-in
+    sensor, with the attitude level and the plant in one compiled call per plan period.
+
+    Parameters and result as :func:`~quadmpc.sim.simulate` (no ``sensor``): the same log
+    to round-off and the same status. ``reference`` must be a position reference
+    (``sample_many``); ``controller.compiled_step()`` must give a CompiledStep.
+    """
+    cfg = config
+    if cfg.plant_backend != "numba":
+        raise ValueError(f"simulate_compiled needs plant_backend 'numba', got {cfg.plant_backend!r}")
+    n_plan = plan_every(controller, cfg)
+    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend="numba")
+    n_sub = int(round(cfg.dt_attitude / cfg.dt_physics))
+    n_steps = int(round(cfg.t_final / cfg.dt_attitude))
+    dt = cfg.dt_attitude
+    reference = TabulatedReference(reference, 0.0, dt, n_steps + 1)
+    controller.reset()
+    step = controller.compiled_step()
+    if abs(step.dt - dt) > 1e-12 * dt:
+        raise ValueError(f"controller {controller.name!r}: its compiled step is built for {step.dt:g} s, "
+                         f"the loop steps {dt:g} s")
+    x = np.array(x0, dtype=float)
+    wall0 = time.perf_counter()
+
+    noisy = not noise.is_zero
+    if noisy:  # row k: the 15 numbers Sensor.measure draws at step k
+        E = rng_streams(seed, 1)[0].uniform(-1.0, 1.0, size=(n_steps + 1, 15))
+    else:
+        E = np.zeros((n_steps + 1, 15))
+    amp = noise.amplitudes()
+    plan_starts = np.arange(0, n_steps + 1, n_plan) if n_plan else np.array([0])
+    period = n_plan if n_plan else n_steps + 1
+    plan_ref = None
+    if step.plan is not None:
+        plan_ref = (_PreviewReference(reference, plan_starts * dt, step.preview) if step.preview is not None
+                    else reference)
+    D, Y = reference.D, reference.Y
+    YL = _lead_yaws(reference, step.lead_time, dt, n_steps + 1) if step.lead_time else Y
+    quiet = disturbance.force_W is None and disturbance.torque_B is None
+    n_stage = 2 * n_sub + 1
+    zeros = np.zeros((period + 1, n_stage, 3))
+
+    def stage_samples(k0, k1):  # force and torque of steps k0 .. k1 at their RK4 stage times
+        if quiet:
+            return zeros, zeros
+        F, TAU = np.empty((k1 - k0 + 1, n_stage, 3)), np.empty((k1 - k0 + 1, n_stage, 3))
+        for s, k in enumerate(range(k0, k1 + 1)):
+            F[s], TAU[s] = plant.disturbance_samples(k * dt, n_sub)
+        return F, TAU
+
+    mb = measurement_buffers()
+    ref_row = ReferenceRow(np.zeros((5, 3)), np.zeros(3), np.zeros(3))
+    out = command_buffers()
+    log = np.empty((n_steps + 1, len(LOG_COLUMNS)))
+    prog = np.zeros(1, dtype=np.int64)
+    value = np.zeros(1)
+    lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate))
+    head = (step.kernel, step.consts, step.state, mb, ref_row, out)
+    fixed = (n_steps, dt, x, E, noisy, amp, D, Y, YL)
+    tail = (lim, n_sub, float(cfg.dt_physics), plant.constants, log, prog, value)
+    seg, pointer = _segment_for(head + (0, 0) + fixed + stage_samples(0, 0) + tail)
+    head = (pointer,) + head[1:]
+
+    status, n_rows = STATUS_OK, n_steps + 1
+    code = seg(*head, 0, 0, *fixed, *stage_samples(0, 0), *tail)  # senses step 0
+    for i_plan, k0 in enumerate(plan_starts):
+        if code != _OK:  # the check of step prog[0] (k0) failed
+            break
+        t = k0 * dt
+        if step.plan is not None:
+            meas = Measurement(t, mb.p_W.copy(), mb.v_W.copy(), mb.a_W.copy(), mb.R_WB.copy(), mb.w_B.copy(),
+                               mb.valid.astype(bool))
+            if isinstance(plan_ref, _PreviewReference):
+                plan_ref.i = i_plan
+            try:
+                step.plan(t, meas, plan_ref)
+            except (FloatingPointError, AllocationError) as e:
+                status, n_rows = controller_stopped(t, e), int(k0)
+                break
+        k1 = min(int(k0) + period, n_steps + 1)
+        try:
+            code = seg(*head, int(k0), k1, *fixed, *stage_samples(int(k0), min(k1, n_steps)), *tail)
+        except (FloatingPointError, AllocationError) as e:  # raised by the kernel at step prog[0]
+            k = int(prog[0])
+            status, n_rows = controller_stopped(k * dt, e), k
+            break
+    if code != _OK and status == STATUS_OK:
+        k = int(prog[0])
+        status, n_rows = _reason(code, k * dt, float(value[0]), cfg), k
+    wall = time.perf_counter() - wall0
+    data = log[:n_rows] if n_rows == len(log) else log[:n_rows].copy()
+    return FlightResult(FlightLog(data), status, getattr(controller, "name", ""), wall)
