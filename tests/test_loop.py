@@ -35,7 +35,23 @@ per-step bound times the loop's gain from a disturbance of one step to the state
 transients). 1e-14 x 1e3 = 1e-11 leaves three orders to 1e-8; measured worst on every
 OpenBLAS kernel and numba target tried: 4e-12 (docs/design.md "Portable tests")."""
 
+SENSITIVITY_FACTOR = 10.0
+"""Where a closed loop amplifies round-off more than the 1e3 above (proposed-tuned's and
+mpc-pid's saturated transients with observation errors: a perturbation of 4 ulp of the start
+grows to 1e-8 and 1e-7 of a column's scale in 3 s), the tolerance is this factor times the
+loop's own measured amplification: the largest difference between the compiled flight and
+the same flight started 4 ulp away (:func:`perturbed_flights`). Measured, the two loops'
+difference is at most 1.8 times that amplification for every registered controller."""
+
 _COMPARED = [i for i, c in enumerate(LOG_COLUMNS) if c not in ("solve_ms", "saturated")]
+
+U = 2.0 ** -53
+
+
+def perturbed_start(x0, seed):
+    """``x0`` with every entry moved by 4 ulp, in random directions."""
+    rng = np.random.default_rng(seed)
+    return x0 + 4 * U * np.abs(x0) * rng.choice([-1.0, 1.0], x0.size)
 
 
 def _saturation_ties(log, vehicle, reachable):
@@ -61,7 +77,10 @@ def _saturation_ties(log, vehicle, reachable):
     return ties
 
 
-def _assert_same_log(fast, slow, vehicle=PAPER, reachable=False):
+def _assert_same_log(fast, slow, vehicle=PAPER, reachable=False, perturbed=()):
+    """The two loops' logs agree column by column to LOOP_RTOL of the column's scale, or to
+    SENSITIVITY_FACTOR times the difference between ``fast`` and the ``perturbed`` flights
+    (the same compiled flight from a start 4 ulp away), whichever is larger."""
     assert fast.log.columns == slow.log.columns
     assert fast.log.data.shape == slow.log.data.shape
     differ = fast.log["saturated"] != slow.log["saturated"]
@@ -69,13 +88,16 @@ def _assert_same_log(fast, slow, vehicle=PAPER, reachable=False):
         assert np.all(_saturation_ties(slow.log, vehicle, reachable)[differ]), "saturated differs off a tie"
     for i in _COMPARED:
         a, b = fast.log.data[:, i], slow.log.data[:, i]
+        amplified = max((float(np.nanmax(np.abs(a - p.log.data[:len(a), i]))) for p in perturbed if
+                         len(p.log) == len(a)), default=0.0)
         assert np.array_equal(np.isnan(a), np.isnan(b)), LOG_COLUMNS[i]
         ok = ~np.isnan(b)
         if not ok.any():
             continue
         scale = np.max(np.abs(b[ok]))
         err = np.max(np.abs(a[ok] - b[ok]))
-        assert err <= LOOP_RTOL * scale, f"{LOG_COLUMNS[i]}: {err:.3g} above {LOOP_RTOL:g} x {scale:.3g}"
+        tol = max(LOOP_RTOL * scale, SENSITIVITY_FACTOR * amplified)
+        assert err <= tol, f"{LOG_COLUMNS[i]}: {err:.3g} above {tol:.3g} (scale {scale:.3g}, amplified {amplified:.3g})"
 
 
 def _both(run):

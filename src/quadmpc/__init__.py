@@ -1,5 +1,39 @@
 """quadmpc: the LMPC + robust SO(3) quadrotor controller of Xu et al. (Drones 2023, 7, 557).
 
-Implemented, verified against independent numerics, and reproduced in simulation.
+Implemented, verified against independent numerics, and reproduced in simulation. The
+front door::
+
+    import quadmpc
+    vehicle = quadmpc.load_vehicle("my_quad.toml")          # or quadmpc.Vehicle(...)
+    ref = quadmpc.load_waypoints_csv("waypoints.csv")
+    result = quadmpc.simulate(vehicle, quadmpc.make_controller("proposed", vehicle), ref)
+    print(result.status, result.log["x"])                   # a column as a numpy array
+    r = quadmpc.run_scenario("aggressive", "proposed")      # the paper's Sec. 4.2.1
+
+Everything is imported on first use, so ``import quadmpc`` itself is light.
 """
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "simulate": "quadmpc.sim", "SimConfig": "quadmpc.sim",
+    "make_controller": "quadmpc.control.registry", "CONTROLLER_NAMES": "quadmpc.control.registry",
+    "Vehicle": "quadmpc.vehicle", "load_vehicle": "quadmpc.vehicle",
+    "run_scenario": "quadmpc.scenarios", "SCENARIOS": "quadmpc.scenarios",
+    "load_waypoints_csv": "quadmpc.references",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'quadmpc' has no attribute {name!r}")
+    import importlib
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_EXPORTS))

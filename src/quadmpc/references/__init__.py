@@ -13,11 +13,13 @@ their derivatives: position up to snap (the MPC of Sec. 3.1 plans snap, and Eqs.
   interpolating B-spline, so snap is continuous; outside the waypoint times they hold the
   first / last waypoint with zero derivatives.
 * :mod:`.files`: waypoints from a CSV file.
+* :mod:`.feasibility`: whether a vehicle can fly a reference (the thrust it needs).
 
 Units: s, m, rad throughout; world frame with z up.
 """
 from .base import AttitudeSample, InvalidReferenceError, Reference, ReferenceSample, TabulatedReference
 from .closed_form import AggressiveReference, AttitudeReference, HelixReference, LemniscateReference
+from .feasibility import reference_warning, required_thrust_acceleration
 from .files import load_waypoints_csv
 from .splines import SPLINE_DEGREE, YAW_SPLINE_DEGREE, AcrobaticLoopReference, WaypointReference
 
@@ -25,5 +27,6 @@ __all__ = [
     "ReferenceSample", "TabulatedReference", "AttitudeSample", "Reference", "InvalidReferenceError",
     "AggressiveReference", "LemniscateReference", "HelixReference",
     "AcrobaticLoopReference", "WaypointReference", "AttitudeReference",
-    "load_waypoints_csv", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE",
+    "load_waypoints_csv", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE", "reference_warning",
+    "required_thrust_acceleration",
 ]
