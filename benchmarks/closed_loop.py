@@ -1,9 +1,9 @@
-"""Wall time of a closed-loop flight: the compiled loop against the Python loop (issue 5).
+"""Wall time of a closed-loop flight: the compiled loop against the Python loop.
 
 Run with ``python benchmarks/closed_loop.py [--repeat 5] [--t-final 20]``. The
 ``proposed`` controller flies the ``aggressive`` scenario (Eq. 45, PAPER vehicle,
 1 ms RK4, 200 Hz attitude level, 20 Hz MPC) through
-:func:`quadmpc._loop.simulate_compiled` (``SimConfig(fast_loop=True)``, the default)
+:func:`quadmpc.sim.compiled.simulate_compiled` (``SimConfig(fast_loop=True)``, the default)
 and through the Python loop of :func:`quadmpc.sim.simulate` (``fast_loop=False``),
 after a short warm-up flight that compiles or loads the numba kernels (its time is
 printed separately). Printed per loop, over ``--repeat`` flights: the median and the
@@ -12,8 +12,9 @@ set-up are outside it, as in ``simulate``) and the real-time factor, simulated s
 per wall-clock second, of the median. The 1-minute load average is printed before and
 after: the machine is shared, and a busy neighbour slows every number here.
 
-Not a test: timings depend on the machine and its load. Issue 5's target: a 20 s
-flight in at most 0.2 s, a real-time factor of 100 or more.
+Not a test: timings depend on the machine and its load. The requirement: a 20 s flight in
+at most 0.2 s, a real-time factor of 100 or more (``quadmpc bench`` reports it for every
+registered controller).
 """
 from __future__ import annotations
 
