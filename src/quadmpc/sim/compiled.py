@@ -6,15 +6,15 @@ status strings, same ``wall_time`` meaning), for any controller that offers a
 :class:`~quadmpc.interfaces.CompiledStep`, with the built-in sensor and the numba plant.
 ``simulate`` takes this path by itself (``SimConfig(fast_loop=False)`` forces the Python loop).
 
-It knows controllers only through that protocol (never a class, never a private field):
-Python calls the step's slow-rate hook (``plan``, the MPC at 20 Hz) at the first attitude
-step of every plan period with that step's :class:`~quadmpc.interfaces.Measurement`; all
-else is one compiled call per period, :func:`_segment`: the period's attitude steps (state
-check, the true acceleration of Eq. 5, the measurement, the reference row, the
-controller's kernel, the motor-command check, the log row, the RK4 substeps) and then the
-first half of the next period's first step (check, acceleration, measurement), whose
-measurement Python hands to ``plan``, so ``plan`` and the kernel see the same measurement,
-as in the Python loop. A controller without a slow part flies in a single call.
+It knows controllers only through that protocol (never a class, never a private field). The
+whole flight is one compiled call, :func:`_segment`: per attitude step the state check, the
+true acceleration of Eq. (5), the measurement, at the first step of every plan period the
+step's slow-rate hook (``plan``, the MPC at 20 Hz: Python, called back from the compiled loop
+through ``numba.objmode`` with that step's :class:`~quadmpc.interfaces.Measurement`, 2 us a
+call), the reference row, the controller's kernel, the motor-command check, the log row and
+the RK4 substeps; so ``plan`` and the kernel see the same measurement, as in the Python loop.
+Calling back costs less than entering the compiled loop once per period did (unboxing the
+constants and state: 35 us a period).
 
 The kernel is passed to :func:`_segment` as a first-class function (a typed function
 pointer, ``numba.types.FunctionType``), so the loop is compiled once per type of the
@@ -27,8 +27,8 @@ What is done beforehand so that the numbers are the Python loop's:
   measured step from ``rng_streams(seed, 1)[0]``; here the whole flight's
   ``(n_steps + 1, 15)`` block is drawn at once from the same generator (numpy fills it from
   the same stream in C order, so row k holds step k's numbers; ``tests/test_loop.py``).
-* disturbances: the Python callables are evaluated per period at the RK4 stage times of
-  :meth:`Plant.disturbance_samples <quadmpc.plant.Plant.disturbance_samples>` (the same
+* disturbances: the Python callables are evaluated beforehand at every step's RK4 stage times
+  (:meth:`Plant.disturbance_samples <quadmpc.plant.Plant.disturbance_samples>`: the same
   function, the same times); their stage-0 samples are the log's ``f_ext``, ``tau_ext``.
 * the reference: the same :class:`~quadmpc.references.TabulatedReference` as the Python
   loop; the positions ``plan`` previews (:attr:`CompiledStep.preview`) are tabulated for
@@ -38,8 +38,9 @@ The differences from the Python loop are round-off: numpy's ``@`` and ``dot`` go
 whatever BLAS numpy meets, the compiled code sums left to right; ``tests/test_loop.py``
 states the bound and why.
 
-If the kernel reports an error code or raises, the progress counter tells Python the
-step, so the log keeps the rows written before it and the status is the Python loop's.
+If the kernel reports an error code or the plan hook fails, the progress counter tells
+Python the step, so the log keeps the rows written before it and the status is the Python
+loop's.
 """
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ import math
 import time
 
 import numpy as np
-from numba import njit, types, typeof
+from numba import njit, objmode, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
 from .._nbvec import NB
@@ -65,7 +66,7 @@ from .loop import plan_every
 __all__ = ["simulate_compiled"]
 
 # Return codes of _segment: the reasons of loop.check_state, the motor check, a kernel error
-_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL = 0, 1, 2, 3, 4, 5, 6
+_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL, _HOOK = 0, 1, 2, 3, 4, 5, 6, 7
 
 
 @njit(**NB)
@@ -97,33 +98,35 @@ def _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value):
         return code
     acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
-    measure_nb(x, a_true, R, E[k], noisy, amp, mb)
+    measure_nb(x, a_true, R, E[k if noisy else 0], noisy, amp, mb)
     return _OK
 
 
-@njit(**NB)
-def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
-             F, TAU, lim, n_sub, dt_phys, pc, log, prog, value):
-    """Steps ``k0 .. k1 - 1`` of the loop, then the first half of step ``k1``.
+_HOOKS = {}
+"""The plan hooks of the flights in progress, by id (the compiled loop passes the id)."""
 
-    On entry ``mb`` holds step ``k0``'s measurement (the one ``plan`` saw) and ``x`` (17,)
-    the state at ``k0 dt_att``; on return ``mb`` holds step ``k1``'s (``k1 <= n_steps``).
-    ``k0 == k1`` only senses. ``F``, ``TAU`` (k1 - k0 + 1, 2 n_sub + 1, 3) are the
-    disturbance at the RK4 stage times of steps ``k0 .. k1``. ``prog[0]`` is set to each
-    step as it starts (the rows written are ``log[:prog[0]]`` if the kernel raises);
-    ``value[0]`` is the speed or rate a check reports, or the kernel's error code.
-    """
+
+def _run_hook(hook_id, k):
+    """The plan hook of flight ``hook_id`` at step ``k`` (called from the compiled loop)."""
+    return _HOOKS[hook_id](k)
+
+
+@njit(**NB)
+def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
+             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value):
+    """The whole flight: steps 0 .. n_steps; the plan hook (Python) at every n_plan-th step."""
     R, a_true = np.empty((3, 3)), np.empty(3)
-    for k in range(k0, k1):
+    for k in range(n_steps + 1):
         prog[0] = k
-        s = k - k0
-        if k > k0:
-            code = _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
-            if code != _OK:
-                return code
-        else:
-            quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
-            acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
+        s = 0 if quiet else k
+        code = _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+        if code != _OK:
+            return code
+        if n_plan > 0 and k % n_plan == 0:
+            with objmode(hc="int64"):
+                hc = _run_hook(hook_id, k)
+            if hc != 0:
+                return _HOOK
         t = k * dt_att
         for i in range(5):
             for j in range(3):
@@ -165,8 +168,7 @@ def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E,
             return _OK
         x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv, pc.D,
                          pc.k_m, pc.omega_min, pc.omega_max)
-    prog[0] = k1
-    return _sense(k1, k1 - k0, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+    return _OK
 
 
 class _KernelPointer:
@@ -255,7 +257,7 @@ class _PreviewReference:
 
 def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed):
     """:func:`quadmpc.sim.simulate` for a controller with a compiled step and the built-in
-    sensor, with the attitude level and the plant in one compiled call per plan period.
+    sensor: the whole flight in one compiled call, the plan hook called back from it.
 
     Parameters and result as :func:`~quadmpc.sim.simulate` (no ``sensor``): the same log
     to round-off and the same status. ``reference`` must be a position reference
@@ -282,10 +284,9 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     if noisy:  # row k: the 15 numbers Sensor.measure draws at step k
         E = rng_streams(seed, 1)[0].uniform(-1.0, 1.0, size=(n_steps + 1, 15))
     else:
-        E = np.zeros((n_steps + 1, 15))
+        E = np.zeros((1, 15))
     amp = noise.amplitudes()
     plan_starts = np.arange(0, n_steps + 1, n_plan) if n_plan else np.array([0])
-    period = n_plan if n_plan else n_steps + 1
     plan_ref = None
     if step.plan is not None:
         plan_ref = (_PreviewReference(reference, plan_starts * dt, step.preview) if step.preview is not None
@@ -294,16 +295,12 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     YL = _lead_yaws(reference, step.lead_time, dt, n_steps + 1) if step.lead_time else Y
     quiet = disturbance.force_W is None and disturbance.torque_B is None
     n_stage = 2 * n_sub + 1
-    zeros = np.zeros((period + 1, n_stage, 3))
-
-    def stage_samples(k0, k1):  # force and torque of steps k0 .. k1 at their RK4 stage times
-        if quiet:
-            return zeros, zeros
-        F, TAU = np.empty((k1 - k0 + 1, n_stage, 3)), np.empty((k1 - k0 + 1, n_stage, 3))
-        for s, k in enumerate(range(k0, k1 + 1)):
-            F[s], TAU[s] = plant.disturbance_samples(k * dt, n_sub)
-        return F, TAU
-
+    if quiet:
+        F = TAU = np.zeros((1, n_stage, 3))
+    else:
+        F, TAU = np.empty((n_steps + 1, n_stage, 3)), np.empty((n_steps + 1, n_stage, 3))
+        for k in range(n_steps + 1):
+            F[k], TAU[k] = plant.disturbance_samples(k * dt, n_sub)
     mb = measurement_buffers()
     ref_row = ReferenceRow(np.zeros((5, 3)), np.zeros(3), np.zeros(3))
     out = command_buffers()
@@ -311,36 +308,36 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     prog = np.zeros(1, dtype=np.int64)
     value = np.zeros(1)
     lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate))
-    head = (step.kernel, step.consts, step.state, mb, ref_row, out)
-    fixed = (n_steps, dt, x, E, noisy, amp, D, Y, YL)
-    tail = (lim, n_sub, float(cfg.dt_physics), plant.constants, log, prog, value)
-    seg, pointer = _segment_for(head + (0, 0) + fixed + stage_samples(0, 0) + tail)
-    head = (pointer,) + head[1:]
+    failure = []
 
-    status, n_rows = STATUS_OK, n_steps + 1
-    code = seg(*head, 0, 0, *fixed, *stage_samples(0, 0), *tail)  # senses step 0
-    for i_plan, k0 in enumerate(plan_starts):
-        if code != _OK:  # the check of step prog[0] (k0) failed
-            break
-        t = k0 * dt
-        if step.plan is not None:
-            meas = Measurement(t, mb.p_W.copy(), mb.v_W.copy(), mb.a_W.copy(), mb.R_WB.copy(), mb.w_B.copy(),
-                               mb.valid.astype(bool))
-            if isinstance(plan_ref, _PreviewReference):
-                plan_ref.i = i_plan
-            try:
-                step.plan(t, meas, plan_ref)
-            except (FloatingPointError, AllocationError) as e:
-                status, n_rows = controller_stopped(t, e), int(k0)
-                break
-        k1 = min(int(k0) + period, n_steps + 1)
+    def hook(k):
+        t = k * dt
+        meas = Measurement(t, mb.p_W.copy(), mb.v_W.copy(), mb.a_W.copy(), mb.R_WB.copy(), mb.w_B.copy(),
+                           mb.valid.astype(bool))
+        if isinstance(plan_ref, _PreviewReference):
+            plan_ref.i = k // n_plan
         try:
-            code = seg(*head, int(k0), k1, *fixed, *stage_samples(int(k0), min(k1, n_steps)), *tail)
-        except (FloatingPointError, AllocationError) as e:  # raised by the kernel at step prog[0]
-            k = int(prog[0])
-            status, n_rows = controller_stopped(k * dt, e), k
-            break
-    if code != _OK and status == STATUS_OK:
+            step.plan(t, meas, plan_ref)
+        except (FloatingPointError, AllocationError) as e:
+            failure.append(controller_stopped(t, e))
+            return 1
+        return 0
+
+    hook_id = id(hook)
+    _HOOKS[hook_id] = hook
+    args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if step.plan else 0, n_steps,
+            dt, x, E, noisy, amp, D, Y, YL, F, TAU, quiet, lim, n_sub, float(cfg.dt_physics), plant.constants,
+            log, prog, value)
+    seg, pointer = _segment_for(args)
+    status, n_rows = STATUS_OK, n_steps + 1
+    try:
+        code = seg(pointer, *args[1:])
+    finally:
+        del _HOOKS[hook_id]
+    if code == _HOOK:
+        k = int(prog[0])
+        status, n_rows = failure[0], k
+    elif code != _OK:
         k = int(prog[0])
         status, n_rows = _reason(code, k * dt, float(value[0]), cfg), k
     wall = time.perf_counter() - wall0
