@@ -270,6 +270,7 @@ class MPCController(_CascadeBase):
         self.compiled = bool(compiled)
         self._step = None
         self._plan_out = tuple(np.empty(3) for _ in range(5))
+        self._offsets = mpc_settings.Ts * np.arange(1, mpc_settings.N + 1)   # the horizon's sample times
 
     def reset(self):
         super().reset()
@@ -293,8 +294,7 @@ class MPCController(_CascadeBase):
         return (a_plan if self.accel_source == "plan" else meas.a_W), j0
 
     def _horizon(self, t):
-        st = self.mpc.settings
-        return t + st.Ts * np.arange(1, st.N + 1)
+        return t + self._offsets
 
     def _accel_offset(self):
         """A known external acceleration for the MPC's bounds (none here; the observer's)."""

@@ -250,7 +250,7 @@ class _PreviewReference:
 
     def positions(self, ts):
         ts = np.asarray(ts, dtype=float)
-        if ts.shape == self._ts.shape[1:] and np.array_equal(ts, self._ts[self.i]):
+        if ts.shape == self._ts.shape[1:] and (ts == self._ts[self.i]).all():
             return self._pos[self.i].copy()
         return self._tab.positions(ts)
 
