@@ -1,0 +1,38 @@
+"""quadmpc as a gymnasium environment, with its controllers as experts (``pip install 'quadmpc[gym]'``).
+
+Importing this package registers two ids::
+
+    import gymnasium, quadmpc.gym
+    env = gymnasium.make("quadmpc/Track-v0", action_mode="ctbr")     # Eq. (45) by default
+    obs, info = env.reset(seed=0, options={"scenario": "lemniscate"})
+    expert = quadmpc.gym.ExpertPolicy(env, controller="proposed")
+    obs, reward, terminated, truncated, info = env.step(expert(obs, info))
+
+* ``quadmpc/Track-v0``: a reference to track, ``aggressive`` (Eq. 45) unless the options say
+  otherwise (a scenario, a waypoint file, a reference object).
+* ``quadmpc/Hover-v0``: hold (0, 0, 1) m for 5 s from a random start (:data:`tasks.HOVER_SPREAD`).
+
+:mod:`.env` documents the observation, the actions, the episode's end and the reward;
+:mod:`.expert` the expert; docs/design.md "Gymnasium environment" the decisions.
+"""
+from __future__ import annotations
+
+import gymnasium
+
+from .env import (ACTION_MODES, ENVELOPE, ObservationLayout, QuadrotorEnv, RewardWeights, lost_status,
+                  measurement_from_info, observation_layout)
+from .expert import ExpertPolicy
+from .tasks import HOVER_SPREAD, TASK_OPTIONS, HoverReference, StartSpread, Task, build_task
+
+__all__ = ["QuadrotorEnv", "ExpertPolicy", "ACTION_MODES", "ENVELOPE", "RewardWeights", "ObservationLayout",
+           "observation_layout", "measurement_from_info", "lost_status", "StartSpread", "HoverReference", "Task",
+           "TASK_OPTIONS", "build_task", "HOVER_SPREAD", "ENV_IDS"]
+
+ENV_IDS = ("quadmpc/Track-v0", "quadmpc/Hover-v0")
+"""The ids this package registers."""
+
+_ENTRY = "quadmpc.gym.env:QuadrotorEnv"
+if ENV_IDS[0] not in gymnasium.registry:
+    gymnasium.register(ENV_IDS[0], entry_point=_ENTRY, kwargs={"options": {"scenario": "aggressive"}})
+if ENV_IDS[1] not in gymnasium.registry:
+    gymnasium.register(ENV_IDS[1], entry_point=_ENTRY, kwargs={"options": {}, "start_spread": HOVER_SPREAD})

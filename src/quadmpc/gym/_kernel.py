@@ -1,0 +1,417 @@
+"""The environment's step as one compiled call (numba).
+
+:func:`env_step` does, for one attitude step of length ``dt`` (5 ms by default):
+
+1. the command from the action: ``motors``, the min-max map onto [omega_min, omega_max];
+   ``ctbr``, the collective thrust and body rates through the inner rate loop
+   (:func:`rate_loop_torque`), the allocation of Eq. (43) (``allocate_core``) and the motor
+   lead (``lead_core``, from the motors' speeds);
+2. the plant's RK4 substeps (``rk4_steps``, the one compiled plant);
+3. at the new time: the state checks (the order and limits of
+   :func:`quadmpc.sim.loop.check_state`, then the envelope), the acceleration of Eq. (5)
+   (``acceleration_nb``), the measurement (``measure_nb``, the one compiled sensor, with the
+   step's pre-drawn uniforms), the observation, the info numbers and the reward terms.
+
+:func:`env_observe` is step 3 alone (``reset``). Nothing here raises: codes are returned, as
+in the compiled loop, and the Python side turns them into the loops' status strings.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, types
+from numba.experimental import structref
+
+from .._nbvec import NB, npclip
+from ..control.allocation import AllocatorArrays, allocate_core
+from ..control.controllers import LeadParams, lead_core
+from ..interfaces import MeasurementBuffers
+from ..plant import PlantConstants, acceleration_nb, rk4_steps
+from ..sensors import measure_nb
+from ..so3 import euler_zxy_nb, quat_to_rot_nb
+
+__all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
+           "env_step", "env_observe", "rot_to_quat_nb",
+           "rate_loop_torque", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
+           "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
+
+MOTORS, CTBR = 0, 1
+"""Action modes (:data:`quadmpc.gym.ACTION_MODES` in this order)."""
+
+OK, NONFINITE, POSITION, SPEED, RATE, BAD_COMMAND, ENVELOPE, ALLOCATION = range(8)
+"""Return codes: the reasons of quadmpc.sim.loop.check_state (1-4), a non-finite action (5),
+the envelope (6), an allocation that did not terminate (7, never expected)."""
+
+INFO_LAYOUT = (
+    ("t", 1), ("step", 1), ("state", 17),                                     # the true state
+    ("p_ref", 3), ("v_ref", 3), ("yaw_ref", 1),                                # the reference sample
+    ("action", 4), ("rpm_cmd", 4), ("thrust_cmd", 1), ("torque_cmd", 3), ("w_cmd", 3), ("saturated", 1),
+    ("p_meas", 3), ("v_meas", 3), ("a_meas", 3), ("R_meas", 9), ("w_meas", 3),   # the measurement
+    ("reward_position", 1), ("reward_velocity", 1), ("reward_yaw", 1), ("reward_action", 1), ("reward", 1),
+)
+"""The numbers the kernel writes for ``info``: (key, size) in buffer order."""
+
+
+def _offsets(layout):
+    out, i = [], 0
+    for _, n in layout:
+        out.append(i)
+        i += n
+    return out + [i]
+
+
+(I_T, I_STEP, I_STATE, I_PREF, I_VREF, I_YAWREF, I_ACTION, I_RPMCMD, I_THRUST, I_TORQUE, I_WCMD, I_SAT,
+ I_PMEAS, I_VMEAS, I_AMEAS, I_RMEAS, I_WMEAS, I_RPOS, I_RVEL, I_RYAW, I_RACT, I_REWARD, INFO_SIZE) = _offsets(INFO_LAYOUT)
+
+# observation offsets (quadmpc.gym.env.ObservationLayout names them for users)
+O_PERR, O_VERR, O_QUAT, O_RATE, O_MOTOR, O_PREVIEW = 0, 3, 6, 10, 13, 17
+PREVIEW_WIDTH = 4
+"""Numbers per preview point: the position offset (3) and the yaw offset (1)."""
+
+
+class EnvConstants(NamedTuple):
+    """What the kernel reads and never writes.
+
+    Attributes
+    ----------
+    plant : PlantConstants
+    alloc : AllocatorArrays
+        Eq. (43) for the ``ctbr`` rate loop.
+    lead : LeadParams
+        The motor lead of the ``ctbr`` rate loop (its step is the attitude step).
+    mode : int
+        :data:`MOTORS` or :data:`CTBR`.
+    n_sub : int
+        RK4 substeps per attitude step.
+    dt_physics, dt : float
+        s.
+    n_steps : int
+        Attitude steps of the episode (truncation after the last).
+    action_lo, action_hi : ndarray, shape (4,)
+        What the actions -1 and +1 command: ``motors`` the motor speeds (RPM); ``ctbr`` the
+        collective thrust (N) and the body rates (rad/s, body frame). Action ``a`` commands
+        ``lo + (a + 1) / 2 (hi - lo)``.
+    rate_gain : ndarray, shape (3,)
+        ``ctbr``: gain of the rate loop, 1/s.
+    limits : ndarray, shape (4,)
+        max_position (m, per axis), max_speed (m/s), max_rate (rad/s), envelope (m).
+    noisy : bool
+    amp : ndarray, shape (5,)
+        Observation-error amplitudes (ObservationNoise.amplitudes).
+    n_preview, preview_stride : int
+        Preview points and attitude steps between two.
+    weights : ndarray, shape (5,)
+        Reward weights: position (1/m^2), velocity (s^2/m^2), yaw (1/rad^2), action change
+        (per normalised unit squared), termination penalty.
+    """
+
+    plant: PlantConstants
+    alloc: AllocatorArrays
+    lead: LeadParams
+    mode: int
+    n_sub: int
+    dt_physics: float
+    dt: float
+    n_steps: int
+    action_lo: np.ndarray
+    action_hi: np.ndarray
+    rate_gain: np.ndarray
+    limits: np.ndarray
+    noisy: bool
+    amp: np.ndarray
+    n_preview: int
+    preview_stride: int
+    weights: np.ndarray
+
+
+class EnvState(NamedTuple):
+    """What the kernel updates in place.
+
+    Attributes
+    ----------
+    x : ndarray, shape (17,)
+        The true state (:mod:`quadmpc.plant` layout).
+    mb : MeasurementBuffers
+        The latest measurement.
+    prev_action : ndarray, shape (4,)
+        The previous (clipped) action, for the reward's action term.
+    scratch : ndarray, shape (8,)
+        The rate loop's motor-lead buffers (speeds, rates).
+    obs : ndarray of float32
+        The observation.
+    info : ndarray, shape (INFO_SIZE,)
+        The info numbers (:data:`INFO_LAYOUT`).
+    value : ndarray, shape (1,)
+        The speed, rate or position error a failed check reports.
+    """
+
+    x: np.ndarray
+    mb: MeasurementBuffers
+    prev_action: np.ndarray
+    scratch: np.ndarray
+    obs: np.ndarray
+    info: np.ndarray
+    value: np.ndarray
+
+
+class EnvTables(NamedTuple):
+    """The episode's tables, computed at reset.
+
+    Attributes
+    ----------
+    D : ndarray, shape (5, n, 3)
+        The reference's position up to snap on the attitude grid, preview included.
+    Y : ndarray, shape (3, n)
+        Its yaw, yaw rate, yaw acceleration.
+    E : ndarray, shape (n_steps + 1, 15)
+        The sensor's uniforms, row k for step k.
+    F, TAU : ndarray, shape (n_steps + 1, 2 n_sub + 1, 3)
+        External force (N, world) and torque (N m, body) at the RK4 stage times of each step.
+    """
+
+    D: np.ndarray
+    Y: np.ndarray
+    E: np.ndarray
+    F: np.ndarray
+    TAU: np.ndarray
+
+
+@njit(**NB)
+def rot_to_quat_nb(R, out, i0):
+    """:func:`quadmpc.so3.rot_to_quat` of ``R`` (Shepperd, ``w >= 0``, ``[w, x, y, z]``) into
+    ``out[i0:i0 + 4]``."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    out[i0], out[i0 + 1], out[i0 + 2], out[i0 + 3] = w / n, x / n, y / n, z / n
+
+
+@njit(**NB)
+def rate_loop_torque(w, w_cmd, gain, J):
+    """The ``ctbr`` inner rate loop: the body torque (N m, 3-tuple) that makes
+    ``w' = gain * (w_cmd - w)`` under Eq. (22) without disturbance, ``tau = J (gain (w_cmd - w))
+    + w x J w``; ``w`` the measured rates, ``w_cmd`` the commanded ones (rad/s, body frame)."""
+    d0 = gain[0] * (w_cmd[0] - w[0])
+    d1 = gain[1] * (w_cmd[1] - w[1])
+    d2 = gain[2] * (w_cmd[2] - w[2])
+    h0 = J[0, 0] * w[0] + J[0, 1] * w[1] + J[0, 2] * w[2]
+    h1 = J[1, 0] * w[0] + J[1, 1] * w[1] + J[1, 2] * w[2]
+    h2 = J[2, 0] * w[0] + J[2, 1] * w[1] + J[2, 2] * w[2]
+    return (J[0, 0] * d0 + J[0, 1] * d1 + J[0, 2] * d2 + (w[1] * h2 - w[2] * h1),
+            J[1, 0] * d0 + J[1, 1] * d1 + J[1, 2] * d2 + (w[2] * h0 - w[0] * h2),
+            J[2, 0] * d0 + J[2, 1] * d1 + J[2, 2] * d2 + (w[0] * h1 - w[1] * h0))
+
+
+@njit(**NB)
+def _wrench(D, rpm, info):
+    """[tau (N m), T (N)] of Eq. (3) for motor speeds ``rpm`` into the info's command slots."""
+    s0, s1, s2, s3 = rpm[0] * rpm[0], rpm[1] * rpm[1], rpm[2] * rpm[2], rpm[3] * rpm[3]
+    for i in range(3):
+        info[I_TORQUE + i] = D[i, 0] * s0 + D[i, 1] * s1 + D[i, 2] * s2 + D[i, 3] * s3
+    info[I_THRUST] = D[3, 0] * s0 + D[3, 1] * s1 + D[3, 2] * s2 + D[3, 3] * s3
+
+
+@njit(**NB)
+def _command(action, c, s, rpm_cmd):
+    """The motor command of ``action`` (clipped to [-1, 1]) into ``rpm_cmd`` and the info's
+    command slots; returns a code (the state is untouched on an error)."""
+    info, pc = s.info, c.plant
+    a, u = np.empty(4), np.empty(4)
+    for i in range(4):
+        if not math.isfinite(action[i]):
+            return BAD_COMMAND
+        a[i] = npclip(action[i], -1.0, 1.0)
+        u[i] = c.action_lo[i] + (a[i] + 1.0) * 0.5 * (c.action_hi[i] - c.action_lo[i])
+    if c.mode == MOTORS:
+        sat = False
+        for i in range(4):
+            rpm_cmd[i] = u[i]
+            sat = sat or abs(a[i]) >= 1.0
+        _wrench(pc.D, rpm_cmd, info)
+        for i in range(3):
+            info[I_WCMD + i] = 0.0
+    else:
+        T, w_cmd = u[0], (u[1], u[2], u[3])
+        tq = rate_loop_torque(s.mb.w_B, w_cmd, c.rate_gain, pc.J)
+        al = c.alloc
+        u_lo, u_hi = al.u_lo, al.u_hi
+        omega, sat, code = allocate_core(tq, T, al, (u_lo, u_lo, u_lo, u_lo), (u_hi, u_hi, u_hi, u_hi))
+        if code != 0:
+            return ALLOCATION
+        # the motor lead from the motors' speeds (an ESC with speed telemetry)
+        rpm_now, rate = s.scratch[:4], s.scratch[4:]
+        for i in range(4):
+            rpm_now[i] = s.x[13 + i]
+        cmd = lead_core(omega, rpm_now, rate, c.lead)
+        for i in range(4):
+            rpm_cmd[i] = cmd[i]
+        for i in range(3):
+            info[I_TORQUE + i] = tq[i]
+            info[I_WCMD + i] = w_cmd[i]
+        info[I_THRUST] = T
+    for i in range(4):
+        info[I_RPMCMD + i] = rpm_cmd[i]
+        info[I_ACTION + i] = a[i]
+    info[I_SAT] = 1.0 if sat else 0.0
+    return OK
+
+
+@njit(**NB)
+def _check(x, p_ref, lim, value):
+    """quadmpc.sim.loop.check_state as a code (its order and limits), then the envelope
+    (``|p - p_ref| > lim[3]``); ``value[0]`` gets the speed, rate or position error."""
+    for i in range(17):
+        if not math.isfinite(x[i]):
+            return NONFINITE
+    if max(abs(x[0]), abs(x[1]), abs(x[2])) > lim[0]:
+        return POSITION
+    speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
+    if speed > lim[1]:
+        value[0] = speed
+        return SPEED
+    rate = math.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12])
+    if rate > lim[2]:
+        value[0] = rate
+        return RATE
+    e0, e1, e2 = x[0] - p_ref[0], x[1] - p_ref[1], x[2] - p_ref[2]
+    err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if err > lim[3]:
+        value[0] = err
+        return ENVELOPE
+    return OK
+
+
+@njit(**NB)
+def _wrap(angle):
+    """``angle`` wrapped into [-pi, pi)."""
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+
+
+@njit(**NB)
+def env_observe(k, c, s, tab):
+    """Step ``k``'s checks, measurement, observation, info numbers and reward terms (the
+    reward itself is written for a step that passes the checks); returns the check's code.
+    The info's command slots are left as they are."""
+    x, mb, info, obs, pc = s.x, s.mb, s.info, s.obs, c.plant
+    D, Y = tab.D, tab.Y
+    code = _check(x, D[0, k], c.limits, s.value)
+    a_true, R = np.empty(3), np.empty((3, 3))
+    acceleration_nb(x, tab.F[k, 0], pc.mass, pc.D, pc.g, a_true)
+    quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
+    measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
+    info[I_T], info[I_STEP] = k * c.dt, k
+    for i in range(17):
+        info[I_STATE + i] = x[i]
+    for i in range(3):
+        info[I_PREF + i], info[I_VREF + i] = D[0, k, i], D[1, k, i]
+        info[I_PMEAS + i], info[I_VMEAS + i], info[I_AMEAS + i] = mb.p_W[i], mb.v_W[i], mb.a_W[i]
+        info[I_WMEAS + i] = mb.w_B[i]
+        for j in range(3):
+            info[I_RMEAS + 3 * i + j] = mb.R_WB[i, j]
+    info[I_YAWREF] = Y[0, k]
+    euler = np.empty(3)
+    euler_zxy_nb(R, euler, 0)
+    # the reward's terms: true errors, the change of the action
+    wt = c.weights
+    ep = (x[0] - D[0, k, 0], x[1] - D[0, k, 1], x[2] - D[0, k, 2])
+    ev = (x[3] - D[1, k, 0], x[4] - D[1, k, 1], x[5] - D[1, k, 2])
+    ey = _wrap(euler[2] - Y[0, k])
+    du = 0.0
+    for i in range(4):
+        d = info[I_ACTION + i] - s.prev_action[i]
+        du += d * d
+        s.prev_action[i] = info[I_ACTION + i]
+    info[I_RPOS] = wt[0] * (ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2])
+    info[I_RVEL] = wt[1] * (ev[0] * ev[0] + ev[1] * ev[1] + ev[2] * ev[2])
+    info[I_RYAW] = wt[2] * ey * ey
+    info[I_RACT] = wt[3] * du
+    cost = info[I_RPOS] + info[I_RVEL] + info[I_RYAW] + info[I_RACT]
+    info[I_REWARD] = math.exp(-cost) if code == OK else -wt[4]
+    # the observation (float32): measured state relative to the reference, motors, preview, time left
+    span = pc.omega_max - pc.omega_min
+    for i in range(3):
+        obs[O_PERR + i] = mb.p_W[i] - D[0, k, i]
+        obs[O_VERR + i] = mb.v_W[i] - D[1, k, i]
+        obs[O_RATE + i] = mb.w_B[i]
+    rot_to_quat_nb(mb.R_WB, obs, O_QUAT)
+    for i in range(4):
+        obs[O_MOTOR + i] = 2.0 * (x[13 + i] - pc.omega_min) / span - 1.0
+    euler_zxy_nb(mb.R_WB, euler, 0)
+    yaw_meas = euler[2]
+    for n in range(c.n_preview):
+        kk = k + (n + 1) * c.preview_stride
+        o = O_PREVIEW + PREVIEW_WIDTH * n
+        for i in range(3):
+            obs[o + i] = D[0, kk, i] - mb.p_W[i]
+        obs[o + 3] = _wrap(Y[0, kk] - yaw_meas)
+    obs[O_PREVIEW + PREVIEW_WIDTH * c.n_preview] = (c.n_steps - k) * c.dt
+    return code
+
+
+@njit(**NB)
+def env_step(action, k, c, s, tab):
+    """One attitude step from step ``k``: the command of ``action``, the RK4 substeps, then
+    :func:`env_observe` at step ``k + 1``. Returns a code; on :data:`BAD_COMMAND` or
+    :data:`ALLOCATION` nothing moved."""
+    rpm_cmd = np.empty(4)
+    code = _command(action, c, s, rpm_cmd)
+    if code != OK:
+        return code
+    pc = c.plant
+    s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
+                       pc.J_inv, pc.D, pc.k_m, pc.omega_min, pc.omega_max)
+    return env_observe(k + 1, c, s, tab)
+
+
+# ---------------------------------------------------------------------------------------
+# The handle Python holds: one pointer across the Python/numba border per call
+# ---------------------------------------------------------------------------------------
+@structref.register
+class EnvHandleType(types.StructRef):
+    """numba type of :class:`EnvHandle`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class EnvHandle(structref.StructRefProxy):
+    """The episode's :class:`EnvConstants`, :class:`EnvState` and :class:`EnvTables` behind one
+    reference. A compiled function unboxes each array it is handed (about 0.3 us each here, 31
+    arrays: twice the step's own arithmetic); a handle is one pointer. The arrays are the same
+    objects Python holds, so what the kernel writes Python reads (docs/design.md)."""
+
+
+structref.define_proxy(EnvHandle, EnvHandleType, ["consts", "state", "tables"])
+
+
+@njit(**NB)
+def make_handle(consts, state, tables):
+    """An :class:`EnvHandle` of the three named tuples (their arrays shared, not copied)."""
+    return EnvHandle(consts, state, tables)
+
+
+@njit(**NB)
+def step_handle(action, k, h):
+    """:func:`env_step` through a handle."""
+    return env_step(action, k, h.consts, h.state, h.tables)
+
+
+@njit(**NB)
+def observe_handle(k, h):
+    """:func:`env_observe` through a handle."""
+    return env_observe(k, h.consts, h.state, h.tables)
