@@ -266,9 +266,11 @@ def run_bench(quick=False, progress=None):
     controllers = _controllers(t_final)
     say("RotorPy SE3Control (if installed) ...")
     rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
+    say("gymnasium environment (if installed) ...")
+    gym_env = _gym_env_bench(quick)
     return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling, "controllers": controllers,
             "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
-            "rotorpy_realtime_factor": rotorpy, "quick": bool(quick)}
+            "rotorpy_realtime_factor": rotorpy, "quick": bool(quick), "gym_env": gym_env}
 
 
 def format_bench(b):
@@ -294,4 +296,22 @@ def format_bench(b):
              f"compilation (first flight): {b['compile_s']:.1f} s",
              "RotorPy SE3Control real-time factor at 1 ms: " +
              ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]
+    lines += _gym_env_lines(b.get("gym_env"))
     return "\n".join(lines)
+
+
+def _gym_env_bench(quick):
+    """The gymnasium environment's steps per second and their breakdown
+    (:func:`quadmpc.gym.bench.env_steps_per_second`), or None without gymnasium."""
+    import importlib.util
+    if importlib.util.find_spec("gymnasium") is None:
+        return None
+    from .gym.bench import env_steps_per_second
+    return env_steps_per_second(quick=quick)
+
+
+def _gym_env_lines(g):
+    if g is None:
+        return ["gymnasium environment: gymnasium not installed (pip install 'quadmpc[gym]')"]
+    from .gym.bench import format_env_bench
+    return format_env_bench(g)

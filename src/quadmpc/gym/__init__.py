@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import gymnasium
 
-from .env import (ACTION_MODES, ENVELOPE, ObservationLayout, QuadrotorEnv, RewardWeights, lost_status,
-                  measurement_from_info, observation_layout)
+from .env import ACTION_MODES, ENVELOPE, ObservationLayout, QuadrotorEnv, RewardWeights, lost_status, observation_layout
 from .expert import ExpertPolicy
 from .tasks import HOVER_SPREAD, TASK_OPTIONS, HoverReference, StartSpread, Task, build_task
 
 __all__ = ["QuadrotorEnv", "ExpertPolicy", "ACTION_MODES", "ENVELOPE", "RewardWeights", "ObservationLayout",
-           "observation_layout", "measurement_from_info", "lost_status", "StartSpread", "HoverReference", "Task",
+           "observation_layout", "lost_status", "StartSpread", "HoverReference", "Task",
            "TASK_OPTIONS", "build_task", "HOVER_SPREAD", "ENV_IDS"]
 
 ENV_IDS = ("quadmpc/Track-v0", "quadmpc/Hover-v0")

@@ -48,7 +48,6 @@ INFO_LAYOUT = (
     ("t", 1), ("step", 1), ("state", 17),                                     # the true state
     ("p_ref", 3), ("v_ref", 3), ("yaw_ref", 1),                                # the reference sample
     ("action", 4), ("rpm_cmd", 4), ("thrust_cmd", 1), ("torque_cmd", 3), ("w_cmd", 3), ("saturated", 1),
-    ("p_meas", 3), ("v_meas", 3), ("a_meas", 3), ("R_meas", 9), ("w_meas", 3),   # the measurement
     ("reward_position", 1), ("reward_velocity", 1), ("reward_yaw", 1), ("reward_action", 1), ("reward", 1),
 )
 """The numbers the kernel writes for ``info``: (key, size) in buffer order."""
@@ -63,7 +62,7 @@ def _offsets(layout):
 
 
 (I_T, I_STEP, I_STATE, I_PREF, I_VREF, I_YAWREF, I_ACTION, I_RPMCMD, I_THRUST, I_TORQUE, I_WCMD, I_SAT,
- I_PMEAS, I_VMEAS, I_AMEAS, I_RMEAS, I_WMEAS, I_RPOS, I_RVEL, I_RYAW, I_RACT, I_REWARD, INFO_SIZE) = _offsets(INFO_LAYOUT)
+ I_RPOS, I_RVEL, I_RYAW, I_RACT, I_REWARD, INFO_SIZE) = _offsets(INFO_LAYOUT)
 
 # observation offsets (quadmpc.gym.env.ObservationLayout names them for users)
 O_PERR, O_VERR, O_QUAT, O_RATE, O_MOTOR, O_PREVIEW = 0, 3, 6, 10, 13, 17
@@ -319,10 +318,6 @@ def env_observe(k, c, s, tab):
         info[I_STATE + i] = x[i]
     for i in range(3):
         info[I_PREF + i], info[I_VREF + i] = D[0, k, i], D[1, k, i]
-        info[I_PMEAS + i], info[I_VMEAS + i], info[I_AMEAS + i] = mb.p_W[i], mb.v_W[i], mb.a_W[i]
-        info[I_WMEAS + i] = mb.w_B[i]
-        for j in range(3):
-            info[I_RMEAS + 3 * i + j] = mb.R_WB[i, j]
     info[I_YAWREF] = Y[0, k]
     euler = np.empty(3)
     euler_zxy_nb(R, euler, 0)

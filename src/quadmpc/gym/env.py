@@ -44,8 +44,7 @@ from ..sensors import rng_streams
 from . import _kernel as K
 from .tasks import StartSpread, Task, build_task
 
-__all__ = ["QuadrotorEnv", "ACTION_MODES", "RewardWeights", "ObservationLayout", "observation_layout",
-           "measurement_from_info", "lost_status", "DEFAULT_RATE_LIMITS", "DEFAULT_RATE_GAIN", "ENVELOPE"]
+__all__ = ["QuadrotorEnv", "ACTION_MODES", "RewardWeights", "ObservationLayout", "observation_layout", "lost_status", "DEFAULT_RATE_LIMITS", "DEFAULT_RATE_GAIN", "ENVELOPE"]
 
 ACTION_MODES = ("motors", "ctbr")
 """``gymnasium.make(..., action_mode=MODE)``: motor speeds, or collective thrust and body rates."""
@@ -54,8 +53,9 @@ DEFAULT_RATE_LIMITS = (15.0, 15.0, 10.0)
 """rad/s: the ``ctbr`` body rates at action +-1 (roll, pitch, yaw axes of the body frame). The
 paper's flights ask for at most 14.2 rad/s (pitch, Eq. 47's loop) and 6.6 rad/s (yaw, Eq. 45)."""
 
-DEFAULT_RATE_GAIN = (20.0, 20.0, 10.0)
-"""1/s: the ``ctbr`` rate loop's gain (a 50 ms time constant on roll and pitch, 100 ms on yaw)."""
+DEFAULT_RATE_GAIN = (40.0, 40.0, 20.0)
+"""1/s: the ``ctbr`` rate loop's gain (a 25 ms time constant on roll and pitch, 50 ms on yaw;
+docs/design.md "Gymnasium environment" gives the measurements behind it)."""
 
 ENVELOPE = 10.0
 """m: an episode whose true position is farther than this from the reference is lost."""
@@ -155,13 +155,6 @@ def _status(code, t, value, limits):
 
 _SCALARS = {"t", "step", "yaw_ref", "thrust_cmd", "saturated", "reward_position", "reward_velocity", "reward_yaw",
             "reward_action", "reward"}
-
-
-def measurement_from_info(info):
-    """The :class:`~quadmpc.interfaces.Measurement` a controller would see, from an ``info``."""
-    return Measurement(float(info["t"]), np.array(info["p_meas"]), np.array(info["v_meas"]),
-                       np.array(info["a_meas"]), np.array(info["R_meas"]), np.array(info["w_meas"]),
-                       np.array(info["meas_valid"], dtype=bool))
 
 
 class QuadrotorEnv(gymnasium.Env):
@@ -304,11 +297,11 @@ class QuadrotorEnv(gymnasium.Env):
     # ------------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         """Start an episode. ``options`` (keys of :data:`quadmpc.gym.tasks.TASK_OPTIONS`) override
-        the constructor's for this episode. Draws, in this order, from ``self.np_random``: the
+        the constructor's for this episode (one naming a reference replaces the constructor's). Draws, in this order, from ``self.np_random``: the
         start spread (12 uniforms, if any), then the sensor's uniforms ((n_steps + 1) x 15, if the
         task has observation errors and no ``sensor_seed``)."""
         super().reset(seed=seed)
-        merged = {**self._default_options, **dict(options or {})}
+        merged = _merge(self._default_options, options)
         self._use_task(self._task_for(merged))
         task, c = self.task, self._consts
         x = np.array(task.x0, dtype=float)
@@ -377,8 +370,6 @@ class QuadrotorEnv(gymnasium.Env):
         info["p"], info["rpm"] = state[P], state[RPM]
         info["step"] = int(values[K.I_STEP])
         info["saturated"] = bool(values[K.I_SAT])
-        info["R_meas"] = info["R_meas"].reshape(3, 3)
-        info["meas_valid"] = self._state.mb.valid.astype(bool)
         info["termination_reason"] = _status(code, info["t"], self._state.value[0], self._limits)
         return info
 
@@ -426,6 +417,12 @@ class QuadrotorEnv(gymnasium.Env):
                            mb.w_B.copy(), mb.valid.astype(bool))
 
     @property
+    def compiled_step(self):
+        """``(kernel, handle)``: ``kernel(action, k, handle) -> code`` is this episode's step as
+        ``step`` calls it (``action`` float64 (4,), ``k`` the step index), for benchmarks."""
+        return self._step_kernel, self._handle
+
+    @property
     def step_index(self):
         """Attitude steps flown in this episode (the index of the latest measurement)."""
         return self._k
@@ -438,7 +435,7 @@ class QuadrotorEnv(gymnasium.Env):
     @property
     def info_keys(self):
         """The keys of ``info`` (docs: README "Gymnasium")."""
-        return tuple(k for k, _, _ in self._info_keys) + ("p", "rpm", "meas_valid", "termination_reason")
+        return tuple(k for k, _, _ in self._info_keys) + ("p", "rpm", "termination_reason")
 
 
 _ENTRIES = {}
@@ -485,6 +482,18 @@ def _whole(name, ratio, of):
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ValueError(f"{name}: must be a whole multiple of {of}")
     return int(round(ratio))
+
+
+_SOURCES = ("scenario", "waypoints", "reference")
+
+
+def _merge(defaults, options):
+    """The constructor's options overridden by ``options``; one that names a reference (a
+    scenario, waypoints, a reference object) replaces the constructor's reference."""
+    options = dict(options or {})
+    if any(options.get(k) is not None for k in _SOURCES):
+        defaults = {k: v for k, v in defaults.items() if k not in _SOURCES}
+    return {**defaults, **options}
 
 
 def _same_options(a, b):

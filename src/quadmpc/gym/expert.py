@@ -14,9 +14,13 @@ import numpy as np
 
 from ..control.registry import controller_spec, make_controller
 from ..sim.loop import SimConfig, plan_every
-from .env import measurement_from_info
+from ..so3 import log_so3
 
-__all__ = ["ExpertPolicy"]
+__all__ = ["ExpertPolicy", "CTBR_ATTITUDE_GAIN"]
+
+CTBR_ATTITUDE_GAIN = 10.0
+"""1/s: in ``ctbr`` mode the expert commands w_des + k log(R^T R_des) (docs/design.md "Gymnasium
+environment": the body rates alone leave the attitude error uncorrected)."""
 
 
 class ExpertPolicy:
@@ -32,18 +36,23 @@ class ExpertPolicy:
     dtype : numpy dtype
         Of the actions returned: float32 (the action space's) by default; float64 keeps the
         controller's motor commands to round-off (the environment flies float64 actions as given).
+    attitude_gain : float, 1/s
+        ``ctbr``: the gain k of the commanded rates w_des + k log(R^T R_des), R measured.
     **options
         Passed on to :func:`~quadmpc.control.registry.make_controller`.
 
     Call it once per step, in order: ``expert(obs, info)`` with what ``reset`` or ``step``
-    returned, or ``expert.predict(obs)`` (stable-baselines3's signature), which reads the
-    measurement from the environment.
+    returned, or ``expert.predict(obs)`` (stable-baselines3's signature). Either acts on the
+    environment's latest measurement (``env.unwrapped.measurement``), what a controller in
+    :func:`quadmpc.sim.simulate` sees; ``obs`` (and ``info``) must be the ones the environment
+    returned last (checked).
     """
 
-    def __init__(self, env, controller="proposed", dtype=np.float32, **options):
+    def __init__(self, env, controller="proposed", dtype=np.float32, attitude_gain=CTBR_ATTITUDE_GAIN, **options):
         controller_spec(controller)  # an unknown name: ValueError listing the known ones
         self.env, self.base = env, env.unwrapped
         self.name, self.dtype, self.options = controller, np.dtype(dtype), options
+        self.attitude_gain = float(attitude_gain)
         self.controller, self.last_command = None, None
         self._key, self._episode, self._next = None, None, 0
 
@@ -73,16 +82,21 @@ class ExpertPolicy:
         self.last_command, self._next = cmd, k + 1
         if self.base.action_mode == "motors":
             return self.base.normalize_action(cmd.rpm, dtype=self.dtype)
-        return self.base.normalize_action(np.array([cmd.thrust, *cmd.w_B_des]), dtype=self.dtype)
+        w = cmd.w_B_des + self.attitude_gain * log_so3(meas.R_WB.T @ cmd.R_WB_des)   # Eq. (28)'s log(R_e)
+        return self.base.normalize_action(np.array([cmd.thrust, *w]), dtype=self.dtype)
+
+    def _check_latest(self, obs, info=None):
+        if not np.array_equal(np.asarray(obs), self.base.observation) or (
+                info is not None and info.get("step") != self.base.step_index):
+            raise ValueError("ExpertPolicy: obs (or info) is not the environment's latest "
+                             "(the expert acts on the environment's latest measurement)")
 
     def __call__(self, obs, info):
         """The action for the step whose ``obs`` and ``info`` the environment just returned."""
-        return self.act(measurement_from_info(info), int(info["step"]))
+        self._check_latest(obs, info)
+        return self.act(self.base.measurement, self.base.step_index)
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        """stable-baselines3's ``predict``: ``(action, None)`` for the environment's current
-        step; ``obs`` must be the observation it returned last (checked)."""
-        if not np.array_equal(np.asarray(obs), self.base.observation):
-            raise ValueError("ExpertPolicy.predict: obs is not the environment's latest observation "
-                             "(the expert acts on the environment's measurement)")
+        """stable-baselines3's ``predict``: ``(action, None)`` for the environment's current step."""
+        self._check_latest(obs)
         return self.act(self.base.measurement, self.base.step_index), None
