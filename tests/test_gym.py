@@ -153,7 +153,8 @@ def test_the_expert_reproduces_simulate_on_aggressive_with_proposed():
     moves a command by a few ulp, within the loop's own sensitivity to a start moved by 4 ulp.
     float32 actions: each command moves by up to F32_HALF_ULP (omega_max - omega_min) = 6.1e-4 RPM;
     the positions stay within SENSITIVITY_FACTOR times the spread of flights whose actions are
-    moved by exactly that much in random directions (measured: 3.4e-7 m against 2.6e-7 m)."""
+    moved by exactly that much in random directions (measured: float64 4.1e-12 m against the
+    loop's 5.8e-12 m; float32 3.4e-7 m against 9.7e-6 m)."""
     res, x0 = _simulated("proposed", "aggressive", 20.0)
     perturbed = [simulate(PAPER, "proposed", SCENARIOS["aggressive"].make_reference(), perturbed_start(x0, k),
                           SimConfig(t_final=20.0)).log.position() for k in range(2)]
@@ -391,24 +392,30 @@ def test_ctbr_actions_span_the_thrust_range_and_the_rate_limits():
 
 
 def test_the_ctbr_rate_loop_tracks_a_commanded_rate_with_its_time_constant():
-    """From hover, a 1 rad/s roll-rate step with the thrust of the weight: the loop aims at
-    w' = k (w_cmd - w) (k = 40 1/s), continuous response 1 - exp(-k t); sampled at 5 ms, the
-    torque of a step reached by its end (the motor lead), the rate crosses 1 - 1/e within a step of
-    1/k, and is within 1e-3 of the command after 8/k; the other axes stay within 1e-3."""
+    """From hover, a step to 1 rad/s of roll rate and 0.2 rad/s of yaw rate with the thrust of the
+    weight: the loop aims at w' = k (w_cmd - w) per axis (k = 40, 40, 20 1/s) whatever the
+    gyroscopic torque w x J w (here 4.6e-4 N m on the pitch axis, which uncompensated would leave
+    a pitch rate of 4.4e-3 rad/s), continuous response 1 - exp(-k t). Sampled at 5 ms, the torque
+    of a step reached by its end (the motor lead), each commanded rate crosses 1 - 1/e within a
+    step of 1/k and is within 1e-3 of the command after 8/k; the pitch rate stays within 1e-3.
+    (A 1 rad/s yaw step saturates the motors for 50 ms: the drag torque is weak; info says so.)"""
     env = gymnasium.make(TRACK, action_mode="ctbr", options={"scenario": "aggressive"}).unwrapped
     env.reset(seed=0)
-    a = env.normalize_action([PAPER.mass * 9.81, 1.0, 0.0, 0.0], dtype=np.float64)
+    w_cmd = np.array([1.0, 0.0, 0.2])
+    a = env.normalize_action([PAPER.mass * 9.81, *w_cmd], dtype=np.float64)
     w, ts = [], []
-    for _ in range(40):
+    for _ in range(90):
         _, _, terminated, _, info = env.step(a)
         w.append(info["state"][W])
         ts.append(info["t"])
     w, ts = np.array(w), np.array(ts)
-    k, dt = qg.env.DEFAULT_RATE_GAIN[0], env.dt
-    t63 = ts[np.argmax(w[:, 0] >= 1 - np.exp(-1))]
     assert not terminated
-    assert abs(t63 - 1 / k) <= dt, t63
-    assert np.all(np.abs(w[ts >= 8 / k, 0] - 1.0) < 1e-3) and np.max(np.abs(w[:, 1:])) < 1e-3
+    for axis in (0, 2):
+        k, dt = qg.env.DEFAULT_RATE_GAIN[axis], env.dt
+        t63 = ts[np.argmax(w[:, axis] >= (1 - np.exp(-1)) * w_cmd[axis])]
+        assert abs(t63 - 1 / k) <= dt, (axis, t63)
+        assert np.all(np.abs(w[ts >= 8 / k, axis] - w_cmd[axis]) < 1e-3), axis
+    assert np.max(np.abs(w[:, 1])) < 1e-3
 
 
 def test_the_default_reward_is_exp_of_minus_the_weighted_errors():

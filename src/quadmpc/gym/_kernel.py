@@ -25,9 +25,9 @@ from numba import njit, types
 from numba.experimental import structref
 
 from .._nbvec import NB, npclip
-from ..control.allocation import AllocatorArrays, allocate_core
-from ..control.controllers import LeadParams, lead_core
-from ..interfaces import MeasurementBuffers
+from ..control.allocation import AllocatorArrays
+from ..control.controllers import LeadParams, finish_nb
+from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
 from ..plant import PlantConstants, acceleration_nb, rk4_steps
 from ..sensors import measure_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
@@ -79,7 +79,8 @@ class EnvConstants(NamedTuple):
     alloc : AllocatorArrays
         Eq. (43) for the ``ctbr`` rate loop.
     lead : LeadParams
-        The motor lead of the ``ctbr`` rate loop (its step is the attitude step).
+        The motor lead of the ``ctbr`` rate loop (its step is the attitude step; ``reachable``:
+        Eq. (43) is solved within the speeds the motors reach by the next step).
     mode : int
         :data:`MOTORS` or :data:`CTBR`.
     n_sub : int
@@ -138,6 +139,8 @@ class EnvState(NamedTuple):
         The previous (clipped) action, for the reward's action term.
     scratch : ndarray, shape (8,)
         The rate loop's motor-lead buffers (speeds, rates).
+    cmd : CommandBuffers
+        What the rate loop's allocation and motor lead write (:func:`finish_nb`).
     obs : ndarray of float32
         The observation.
     info : ndarray, shape (INFO_SIZE,)
@@ -150,6 +153,7 @@ class EnvState(NamedTuple):
     mb: MeasurementBuffers
     prev_action: np.ndarray
     scratch: np.ndarray
+    cmd: CommandBuffers
     obs: np.ndarray
     info: np.ndarray
     value: np.ndarray
@@ -247,18 +251,19 @@ def _command(action, c, s, rpm_cmd):
     else:
         T, w_cmd = u[0], (u[1], u[2], u[3])
         tq = rate_loop_torque(s.mb.w_B, w_cmd, c.rate_gain, pc.J)
-        al = c.alloc
-        u_lo, u_hi = al.u_lo, al.u_hi
-        omega, sat, code = allocate_core(tq, T, al, (u_lo, u_lo, u_lo, u_lo), (u_hi, u_hi, u_hi, u_hi))
-        if code != 0:
-            return ALLOCATION
-        # the motor lead from the motors' speeds (an ESC with speed telemetry)
+        # Eq. (43) within the speeds the motors reach by the next step, then the motor lead, both
+        # from the motors' speeds (an ESC with speed telemetry): the controllers' finish_nb
         rpm_now, rate = s.scratch[:4], s.scratch[4:]
         for i in range(4):
             rpm_now[i] = s.x[13 + i]
-        cmd = lead_core(omega, rpm_now, rate, c.lead)
+        code = finish_nb(tq, T, c.alloc, c.lead, rpm_now, rate, s.cmd)
+        if code == KERNEL_ALLOCATION:
+            return ALLOCATION
+        if code != KERNEL_OK:
+            return BAD_COMMAND
         for i in range(4):
-            rpm_cmd[i] = cmd[i]
+            rpm_cmd[i] = s.cmd.rpm[i]
+        sat = s.cmd.scalars[SATURATED] != 0.0
         for i in range(3):
             info[I_TORQUE + i] = tq[i]
             info[I_WCMD + i] = w_cmd[i]

@@ -36,8 +36,8 @@ from gymnasium import spaces
 
 from ..control.allocation import Allocator
 from ..control.controllers import LeadParams
-from ..interfaces import (KERNEL_ALLOCATION, KERNEL_ERRORS, STATUS_OK, Measurement, controller_stopped,
-                          measurement_buffers)
+from ..interfaces import (KERNEL_ALLOCATION, KERNEL_ERRORS, STATUS_OK, Measurement, command_buffers,
+                          controller_stopped, measurement_buffers)
 from ..plant import P, RPM, Plant, plant_constants
 from ..references import TabulatedReference
 from ..sensors import rng_streams
@@ -272,7 +272,7 @@ class QuadrotorEnv(gymnasium.Env):
             pc = plant_constants(vehicle)
             alloc = Allocator(vehicle).arrays
             lead = LeadParams(math.exp(-vehicle.k_m * self.dt), True, float(vehicle.omega_min),
-                              float(vehicle.omega_max), self.dt, False)
+                              float(vehicle.omega_max), self.dt, True)
             if self._mode == K.MOTORS:
                 lo, hi = np.full(4, vehicle.omega_min), np.full(4, vehicle.omega_max)
             else:
@@ -319,7 +319,7 @@ class QuadrotorEnv(gymnasium.Env):
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
-        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8),
+        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), command_buffers(),
                                  np.zeros(self.layout.size, np.float32), info, np.zeros(1))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
