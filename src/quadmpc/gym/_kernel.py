@@ -139,6 +139,11 @@ class EnvState(NamedTuple):
         The previous (clipped) action, for the reward's action term.
     scratch : ndarray, shape (8,)
         The rate loop's motor-lead buffers (speeds, rates).
+    work : ndarray, shape (18,)
+        Scratch of one step (no allocation per step): the clipped action (4), its command (4),
+        the true acceleration (3), Euler angles (3), the motor command (4).
+    R : ndarray, shape (3, 3)
+        Scratch: the true attitude.
     cmd : CommandBuffers
         What the rate loop's allocation and motor lead write (:func:`finish_nb`).
     obs : ndarray of float32
@@ -153,6 +158,8 @@ class EnvState(NamedTuple):
     mb: MeasurementBuffers
     prev_action: np.ndarray
     scratch: np.ndarray
+    work: np.ndarray
+    R: np.ndarray
     cmd: CommandBuffers
     obs: np.ndarray
     info: np.ndarray
@@ -234,10 +241,11 @@ def _command(action, c, s, rpm_cmd):
     """The motor command of ``action`` (clipped to [-1, 1]) into ``rpm_cmd`` and the info's
     command slots; returns a code (the state is untouched on an error)."""
     info, pc = s.info, c.plant
-    a, u = np.empty(4), np.empty(4)
     for i in range(4):
         if not math.isfinite(action[i]):
             return BAD_COMMAND
+    a, u = s.work[0:4], s.work[4:8]
+    for i in range(4):
         a[i] = npclip(action[i], -1.0, 1.0)
         u[i] = c.action_lo[i] + (a[i] + 1.0) * 0.5 * (c.action_hi[i] - c.action_lo[i])
     if c.mode == MOTORS:
@@ -314,7 +322,7 @@ def env_observe(k, c, s, tab):
     x, mb, info, obs, pc = s.x, s.mb, s.info, s.obs, c.plant
     D, Y = tab.D, tab.Y
     code = _check(x, D[0, k], c.limits, s.value)
-    a_true, R = np.empty(3), np.empty((3, 3))
+    a_true, R, euler = s.work[8:11], s.R, s.work[11:14]
     acceleration_nb(x, tab.F[k, 0], pc.mass, pc.D, pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
@@ -324,7 +332,6 @@ def env_observe(k, c, s, tab):
     for i in range(3):
         info[I_PREF + i], info[I_VREF + i] = D[0, k, i], D[1, k, i]
     info[I_YAWREF] = Y[0, k]
-    euler = np.empty(3)
     euler_zxy_nb(R, euler, 0)
     # the reward's terms: true errors, the change of the action
     wt = c.weights
@@ -368,7 +375,7 @@ def env_step(action, k, c, s, tab):
     """One attitude step from step ``k``: the command of ``action``, the RK4 substeps, then
     :func:`env_observe` at step ``k + 1``. Returns a code; on :data:`BAD_COMMAND` or
     :data:`ALLOCATION` nothing moved."""
-    rpm_cmd = np.empty(4)
+    rpm_cmd = s.work[14:18]
     code = _command(action, c, s, rpm_cmd)
     if code != OK:
         return code

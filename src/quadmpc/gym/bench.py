@@ -13,7 +13,8 @@ Everything is measured in one process against the compiled loop of
 * ``vector_env_steps_per_s``: ``gymnasium.make_vec(..., num_envs=2, vectorization_mode="sync")``,
   environment steps (2 per vector step) per second;
 * ``loop_step_us``: the compiled loop's wall time per attitude step for each controller
-  (the plant, the sensor and the controller, the MPC's plans included).
+  (the plant, the sensor and the controller, the MPC's plans included), and ``env_over_loop``
+  the compiled step's time over it.
 
 The actions hold the start's motor speeds (hover), so every step is a full step.
 """
@@ -37,14 +38,16 @@ def _repeat(action, n, n_steps, h):
         K.step_handle(action, i % n_steps, h)
 
 
-def _per_step(run, n, repeats):
-    """Fastest of ``repeats`` timings of ``run(n)``, s per step (a time slice the OS gives
-    another process lands on one repeat)."""
-    best = np.inf
+def _fastest(runs, repeats):
+    """{name: fastest of ``repeats`` timings of ``run()``, s per step} for ``runs`` = {name: (run,
+    steps)}, the repeats interleaved: on a shared machine a time slice the OS gives another
+    process, or a busy spell, lands on one repeat of each rather than on every repeat of one."""
+    best = {name: np.inf for name in runs}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        run(n)
-        best = min(best, (time.perf_counter() - t0) / n)
+        for name, (run, n) in runs.items():
+            t0 = time.perf_counter()
+            run()
+            best[name] = min(best[name], (time.perf_counter() - t0) / n)
     return best
 
 
@@ -58,66 +61,66 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
     from ..vehicle import PAPER
     from . import ENV_IDS
 
-    n, repeats = (2000, 3) if quick else (4000, 5)
+    steps, repeats = (1000, 5) if quick else (4000, 9)
     env = gymnasium.make(ENV_IDS[0])
     raw = env.unwrapped
     raw.reset(seed=0)
     hover = raw.normalize_action(raw.state[13:17])
+    a = np.asarray(hover, dtype=np.float64)
+    call, handle = raw.compiled_step
+    vec = gymnasium.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="sync")
+    actions = np.stack([hover, hover])
+    ref = AggressiveReference()
+    x0 = make_state(p=(0.0, 0.0, 0.0), vehicle=PAPER)
+    t_final = steps * raw.dt
 
-    def episode_steps(e):
-        def run(m):
+    def episode(e):
+        def run():
             e.reset(seed=0)
-            for i in range(m):
+            for _ in range(steps):
                 e.step(hover)
         return run
 
-    steps = min(n, raw.n_steps)
-    make_s = _per_step(episode_steps(env), steps, repeats)
-    env_s = _per_step(episode_steps(raw), steps, repeats)
-    raw.reset(seed=0)
-    a = np.asarray(hover, dtype=np.float64)
-    call, handle = raw.compiled_step
+    def calls():
+        for i in range(steps):
+            call(a, i, handle)
 
-    def calls(m):
-        for i in range(m):
-            call(a, i % raw.n_steps, handle)
-    call_s = _per_step(calls, steps, repeats)
-    _repeat(a, 10, raw.n_steps, handle)          # compiles
-    compute_s = _per_step(lambda m: _repeat(a, m, raw.n_steps, handle), 10 * steps, repeats)
-    raw.reset(seed=0)
-    info_s = _per_step(lambda m: [raw._info(K.OK) for _ in range(m)], steps, repeats)   # the dict step builds
+    def infos():
+        for _ in range(steps):
+            raw._info(K.OK)        # the dict step builds
 
-    vec = gymnasium.make_vec(ENV_IDS[0], num_envs=2, vectorization_mode="sync")
-    actions = np.stack([hover, hover])
-
-    def vector_steps(m):
+    def vector():
         vec.reset(seed=0)
-        for i in range(m):
+        for _ in range(steps):
             vec.step(actions)
-    vec_s = _per_step(vector_steps, steps, repeats)
-    vec.close()
-    env.close()
 
-    loop = {}
-    ref = AggressiveReference()
-    x0 = make_state(p=(0.0, 0.0, 0.0), vehicle=PAPER)
-    t_final = steps * 5e-3
+    def flight(name):
+        return lambda: simulate(PAPER, name, ref, x0, SimConfig(t_final=t_final))
+
+    _repeat(a, 10, raw.n_steps, handle)                       # compiles
     for name in controllers:
         simulate(PAPER, name, ref, x0, SimConfig(t_final=0.5))   # compiles
-        wall = min(simulate(PAPER, name, ref, x0, SimConfig(t_final=t_final)).wall_time for _ in range(repeats))
-        loop[name] = 1e6 * wall / steps
-    us = lambda s: 1e6 * s  # noqa: E731
-    return {"steps_per_s": 1.0 / make_s, "raw_steps_per_s": 1.0 / env_s, "vector_env_steps_per_s": 2.0 / vec_s,
-            "kernel_compute_us": us(compute_s), "kernel_call_us": us(call_s), "info_us": us(info_s),
-            "env_step_us": us(env_s), "make_step_us": us(make_s), "vector_step_us": us(vec_s),
-            "loop_step_us": loop}
+    runs = {"make": (episode(env), steps), "env": (episode(raw), steps), "call": (calls, steps),
+            "compute": (lambda: _repeat(a, 10 * steps, raw.n_steps, handle), 10 * steps),
+            "info": (infos, steps), "vector": (vector, steps)}
+    runs.update({f"loop {name}": (flight(name), steps) for name in controllers})
+    best = _fastest(runs, repeats)
+    vec.close()
+    env.close()
+    us = {name: 1e6 * s for name, s in best.items()}
+    return {"steps_per_s": 1e6 / us["make"], "raw_steps_per_s": 1e6 / us["env"],
+            "vector_env_steps_per_s": 2e6 / us["vector"], "kernel_compute_us": us["compute"],
+            "kernel_call_us": us["call"], "info_us": us["info"], "env_step_us": us["env"],
+            "make_step_us": us["make"], "vector_step_us": us["vector"],
+            "loop_step_us": {name: us[f"loop {name}"] for name in controllers},
+            "env_over_loop": {name: us["compute"] / us[f"loop {name}"] for name in controllers}}
 
 
 def format_env_bench(g):
     """Lines for ``quadmpc bench``'s table."""
     if g is None:
         return ["gymnasium environment: gymnasium not installed (pip install 'quadmpc[gym]')"]
-    loop = ", ".join(f"{k} {v:.1f}" for k, v in g["loop_step_us"].items())
+    loop = ", ".join(f"{k} {v:.1f} ({g['env_over_loop'][k]:.2f} x)" for k, v in g["loop_step_us"].items())
     call = g["kernel_call_us"] - g["kernel_compute_us"]
     wrapper = g["env_step_us"] - g["kernel_call_us"]
     checks = g["make_step_us"] - g["env_step_us"]
@@ -125,4 +128,6 @@ def format_env_bench(g):
             f"{g['vector_env_steps_per_s']:.0f} with make_vec(2, sync)",
             f"  one step (us): {g['make_step_us']:.1f} = compiled step {g['kernel_compute_us']:.1f} + numba call "
             f"{call:.1f} + Python step and info {wrapper:.1f} (of which info {g['info_us']:.1f}) + gymnasium "
-            f"wrappers {checks:.1f}; compiled loop per attitude step (us): {loop}"]
+            f"wrappers {checks:.1f}",
+            f"  compiled loop per attitude step (us), and the compiled step's share of it: {loop}; "
+            f"make_vec(2) step {g['vector_step_us']:.1f} us"]

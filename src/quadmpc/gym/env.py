@@ -319,7 +319,7 @@ class QuadrotorEnv(gymnasium.Env):
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
-        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), command_buffers(),
+        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3), command_buffers(),
                                  np.zeros(self.layout.size, np.float32), info, np.zeros(1))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
