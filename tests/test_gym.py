@@ -278,7 +278,8 @@ def test_a_nan_injected_into_the_state_terminates_the_episode(slot):
     env.unwrapped.set_state(x)
     obs, reward, terminated, truncated, info = env.step(hover)
     assert terminated and not truncated
-    assert info["termination_reason"] == check_state(0.010, info["state"], SimConfig()) == "non-finite state at t=0.010 s"
+    reason = info["termination_reason"]
+    assert reason == check_state(0.010, info["state"], SimConfig()) == "non-finite state at t=0.010 s"
     assert np.all(np.isfinite(obs)) and reward == -qg.RewardWeights().termination_penalty
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(hover)
@@ -429,8 +430,9 @@ def test_the_default_reward_is_exp_of_minus_the_weighted_errors():
         x = info["state"]
         yaw = rot_to_euler_zxy(quat_to_rot(x[Q]))[2]
         e_yaw = (yaw - info["yaw_ref"] + np.pi) % (2 * np.pi) - np.pi
-        cost = (weights.position * np.sum((x[P] - info["p_ref"]) ** 2) + weights.velocity * np.sum(
-            (x[V] - info["v_ref"]) ** 2) + weights.yaw * e_yaw ** 2 + weights.action * np.sum((info["action"] - prev) ** 2))
+        cost = (weights.position * np.sum((x[P] - info["p_ref"]) ** 2)
+                + weights.velocity * np.sum((x[V] - info["v_ref"]) ** 2) + weights.yaw * e_yaw ** 2
+                + weights.action * np.sum((info["action"] - prev) ** 2))
         assert reward == pytest.approx(math.exp(-cost), rel=1e-12)
         assert reward == pytest.approx(math.exp(-(info["reward_position"] + info["reward_velocity"]
                                                   + info["reward_yaw"] + info["reward_action"])), rel=1e-14)
@@ -475,12 +477,22 @@ def test_reset_options_name_the_task_like_the_command_line(tmp_path):
     ({"noise": 0.1}, "noise"),
     ({"sensor_seed": -3}, "sensor_seed"),
     ({"x0": [0.0] * 6 + [1.0, 0, 0, 0] + [0.0] * 3 + [2e4, 2e4, 2e4, np.inf]}, "x0"),
-    ({"x0": [0.0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 500.0, 0, 0, 2e4, 2e4, 2e4, 2e4]}, "initial state cannot be flown.*body rate"),
+    ({"x0": [0.0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 500.0, 0, 0, 2e4, 2e4, 2e4, 2e4]},
+     "initial state cannot be flown.*body rate"),
 ])
 def test_bad_options_are_one_clear_error(options, message):
     env = gymnasium.make(TRACK)
     with pytest.raises(ValueError, match=message):
         env.reset(options=options)
+
+
+def test_a_failed_reset_leaves_no_episode_to_step():
+    env = gymnasium.make(TRACK).unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="initial state cannot be flown"):
+        env.reset(options={"x0": [0.0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 500.0, 0, 0, 2e4, 2e4, 2e4, 2e4]})
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(4, dtype=np.float32))
 
 
 def test_noise_and_disturbance_options_act_on_the_flight():

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-from .._nbvec import NB, npclip
+from .._nbvec import NB, cross, mat_vec, npclip, vec3
 from ..control.allocation import AllocatorArrays
 from ..control.controllers import LeadParams, finish_nb
 from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
@@ -215,16 +215,10 @@ def rot_to_quat_nb(R, out, i0):
 def rate_loop_torque(w, w_cmd, gain, J):
     """The ``ctbr`` inner rate loop: the body torque (N m, 3-tuple) that makes
     ``w' = gain * (w_cmd - w)`` under Eq. (22) without disturbance, ``tau = J (gain (w_cmd - w))
-    + w x J w``; ``w`` the measured rates, ``w_cmd`` the commanded ones (rad/s, body frame)."""
-    d0 = gain[0] * (w_cmd[0] - w[0])
-    d1 = gain[1] * (w_cmd[1] - w[1])
-    d2 = gain[2] * (w_cmd[2] - w[2])
-    h0 = J[0, 0] * w[0] + J[0, 1] * w[1] + J[0, 2] * w[2]
-    h1 = J[1, 0] * w[0] + J[1, 1] * w[1] + J[1, 2] * w[2]
-    h2 = J[2, 0] * w[0] + J[2, 1] * w[1] + J[2, 2] * w[2]
-    return (J[0, 0] * d0 + J[0, 1] * d1 + J[0, 2] * d2 + (w[1] * h2 - w[2] * h1),
-            J[1, 0] * d0 + J[1, 1] * d1 + J[1, 2] * d2 + (w[2] * h0 - w[0] * h2),
-            J[2, 0] * d0 + J[2, 1] * d1 + J[2, 2] * d2 + (w[0] * h1 - w[1] * h0))
+    + w x J w``; ``w`` the measured rates, ``w_cmd`` the commanded ones (rad/s, body frame, tuples)."""
+    d = mat_vec(J, (gain[0] * (w_cmd[0] - w[0]), gain[1] * (w_cmd[1] - w[1]), gain[2] * (w_cmd[2] - w[2])))
+    g = cross(w, mat_vec(J, w))
+    return (d[0] + g[0], d[1] + g[1], d[2] + g[2])
 
 
 @njit(**NB)
@@ -258,7 +252,7 @@ def _command(action, c, s, rpm_cmd):
             info[I_WCMD + i] = 0.0
     else:
         T, w_cmd = u[0], (u[1], u[2], u[3])
-        tq = rate_loop_torque(s.mb.w_B, w_cmd, c.rate_gain, pc.J)
+        tq = rate_loop_torque(vec3(s.mb.w_B), w_cmd, c.rate_gain, pc.J)
         # Eq. (43) within the speeds the motors reach by the next step, then the motor lead, both
         # from the motors' speeds (an ESC with speed telemetry): the controllers' finish_nb
         rpm_now, rate = s.scratch[:4], s.scratch[4:]

@@ -44,7 +44,8 @@ from ..sensors import rng_streams
 from . import _kernel as K
 from .tasks import StartSpread, Task, build_task
 
-__all__ = ["QuadrotorEnv", "ACTION_MODES", "RewardWeights", "ObservationLayout", "observation_layout", "lost_status", "DEFAULT_RATE_LIMITS", "DEFAULT_RATE_GAIN", "ENVELOPE"]
+__all__ = ["QuadrotorEnv", "ACTION_MODES", "RewardWeights", "ObservationLayout", "observation_layout", "lost_status",
+           "DEFAULT_RATE_LIMITS", "DEFAULT_RATE_GAIN", "ENVELOPE"]
 
 ACTION_MODES = ("motors", "ctbr")
 """``gymnasium.make(..., action_mode=MODE)``: motor speeds, or collective thrust and body rates."""
@@ -157,6 +158,28 @@ _SCALARS = {"t", "step", "yaw_ref", "thrust_cmd", "saturated", "reward_position"
             "reward_action", "reward"}
 
 
+class _Built(NamedTuple):
+    """A task and its tables (all but the sensor's uniforms), for the options that gave them."""
+
+    options: dict
+    task: Task
+    reference: TabulatedReference
+    n_steps: int
+    F: np.ndarray
+    TAU: np.ndarray
+
+
+class _VehicleParts(NamedTuple):
+    """What the kernel needs of a vehicle: its plant constants, Eq. (43)'s arrays, the rate loop's
+    motor lead and what actions -1 and +1 command."""
+
+    plant: object
+    alloc: object
+    lead: LeadParams
+    action_lo: np.ndarray
+    action_hi: np.ndarray
+
+
 class QuadrotorEnv(gymnasium.Env):
     """A quadrotor flying a reference, one attitude step per ``step``.
 
@@ -165,7 +188,8 @@ class QuadrotorEnv(gymnasium.Env):
     action_mode : "motors" or "ctbr"
     options : mapping, optional
         The task of every episode (:func:`quadmpc.gym.tasks.build_task`); ``reset(options=...)``
-        overrides keys for one episode. Default: the hover task.
+        overrides keys for one episode. Empty: the hover task (``quadmpc/Track-v0`` registers
+        ``{"scenario": "aggressive"}``).
     dt_attitude, dt_physics : float, s
         One step, and the RK4 substep inside it (a whole fraction of it).
     preview_points : int
@@ -234,8 +258,9 @@ class QuadrotorEnv(gymnasium.Env):
         low[self.layout.time_remaining] = 0.0
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        self._info_keys = [(k, s, k in _SCALARS) for k, s in _info_slices() if not (k == "w_cmd" and self._mode == K.MOTORS)]
-        self._built = None          # (options, task, tables without the sensor's uniforms)
+        self._info_keys = [(k, s, k in _SCALARS) for k, s in _info_slices()
+                           if not (k == "w_cmd" and self._mode == K.MOTORS)]
+        self._built = None          # the last _Built
         self._per_vehicle = {}
         self.episode = 0
         self._done = True
@@ -246,8 +271,8 @@ class QuadrotorEnv(gymnasium.Env):
     # ------------------------------------------------------------------------------
     def _task_for(self, options):
         """The task of ``options`` and its tables, rebuilt only when the options change."""
-        if self._built is not None and _same_options(self._built[0], options):
-            return self._built[1:]
+        if self._built is not None and _same_options(self._built.options, options):
+            return self._built
         task = build_task(options)
         n_steps = int(round(task.t_final / self.dt))
         if n_steps < 1:
@@ -263,8 +288,8 @@ class QuadrotorEnv(gymnasium.Env):
             F, TAU = np.empty((n_steps + 1, stages, 3)), np.empty((n_steps + 1, stages, 3))
             for k in range(n_steps + 1):
                 F[k], TAU[k] = plant.disturbance_samples(k * self.dt, self._n_sub)
-        self._built = (dict(options), task, reference, n_steps, F, TAU)
-        return self._built[1:]
+        self._built = _Built(dict(options), task, reference, n_steps, F, TAU)
+        return self._built
 
     def _vehicle_parts(self, vehicle):
         parts = self._per_vehicle.get(vehicle)
@@ -278,28 +303,30 @@ class QuadrotorEnv(gymnasium.Env):
             else:
                 lo = np.array([vehicle.thrust_min, *(-self.rate_limits)])
                 hi = np.array([vehicle.thrust_max, *self.rate_limits])
-            parts = self._per_vehicle[vehicle] = (pc, alloc, lead, lo, hi)
+            parts = self._per_vehicle[vehicle] = _VehicleParts(pc, alloc, lead, lo, hi)
         return parts
 
     def _use_task(self, built):
-        task, reference, n_steps, F, TAU = built
-        self.task, self.reference, self.n_steps = task, reference, n_steps
-        pc, alloc, lead, self._action_lo, self._action_hi = self._vehicle_parts(task.vehicle)
-        w = self.reward_weights.array()
-        self._consts = K.EnvConstants(pc, alloc, lead, self._mode, self._n_sub, self.dt_physics, self.dt, n_steps,
-                                      self._action_lo, self._action_hi, self.rate_gain, self._limits,
+        task = built.task
+        self.task, self.reference, self.n_steps = task, built.reference, built.n_steps
+        v = self._vehicle_parts(task.vehicle)
+        self._action_lo, self._action_hi = v.action_lo, v.action_hi
+        self._consts = K.EnvConstants(v.plant, v.alloc, v.lead, self._mode, self._n_sub, self.dt_physics, self.dt,
+                                      built.n_steps, v.action_lo, v.action_hi, self.rate_gain, self._limits,
                                       not task.noise.is_zero, task.noise.amplitudes(), self.preview_points,
-                                      self._stride, w)
-        self._F, self._TAU = F, TAU
+                                      self._stride, self.reward_weights.array())
+        self._F, self._TAU = built.F, built.TAU
 
     # ------------------------------------------------------------------------------
     # The gymnasium API
     # ------------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         """Start an episode. ``options`` (keys of :data:`quadmpc.gym.tasks.TASK_OPTIONS`) override
-        the constructor's for this episode (one naming a reference replaces the constructor's). Draws, in this order, from ``self.np_random``: the
-        start spread (12 uniforms, if any), then the sensor's uniforms ((n_steps + 1) x 15, if the
-        task has observation errors and no ``sensor_seed``)."""
+        the constructor's for this episode (one naming a reference replaces the constructor's).
+        Draws, in this order, from ``self.np_random``: the start spread (12 uniforms, if any), then
+        the sensor's uniforms ((n_steps + 1) x 15, if the task has observation errors and no
+        ``sensor_seed``)."""
+        self._done = True            # until this reset has succeeded
         super().reset(seed=seed)
         merged = _merge(self._default_options, options)
         self._use_task(self._task_for(merged))
@@ -319,8 +346,8 @@ class QuadrotorEnv(gymnasium.Env):
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
-        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3), command_buffers(),
-                                 np.zeros(self.layout.size, np.float32), info, np.zeros(1))
+        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3),
+                                 command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
         info[K.I_TORQUE:K.I_TORQUE + 3], info[K.I_THRUST] = wrench[:3], wrench[3]
