@@ -5,7 +5,10 @@ Everything is measured in one process against the compiled loop of
 
 * ``kernel_compute_us``: the step's arithmetic (command, RK4 substeps, checks, sensor,
   observation, info numbers), the compiled step called from a compiled loop;
-* ``kernel_call_us``: the same called once from Python (adds numba's boxing of the arguments);
+* ``kernel_call_us``: the same called once from Python through its handle (adds numba's call);
+  ``named_tuples_dispatched_us`` and ``named_tuples_entry_point_us`` the same with the three
+  named tuples as arguments, through the dispatcher and through the compiled entry point (the
+  alternatives the handle replaces);
 * ``env_step_us``: ``QuadrotorEnv.step`` (adds the action's conversion, the observation copy and
   the ``info`` dict);
 * ``make_step_us``: the environment of ``gymnasium.make`` (adds its wrappers: the order
@@ -23,7 +26,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 
 from .._nbvec import NB
 from . import _kernel as K
@@ -85,6 +88,19 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
         for i in range(steps):
             call(a, i, handle)
 
+    consts, state, tables = raw.kernel_arguments
+    K.env_step(a, 0, consts, state, tables)
+    sig = tuple(typeof(v) for v in (a, 0, consts, state, tables))
+    entry = K.env_step.overloads[sig].entry_point
+
+    def tuples_dispatched():       # the alternatives the handle replaces (docs/design.md)
+        for i in range(steps):
+            K.env_step(a, i, consts, state, tables)
+
+    def tuples_entry():
+        for i in range(steps):
+            entry(a, i, consts, state, tables)
+
     def infos():
         for _ in range(steps):
             raw._info(K.OK)        # the dict step builds
@@ -102,7 +118,8 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
         simulate(PAPER, name, ref, x0, SimConfig(t_final=0.5))   # compiles
     runs = {"make": (episode(env), steps), "env": (episode(raw), steps), "call": (calls, steps),
             "compute": (lambda: _repeat(a, 10 * steps, raw.n_steps, handle), 10 * steps),
-            "info": (infos, steps), "vector": (vector, steps)}
+            "info": (infos, steps), "vector": (vector, steps), "tuples dispatched": (tuples_dispatched, steps),
+            "tuples entry": (tuples_entry, steps)}
     runs.update({f"loop {name}": (flight(name), steps) for name in controllers})
     best = _fastest(runs, repeats)
     vec.close()
@@ -112,6 +129,7 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
             "vector_env_steps_per_s": 2e6 / us["vector"], "kernel_compute_us": us["compute"],
             "kernel_call_us": us["call"], "info_us": us["info"], "env_step_us": us["env"],
             "make_step_us": us["make"], "vector_step_us": us["vector"],
+            "named_tuples_dispatched_us": us["tuples dispatched"], "named_tuples_entry_point_us": us["tuples entry"],
             "loop_step_us": {name: us[f"loop {name}"] for name in controllers},
             "env_over_loop": {name: us["compute"] / us[f"loop {name}"] for name in controllers}}
 
@@ -124,10 +142,12 @@ def format_env_bench(g):
     call = g["kernel_call_us"] - g["kernel_compute_us"]
     wrapper = g["env_step_us"] - g["kernel_call_us"]
     checks = g["make_step_us"] - g["env_step_us"]
+    border = (f"  the step's arguments as named tuples instead of the handle (us): {g['named_tuples_dispatched_us']:.1f} "
+              f"through the dispatcher, {g['named_tuples_entry_point_us']:.1f} through the entry point")
     return [f"gymnasium env: {g['steps_per_s']:.0f} steps/s (gymnasium.make), {g['raw_steps_per_s']:.0f} unwrapped, "
             f"{g['vector_env_steps_per_s']:.0f} with make_vec(2, sync)",
             f"  one step (us): {g['make_step_us']:.1f} = compiled step {g['kernel_compute_us']:.1f} + numba call "
             f"{call:.1f} + Python step and info {wrapper:.1f} (of which info {g['info_us']:.1f}) + gymnasium "
             f"wrappers {checks:.1f}",
             f"  compiled loop per attitude step (us), and the compiled step's share of it: {loop}; "
-            f"make_vec(2) step {g['vector_step_us']:.1f} us"]
+            f"make_vec(2) step {g['vector_step_us']:.1f} us", border]

@@ -450,6 +450,12 @@ class QuadrotorEnv(gymnasium.Env):
         return self._step_kernel, self._handle
 
     @property
+    def kernel_arguments(self):
+        """The episode's ``(EnvConstants, EnvState, EnvTables)``, the named tuples behind the handle
+        (``_kernel.env_step(action, k, *kernel_arguments)`` is the step), for benchmarks and tests."""
+        return self._consts, self._state, self._tables
+
+    @property
     def step_index(self):
         """Attitude steps flown in this episode (the index of the latest measurement)."""
         return self._k
