@@ -461,8 +461,14 @@ def test_reset_options_name_the_task_like_the_command_line(tmp_path):
     x0 = make_state(p=(1, 2, 3), vehicle=PAPER)
     _, info = env.reset(options={"reference": HelixReference(), "x0": x0, "t_final": 2.0})
     assert np.array_equal(info["state"], x0) and env.unwrapped.n_steps == 400
+    toml = tmp_path / "heavy.toml"
+    toml.write_text('preset = "paper"\nmass = 1.2\n')
+    _, info = env.reset(options={"vehicle": str(toml)})     # as quadmpc run --vehicle FILE.toml
+    assert env.unwrapped.task.vehicle.mass == 1.2 and env.unwrapped.task.name == "aggressive"
+    assert np.allclose(info["rpm"], math.sqrt(1.2 * 9.81 / (4 * PAPER.k_f)), rtol=1e-12)
+    assert env.unwrapped.denormalize_action([1, 1, 1, 1])[0] == PAPER.omega_max
     _, info = env.reset()          # back to the constructor's options
-    assert env.unwrapped.task.name == "aggressive"
+    assert env.unwrapped.task.name == "aggressive" and env.unwrapped.task.vehicle.mass == PAPER.mass
 
 
 @pytest.mark.parametrize("options, message", [

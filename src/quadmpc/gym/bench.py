@@ -142,8 +142,9 @@ def format_env_bench(g):
     call = g["kernel_call_us"] - g["kernel_compute_us"]
     wrapper = g["env_step_us"] - g["kernel_call_us"]
     checks = g["make_step_us"] - g["env_step_us"]
-    border = (f"  the step's arguments as named tuples instead of the handle (us): {g['named_tuples_dispatched_us']:.1f} "
-              f"through the dispatcher, {g['named_tuples_entry_point_us']:.1f} through the entry point")
+    border = (f"  the step's arguments as named tuples instead of the handle (us): "
+              f"{g['named_tuples_dispatched_us']:.1f} through the dispatcher, "
+              f"{g['named_tuples_entry_point_us']:.1f} through the entry point")
     return [f"gymnasium env: {g['steps_per_s']:.0f} steps/s (gymnasium.make), {g['raw_steps_per_s']:.0f} unwrapped, "
             f"{g['vector_env_steps_per_s']:.0f} with make_vec(2, sync)",
             f"  one step (us): {g['make_step_us']:.1f} = compiled step {g['kernel_compute_us']:.1f} + numba call "

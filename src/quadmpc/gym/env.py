@@ -155,7 +155,7 @@ def _status(code, t, value, limits):
 
 
 _SCALARS = {"t", "step", "yaw_ref", "thrust_cmd", "saturated", "reward_position", "reward_velocity", "reward_yaw",
-            "reward_action", "reward"}
+            "reward_action"}
 
 
 class _Built(NamedTuple):
@@ -259,7 +259,7 @@ class QuadrotorEnv(gymnasium.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._info_keys = [(k, s, k in _SCALARS) for k, s in _info_slices()
-                           if not (k == "w_cmd" and self._mode == K.MOTORS)]
+                           if k != "reward" and not (k == "w_cmd" and self._mode == K.MOTORS)]
         self._built = None          # the last _Built
         self._per_vehicle = {}
         self.episode = 0
@@ -383,7 +383,7 @@ class QuadrotorEnv(gymnasium.Env):
         self._done = terminated or truncated
         info = self._info(code)
         if self.reward_fn is None:
-            reward = -self.reward_weights.termination_penalty if terminated else info["reward"]
+            reward = -self.reward_weights.termination_penalty if terminated else float(self._state.info[K.I_REWARD])
         else:
             reward = float(self.reward_fn(info, terminated))
         self._obs = obs.copy()
