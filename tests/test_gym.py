@@ -226,9 +226,11 @@ def test_the_expert_acts_on_the_latest_step_only_and_offers_predict():
     obs, info = env.reset(seed=0)
     action, state = expert.predict(obs)
     assert state is None and action.dtype == np.float32 and action.shape == (4,)
-    obs2, _, _, _, info2 = env.step(action)
+    env.step(action)
     with pytest.raises(ValueError, match="not the environment's latest"):
         expert(obs, info)                                     # stale
+    with pytest.raises(ValueError, match="not the environment's latest"):
+        expert.predict(obs)
     twin = qg.ExpertPolicy(gymnasium.make(TRACK), "pid-ff")
     o, i = twin.env.reset(seed=0)
     assert np.array_equal(twin(o, i), action)                 # __call__ and predict agree
@@ -490,6 +492,20 @@ def test_bad_options_are_one_clear_error(options, message):
     env = gymnasium.make(TRACK)
     with pytest.raises(ValueError, match=message):
         env.reset(options=options)
+
+
+def test_reset_options_pass_through_gymnasium_wrappers():
+    from gymnasium.wrappers import ClipAction, NormalizeObservation, RecordEpisodeStatistics, TimeLimit
+    env = RecordEpisodeStatistics(NormalizeObservation(ClipAction(TimeLimit(gymnasium.make(TRACK), 30))))
+    expert = qg.ExpertPolicy(env, "pid-ff")
+    for scenario in ("lemniscate", "aggressive"):
+        obs, info = env.reset(seed=0, options={"scenario": scenario})
+        assert env.unwrapped.task.name == scenario
+        assert np.allclose(info["p"], SCENARIOS[scenario].p0)
+        for k in range(30):
+            action = expert(obs, info) if k % 2 else expert.predict(env.unwrapped.observation)[0]
+            obs, _, terminated, truncated, info = env.step(action)
+        assert truncated and not terminated and info["step"] == 30 and "episode" in info
 
 
 def test_a_failed_reset_leaves_no_episode_to_step():

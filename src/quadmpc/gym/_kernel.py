@@ -102,9 +102,9 @@ class EnvConstants(NamedTuple):
         Observation-error amplitudes (ObservationNoise.amplitudes).
     n_preview, preview_stride : int
         Preview points and attitude steps between two.
-    weights : ndarray, shape (5,)
+    weights : ndarray, shape (4,)
         Reward weights: position (1/m^2), velocity (s^2/m^2), yaw (1/rad^2), action change
-        (per normalised unit squared), termination penalty.
+        (per normalised unit squared).
     """
 
     plant: PlantConstants
@@ -310,9 +310,8 @@ def _wrap(angle):
 
 @njit(**NB)
 def env_observe(k, c, s, tab):
-    """Step ``k``'s checks, measurement, observation, info numbers and reward terms (the
-    reward itself is written for a step that passes the checks); returns the check's code.
-    The info's command slots are left as they are."""
+    """Step ``k``'s checks, measurement, observation, info numbers and reward terms; returns the
+    check's code. The info's command slots are left as they are."""
     x, mb, info, obs, pc = s.x, s.mb, s.info, s.obs, c.plant
     D, Y = tab.D, tab.Y
     code = _check(x, D[0, k], c.limits, s.value)
@@ -342,7 +341,7 @@ def env_observe(k, c, s, tab):
     info[I_RYAW] = wt[2] * ey * ey
     info[I_RACT] = wt[3] * du
     cost = info[I_RPOS] + info[I_RVEL] + info[I_RYAW] + info[I_RACT]
-    info[I_REWARD] = math.exp(-cost) if code == OK else -wt[4]
+    info[I_REWARD] = math.exp(-cost)   # the default reward of a step that passes the checks
     # the observation (float32): measured state relative to the reference, motors, preview, time left
     span = pc.omega_max - pc.omega_min
     for i in range(3):

@@ -92,7 +92,8 @@ class RewardWeights:
                 raise ValueError(f"reward weight {k}: must be a finite number >= 0, got {v!r}")
 
     def array(self):
-        return np.array([self.position, self.velocity, self.yaw, self.action, self.termination_penalty], float)
+        """The weights of Q and R as the kernel reads them: position, velocity, yaw, action."""
+        return np.array([self.position, self.velocity, self.yaw, self.action], float)
 
 
 class ObservationLayout(NamedTuple):

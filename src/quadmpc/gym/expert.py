@@ -44,7 +44,7 @@ class ExpertPolicy:
     Call it once per step, in order: ``expert(obs, info)`` with what ``reset`` or ``step``
     returned, or ``expert.predict(obs)`` (stable-baselines3's signature). Either acts on the
     environment's latest measurement (``env.unwrapped.measurement``), what a controller in
-    :func:`quadmpc.sim.simulate` sees; ``obs`` (and ``info``) must be the ones the environment
+    :func:`quadmpc.sim.simulate` sees; ``info`` (or ``obs``) must be the one the environment
     returned last (checked).
     """
 
@@ -85,18 +85,19 @@ class ExpertPolicy:
         w = cmd.w_B_des + self.attitude_gain * log_so3(meas.R_WB.T @ cmd.R_WB_des)   # Eq. (28)'s log(R_e)
         return self.base.normalize_action(np.array([cmd.thrust, *w]), dtype=self.dtype)
 
-    def _check_latest(self, obs, info=None):
-        if not np.array_equal(np.asarray(obs), self.base.observation) or (
-                info is not None and info.get("step") != self.base.step_index):
-            raise ValueError("ExpertPolicy: obs (or info) is not the environment's latest "
-                             "(the expert acts on the environment's latest measurement)")
-
     def __call__(self, obs, info):
-        """The action for the step whose ``obs`` and ``info`` the environment just returned."""
-        self._check_latest(obs, info)
+        """The action for the step whose ``obs`` and ``info`` the environment just returned
+        (``info["step"]`` is checked, so observation wrappers may change ``obs``)."""
+        if info.get("step") != self.base.step_index:
+            raise ValueError("ExpertPolicy: info is not the environment's latest "
+                             "(the expert acts on the environment's latest measurement)")
         return self.act(self.base.measurement, self.base.step_index)
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        """stable-baselines3's ``predict``: ``(action, None)`` for the environment's current step."""
-        self._check_latest(obs)
+        """stable-baselines3's ``predict``: ``(action, None)`` for the environment's current step;
+        ``obs`` must be its latest observation as the environment made it (checked; behind an
+        observation wrapper pass ``env.unwrapped.observation``)."""
+        if not np.array_equal(np.asarray(obs), self.base.observation):
+            raise ValueError("ExpertPolicy: obs is not the environment's latest "
+                             "(the expert acts on the environment's latest measurement)")
         return self.act(self.base.measurement, self.base.step_index), None
