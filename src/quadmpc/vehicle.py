@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +17,9 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["Vehicle", "VehicleError", "PAPER", "EGO_PLANNER", "PRESETS", "load_vehicle",
-           "vehicle_from_dict", "vehicle_from_rotorpy", "mixer_matrix", "plus_layout", "x_layout", "G",
-           "RAD_S_TO_RPM"]
+__all__ = ["Vehicle", "VehicleError", "PAPER", "EGO_PLANNER", "CRAZYFLIE", "HUMMINGBIRD", "PRESETS",
+           "PRESET_SOURCES", "get_vehicle", "load_vehicle", "vehicle_from_dict", "vehicle_from_rotorpy",
+           "rotorpy_params", "mixer_matrix", "plus_layout", "x_layout", "G", "RAD_S_TO_RPM"]
 
 G = 9.81
 """Gravitational acceleration (m/s^2), Sec. 2 with the world z axis up."""
@@ -173,6 +174,16 @@ class Vehicle:
         """Speed at which four equal rotors carry the weight, RPM."""
         return math.sqrt(self.mass * G / (4.0 * self.k_f))
 
+    @property
+    def thrust_to_weight(self):
+        """Largest total thrust over the weight, T_max / (m g), dimensionless."""
+        return self.thrust_max / (self.mass * G)
+
+    @property
+    def motor_time_constant(self):
+        """Time constant of the first-order motors, 1 / k_m, s."""
+        return 1.0 / self.k_m
+
     def with_(self, **changes):
         """A copy with some parameters changed (validated again)."""
         if changes.get("arm") is not None and "rotor_positions" not in changes:
@@ -204,8 +215,6 @@ that Table 1 comes from (the paper gives none; docs/design.md "omega_min")."""
 
 EGO_PLANNER = Vehicle(k_m=30.0, omega_min=1200.0, omega_max=35000.0, name="ego-planner")
 """The simulator of reference [28]: Table 1's body, motors with a 1/30 s lag, 1200-35000 RPM."""
-
-PRESETS = {"paper": PAPER, "ego-planner": EGO_PLANNER}
 
 _TOML_KEYS = {f.name for f in fields(Vehicle) if not f.name.startswith("_")} | {"preset", "layout"}
 
@@ -324,3 +333,86 @@ def vehicle_from_rotorpy(quad_params, name="rotorpy"):
             name=name)
     except (VehicleError, TypeError, ValueError, ZeroDivisionError) as e:
         raise VehicleError(f"{name}: {e}") from None
+
+
+# Presets ---------------------------------------------------------------------------------
+
+_ROTORPY_PRESET_FILES = {"crazyflie": "rotorpy_crazyflie.toml", "hummingbird": "rotorpy_hummingbird.toml"}
+
+
+def _read_rotorpy_preset(name):
+    """(quad_params, source) of a RotorPy preset stored in ``quadmpc/data`` (RotorPy's own units)."""
+    text = resources.files("quadmpc").joinpath("data", _ROTORPY_PRESET_FILES[name]).read_text()
+    data = tomllib.loads(text)
+    q = dict(data["quad_params"])
+    # RotorPy writes rotor_pos = d * np.array(unit); the same product gives the same floats
+    q["rotor_pos"] = {k: data["d"] * np.array(v) for k, v in q.pop("rotor_pos_over_d").items()}
+    q["rotor_directions"] = np.array(q["rotor_directions"])
+    q["rI"] = np.array(q["rI"])
+    return q, data["source"]
+
+
+def rotorpy_params(name):
+    """RotorPy's published parameter dict of a preset, as RotorPy's module defines it.
+
+    Parameters
+    ----------
+    name : str
+        ``"crazyflie"`` (RotorPy 3.0.0 ``rotorpy/vehicles/crazyflie_params.py``) or
+        ``"hummingbird"`` (``hummingbird_params.py``).
+
+    Returns
+    -------
+    dict
+        ``quad_params`` with the same keys, values and numpy types as RotorPy's (rotor speeds
+        rad/s, ``k_eta`` N/(rad/s)^2, ``rotor_pos`` a dict of (3,) arrays, m); read from the
+        data stored in quadmpc, so RotorPy need not be installed. A fresh copy on every call.
+    """
+    if name not in _ROTORPY_PRESET_FILES:
+        raise VehicleError(f"unknown RotorPy preset '{name}' (known: {', '.join(_ROTORPY_PRESET_FILES)})")
+    return _read_rotorpy_preset(name)[0]
+
+
+CRAZYFLIE = vehicle_from_rotorpy(rotorpy_params("crazyflie"), name="crazyflie")
+"""Bitcraze Crazyflie 2.0 (30 g, 'x' frame, thrust-to-weight 1.95, tau_m 72 ms), from RotorPy's
+published parameters through :func:`vehicle_from_rotorpy` (its aerodynamics left out)."""
+
+HUMMINGBIRD = vehicle_from_rotorpy(rotorpy_params("hummingbird"), name="hummingbird")
+"""AscTec Hummingbird (0.5 kg, 'x' frame, thrust-to-weight 10.2, tau_m 5 ms), from RotorPy's
+published parameters through :func:`vehicle_from_rotorpy` (its aerodynamics left out)."""
+
+PRESETS = {"paper": PAPER, "ego-planner": EGO_PLANNER, "crazyflie": CRAZYFLIE, "hummingbird": HUMMINGBIRD}
+"""Vehicles by name: ``--vehicle NAME`` on the command line, ``preset = "NAME"`` in a TOML file."""
+
+PRESET_SOURCES = {
+    "paper": "Table 1 of Xu et al. (Drones 2023); omega_min from its ref. [28]",
+    "ego-planner": "the simulator of the paper's ref. [28]: Table 1 body, 1/30 s motors",
+    "crazyflie": _read_rotorpy_preset("crazyflie")[1],
+    "hummingbird": _read_rotorpy_preset("hummingbird")[1],
+}
+"""Where each preset's numbers come from, one line each."""
+
+
+def get_vehicle(spec):
+    """A vehicle from a preset name or a TOML file: what ``--vehicle NAME|FILE.toml`` accepts.
+
+    Parameters
+    ----------
+    spec : str, os.PathLike or Vehicle
+        A key of :data:`PRESETS`, or the path of a vehicle TOML file (:func:`load_vehicle`);
+        a :class:`Vehicle` is returned as it is.
+
+    Raises
+    ------
+    VehicleError
+        One line naming the unknown name, or what is wrong in the file.
+    """
+    if isinstance(spec, Vehicle):
+        return spec
+    text = str(spec)
+    if text in PRESETS:
+        return PRESETS[text]
+    path = Path(text)
+    if path.suffix.lower() == ".toml" or path.exists():
+        return load_vehicle(path)
+    raise VehicleError(f"unknown vehicle '{text}' (presets: {', '.join(PRESETS)}; or a FILE.toml)")
