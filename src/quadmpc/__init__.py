@@ -5,7 +5,8 @@ front door::
 
     import quadmpc
     vehicle = quadmpc.load_vehicle("my_quad.toml")          # or quadmpc.Vehicle(...)
-    ref = quadmpc.load_waypoints_csv("waypoints.csv")
+    ref = quadmpc.load_waypoints_csv("waypoints.csv")       # t,x,y,z[,yaw]; without t: a path
+    path = quadmpc.path_reference([[0, 0, 1], [2, 0, 1], [2, 2, 1]], speed=1.5)  # m, m/s
     result = quadmpc.simulate(vehicle, quadmpc.make_controller("proposed", vehicle), ref)
     print(result.status, result.log["x"])                   # a column as a numpy array
     r = quadmpc.run_scenario("aggressive", "proposed")      # the paper's Sec. 4.2.1
@@ -19,7 +20,7 @@ _EXPORTS = {
     "make_controller": "quadmpc.control.registry", "CONTROLLER_NAMES": "quadmpc.control.registry",
     "Vehicle": "quadmpc.vehicle", "load_vehicle": "quadmpc.vehicle",
     "run_scenario": "quadmpc.scenarios", "SCENARIOS": "quadmpc.scenarios",
-    "load_waypoints_csv": "quadmpc.references",
+    "load_waypoints_csv": "quadmpc.references", "path_reference": "quadmpc.references",
 }
 
 __all__ = sorted(_EXPORTS)

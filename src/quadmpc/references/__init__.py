@@ -12,7 +12,9 @@ their derivatives: position up to snap (the MPC of Sec. 3.1 plans snap, and Eqs.
 * :mod:`.splines`: the acrobatic loop of Eq. (47) and user waypoints, a degree-7 (C^6)
   interpolating B-spline, so snap is continuous; outside the waypoint times they hold the
   first / last waypoint with zero derivatives.
-* :mod:`.files`: waypoints from a CSV file.
+* :mod:`.paths`: points without times flown at a mean speed, a minimum-snap trajectory
+  (C^6) at rest at both ends (:class:`PathReference`, :func:`path_reference`).
+* :mod:`.files`: waypoints or a path from a CSV file.
 * :mod:`.feasibility`: whether a vehicle can fly a reference (the thrust it needs).
 
 Units: s, m, rad throughout; world frame with z up.
@@ -21,6 +23,7 @@ from .base import AttitudeSample, InvalidReferenceError, Reference, ReferenceSam
 from .closed_form import AggressiveReference, AttitudeReference, HelixReference, LemniscateReference
 from .feasibility import reference_warning, required_thrust_acceleration
 from .files import load_waypoints_csv
+from .paths import DEFAULT_PATH_SPEED, PathReference, path_reference
 from .splines import SPLINE_DEGREE, YAW_SPLINE_DEGREE, AcrobaticLoopReference, WaypointReference
 
 __all__ = [
@@ -28,5 +31,5 @@ __all__ = [
     "AggressiveReference", "LemniscateReference", "HelixReference",
     "AcrobaticLoopReference", "WaypointReference", "AttitudeReference",
     "load_waypoints_csv", "SPLINE_DEGREE", "YAW_SPLINE_DEGREE", "reference_warning",
-    "required_thrust_acceleration",
+    "required_thrust_acceleration", "PathReference", "path_reference", "DEFAULT_PATH_SPEED",
 ]

@@ -1,4 +1,5 @@
-"""User waypoints from a CSV file (``t, x, y, z[, yaw]``), interpolated as in :mod:`.splines`."""
+"""User waypoints from a CSV file: ``t, x, y, z[, yaw]`` interpolated as in :mod:`.splines`,
+or, without a ``t`` column, a path ``x, y, z[, yaw]`` timed at a mean speed (:mod:`.paths`)."""
 from __future__ import annotations
 
 import csv
@@ -9,38 +10,47 @@ from pathlib import Path
 import numpy as np
 
 from .base import InvalidReferenceError
+from .paths import DEFAULT_PATH_SPEED, PathReference
 from .splines import WaypointReference
 
 __all__ = ["load_waypoints_csv"]
 
 _CSV_COLUMNS = ("t", "x", "y", "z", "yaw")
-_CSV_REQUIRED = ("t", "x", "y", "z")
+_CSV_REQUIRED = ("x", "y", "z")
 
 
-def load_waypoints_csv(path) -> WaypointReference:
-    """Read time-stamped waypoints from a CSV file.
+def load_waypoints_csv(path, speed=None):
+    """Read waypoints from a CSV file: time-stamped waypoints, or a path without times.
 
-    The first non-blank line is a header naming the columns ``t, x, y, z`` and
-    optionally ``yaw`` in any order (case and surrounding spaces ignored); each further
+    The first non-blank line is a header naming the columns ``x, y, z``, optionally ``t``
+    and optionally ``yaw``, in any order (case and surrounding spaces ignored); each further
     non-blank line is one waypoint: ``t`` in s, ``x, y, z`` in m (world frame, z up),
     ``yaw`` in rad (0 if the column is absent). Lines starting with ``#`` are comments.
+
+    With a ``t`` column the waypoints are interpolated at their times
+    (:class:`WaypointReference`). Without one the file is a path: a minimum-snap trajectory
+    through every point at the mean ``speed``, at rest at both ends (:class:`PathReference`).
 
     Parameters
     ----------
     path : str or os.PathLike
         The CSV file.
+    speed : float, optional
+        Mean speed of a path, m/s (default :data:`~quadmpc.references.DEFAULT_PATH_SPEED`,
+        1 m/s). A file with a ``t`` column has its own timing: giving a speed for it is an error.
 
     Returns
     -------
-    WaypointReference
+    WaypointReference or PathReference
 
     Raises
     ------
     InvalidReferenceError
         For an unreadable or empty file, a header with a missing, unknown or repeated
         column, a row with the wrong number of fields, a non-numeric, NaN or inf field,
-        fewer than 2 rows, or times not strictly increasing. The message is one line,
-        ``"<path>, line <n>: <what is wrong>"``.
+        fewer than 2 rows, times not strictly increasing, two consecutive path points at
+        the same position, a bad speed, or a speed given for a timed file. The message is
+        one line, ``"<path>[, line <n>]: <what is wrong>"``.
     """
     path = Path(path)
 
@@ -71,7 +81,7 @@ def load_waypoints_csv(path) -> WaypointReference:
                 for name in columns:
                     if name not in _CSV_COLUMNS:
                         raise fail(line, f"unknown column {name!r} in header, expected "
-                                         f"t, x, y, z and optionally yaw")
+                                         f"x, y, z and optionally t and yaw")
                     if columns.count(name) > 1:
                         raise fail(line, f"column {name!r} appears twice in header")
                 missing = [c for c in _CSV_REQUIRED if c not in columns]
@@ -90,7 +100,7 @@ def load_waypoints_csv(path) -> WaypointReference:
                 if not math.isfinite(value):
                     raise fail(line, f"{name} = {field.strip()!r} is not finite")
                 values[name] = value
-            if rows and values["t"] <= rows[-1][0]:
+            if "t" in values and rows and values["t"] <= rows[-1][0]:
                 raise fail(line, f"time t = {values['t']:g} is not greater than "
                                  f"t = {rows[-1][0]:g} on line {lines[-1]}")
             rows.append([values[c] if c in values else 0.0 for c in _CSV_COLUMNS])
@@ -99,9 +109,21 @@ def load_waypoints_csv(path) -> WaypointReference:
         raise fail(reader.line_num, f"malformed CSV ({exc})") from None
 
     if columns is None:
-        raise fail(1, "empty file, expected a header line 't, x, y, z[, yaw]'")
+        raise fail(1, "empty file, expected a header line 't, x, y, z[, yaw]' or 'x, y, z[, yaw]'")
     if len(rows) < 2:
         raise fail(lines[-1] if lines else header_line,
                    f"need at least 2 waypoint rows, found {len(rows)}")
     data = np.array(rows)
-    return WaypointReference(data[:, 0], data[:, 1:4], data[:, 4])
+    if "t" in columns:
+        if speed is not None:
+            raise InvalidReferenceError(f"{path}: has a t column, so its waypoints are timed; "
+                                        f"a speed applies only to a path (a file without t)")
+        return WaypointReference(data[:, 0], data[:, 1:4], data[:, 4])
+    for i in range(1, len(rows)):
+        if np.array_equal(data[i, 1:4], data[i - 1, 1:4]):
+            raise fail(lines[i], f"path point repeats the previous one (line {lines[i - 1]}); "
+                                 f"consecutive points must differ")
+    try:
+        return PathReference(data[:, 1:4], DEFAULT_PATH_SPEED if speed is None else speed, data[:, 4])
+    except InvalidReferenceError as e:
+        raise InvalidReferenceError(f"{path}: {e}") from None

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
 
 from ..vehicle import G
 from .base import _POS_ORDER, _YAW_ORDER, InvalidReferenceError, Reference, ReferenceSample, _finite, _positive
@@ -42,6 +41,7 @@ class _SplineReference(Reference):
         """``[f, f', ...]`` up to ``order``; None for a derivative that is identically 0."""
         if k == 0:
             return [None] * (order + 1)
+        from scipy.interpolate import make_interp_spline  # heavy (~0.5 s): only when a spline is built
         f = make_interp_spline(self.times, y, k=k)
         return [f] + [f.derivative(nu) if nu <= k else None for nu in range(1, order + 1)]
 
