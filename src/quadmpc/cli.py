@@ -10,7 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
+# numpy and the library are imported by the commands that need them: 'quadmpc --help' and
+# 'quadmpc vehicles' stay quick (docs/design.md "Packaging and imports").
 
 __all__ = ["main"]
 
@@ -113,6 +114,8 @@ def cmd_scenarios(args):
 
 
 def _run_one(sc, name, args, vehicle, windows, out):
+    import numpy as np
+
     from .scenarios import run_scenario
     if args.plan_only and name in ("pid-ff", "paper-literal", "mpc-pid"):
         from .scenarios import RunResult
@@ -130,6 +133,7 @@ def _run_one(sc, name, args, vehicle, windows, out):
 
 
 def _parse_start(text):
+    import numpy as np
     try:
         start = np.array([float(v) for v in text.split(",")])
     except ValueError:
@@ -144,7 +148,7 @@ def _waypoint_scenario(args):
     the first and second half of the flight."""
     from .references import load_waypoints_csv
     from .scenarios import Scenario
-    ref = load_waypoints_csv(args.waypoints)
+    ref = load_waypoints_csv(args.waypoints, speed=args.speed)
     if ref.duration <= 0.0:
         raise UsageError(f"{args.waypoints}: the waypoints span no time (last t = {ref.duration:g} s)")
     start = _parse_start(args.start) if args.start else tuple(ref.positions([0.0])[0])
@@ -157,11 +161,17 @@ def _waypoint_scenario(args):
 def cmd_run(args):
     from .metrics import format_window, parse_windows
     from .scenarios import get_scenario
-    from .vehicle import PAPER, load_vehicle
+    from .vehicle import PAPER, get_vehicle
     if (args.scenario is None) == (args.waypoints is None):
         raise UsageError("give either a SCENARIO or --waypoints FILE.csv (see 'quadmpc scenarios')")
     if args.start and not args.waypoints:
         raise UsageError("--start applies to --waypoints flights only")
+    if args.speed is not None and not args.waypoints:
+        raise UsageError("--speed applies to --waypoints paths only (a CSV without a t column)")
+    if args.animate and not args.out:
+        raise UsageError("--animate writes into the output folder: give --out DIR")
+    if args.animate and args.plan_only:
+        raise UsageError("--animate needs a flight; --plan-only flies none")
     if args.waypoints:
         sc = _waypoint_scenario(args)
     else:
@@ -169,12 +179,13 @@ def cmd_run(args):
             sc = get_scenario(args.scenario)
         except ValueError as e:
             raise UsageError(str(e)) from None
-    vehicle = load_vehicle(args.vehicle) if args.vehicle else PAPER
+    vehicle = get_vehicle(args.vehicle) if args.vehicle else PAPER
     windows = parse_windows(args.windows) if args.windows else None
     if windows and any(b > sc.t_final + 1e-9 for _, b in windows):
         raise UsageError(f"--windows: the flight lasts {sc.t_final:g} s")
     names = _controllers(args.controller, sc)
     out = _out_dir(args.out) if args.out else None
+    _warn_if_unflyable(sc, vehicle)
     results = []
     progress = Progress(len(names), args.quiet or args.json)
     for name in names:
@@ -187,6 +198,8 @@ def cmd_run(args):
             from .plots import attitude_figure, trajectory_figure
             figure = attitude_figure if sc.attitude_only else trajectory_figure
             _save_figure(figure(sc, flown), out / f"{sc.name}.png")
+    if out is not None and args.animate:
+        _animate(sc, results, vehicle, out, args.quiet or args.json)
     labels = [format_window(w) for w in (windows or sc.windows)]
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": args.seed,
@@ -194,6 +207,39 @@ def cmd_run(args):
     else:
         print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels))
+    return 0
+
+
+def _animate(sc, results, vehicle, out, quiet):
+    """An animation of each flight into ``out`` (``SCENARIO_CONTROLLER.gif`` or ``.mp4``)."""
+    _use_agg()
+    from .animation import write_flight_animation
+    for r in results:
+        if r.log is None:
+            continue
+        _progress(quiet, f"animating {r.controller} on {sc.name}")
+        path, timing = write_flight_animation(r.log, vehicle, out / f"{sc.name}_{r.controller}",
+                                              title=f"{sc.title}\n{r.controller}, vehicle {vehicle.name}")
+        slow = "real time" if timing.slowdown == 1.0 else f"{timing.slowdown:.2g}x slower than real time"
+        _progress(quiet, f"animation written to {path} ({timing.n_frames} frames, {slow})")
+
+
+def _warn_if_unflyable(sc, vehicle):
+    """The one-line warning of :func:`quadmpc.references.reference_warning` on stderr, before
+    the flight, if the vehicle cannot produce the thrust the reference needs."""
+    from .references import reference_warning
+    line = reference_warning(sc.make_reference(), vehicle, sc.t_final)
+    if line:
+        print(f"quadmpc: {line}", file=sys.stderr, flush=True)
+
+
+def cmd_vehicles(args):
+    """``quadmpc vehicles``: the presets, one line each."""
+    from .vehicle import PRESET_SOURCES, PRESETS
+    for name, v in PRESETS.items():
+        print(f"{name:<12} mass {v.mass:6.3f} kg  thrust/weight {v.thrust_to_weight:5.2f}  "
+              f"hover {v.hover_rpm:7.0f} RPM  motor time constant {1e3 * v.motor_time_constant:5.1f} ms  "
+              f"({PRESET_SOURCES[name]})")
     return 0
 
 
@@ -224,6 +270,8 @@ def add_campaign_parser(subparsers):
     g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
     g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
+    p.add_argument("--vehicle", metavar="NAME|FILE.toml",
+                   help="nominal vehicle: a preset of 'quadmpc vehicles' or a TOML file (default: paper)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no cluster warnings")
     p.set_defaults(func=cmd_campaign)
@@ -234,14 +282,16 @@ def cmd_campaign(args):
     """``quadmpc campaign``: run (or resume) a campaign and print its summary."""
     from .campaign import ProgressBar, format_summary, run_campaign
     from .scenarios import get_scenario
+    from .vehicle import get_vehicle
     sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
+    vehicle = get_vehicle(args.vehicle) if args.vehicle else None
     _use_agg()
     out = args.out or f"campaign-{sc.name}"
     quiet = args.quiet
     note = None if quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
                           scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
-                          log=note, quiet=quiet)
+                          log=note, quiet=quiet, vehicle=vehicle)
     if args.json:
         print(json.dumps(result.to_json()))
     else:
@@ -257,17 +307,23 @@ def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("scenarios", help="list the paper's scenarios").set_defaults(func=cmd_scenarios)
+    sub.add_parser("vehicles", help="list the vehicle presets").set_defaults(func=cmd_vehicles)
     r = sub.add_parser("run", help="fly a scenario")
     r.add_argument("scenario", nargs="?", help="a scenario of 'quadmpc scenarios'")
-    r.add_argument("--waypoints", help="CSV of t,x,y,z[,yaw] waypoints instead of a scenario")
+    r.add_argument("--waypoints", help="CSV of t,x,y,z[,yaw] waypoints, or x,y,z[,yaw] path points, "
+                                       "instead of a scenario")
+    r.add_argument("--speed", type=float, help="mean speed of a --waypoints path without t, m/s (default 1)")
     r.add_argument("--start", help="x,y,z start (m) of a --waypoints flight; default the first waypoint")
     r.add_argument("--controller", default="proposed",
                    help="proposed, proposed-tuned, paper-literal, mpc-pid, pid-ff or all")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--vehicle", help="vehicle TOML file")
+    r.add_argument("--vehicle", metavar="NAME|FILE.toml",
+                   help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
     r.add_argument("--windows", help="MSE windows, e.g. 0-10,10-20")
     r.add_argument("--plan-only", action="store_true", help="the MPC's own model instead of the vehicle")
     r.add_argument("--out", help="folder for flight logs (CSV)")
+    r.add_argument("--animate", action="store_true",
+                   help="also write an animation of each flight into --out (GIF, or MP4 with ffmpeg)")
     r.add_argument("--json", action="store_true", help="one JSON object on stdout")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_run)
@@ -285,12 +341,10 @@ def build_parser():
 
 
 def main(argv=None):
-    from .references import InvalidReferenceError
-    from .vehicle import VehicleError
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, VehicleError, InvalidReferenceError, ValueError) as e:
+    except (UsageError, ValueError) as e:  # VehicleError and InvalidReferenceError are ValueErrors
         print(f"quadmpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -10,6 +10,7 @@ importable at module level.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 import socket
@@ -27,7 +28,7 @@ from .store import CampaignStore, campaign_config, finite_or_none, mse_column, r
 __all__ = ["fly", "run_campaign", "CampaignResult", "summarize", "format_summary"]
 
 
-def fly(scenario, controller, seed):
+def fly(scenario, controller, seed, vehicle=None):
     """Fly campaign flight ``seed`` of ``controller`` on ``scenario`` and return its row.
 
     Parameters
@@ -35,6 +36,9 @@ def fly(scenario, controller, seed):
     scenario : str or Scenario
     controller : str, a name of ``CONTROLLER_NAMES``
     seed : int >= 0
+    vehicle : Vehicle, optional
+        The nominal vehicle (default: the paper's Table 1); the flight's true vehicle is
+        its draw around it (:meth:`FlightDraw.vehicle`), the controller keeps the nominal one.
 
     Returns
     -------
@@ -58,8 +62,9 @@ def fly(scenario, controller, seed):
         draw = draw_flight(sc, seed)
         row.update(draw.as_row())
         cfg = SimConfig(t_final=sc.t_final)
-        r = run_scenario(draw.apply(sc), controller, seed=int(seed), vehicle=draw.vehicle(PAPER),
-                         controller_vehicle=PAPER, config=cfg)
+        nominal = PAPER if vehicle is None else vehicle
+        r = run_scenario(draw.apply(sc), controller, seed=int(seed), vehicle=draw.vehicle(nominal),
+                         controller_vehicle=nominal, config=cfg)
         row.update(result_fields(r, cfg.dt_attitude))
     except Exception as e:  # a flight never takes the campaign down: its row says what happened
         if row is None:
@@ -166,7 +171,7 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
 
 def run_campaign(scenario, runs, controllers=("proposed",), workers=None, scheduler=None, out="campaign",
                  progress=None, *, log=None, t_final=None, mpc_overrides=None, flight=None,
-                 allowed_failures=3, scheduler_timeout=5.0, quiet=False, plots=True):
+                 allowed_failures=3, scheduler_timeout=5.0, quiet=False, plots=True, vehicle=None):
     """Fly ``runs`` flights (seeds 0 ... runs-1) of each controller on ``scenario``.
 
     Parameters
@@ -196,6 +201,8 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     scheduler_timeout : float, s
     quiet : bool, silence the cluster's warnings
     plots : bool
+    vehicle : Vehicle, optional
+        The nominal vehicle (default: the paper's Table 1); part of the store's configuration.
 
     Returns
     -------
@@ -237,10 +244,12 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         replace(MPCSettings(), **{**sc.mpc_overrides, **mpc_overrides})  # unknown or bad fields raise here
         sc = replace(sc, mpc_overrides={**sc.mpc_overrides, **mpc_overrides})
     flight = flight or fly
+    if vehicle is not None:
+        flight = functools.partial(flight, vehicle=vehicle)
     say = log or (lambda text: None)
     labels = window_labels(sc)
 
-    with CampaignStore(out, campaign_config(sc)) as store:
+    with CampaignStore(out, campaign_config(sc, vehicle=vehicle)) as store:
         missing = store.missing(sc.name, controllers, runs)
         total = runs * len(controllers)
         result = CampaignResult(sc.name, runs, controllers, store.path, labels, {},

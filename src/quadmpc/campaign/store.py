@@ -11,7 +11,7 @@ import math
 import os
 import sqlite3
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import numpy as np
@@ -120,11 +120,21 @@ def _public_name(x):
     return f"{module}.{name}"
 
 
-def campaign_config(scenario, settings=DEFAULT_DRAW):
+def _nominal_vehicle(vehicle):
+    """The store's record of the nominal vehicle: ``"paper"`` for Table 1 (as stores written
+    before vehicles could be chosen say), else its name and every parameter."""
+    from ..vehicle import PAPER
+    if vehicle is None or vehicle == PAPER:
+        return "paper"
+    return _jsonable({f.name: getattr(vehicle, f.name) for f in fields(vehicle) if not f.name.startswith("_")})
+
+
+def campaign_config(scenario, settings=DEFAULT_DRAW, vehicle=None):
     """What determines a row's content, as stored in (and compared with) a campaign store.
 
     The number of runs and the controllers are not part of it: a store can be extended
-    with more seeds or more controllers.
+    with more seeds or more controllers. ``vehicle`` is the nominal vehicle (default: the
+    paper's Table 1).
     """
     sc = as_scenario(scenario)
     return {
@@ -132,7 +142,7 @@ def campaign_config(scenario, settings=DEFAULT_DRAW):
         "draw_version": DRAW_VERSION,
         "draw_salt": DRAW_SALT,
         "draw": _jsonable(asdict(settings)),
-        "nominal_vehicle": "paper",
+        "nominal_vehicle": _nominal_vehicle(vehicle),
         "scenario": sc.name,
         "reference": _jsonable(sc.make_reference),
         "p0": _jsonable(sc.p0),
