@@ -1,4 +1,9 @@
-"""quadmpc's controllers behind RotorPy's controller interface.
+"""quadmpc in RotorPy and RotorPy on quadmpc's references: both ways.
+
+* :class:`RotorPyController`: quadmpc's controllers behind RotorPy's controller interface.
+* :func:`as_rotorpy_trajectory`: any quadmpc position reference (Eqs. 44-47's position
+  references, CSV waypoints, paths) behind RotorPy's trajectory interface, so RotorPy's own
+  controllers fly the paper's references in RotorPy's world.
 
 RotorPy (spencerfolk/rotorpy) calls ``controller.update(t, state, flat_output)`` once per
 simulation step and reads a command dictionary back. :class:`RotorPyController` answers
@@ -28,8 +33,8 @@ from ..references import Reference, ReferenceSample
 from ..so3 import quat_to_rot, rot_to_quat
 from ..vehicle import G, RAD_S_TO_RPM, vehicle_from_rotorpy
 
-__all__ = ["RotorPyController", "TrajectoryReference", "FlatOutputExtrapolation",
-           "measurement_from_rotorpy", "DEFAULT_SIM_RATE", "COMMAND_KEYS"]
+__all__ = ["RotorPyController", "TrajectoryReference", "FlatOutputExtrapolation", "RotorPyTrajectory",
+           "as_rotorpy_trajectory", "measurement_from_rotorpy", "DEFAULT_SIM_RATE", "COMMAND_KEYS", "FLAT_OUTPUT_KEYS"]
 
 DEFAULT_SIM_RATE = 100.0
 """RotorPy's ``Environment(sim_rate=100)`` default, Hz: the step ``dt`` assumed when none is given."""
@@ -39,6 +44,11 @@ COMMAND_KEYS = ("cmd_motor_speeds", "cmd_motor_thrusts", "cmd_thrust", "cmd_mome
 """The keys of :meth:`RotorPyController.update`'s dictionary: those of RotorPy's own
 ``SE3Control``, so every control abstraction of RotorPy's ``Multirotor`` and its
 plotting and CSV export find what they read."""
+
+FLAT_OUTPUT_KEYS = ("x", "x_dot", "x_ddot", "x_dddot", "x_ddddot", "yaw", "yaw_dot", "yaw_ddot")
+"""The keys of RotorPy's flat-output dict (``rotorpy.trajectories.traj_template``): position
+and its derivatives up to snap (m, m/s ... m/s^4, world frame, z up), yaw and its first two
+derivatives (rad, rad/s, rad/s^2)."""
 
 _STEP_RTOL = 1e-6  # relative slack on RotorPy's step (it accumulates t += t_step)
 _E3 = np.array([0.0, 0.0, 1.0])
@@ -81,6 +91,69 @@ class TrajectoryReference(Reference):
     def yaws(self, ts):
         ts = np.atleast_1d(np.asarray(ts, dtype=float))
         return np.array([float(self.trajectory.update(float(t))["yaw"]) for t in ts])
+
+
+class RotorPyTrajectory:
+    """A quadmpc position reference with RotorPy's trajectory interface.
+
+    ``update(t)`` returns RotorPy's flat-output dict (:data:`FLAT_OUTPUT_KEYS`) from the
+    reference's exact derivatives: ``x`` ... ``x_ddddot`` are ``p, v, a, j, s`` of
+    :class:`~quadmpc.references.ReferenceSample`, ``yaw, yaw_dot, yaw_ddot`` its ``yaw,
+    yaw_rate, yaw_acc``. Both use the world frame with z up, metres, seconds and radians, so
+    nothing is converted.
+
+    RotorPy asks for ``update(numpy.inf)`` to learn where a flight ends (its default exit
+    waits for hover there): that is answered with the reference's state at ``duration``,
+    position and yaw, at rest. Every finite ``t`` is the reference's own sample, also beyond
+    ``duration`` (closed forms go on, waypoints and paths hold their last point).
+
+    Parameters
+    ----------
+    reference : Reference
+        A position reference (``sample(t)`` returns a ReferenceSample), e.g.
+        ``LemniscateReference()`` (Eq. 46), ``load_waypoints_csv(...)`` or ``path_reference(...)``.
+
+    Raises
+    ------
+    TypeError
+        If ``reference`` is not a position reference (the attitude test of Eq. 44 has no
+        position to fly).
+    """
+
+    def __init__(self, reference):
+        sample = getattr(reference, "sample", None)
+        if not callable(sample) or not isinstance(sample(0.0), ReferenceSample):
+            raise TypeError(f"as_rotorpy_trajectory: expected a position reference (sample(t) -> ReferenceSample), "
+                            f"got {type(reference).__name__}")
+        self.reference = reference
+        self.duration = float(getattr(reference, "duration", math.inf))
+
+    def update(self, t):
+        """RotorPy's flat outputs at ``t`` (s); see :data:`FLAT_OUTPUT_KEYS`."""
+        t = float(t)
+        if not math.isfinite(t):
+            if not math.isfinite(self.duration):
+                raise ValueError("RotorPyTrajectory: the reference has no end (duration inf); "
+                                 "run RotorPy's Environment with terminate=False")
+            end = self.reference.sample(self.duration)
+            zero = np.zeros(3)
+            return {"x": np.array(end.p, dtype=float), "x_dot": zero.copy(), "x_ddot": zero.copy(),
+                    "x_dddot": zero.copy(), "x_ddddot": zero.copy(), "yaw": float(end.yaw),
+                    "yaw_dot": 0.0, "yaw_ddot": 0.0}
+        s = self.reference.sample(t)
+        return {"x": np.array(s.p, dtype=float), "x_dot": np.array(s.v, dtype=float),
+                "x_ddot": np.array(s.a, dtype=float), "x_dddot": np.array(s.j, dtype=float),
+                "x_ddddot": np.array(s.s, dtype=float), "yaw": float(s.yaw),
+                "yaw_dot": float(s.yaw_rate), "yaw_ddot": float(s.yaw_acc)}
+
+
+def as_rotorpy_trajectory(reference):
+    """``reference`` (any quadmpc position reference) as a RotorPy trajectory object.
+
+    Give the result to RotorPy's ``Environment(trajectory=...)``; its ``update(t)`` returns
+    RotorPy's flat-output dict. See :class:`RotorPyTrajectory`.
+    """
+    return RotorPyTrajectory(reference)
 
 
 class FlatOutputExtrapolation(Reference):
@@ -247,7 +320,11 @@ class RotorPyController:
         self.name = self.controller.name
         self.plan_period = getattr(self.controller, "plan_period", None)
         self.k_eta = float(self.quad_params["k_eta"])
-        if self.trajectory is not None:
+        if isinstance(self.trajectory, RotorPyTrajectory):
+            # a quadmpc reference behind RotorPy's interface: the MPC reads it directly
+            self.reference = self.trajectory.reference
+            self._extrapolation = None
+        elif self.trajectory is not None:
             self.reference = TrajectoryReference(self.trajectory)
             self._extrapolation = None
         else:
