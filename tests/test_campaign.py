@@ -7,6 +7,7 @@ two-worker LocalCluster (reached by its address, as ``--scheduler`` does) or one
 paper's 20 s.
 """
 import functools
+import importlib.util
 import io
 import json
 import os
@@ -19,18 +20,22 @@ import sys
 import time
 from dataclasses import replace
 
-import cloudpickle
-import dask
 import numpy as np
 import pytest
 
-from quadmpc import campaign
-from quadmpc.campaign import (WALL_CLOCK_FIELDS, CampaignStore, ProgressBar, campaign_config,
+if importlib.util.find_spec("distributed") is None:  # any other import problem is a failure
+    pytest.skip("Dask is the campaign extra: pip install 'quadmpc[campaign]'", allow_module_level=True)
+
+import cloudpickle  # noqa: E402  (installed with dask)
+import dask  # noqa: E402
+
+from quadmpc import campaign  # noqa: E402
+from quadmpc.campaign import (WALL_CLOCK_FIELDS, CampaignStore, ProgressBar, campaign_config,  # noqa: E402
                               draw_flight, row_columns, run_campaign)
-from quadmpc.cli import main
-from quadmpc.scenarios import get_scenario
-from quadmpc.sensors import TABLE6
-from quadmpc.vehicle import PAPER
+from quadmpc.cli import main  # noqa: E402
+from quadmpc.scenarios import get_scenario  # noqa: E402
+from quadmpc.sensors import TABLE6  # noqa: E402
+from quadmpc.vehicle import PAPER  # noqa: E402
 
 # the fault-injecting flight functions below must reach the workers, which cannot import tests/
 cloudpickle.register_pickle_by_value(sys.modules[__name__])

@@ -1,5 +1,9 @@
 """Campaigns around another nominal vehicle (``--vehicle``): the draw perturbs it, the
 controller keeps it, the store records it."""
+import importlib.util
+import subprocess
+import sys
+
 import pytest
 
 from quadmpc import campaign
@@ -35,6 +39,8 @@ def test_store_records_the_nominal_vehicle_and_refuses_another(tmp_path):
         CampaignStore(tmp_path, campaign_config(SC, vehicle=HUMMINGBIRD))
 
 
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                    reason="Dask is the campaign extra: pip install 'quadmpc[campaign]'")
 def test_campaign_flies_the_given_vehicle(tmp_path):
     """The vehicle reaches the worker processes: the same seeds give other errors than with
     the paper's vehicle (a vehicle dropped on the way would give the same rows)."""
@@ -44,3 +50,17 @@ def test_campaign_flies_the_given_vehicle(tmp_path):
     s, p = res.summary["proposed"], ref.summary["proposed"]
     assert s["flights"] == 2 and s["success_rate"] == 1.0
     assert s["mse"]["0-6"]["p50"] != p["mse"]["0-6"]["p50"]
+
+
+def test_without_dask_a_campaign_names_the_extra_to_install(tmp_path):
+    """Dask is the campaign extra: without it ``quadmpc campaign`` ends with one line naming it."""
+    code = ("import sys\n"
+            "sys.modules['dask'] = sys.modules['distributed'] = None  # as if not installed\n"
+            "from quadmpc.cli import main\n"
+            f"sys.exit(main(['campaign', 'lemniscate', '--runs', '1', '--out', {str(tmp_path)!r}]))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last == ("quadmpc: error: campaigns need dask[distributed], an optional dependency: "
+                    "pip install 'quadmpc[campaign]'")
+    assert "Traceback" not in done.stderr

@@ -6,6 +6,8 @@ saturated flag aside; test_loop.py states the bound and why), it flies a two-fli
 campaign, and it flies inside RotorPy through RotorPyController. A controller added to
 the registry is covered here without a line of test code.
 """
+import importlib.util
+
 import numpy as np
 import pytest
 from test_loop import _assert_same_log, perturbed_start
@@ -63,6 +65,8 @@ def test_the_registry_describes_every_controller():
         make_controller("nope", PAPER)
 
 
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                    reason="Dask is the campaign extra: pip install 'quadmpc[campaign]'")
 def test_every_controller_flies_a_two_flight_campaign(tmp_path):
     from quadmpc.campaign import run_campaign
     res = run_campaign("aggressive-disturbed", 2, controllers=CONTROLLER_NAMES, workers=2, out=tmp_path,

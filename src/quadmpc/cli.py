@@ -13,6 +13,8 @@ from pathlib import Path
 # numpy and the library are imported by the commands that need them: 'quadmpc --help' and
 # 'quadmpc vehicles' stay quick (docs/design.md "Packaging and imports").
 
+from .extras import MissingExtraError
+
 __all__ = ["main"]
 
 
@@ -344,7 +346,7 @@ def main(argv=None):
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, ValueError) as e:  # VehicleError and InvalidReferenceError are ValueErrors
+    except (UsageError, ValueError, MissingExtraError) as e:  # VehicleError, InvalidReferenceError: ValueErrors
         print(f"quadmpc: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -144,8 +144,12 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
     """(client, cluster or None, number of workers)."""
     import logging
 
-    import dask
-    from dask.distributed import Client, LocalCluster
+    try:
+        import dask
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        from ..extras import MissingExtraError
+        raise MissingExtraError("campaigns", "dask[distributed]", "campaign") from None
     if scheduler:
         try:
             client = Client(scheduler, timeout=scheduler_timeout, set_as_default=False)
