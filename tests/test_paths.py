@@ -26,11 +26,13 @@ INTERP_ATOL = 1e-9
 cond * eps * |p| (cond of a degree-7 collocation matrix on these knots ~1e3, |p| ~ 10 m:
 ~1e-12 m), m."""
 
-QP_ATOL = 1e-7
+QP_ATOL = 1e-5
 """The spline against the per-segment QP solved here by a dense KKT solve, m. The KKT matrix
-of these paths has a condition number of about 1e8 (monomials on unequal segments), so
-its solution carries ~1e8 * eps * |p| ~ 1e-7 m of round-off; measured 3e-10 m. A spline
-that is not the minimum-snap one (not-a-knot ends, a different time split) differs by cm."""
+of these paths has a condition number of up to 1e10 (monomials on unequal segments: 5.7e6
+for the square, 9.9e9 for the zigzag), so its solution may carry cond * eps * |p| ~ 7e-6 m
+of round-off; measured 1.3e-14 m. A curve that is not this minimum-snap one (the uniform
+time split below) differs by more than 1e3 times this (measured 0.030 m on the square, 1.37 m
+on the zigzag)."""
 
 SPEED_RTOL = 1e-7
 """Mean speed: length of the flown curve / duration against the requested speed. The

@@ -1,0 +1,68 @@
+"""The package as a user installs it: license, changelog, extras, a light front door."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+import quadmpc
+
+ROOT = Path(__file__).resolve().parent.parent
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+HEAVY = ("numpy", "numba", "scipy", "matplotlib", "dask", "distributed", "osqp", "daqp", "pandas")
+
+
+def test_license_file_matches_pyproject():
+    assert PYPROJECT["license"] == "MIT"
+    assert PYPROJECT["license-files"] == ["LICENSE"]
+    text = (ROOT / "LICENSE").read_text()
+    assert text.startswith("MIT License\n")
+    assert "Permission is hereby granted, free of charge" in text and 'THE SOFTWARE IS PROVIDED "AS IS"' in text
+
+
+def test_changelog_has_an_unreleased_section():
+    text = (ROOT / "CHANGELOG.md").read_text()
+    assert "## [Unreleased]" in text and "Keep a Changelog" in text
+    unreleased = text.split("## [Unreleased]", 1)[1].split("\n## [", 1)[0]
+    for item in ("crazyflie", "path_reference", "as_rotorpy_trajectory", "--animate", "examples/",
+                 "quadmpc[campaign]", "front door", "compiled loop"):
+        assert item in unreleased, item
+
+
+def test_dask_is_the_campaign_extra_and_the_test_extra_installs_every_extra():
+    core = " ".join(PYPROJECT["dependencies"])
+    assert "dask" not in core
+    extras = PYPROJECT["optional-dependencies"]
+    assert any(r.startswith("dask[distributed]") for r in extras["campaign"])
+    assert "quadmpc[rotorpy,campaign]" in extras["test"]
+
+
+def _imported_after(code):
+    probe = (f"import sys\n{code}\n"
+             f"print(' '.join(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r}))))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return set(done.stdout.split())
+
+
+def test_import_quadmpc_imports_nothing_heavy():
+    assert _imported_after("import quadmpc") == set()
+
+
+def test_front_door_names_resolve_on_first_use():
+    assert "path_reference" in quadmpc.__all__ and "path_reference" in dir(quadmpc)
+    for name in quadmpc.__all__:
+        assert getattr(quadmpc, name) is not None, name
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        quadmpc.nope  # noqa: B018
+
+
+def test_flying_a_closed_form_reference_needs_no_scipy_interpolate():
+    got = _imported_after("import sys, quadmpc\nquadmpc.simulate\nquadmpc.references.AggressiveReference()\n"
+                          "assert 'scipy.interpolate' not in sys.modules, 'scipy.interpolate imported'")
+    assert "numba" in got  # the compiled loop
