@@ -10,8 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-# numpy and the library are imported by the commands that need them: 'quadmpc --help' and
-# 'quadmpc vehicles' stay quick (docs/design.md "Packaging and imports").
+# numpy and the library are imported by the commands that need them, so 'quadmpc --help'
+# imports neither (docs/design.md "Packaging and imports").
 
 from .extras import MissingExtraError
 
