@@ -347,15 +347,18 @@ def test_a_path_too_fast_for_the_vehicle_gets_the_warning_line():
     assert reference_warning(fast, PAPER, fast.duration) is None   # thrust-to-weight 6.6 flies it
 
 
-@pytest.mark.parametrize("controller", ["proposed", "pid-ff"])
-def test_controllers_fly_a_path_in_the_compiled_loop(controller):
+@pytest.mark.parametrize("controller, fast_loop", [(name, True) for name in quadmpc.CONTROLLER_NAMES]
+                         + [("proposed", False)])
+def test_every_controller_flies_a_path_in_either_loop(controller, fast_loop):
+    """The square at 1 m/s, Table 1's vehicle, from rest at its first point: measured RMS
+    0.1 mm (proposed-tuned) to 4.9 mm (pid-ff), max 9.4 mm, end within 1.4 mm, in both loops."""
     from quadmpc.plant import make_state
     from quadmpc.sim import SimConfig, simulate
     ref = path_reference(SQUARE, speed=1.0)
-    res = simulate(PAPER, quadmpc.make_controller(controller, PAPER), ref,
-                   make_state(p=SQUARE[0], vehicle=PAPER), SimConfig(t_final=ref.duration + 1.0))
+    res = simulate(PAPER, quadmpc.make_controller(controller, PAPER), ref, make_state(p=SQUARE[0], vehicle=PAPER),
+                   SimConfig(t_final=ref.duration + 1.0, fast_loop=fast_loop))
     assert res.status == "ok"
     err = np.linalg.norm(res.log.position() - res.log.reference_position(), axis=1)
     print(f"{controller} on the square path at 1 m/s: RMS {np.sqrt(np.mean(err ** 2)):.4f} m, max {err.max():.4f} m")
-    assert np.sqrt(np.mean(err ** 2)) < 0.05
-    np.testing.assert_allclose(res.log.position()[-1], SQUARE[-1], atol=0.05)
+    assert np.sqrt(np.mean(err ** 2)) < 0.02
+    np.testing.assert_allclose(res.log.position()[-1], SQUARE[-1], atol=0.01)

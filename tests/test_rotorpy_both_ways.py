@@ -19,7 +19,7 @@ from rotorpy.trajectories.circular_traj import ThreeDCircularTraj  # noqa: E402
 from rotorpy.vehicles.crazyflie_params import quad_params as CRAZYFLIE  # noqa: E402
 from rotorpy.vehicles.multirotor import Multirotor  # noqa: E402
 
-from quadmpc.integrations.rotorpy import (FLAT_OUTPUT_KEYS, RotorPyController, RotorPyTrajectory,  # noqa: E402
+from quadmpc.integrations.rotorpy import (FLAT_OUTPUT_KEYS, RotorPyController,  # noqa: E402
                                           TrajectoryReference, as_rotorpy_trajectory)
 from quadmpc.references import (AcrobaticLoopReference, AggressiveReference, AttitudeReference,  # noqa: E402
                                 HelixReference, LemniscateReference, load_waypoints_csv, path_reference)
@@ -38,7 +38,7 @@ measured 0.541 (max 1.373: the first two seconds, 0.84 m RMS, start at hover, a 
 reference accelerating at up to 5 m/s^2; docs/design.md "RotorPy both ways")."""
 STEP_RMS_LIMIT = 0.3
 """m, RotorPyController without dt on RotorPy's circle (r 1 m, 0.2 Hz), 2 s, at 50, 100 and
-200 Hz; measured 0.10-0.11 at every rate (docs/design.md "RotorPy adapter")."""
+200 Hz; measured 0.112, 0.112, 0.114 (docs/design.md "RotorPy both ways")."""
 
 
 def _hover(params):
