@@ -66,3 +66,9 @@ def test_flying_a_closed_form_reference_needs_no_scipy_interpolate():
     got = _imported_after("import sys, quadmpc\nquadmpc.simulate\nquadmpc.references.AggressiveReference()\n"
                           "assert 'scipy.interpolate' not in sys.modules, 'scipy.interpolate imported'")
     assert "numba" in got  # the compiled loop
+
+
+def test_campaign_package_imports_dask_only_to_fly():
+    got = _imported_after("import quadmpc.campaign\nfrom quadmpc.campaign import campaign_config\n"
+                          "campaign_config('aggressive')")
+    assert not got & {"dask", "distributed"}
