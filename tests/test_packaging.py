@@ -39,7 +39,9 @@ def test_dask_is_the_campaign_extra_and_the_test_extra_installs_every_extra():
     assert "dask" not in core
     extras = PYPROJECT["optional-dependencies"]
     assert any(r.startswith("dask[distributed]") for r in extras["campaign"])
-    assert "quadmpc[rotorpy,campaign]" in extras["test"]
+    test = " ".join(extras["test"])
+    installed = test[test.index("quadmpc[") + len("quadmpc["):test.index("]", test.index("quadmpc["))].split(",")
+    assert set(installed) == set(extras) - {"test"}, installed   # the tests install every extra
 
 
 def _imported_after(code):
