@@ -74,3 +74,19 @@ def test_campaign_package_imports_dask_only_to_fly():
     got = _imported_after("import quadmpc.campaign\nfrom quadmpc.campaign import campaign_config\n"
                           "campaign_config('aggressive')")
     assert not got & {"dask", "distributed"}
+
+
+def test_the_readme_python_example_uses_only_the_front_door():
+    import re
+    from pathlib import Path
+
+    import quadmpc
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text[text.index("## Use from Python"):]
+    code = section[section.index("```python") + len("```python"):]
+    code = code[:code.index("```")]
+    assert "from quadmpc" not in code and "import quadmpc." not in code
+    used = set(re.findall(r"quadmpc\.(\w+)", code))
+    assert used and used <= set(quadmpc.__all__), used - set(quadmpc.__all__)
+    for name in used:
+        getattr(quadmpc, name)    # every name resolves

@@ -4,7 +4,7 @@ Implemented, verified against independent numerics, and reproduced in simulation
 front door::
 
     import quadmpc
-    vehicle = quadmpc.load_vehicle("my_quad.toml")          # or quadmpc.Vehicle(...)
+    vehicle = quadmpc.get_vehicle("crazyflie")              # a preset, a TOML file, or quadmpc.Vehicle(...)
     ref = quadmpc.load_waypoints_csv("waypoints.csv")       # t,x,y,z[,yaw]; without t: a path
     path = quadmpc.path_reference([[0, 0, 1], [2, 0, 1], [2, 2, 1]], speed=1.5)  # m, m/s
     result = quadmpc.simulate(vehicle, quadmpc.make_controller("proposed", vehicle), ref)
@@ -18,9 +18,10 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "simulate": "quadmpc.sim", "SimConfig": "quadmpc.sim",
     "make_controller": "quadmpc.control.registry", "CONTROLLER_NAMES": "quadmpc.control.registry",
-    "Vehicle": "quadmpc.vehicle", "load_vehicle": "quadmpc.vehicle",
+    "Vehicle": "quadmpc.vehicle", "load_vehicle": "quadmpc.vehicle", "get_vehicle": "quadmpc.vehicle",
     "run_scenario": "quadmpc.scenarios", "SCENARIOS": "quadmpc.scenarios",
     "load_waypoints_csv": "quadmpc.references", "path_reference": "quadmpc.references",
+    "write_flight_animation": "quadmpc.animation",
 }
 
 __all__ = sorted(_EXPORTS)
