@@ -364,7 +364,7 @@ def test_the_observation_is_its_documented_layout():
 
 
 def test_rot_to_quat_nb_is_so3_rot_to_quat_in_every_branch():
-    from quadmpc.gym._kernel import rot_to_quat_nb
+    from quadmpc.so3 import rot_to_quat_nb
     rng = np.random.default_rng(3)
     axes = [np.zeros(3)] + [np.pi * 0.999 * e for e in np.eye(3)] + list(rng.normal(size=(200, 3)))
     out = np.empty(4)

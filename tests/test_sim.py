@@ -107,3 +107,15 @@ def test_a_nan_measurement_stops_the_flight_naming_the_stage():
     assert res.status == "controller stopped at t=1.000 s: MPC input p: must be finite", res.status
     assert np.all(np.isfinite(res.log["motor1_cmd_rpm"]))
     assert res.log.t[-1] < 1.0
+
+
+def test_log_columns_as_arrays_and_as_a_dataframe():
+    pd = pytest.importorskip("pandas", reason="pandas is an extra: pip install 'quadmpc[pandas]'")
+    r = simulate(PAPER, Recorder(), AggressiveReference(), make_state(vehicle=PAPER), SimConfig(t_final=0.1))
+    x = r.log["x"]
+    assert isinstance(x, np.ndarray) and x.shape == (21,)
+    df = r.log.to_pandas()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == list(LOG_COLUMNS)
+    np.testing.assert_array_equal(df["x"].to_numpy(), x)
+    with pytest.raises(KeyError, match="no log column 'nope'"):
+        r.log["nope"]

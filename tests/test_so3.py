@@ -76,3 +76,40 @@ def test_log_is_exact_inside_the_near_pi_branch(gap):
         axis /= np.linalg.norm(axis)
         phi = (np.pi - gap) * axis
         np.testing.assert_allclose(log_so3(exp_so3(phi)), phi, atol=1e-8)
+
+
+def test_compiled_forms_equal_the_numpy_forms():
+    """The scalar (numba) SO(3) helpers against the numpy functions above them: the same
+    formulas, element by element, so within a few ulp of the entries' scale (no cancellation
+    is amplified: the inputs are unit quaternions and rotation vectors of moderate angle)."""
+    from quadmpc.so3 import (angle_log_nb, euler_zxy_nb, exp_so3_nb, quat_to_rot_nb, rot_to_quat_nb,
+                             rotation_error_nb)
+    rng = np.random.default_rng(11)
+    tol = 64 * np.finfo(float).eps
+    out = np.empty((3, 3))
+    e3 = np.empty(3)
+    q4 = np.empty(4)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        quat_to_rot_nb(*q, out)
+        np.testing.assert_allclose(out, quat_to_rot(q), rtol=0, atol=tol)
+        phi = rng.normal(size=3) * rng.choice([1e-7, 1e-3, 1.0, 3.0])
+        exp_so3_nb(*phi, out)
+        np.testing.assert_allclose(out, exp_so3(phi), rtol=0, atol=tol)
+        R = exp_so3(rng.normal(size=3))
+        euler_zxy_nb(R, e3, 0)
+        np.testing.assert_allclose(e3, rot_to_euler_zxy(R), rtol=0, atol=tol)
+        rot_to_quat_nb(R, q4, 0)
+        np.testing.assert_allclose(q4, rot_to_quat(R), rtol=0, atol=tol)
+        R_d = exp_so3(rng.normal(size=3))
+        e = rotation_error_nb(R, tuple(R_d[:, 0]), tuple(R_d[:, 1]), tuple(R_d[:, 2]))
+        R_e = R.T @ R_d
+        np.testing.assert_allclose(np.reshape(e, (3, 3)), R_e, rtol=0, atol=tol)
+        theta, lg = angle_log_nb(tuple(R_e.ravel()))
+        # arccos's slope 1 / sin(theta) on a trace rounded to ~12 U (tests/test_kernels.py derives it)
+        u = np.finfo(float).eps / 2
+        th = rotation_angle(R_e)
+        d_th = min(32 * u / max(np.sin(th), 1e-300), 1.1 * np.sqrt(64 * u))
+        assert abs(theta - th) <= d_th
+        np.testing.assert_allclose(lg, log_so3(R_e), rtol=0, atol=np.pi / max(np.sin(th), 1e-3) * d_th + tol)

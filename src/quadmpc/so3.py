@@ -21,7 +21,7 @@ __all__ = [
     "hat", "vee", "exp_so3", "log_so3", "rotation_angle", "project_to_so3",
     "quat_to_rot", "rot_to_quat", "quat_multiply", "euler_zxy_to_rot",
     "rot_to_euler_zxy", "rot_x", "rot_y", "rot_z",
-    "quat_to_rot_nb", "exp_so3_nb", "euler_zxy_nb", "rotation_error_nb", "angle_log_nb",
+    "quat_to_rot_nb", "exp_so3_nb", "euler_zxy_nb", "rotation_error_nb", "angle_log_nb", "rot_to_quat_nb",
 ]
 
 
@@ -267,3 +267,26 @@ def angle_log_nb(e):
     if dot(n, sw) < 0.0:
         n = (-n[0], -n[1], -n[2])
     return theta, (theta * n[0], theta * n[1], theta * n[2])
+
+
+@njit(**NB)
+def rot_to_quat_nb(R, out, i0):
+    """:func:`quadmpc.so3.rot_to_quat` of ``R`` (Shepperd, ``w >= 0``, ``[w, x, y, z]``) into
+    ``out[i0:i0 + 4]``."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    out[i0], out[i0 + 1], out[i0 + 2], out[i0 + 3] = w / n, x / n, y / n, z / n

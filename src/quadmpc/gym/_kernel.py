@@ -30,10 +30,10 @@ from ..control.controllers import LeadParams, finish_nb
 from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
 from ..plant import PlantConstants, acceleration_nb, rk4_steps
 from ..sensors import measure_nb
-from ..so3 import euler_zxy_nb, quat_to_rot_nb
+from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
-           "env_step", "env_observe", "rot_to_quat_nb",
+           "env_step", "env_observe",
            "rate_loop_torque", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
            "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
 
@@ -186,29 +186,6 @@ class EnvTables(NamedTuple):
     E: np.ndarray
     F: np.ndarray
     TAU: np.ndarray
-
-
-@njit(**NB)
-def rot_to_quat_nb(R, out, i0):
-    """:func:`quadmpc.so3.rot_to_quat` of ``R`` (Shepperd, ``w >= 0``, ``[w, x, y, z]``) into
-    ``out[i0:i0 + 4]``."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    out[i0], out[i0 + 1], out[i0 + 2], out[i0 + 3] = w / n, x / n, y / n, z / n
 
 
 @njit(**NB)
