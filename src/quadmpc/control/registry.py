@@ -87,6 +87,11 @@ def _dob(vehicle, mpc_overrides=None, **kw):
     return DOBController(vehicle, replace(MPCSettings(), **dict(mpc_overrides or {})), **kw)
 
 
+def _robust(vehicle, mpc_overrides=None, **kw):
+    from .robust import RobustController
+    return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
+
+
 REGISTRY = {s.name: s for s in (
     ControllerSpec("proposed", _mpc_controller(MPCSettings(), name="proposed"),
                    "the paper's controller, Table 2 weights; Eq. (27) with a gain K_R on log(R_e)", "paper",
@@ -102,6 +107,9 @@ REGISTRY = {s.name: s for s in (
                    "acceleration feed-forward", "baseline", has_mpc=False),
     ControllerSpec("proposed-dob", _dob, "proposed plus a disturbance observer (force and torque estimates)",
                    "ours", has_mpc=True, wants_preview=True),
+    ControllerSpec("robust", _robust, "the cascade made offset-free (disturbance-augmented Kalman filters of the "
+                   "kinematics), reference feed-forward MPC, vehicle-aware settings", "ours", has_mpc=True,
+                   wants_preview=True),
 )}
 """Every controller by name, in the order the CLI lists them."""
 

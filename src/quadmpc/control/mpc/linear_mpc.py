@@ -75,13 +75,17 @@ class LinearMPC:
         g2 = np.full(N, settings.g2)
         g2[0] = settings.g2_first                         # Table 2
         self._g1, self._g2 = g1, g2
-        G1Pp = g1[:, None] * self._Pp
-        self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+        self._tracking = settings.cost == "reference"
+        if self._tracking:
+            self._reference_cost(settings, g2)
+        else:
+            G1Pp = g1[:, None] * self._Pp
+            self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+            # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
+            self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
+            self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
+            self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self.hessian = 0.5 * (self.hessian + self.hessian.T)
-        # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
-        self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
-        self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
-        self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self._q_ref, self._q_x = np.ascontiguousarray(self._q_ref), np.ascontiguousarray(self._q_x)
         rows = [self._Pa, np.eye(N)] + ([self._Pj] if self._has_jerk else [])
         self.constraint_matrix = np.vstack(rows)
@@ -110,12 +114,63 @@ class LinearMPC:
             self._solvers.append(backend)
         self.reset()
 
+    def _reference_cost(self, st, g2):
+        """Hessian and linear-term maps of the reference feed-forward cost (``cost="reference"``).
+
+        Per axis, with X = P U + M x(k) (Eq. 12) stacked stage by stage as [p, v, a, j], the
+        reference's states R at the same stages and its mean snaps U_ref::
+
+            J = (X - R)' W (X - R) + w_snap |U - U_ref|^2 + |S (U - U_ref) + H d|^2_G2
+
+        with W block diagonal (stage weights diag(g1, w_vel, w_acc, w_jerk), the last block per
+        ``terminal``) and d = u(k-1) - u_ref(k-1), the previous snap's deviation from the
+        reference's. So H = 2 (P' W P + w_snap I + S' G2 S) and
+        q = q_x x(k) + [q_R, q_Uref] [R; U_ref] + q_u d, the shape of Eq. (21)'s q with a longer
+        reference vector (the same compiled shortcut and QP vectors serve both costs).
+        """
+        N = st.N
+        stage = np.diag([st.g1, st.w_vel, st.w_acc, st.w_jerk])
+        last = stage.copy()
+        if st.terminal == "lqr":   # the infinite-horizon cost-to-go of the stage cost
+            last = last + scipy.linalg.solve_discrete_are(self.A, self.B, stage, np.array([[st.w_snap]]))
+        else:
+            last[0, 0] = st.g1_terminal
+        W = scipy.linalg.block_diag(*([stage] * (N - 1) + [last]))
+        self._terminal_weight = last
+        G2S = g2[:, None] * self.S
+        WP = W @ self.P
+        self.hessian = 2.0 * (self.P.T @ WP + st.w_snap * np.eye(N) + self.S.T @ G2S)
+        q_R = -2.0 * WP.T                                              # (N, 4N), times R
+        q_U = -2.0 * (st.w_snap * np.eye(N) + self.S.T @ G2S)           # (N, N), times U_ref
+        self._q_ref = np.hstack([q_R, q_U])                            # (N, 5N), times [R; U_ref]
+        self._q_x = 2.0 * WP.T @ self.M                                # (N, 4), times x(k)
+        self._q_u = 2.0 * self.S.T @ (g2 * self.H)                     # (N,), times d
+
+    def tracking_vector(self, ref_derivatives):
+        """The reference vector of the feed-forward cost, (5N, 3), and the reference's mean
+        snaps (N, 3), from ``ref_derivatives`` (5, N+1, 3): position ... snap at t + k Ts,
+        k = 0 ... N (``reference.sample_many``; the snap row is not used). Rows 4i ... 4i+3
+        are [p, v, a, j] at t + (i+1) Ts (Eq. 12's stacking); rows 4N + i the mean snap over
+        [t + i Ts, t + (i+1) Ts], exactly (j(t + (i+1) Ts) - j(t + i Ts)) / Ts."""
+        N, Ts = self.settings.N, self.settings.Ts
+        D = np.asarray(ref_derivatives, dtype=float)
+        if D.shape != (5, N + 1, 3):
+            raise ValueError(f"ref_derivatives: expected shape (5, {N + 1}, 3), got {D.shape}")
+        if not np.all(np.isfinite(D[:4])):
+            raise NonFiniteInput("MPC input ref_derivatives: must be finite")
+        out = np.empty((5 * N, 3))
+        out[:4 * N] = D[:4, 1:].transpose(1, 0, 2).reshape(4 * N, 3)
+        u_ref = (D[3, 1:] - D[3, :-1]) / Ts
+        out[4 * N:] = u_ref
+        return out, u_ref
+
     def reset(self):
         """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
         self._prev_snaps = None
         self._prev_states = None
         self._no_states = np.zeros((self.settings.N + 1, 3, 4))
         self._u_prev = np.zeros(3)
+        self._u_ref_prev = None
         self.n_failures = 0
         self.n_solves = 0
         for backend in self._solvers:
@@ -156,8 +211,19 @@ class LinearMPC:
         n = np.maximum(np.sqrt(np.sum(c * c, axis=1)), self.vehicle.thrust_min / self.vehicle.mass)
         return np.repeat((self.settings.rate_limit * n)[:, None], 3, axis=1)
 
+    def _cost_inputs(self, ref_positions, ref_derivatives):
+        """The reference vector and u(k-1) term of q (Eq. 21's Gamma and u(k-1), or the
+        feed-forward cost's [R; U_ref] and d), and the reference's first mean snap (None)."""
+        if not self._tracking:
+            return ref_positions, self._u_prev, None
+        if ref_derivatives is None:
+            raise ValueError("ref_derivatives: the 'reference' cost needs the reference's derivatives over the horizon")
+        vec, u_ref = self.tracking_vector(ref_derivatives)
+        u_ref_prev = u_ref[0] if self._u_ref_prev is None else self._u_ref_prev
+        return vec, self._u_prev - u_ref_prev, u_ref[0].copy()
+
     def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
-                   jerk_half_width=None):
+                   jerk_half_width=None, ref_derivatives=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
 
         Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4, a number or per
@@ -168,8 +234,9 @@ class LinearMPC:
         accel_hi = self._accel_hi if accel_hi is None else accel_hi
         N = self.settings.N
         x = np.stack([p, v, a, j], axis=1)                               # (3, 4)
-        gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
-        q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
+        cost_ref, u_prev, _ = self._cost_inputs(ref_positions, ref_derivatives)
+        gamma = np.asarray(cost_ref, dtype=float).T                      # (3, N) or (3, 5N)
+        q = gamma @ self._q_ref.T + x @ self._q_x.T + u_prev[:, None] * self._q_u
         a_free = x @ self._Ma.T                                          # (3, N)
         n_rows = 2 * N if jerk_half_width is None else 3 * N
         l = np.empty((3, n_rows))
@@ -187,7 +254,8 @@ class LinearMPC:
         u[:, 2 * N:] = J - j_free
         return q, l, u
 
-    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None):
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None,
+              ref_derivatives=None):
         """Plan the next N snaps per axis from the current state.
 
         Parameters
@@ -206,6 +274,10 @@ class LinearMPC:
             have to produce: the planned kinematic acceleration is a = c - g z_w + offset,
             so the acceleration bounds, which bound the thrust acceleration c, shift by it
             (``proposed-dob``; docs/design.md "Disturbance observer").
+        ref_derivatives : array_like, shape (5, N+1, 3), optional
+            The reference's position ... snap at t, t + Ts, ..., t + N Ts (world frame;
+            ``reference.sample_many``): needed by the feed-forward cost (``cost="reference"``),
+            ignored otherwise.
 
         Returns
         -------
@@ -220,21 +292,22 @@ class LinearMPC:
         if accel_offset is not None:
             off = np.asarray(accel_offset, dtype=float)
             lo, hi = lo + off, hi + off
+        cost_ref, u_prev, u_ref0 = self._cost_inputs(ref, ref_derivatives)
         snaps = np.empty((N, 3))
         todo = range(3)
         axis_status, iterations = ["solved"] * 3, [0] * 3
         if self.settings.shortcut:
             # Without an active constraint the unconstrained minimiser is the exact solution.
             free = np.empty(3, dtype=np.bool_)
-            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, ref, x,
-                          self._u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
+            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, cost_ref, x,
+                          u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
             todo = [i for i in range(3) if not free[i]]
         failed = []
         if todo:  # the vectors of the axes the shortcut did not settle (compiled qp_vectors)
             n_rows = self.constraint_matrix.shape[0]
             q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
             for i in todo:
-                qp_axis(i, x, ref, self._u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
+                qp_axis(i, x, cost_ref, u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
                         S_stage, q[i], l[i], u[i], self._Mj, J_stage)
             valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
                      & ~(l > u).any(axis=1))
@@ -267,6 +340,8 @@ class LinearMPC:
         self.n_failures += len(failed)
         self._prev_snaps = snaps.copy()
         self._u_prev = snaps[0].copy()
+        if self._tracking:
+            self._u_ref_prev = u_ref0
         plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
                            len(failed), tuple(axis_status), tuple(iterations),
                            time.perf_counter() - t_start, lo, hi, S_half, S_stage,

@@ -46,7 +46,9 @@ def simulate_plan_only(mpc, reference, t_final, p0=None, dt_log=0.005):
     mpc : LinearMPC
         Reset before the run.
     reference : object
-        ``reference.positions(ts)`` gives the reference positions (n, 3), m, at times ts (s).
+        ``reference.positions(ts)`` gives the reference positions (n, 3), m, at times ts (s);
+        with the feed-forward cost (``cost="reference"``) ``reference.sample_many(ts)`` its
+        derivatives too.
     t_final : float
         Duration, s.
     p0 : array_like, shape (3,), optional
@@ -72,11 +74,13 @@ def simulate_plan_only(mpc, reference, t_final, p0=None, dt_log=0.005):
     positions = np.empty((ts.size, 3))
     counts = {}
     offsets = np.arange(1, N + 1) * Ts
+    tracking = mpc.settings.cost == "reference"   # the feed-forward cost reads the derivatives too
     for k in range(n_steps):
         t = k * Ts
         rpm, rate = motor_inputs_for_thrust(mpc.vehicle, x[:, 2], x[:, 3])
+        D = reference.sample_many(t + np.arange(N + 1) * Ts)[0] if tracking else None
         plan = mpc.solve(t, x[:, 0], x[:, 1], x[:, 2], x[:, 3],
-                         reference.positions(t + offsets), rpm, rate)
+                         reference.positions(t + offsets), rpm, rate, ref_derivatives=D)
         counts[plan.status] = counts.get(plan.status, 0) + 1
         positions[k * n_log:(k + 1) * n_log] = plan.evaluate(ts[k * n_log:(k + 1) * n_log])[0]
         x = x @ mpc.A.T + plan.first_snap[:, None] * mpc.B[:, 0]  # Eq. (9)

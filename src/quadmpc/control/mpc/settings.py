@@ -80,6 +80,27 @@ class MPCSettings:
         OSQP Ruiz-equilibration iterations (the condensed Hessian is badly scaled).
     warm_start : bool
         Start each solve from the previous solution shifted by one step.
+    cost : str
+        "increment" (default): Eq. (15) as printed, G1 on the position error and G2 on the
+        snap increments ``u(k+i) - u(k+i-1)``. "reference": the reference feed-forward cost
+        (docs/design.md "Robust controller"): with the reference's own states
+        ``r = [p, v, a, j]`` at the stage times and its mean snap per interval ``u_ref``
+        (exact, from the reference's jerk), the cost is the deviation of the whole predicted
+        state from ``r`` (weights ``g1, w_vel, w_acc, w_jerk``; the last stage's per
+        ``terminal``), ``w_snap (u - u_ref)^2`` and G2 on the increments' deviation from the
+        reference's, ``(u(k+i) - u_ref(k+i)) - (u(k+i-1) - u_ref(k+i-1))``. A feasible
+        reference is then tracked with no floor: G2 only damps corrections. Off by default.
+    w_vel, w_acc, w_jerk : float
+        Stage weights on the velocity (s^2/m^2), acceleration (s^4/m^2) and jerk (s^6/m^2)
+        deviation from the reference ("reference" cost only).
+    w_snap : float
+        Weight on the snap's deviation from the reference's mean snap, s^8/m^2 ("reference"
+        cost only).
+    terminal : str
+        Weight of the last stage ("reference" cost only): "g1" (``g1_terminal`` on the
+        position, the stage weights on the rest) or "lqr" (the stage weights plus the
+        infinite-horizon cost-to-go of the stage cost, the discrete Riccati solution, so the
+        unconstrained plan is the LQR tracker of the reference; needs ``w_snap > 0``).
 
     Notes
     -----
@@ -116,6 +137,12 @@ class MPCSettings:
     polish_refine_iter: int = 30
     scaling: int = 10
     warm_start: bool = True
+    cost: str = "increment"
+    w_vel: float = 0.0
+    w_acc: float = 0.0
+    w_jerk: float = 0.0
+    w_snap: float = 0.0
+    terminal: str = "g1"
 
     def __post_init__(self):
         def number(name, positive=True):
@@ -148,6 +175,8 @@ class MPCSettings:
             number(name)
         number("eps_rel", positive=False)
         number("rate_limit", positive=False)
+        for name in ("w_vel", "w_acc", "w_jerk", "w_snap"):
+            number(name, positive=False)
         if self.thrust_fraction > 1.0:
             raise ValueError(f"thrust_fraction: must be <= 1, got {self.thrust_fraction}")
         integer("N", 2)
@@ -169,5 +198,11 @@ class MPCSettings:
             raise ValueError(f"snap_box: expected 'isotropic' or 'thrust-aligned', got {self.snap_box!r}")
         if self.box not in ("fixed", "adaptive"):
             raise ValueError(f"box: expected 'fixed' or 'adaptive', got {self.box!r}")
+        if self.cost not in ("increment", "reference"):
+            raise ValueError(f"cost: expected 'increment' or 'reference', got {self.cost!r}")
+        if self.terminal not in ("g1", "lqr"):
+            raise ValueError(f"terminal: expected 'g1' or 'lqr', got {self.terminal!r}")
+        if self.cost == "reference" and self.terminal == "lqr" and self.w_snap <= 0.0:
+            raise ValueError("terminal: 'lqr' needs w_snap > 0 (the Riccati cost-to-go needs a snap weight)")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver: unknown solver {self.solver!r} (known: {', '.join(SOLVERS)})")

@@ -1,0 +1,377 @@
+"""``robust``: the paper's cascade made offset-free, filtered and vehicle-aware (ours, beyond the paper).
+
+The cascade of Fig. 2 stays: the LMPC of Sec. 3.1 at 20 Hz plans snap with Sec. 3.1's
+constraints, flatness (Sec. 3.3) turns the plan into a desired attitude, rates and angular
+acceleration, Eq. (27) with K_R (Sec. 3.2) gives the torque, Eq. (43) the motor speeds, within
+the speeds reachable by the next step, and the motor lead compensates the motor lag. What
+``robust`` adds (docs/design.md "Robust controller" gives each choice and its measurement):
+
+* **State estimation** (:mod:`.estimation`): Kalman filters of the translational and rotational
+  kinematics with Table 6's noise; the MPC, flatness and Eq. (27) see the estimates, not the raw
+  measurements.
+* **Offset-free tracking**: the filters estimate the unmodelled acceleration d (m/s^2, world)
+  and angular acceleration alpha_d (rad/s^2, body) as integrating states from the measured
+  kinematics. d shifts the MPC's thrust bounds (the planned kinematic acceleration is
+  a = c - g z_w + d) and the thrust of Eq. (35), T z_b = m (a + g z_w - d); J alpha_d is
+  subtracted from Eq. (27)'s torque. In steady state the estimate equals the true offset, so
+  the realised acceleration equals the planned one: no offset from a constant force, a mass or
+  a thrust-coefficient error.
+* **Reference feed-forward in the MPC** (``MPCSettings(cost="reference")``): the cost penalises
+  the deviation of the predicted state from the reference's own state and of the snap from the
+  reference's, not the snap increments, so a feasible reference is tracked with no floor.
+* **Vehicle-aware settings** (:func:`robust_settings`): the MPC's weights come from a position
+  bandwidth relative to the vehicle's inner loops, the constraints from its thrust-to-weight
+  ratio, motor bandwidth and angular-acceleration authority.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .._nbvec import NB, pymax, vec3, write3, write_cols
+from ..interfaces import MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep
+from ..vehicle import G
+from .allocation import AllocatorArrays
+from .attitude import AttitudeGains, AttitudeLaw, LawParams, torque_core
+from .controllers import HAVE_PREV, LeadParams, MPCController, finish_nb
+from .estimation import EstimatorParams, EstimatorSettings, StateEstimator, estimator_update_nb
+from .flatness import FlatParams, FlatState, flat_core
+from .mpc.plan import plan_core
+from .mpc import MPCSettings
+
+__all__ = ["RobustSettings", "RobustController", "robust_mpc_settings", "robust_attitude_gains", "robust_step"]
+
+
+THRUST_MODES = ("flatness", "projected", "vertical")
+"""The thrust choices of :attr:`RobustSettings.thrust`, by their code in the kernel."""
+
+VERTICAL_MIN_COS = 0.5
+"""Below this (z_b)_z (tilt beyond 60 degrees) the "vertical" thrust falls back to "projected"."""
+
+
+@dataclass(frozen=True)
+class RobustSettings:
+    """What ``robust`` is built from; everything else follows from the vehicle.
+
+    Attributes
+    ----------
+    bandwidth : float
+        Position-loop bandwidth omega_p (rad/s): the MPC's stage weights put the four poles of
+        its unconstrained (LQR) loop at -omega_p (binomial weights, docs/design.md).
+    shape : tuple of float
+        (k_v, k_a, k_j): the velocity, acceleration and jerk weights are k_v g1 / omega_p^2,
+        k_a g1 / omega_p^4, k_j g1 / omega_p^6 and the snap weight g1 / omega_p^8, so the
+        LQR loop's characteristic polynomial D satisfies D(s) D(-s) = s^8 - k_j omega^2 s^6
+        + k_a omega^4 s^4 - k_v omega^6 s^2 + omega^8: (4, 6, 4) puts the four poles at
+        -omega_p (critically damped), (0, 0, 0) gives the Butterworth pattern.
+    g1 : float
+        Position weight, 1/m^2 (Table 2's G1); the other weights scale with it.
+    g2_share : float
+        G2 (on the snap increments' deviation from the reference's) as a share of Table 2's.
+    thrust_fraction : float
+        Share of the thrust the acceleration box may plan with.
+    thrust : str
+        The collective thrust for the planned thrust acceleration c (:func:`thrust_for`):
+        "flatness" (Eq. 35, T = m |c|), "projected" (m c . z_b, the body z axis the vehicle
+        will have at the end of the step) or "vertical" (m c_z / (z_b)_z: the vertical
+        acceleration as planned whatever the tilt error; "projected" where the body z axis is
+        within 60 degrees of horizontal or in inverted flight).
+    estimator : EstimatorSettings
+    attitude : AttitudeGains
+    """
+
+    bandwidth: float = 3.0
+    shape: tuple = (4.0, 6.0, 4.0)
+    g1: float = 20.0
+    g2_share: float = 1e-3
+    thrust_fraction: float = 0.9
+    thrust: str = "vertical"
+    estimator: EstimatorSettings = EstimatorSettings()
+    attitude: AttitudeGains = AttitudeGains()
+
+    def __post_init__(self):
+        if self.thrust not in THRUST_MODES:
+            raise ValueError(f"robust thrust: expected one of {', '.join(THRUST_MODES)}, got {self.thrust!r}")
+        for name in ("bandwidth", "g1", "g2_share", "thrust_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"robust {name}: must be a positive number, got {v!r}")
+
+
+def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None):
+    """The :class:`MPCSettings` of ``robust`` for ``vehicle`` (the scenario's ``overrides`` on top)."""
+    w, g1 = settings.bandwidth, settings.g1
+    kv, ka, kj = settings.shape
+    base = MPCSettings(cost="reference", terminal="lqr", g1=g1, w_vel=kv * g1 / w ** 2, w_acc=ka * g1 / w ** 4,
+                       w_jerk=kj * g1 / w ** 6, w_snap=g1 / w ** 8, g2_first=0.01 * settings.g2_share,
+                       g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction)
+    return replace(base, **dict(overrides or {}))
+
+
+def robust_attitude_gains(vehicle, settings=RobustSettings()):
+    """Eq. (27)'s gains for ``vehicle``."""
+    return settings.attitude
+
+
+class DisturbanceLaw(AttitudeLaw):
+    """Eq. (27) minus the estimated disturbance torque J alpha_d (``alpha_d`` set per step)."""
+
+    def __init__(self, J, gains):
+        super().__init__(J, gains)
+        self.alpha_d = np.zeros(3)
+
+    def torque(self, R, w, R_des, w_des, dw_des):
+        return super().torque(R, w, R_des, w_des, dw_des) - self.J @ self.alpha_d
+
+
+class _Window(NamedTuple):
+    reference: object
+    t0: float
+    D: np.ndarray
+
+
+class RobustController(MPCController):
+    """The ``robust`` controller (module docstring) for the nominal ``vehicle``.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    mpc_overrides : dict, optional
+        :class:`MPCSettings` fields a scenario sets (``inverted`` ...), on top of
+        :func:`robust_mpc_settings`.
+    settings : RobustSettings
+    name, dt_attitude, compiled, **kw
+        As :class:`~quadmpc.control.controllers.MPCController`.
+    """
+
+    def __init__(self, vehicle, mpc_overrides=None, settings=RobustSettings(), name="robust", dt_attitude=5e-3,
+                 **kw):
+        self.robust_settings = settings
+        mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides)
+        law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, settings))
+        kw.setdefault("reachable_allocation", True)
+        kw.pop("lead", None)
+        super().__init__(vehicle, mpc_settings, attitude_law=law, name=name, dt_attitude=dt_attitude, **kw)
+        self.lead_time = float(dt_attitude)   # the feed-forward's lead (robust_desired_nb)
+        self.estimator = StateEstimator(vehicle, dt_attitude, settings.estimator)
+        self._window = None
+
+    def reset(self):
+        super().reset()
+        self.estimator.reset()
+        self.attitude.alpha_d = np.zeros(3)
+        self._window = None
+
+    # the estimator, both paths --------------------------------------------------------
+    def _estimate(self, t, meas):
+        """Update the filters with ``meas`` at ``t`` (skipped if already done at ``t``)."""
+        if self.compiled:
+            estimator_update_nb(float(t), meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B,
+                                np.asarray(meas.valid, dtype=float), self.motors.rpm, self.estimator.params,
+                                self.estimator.state)
+        else:
+            self.estimator.update(t, meas, self.motors.rpm)
+        return self.estimator.state
+
+    # the position level ----------------------------------------------------------------
+    def _reference_window(self, t, reference):
+        """The reference's position ... snap at t + k Ts, k = 0 ... N, (5, N+1, 3): shifted from
+        the previous plan's window when ``t`` is one Ts later (one new sample), else sampled anew."""
+        st = self.mpc.settings
+        N, Ts = st.N, st.Ts
+        w = self._window
+        if w is not None and w.reference is reference and abs(t - (w.t0 + Ts)) <= 1e-9 * max(1.0, abs(t)):
+            D = np.empty_like(w.D)
+            D[:, :N] = w.D[:, 1:]
+            D[:, N] = _derivatives(reference, [t + N * Ts])[:, 0]
+        else:
+            D = _derivatives(reference, t + Ts * np.arange(N + 1))
+        self._window = _Window(reference, float(t), D)
+        return D
+
+    def plan(self, t, meas, reference):
+        est = self._estimate(t, meas)
+        if self.plan_ is None:   # the first plan starts from the estimated acceleration, no jerk
+            a0, j0 = est.u_prev + est.d, np.zeros(3)
+        else:
+            a0, j0 = self._initial_accel_jerk(t, meas)
+        D = self._reference_window(t, reference)
+        self.plan_ = self.mpc.solve(t, est.p.copy(), est.v.copy(), a0, j0, D[0, 1:], self.motors.rpm,
+                                    self.motors.rate, accel_offset=est.d.copy(), ref_derivatives=D)
+        self._store_plan(self.plan_)
+
+    # the attitude level (the readable path) --------------------------------------------
+    def _update_python(self, t, meas, reference):
+        est = self._estimate(t, meas)
+        self.attitude.alpha_d = est.alpha_d.copy()
+        filtered = type(meas)(meas.t, est.p.copy(), est.v.copy(), est.u_prev + est.d, est.R.copy(), est.w.copy(),
+                              meas.valid)
+        d = est.d.copy()
+        p, v, a, j, sn = self.plan_.evaluate(t)
+        ref = reference.sample(t)
+        flat = self._flat(a - d, j, sn, ref.yaw, ref.yaw_rate, ref.yaw_acc)     # R^d, w^d at t
+        y_prev = self.state.y_prev.copy()
+        # the feed-forward (thrust, angular acceleration) one attitude step ahead: the motor lead
+        # reaches the allocated speeds at the end of the step (docs/design.md "Robust controller")
+        te = t + self.lead_time
+        _, _, a_e, j_e, s_e = self.plan_.evaluate(te)
+        ref_e = reference.sample(te)
+        ahead = self._flat(a_e - d, j_e, s_e, ref_e.yaw, ref_e.yaw_rate, ref_e.yaw_acc)
+        self.state.y_prev[:] = y_prev
+        c = a_e - d + np.array([0.0, 0.0, G])
+        T = max(thrust_for(c, est.R, est.w, self.dt, self.vehicle.mass, self.robust_settings.thrust,
+                           self.continuous_branch), 0.0) if np.linalg.norm(c) > 1e-3 else ahead.thrust
+        target = FlatState(T, ahead.thrust_rate, ahead.thrust_acc, flat.R, flat.w, ahead.dw, flat.euler)
+        return self._finish(filtered, target, flat, p_W_des=p, v_W_des=v, a_W_des=a,
+                            solver_ok=self.plan_.status == "solved", solve_ms=1e3 * self.plan_.solve_time,
+                            mpc_failures=self.mpc.n_failures)
+
+    # the compiled step -----------------------------------------------------------------
+    def compiled_step(self):
+        if self._step is None:
+            st = self.mpc.settings
+            base = self._constants()
+            consts = RobustConstants(base.flat, base.law, base.alloc, base.lead, base.lead_time,
+                                     base.continuous_branch, self.estimator.params,
+                                     THRUST_MODES.index(self.robust_settings.thrust))
+            state = RobustState(*self.state, *self.estimator.state)
+            self._step = CompiledStep(robust_step, consts, state, self.plan, self.plan_period, self.dt,
+                                      float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
+        return self._step
+
+
+def thrust_for(c, R, w, dt, mass, mode, inverted):
+    """The collective thrust (N) for the thrust acceleration ``c`` (3,) (m/s^2, world) planned
+    for the end of the step, with the attitude estimate ``R`` and rates ``w`` (rad/s): "flatness"
+    m |c|; "projected" m c . z_b; "vertical" m c_z / (z_b)_z, with z_b = R (e3 + dt w x e3)
+    normalised, the body z axis at the end of the step (:attr:`RobustSettings.thrust`)."""
+    if mode == "flatness":
+        return mass * float(np.linalg.norm(c))
+    z = R @ np.array([dt * w[1], -dt * w[0], 1.0])
+    z = z / np.linalg.norm(z)
+    if mode == "vertical" and not inverted and z[2] >= VERTICAL_MIN_COS:
+        return mass * c[2] / z[2]
+    return mass * float(c @ z)
+
+
+def _derivatives(reference, ts):
+    """(5, n, 3) position ... snap of ``reference`` at ``ts`` (``sample_many`` where it has one)."""
+    ts = np.atleast_1d(np.asarray(ts, dtype=float))
+    many = getattr(reference, "sample_many", None)
+    if many is not None:
+        return np.asarray(many(ts)[0], dtype=float)
+    out = np.empty((5, ts.size, 3))
+    for i, t in enumerate(ts):
+        s = reference.sample(float(t))
+        out[0, i], out[1, i], out[2, i], out[3, i], out[4, i] = s.p, s.v, s.a, s.j, s.s
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba)
+# ---------------------------------------------------------------------------------------
+class RobustConstants(NamedTuple):
+    flat: FlatParams
+    law: LawParams
+    alloc: AllocatorArrays
+    lead: LeadParams
+    lead_time: float
+    continuous_branch: bool
+    est: EstimatorParams
+    thrust_mode: int
+
+
+class RobustState(NamedTuple):
+    """:class:`~quadmpc.control.controllers.CascadeState`'s fields, then
+    :class:`~quadmpc.control.estimation.EstimatorState`'s."""
+
+    y_prev: np.ndarray
+    flags: np.ndarray
+    rpm_pred: np.ndarray
+    rpm_rate: np.ndarray
+    plan_t: np.ndarray
+    plan_states: np.ndarray
+    plan_snaps: np.ndarray
+    info: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    d: np.ndarray
+    P_t: np.ndarray
+    R: np.ndarray
+    w: np.ndarray
+    alpha_d: np.ndarray
+    P_r: np.ndarray
+    u_prev: np.ndarray
+    tau_prev: np.ndarray
+    t_last: np.ndarray
+    initialised: np.ndarray
+
+
+@njit(**NB)
+def thrust_nb(c, R, w, dt, mass, mode, inverted):
+    """:func:`thrust_for` with ``mode`` the index of :data:`THRUST_MODES`."""
+    if mode == 0:
+        return mass * math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    e = (dt * w[1], -dt * w[0], 1.0)
+    z = (R[0, 0] * e[0] + R[0, 1] * e[1] + R[0, 2] * e[2], R[1, 0] * e[0] + R[1, 1] * e[1] + R[1, 2] * e[2],
+         R[2, 0] * e[0] + R[2, 1] * e[1] + R[2, 2] * e[2])
+    n = math.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
+    z = (z[0] / n, z[1] / n, z[2] / n)
+    if mode == 2 and not inverted and z[2] >= VERTICAL_MIN_COS:
+        return mass * c[2] / z[2]
+    return mass * (c[0] * z[0] + c[1] * z[1] + c[2] * z[2])
+
+
+@njit(**NB)
+def robust_desired_nb(t, ref, k, s, off_a, out):
+    """The plan through flatness (Sec. 3.3) with the disturbance estimate ``off_a`` subtracted
+    from its acceleration: R^d and w^d at ``t`` (logged, and the attitude law's errors), the
+    thrust and dw^d at ``t + lead_time`` (the feed-forward, realised by the motor lead at the end
+    of the step). Returns (T, x_b, y_b, z_b, w^d, dw^d)."""
+    p, v, a, j, sn = plan_core(t, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
+    f = k.flat
+    a_ = (a[0] - off_a[0], a[1] - off_a[1], a[2] - off_a[2])
+    T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = flat_core(
+        a_, j, sn, ref.Y[0], ref.Y[1], ref.Y[2], f.mass, f.g, vec3(s.y_prev),
+        k.continuous_branch and s.flags[HAVE_PREV] != 0.0, f.eps_axis, f.eps_cos, f.c_min, True)
+    write_cols(out.R_WB_des, x_b, y_b, z_b)
+    write3(out.w_B_des, w_d)
+    write3(out.dw_B_des, dw_d)
+    write3(out.p_W_des, p)
+    write3(out.v_W_des, v)
+    write3(out.a_W_des, a)
+    _, _, a, j, sn = plan_core(t + k.lead_time, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
+    a_ = (a[0] - off_a[0], a[1] - off_a[1], a[2] - off_a[2])
+    T_l, _, _, _, _, _, _, dw_l, _ = flat_core(
+        a_, j, sn, ref.Y_lead[0], ref.Y_lead[1], ref.Y_lead[2], f.mass, f.g, y_b, k.continuous_branch,
+        f.eps_axis, f.eps_cos, f.c_min, True)
+    c = (a_[0], a_[1], a_[2] + f.g)
+    if math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) > 1e-3:
+        T_l = pymax(thrust_nb(c, s.R, s.w, k.est.dt, f.mass, k.thrust_mode, k.continuous_branch), 0.0)
+    write3(s.y_prev, y_b)
+    s.flags[HAVE_PREV] = 1.0
+    out.scalars[SOLVER_OK] = s.info[0]
+    out.scalars[SOLVE_MS] = s.info[1]
+    out.scalars[MPC_FAILURES] = s.info[2]
+    return T_l, x_b, y_b, z_b, w_d, dw_l
+
+
+@njit(**NB)
+def robust_step(t, meas, ref, k, s, out):
+    """One attitude step of ``robust``: the filters, then the plan -> flatness with the
+    disturbance estimate -> Eq. (27) on the estimated attitude and rates, minus J alpha_d ->
+    Eq. (43) within the reachable speeds -> motor lead."""
+    estimator_update_nb(t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B, meas.valid, s.rpm_pred, k.est, s)
+    off_a = (s.d[0], s.d[1], s.d[2])
+    T, x_b, y_b, z_b, w_d, dw_d = robust_desired_nb(t, ref, k, s, off_a, out)
+    tq = torque_core(s.R, vec3(s.w), x_b, y_b, z_b, w_d, dw_d, k.law)
+    J = k.est.J
+    ad = s.alpha_d
+    tq = (tq[0] - (J[0, 0] * ad[0] + J[0, 1] * ad[1] + J[0, 2] * ad[2]),
+          tq[1] - (J[1, 0] * ad[0] + J[1, 1] * ad[1] + J[1, 2] * ad[2]),
+          tq[2] - (J[2, 0] * ad[0] + J[2, 1] * ad[1] + J[2, 2] * ad[2]))
+    return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
