@@ -32,11 +32,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, pymax, vec3, write3, write_cols
+from .._nbvec import NB, cross, dot, mat_vec, pymax, vec3, write3, write_cols
+from ..so3 import exp_so3, exp_so3_nb
 from ..interfaces import MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep
 from ..vehicle import G
 from .allocation import AllocatorArrays
-from .attitude import AttitudeGains, AttitudeLaw, LawParams, torque_core
+from .attitude import AttitudeGains, AttitudeLaw, LawParams
 from .controllers import HAVE_PREV, LeadParams, MPCController, finish_nb
 from .estimation import EstimatorParams, EstimatorSettings, StateEstimator, estimator_update_nb
 from .flatness import FlatParams, FlatState, flat_core
@@ -80,6 +81,11 @@ class RobustSettings:
         will have at the end of the step) or "vertical" (m c_z / (z_b)_z: the vertical
         acceleration as planned whatever the tilt error; "projected" where the body z axis is
         within 60 degrees of horizontal or in inverted flight).
+    yaw_share : float
+        Share of the heading error (the rotation about the desired thrust axis) that Eq. (27)
+        feeds back; the tilt error (the rotation taking the body z axis to the desired one)
+        always has the full gain (:func:`tilt_yaw_error`). 1: log(R_e) as printed, up to the
+        splitting.
     estimator : EstimatorSettings
     attitude : AttitudeGains
     """
@@ -89,13 +95,16 @@ class RobustSettings:
     g1: float = 20.0
     g2_share: float = 1e-3
     thrust_fraction: float = 0.9
-    thrust: str = "vertical"
+    thrust: str = "projected"
+    yaw_share: float = 1.0
     estimator: EstimatorSettings = EstimatorSettings()
     attitude: AttitudeGains = AttitudeGains()
 
     def __post_init__(self):
         if self.thrust not in THRUST_MODES:
             raise ValueError(f"robust thrust: expected one of {', '.join(THRUST_MODES)}, got {self.thrust!r}")
+        if not (isinstance(self.yaw_share, (int, float)) and 0.0 <= self.yaw_share <= 1.0):
+            raise ValueError(f"robust yaw_share: must be a number in [0, 1], got {self.yaw_share!r}")
         for name in ("bandwidth", "g1", "g2_share", "thrust_fraction"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
@@ -117,15 +126,50 @@ def robust_attitude_gains(vehicle, settings=RobustSettings()):
     return settings.attitude
 
 
-class DisturbanceLaw(AttitudeLaw):
-    """Eq. (27) minus the estimated disturbance torque J alpha_d (``alpha_d`` set per step)."""
+def tilt_yaw_error(R, R_des, yaw_share):
+    """The attitude error of Eq. (27) split into tilt and heading (body frame), rad.
 
-    def __init__(self, J, gains):
+    R_e = R^T R^d (Eq. 24) = R_tilt R_yaw: R_tilt turns the body z axis onto the desired one,
+    e = R_e e3, about e3 x e by atan2(|e3 x e|, e_z); R_yaw = R_tilt^T R_e is a rotation about
+    e3 by psi_e. Returns (xi, theta): xi = log(R_tilt) + yaw_share psi_e e3, which replaces
+    log(R_e) in Eq. (27), and its norm, which replaces theta_e. For small errors and
+    yaw_share = 1, xi = log(R_e) to second order.
+    """
+    Re = R.T @ R_des
+    e = Re[:, 2]
+    sn, c = math.hypot(e[0], e[1]), e[2]
+    alpha = math.atan2(sn, c)
+    axis = np.array([-e[1], e[0], 0.0]) / sn if sn > 1e-12 else np.array([1.0 if c < 0.0 else 0.0, 0.0, 0.0])
+    tilt = alpha * axis
+    Ry = exp_so3(tilt).T @ Re
+    psi = math.atan2(Ry[1, 0], Ry[0, 0])
+    xi = tilt + yaw_share * psi * np.array([0.0, 0.0, 1.0])
+    return xi, float(np.linalg.norm(xi))
+
+
+class DisturbanceLaw(AttitudeLaw):
+    """Eq. (27) with the attitude error of :func:`tilt_yaw_error` and w^d, dw^d taken into the
+    body frame (R_e w^d, R_e dw^d, as the geometric controllers of Lee et al. do; Eq. 26 as
+    printed subtracts body rates from desired-frame rates), minus the estimated disturbance
+    torque J alpha_d (``alpha_d`` set per step)."""
+
+    def __init__(self, J, gains, yaw_share=1.0):
         super().__init__(J, gains)
+        self.yaw_share = float(yaw_share)
         self.alpha_d = np.zeros(3)
 
     def torque(self, R, w, R_des, w_des, dw_des):
-        return super().torque(R, w, R_des, w_des, dw_des) - self.J @ self.alpha_d
+        g = self.gains
+        xi, theta_e = tilt_yaw_error(R, R_des, self.yaw_share)
+        Re = R.T @ R_des                                    # w^d and dw^d in the body frame
+        w_des, dw_des = Re @ w_des, Re @ dw_des
+        w_e = w_des - w                                     # Eq. (26)
+        Jw = self.J @ w
+        zeta_J = -np.cross(w, Jw)                           # J zeta, Eq. (23)
+        robust = (theta_e * np.linalg.norm(w_des) + g.K2 * theta_e * theta_e) / (w_e @ w_e + g.w_reg ** 2)
+        dw_cmd = (dw_des + g.h_max * np.tanh(w_e / g.sign_boundary) + g.K1 * w_e
+                  + robust * w_e + g.K_R * xi)              # Eq. (27), xi for log(R_e)
+        return self.J @ dw_cmd - zeta_J - self.J @ self.alpha_d
 
 
 class _Window(NamedTuple):
@@ -152,7 +196,7 @@ class RobustController(MPCController):
                  **kw):
         self.robust_settings = settings
         mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides)
-        law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, settings))
+        law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, settings), settings.yaw_share)
         kw.setdefault("reachable_allocation", True)
         kw.pop("lead", None)
         super().__init__(vehicle, mpc_settings, attitude_law=law, name=name, dt_attitude=dt_attitude, **kw)
@@ -237,7 +281,8 @@ class RobustController(MPCController):
             base = self._constants()
             consts = RobustConstants(base.flat, base.law, base.alloc, base.lead, base.lead_time,
                                      base.continuous_branch, self.estimator.params,
-                                     THRUST_MODES.index(self.robust_settings.thrust))
+                                     THRUST_MODES.index(self.robust_settings.thrust),
+                                     float(self.robust_settings.yaw_share))
             state = RobustState(*self.state, *self.estimator.state)
             self._step = CompiledStep(robust_step, consts, state, self.plan, self.plan_period, self.dt,
                                       float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
@@ -283,6 +328,7 @@ class RobustConstants(NamedTuple):
     continuous_branch: bool
     est: EstimatorParams
     thrust_mode: int
+    yaw_share: float
 
 
 class RobustState(NamedTuple):
@@ -309,6 +355,61 @@ class RobustState(NamedTuple):
     tau_prev: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
+
+
+@njit(**NB)
+def tilt_yaw_error_nb(R, d0, d1, d2, yaw_share):
+    """:func:`tilt_yaw_error` with R^d given by its columns (tuples): (xi 3-tuple, theta)."""
+    r0 = (R[0, 0], R[1, 0], R[2, 0])
+    r1 = (R[0, 1], R[1, 1], R[2, 1])
+    r2 = (R[0, 2], R[1, 2], R[2, 2])
+    e = (dot(r0, d2), dot(r1, d2), dot(r2, d2))                      # R_e e3
+    sn = math.hypot(e[0], e[1])
+    alpha = math.atan2(sn, e[2])
+    if sn > 1e-12:
+        ax = (-e[1] / sn, e[0] / sn, 0.0)
+    else:
+        ax = (1.0 if e[2] < 0.0 else 0.0, 0.0, 0.0)
+    tilt = (alpha * ax[0], alpha * ax[1], alpha * ax[2])
+    E = np.empty((3, 3))
+    exp_so3_nb(tilt[0], tilt[1], tilt[2], E)
+    # first column of R_e: (r0 . d0, r1 . d0, r2 . d0); R_yaw = E^T R_e
+    c0 = (dot(r0, d0), dot(r1, d0), dot(r2, d0))
+    y00 = E[0, 0] * c0[0] + E[1, 0] * c0[1] + E[2, 0] * c0[2]
+    y10 = E[0, 1] * c0[0] + E[1, 1] * c0[1] + E[2, 1] * c0[2]
+    psi = math.atan2(y10, y00)
+    xi = (tilt[0], tilt[1], tilt[2] + yaw_share * psi)
+    return xi, math.sqrt(dot(xi, xi))
+
+
+@njit(**NB)
+def _transport_nb(R, d0, d1, d2, v):
+    """R^T R^d v: a vector of the desired body frame in the body frame."""
+    u = (d0[0] * v[0] + d1[0] * v[1] + d2[0] * v[2], d0[1] * v[0] + d1[1] * v[1] + d2[1] * v[2],
+         d0[2] * v[0] + d1[2] * v[1] + d2[2] * v[2])
+    return (R[0, 0] * u[0] + R[1, 0] * u[1] + R[2, 0] * u[2], R[0, 1] * u[0] + R[1, 1] * u[1] + R[2, 1] * u[2],
+            R[0, 2] * u[0] + R[1, 2] * u[1] + R[2, 2] * u[2])
+
+
+@njit(**NB)
+def robust_torque_nb(R, w, d0, d1, d2, w_d, dw_d, law, yaw_share):
+    """Eq. (27) with :func:`tilt_yaw_error_nb` for log(R_e): DisturbanceLaw.torque before the
+    disturbance torque, as a 3-tuple (N m)."""
+    xi, theta = tilt_yaw_error_nb(R, d0, d1, d2, yaw_share)
+    w_d = _transport_nb(R, d0, d1, d2, w_d)                           # w^d, dw^d in the body frame
+    dw_d = _transport_nb(R, d0, d1, d2, dw_d)
+    w_e = (w_d[0] - w[0], w_d[1] - w[1], w_d[2] - w[2])               # Eq. (26)
+    J = law.J
+    cr = cross(w, mat_vec(J, w))
+    zeta_J = (-cr[0], -cr[1], -cr[2])                                 # J zeta, Eq. (23)
+    robust = (theta * math.sqrt(dot(w_d, w_d)) + law.K2 * theta * theta) / (dot(w_e, w_e) + law.w_reg * law.w_reg)
+    hb, K1, K_R = law.h_max, law.K1, law.K_R
+    b = law.sign_boundary
+    dw_cmd = (dw_d[0] + hb * math.tanh(w_e[0] / b) + K1 * w_e[0] + robust * w_e[0] + K_R * xi[0],
+              dw_d[1] + hb * math.tanh(w_e[1] / b) + K1 * w_e[1] + robust * w_e[1] + K_R * xi[1],
+              dw_d[2] + hb * math.tanh(w_e[2] / b) + K1 * w_e[2] + robust * w_e[2] + K_R * xi[2])
+    Jd = mat_vec(J, dw_cmd)                                           # Eq. (27)
+    return (Jd[0] - zeta_J[0], Jd[1] - zeta_J[1], Jd[2] - zeta_J[2])
 
 
 @njit(**NB)
@@ -368,7 +469,7 @@ def robust_step(t, meas, ref, k, s, out):
     estimator_update_nb(t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B, meas.valid, s.rpm_pred, k.est, s)
     off_a = (s.d[0], s.d[1], s.d[2])
     T, x_b, y_b, z_b, w_d, dw_d = robust_desired_nb(t, ref, k, s, off_a, out)
-    tq = torque_core(s.R, vec3(s.w), x_b, y_b, z_b, w_d, dw_d, k.law)
+    tq = robust_torque_nb(s.R, vec3(s.w), x_b, y_b, z_b, w_d, dw_d, k.law, k.yaw_share)
     J = k.est.J
     ad = s.alpha_d
     tq = (tq[0] - (J[0, 0] * ad[0] + J[0, 1] * ad[1] + J[0, 2] * ad[2]),

@@ -137,6 +137,18 @@ def thrust_aligned_limits(c, S, rot, out):
 
 
 @njit(cache=True)
+def staged_thrust_aligned_limits(c, S, rot, out):
+    """thrust_aligned_limits with one S per stage, ``S`` (N,)."""
+    N = c.shape[0]
+    for r in range(N):
+        n = np.sqrt(c[r, 0] * c[r, 0] + c[r, 1] * c[r, 1] + c[r, 2] * c[r, 2])
+        m = max(n, 1e-9)
+        for i in range(3):
+            d = c[r, i] / m
+            out[r, i] = S[r] * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))
+
+
+@njit(cache=True)
 def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u, Mj, J):
     """q (N,), l and u (2N or 3N,) of axis ``i``'s QP, as ``LinearMPC.qp_vectors``: Eq. (21)'s
     linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19), and

@@ -35,7 +35,8 @@ from quadmpc.vehicle import G
 
 from ._kernel import snap_bounds
 
-__all__ = ["accel_box", "adaptive_accel_box", "ADAPTIVE_MAX_SHARE", "snap_bound", "motor_inputs_for_thrust"]
+__all__ = ["accel_box", "adaptive_accel_box", "ADAPTIVE_MAX_SHARE", "snap_bound", "staged_snap_bounds",
+           "motor_inputs_for_thrust"]
 
 
 def accel_box(vehicle, settings):
@@ -43,10 +44,12 @@ def accel_box(vehicle, settings):
 
     ``|a_x| <= sx Tm``, ``|a_y| <= sy Tm`` and ``c_z = a_z + g`` in
     ``[thrust_min / m, sz Tm]`` (upright) or ``[-sz Tm, sz Tm]`` (inverted), with
-    ``Tm = thrust_fraction * thrust_max / m`` (module docstring).
+    ``Tm = thrust_fraction * thrust_max / m`` (module docstring). With ``box="ball"`` the
+    shares are 1: the bounding box of the thrust ball, whose half-spaces are in :mod:`.ball`.
     """
     Tm = settings.thrust_fraction * vehicle.thrust_max / vehicle.mass
-    sx, sy, sz = settings.box_shares
+    # the thrust ball's bounding box (its half-spaces are in .ball)
+    sx, sy, sz = (1.0, 1.0, 1.0) if settings.box == "ball" else settings.box_shares
     cz_lo = -sz * Tm if settings.inverted else vehicle.thrust_min / vehicle.mass
     lo = np.array([-sx * Tm, -sy * Tm, cz_lo - G])
     hi = np.array([sx * Tm, sy * Tm, sz * Tm - G])
@@ -106,6 +109,26 @@ def snap_bound(vehicle, motor_rpm, motor_rate):
     S_hi, S_lo = snap_bounds(w, wd, vehicle.k_f, vehicle.mass, vehicle.k_m, vehicle.omega_min,
                              vehicle.omega_max)
     return max(S_hi, -S_lo, 0.0), S_hi, S_lo
+
+
+def staged_snap_bounds(vehicle, c_norm, thrust_rate):
+    """Eq. (19)'s S per stage (N,), m/s^4, at the motor speeds and rates of the predicted thrust.
+
+    Four equal rotors give the predicted |c| (m |c| = 4 k_f omega^2, omega clipped to the motor
+    limits) and its rate ``thrust_rate`` (d|c|/dt, m/s^3: omega_dot = m d|c|/dt / (8 k_f omega));
+    S = max(S_hi, -S_lo, 0) of :func:`snap_bound` at those speeds and rates. The frozen S of the
+    current motors applies one motor state to the whole horizon: on the acrobatic loop a plan
+    made near its top (S from slow motors) throttled the snap of the loop's bottom 1.5 s later
+    (docs/design.md "Robust controller").
+    """
+    v = vehicle
+    w = np.clip(np.sqrt(v.mass * np.asarray(c_norm, dtype=float) / (4.0 * v.k_f)), max(v.omega_min, 1e-9),
+                v.omega_max)
+    wd = v.mass * np.asarray(thrust_rate, dtype=float) / (8.0 * v.k_f * w)
+    k = 2.0 * 4.0 * v.k_f / v.mass
+    hi = k * (w * v.k_m * (v.omega_max - w) + wd * wd)
+    lo = k * (w * v.k_m * (v.omega_min - w) + wd * wd)
+    return np.maximum(np.maximum(hi, -lo), 0.0)
 
 
 def motor_inputs_for_thrust(vehicle, a, j):

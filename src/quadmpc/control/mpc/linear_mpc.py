@@ -16,9 +16,11 @@ import scipy.linalg
 
 from quadmpc.vehicle import G
 
-from ._kernel import all_finite, predicted_thrust_accel, qp_axis, thrust_aligned_limits, unconstrained
+from ._kernel import (all_finite, predicted_thrust_accel, qp_axis, staged_thrust_aligned_limits,
+                      thrust_aligned_limits, unconstrained)
 from .backends import SOLVERS
-from .constraints import accel_box, adaptive_accel_box, snap_bound
+from .ball import half_space_rows, predicted_directions, solve_coupled, thrust_rate_rows, tilt_rows, violates
+from .constraints import accel_box, adaptive_accel_box, snap_bound, staged_snap_bounds
 from .fallback import invalid_qp_data, recover_axis, shifted
 from .model import AXES, discretize, increment_matrices, prediction_matrices
 from .plan import Plan
@@ -195,13 +197,27 @@ class LinearMPC:
         if st.box == "fixed" and st.snap_box == "isotropic":
             return self._accel_lo, self._accel_hi, np.full((st.N, 3), S)
         c = self.predicted_thrust_accel(ref_positions)
-        lo, hi = ((self._accel_lo, self._accel_hi) if st.box == "fixed"
+        lo, hi = ((self._accel_lo, self._accel_hi) if st.box in ("fixed", "ball")
                   else adaptive_accel_box(self.vehicle, st, c))
         if st.snap_box == "isotropic":
             return lo, hi, np.full((st.N, 3), S)
         limits = np.empty_like(c)
-        thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
+        if st.snap_box == "staged":   # Eq. (19) at each stage's predicted thrust
+            S_s = staged_snap_bounds(self.vehicle, np.sqrt(np.sum(c * c, axis=1)), self._predicted_thrust_rate())
+            staged_thrust_aligned_limits(c, S_s, st.rotation_share * self._alpha_max, limits)
+        else:
+            thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
         return lo, hi, limits
+
+    def _predicted_thrust_rate(self):
+        """d|c|/dt per stage (N,), m/s^3, of the previous plan one step on (zero without one)."""
+        N = self.settings.N
+        if self._prev_states is None:
+            return np.zeros(N)
+        idx = np.minimum(np.arange(N) + 2, N)
+        c = self._prev_states[idx, :, 2] + np.array([0.0, 0.0, G])
+        j = self._prev_states[idx, :, 3]
+        return np.sum(c * j, axis=1) / np.maximum(np.sqrt(np.sum(c * c, axis=1)), 1e-9)
 
     def jerk_bounds(self, ref_positions):
         """Jerk half-widths (N, 3), m/s^3, of the jerk box (``rate_limit``): per stage and axis
@@ -289,8 +305,8 @@ class LinearMPC:
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
         lo, hi, S_stage = self.stage_bounds(ref, S_half)
         J_stage = self.jerk_bounds(ref) if self._has_jerk else self._no_jerk
+        off = np.zeros(3) if accel_offset is None else np.asarray(accel_offset, dtype=float)
         if accel_offset is not None:
-            off = np.asarray(accel_offset, dtype=float)
             lo, hi = lo + off, hi + off
         cost_ref, u_prev, u_ref0 = self._cost_inputs(ref, ref_derivatives)
         snaps = np.empty((N, 3))
@@ -335,6 +351,10 @@ class LinearMPC:
                                      relax=not bad)
             snaps[:, i] = U
             failed.append(status)
+        if self.settings.box == "ball" and not failed:
+            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage)
+            if status:
+                failed.append(status)
 
         self.n_solves += 1
         self.n_failures += len(failed)
@@ -348,6 +368,36 @@ class LinearMPC:
                            J_stage if self._has_jerk else None)
         self._prev_states = plan._states   # its c one step on bounds the next solve's stages
         return plan
+
+
+    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage):
+        """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball,
+        replace it (in place) by the coupled QP's solution (:mod:`.ball`). Returns "" or the
+        status of a failed coupled solve (the per-axis plan is kept)."""
+        st = self.settings
+        Tm = st.thrust_fraction * self.vehicle.thrust_max / self.vehicle.mass
+        dirs, mags = predicted_directions(ref, self._prev_states, st.Ts, G, off, magnitudes=True)
+        A, b = half_space_rows(dirs, self._Pa, self._Ma, x, G, off, Tm)
+        lo_rows = np.full(A.shape[0], -np.inf)
+        if st.thrust_rate_share > 0.0:   # the motors' thrust rate (.ball.thrust_rate_rows)
+            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, self.vehicle, st.thrust_rate_share)
+            A, b, lo_rows = np.vstack([A, Aj]), np.concatenate([b, uj]), np.concatenate([lo_rows, lj])
+        if st.max_tilt < 90.0 and not st.inverted:   # the tilt half-spaces (.ball.tilt_rows)
+            At, bt = tilt_rows(ref, self._prev_states, st.Ts, G, off, self._Pa, self._Ma, x,
+                               float(np.tan(np.radians(st.max_tilt))))
+            A, b, lo_rows = np.vstack([A, At]), np.concatenate([b, bt]), np.concatenate([lo_rows, np.full(len(bt), -np.inf)])
+        if not violates(A, b, snaps, Tm, lo_rows):
+            return ""
+        N, n_rows = st.N, self.constraint_matrix.shape[0]
+        q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
+        for i in range(3):
+            qp_axis(i, x, cost_ref, u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi, S_stage, q[i],
+                    l[i], u[i], self._Mj, J_stage)
+        U, ok, text = solve_coupled(self.hessian, q, self.constraint_matrix, l, u, A, b, st.max_iter, lo_rows)
+        if not ok:
+            return f"thrust ball: {text} -> per-axis plan"
+        snaps[:] = U
+        return ""
 
 
 def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):

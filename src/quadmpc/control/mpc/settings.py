@@ -42,13 +42,17 @@ class MPCSettings:
     box : str
         "fixed": the same acceleration box at every stage, shares ``box_shares``;
         "adaptive": per stage, shares fitted around a predicted thrust acceleration
-        (:func:`adaptive_accel_box`), still with every corner producible.
+        (:func:`adaptive_accel_box`), still with every corner producible; "ball": the thrust
+        magnitude itself, |c| <= thrust_fraction * thrust_max / m, linearised per stage about
+        the predicted thrust direction (:mod:`.ball`; the axes' QPs are coupled where it binds).
     snap_box : str
         "isotropic": every axis's snap within +-S of Eq. (19); "thrust-aligned": per stage
         and axis ``S |d_i| + S_rot sqrt(1 - d_i^2)`` with ``d`` the predicted thrust
         direction -- Eq. (19) bounds the snap along the thrust, the rest is the thrust
         turning, bounded by ``S_rot = |c| rotation_share * alpha_max`` (docs/design.md
-        "Snap box").
+        "Snap box"). "staged": "thrust-aligned" with Eq. (19)'s S evaluated per stage at the
+        motor speeds and rates of the predicted thrust (:func:`staged_snap_bounds`) instead of
+        the current ones for the whole horizon.
     rotation_share : float
         Share of the largest roll/pitch angular acceleration the rotors can give that the
         plan may ask of the thrust direction (thrust-aligned snap box).
@@ -101,6 +105,12 @@ class MPCSettings:
         position, the stage weights on the rest) or "lqr" (the stage weights plus the
         infinite-horizon cost-to-go of the stage cost, the discrete Riccati solution, so the
         unconstrained plan is the LQR tracker of the reference; needs ``w_snap > 0``).
+    thrust_rate_share : float
+        With ``box="ball"``: the share of the motors' largest thrust rate the plan may use
+        along its thrust (:func:`.ball.thrust_rate_rows`); 0 (default): no such bound.
+    max_tilt : float
+        With ``box="ball"`` in upright flight: the largest tilt of the planned thrust, degrees,
+        along its predicted heading (:func:`.ball.tilt_rows`); 90 (default): none.
 
     Notes
     -----
@@ -143,6 +153,8 @@ class MPCSettings:
     w_jerk: float = 0.0
     w_snap: float = 0.0
     terminal: str = "g1"
+    thrust_rate_share: float = 0.0
+    max_tilt: float = 90.0
 
     def __post_init__(self):
         def number(name, positive=True):
@@ -175,7 +187,7 @@ class MPCSettings:
             number(name)
         number("eps_rel", positive=False)
         number("rate_limit", positive=False)
-        for name in ("w_vel", "w_acc", "w_jerk", "w_snap"):
+        for name in ("w_vel", "w_acc", "w_jerk", "w_snap", "thrust_rate_share"):
             number(name, positive=False)
         if self.thrust_fraction > 1.0:
             raise ValueError(f"thrust_fraction: must be <= 1, got {self.thrust_fraction}")
@@ -194,14 +206,19 @@ class MPCSettings:
         if math.fsum(s * s for s in shares) > 1.0 + 1e-12:
             raise ValueError(f"box_shares: norm must be <= 1 (corners producible), got {math.hypot(*shares)}")
         object.__setattr__(self, "box_shares", shares)
-        if self.snap_box not in ("isotropic", "thrust-aligned"):
-            raise ValueError(f"snap_box: expected 'isotropic' or 'thrust-aligned', got {self.snap_box!r}")
-        if self.box not in ("fixed", "adaptive"):
-            raise ValueError(f"box: expected 'fixed' or 'adaptive', got {self.box!r}")
+        if self.snap_box not in ("isotropic", "thrust-aligned", "staged"):
+            raise ValueError(f"snap_box: expected 'isotropic', 'thrust-aligned' or 'staged', got {self.snap_box!r}")
+        if self.box not in ("fixed", "adaptive", "ball"):
+            raise ValueError(f"box: expected 'fixed', 'adaptive' or 'ball', got {self.box!r}")
         if self.cost not in ("increment", "reference"):
             raise ValueError(f"cost: expected 'increment' or 'reference', got {self.cost!r}")
         if self.terminal not in ("g1", "lqr"):
             raise ValueError(f"terminal: expected 'g1' or 'lqr', got {self.terminal!r}")
+        number("max_tilt")
+        if self.max_tilt > 90.0:
+            raise ValueError(f"max_tilt: must be <= 90 degrees, got {self.max_tilt}")
+        if self.thrust_rate_share > 1.0:
+            raise ValueError(f"thrust_rate_share: must be <= 1, got {self.thrust_rate_share}")
         if self.cost == "reference" and self.terminal == "lqr" and self.w_snap <= 0.0:
             raise ValueError("terminal: 'lqr' needs w_snap > 0 (the Riccati cost-to-go needs a snap weight)")
         if self.solver not in SOLVERS:

@@ -1,0 +1,139 @@
+"""The thrust ball: Eqs. (16)-(17) as the bound on the thrust *magnitude* (``box="ball"``).
+
+Eq. (16) bounds the collective thrust, T in [T_min, T_max]; with c = a + g z_w - d (the thrust
+acceleration, d a known external acceleration) that is ``|c| <= T_max / m``, a ball, not a box.
+The per-axis boxes of :mod:`.constraints` are inscribed in it and leave its rim unused: on the
+acrobatic loop of Eq. (47), whose bottom needs |c| = 67.1 m/s^2 against T_max / m = 64.7, the
+adaptive box gave at most 0.98 of the thrust along the predicted direction and 0.115 of it
+across, and the plan-only floor of the feed-forward cost over 4-8 s was [0.0095, 0, 0.044] m^2
+(docs/design.md "Robust controller").
+
+Here the ball is linearised per stage about the thrust direction the previous plan predicts
+there (the reference's at the first solve): ``n_s . c_s <= Tm`` (the tangent half-space at
+``Tm n_s``), together with the ball's bounding box per axis (``|c_i| <= Tm``; upright also
+``c_z >= T_min / m``). The half-space is exact along n_s and admits |c| up to Tm / cos(delta)
+at an angle delta from it (0.4 % at 5 degrees); the motor allocation absorbs that. The
+half-spaces couple the three axes, so the axes' QPs are solved separately first (the shortcut
+and the per-axis QPs of :class:`~quadmpc.control.mpc.LinearMPC`, with the bounding box); only
+when their plan leaves a half-space is the coupled QP of the three axes solved (DAQP, 3N
+variables), with every per-axis row and the N half-spaces. A per-axis plan that meets the
+half-spaces is the coupled QP's solution: it minimises a relaxation of it and is feasible.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["predicted_directions", "half_space_rows", "thrust_rate_rows", "tilt_rows", "violates", "solve_coupled",
+           "BALL_TOL"]
+
+BALL_TOL = 1e-9
+"""Relative slack (of Tm) within which a per-axis plan counts as inside the half-spaces."""
+
+
+def predicted_directions(ref_positions, prev_states, Ts, g, offset, magnitudes=False):
+    """Unit thrust directions (N, 3) per stage a(k+1) ... a(k+N): the previous plan's
+    c = a + g z_w - offset one step on (its states (N+1, 3, 4) at samples 2 ... N, the last
+    repeated), or, without one, the reference's (second differences of ``ref_positions``
+    (N, 3), the end rows repeated). With ``magnitudes`` also |c| (N,), m/s^2."""
+    N = ref_positions.shape[0]
+    if prev_states is not None:
+        idx = np.minimum(np.arange(N) + 2, N)
+        c = prev_states[idx, :, 2].copy()
+    else:
+        k = np.clip(np.arange(N), 1, N - 2)
+        c = (ref_positions[k + 1] - 2.0 * ref_positions[k] + ref_positions[k - 1]) / (Ts * Ts)
+    c[:, 2] += g
+    c -= np.asarray(offset, dtype=float)
+    n = np.linalg.norm(c, axis=1, keepdims=True)
+    out = np.where(n > 1e-9, c / np.maximum(n, 1e-300), np.array([0.0, 0.0, 1.0]))
+    return (out, n[:, 0]) if magnitudes else out
+
+
+def half_space_rows(directions, Pa, Ma, x, g, offset, Tm):
+    """The N half-spaces ``n_s . c_s <= Tm`` as rows of the coupled QP over [U_x; U_y; U_z]:
+    A (N, 3N) and the upper bound b (N,), with c_s = Pa[s] U_i + Ma[s] x_i (+ g on z) - offset_i."""
+    N = directions.shape[0]
+    A = np.empty((N, 3 * N))
+    free = np.zeros(N)
+    for i in range(3):
+        A[:, i * N:(i + 1) * N] = directions[:, i:i + 1] * Pa
+        free += directions[:, i] * (Ma @ x[i] + (g if i == 2 else 0.0) - offset[i])
+    return A, Tm - free
+
+
+def thrust_rate_rows(directions, magnitudes, Pj, Mj, x, vehicle, share):
+    """The thrust-rate half-spaces ``-J_down <= n_s . j_s <= J_up`` per stage as rows over
+    [U_x; U_y; U_z]: A (N, 3N), lower and upper bounds (N,) (m/s^3).
+
+    With first-order motors, omega' = k_m (omega_cmd - omega), four equal rotors at the speed
+    omega_s that gives the predicted |c_s| (m |c| = 4 k_f omega^2) can change the thrust at most
+    at 8 k_f omega_s k_m (omega_max - omega_s) up and 8 k_f omega_s k_m (omega_s - omega_min)
+    down (N/s); ``share`` of that is planned (the rest is the attitude's). The component of the
+    jerk along the thrust, n . j, is the rate of |c|: so a plan near full thrust rises no faster
+    than the motors can follow (Eqs. 19-20 bound the thrust's second derivative instead)."""
+    v = vehicle
+    N = directions.shape[0]
+    w = np.clip(np.sqrt(v.mass * magnitudes / (4.0 * v.k_f)), v.omega_min, v.omega_max)
+    up = share * 8.0 * v.k_f * w * v.k_m * (v.omega_max - w) / v.mass
+    down = share * 8.0 * v.k_f * w * v.k_m * (w - v.omega_min) / v.mass
+    A = np.empty((N, 3 * N))
+    free = np.zeros(N)
+    for i in range(3):
+        A[:, i * N:(i + 1) * N] = directions[:, i:i + 1] * Pj
+        free += directions[:, i] * (Mj @ x[i])
+    return A, -down - free, up - free
+
+
+def tilt_rows(ref_positions, prev_states, Ts, g, offset, Pa, Ma, x, tan_max):
+    """The tilt half-spaces of upright flight, ``h_s . c_xy <= tan(max_tilt) c_z`` per stage,
+    as rows over [U_x; U_y; U_z]: A (N, 3N) and the upper bound b (N,). h_s is the horizontal
+    direction of the predicted thrust acceleration (:func:`predicted_directions`' c); where it
+    has no horizontal part the row is void (b = inf). Together with the thrust ball this bounds
+    the tilt the plan asks for to ``max_tilt`` along the predicted heading of the tilt."""
+    dirs = predicted_directions(ref_positions, prev_states, Ts, g, offset)
+    N = dirs.shape[0]
+    hn = np.hypot(dirs[:, 0], dirs[:, 1])
+    h = np.where(hn[:, None] > 1e-6, dirs[:, :2] / np.maximum(hn[:, None], 1e-300), 0.0)
+    A = np.empty((N, 3 * N))
+    A[:, :N] = h[:, 0:1] * Pa
+    A[:, N:2 * N] = h[:, 1:2] * Pa
+    A[:, 2 * N:] = -tan_max * Pa
+    free = (h[:, 0] * (Ma @ x[0] - offset[0]) + h[:, 1] * (Ma @ x[1] - offset[1])
+            - tan_max * (Ma @ x[2] + g - offset[2]))
+    b = np.where(hn > 1e-6, -free, np.inf)
+    return A, b
+
+
+def violates(A, b, snaps, Tm, lower=None):
+    """Whether the per-axis plan ``snaps`` (N, 3) leaves a coupled row's bounds (beyond
+    BALL_TOL Tm): ``A U <= b`` and, if given, ``A U >= lower``."""
+    U = np.concatenate([snaps[:, 0], snaps[:, 1], snaps[:, 2]])
+    AU = A @ U
+    if np.any(AU > b + BALL_TOL * Tm):
+        return True
+    return lower is not None and bool(np.any(AU < lower - BALL_TOL * Tm))
+
+
+def solve_coupled(hessian, q, C, l, u, A, b, max_iter, lower=None):
+    """The coupled QP: min sum_i (0.5 U_i' H U_i + q_i' U_i) s.t. l_i <= C U_i <= u_i (each
+    axis's rows) and lower <= A [U_x; U_y; U_z] <= b, with DAQP (built for this solve).
+
+    Returns ``(snaps (N, 3), ok, status text)``.
+    """
+    import daqp
+    N = hessian.shape[0]
+    m = C.shape[0]
+    H3 = np.zeros((3 * N, 3 * N))
+    C3 = np.zeros((3 * m + A.shape[0], 3 * N))
+    for i in range(3):
+        H3[i * N:(i + 1) * N, i * N:(i + 1) * N] = hessian
+        C3[i * m:(i + 1) * m, i * N:(i + 1) * N] = C
+    C3[3 * m:] = A
+    hi = np.concatenate([np.minimum(u[0], 1e30), np.minimum(u[1], 1e30), np.minimum(u[2], 1e30), b])
+    low = np.full(A.shape[0], -1e30) if lower is None else np.maximum(lower, -1e30)
+    lo = np.concatenate([np.maximum(l[0], -1e30), np.maximum(l[1], -1e30), np.maximum(l[2], -1e30), low])
+    f = np.concatenate([q[0], q[1], q[2]])
+    x, _, flag, _ = daqp.solve(H3, f, C3, hi, lo, iter_limit=max_iter)
+    x = np.asarray(x, dtype=float)
+    ok = flag == 1 and bool(np.all(np.isfinite(x)))
+    return x.reshape(3, N).T.copy(), ok, ("solved" if ok else f"coupled QP exit flag {flag}")
