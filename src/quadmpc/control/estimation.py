@@ -229,6 +229,15 @@ class StateEstimator:
         s.R[...] = np.eye(3)
         s.t_last[0] = -np.inf
 
+    def predict(self, t):
+        """Position (m) and velocity (m/s) carried from the last update to ``t`` (s) with the
+        last thrust acceleration and disturbance held: (p, v), new arrays (the state is not
+        changed). At or before the last update, the estimate itself."""
+        s = self.state
+        h = max(float(t) - float(s.t_last[0]), 0.0) if s.initialised[0] else 0.0
+        acc = s.u_prev + s.d
+        return s.p + h * (s.v + 0.5 * h * acc), s.v + h * acc
+
     # the readable form ------------------------------------------------------------------
     def _wrench(self, rpm):
         wr = self.params.D @ (np.asarray(rpm, dtype=float) ** 2)       # Eq. (3): [tau, T]

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, dot, mat_vec, pymax, vec3, write3, write_cols
+from .._nbvec import NB, cross, dot, mat_vec, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_nb
 from ..interfaces import MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep
 from ..vehicle import G
@@ -47,11 +47,11 @@ from .mpc import MPCSettings
 __all__ = ["RobustSettings", "RobustController", "robust_mpc_settings", "robust_attitude_gains", "robust_step"]
 
 
-THRUST_MODES = ("flatness", "projected", "vertical")
+THRUST_MODES = ("flatness", "projected", "vertical", "weighted")
 """The thrust choices of :attr:`RobustSettings.thrust`, by their code in the kernel."""
 
-VERTICAL_MIN_COS = 0.5
-"""Below this (z_b)_z (tilt beyond 60 degrees) the "vertical" thrust falls back to "projected"."""
+VERTICAL_MIN_COS = 0.2
+"""Below this (z_b)_z (tilt beyond 78 degrees) the "vertical" thrust falls back to "projected"."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,11 @@ class RobustSettings:
         "flatness" (Eq. 35, T = m |c|), "projected" (m c . z_b, the body z axis the vehicle
         will have at the end of the step) or "vertical" (m c_z / (z_b)_z: the vertical
         acceleration as planned whatever the tilt error; "projected" where the body z axis is
-        within 60 degrees of horizontal or in inverted flight).
+        within 12 degrees of horizontal or in inverted flight) or "weighted" (the least-squares
+        thrust with the vertical force error weighted ``vertical_weight`` times the
+        horizontal: between "projected", weight 1, and "vertical").
+    vertical_weight : float
+        The weight of the "weighted" thrust.
     yaw_share : float
         Share of the heading error (the rotation about the desired thrust axis) that Eq. (27)
         feeds back; the tilt error (the rotation taking the body z axis to the desired one)
@@ -90,12 +94,13 @@ class RobustSettings:
     attitude : AttitudeGains
     """
 
-    bandwidth: float = 3.0
-    shape: tuple = (4.0, 6.0, 4.0)
+    bandwidth: float = 7.0
+    shape: tuple = (0.0, 0.0, 0.0)
     g1: float = 20.0
     g2_share: float = 1e-3
     thrust_fraction: float = 0.9
-    thrust: str = "projected"
+    thrust: str = "weighted"
+    vertical_weight: float = 100.0
     yaw_share: float = 1.0
     estimator: EstimatorSettings = EstimatorSettings()
     attitude: AttitudeGains = AttitudeGains()
@@ -111,14 +116,29 @@ class RobustSettings:
                 raise ValueError(f"robust {name}: must be a positive number, got {v!r}")
 
 
+ALLOCATION_Q = (5.0, 5.0, 0.05, 100.0)
+"""Eq. (43)'s weights on (tau_x, tau_y, tau_z, T) for ``robust``: when the motors cannot give the
+whole wrench, the thrust goes first, then roll and pitch, the yaw torque last (the paper's
+(5, 5, 5, 10) gave up roll and pitch for yaw in the lemniscate's start, docs/design.md)."""
+
+OWN_CONSTRAINTS = ("box", "snap_box", "rate_limit", "rotation_share")
+"""MPCSettings fields ``robust`` sets itself: a scenario's overrides of them (tuned for the paper's
+MPC, e.g. the acrobatic loop's adaptive box and jerk box) are not taken."""
+
+
 def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None):
-    """The :class:`MPCSettings` of ``robust`` for ``vehicle`` (the scenario's ``overrides`` on top)."""
+    """The :class:`MPCSettings` of ``robust`` for ``vehicle``: the reference feed-forward cost
+    with the weights of :attr:`RobustSettings.bandwidth` and ``shape``, the thrust ball with the
+    motors' thrust rate, and Eq. (19) per stage. ``overrides`` (a scenario's, e.g. ``inverted``,
+    ``thrust_fraction``) go on top, except :data:`OWN_CONSTRAINTS`."""
     w, g1 = settings.bandwidth, settings.g1
     kv, ka, kj = settings.shape
     base = MPCSettings(cost="reference", terminal="lqr", g1=g1, w_vel=kv * g1 / w ** 2, w_acc=ka * g1 / w ** 4,
                        w_jerk=kj * g1 / w ** 6, w_snap=g1 / w ** 8, g2_first=0.01 * settings.g2_share,
-                       g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction)
-    return replace(base, **dict(overrides or {}))
+                       g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction, box="ball",
+                       snap_box="staged", rotation_share=0.25, thrust_rate_share=0.8)
+    taken = {k: v for k, v in dict(overrides or {}).items() if k not in OWN_CONSTRAINTS}
+    return replace(base, **taken)
 
 
 def robust_attitude_gains(vehicle, settings=RobustSettings()):
@@ -198,9 +218,12 @@ class RobustController(MPCController):
         mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides)
         law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, settings), settings.yaw_share)
         kw.setdefault("reachable_allocation", True)
+        kw.setdefault("Q", ALLOCATION_Q)
         kw.pop("lead", None)
         super().__init__(vehicle, mpc_settings, attitude_law=law, name=name, dt_attitude=dt_attitude, **kw)
-        self.lead_time = float(dt_attitude)   # the feed-forward's lead (robust_desired_nb)
+        # the feed-forward's lead (robust_desired_nb); the loops' reference lead stays 0: the yaw
+        # one step ahead is the reference's at t continued by its rate and acceleration
+        self.feedforward_lead = float(dt_attitude)
         self.estimator = StateEstimator(vehicle, dt_attitude, settings.estimator)
         self._window = None
 
@@ -238,14 +261,21 @@ class RobustController(MPCController):
         return D
 
     def plan(self, t, meas, reference):
-        est = self._estimate(t, meas)
+        """The MPC from the filters' estimate at ``t``: the last update's estimate carried to
+        ``t`` (:meth:`StateEstimator.predict`; the measurement of ``t`` enters at the attitude
+        step that follows, as every other one), or, before the first update, the filters
+        initialised with ``meas``."""
+        est = self.estimator.state
+        if est.initialised[0] == 0.0:
+            self._estimate(t, meas)
+        p, v = self.estimator.predict(t)
         if self.plan_ is None:   # the first plan starts from the estimated acceleration, no jerk
             a0, j0 = est.u_prev + est.d, np.zeros(3)
         else:
             a0, j0 = self._initial_accel_jerk(t, meas)
         D = self._reference_window(t, reference)
-        self.plan_ = self.mpc.solve(t, est.p.copy(), est.v.copy(), a0, j0, D[0, 1:], self.motors.rpm,
-                                    self.motors.rate, accel_offset=est.d.copy(), ref_derivatives=D)
+        self.plan_ = self.mpc.solve(t, p, v, a0, j0, D[0, 1:], self.motors.rpm, self.motors.rate,
+                                    accel_offset=est.d.copy(), ref_derivatives=D)
         self._store_plan(self.plan_)
 
     # the attitude level (the readable path) --------------------------------------------
@@ -261,14 +291,15 @@ class RobustController(MPCController):
         y_prev = self.state.y_prev.copy()
         # the feed-forward (thrust, angular acceleration) one attitude step ahead: the motor lead
         # reaches the allocated speeds at the end of the step (docs/design.md "Robust controller")
-        te = t + self.lead_time
-        _, _, a_e, j_e, s_e = self.plan_.evaluate(te)
-        ref_e = reference.sample(te)
-        ahead = self._flat(a_e - d, j_e, s_e, ref_e.yaw, ref_e.yaw_rate, ref_e.yaw_acc)
+        h = self.feedforward_lead
+        _, _, a_e, j_e, s_e = self.plan_.evaluate(t + h)
+        ahead = self._flat(a_e - d, j_e, s_e, ref.yaw + h * (ref.yaw_rate + 0.5 * h * ref.yaw_acc),
+                           ref.yaw_rate + h * ref.yaw_acc, ref.yaw_acc)
         self.state.y_prev[:] = y_prev
         c = a_e - d + np.array([0.0, 0.0, G])
-        T = max(thrust_for(c, est.R, est.w, self.dt, self.vehicle.mass, self.robust_settings.thrust,
-                           self.continuous_branch), 0.0) if np.linalg.norm(c) > 1e-3 else ahead.thrust
+        rs = self.robust_settings
+        T = max(thrust_for(c, est.R, est.w, self.dt, self.vehicle.mass, rs.thrust, self.continuous_branch,
+                           rs.vertical_weight), 0.0) if np.linalg.norm(c) > 1e-3 else ahead.thrust
         target = FlatState(T, ahead.thrust_rate, ahead.thrust_acc, flat.R, flat.w, ahead.dw, flat.euler)
         return self._finish(filtered, target, flat, p_W_des=p, v_W_des=v, a_W_des=a,
                             solver_ok=self.plan_.status == "solved", solve_ms=1e3 * self.plan_.solve_time,
@@ -279,9 +310,10 @@ class RobustController(MPCController):
         if self._step is None:
             st = self.mpc.settings
             base = self._constants()
-            consts = RobustConstants(base.flat, base.law, base.alloc, base.lead, base.lead_time,
+            consts = RobustConstants(base.flat, base.law, base.alloc, base.lead, float(self.feedforward_lead),
                                      base.continuous_branch, self.estimator.params,
                                      THRUST_MODES.index(self.robust_settings.thrust),
+                                     float(self.robust_settings.vertical_weight),
                                      float(self.robust_settings.yaw_share))
             state = RobustState(*self.state, *self.estimator.state)
             self._step = CompiledStep(robust_step, consts, state, self.plan, self.plan_period, self.dt,
@@ -289,7 +321,22 @@ class RobustController(MPCController):
         return self._step
 
 
-def thrust_for(c, R, w, dt, mass, mode, inverted):
+ALIGNED_COS = (math.cos(math.radians(5.0)), math.cos(math.radians(10.0)))
+"""The "weighted" thrust has its full vertical weight while the body z axis is within 5 degrees
+of the planned thrust direction, falls linearly (in the cosine) to weight 1 (the projection) at
+10 degrees: a vertical priority with a tilt that is wrong would push the wrong way sideways."""
+
+
+@njit(**NB)
+def _aligned_weight(c, z, kv):
+    n = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    cs = (c[0] * z[0] + c[1] * z[1] + c[2] * z[2]) / n
+    lo, hi = ALIGNED_COS[1], ALIGNED_COS[0]
+    share = pymin(1.0, pymax(0.0, (cs - lo) / (hi - lo)))
+    return 1.0 + (kv - 1.0) * share
+
+
+def thrust_for(c, R, w, dt, mass, mode, inverted, kv=1.0):
     """The collective thrust (N) for the thrust acceleration ``c`` (3,) (m/s^2, world) planned
     for the end of the step, with the attitude estimate ``R`` and rates ``w`` (rad/s): "flatness"
     m |c|; "projected" m c . z_b; "vertical" m c_z / (z_b)_z, with z_b = R (e3 + dt w x e3)
@@ -300,6 +347,9 @@ def thrust_for(c, R, w, dt, mass, mode, inverted):
     z = z / np.linalg.norm(z)
     if mode == "vertical" and not inverted and z[2] >= VERTICAL_MIN_COS:
         return mass * c[2] / z[2]
+    if mode == "weighted" and not inverted:
+        kv = _aligned_weight(c, z, kv)
+        return mass * (kv * c[2] * z[2] + c[0] * z[0] + c[1] * z[1]) / (kv * z[2] * z[2] + z[0] * z[0] + z[1] * z[1])
     return mass * float(c @ z)
 
 
@@ -328,6 +378,7 @@ class RobustConstants(NamedTuple):
     continuous_branch: bool
     est: EstimatorParams
     thrust_mode: int
+    vertical_weight: float
     yaw_share: float
 
 
@@ -413,7 +464,7 @@ def robust_torque_nb(R, w, d0, d1, d2, w_d, dw_d, law, yaw_share):
 
 
 @njit(**NB)
-def thrust_nb(c, R, w, dt, mass, mode, inverted):
+def thrust_nb(c, R, w, dt, mass, mode, inverted, kv):
     """:func:`thrust_for` with ``mode`` the index of :data:`THRUST_MODES`."""
     if mode == 0:
         return mass * math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
@@ -424,6 +475,9 @@ def thrust_nb(c, R, w, dt, mass, mode, inverted):
     z = (z[0] / n, z[1] / n, z[2] / n)
     if mode == 2 and not inverted and z[2] >= VERTICAL_MIN_COS:
         return mass * c[2] / z[2]
+    if mode == 3 and not inverted:
+        kv = _aligned_weight(c, z, kv)
+        return mass * (kv * c[2] * z[2] + c[0] * z[0] + c[1] * z[1]) / (kv * z[2] * z[2] + z[0] * z[0] + z[1] * z[1])
     return mass * (c[0] * z[0] + c[1] * z[1] + c[2] * z[2])
 
 
@@ -432,7 +486,8 @@ def robust_desired_nb(t, ref, k, s, off_a, out):
     """The plan through flatness (Sec. 3.3) with the disturbance estimate ``off_a`` subtracted
     from its acceleration: R^d and w^d at ``t`` (logged, and the attitude law's errors), the
     thrust and dw^d at ``t + lead_time`` (the feed-forward, realised by the motor lead at the end
-    of the step). Returns (T, x_b, y_b, z_b, w^d, dw^d)."""
+    of the step; the yaw there is the reference's at t continued by its rate and acceleration).
+    Returns (T, x_b, y_b, z_b, w^d, dw^d)."""
     p, v, a, j, sn = plan_core(t, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
     f = k.flat
     a_ = (a[0] - off_a[0], a[1] - off_a[1], a[2] - off_a[2])
@@ -445,14 +500,17 @@ def robust_desired_nb(t, ref, k, s, off_a, out):
     write3(out.p_W_des, p)
     write3(out.v_W_des, v)
     write3(out.a_W_des, a)
-    _, _, a, j, sn = plan_core(t + k.lead_time, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
+    h = k.lead_time
+    _, _, a, j, sn = plan_core(t + h, s.plan_t[0], s.plan_t[1], s.plan_states, s.plan_snaps)
     a_ = (a[0] - off_a[0], a[1] - off_a[1], a[2] - off_a[2])
+    y0, y1, y2 = ref.Y[0], ref.Y[1], ref.Y[2]
     T_l, _, _, _, _, _, _, dw_l, _ = flat_core(
-        a_, j, sn, ref.Y_lead[0], ref.Y_lead[1], ref.Y_lead[2], f.mass, f.g, y_b, k.continuous_branch,
+        a_, j, sn, y0 + h * (y1 + 0.5 * h * y2), y1 + h * y2, y2, f.mass, f.g, y_b, k.continuous_branch,
         f.eps_axis, f.eps_cos, f.c_min, True)
     c = (a_[0], a_[1], a_[2] + f.g)
     if math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) > 1e-3:
-        T_l = pymax(thrust_nb(c, s.R, s.w, k.est.dt, f.mass, k.thrust_mode, k.continuous_branch), 0.0)
+        T_l = pymax(thrust_nb(c, s.R, s.w, k.est.dt, f.mass, k.thrust_mode, k.continuous_branch, k.vertical_weight),
+                    0.0)
     write3(s.y_prev, y_b)
     s.flags[HAVE_PREV] = 1.0
     out.scalars[SOLVER_OK] = s.info[0]

@@ -137,18 +137,6 @@ def thrust_aligned_limits(c, S, rot, out):
 
 
 @njit(cache=True)
-def staged_thrust_aligned_limits(c, S, rot, out):
-    """thrust_aligned_limits with one S per stage, ``S`` (N,)."""
-    N = c.shape[0]
-    for r in range(N):
-        n = np.sqrt(c[r, 0] * c[r, 0] + c[r, 1] * c[r, 1] + c[r, 2] * c[r, 2])
-        m = max(n, 1e-9)
-        for i in range(3):
-            d = c[r, i] / m
-            out[r, i] = S[r] * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))
-
-
-@njit(cache=True)
 def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u, Mj, J):
     """q (N,), l and u (2N or 3N,) of axis ``i``'s QP, as ``LinearMPC.qp_vectors``: Eq. (21)'s
     linear term, the acceleration bounds of Eq. (17) less the free response, Eq. (19), and
@@ -166,3 +154,30 @@ def qp_axis(i, x, ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S, q, l, u, Mj, J):
             j_free = Mj[r, 0] * x[i, 0] + Mj[r, 1] * x[i, 1] + Mj[r, 2] * x[i, 2] + Mj[r, 3] * x[i, 3]
             l[2 * N + r] = -J[r, i] - j_free
             u[2 * N + r] = J[r, i] - j_free
+
+
+@njit(cache=True)
+def staged_limits(c, prev_states, have_prev, g, k_f, mass, k_m, w_min, w_max, rot, out):
+    """The "staged" thrust-aligned snap half-widths (N, 3) in ``out``: per stage Eq. (19)'s S at
+    the equal motor speeds of |c| (``c`` the per-axis predicted |c|, (N, 3)) and the rate of the
+    previous plan's |c| one step on (zero without one), as ``constraints.staged_snap_bounds``,
+    then ``S |d_i| + |c| rot sqrt(1 - d_i^2)``."""
+    N = c.shape[0]
+    k = 8.0 * k_f / mass
+    for r in range(N):
+        n = np.sqrt(c[r, 0] * c[r, 0] + c[r, 1] * c[r, 1] + c[r, 2] * c[r, 2])
+        rate = 0.0
+        if have_prev:
+            kp = min(r + 2, N)
+            p0, p1, p2 = prev_states[kp, 0, 2], prev_states[kp, 1, 2], prev_states[kp, 2, 2] + g
+            pn = max(np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), 1e-9)
+            rate = (p0 * prev_states[kp, 0, 3] + p1 * prev_states[kp, 1, 3] + p2 * prev_states[kp, 2, 3]) / pn
+        w = min(max(np.sqrt(mass * n / (4.0 * k_f)), max(w_min, 1e-9)), w_max)
+        wd = mass * rate / (8.0 * k_f * w)
+        hi = k * (w * k_m * (w_max - w) + wd * wd)
+        lo = k * (w * k_m * (w_min - w) + wd * wd)
+        S = max(max(hi, -lo), 0.0)
+        m = max(n, 1e-9)
+        for i in range(3):
+            d = c[r, i] / m
+            out[r, i] = S * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))

@@ -137,3 +137,57 @@ def solve_coupled(hessian, q, C, l, u, A, b, max_iter, lower=None):
     x = np.asarray(x, dtype=float)
     ok = flag == 1 and bool(np.all(np.isfinite(x)))
     return x.reshape(3, N).T.copy(), ok, ("solved" if ok else f"coupled QP exit flag {flag}")
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): the check of a per-axis plan against the coupled rows, without
+# building them (most plans meet them; the rows are built only for the coupled QP).
+# ---------------------------------------------------------------------------------------
+from numba import njit  # noqa: E402
+
+
+@njit(cache=True)
+def direction_nb(ref, prev_states, have_prev, Ts, g, off, s):
+    """predicted_directions' direction and |c| at stage s (a tuple and a float)."""
+    N = ref.shape[0]
+    if have_prev:
+        kp = min(s + 2, N)
+        c0, c1, c2 = prev_states[kp, 0, 2], prev_states[kp, 1, 2], prev_states[kp, 2, 2]
+    else:
+        k = min(max(s, 1), N - 2)
+        h2 = Ts * Ts
+        c0 = (ref[k + 1, 0] - 2.0 * ref[k, 0] + ref[k - 1, 0]) / h2
+        c1 = (ref[k + 1, 1] - 2.0 * ref[k, 1] + ref[k - 1, 1]) / h2
+        c2 = (ref[k + 1, 2] - 2.0 * ref[k, 2] + ref[k - 1, 2]) / h2
+    c0, c1, c2 = c0 - off[0], c1 - off[1], c2 + g - off[2]
+    n = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    if n > 1e-9:
+        return (c0 / n, c1 / n, c2 / n), n
+    return (0.0, 0.0, 1.0), n
+
+
+@njit(cache=True)
+def coupled_violation_nb(states, ref, prev_states, have_prev, Ts, g, off, Tm, rate_share, k_f, mass, k_m, w_min,
+                         w_max, tan_tilt, tilt_rows, tol):
+    """Whether a plan with ``states`` (N+1, 3, 4) leaves a row of :func:`half_space_rows`,
+    :func:`thrust_rate_rows` (``rate_share > 0``) or :func:`tilt_rows` (``tilt_rows``), beyond
+    ``tol`` (m/s^2 or m/s^3)."""
+    N = ref.shape[0]
+    for s in range(N):
+        n, mag = direction_nb(ref, prev_states, have_prev, Ts, g, off, s)
+        a0, a1, a2 = states[s + 1, 0, 2], states[s + 1, 1, 2], states[s + 1, 2, 2]
+        c0, c1, c2 = a0 - off[0], a1 - off[1], a2 + g - off[2]
+        if n[0] * c0 + n[1] * c1 + n[2] * c2 > Tm + tol:
+            return True
+        if rate_share > 0.0:
+            w = min(max(np.sqrt(mass * mag / (4.0 * k_f)), w_min), w_max)
+            up = rate_share * 8.0 * k_f * w * k_m * (w_max - w) / mass
+            down = rate_share * 8.0 * k_f * w * k_m * (w - w_min) / mass
+            jn = n[0] * states[s + 1, 0, 3] + n[1] * states[s + 1, 1, 3] + n[2] * states[s + 1, 2, 3]
+            if jn > up + tol or jn < -down - tol:
+                return True
+        if tilt_rows:
+            hn = np.sqrt(n[0] * n[0] + n[1] * n[1])
+            if hn > 1e-6 and (n[0] * c0 + n[1] * c1) / hn > tan_tilt * c2 + tol:
+                return True
+    return False

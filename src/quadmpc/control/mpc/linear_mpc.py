@@ -16,11 +16,12 @@ import scipy.linalg
 
 from quadmpc.vehicle import G
 
-from ._kernel import (all_finite, predicted_thrust_accel, qp_axis, staged_thrust_aligned_limits,
-                      thrust_aligned_limits, unconstrained)
+from ._kernel import (all_finite, predicted_thrust_accel, propagate, qp_axis, staged_limits, thrust_aligned_limits,
+                      unconstrained)
 from .backends import SOLVERS
-from .ball import half_space_rows, predicted_directions, solve_coupled, thrust_rate_rows, tilt_rows, violates
-from .constraints import accel_box, adaptive_accel_box, snap_bound, staged_snap_bounds
+from .ball import (BALL_TOL, coupled_violation_nb, half_space_rows, predicted_directions, solve_coupled,
+                   thrust_rate_rows, tilt_rows)
+from .constraints import accel_box, adaptive_accel_box, snap_bound
 from .fallback import invalid_qp_data, recover_axis, shifted
 from .model import AXES, discretize, increment_matrices, prediction_matrices
 from .plan import Plan
@@ -64,6 +65,7 @@ class LinearMPC:
         self.settings = settings
         N = settings.N
         self.A, self.B = discretize(settings.Ts)
+        self._B_flat = np.ascontiguousarray(self.B[:, 0])
         self.P, self.M = prediction_matrices(self.A, self.B, N)
         self.S, self.H = increment_matrices(N)
         self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
@@ -203,21 +205,12 @@ class LinearMPC:
             return lo, hi, np.full((st.N, 3), S)
         limits = np.empty_like(c)
         if st.snap_box == "staged":   # Eq. (19) at each stage's predicted thrust
-            S_s = staged_snap_bounds(self.vehicle, np.sqrt(np.sum(c * c, axis=1)), self._predicted_thrust_rate())
-            staged_thrust_aligned_limits(c, S_s, st.rotation_share * self._alpha_max, limits)
+            v, have = self.vehicle, self._prev_states is not None
+            staged_limits(c, self._prev_states if have else self._no_states, have, G, v.k_f, v.mass, v.k_m,
+                          v.omega_min, v.omega_max, st.rotation_share * self._alpha_max, limits)
         else:
             thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
         return lo, hi, limits
-
-    def _predicted_thrust_rate(self):
-        """d|c|/dt per stage (N,), m/s^3, of the previous plan one step on (zero without one)."""
-        N = self.settings.N
-        if self._prev_states is None:
-            return np.zeros(N)
-        idx = np.minimum(np.arange(N) + 2, N)
-        c = self._prev_states[idx, :, 2] + np.array([0.0, 0.0, G])
-        j = self._prev_states[idx, :, 3]
-        return np.sum(c * j, axis=1) / np.maximum(np.sqrt(np.sum(c * c, axis=1)), 1e-9)
 
     def jerk_bounds(self, ref_positions):
         """Jerk half-widths (N, 3), m/s^3, of the jerk box (``rate_limit``): per stage and axis
@@ -371,23 +364,31 @@ class LinearMPC:
 
 
     def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage):
-        """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball,
-        replace it (in place) by the coupled QP's solution (:mod:`.ball`). Returns "" or the
-        status of a failed coupled solve (the per-axis plan is kept)."""
-        st = self.settings
-        Tm = st.thrust_fraction * self.vehicle.thrust_max / self.vehicle.mass
-        dirs, mags = predicted_directions(ref, self._prev_states, st.Ts, G, off, magnitudes=True)
+        """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball
+        (or a thrust-rate or tilt row), replace it (in place) by the coupled QP's solution
+        (:mod:`.ball`). Returns "" or the status of a failed coupled solve (the per-axis plan is
+        kept)."""
+        st, v = self.settings, self.vehicle
+        Tm = st.thrust_fraction * v.thrust_max / v.mass
+        have = self._prev_states is not None
+        prev = self._prev_states if have else self._no_states
+        tilted = st.max_tilt < 90.0 and not st.inverted
+        tan_tilt = float(np.tan(np.radians(st.max_tilt))) if tilted else 0.0
+        states = np.empty((st.N + 1, 3, 4))
+        propagate(x, snaps, self.A, self._B_flat, states)
+        if not coupled_violation_nb(states, ref, prev, have, st.Ts, G, off, Tm, st.thrust_rate_share, v.k_f, v.mass,
+                                    v.k_m, v.omega_min, v.omega_max, tan_tilt, tilted, BALL_TOL * Tm):
+            return ""
+        dirs, mags = predicted_directions(ref, prev if have else None, st.Ts, G, off, magnitudes=True)
         A, b = half_space_rows(dirs, self._Pa, self._Ma, x, G, off, Tm)
         lo_rows = np.full(A.shape[0], -np.inf)
         if st.thrust_rate_share > 0.0:   # the motors' thrust rate (.ball.thrust_rate_rows)
-            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, self.vehicle, st.thrust_rate_share)
+            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, v, st.thrust_rate_share)
             A, b, lo_rows = np.vstack([A, Aj]), np.concatenate([b, uj]), np.concatenate([lo_rows, lj])
-        if st.max_tilt < 90.0 and not st.inverted:   # the tilt half-spaces (.ball.tilt_rows)
-            At, bt = tilt_rows(ref, self._prev_states, st.Ts, G, off, self._Pa, self._Ma, x,
-                               float(np.tan(np.radians(st.max_tilt))))
-            A, b, lo_rows = np.vstack([A, At]), np.concatenate([b, bt]), np.concatenate([lo_rows, np.full(len(bt), -np.inf)])
-        if not violates(A, b, snaps, Tm, lo_rows):
-            return ""
+        if tilted:   # the tilt half-spaces (.ball.tilt_rows)
+            At, bt = tilt_rows(ref, prev if have else None, st.Ts, G, off, self._Pa, self._Ma, x, tan_tilt)
+            A, b = np.vstack([A, At]), np.concatenate([b, bt])
+            lo_rows = np.concatenate([lo_rows, np.full(len(bt), -np.inf)])
         N, n_rows = st.N, self.constraint_matrix.shape[0]
         q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
         for i in range(3):
