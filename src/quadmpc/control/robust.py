@@ -56,33 +56,42 @@ VERTICAL_MIN_COS = 0.2
 
 @dataclass(frozen=True)
 class RobustSettings:
-    """What ``robust`` is built from; everything else follows from the vehicle.
+    """What ``robust`` is built from; every constraint and gain follows from these and the vehicle
+    (:func:`attitude_bandwidth`, :func:`position_bandwidth`, :func:`robust_mpc_settings`).
 
     Attributes
     ----------
-    bandwidth : float
-        Position-loop bandwidth omega_p (rad/s): the MPC's stage weights put the four poles of
-        its unconstrained (LQR) loop at -omega_p (binomial weights, docs/design.md).
+    attitude_bandwidth : float or None
+        omega_a (rad/s) of Eq. (27): K_R = omega_a^2, K1 = 2 zeta omega_a. None: from the motors
+        and the attitude step (:func:`attitude_bandwidth`).
+    attitude_damping : float
+        zeta of Eq. (27)'s rate gain.
+    bandwidth : float or None
+        Position-loop bandwidth omega_p (rad/s) of the MPC's weights; None: from omega_a and
+        the MPC's step (:func:`position_bandwidth`).
     shape : tuple of float
         (k_v, k_a, k_j): the velocity, acceleration and jerk weights are k_v g1 / omega_p^2,
         k_a g1 / omega_p^4, k_j g1 / omega_p^6 and the snap weight g1 / omega_p^8, so the
         LQR loop's characteristic polynomial D satisfies D(s) D(-s) = s^8 - k_j omega^2 s^6
         + k_a omega^4 s^4 - k_v omega^6 s^2 + omega^8: (4, 6, 4) puts the four poles at
-        -omega_p (critically damped), (0, 0, 0) gives the Butterworth pattern.
+        -omega_p (critically damped), (0, 0, 0) (default) gives the Butterworth pattern.
     g1 : float
         Position weight, 1/m^2 (Table 2's G1); the other weights scale with it.
     g2_share : float
         G2 (on the snap increments' deviation from the reference's) as a share of Table 2's.
     thrust_fraction : float
-        Share of the thrust the acceleration box may plan with.
+        Share of thrust_max the plan may use (the thrust ball's radius).
+    thrust_rate_share : float
+        Share of the motors' largest thrust rate the plan may use (``MPCSettings.thrust_rate_share``).
     thrust : str
         The collective thrust for the planned thrust acceleration c (:func:`thrust_for`):
         "flatness" (Eq. 35, T = m |c|), "projected" (m c . z_b, the body z axis the vehicle
-        will have at the end of the step) or "vertical" (m c_z / (z_b)_z: the vertical
+        will have at the end of the step), "vertical" (m c_z / (z_b)_z: the vertical
         acceleration as planned whatever the tilt error; "projected" where the body z axis is
-        within 12 degrees of horizontal or in inverted flight) or "weighted" (the least-squares
-        thrust with the vertical force error weighted ``vertical_weight`` times the
-        horizontal: between "projected", weight 1, and "vertical").
+        within 12 degrees of horizontal or in inverted flight) or "weighted" (default: the
+        least-squares thrust with the vertical force error weighted ``vertical_weight`` times
+        the horizontal while the body z axis is within 5 degrees of the planned thrust, the
+        projection beyond 10 degrees).
     vertical_weight : float
         The weight of the "weighted" thrust.
     yaw_share : float
@@ -90,30 +99,88 @@ class RobustSettings:
         feeds back; the tilt error (the rotation taking the body z axis to the desired one)
         always has the full gain (:func:`tilt_yaw_error`). 1: log(R_e) as printed, up to the
         splitting.
+    K2, h_max, sign_boundary, w_reg : float
+        Eq. (27)'s other gains (:class:`~quadmpc.control.attitude.AttitudeGains`).
     estimator : EstimatorSettings
-    attitude : AttitudeGains
     """
 
-    bandwidth: float = 7.0
+    attitude_bandwidth: float | None = None
+    attitude_damping: float = 1.0
+    bandwidth: float | None = None
     shape: tuple = (0.0, 0.0, 0.0)
     g1: float = 20.0
     g2_share: float = 1e-3
     thrust_fraction: float = 0.9
+    thrust_rate_share: float = 0.8
     thrust: str = "weighted"
     vertical_weight: float = 100.0
     yaw_share: float = 1.0
+    K2: float = 10.0
+    h_max: float = 1.0
+    sign_boundary: float = 0.1
+    w_reg: float = 0.5
     estimator: EstimatorSettings = EstimatorSettings()
-    attitude: AttitudeGains = AttitudeGains()
 
     def __post_init__(self):
         if self.thrust not in THRUST_MODES:
             raise ValueError(f"robust thrust: expected one of {', '.join(THRUST_MODES)}, got {self.thrust!r}")
-        if not (isinstance(self.yaw_share, (int, float)) and 0.0 <= self.yaw_share <= 1.0):
-            raise ValueError(f"robust yaw_share: must be a number in [0, 1], got {self.yaw_share!r}")
-        for name in ("bandwidth", "g1", "g2_share", "thrust_fraction"):
+        for name in ("yaw_share", "thrust_rate_share", "thrust_fraction"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
+                raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
+        names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg"]
+        names += [n for n in ("attitude_bandwidth", "bandwidth") if getattr(self, n) is not None]
+        for name in names:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"robust {name}: must be a positive number, got {v!r}")
+        for name in ("K2", "h_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"robust {name}: must be a number >= 0, got {v!r}")
+        try:
+            shape = tuple(float(x) for x in self.shape)
+        except (TypeError, ValueError):
+            raise ValueError(f"robust shape: expected three numbers >= 0, got {self.shape!r}") from None
+        if len(shape) != 3 or not all(math.isfinite(x) and x >= 0 for x in shape):
+            raise ValueError(f"robust shape: expected three numbers >= 0, got {self.shape!r}")
+        object.__setattr__(self, "shape", shape)
+
+
+ATTITUDE_SLEW_FACTOR = 2.0
+"""omega_a = 2 (1 - e^{-k_m dt}) / dt (:func:`attitude_bandwidth`)."""
+
+ATTITUDE_STEP_SHARE = 0.3
+"""omega_a dt <= 0.3: the attitude loop stays well below the attitude step's Nyquist rate."""
+
+POSITION_SHARE = 0.35
+"""omega_p = 0.35 min(omega_a, 1 / Ts) (:func:`position_bandwidth`)."""
+
+
+def attitude_bandwidth(vehicle, dt, settings=RobustSettings()):
+    """omega_a (rad/s) of Eq. (27) for ``vehicle`` at the attitude step ``dt`` (s).
+
+    The motor lead commands 1 / (1 - e^{-k_m dt}) times the speed change it asks for (20.5 for
+    Table 1's 0.1 s motors at 5 ms), so the torque a loop of bandwidth omega_a asks to change
+    within a step is amplified by that factor before the motor limits clip it. omega_a =
+    ATTITUDE_SLEW_FACTOR (1 - e^{-k_m dt}) / dt keeps the commanded change per step about the
+    same for every motor (19.5 rad/s for Table 1, 26 for RotorPy's Crazyflie at 100 Hz), capped
+    at ATTITUDE_STEP_SHARE / dt for fast motors (30 rad/s for the Hummingbird at 100 Hz).
+    Measured: Table 1's vehicle flies Tables 3-7 with omega_a = 14-20, diverges at 30; the
+    Crazyflie in RotorPy needs > 20 to halve SE3Control's error (docs/design.md "Robust controller").
+    """
+    if settings.attitude_bandwidth is not None:
+        return float(settings.attitude_bandwidth)
+    slew = ATTITUDE_SLEW_FACTOR * (1.0 - math.exp(-vehicle.k_m * dt)) / dt
+    return float(min(slew, ATTITUDE_STEP_SHARE / dt))
+
+
+def position_bandwidth(vehicle, dt, Ts=0.05, settings=RobustSettings()):
+    """omega_p (rad/s) of the MPC's weights: POSITION_SHARE of the slower of the attitude loop
+    (:func:`attitude_bandwidth`) and the MPC's rate 1 / Ts."""
+    if settings.bandwidth is not None:
+        return float(settings.bandwidth)
+    return float(POSITION_SHARE * min(attitude_bandwidth(vehicle, dt, settings), 1.0 / Ts))
 
 
 ALLOCATION_Q = (5.0, 5.0, 0.05, 100.0)
@@ -126,24 +193,28 @@ OWN_CONSTRAINTS = ("box", "snap_box", "rate_limit", "rotation_share")
 MPC, e.g. the acrobatic loop's adaptive box and jerk box) are not taken."""
 
 
-def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None):
-    """The :class:`MPCSettings` of ``robust`` for ``vehicle``: the reference feed-forward cost
-    with the weights of :attr:`RobustSettings.bandwidth` and ``shape``, the thrust ball with the
-    motors' thrust rate, and Eq. (19) per stage. ``overrides`` (a scenario's, e.g. ``inverted``,
-    ``thrust_fraction``) go on top, except :data:`OWN_CONSTRAINTS`."""
-    w, g1 = settings.bandwidth, settings.g1
+def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5e-3):
+    """The :class:`MPCSettings` of ``robust`` for ``vehicle`` at the attitude step ``dt`` (s):
+    the reference feed-forward cost with the weights of :func:`position_bandwidth` and ``shape``,
+    the thrust ball with the motors' thrust rate, and Eq. (19) per stage. ``overrides`` (a
+    scenario's, e.g. ``inverted``, ``thrust_fraction``) go on top, except :data:`OWN_CONSTRAINTS`."""
+    taken = {k: v for k, v in dict(overrides or {}).items() if k not in OWN_CONSTRAINTS}
+    Ts = float(taken.get("Ts", MPCSettings.Ts))
+    w, g1 = position_bandwidth(vehicle, dt, Ts, settings), settings.g1
     kv, ka, kj = settings.shape
     base = MPCSettings(cost="reference", terminal="lqr", g1=g1, w_vel=kv * g1 / w ** 2, w_acc=ka * g1 / w ** 4,
                        w_jerk=kj * g1 / w ** 6, w_snap=g1 / w ** 8, g2_first=0.01 * settings.g2_share,
                        g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction, box="ball",
-                       snap_box="staged", rotation_share=0.25, thrust_rate_share=0.8)
-    taken = {k: v for k, v in dict(overrides or {}).items() if k not in OWN_CONSTRAINTS}
+                       snap_box="staged", rotation_share=0.25, thrust_rate_share=settings.thrust_rate_share)
     return replace(base, **taken)
 
 
-def robust_attitude_gains(vehicle, settings=RobustSettings()):
-    """Eq. (27)'s gains for ``vehicle``."""
-    return settings.attitude
+def robust_attitude_gains(vehicle, dt, settings=RobustSettings()):
+    """Eq. (27)'s gains for ``vehicle`` at the attitude step ``dt`` (s): K_R = omega_a^2,
+    K1 = 2 zeta omega_a with omega_a of :func:`attitude_bandwidth`."""
+    wa = attitude_bandwidth(vehicle, dt, settings)
+    return AttitudeGains(K1=2.0 * settings.attitude_damping * wa, K2=settings.K2, K_R=wa * wa, h_max=settings.h_max,
+                         sign_boundary=settings.sign_boundary, w_reg=settings.w_reg)
 
 
 def tilt_yaw_error(R, R_des, yaw_share):
@@ -208,15 +279,19 @@ class RobustController(MPCController):
         :class:`MPCSettings` fields a scenario sets (``inverted`` ...), on top of
         :func:`robust_mpc_settings`.
     settings : RobustSettings
+    estimator : EstimatorSettings, optional
+        Replaces ``settings.estimator`` (the noise model of the measurements the caller gives).
     name, dt_attitude, compiled, **kw
         As :class:`~quadmpc.control.controllers.MPCController`.
     """
 
     def __init__(self, vehicle, mpc_overrides=None, settings=RobustSettings(), name="robust", dt_attitude=5e-3,
-                 **kw):
+                 estimator=None, **kw):
+        if estimator is not None:   # a sensor model of the caller's (RotorPy: its exact state)
+            settings = replace(settings, estimator=estimator)
         self.robust_settings = settings
-        mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides)
-        law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, settings), settings.yaw_share)
+        mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides, dt_attitude)
+        law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, dt_attitude, settings), settings.yaw_share)
         kw.setdefault("reachable_allocation", True)
         kw.setdefault("Q", ALLOCATION_Q)
         kw.pop("lead", None)

@@ -29,7 +29,7 @@ from ..so3 import quat_to_rot, rot_to_quat
 from ..vehicle import G, RAD_S_TO_RPM, vehicle_from_rotorpy
 
 __all__ = ["RotorPyController", "TrajectoryReference", "FlatOutputExtrapolation",
-           "measurement_from_rotorpy", "DEFAULT_SIM_RATE", "COMMAND_KEYS"]
+           "measurement_from_rotorpy", "rotorpy_estimator", "DEFAULT_SIM_RATE", "COMMAND_KEYS", "ROTORPY_NOISE_SHARE"]
 
 DEFAULT_SIM_RATE = 100.0
 """RotorPy's ``Environment(sim_rate=100)`` default, Hz: the step ``dt`` assumed when none is given."""
@@ -157,6 +157,24 @@ def _taylor(coeffs, tau, nu):
     return out
 
 
+ROTORPY_NOISE_SHARE = 1e-3
+"""RotorPy's state is exact: robust's filters assume errors of 1e-3 of Table 6's amplitudes, so
+they follow the measurement and estimate the disturbance from the velocity's innovation."""
+
+
+def rotorpy_estimator():
+    """:class:`~quadmpc.control.estimation.EstimatorSettings` for RotorPy's state: Table 6's
+    amplitudes times :data:`ROTORPY_NOISE_SHARE` and the acceleration not used (RotorPy measures
+    none; the measurement's acceleration is our thrust model's, which would hide every force
+    the model lacks)."""
+    from dataclasses import replace as _replace
+
+    from ..control.estimation import EstimatorSettings
+    from ..sensors import TABLE6, ObservationNoise
+    amp = TABLE6.amplitudes() * ROTORPY_NOISE_SHARE
+    return _replace(EstimatorSettings(), noise=ObservationNoise(*amp), use_acceleration=False)
+
+
 def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None):
     """Our :class:`~quadmpc.interfaces.Measurement` from a RotorPy state dict.
 
@@ -242,8 +260,12 @@ class RotorPyController:
     def _build(self, dt):
         """The inner controller and the horizon reference for the step ``dt``."""
         self.dt = float(dt)
-        self.controller = make_controller(self._controller_name, self.vehicle, dt_attitude=self.dt,
-                                          **self._options)
+        options = dict(self._options)
+        if self._controller_name == "robust":
+            # RotorPy's state is exact and has no acceleration (the measurement's is our thrust
+            # model's): robust's filters get that sensor model (docs/design.md "Robust controller")
+            options.setdefault("estimator", rotorpy_estimator())
+        self.controller = make_controller(self._controller_name, self.vehicle, dt_attitude=self.dt, **options)
         self.name = self.controller.name
         self.plan_period = getattr(self.controller, "plan_period", None)
         self.k_eta = float(self.quad_params["k_eta"])
