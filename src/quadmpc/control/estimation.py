@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, mat_vec, vec3
+from .._nbvec import NB, cross, mat_vec, pymax, pymin, vec3
 from ..sensors import TABLE6, ObservationNoise
 from ..so3 import angle_log_nb, exp_so3, exp_so3_nb, log_so3
 from ..vehicle import G
@@ -80,6 +80,17 @@ class EstimatorSettings:
     use_acceleration : bool
         Use the measured acceleration (False: the velocity's innovation alone drives ``d``;
         RotorPy, which measures none).
+    scale_prior : float
+        Standard deviation of the thrust-scale error eta before the first update (-): the
+        split filter (:class:`StateEstimator`, "Thrust scale") starts at eta = 0.
+    scale_process : float
+        Spectral density of eta's random walk, 1/s.
+    force_process : float
+        Spectral density of the external acceleration b's random walk in the split, m^2/s^5.
+    split_noise : float
+        Standard deviation of the fast estimate d as the split's measurement, m/s^2.
+    scale_limit : float
+        |eta| is clipped to this (a thrust 30 % off the model is a wrong vehicle, not an error).
     """
 
     noise: ObservationNoise = TABLE6
@@ -89,12 +100,18 @@ class EstimatorSettings:
     torque_process: float = 1e4
     initial_disturbance: float = 1.0
     use_acceleration: bool = True
+    scale_prior: float = 0.1
+    scale_process: float = 1e-4
+    force_process: float = 1.0
+    split_noise: float = 0.05
+    scale_limit: float = 0.3
 
     def __post_init__(self):
         if not isinstance(self.noise, ObservationNoise):
             raise ValueError(f"estimator noise: expected an ObservationNoise, got {type(self.noise).__name__}")
         for name in ("accel_process", "disturbance_process", "rate_process", "torque_process",
-                     "initial_disturbance"):
+                     "initial_disturbance", "scale_prior", "scale_process", "force_process", "split_noise",
+                     "scale_limit"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"estimator {name}: must be a positive number, got {v!r}")
@@ -153,6 +170,10 @@ class EstimatorParams(NamedTuple):
     var: np.ndarray
     var_d0: float
     use_accel: bool
+    split_q: np.ndarray
+    split_r: float
+    split_p0: np.ndarray
+    scale_limit: float
 
 
 class EstimatorState(NamedTuple):
@@ -167,6 +188,9 @@ class EstimatorState(NamedTuple):
     P_r : (3, 3) covariance of [theta, w, alpha_d] (each body axis the same)
     u_prev : (3,) the predicted thrust acceleration at the last update, m/s^2 (world)
     tau_prev : (3,) the predicted rotor torque at the last update, N m (body)
+    eta : (1,) the thrust-scale error: the thrust is (1 + eta) times the model's (-)
+    b : (3,) the external acceleration, d less the thrust-scale part eta u_T, m/s^2 (world)
+    P_s : (4, 4) covariance of (eta, b)
     t_last : (1,) time of the last update, s
     initialised : (1,) 1 once initialised
     """
@@ -181,14 +205,17 @@ class EstimatorState(NamedTuple):
     P_r: np.ndarray
     u_prev: np.ndarray
     tau_prev: np.ndarray
+    eta: np.ndarray
+    b: np.ndarray
+    P_s: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
 
 
 def _fresh_state():
     return EstimatorState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((3, 3)), np.eye(3), np.zeros(3),
-                          np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.full(1, -np.inf),
-                          np.zeros(1))
+                          np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros(1), np.zeros(3),
+                          np.zeros((4, 4)), np.full(1, -np.inf), np.zeros(1))
 
 
 class StateEstimator:
@@ -219,12 +246,16 @@ class StateEstimator:
             np.array(v.mixer, dtype=float), chain_model(dt),
             chain_process_noise(dt, st.accel_process, st.disturbance_process),
             chain_process_noise(dt, st.rate_process, st.torque_process),
-            st.variances(), float(st.initial_disturbance) ** 2, bool(st.use_acceleration))
+            st.variances(), float(st.initial_disturbance) ** 2, bool(st.use_acceleration),
+            np.array([st.scale_process, st.force_process, st.force_process, st.force_process]) * dt,
+            float(st.split_noise) ** 2,
+            np.array([st.scale_prior ** 2] + [float(st.initial_disturbance) ** 2] * 3), float(st.scale_limit))
         self.reset()
 
     def reset(self):
         s = self.state
-        for a in (s.p, s.v, s.d, s.P_t, s.w, s.alpha_d, s.P_r, s.u_prev, s.tau_prev, s.initialised):
+        for a in (s.p, s.v, s.d, s.P_t, s.w, s.alpha_d, s.P_r, s.u_prev, s.tau_prev, s.eta, s.b, s.P_s,
+                  s.initialised):
             a[...] = 0.0
         s.R[...] = np.eye(3)
         s.t_last[0] = -np.inf
@@ -254,6 +285,9 @@ class StateEstimator:
         s.alpha_d[:] = 0.0
         s.P_t[:] = np.diag([k.var[0], k.var[1], k.var_d0])
         s.P_r[:] = np.diag([k.var[3], k.var[4], k.var_d0])
+        s.eta[0] = 0.0
+        s.b[:] = 0.0
+        s.P_s[:] = np.diag(k.split_p0)
         s.u_prev[:] = T / k.mass * s.R[:, 2] - k.g * np.array([0.0, 0.0, 1.0])
         s.tau_prev[:] = tau
         s.t_last[0] = t
@@ -302,9 +336,33 @@ class StateEstimator:
         s.p[:] = p_pred + delta[:, 0]
         s.v[:] = v_pred + delta[:, 1]
         s.d[:] = s.d + delta[:, 2]
+        self._split(u + k.g * np.array([0.0, 0.0, 1.0]))
         s.u_prev[:] = u
         s.tau_prev[:] = tau
         s.t_last[0] = t
+
+    def _split(self, u_T):
+        """Thrust scale: d = eta u_T + b, with u_T = T R z_b / m the predicted thrust acceleration.
+
+        A mass or thrust-coefficient error scales the thrust, and so the acceleration it gives,
+        by (1 + eta) (eta = k_f m_model / (k_f_model m) - 1): its share of d grows with the thrust.
+        A Kalman filter of (eta, b) (random walks) measures d with H = [u_T, I]: while the thrust
+        varies, eta and b separate; at a constant thrust only their sum along u_T is known, and
+        the priors share it. eta is clipped to +-scale_limit. The controller plans with the
+        thrust limits scaled by (1 + eta) and the external acceleration b."""
+        k, s = self.params, self.state
+        P = s.P_s + np.diag(k.split_q)
+        x = np.concatenate([s.eta, s.b])
+        for i in range(3):   # the three rows of d, one after the other (independent noise)
+            h = np.zeros(4)
+            h[0], h[1 + i] = u_T[i], 1.0
+            Ph = P @ h
+            K = Ph / (h @ Ph + k.split_r)
+            x = x + K * (s.d[i] - h @ x)
+            P = P - np.outer(K, Ph)
+        s.P_s[:] = 0.5 * (P + P.T)
+        s.eta[0] = min(max(x[0], -k.scale_limit), k.scale_limit)
+        s.b[:] = x[1:]
 
 
 def _finite_channels(meas):
@@ -428,7 +486,12 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
                 s.P_r[i, j] = 0.0
         s.P_t[0, 0], s.P_t[1, 1], s.P_t[2, 2] = k.var[0], k.var[1], k.var_d0
         s.P_r[0, 0], s.P_r[1, 1], s.P_r[2, 2] = k.var[3], k.var[4], k.var_d0
+        s.eta[0] = 0.0
+        for i in range(4):
+            for j in range(4):
+                s.P_s[i, j] = k.split_p0[i] if i == j else 0.0
         for i in range(3):
+            s.b[i] = 0.0
             s.u_prev[i] = T / k.mass * s.R[i, 2] - (k.g if i == 2 else 0.0)
             s.tau_prev[i] = wr[i]
         s.t_last[0] = t
@@ -505,6 +568,45 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
         s.p[i] = p_pred[i] + delta[i, 0]
         s.v[i] = v_pred[i] + delta[i, 1]
         s.d[i] = s.d[i] + delta[i, 2]
+    _split_nb((u[0], u[1], u[2] + k.g), k, s)
+    for i in range(3):
         s.u_prev[i] = u[i]
         s.tau_prev[i] = wr[i]
     s.t_last[0] = t
+
+
+@njit(**NB)
+def _split_nb(u_T, k, s):
+    """StateEstimator._split in place."""
+    P = s.P_s
+    for i in range(4):
+        P[i, i] += k.split_q[i]
+    x = np.empty(4)
+    x[0] = s.eta[0]
+    for i in range(3):
+        x[1 + i] = s.b[i]
+    Ph = np.empty(4)
+    K = np.empty(4)
+    for i in range(3):
+        # h = (u_T[i], e_i): P h, h' P h, the gain and the update, in numpy's summation order
+        for r in range(4):
+            Ph[r] = P[r, 0] * u_T[i] + P[r, 1 + i]
+        hPh = u_T[i] * Ph[0] + Ph[1 + i]
+        hx = u_T[i] * x[0] + x[1 + i]
+        S = hPh + k.split_r
+        for r in range(4):
+            K[r] = Ph[r] / S
+        innov = s.d[i] - hx
+        for r in range(4):
+            x[r] = x[r] + K[r] * innov
+        for r in range(4):
+            for c in range(4):
+                P[r, c] = P[r, c] - K[r] * Ph[c]
+    for r in range(4):
+        for c in range(r + 1, 4):
+            m = 0.5 * (P[r, c] + P[c, r])
+            P[r, c] = m
+            P[c, r] = m
+    s.eta[0] = pymin(pymax(x[0], -k.scale_limit), k.scale_limit)
+    for i in range(3):
+        s.b[i] = x[1 + i]

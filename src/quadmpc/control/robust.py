@@ -349,8 +349,10 @@ class RobustController(MPCController):
         else:
             a0, j0 = self._initial_accel_jerk(t, meas)
         D = self._reference_window(t, reference)
+        # the MPC's thrust bounds with the estimated thrust scale, the external part of d as the
+        # offset (the estimator's "Thrust scale"); flatness keeps d, which is current
         self.plan_ = self.mpc.solve(t, p, v, a0, j0, D[0, 1:], self.motors.rpm, self.motors.rate,
-                                    accel_offset=est.d.copy(), ref_derivatives=D)
+                                    accel_offset=est.b.copy(), ref_derivatives=D, thrust_scale=1.0 + est.eta[0])
         self._store_plan(self.plan_)
 
     # the attitude level (the readable path) --------------------------------------------
@@ -479,6 +481,9 @@ class RobustState(NamedTuple):
     P_r: np.ndarray
     u_prev: np.ndarray
     tau_prev: np.ndarray
+    eta: np.ndarray
+    b: np.ndarray
+    P_s: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
 

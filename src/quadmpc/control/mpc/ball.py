@@ -61,7 +61,7 @@ def half_space_rows(directions, Pa, Ma, x, g, offset, Tm):
     return A, Tm - free
 
 
-def thrust_rate_rows(directions, magnitudes, Pj, Mj, x, vehicle, share):
+def thrust_rate_rows(directions, magnitudes, Pj, Mj, x, vehicle, share, mass=None):
     """The thrust-rate half-spaces ``-J_down <= n_s . j_s <= J_up`` per stage as rows over
     [U_x; U_y; U_z]: A (N, 3N), lower and upper bounds (N,) (m/s^3).
 
@@ -70,12 +70,15 @@ def thrust_rate_rows(directions, magnitudes, Pj, Mj, x, vehicle, share):
     at 8 k_f omega_s k_m (omega_max - omega_s) up and 8 k_f omega_s k_m (omega_s - omega_min)
     down (N/s); ``share`` of that is planned (the rest is the attitude's). The component of the
     jerk along the thrust, n . j, is the rate of |c|: so a plan near full thrust rises no faster
-    than the motors can follow (Eqs. 19-20 bound the thrust's second derivative instead)."""
+    than the motors can follow (Eqs. 19-20 bound the thrust's second derivative instead).
+    ``mass`` (default the vehicle's) is the mass of a vehicle whose thrust is its model's:
+    m / s for a thrust s times the model's."""
     v = vehicle
+    m = v.mass if mass is None else float(mass)
     N = directions.shape[0]
-    w = np.clip(np.sqrt(v.mass * magnitudes / (4.0 * v.k_f)), v.omega_min, v.omega_max)
-    up = share * 8.0 * v.k_f * w * v.k_m * (v.omega_max - w) / v.mass
-    down = share * 8.0 * v.k_f * w * v.k_m * (w - v.omega_min) / v.mass
+    w = np.clip(np.sqrt(m * magnitudes / (4.0 * v.k_f)), v.omega_min, v.omega_max)
+    up = share * 8.0 * v.k_f * w * v.k_m * (v.omega_max - w) / m
+    down = share * 8.0 * v.k_f * w * v.k_m * (w - v.omega_min) / m
     A = np.empty((N, 3 * N))
     free = np.zeros(N)
     for i in range(3):

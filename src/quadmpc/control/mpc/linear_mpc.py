@@ -264,7 +264,7 @@ class LinearMPC:
         return q, l, u
 
     def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None,
-              ref_derivatives=None):
+              ref_derivatives=None, thrust_scale=None):
         """Plan the next N snaps per axis from the current state.
 
         Parameters
@@ -287,6 +287,10 @@ class LinearMPC:
             The reference's position ... snap at t, t + Ts, ..., t + N Ts (world frame;
             ``reference.sample_many``): needed by the feed-forward cost (``cost="reference"``),
             ignored otherwise.
+        thrust_scale : float, optional
+            The thrust is this times the vehicle model's (a mass or thrust-coefficient error as
+            estimated by ``robust``): the bounds on the thrust acceleration (the box, the ball,
+            the thrust rate, Eq. 19) scale by it. Default 1.
 
         Returns
         -------
@@ -297,6 +301,10 @@ class LinearMPC:
         x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
         lo, hi, S_stage = self.stage_bounds(ref, S_half)
+        scale = 1.0 if thrust_scale is None else float(thrust_scale)
+        if scale != 1.0:   # the bounds on c = a + g z_w scale with the thrust
+            gz = np.array([0.0, 0.0, G])
+            lo, hi, S_stage = (lo + gz) * scale - gz, (hi + gz) * scale - gz, S_stage * scale
         J_stage = self.jerk_bounds(ref) if self._has_jerk else self._no_jerk
         off = np.zeros(3) if accel_offset is None else np.asarray(accel_offset, dtype=float)
         if accel_offset is not None:
@@ -345,7 +353,7 @@ class LinearMPC:
             snaps[:, i] = U
             failed.append(status)
         if self.settings.box == "ball" and not failed:
-            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage)
+            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale)
             if status:
                 failed.append(status)
 
@@ -363,27 +371,28 @@ class LinearMPC:
         return plan
 
 
-    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage):
+    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale=1.0):
         """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball
         (or a thrust-rate or tilt row), replace it (in place) by the coupled QP's solution
         (:mod:`.ball`). Returns "" or the status of a failed coupled solve (the per-axis plan is
         kept)."""
         st, v = self.settings, self.vehicle
-        Tm = st.thrust_fraction * v.thrust_max / v.mass
+        Tm = scale * st.thrust_fraction * v.thrust_max / v.mass
+        mass = v.mass / scale   # the thrust-rate rows of a thrust ``scale`` times the model's
         have = self._prev_states is not None
         prev = self._prev_states if have else self._no_states
         tilted = st.max_tilt < 90.0 and not st.inverted
         tan_tilt = float(np.tan(np.radians(st.max_tilt))) if tilted else 0.0
         states = np.empty((st.N + 1, 3, 4))
         propagate(x, snaps, self.A, self._B_flat, states)
-        if not coupled_violation_nb(states, ref, prev, have, st.Ts, G, off, Tm, st.thrust_rate_share, v.k_f, v.mass,
+        if not coupled_violation_nb(states, ref, prev, have, st.Ts, G, off, Tm, st.thrust_rate_share, v.k_f, mass,
                                     v.k_m, v.omega_min, v.omega_max, tan_tilt, tilted, BALL_TOL * Tm):
             return ""
         dirs, mags = predicted_directions(ref, prev if have else None, st.Ts, G, off, magnitudes=True)
         A, b = half_space_rows(dirs, self._Pa, self._Ma, x, G, off, Tm)
         lo_rows = np.full(A.shape[0], -np.inf)
         if st.thrust_rate_share > 0.0:   # the motors' thrust rate (.ball.thrust_rate_rows)
-            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, v, st.thrust_rate_share)
+            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, v, st.thrust_rate_share, mass)
             A, b, lo_rows = np.vstack([A, Aj]), np.concatenate([b, uj]), np.concatenate([lo_rows, lj])
         if tilted:   # the tilt half-spaces (.ball.tilt_rows)
             At, bt = tilt_rows(ref, prev if have else None, st.Ts, G, off, self._Pa, self._Ma, x, tan_tilt)
