@@ -83,6 +83,9 @@ class RobustSettings:
         Share of thrust_max the plan may use (the thrust ball's radius).
     thrust_rate_share : float
         Share of the motors' largest thrust rate the plan may use (``MPCSettings.thrust_rate_share``).
+    rotation_share : float
+        Share of the rotors' largest roll/pitch angular acceleration the plan may use to turn
+        the thrust (``MPCSettings.rotation_share``, Eq. 19's thrust-aligned box).
     thrust : str
         The collective thrust for the planned thrust acceleration c (:func:`thrust_for`):
         "flatness" (Eq. 35, T = m |c|), "projected" (m c . z_b, the body z axis the vehicle
@@ -112,6 +115,7 @@ class RobustSettings:
     g2_share: float = 1e-3
     thrust_fraction: float = 0.9
     thrust_rate_share: float = 0.8
+    rotation_share: float = 0.25
     thrust: str = "weighted"
     vertical_weight: float = 100.0
     yaw_share: float = 1.0
@@ -124,7 +128,7 @@ class RobustSettings:
     def __post_init__(self):
         if self.thrust not in THRUST_MODES:
             raise ValueError(f"robust thrust: expected one of {', '.join(THRUST_MODES)}, got {self.thrust!r}")
-        for name in ("yaw_share", "thrust_rate_share", "thrust_fraction"):
+        for name in ("yaw_share", "thrust_rate_share", "thrust_fraction", "rotation_share"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
                 raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
@@ -147,8 +151,8 @@ class RobustSettings:
         object.__setattr__(self, "shape", shape)
 
 
-ATTITUDE_SLEW_FACTOR = 2.0
-"""omega_a = 2 (1 - e^{-k_m dt}) / dt (:func:`attitude_bandwidth`)."""
+ATTITUDE_JERK_SHARE = 1.0
+"""omega_a^3 = ATTITUDE_JERK_SHARE x the angular jerk the motors give from hover (:func:`attitude_bandwidth`)."""
 
 ATTITUDE_STEP_SHARE = 0.3
 """omega_a dt <= 0.3: the attitude loop stays well below the attitude step's Nyquist rate."""
@@ -157,22 +161,41 @@ POSITION_SHARE = 0.35
 """omega_p = 0.35 min(omega_a, 1 / Ts) (:func:`position_bandwidth`)."""
 
 
+def angular_jerk_authority(vehicle, dt):
+    """The roll/pitch angular jerk (rad/s^3) the motors give from hover within one step ``dt``.
+
+    From hover speed omega_h, one held command moves a motor by at most
+    (omega_max - omega_h)(1 - e^{-k_m dt}) up and (omega_h - omega_min)(1 - e^{-k_m dt}) down
+    (the motor lead's reachable speeds); the smaller of the two, on every motor with the sign
+    of its torque row, changes the roll or pitch torque by sum_i |D_i| 2 omega_h d_omega
+    (Eq. 3 linearised at hover). Divided by the inertia and dt: the rate at which the rotors can
+    change the angular acceleration. It combines what limits an attitude loop: the motors'
+    bandwidth k_m, the thrust-to-weight ratio (headroom above hover), the arm and the inertia.
+    """
+    v = vehicle
+    wh = v.hover_rpm
+    share = 1.0 - math.exp(-v.k_m * dt)
+    dw = min(v.omega_max - wh, wh - v.omega_min) * share
+    dtau = np.abs(v.mixer[:2]) @ np.full(4, 2.0 * wh * dw)
+    return float(np.min(dtau / np.diag(v.inertia)[:2]) / dt)
+
+
 def attitude_bandwidth(vehicle, dt, settings=RobustSettings()):
     """omega_a (rad/s) of Eq. (27) for ``vehicle`` at the attitude step ``dt`` (s).
 
-    The motor lead commands 1 / (1 - e^{-k_m dt}) times the speed change it asks for (20.5 for
-    Table 1's 0.1 s motors at 5 ms), so the torque a loop of bandwidth omega_a asks to change
-    within a step is amplified by that factor before the motor limits clip it. omega_a =
-    ATTITUDE_SLEW_FACTOR (1 - e^{-k_m dt}) / dt keeps the commanded change per step about the
-    same for every motor (19.5 rad/s for Table 1, 26 for RotorPy's Crazyflie at 100 Hz), capped
-    at ATTITUDE_STEP_SHARE / dt for fast motors (30 rad/s for the Hummingbird at 100 Hz).
-    Measured: Table 1's vehicle flies Tables 3-7 with omega_a = 14-20, diverges at 30; the
-    Crazyflie in RotorPy needs > 20 to halve SE3Control's error (docs/design.md "Robust controller").
+    A loop of bandwidth omega_a answers an error of 1 rad with an angular acceleration that it
+    changes at about omega_a^3 rad/s^3; beyond what the motors can give
+    (:func:`angular_jerk_authority`) the allocation saturates and the loop, which has then
+    lost its gain, overshoots: omega_a^3 = ATTITUDE_JERK_SHARE x that authority, at most
+    ATTITUDE_STEP_SHARE / dt. Measured (docs/design.md "Robust controller"): Table 1's vehicle
+    20.5 rad/s (it diverged at 30), RotorPy's Crazyflie 18.6 (ours diverged at 20 on Eq. 45's
+    start), a Table 1 body with thrust-to-weight 1.95 15.4, a 1.5 kg X frame 17.9 (diverged
+    at 47), RotorPy's Hummingbird 30 (capped).
     """
     if settings.attitude_bandwidth is not None:
         return float(settings.attitude_bandwidth)
-    slew = ATTITUDE_SLEW_FACTOR * (1.0 - math.exp(-vehicle.k_m * dt)) / dt
-    return float(min(slew, ATTITUDE_STEP_SHARE / dt))
+    w = (ATTITUDE_JERK_SHARE * angular_jerk_authority(vehicle, dt)) ** (1.0 / 3.0)
+    return float(min(w, ATTITUDE_STEP_SHARE / dt))
 
 
 def position_bandwidth(vehicle, dt, Ts=0.05, settings=RobustSettings()):
@@ -205,7 +228,7 @@ def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5
     base = MPCSettings(cost="reference", terminal="lqr", g1=g1, w_vel=kv * g1 / w ** 2, w_acc=ka * g1 / w ** 4,
                        w_jerk=kj * g1 / w ** 6, w_snap=g1 / w ** 8, g2_first=0.01 * settings.g2_share,
                        g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction, box="ball",
-                       snap_box="staged", rotation_share=0.25, thrust_rate_share=settings.thrust_rate_share)
+                       snap_box="staged", rotation_share=settings.rotation_share, thrust_rate_share=settings.thrust_rate_share)
     return replace(base, **taken)
 
 

@@ -100,6 +100,13 @@ class LinearMPC:
         self._K_u = -scipy.linalg.cho_solve(chol, self._q_u)       # (N,), times u(k-1)
         self._K_ref, self._K_x = np.ascontiguousarray(self._K_ref), np.ascontiguousarray(self._K_x)
         lo, hi = accel_box(vehicle, settings)
+        top = hi[2] + G if settings.box == "fixed" else settings.thrust_fraction * vehicle.thrust_max / vehicle.mass
+        if top < G:   # the box's highest thrust acceleration cannot carry the weight
+            what = "thrust_fraction" if settings.box != "fixed" else "thrust_fraction and box_shares[2]"
+            raise ValueError(f"{what}: {settings.thrust_fraction:g} of {vehicle.name}'s thrust"
+                             f"{'' if settings.box != 'fixed' else f' times {settings.box_shares[2]:.3g}'} gives an "
+                             f"acceleration box whose top is {top:.3g} m/s^2, below g: the MPC could not hold the "
+                             f"vehicle up")
         if hi[2] <= lo[2]:
             raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
         self._accel_lo, self._accel_hi = np.tile(lo, (N, 1)), np.tile(hi, (N, 1))  # per stage
