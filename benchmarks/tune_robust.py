@@ -8,8 +8,9 @@ each pair of a small grid, what the choice must serve:
 * the paper's Tables 3, 4, 5 and 7 (seed 0, closed loop): cells above the paper's;
 * vehicles it was not tuned on, from the TOML files in benchmarks/vehicles/ (RotorPy's
   Crazyflie, Table 1's body with thrust-to-weight 1.95, a 1.5 kg X frame), on Eqs. (45), (46)
-  and Sec. 4.2.4 with the scenario's noise and force: the flight must stay ok and the steady
-  window (the second) under 1e-3 m^2 per axis;
+  and Sec. 4.2.4 with the scenario's noise and its force scaled by the vehicle's mass: the
+  flight must stay ok and the steady window (the one after the start, and after the force) under
+  1e-3 m^2 per axis;
 * RotorPy (when installed): Crazyflie and Hummingbird on ``ThreeDCircularTraj`` and
   ``TwoDLissajous``, aerodynamics on, 100 Hz, 10 s, RMS of the second half against SE3Control's.
 
@@ -35,8 +36,19 @@ from quadmpc.vehicle import load_vehicle
 HERE = Path(__file__).resolve().parent
 TABLES = ("aggressive", "lemniscate", "acrobatic", "aggressive-disturbed")
 VEHICLES = ("crazyflie", "paper-tw195", "x-frame-1.5kg")
-VEHICLE_SCENARIOS = ("aggressive", "lemniscate", "aggressive-disturbed")
+VEHICLE_SCENARIOS = {"aggressive": "10-20", "lemniscate": "6-12", "aggressive-disturbed": "12-20"}
+"""The scenarios flown on the other vehicles and their steady window (after the force)."""
 STEADY_LIMIT = 1e-3   # m^2 per axis, the steady window of a vehicle not tuned for
+
+
+def scaled(sc, vehicle):
+    """``sc`` with its force scaled by the vehicle's mass over Table 1's: Sec. 4.2.4's 3.5 N is
+    a third of Table 1's weight and twelve times the Crazyflie's."""
+    if sc.force is None:
+        return sc
+    from quadmpc.vehicle import PAPER
+    f, t0, t1 = sc.force
+    return replace(sc, force=(tuple(np.asarray(f) * vehicle.mass / PAPER.mass), t0, t1))
 
 
 def cells_above(scenario, result):
@@ -59,9 +71,9 @@ def evaluate(jerk_share, position_share, rotorpy=True):
         out["tables"][sc] = cells_above(sc, r) if r.status == "ok" else ["status"]
     for name in VEHICLES:
         v = load_vehicle(HERE / "vehicles" / f"{name}.toml")
-        for sc in VEHICLE_SCENARIOS:
-            r = run_scenario(sc, "robust", vehicle=v)
-            steady = list(r.mse.values())[1]
+        for sc, window in VEHICLE_SCENARIOS.items():
+            r = run_scenario(scaled(SCENARIOS[sc], v), "robust", vehicle=v)
+            steady = r.mse[window]
             ok = r.status == "ok" and bool(np.all(np.asarray(steady) <= STEADY_LIMIT))
             out["vehicles"][name, sc] = (ok, r.status, np.asarray(steady))
     if rotorpy:
@@ -89,7 +101,7 @@ def main(argv=None):
               f"[{time.perf_counter() - t0:.0f} s]", flush=True)
         for key, (ok, status, steady) in res["vehicles"].items():
             if not ok:
-                print(f"    {key}: {status[:60]} steady {np.array2string(steady, precision=2)}")
+                print(f"    {key}: {status[:60]} steady [{', '.join(f'{x:.2g}' for x in steady)}]")
 
 
 if __name__ == "__main__":

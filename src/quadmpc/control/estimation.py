@@ -102,7 +102,7 @@ class EstimatorSettings:
     use_acceleration: bool = True
     scale_prior: float = 0.1
     scale_process: float = 1e-4
-    force_process: float = 1.0
+    force_process: float = 0.1
     split_noise: float = 0.05
     scale_limit: float = 0.3
 

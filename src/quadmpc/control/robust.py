@@ -80,7 +80,11 @@ class RobustSettings:
     g2_share : float
         G2 (on the snap increments' deviation from the reference's) as a share of Table 2's.
     thrust_fraction : float
-        Share of thrust_max the plan may use (the thrust ball's radius).
+        Largest share of thrust_max the plan may use (the thrust ball's radius); less where the
+        vehicle's thrust-to-weight ratio leaves less than ``headroom`` (:func:`planned_thrust_fraction`).
+    headroom : float
+        Thrust kept above the plan's largest, as a share of the hover thrust (the weight): the
+        motors' margin for the attitude.
     thrust_rate_share : float
         Share of the motors' largest thrust rate the plan may use (``MPCSettings.thrust_rate_share``).
     rotation_share : float
@@ -114,6 +118,7 @@ class RobustSettings:
     g1: float = 20.0
     g2_share: float = 1e-3
     thrust_fraction: float = 0.9
+    headroom: float = 0.4
     thrust_rate_share: float = 0.8
     rotation_share: float = 0.25
     thrust: str = "weighted"
@@ -132,7 +137,7 @@ class RobustSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
                 raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
-        names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg"]
+        names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg", "headroom"]
         names += [n for n in ("attitude_bandwidth", "bandwidth") if getattr(self, n) is not None]
         for name in names:
             v = getattr(self, name)
@@ -175,7 +180,7 @@ def angular_jerk_authority(vehicle, dt):
     v = vehicle
     wh = v.hover_rpm
     share = 1.0 - math.exp(-v.k_m * dt)
-    dw = min(v.omega_max - wh, wh - v.omega_min) * share
+    dw = max(min(v.omega_max - wh, wh - v.omega_min), 0.0) * share   # 0 if the vehicle cannot hover
     dtau = np.abs(v.mixer[:2]) @ np.full(4, 2.0 * wh * dw)
     return float(np.min(dtau / np.diag(v.inertia)[:2]) / dt)
 
@@ -195,7 +200,7 @@ def attitude_bandwidth(vehicle, dt, settings=RobustSettings()):
     if settings.attitude_bandwidth is not None:
         return float(settings.attitude_bandwidth)
     w = (ATTITUDE_JERK_SHARE * angular_jerk_authority(vehicle, dt)) ** (1.0 / 3.0)
-    return float(min(w, ATTITUDE_STEP_SHARE / dt))
+    return float(max(min(w, ATTITUDE_STEP_SHARE / dt), 1e-3))
 
 
 def position_bandwidth(vehicle, dt, Ts=0.05, settings=RobustSettings()):
@@ -216,6 +221,16 @@ OWN_CONSTRAINTS = ("box", "snap_box", "rate_limit", "rotation_share")
 MPC, e.g. the acrobatic loop's adaptive box and jerk box) are not taken."""
 
 
+def planned_thrust_fraction(vehicle, settings=RobustSettings()):
+    """The thrust ball's radius as a share of thrust_max: ``thrust_fraction``, or less, so that
+    the plan's largest thrust stays ``headroom`` x the weight below thrust_max:
+    min(thrust_fraction, 1 - headroom / (thrust-to-weight)). Table 1's vehicle (6.6) keeps 0.9,
+    RotorPy's Crazyflie (1.95) 0.80: at 0.9 its plan took the motors to 95 % of their speed in
+    Eq. (45)'s start, the attitude lost its torque and it tumbled (docs/design.md)."""
+    tw = vehicle.thrust_max / (vehicle.mass * G)
+    return float(min(settings.thrust_fraction, 1.0 - settings.headroom / tw))
+
+
 def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5e-3):
     """The :class:`MPCSettings` of ``robust`` for ``vehicle`` at the attitude step ``dt`` (s):
     the reference feed-forward cost with the weights of :func:`position_bandwidth` and ``shape``,
@@ -227,7 +242,8 @@ def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5
     kv, ka, kj = settings.shape
     base = MPCSettings(cost="reference", terminal="lqr", g1=g1, w_vel=kv * g1 / w ** 2, w_acc=ka * g1 / w ** 4,
                        w_jerk=kj * g1 / w ** 6, w_snap=g1 / w ** 8, g2_first=0.01 * settings.g2_share,
-                       g2=0.005 * settings.g2_share, thrust_fraction=settings.thrust_fraction, box="ball",
+                       g2=0.005 * settings.g2_share, thrust_fraction=max(planned_thrust_fraction(vehicle, settings), 1e-3),
+                       box="ball",
                        snap_box="staged", rotation_share=settings.rotation_share, thrust_rate_share=settings.thrust_rate_share)
     return replace(base, **taken)
 
@@ -313,6 +329,13 @@ class RobustController(MPCController):
         if estimator is not None:   # a sensor model of the caller's (RotorPy: its exact state)
             settings = replace(settings, estimator=estimator)
         self.robust_settings = settings
+        fraction = dict(mpc_overrides or {}).get("thrust_fraction", planned_thrust_fraction(vehicle, settings))
+        top = fraction * vehicle.thrust_max / vehicle.mass
+        if top < G:   # the plan's thrust ball cannot carry the weight
+            raise ValueError(f"thrust_fraction and headroom: robust's thrust_fraction {settings.thrust_fraction:g} and "
+                             f"headroom {settings.headroom:g} leave {vehicle.name} (thrust-to-weight "
+                             f"{vehicle.thrust_max / (vehicle.mass * G):.3g}) a thrust ball of {top:.3g} m/s^2, below g: "
+                             f"it could not be held up")
         mpc_settings = robust_mpc_settings(vehicle, settings, mpc_overrides, dt_attitude)
         law = DisturbanceLaw(vehicle.inertia, robust_attitude_gains(vehicle, dt_attitude, settings), settings.yaw_share)
         kw.setdefault("reachable_allocation", True)
