@@ -201,8 +201,8 @@ def test_thrust_scale_is_learnt_while_the_thrust_varies():
 # --- the feed-forward MPC ------------------------------------------------------------------
 
 class _Polynomial(Reference):
-    """p(t) = p0 + v0 t + a0 t^2/2 + j0 t^3/6 + s0 t^4/24 (constant snap): a trajectory of the
-    MPC's own model, so the feed-forward cost's plan can follow it exactly."""
+    """p(t) = sum_k c_k t^k / k! (up to k = 5): with constant snap (k <= 4) a trajectory of the
+    MPC's own model, which the feed-forward cost's plan can follow exactly."""
 
     duration = 6.0
 
@@ -211,7 +211,7 @@ class _Polynomial(Reference):
 
     def _d(self, t, nu):
         out = np.zeros(3)
-        for k in range(nu, 5):
+        for k in range(nu, len(self.c)):
             out = out + self.c[k] * t ** (k - nu) / math.factorial(k - nu)
         return out
 
@@ -226,31 +226,47 @@ class _Polynomial(Reference):
 
 
 POLY = _Polynomial([(0, 0, 1), (1.0, -0.5, 0.2), (0.4, 0.6, -0.1), (0.1, -0.2, 0.05), (-0.2, 0.25, 0.1)])
+QUINTIC = _Polynomial([(0, 0, 1), (1.0, -0.5, 0.2), (0.4, 0.6, -0.1), (0.1, -0.2, 0.05), (-0.2, 0.25, 0.1),
+                       (0.15, -0.1, 0.05)])
 
 
 def test_feed_forward_floor_on_a_feasible_polynomial_is_round_off():
-    """The reference is a trajectory of the MPC's model (constant snap): the feed-forward cost
-    plans it exactly (the floor is round-off), while Eq. (15)'s cost with Table 2's weights
-    smooths it into a floor many orders of magnitude larger."""
+    """The reference is a trajectory of the MPC's model (constant snap), started on: the
+    feed-forward cost plans it exactly, the floor is round-off."""
     windows = ((0, 3), (3, 6))
-    mpc = LinearMPC(PAPER, robust_mpc_settings(PAPER))
-    out = _plan_only_from_state(mpc, POLY, 6.0)   # from the reference's own state at 0
+    out = _plan_only_from_state(LinearMPC(PAPER, robust_mpc_settings(PAPER)), POLY, 6.0)
     ours = tracking_metrics(out.ts, out.positions, POLY.positions(out.ts), windows).mse
-    table2 = _plan_only_from_state(LinearMPC(PAPER, MPCSettings()), POLY, 6.0)
-    theirs = tracking_metrics(table2.ts, table2.positions, POLY.positions(table2.ts), windows).mse
     for w in ours:
         assert np.all(ours[w] < 1e-18), (w, ours[w])          # 1e-9 m rms: round-off of 10 m paths
-        assert np.all(theirs[w] > 1e-10), (w, theirs[w])      # Eq. (15): smoothed
+
+
+def test_feed_forward_floor_is_far_below_eq15s_on_a_quintic():
+    """A quintic (snap changing at a constant crackle, 4 m/s^2 at most): the mean snap per interval
+    leaves only the model's O(Ts^5 crackle) mismatch, far below what Eq. (15) with Table 2's
+    weights smooths away (measured: feed-forward 4e-16 and 5e-21 m^2 on x over 0-3 and 3-6 s, Table 2
+    4e-9 and 5e-9)."""
+    windows = ((0, 3), (3, 6))
+    ff = _plan_only_from_state(LinearMPC(PAPER, robust_mpc_settings(PAPER)), QUINTIC, 6.0)
+    t2 = _plan_only_from_state(LinearMPC(PAPER, MPCSettings()), QUINTIC, 6.0)
+    ours = tracking_metrics(ff.ts, ff.positions, QUINTIC.positions(ff.ts), windows).mse
+    theirs = tracking_metrics(t2.ts, t2.positions, QUINTIC.positions(t2.ts), windows).mse
+    for w in ours:
+        assert np.all(ours[w] < 1e-10), (w, ours[w])
+        assert np.all(ours[w] < 1e-3 * theirs[w]), (w, ours[w], theirs[w])
 
 
 def _plan_only_from_state(mpc, ref, t_final):
-    """simulate_plan_only from the reference's state at 0 (p, v, a, j), not from rest."""
+    """simulate_plan_only from the reference's state at 0 (p, v, a, j) and snap, not from rest:
+    as a plan that had followed the reference so far would leave the MPC (u(k-1) the reference's)."""
     from quadmpc.control.mpc.constraints import motor_inputs_for_thrust
     from quadmpc.control.mpc.plan_only import PlanOnlyResult
     Ts, N = mpc.settings.Ts, mpc.settings.N
     s0 = ref.sample(0.0)
     x = np.stack([s0.p, s0.v, s0.a, s0.j], axis=1)
     mpc.reset()
+    mpc._u_prev = s0.s.copy()        # the snap applied before t = 0 was the reference's
+    if mpc.settings.cost == "reference":
+        mpc._u_ref_prev = s0.s.copy()
     ts_all, pos_all = [], []
     for k in range(int(round(t_final / Ts))):
         t = k * Ts
@@ -299,7 +315,8 @@ def test_feed_forward_plan_is_the_least_squares_minimiser_of_its_cost():
         g2 = np.full(N, st.g2)
         g2[0] = st.g2_first
         S = np.eye(N) - np.eye(N, k=-1)
-        du_ref = S @ u_ref   # the first solve: the previous snap's deviation from its reference is 0
+        du_ref = S @ u_ref
+        du_ref[0] = 0.0   # the first solve: u(k-1) = 0 against u_ref(k-1) = u_ref(k), so row 0 is u(k)
         rows.append(np.sqrt(g2)[:, None] * S)
         rhs.append(np.sqrt(g2) * du_ref)
         U, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
@@ -361,7 +378,7 @@ def test_thrust_ball_plan_stays_in_the_ball_and_is_the_coupled_optimum():
     assert np.all(np.sum(dirs * c, axis=1) <= Tm * (1 + 1e-7))
     # the same problem in one coupled QP
     mpc.reset()
-    vec, u_prev, _ = mpc._cost_inputs(D[0, 1:], D)   # the first solve's d = 0
+    vec, u_prev, _ = mpc._cost_inputs(D[0, 1:], D)   # the first solve's d
     from quadmpc.control.mpc.constraints import snap_bound
     S, _, _ = snap_bound(PAPER, rpm, rate)
     lo, hi, S_stage = mpc.stage_bounds(D[0, 1:], S)

@@ -235,9 +235,10 @@ class LinearMPC:
         if ref_derivatives is None:
             raise ValueError("ref_derivatives: the 'reference' cost needs the reference's derivatives over the horizon")
         vec, u_ref = self.tracking_vector(ref_derivatives)
-        if self._u_ref_prev is None:   # the first solve: the previous snap's deviation is unknown, taken as 0
-            return vec, np.zeros(3), u_ref[0].copy()
-        return vec, self._u_prev - self._u_ref_prev, u_ref[0].copy()
+        # the first solve: u(k-1) = 0 (the reset state, a vehicle at rest) against the reference's
+        # first mean snap, so the first increment is u(k) itself
+        u_ref_prev = u_ref[0] if self._u_ref_prev is None else self._u_ref_prev
+        return vec, self._u_prev - u_ref_prev, u_ref[0].copy()
 
     def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
                    jerk_half_width=None, ref_derivatives=None):
