@@ -181,3 +181,25 @@ def staged_limits(c, prev_states, have_prev, g, k_f, mass, k_m, w_min, w_max, ro
         for i in range(3):
             d = c[r, i] / m
             out[r, i] = S * d + n * rot * np.sqrt(min(max(1.0 - d * d, 0.0), 1.0))
+
+
+@njit(cache=True)
+def tracking_vector_nb(D, Ts, out):
+    """``LinearMPC.tracking_vector`` into ``out`` (5N, 3): rows 4i ... 4i+3 the reference's
+    [p, v, a, j] at stage i+1 (D[0:4, i+1]), rows 4N + i its mean snap (D[3, i+1] - D[3, i]) / Ts.
+    Returns False (``out`` incomplete) if a value is not finite."""
+    N = D.shape[1] - 1
+    for i in range(N):
+        for c in range(4):
+            for a in range(3):
+                v = D[c, i + 1, a]
+                if not np.isfinite(v):
+                    return False
+                out[4 * i + c, a] = v
+    for a in range(3):
+        if not np.isfinite(D[3, 0, a]):
+            return False
+    for i in range(N):
+        for a in range(3):
+            out[4 * N + i, a] = (D[3, i + 1, a] - D[3, i, a]) / Ts
+    return True

@@ -121,20 +121,36 @@ def solve_coupled(hessian, q, C, l, u, A, b, max_iter, lower=None):
     """The coupled QP: min sum_i (0.5 U_i' H U_i + q_i' U_i) s.t. l_i <= C U_i <= u_i (each
     axis's rows) and lower <= A [U_x; U_y; U_z] <= b, with DAQP (built for this solve).
 
+    The rows of C that are rows of the identity (Eq. 19's snap box: rows N ... 2N-1 of
+    ``LinearMPC.constraint_matrix``) are given to DAQP as simple bounds on U, which it keeps
+    out of its dense row work; the others are general rows.
+
     Returns ``(snaps (N, 3), ok, status text)``.
     """
     import daqp
     N = hessian.shape[0]
     m = C.shape[0]
+    simple = np.zeros(m, dtype=bool)
+    if m >= 2 * N and np.array_equal(C[N:2 * N], np.eye(N)):
+        simple[N:2 * N] = True
+    G = C[~simple]
+    mg = G.shape[0]
     H3 = np.zeros((3 * N, 3 * N))
-    C3 = np.zeros((3 * m + A.shape[0], 3 * N))
+    C3 = np.zeros((3 * mg + A.shape[0], 3 * N))
     for i in range(3):
         H3[i * N:(i + 1) * N, i * N:(i + 1) * N] = hessian
-        C3[i * m:(i + 1) * m, i * N:(i + 1) * N] = C
-    C3[3 * m:] = A
-    hi = np.concatenate([np.minimum(u[0], 1e30), np.minimum(u[1], 1e30), np.minimum(u[2], 1e30), b])
-    low = np.full(A.shape[0], -1e30) if lower is None else np.maximum(lower, -1e30)
-    lo = np.concatenate([np.maximum(l[0], -1e30), np.maximum(l[1], -1e30), np.maximum(l[2], -1e30), low])
+        C3[i * mg:(i + 1) * mg, i * N:(i + 1) * N] = G
+    C3[3 * mg:] = A
+    clip_hi = lambda v: np.minimum(v, 1e30)  # noqa: E731 - DAQP's "no bound" is 1e30
+    clip_lo = lambda v: np.maximum(v, -1e30)  # noqa: E731
+    low = np.full(A.shape[0], -1e30) if lower is None else clip_lo(lower)
+    # simple bounds first (the snaps of x, y, z in U's order), then the general rows
+    hi = np.concatenate([clip_hi(np.concatenate([u[i][simple] for i in range(3)])) if simple.any() else np.empty(0),
+                         clip_hi(np.concatenate([u[i][~simple] for i in range(3)])), b])
+    lo = np.concatenate([clip_lo(np.concatenate([l[i][simple] for i in range(3)])) if simple.any() else np.empty(0),
+                         clip_lo(np.concatenate([l[i][~simple] for i in range(3)])), low])
+    if not simple.any():
+        hi, lo = hi[0:], lo[0:]
     f = np.concatenate([q[0], q[1], q[2]])
     x, _, flag, _ = daqp.solve(H3, f, C3, hi, lo, iter_limit=max_iter)
     x = np.asarray(x, dtype=float)

@@ -17,7 +17,7 @@ import scipy.linalg
 from quadmpc.vehicle import G
 
 from ._kernel import (all_finite, predicted_thrust_accel, propagate, qp_axis, staged_limits, thrust_aligned_limits,
-                      unconstrained)
+                      tracking_vector_nb, unconstrained)
 from .backends import SOLVERS
 from .ball import (BALL_TOL, coupled_violation_nb, half_space_rows, predicted_directions, solve_coupled,
                    thrust_rate_rows, tilt_rows)
@@ -167,13 +167,10 @@ class LinearMPC:
         D = np.asarray(ref_derivatives, dtype=float)
         if D.shape != (5, N + 1, 3):
             raise ValueError(f"ref_derivatives: expected shape (5, {N + 1}, 3), got {D.shape}")
-        if not np.all(np.isfinite(D[:4])):
-            raise NonFiniteInput("MPC input ref_derivatives: must be finite")
         out = np.empty((5 * N, 3))
-        out[:4 * N] = D[:4, 1:].transpose(1, 0, 2).reshape(4 * N, 3)
-        u_ref = (D[3, 1:] - D[3, :-1]) / Ts
-        out[4 * N:] = u_ref
-        return out, u_ref
+        if not tracking_vector_nb(D, Ts, out):   # the stacking of this docstring, compiled
+            raise NonFiniteInput("MPC input ref_derivatives: must be finite")
+        return out, out[4 * N:]
 
     def reset(self):
         """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
