@@ -339,12 +339,17 @@ def test_reference_cost_is_off_by_default():
 
 def test_reference_cost_needs_the_derivatives():
     mpc = LinearMPC(PAPER, robust_mpc_settings(PAPER))
+    N = mpc.settings.N
     x = np.zeros((3, 4))
     with pytest.raises(ValueError, match="ref_derivatives"):
-        mpc.solve(0.0, *x.T, np.zeros((50, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4))
+        mpc.solve(0.0, *x.T, np.zeros((N, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4))
     with pytest.raises(ValueError, match="ref_derivatives: expected shape"):
-        mpc.solve(0.0, *x.T, np.zeros((50, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4),
-                  ref_derivatives=np.zeros((5, 50, 3)))
+        mpc.solve(0.0, *x.T, np.zeros((N, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4),
+                  ref_derivatives=np.zeros((5, N, 3)))
+    bad = np.zeros((5, N + 1, 3))
+    bad[2, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="ref_derivatives: must be finite"):
+        mpc.solve(0.0, *x.T, np.zeros((N, 3)), np.full(4, PAPER.hover_rpm), np.zeros(4), ref_derivatives=bad)
 
 
 def _acrobatic_solve():
