@@ -22,8 +22,22 @@ FLOOR_OF = {"proposed": "proposed", "mpc-pid": "proposed", "paper-literal": "pro
             "proposed-tuned": "proposed-tuned"}
 """Which plan-only floor bounds each MPC-based controller (the same MPC and weights)."""
 
-EXTRA_CONTROLLERS = {"aggressive-disturbed": ("proposed-dob",)}
+EXTRA_CONTROLLERS = {"aggressive": ("robust",), "lemniscate": ("robust",), "acrobatic": ("robust",),
+                     "aggressive-disturbed": ("proposed-dob", "robust")}
 """Scenario name -> extra controllers of ours (not the paper's) shown under its table."""
+
+
+def cells_above_paper(sc, result):
+    """The cells of ``result`` above the paper's ``proposed`` in ``sc``'s table (the paper's 0:
+    above 1e-6), as ``"4-8 s x"`` strings; every cell if the flight did not finish."""
+    paper = sc.paper.get("proposed", {})
+    out = []
+    for w, pv in paper.items():
+        for i, p in enumerate(pv):
+            o = result.mse[w][i] if result.status == "ok" else np.inf
+            if not (o <= p or (p == 0 and o <= 1e-6)):
+                out.append(f"{w} s {'xyz'[i]}")
+    return out
 
 
 def report_controllers(sc):
@@ -185,7 +199,8 @@ def reproduce(out, progress=None, seed=0):
              "MPC's own model exactly, i.e. what the MPC and its weights alone give (`mpc-pid` has the MPC "
              "and weights of `proposed`, so the same floor). `proposed` keeps Table 2's weights; "
              "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
-             "printed. Flight logs: `SCENARIO_CONTROLLER.csv` beside this file.", ""]
+             "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
+             "`SCENARIO_CONTROLLER.csv` beside this file.", ""]
     differ = []
     for sc in SCENARIOS.values():
         ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
@@ -213,6 +228,12 @@ def reproduce(out, progress=None, seed=0):
                              f"realise its plans ({w2} s: {_fmt(t_.mse.get(w2))} against the floor "
                              f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design.md Status).")
         lines += _ranking(sc, ours, floors)
+        if "robust" in ours and sc.paper.get("proposed"):
+            above = cells_above_paper(sc, ours["robust"])
+            n = sum(len(v) for v in sc.paper["proposed"].values())
+            lines.append(f"- `robust` (ours) against the paper's `proposed`: {n - len(above)} of {n} cells at or below "
+                         f"(the paper's 0 counted as <= 1e-6)"
+                         + (f"; above: {', '.join(above)} (docs/design.md \"Robust controller\")." if above else "."))
         lines.append("")
         flown = {c: r for c, r in ours.items() if r.log is not None and len(r.log)}
         fig = attitude_figure(sc, flown) if sc.attitude_only else trajectory_figure(sc, flown)
