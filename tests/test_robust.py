@@ -633,3 +633,33 @@ def test_robust_builds_its_settings_for_the_vehicle():
         RobustSettings(thrust="sideways")
     with pytest.raises(ValueError, match="robust headroom"):
         RobustSettings(headroom=-1.0)
+
+
+# --- RotorPy ------------------------------------------------------------------------------------
+
+def test_robust_halves_se3controls_error_in_rotorpy():
+    """RotorPy's Crazyflie and Hummingbird (its Multirotor defaults: aerodynamics on), on
+    ThreeDCircularTraj and TwoDLissajous (their defaults), 100 Hz, 10 s, started on the
+    trajectory: the RMS position error of the second half is at most half SE3Control's on each
+    run (measured 0.45, 0.32, 0.09, 0.07; benchmarks/rotorpy_compare.py, docs/design.md)."""
+    pytest.importorskip("rotorpy", reason="RotorPy is an extra: pip install 'quadmpc[rotorpy]'")
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from rotorpy_compare import compare
+    res = compare(["robust"], t_final=10.0)
+    assert len(res) == 4
+    for key, row in res.items():
+        assert row["ratio"]["robust"] <= 0.5, (key, row)
+
+
+def test_the_report_shows_robust_beside_the_paper():
+    from quadmpc.report import cells_above_paper, report_controllers
+    for name in ("aggressive", "lemniscate", "acrobatic", "aggressive-disturbed"):
+        assert "robust" in report_controllers(SCENARIOS[name])
+    sc = SCENARIOS["aggressive"]
+
+    class _R:
+        status = "ok"
+        mse = {w: np.array(v) * f for (w, v), f in zip(sc.paper["proposed"].items(), (1.0, 2.0, 0.5))}
+    assert cells_above_paper(sc, _R()) == ["10-20 s x", "10-20 s y", "10-20 s z"]
