@@ -80,16 +80,24 @@ def test_every_controller_flies_in_rotorpy(name):
     from rotorpy.environments import Environment
     from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
     from rotorpy.vehicles.crazyflie_params import quad_params
+    from rotorpy.vehicles.hummingbird_params import quad_params as hummingbird
     from rotorpy.vehicles.multirotor import Multirotor
 
     from quadmpc.integrations.rotorpy import RotorPyController
     traj = ThreeDCircularTraj(center=np.array([0.0, 0.0, 1.0]), radius=np.array([0.5, 0.5, 0.0]),
                               freq=np.array([0.2, 0.2, 0.0]))
+    try:
+        ctrl = RotorPyController(quad_params, controller=name, trajectory=traj)
+    except ValueError as e:
+        # settings that cannot hold the Crazyflie up (thrust-to-weight 1.95) are refused with one
+        # line naming the setting; such a controller flies the Hummingbird here instead
+        assert "below g" in str(e) and "thrust_fraction" in str(e) and "\n" not in str(e), (name, e)
+        quad_params = hummingbird
+        ctrl = RotorPyController(quad_params, controller=name, trajectory=traj)
     f0 = traj.update(0.0)
     hover = np.sqrt(quad_params["mass"] * 9.81 / (4 * quad_params["k_eta"]))
     x0 = {"x": f0["x"], "v": f0["x_dot"], "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3),
           "wind": np.zeros(3), "rotor_speeds": np.full(4, hover)}
-    ctrl = RotorPyController(quad_params, controller=name, trajectory=traj)
     env = Environment(vehicle=Multirotor(quad_params, initial_state=x0), controller=ctrl, trajectory=traj,
                       sim_rate=100)
     out = env.run(t_final=3.0, terminate=False, plot=False, animate_bool=False, verbose=False)
