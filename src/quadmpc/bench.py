@@ -55,6 +55,7 @@ class _TimedController:
 
     def __init__(self, inner):
         self.inner, self.name, self.update_times = inner, inner.name, []
+        self.dt, self.plan_period = inner.dt, inner.plan_period   # the loop reads the rates
 
     def reset(self):
         self.inner.reset()
@@ -78,8 +79,8 @@ def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=Fa
     solves = []
     solve = ctrl.mpc.solve
 
-    def recording(*args):
-        plan = solve(*args)
+    def recording(*args, **kwargs):
+        plan = solve(*args, **kwargs)
         solves.append(plan.solve_time)
         return plan
 
@@ -210,8 +211,8 @@ def _horizon_scaling(Ns, t_final):
         times = []
         solve = mpc.solve
 
-        def recording(*args, _solve=solve, _times=times):
-            plan = _solve(*args)
+        def recording(*args, _solve=solve, _times=times, **kwargs):
+            plan = _solve(*args, **kwargs)
             _times.append(plan.solve_time)
             return plan
 

@@ -78,9 +78,9 @@ def simulate_plan_only(mpc, reference, t_final, p0=None, dt_log=0.005):
     for k in range(n_steps):
         t = k * Ts
         rpm, rate = motor_inputs_for_thrust(mpc.vehicle, x[:, 2], x[:, 3])
-        D = reference.sample_many(t + np.arange(N + 1) * Ts)[0] if tracking else None
+        extra = {"ref_derivatives": reference.sample_many(t + np.arange(N + 1) * Ts)[0]} if tracking else {}
         plan = mpc.solve(t, x[:, 0], x[:, 1], x[:, 2], x[:, 3],
-                         reference.positions(t + offsets), rpm, rate, ref_derivatives=D)
+                         reference.positions(t + offsets), rpm, rate, **extra)
         counts[plan.status] = counts.get(plan.status, 0) + 1
         positions[k * n_log:(k + 1) * n_log] = plan.evaluate(ts[k * n_log:(k + 1) * n_log])[0]
         x = x @ mpc.A.T + plan.first_snap[:, None] * mpc.B[:, 0]  # Eq. (9)
