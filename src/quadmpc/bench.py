@@ -55,6 +55,7 @@ class _TimedController:
 
     def __init__(self, inner):
         self.inner, self.name, self.update_times = inner, inner.name, []
+        self.dt, self.plan_period = inner.dt, inner.plan_period   # the loop reads the rates
 
     def reset(self):
         self.inner.reset()

@@ -16,8 +16,11 @@ import scipy.linalg
 
 from quadmpc.vehicle import G
 
-from ._kernel import all_finite, predicted_thrust_accel, qp_axis, thrust_aligned_limits, unconstrained
+from ._kernel import (all_finite, predicted_thrust_accel, propagate, qp_axis, staged_limits, thrust_aligned_limits,
+                      tracking_vector_nb, unconstrained)
 from .backends import SOLVERS
+from .ball import (BALL_TOL, coupled_violation_nb, half_space_rows, predicted_directions, solve_coupled,
+                   thrust_rate_rows, tilt_rows)
 from .constraints import accel_box, adaptive_accel_box, snap_bound
 from .fallback import invalid_qp_data, recover_axis, shifted
 from .model import AXES, discretize, increment_matrices, prediction_matrices
@@ -62,6 +65,7 @@ class LinearMPC:
         self.settings = settings
         N = settings.N
         self.A, self.B = discretize(settings.Ts)
+        self._B_flat = np.ascontiguousarray(self.B[:, 0])
         self.P, self.M = prediction_matrices(self.A, self.B, N)
         self.S, self.H = increment_matrices(N)
         self._Pp, self._Mp = self.P[0::4], self.M[0::4]  # Eq. (13): E selects positions
@@ -75,13 +79,17 @@ class LinearMPC:
         g2 = np.full(N, settings.g2)
         g2[0] = settings.g2_first                         # Table 2
         self._g1, self._g2 = g1, g2
-        G1Pp = g1[:, None] * self._Pp
-        self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+        self._tracking = settings.cost == "reference"
+        if self._tracking:
+            self._reference_cost(settings, g2)
+        else:
+            G1Pp = g1[:, None] * self._Pp
+            self.hessian = 2.0 * (self._Pp.T @ G1Pp + self.S.T @ (g2[:, None] * self.S))  # Eq. (21)
+            # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
+            self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
+            self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
+            self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self.hessian = 0.5 * (self.hessian + self.hessian.T)
-        # q = -2 Pp' G1 (Gamma - Mp x) + 2 S' G2 H u(k-1), Eq. (21)
-        self._q_ref = -2.0 * G1Pp.T                        # (N, N), times Gamma
-        self._q_x = 2.0 * G1Pp.T @ self._Mp                # (N, 4), times x(k)
-        self._q_u = 2.0 * self.S.T @ (g2 * self.H)         # (N,), times u(k-1)
         self._q_ref, self._q_x = np.ascontiguousarray(self._q_ref), np.ascontiguousarray(self._q_x)
         rows = [self._Pa, np.eye(N)] + ([self._Pj] if self._has_jerk else [])
         self.constraint_matrix = np.vstack(rows)
@@ -92,6 +100,13 @@ class LinearMPC:
         self._K_u = -scipy.linalg.cho_solve(chol, self._q_u)       # (N,), times u(k-1)
         self._K_ref, self._K_x = np.ascontiguousarray(self._K_ref), np.ascontiguousarray(self._K_x)
         lo, hi = accel_box(vehicle, settings)
+        top = hi[2] + G if settings.box == "fixed" else settings.thrust_fraction * vehicle.thrust_max / vehicle.mass
+        if top < G:   # the box's highest thrust acceleration cannot carry the weight
+            what = "thrust_fraction" if settings.box != "fixed" else "thrust_fraction and box_shares[2]"
+            raise ValueError(f"{what}: {settings.thrust_fraction:g} of {vehicle.name}'s thrust"
+                             f"{'' if settings.box != 'fixed' else f' times {settings.box_shares[2]:.3g}'} gives an "
+                             f"acceleration box whose top is {top:.3g} m/s^2, below g: the MPC could not hold the "
+                             f"vehicle up")
         if hi[2] <= lo[2]:
             raise ValueError("box_shares: sz * thrust_fraction * thrust_max is below thrust_min")
         self._accel_lo, self._accel_hi = np.tile(lo, (N, 1)), np.tile(hi, (N, 1))  # per stage
@@ -110,12 +125,60 @@ class LinearMPC:
             self._solvers.append(backend)
         self.reset()
 
+    def _reference_cost(self, st, g2):
+        """Hessian and linear-term maps of the reference feed-forward cost (``cost="reference"``).
+
+        Per axis, with X = P U + M x(k) (Eq. 12) stacked stage by stage as [p, v, a, j], the
+        reference's states R at the same stages and its mean snaps U_ref::
+
+            J = (X - R)' W (X - R) + w_snap |U - U_ref|^2 + |S (U - U_ref) + H d|^2_G2
+
+        with W block diagonal (stage weights diag(g1, w_vel, w_acc, w_jerk), the last block per
+        ``terminal``) and d = u(k-1) - u_ref(k-1), the previous snap's deviation from the
+        reference's. So H = 2 (P' W P + w_snap I + S' G2 S) and
+        q = q_x x(k) + [q_R, q_Uref] [R; U_ref] + q_u d, the shape of Eq. (21)'s q with a longer
+        reference vector (the same compiled shortcut and QP vectors serve both costs).
+        """
+        N = st.N
+        stage = np.diag([st.g1, st.w_vel, st.w_acc, st.w_jerk])
+        last = stage.copy()
+        if st.terminal == "lqr":   # the infinite-horizon cost-to-go of the stage cost
+            last = last + scipy.linalg.solve_discrete_are(self.A, self.B, stage, np.array([[st.w_snap]]))
+        else:
+            last[0, 0] = st.g1_terminal
+        W = scipy.linalg.block_diag(*([stage] * (N - 1) + [last]))
+        self._terminal_weight = last
+        G2S = g2[:, None] * self.S
+        WP = W @ self.P
+        self.hessian = 2.0 * (self.P.T @ WP + st.w_snap * np.eye(N) + self.S.T @ G2S)
+        q_R = -2.0 * WP.T                                              # (N, 4N), times R
+        q_U = -2.0 * (st.w_snap * np.eye(N) + self.S.T @ G2S)           # (N, N), times U_ref
+        self._q_ref = np.hstack([q_R, q_U])                            # (N, 5N), times [R; U_ref]
+        self._q_x = 2.0 * WP.T @ self.M                                # (N, 4), times x(k)
+        self._q_u = 2.0 * self.S.T @ (g2 * self.H)                     # (N,), times d
+
+    def tracking_vector(self, ref_derivatives):
+        """The reference vector of the feed-forward cost, (5N, 3), and the reference's mean
+        snaps (N, 3), from ``ref_derivatives`` (5, N+1, 3): position ... snap at t + k Ts,
+        k = 0 ... N (``reference.sample_many``; the snap row is not used). Rows 4i ... 4i+3
+        are [p, v, a, j] at t + (i+1) Ts (Eq. 12's stacking); rows 4N + i the mean snap over
+        [t + i Ts, t + (i+1) Ts], exactly (j(t + (i+1) Ts) - j(t + i Ts)) / Ts."""
+        N, Ts = self.settings.N, self.settings.Ts
+        D = np.asarray(ref_derivatives, dtype=float)
+        if D.shape != (5, N + 1, 3):
+            raise ValueError(f"ref_derivatives: expected shape (5, {N + 1}, 3), got {D.shape}")
+        out = np.empty((5 * N, 3))
+        if not tracking_vector_nb(D, Ts, out):   # the stacking of this docstring, compiled
+            raise NonFiniteInput("MPC input ref_derivatives: must be finite")
+        return out, out[4 * N:]
+
     def reset(self):
         """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
         self._prev_snaps = None
         self._prev_states = None
         self._no_states = np.zeros((self.settings.N + 1, 3, 4))
         self._u_prev = np.zeros(3)
+        self._u_ref_prev = None
         self.n_failures = 0
         self.n_solves = 0
         for backend in self._solvers:
@@ -140,12 +203,17 @@ class LinearMPC:
         if st.box == "fixed" and st.snap_box == "isotropic":
             return self._accel_lo, self._accel_hi, np.full((st.N, 3), S)
         c = self.predicted_thrust_accel(ref_positions)
-        lo, hi = ((self._accel_lo, self._accel_hi) if st.box == "fixed"
+        lo, hi = ((self._accel_lo, self._accel_hi) if st.box in ("fixed", "ball")
                   else adaptive_accel_box(self.vehicle, st, c))
         if st.snap_box == "isotropic":
             return lo, hi, np.full((st.N, 3), S)
         limits = np.empty_like(c)
-        thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
+        if st.snap_box == "staged":   # Eq. (19) at each stage's predicted thrust
+            v, have = self.vehicle, self._prev_states is not None
+            staged_limits(c, self._prev_states if have else self._no_states, have, G, v.k_f, v.mass, v.k_m,
+                          v.omega_min, v.omega_max, st.rotation_share * self._alpha_max, limits)
+        else:
+            thrust_aligned_limits(c, S, st.rotation_share * self._alpha_max, limits)
         return lo, hi, limits
 
     def jerk_bounds(self, ref_positions):
@@ -156,8 +224,21 @@ class LinearMPC:
         n = np.maximum(np.sqrt(np.sum(c * c, axis=1)), self.vehicle.thrust_min / self.vehicle.mass)
         return np.repeat((self.settings.rate_limit * n)[:, None], 3, axis=1)
 
+    def _cost_inputs(self, ref_positions, ref_derivatives):
+        """The reference vector and u(k-1) term of q (Eq. 21's Gamma and u(k-1), or the
+        feed-forward cost's [R; U_ref] and d), and the reference's first mean snap (None)."""
+        if not self._tracking:
+            return ref_positions, self._u_prev, None
+        if ref_derivatives is None:
+            raise ValueError("ref_derivatives: the 'reference' cost needs the reference's derivatives over the horizon")
+        vec, u_ref = self.tracking_vector(ref_derivatives)
+        # the first solve: u(k-1) = 0 (the reset state, a vehicle at rest) against the reference's
+        # first mean snap, so the first increment is u(k) itself
+        u_ref_prev = u_ref[0] if self._u_ref_prev is None else self._u_ref_prev
+        return vec, self._u_prev - u_ref_prev, u_ref[0].copy()
+
     def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
-                   jerk_half_width=None):
+                   jerk_half_width=None, ref_derivatives=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
 
         Parameters as in :meth:`solve`; ``snap_half_width`` is S, m/s^4, a number or per
@@ -168,8 +249,9 @@ class LinearMPC:
         accel_hi = self._accel_hi if accel_hi is None else accel_hi
         N = self.settings.N
         x = np.stack([p, v, a, j], axis=1)                               # (3, 4)
-        gamma = np.asarray(ref_positions, dtype=float).T                 # (3, N)
-        q = gamma @ self._q_ref.T + x @ self._q_x.T + self._u_prev[:, None] * self._q_u
+        cost_ref, u_prev, _ = self._cost_inputs(ref_positions, ref_derivatives)
+        gamma = np.asarray(cost_ref, dtype=float).T                      # (3, N) or (3, 5N)
+        q = gamma @ self._q_ref.T + x @ self._q_x.T + u_prev[:, None] * self._q_u
         a_free = x @ self._Ma.T                                          # (3, N)
         n_rows = 2 * N if jerk_half_width is None else 3 * N
         l = np.empty((3, n_rows))
@@ -187,7 +269,8 @@ class LinearMPC:
         u[:, 2 * N:] = J - j_free
         return q, l, u
 
-    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None):
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None,
+              ref_derivatives=None, thrust_scale=None):
         """Plan the next N snaps per axis from the current state.
 
         Parameters
@@ -206,6 +289,14 @@ class LinearMPC:
             have to produce: the planned kinematic acceleration is a = c - g z_w + offset,
             so the acceleration bounds, which bound the thrust acceleration c, shift by it
             (``proposed-dob``; docs/design.md "Disturbance observer").
+        ref_derivatives : array_like, shape (5, N+1, 3), optional
+            The reference's position ... snap at t, t + Ts, ..., t + N Ts (world frame;
+            ``reference.sample_many``): needed by the feed-forward cost (``cost="reference"``),
+            ignored otherwise.
+        thrust_scale : float, optional
+            The thrust is this times the vehicle model's (a mass or thrust-coefficient error as
+            estimated by ``robust``): the bounds on the thrust acceleration (the box, the ball,
+            the thrust rate, Eq. 19) scale by it. Default 1.
 
         Returns
         -------
@@ -216,25 +307,30 @@ class LinearMPC:
         x, ref, rpm, rate = _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N)
         S_half, _, _ = snap_bound(self.vehicle, rpm, rate)
         lo, hi, S_stage = self.stage_bounds(ref, S_half)
+        scale = 1.0 if thrust_scale is None else float(thrust_scale)
+        if scale != 1.0:   # the bounds on c = a + g z_w scale with the thrust
+            gz = np.array([0.0, 0.0, G])
+            lo, hi, S_stage = (lo + gz) * scale - gz, (hi + gz) * scale - gz, S_stage * scale
         J_stage = self.jerk_bounds(ref) if self._has_jerk else self._no_jerk
+        off = np.zeros(3) if accel_offset is None else np.asarray(accel_offset, dtype=float)
         if accel_offset is not None:
-            off = np.asarray(accel_offset, dtype=float)
             lo, hi = lo + off, hi + off
+        cost_ref, u_prev, u_ref0 = self._cost_inputs(ref, ref_derivatives)
         snaps = np.empty((N, 3))
         todo = range(3)
         axis_status, iterations = ["solved"] * 3, [0] * 3
         if self.settings.shortcut:
             # Without an active constraint the unconstrained minimiser is the exact solution.
             free = np.empty(3, dtype=np.bool_)
-            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, ref, x,
-                          self._u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
+            unconstrained(self._K_ref, self._K_x, self._K_u, self._Pa, self._Ma, lo, hi, S_stage, cost_ref, x,
+                          u_prev, snaps, free, self._Pj, self._Mj, J_stage, self._has_jerk)
             todo = [i for i in range(3) if not free[i]]
         failed = []
         if todo:  # the vectors of the axes the shortcut did not settle (compiled qp_vectors)
             n_rows = self.constraint_matrix.shape[0]
             q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
             for i in todo:
-                qp_axis(i, x, ref, self._u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
+                qp_axis(i, x, cost_ref, u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi,
                         S_stage, q[i], l[i], u[i], self._Mj, J_stage)
             valid = (np.isfinite(q).all(axis=1) & ~np.isnan(l).any(axis=1) & ~np.isnan(u).any(axis=1)
                      & ~(l > u).any(axis=1))
@@ -262,17 +358,62 @@ class LinearMPC:
                                      relax=not bad)
             snaps[:, i] = U
             failed.append(status)
+        if self.settings.box == "ball" and not failed:
+            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale)
+            if status:
+                failed.append(status)
 
         self.n_solves += 1
         self.n_failures += len(failed)
         self._prev_snaps = snaps.copy()
         self._u_prev = snaps[0].copy()
+        if self._tracking:
+            self._u_ref_prev = u_ref0
         plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
                            len(failed), tuple(axis_status), tuple(iterations),
                            time.perf_counter() - t_start, lo, hi, S_half, S_stage,
                            J_stage if self._has_jerk else None)
         self._prev_states = plan._states   # its c one step on bounds the next solve's stages
         return plan
+
+
+    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale=1.0):
+        """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball
+        (or a thrust-rate or tilt row), replace it (in place) by the coupled QP's solution
+        (:mod:`.ball`). Returns "" or the status of a failed coupled solve (the per-axis plan is
+        kept)."""
+        st, v = self.settings, self.vehicle
+        Tm = scale * st.thrust_fraction * v.thrust_max / v.mass
+        mass = v.mass / scale   # the thrust-rate rows of a thrust ``scale`` times the model's
+        have = self._prev_states is not None
+        prev = self._prev_states if have else self._no_states
+        tilted = st.max_tilt < 90.0 and not st.inverted
+        tan_tilt = float(np.tan(np.radians(st.max_tilt))) if tilted else 0.0
+        states = np.empty((st.N + 1, 3, 4))
+        propagate(x, snaps, self.A, self._B_flat, states)
+        if not coupled_violation_nb(states, ref, prev, have, st.Ts, G, off, Tm, st.thrust_rate_share, v.k_f, mass,
+                                    v.k_m, v.omega_min, v.omega_max, tan_tilt, tilted, BALL_TOL * Tm):
+            return ""
+        dirs, mags = predicted_directions(ref, prev if have else None, st.Ts, G, off, magnitudes=True)
+        A, b = half_space_rows(dirs, self._Pa, self._Ma, x, G, off, Tm)
+        lo_rows = np.full(A.shape[0], -np.inf)
+        if st.thrust_rate_share > 0.0:   # the motors' thrust rate (.ball.thrust_rate_rows)
+            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, v, st.thrust_rate_share, mass)
+            A, b, lo_rows = np.vstack([A, Aj]), np.concatenate([b, uj]), np.concatenate([lo_rows, lj])
+        if tilted:   # the tilt half-spaces (.ball.tilt_rows)
+            At, bt = tilt_rows(ref, prev if have else None, st.Ts, G, off, self._Pa, self._Ma, x, tan_tilt)
+            A, b = np.vstack([A, At]), np.concatenate([b, bt])
+            lo_rows = np.concatenate([lo_rows, np.full(len(bt), -np.inf)])
+        N, n_rows = st.N, self.constraint_matrix.shape[0]
+        q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
+        for i in range(3):
+            qp_axis(i, x, cost_ref, u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi, S_stage, q[i],
+                    l[i], u[i], self._Mj, J_stage)
+        U, ok, text = solve_coupled(self.hessian, q, self.constraint_matrix, l, u, A, b, st.max_iter, lo_rows)
+        if not ok:
+            return f"thrust ball: {text} -> per-axis plan"
+        snaps[:] = U
+        return ""
 
 
 def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):

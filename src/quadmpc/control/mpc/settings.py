@@ -42,13 +42,17 @@ class MPCSettings:
     box : str
         "fixed": the same acceleration box at every stage, shares ``box_shares``;
         "adaptive": per stage, shares fitted around a predicted thrust acceleration
-        (:func:`adaptive_accel_box`), still with every corner producible.
+        (:func:`adaptive_accel_box`), still with every corner producible; "ball": the thrust
+        magnitude itself, |c| <= thrust_fraction * thrust_max / m, linearised per stage about
+        the predicted thrust direction (:mod:`.ball`; the axes' QPs are coupled where it binds).
     snap_box : str
         "isotropic": every axis's snap within +-S of Eq. (19); "thrust-aligned": per stage
         and axis ``S |d_i| + S_rot sqrt(1 - d_i^2)`` with ``d`` the predicted thrust
         direction -- Eq. (19) bounds the snap along the thrust, the rest is the thrust
         turning, bounded by ``S_rot = |c| rotation_share * alpha_max`` (docs/design.md
-        "Snap box").
+        "Snap box"). "staged": "thrust-aligned" with Eq. (19)'s S evaluated per stage at the
+        motor speeds and rates of the predicted thrust (:func:`staged_snap_bounds`) instead of
+        the current ones for the whole horizon.
     rotation_share : float
         Share of the largest roll/pitch angular acceleration the rotors can give that the
         plan may ask of the thrust direction (thrust-aligned snap box).
@@ -80,6 +84,33 @@ class MPCSettings:
         OSQP Ruiz-equilibration iterations (the condensed Hessian is badly scaled).
     warm_start : bool
         Start each solve from the previous solution shifted by one step.
+    cost : str
+        "increment" (default): Eq. (15) as printed, G1 on the position error and G2 on the
+        snap increments ``u(k+i) - u(k+i-1)``. "reference": the reference feed-forward cost
+        (docs/design.md "Robust controller"): with the reference's own states
+        ``r = [p, v, a, j]`` at the stage times and its mean snap per interval ``u_ref``
+        (exact, from the reference's jerk), the cost is the deviation of the whole predicted
+        state from ``r`` (weights ``g1, w_vel, w_acc, w_jerk``; the last stage's per
+        ``terminal``), ``w_snap (u - u_ref)^2`` and G2 on the increments' deviation from the
+        reference's, ``(u(k+i) - u_ref(k+i)) - (u(k+i-1) - u_ref(k+i-1))``. A feasible
+        reference is then tracked with no floor: G2 only damps corrections. Off by default.
+    w_vel, w_acc, w_jerk : float
+        Stage weights on the velocity (s^2/m^2), acceleration (s^4/m^2) and jerk (s^6/m^2)
+        deviation from the reference ("reference" cost only).
+    w_snap : float
+        Weight on the snap's deviation from the reference's mean snap, s^8/m^2 ("reference"
+        cost only).
+    terminal : str
+        Weight of the last stage ("reference" cost only): "g1" (``g1_terminal`` on the
+        position, the stage weights on the rest) or "lqr" (the stage weights plus the
+        infinite-horizon cost-to-go of the stage cost, the discrete Riccati solution, so the
+        unconstrained plan is the LQR tracker of the reference; needs ``w_snap > 0``).
+    thrust_rate_share : float
+        With ``box="ball"``: the share of the motors' largest thrust rate the plan may use
+        along its thrust (:func:`.ball.thrust_rate_rows`); 0 (default): no such bound.
+    max_tilt : float
+        With ``box="ball"`` in upright flight: the largest tilt of the planned thrust, degrees,
+        along its predicted heading (:func:`.ball.tilt_rows`); 90 (default): none.
 
     Notes
     -----
@@ -116,6 +147,14 @@ class MPCSettings:
     polish_refine_iter: int = 30
     scaling: int = 10
     warm_start: bool = True
+    cost: str = "increment"
+    w_vel: float = 0.0
+    w_acc: float = 0.0
+    w_jerk: float = 0.0
+    w_snap: float = 0.0
+    terminal: str = "g1"
+    thrust_rate_share: float = 0.0
+    max_tilt: float = 90.0
 
     def __post_init__(self):
         def number(name, positive=True):
@@ -148,6 +187,8 @@ class MPCSettings:
             number(name)
         number("eps_rel", positive=False)
         number("rate_limit", positive=False)
+        for name in ("w_vel", "w_acc", "w_jerk", "w_snap", "thrust_rate_share"):
+            number(name, positive=False)
         if self.thrust_fraction > 1.0:
             raise ValueError(f"thrust_fraction: must be <= 1, got {self.thrust_fraction}")
         integer("N", 2)
@@ -165,9 +206,20 @@ class MPCSettings:
         if math.fsum(s * s for s in shares) > 1.0 + 1e-12:
             raise ValueError(f"box_shares: norm must be <= 1 (corners producible), got {math.hypot(*shares)}")
         object.__setattr__(self, "box_shares", shares)
-        if self.snap_box not in ("isotropic", "thrust-aligned"):
-            raise ValueError(f"snap_box: expected 'isotropic' or 'thrust-aligned', got {self.snap_box!r}")
-        if self.box not in ("fixed", "adaptive"):
-            raise ValueError(f"box: expected 'fixed' or 'adaptive', got {self.box!r}")
+        if self.snap_box not in ("isotropic", "thrust-aligned", "staged"):
+            raise ValueError(f"snap_box: expected 'isotropic', 'thrust-aligned' or 'staged', got {self.snap_box!r}")
+        if self.box not in ("fixed", "adaptive", "ball"):
+            raise ValueError(f"box: expected 'fixed', 'adaptive' or 'ball', got {self.box!r}")
+        if self.cost not in ("increment", "reference"):
+            raise ValueError(f"cost: expected 'increment' or 'reference', got {self.cost!r}")
+        if self.terminal not in ("g1", "lqr"):
+            raise ValueError(f"terminal: expected 'g1' or 'lqr', got {self.terminal!r}")
+        number("max_tilt")
+        if self.max_tilt > 90.0:
+            raise ValueError(f"max_tilt: must be <= 90 degrees, got {self.max_tilt}")
+        if self.thrust_rate_share > 1.0:
+            raise ValueError(f"thrust_rate_share: must be <= 1, got {self.thrust_rate_share}")
+        if self.cost == "reference" and self.terminal == "lqr" and self.w_snap <= 0.0:
+            raise ValueError("terminal: 'lqr' needs w_snap > 0 (the Riccati cost-to-go needs a snap weight)")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver: unknown solver {self.solver!r} (known: {', '.join(SOLVERS)})")
