@@ -25,7 +25,10 @@ __all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementB
            "reference_row", "command_from_buffers", "run_compiled_step", "CHANNELS",
            "ControllerError", "AllocationError", "KERNEL_OK", "KERNEL_NONFINITE", "KERNEL_ALLOCATION",
            "KERNEL_ERRORS", "STATUS_OK", "controller_stopped", "THRUST", "SATURATED", "SOLVER_OK",
-           "SOLVE_MS", "MPC_FAILURES"]
+           "SOLVE_MS", "MPC_FAILURES", "FAULT_SINCE", "ControllerStop", "SENSOR_REASONS", "sensor_fault_code",
+           "motor_fault_code", "kernel_status", "sensor_fault_status", "motor_fault_status", "lost_status",
+           "status_kind", "FaultResponse", "FAULT_KINDS", "fault_response", "format_since", "SENSOR_FAULT_BASE",
+           "MOTOR_FAULT_BASE", "MOTOR_REASONS"]
 
 CHANNELS = ("position", "velocity", "acceleration", "attitude", "rate")
 """The measured channels of Table 6, in the order of :attr:`Measurement.valid`."""
@@ -176,14 +179,15 @@ class ReferenceRow(NamedTuple):
     Y_lead: np.ndarray
 
 
-THRUST, SATURATED, SOLVER_OK, SOLVE_MS, MPC_FAILURES = range(5)
+THRUST, SATURATED, SOLVER_OK, SOLVE_MS, MPC_FAILURES, FAULT_SINCE = range(6)
 """Slots of :attr:`CommandBuffers.scalars`."""
 
 
 class CommandBuffers(NamedTuple):
     """A :class:`Command` as the arrays a kernel writes; ``scalars`` holds, at the slots
     :data:`THRUST` ... :data:`MPC_FAILURES`, thrust (N), saturated (0/1), solver_ok (0/1),
-    solve_ms and mpc_failures."""
+    solve_ms and mpc_failures, and at :data:`FAULT_SINCE` the time (s) since which the fault
+    a stop code names has lasted (read only with such a code, :func:`kernel_status`)."""
 
     rpm: np.ndarray
     torque_B: np.ndarray
@@ -200,7 +204,7 @@ def command_buffers():
     """Fresh :class:`CommandBuffers` (the plan fields NaN, as a Command without a plan)."""
     nan3 = lambda: np.full(3, np.nan)  # noqa: E731
     return CommandBuffers(np.zeros(4), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), nan3(), nan3(),
-                          nan3(), np.array([0.0, 0.0, 1.0, np.nan, 0.0]))
+                          nan3(), np.array([0.0, 0.0, 1.0, np.nan, 0.0, np.nan]))
 
 
 def measurement_buffers():
@@ -318,6 +322,130 @@ def run_compiled_step(step, t, meas, reference, meas_buf=None, out=None):
     out = out if out is not None else command_buffers()
     code = step.kernel(float(t), mb, reference_row(reference, t, step.lead_time), step.consts, step.state, out)
     if code != KERNEL_OK:
-        cls, message = KERNEL_ERRORS[code]
-        raise cls(message)
+        if code in KERNEL_ERRORS:
+            cls, message = KERNEL_ERRORS[code]
+            raise cls(message)
+        raise ControllerStop(kernel_status(code, t, out.scalars[FAULT_SINCE]))
     return command_from_buffers(out)
+
+
+# ---------------------------------------------------------------------------------------
+# Faults: the stops a controller may choose, and what it declares it does
+# ---------------------------------------------------------------------------------------
+class ControllerStop(ControllerError):
+    """A controller ends the flight on purpose (a sensor or motor fault it will not fly
+    through); ``status`` is the flight's status, the same string in every loop."""
+
+    def __init__(self, status):
+        super().__init__(status)
+        self.status = status
+
+
+SENSOR_REASONS = ("off", "garbage", "stuck")
+"""What a controller can tell about a rejected channel: no value (``valid`` False), a value
+that is not finite or not plausible, a value that does not change while the vehicle moves.
+The words are the fault types of :mod:`quadmpc.faults` a controller would name."""
+
+SENSOR_FAULT_BASE, MOTOR_FAULT_BASE = 16, 48
+"""Kernel codes of fault stops: ``SENSOR_FAULT_BASE + 4 channel + reason``,
+``MOTOR_FAULT_BASE + 2 motor + reason`` (:func:`sensor_fault_code`, :func:`motor_fault_code`)."""
+_SENSOR_BASE, _MOTOR_BASE = SENSOR_FAULT_BASE, MOTOR_FAULT_BASE
+MOTOR_REASONS = ("weak", "off")
+
+
+def sensor_fault_code(channel, reason):
+    """The kernel code of a stop for a sensor fault: ``channel`` an index of
+    :data:`CHANNELS`, ``reason`` an index of :data:`SENSOR_REASONS`."""
+    return _SENSOR_BASE + 4 * channel + reason
+
+
+def motor_fault_code(motor, reason):
+    """The kernel code of a stop for a motor fault: ``motor`` 0-3, ``reason`` an index of
+    ``("weak", "off")``."""
+    return _MOTOR_BASE + 2 * motor + reason
+
+
+def format_since(t):
+    """A time as statuses print it: at least one decimal, at most three (8.0, 8.25, 8.005)."""
+    text = f"{float(t):.3f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
+def sensor_fault_status(channel, reason, since):
+    """``sensor fault: position stuck since 8.0 s``."""
+    return f"sensor fault: {CHANNELS[channel]} {SENSOR_REASONS[reason]} since {format_since(since)} s"
+
+
+def motor_fault_status(motor, reason, since):
+    """``motor fault: motor2 off since 8.0 s``."""
+    return f"motor fault: motor{motor + 1} {MOTOR_REASONS[reason]} since {format_since(since)} s"
+
+
+def lost_status(t, error):
+    """The status of a flight whose true position left the envelope around the reference:
+    ``lost at t=... s: position error ... m``."""
+    return f"lost at t={t:.3f} s: position error {error:.3g} m"
+
+
+def kernel_status(code, t, since):
+    """The status string of a kernel's non-OK ``code`` at ``t`` (s); ``since`` (s) is
+    ``out.scalars[FAULT_SINCE]`` for a fault stop."""
+    code = int(code)
+    if code in KERNEL_ERRORS:
+        return controller_stopped(t, KERNEL_ERRORS[code][1])
+    if _SENSOR_BASE <= code < _SENSOR_BASE + 4 * len(CHANNELS) and (code - _SENSOR_BASE) % 4 < len(SENSOR_REASONS):
+        return sensor_fault_status((code - _SENSOR_BASE) // 4, (code - _SENSOR_BASE) % 4, since)
+    if _MOTOR_BASE <= code < _MOTOR_BASE + 8:
+        return motor_fault_status((code - _MOTOR_BASE) // 2, (code - _MOTOR_BASE) % 2, since)
+    return controller_stopped(t, f"unknown kernel code {code}")
+
+
+def status_kind(status):
+    """The kind a campaign counts a status by: ``"ok"``, ``"lost"``, ``"diverged"``,
+    ``"non-finite state"``, ``"controller stopped"``, ``"error"``, or for a fault stop its
+    fault (``"sensor fault: position stuck"``, ``"motor fault: motor1 off"``)."""
+    if status == STATUS_OK:
+        return STATUS_OK
+    if status.startswith(("sensor fault: ", "motor fault: ")):
+        return status.split(" since ")[0]
+    for sep in (" at t=", ":"):
+        if sep in status:
+            return status.split(sep)[0]
+    return status
+
+
+class FaultResponse(NamedTuple):
+    """What a controller does about one kind of fault (docs/design.md "Faults").
+
+    Attributes
+    ----------
+    action : str
+        ``"predict"``: it rejects the channel and flies on a prediction of it;
+        ``"degrade"``: it flies on with the fault (it does not detect it, or needs no
+        action), tracking worse; ``"stop"``: it ends the flight with a named status.
+    stop_after : float, s
+        ``"predict"``: it stops after predicting this long without the channel
+        (``inf``: never); ``"stop"``: after this long from the fault's start.
+    note : str
+        How: the prediction used, why it degrades, what it names.
+    """
+
+    action: str
+    stop_after: float = float("inf")
+    note: str = ""
+
+
+FAULT_KINDS = tuple((c, k) for c in CHANNELS for k in ("stuck", "garbage", "delayed", "off")) + (
+    ("motor", "weak"), ("motor", "off"))
+"""Every (unit, type) a controller declares a response to; the motors as one unit ``"motor"``."""
+
+
+def fault_response(controller, unit, kind):
+    """The :class:`FaultResponse` ``controller`` declares for a fault of ``unit`` (a channel
+    or ``motor1``-``motor4``) and type ``kind``, or None if it declares none. A controller
+    declares its responses as ``fault_responses``, a mapping ``(unit, kind) -> FaultResponse``
+    over :data:`FAULT_KINDS`."""
+    table = getattr(controller, "fault_responses", None)
+    if table is None:
+        return None
+    return table.get(("motor" if unit.startswith("motor") else unit, kind))

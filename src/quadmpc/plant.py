@@ -18,6 +18,10 @@ Dynamics, with T and tau from the actual motor speeds through D (Eqs. 3-4)::
 
 Eq. (1) writes a second derivative; see docs/design.md "Motor model" for why the
 first-order reading is used. The plant is a pure function; time is the simulator's.
+
+A motor fault (:mod:`quadmpc.faults`: ``weak``, ``off``) scales that motor's thrust and drag
+coefficients, i.e. its column of D: the wrench is D diag(s) omega^2 with s_i the share the
+motor keeps (:meth:`Plant.set_motor_scale`; the controller's model is not changed).
 """
 from __future__ import annotations
 
@@ -34,7 +38,8 @@ from .vehicle import G
 
 __all__ = ["P", "V", "Q", "W", "RPM", "STATE_SIZE", "Disturbance", "NO_DISTURBANCE",
            "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window",
-           "PlantConstants", "plant_constants", "rk4_steps", "acceleration_nb"]
+           "PlantConstants", "plant_constants", "rk4_steps", "acceleration_nb", "ForceWindow", "motor_mixer",
+           "motor_mixer_nb"]
 
 P, V, Q, W, RPM = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 STATE_SIZE = 17
@@ -62,17 +67,47 @@ class Disturbance:
     def torque(self, t):
         return _ZERO3 if self.torque_B is None else np.asarray(self.torque_B(t), dtype=float)
 
+    def samples(self, ts):
+        """(force, torque), each of shape ``ts.shape + (3,)``, at the times of the array ``ts``
+        (s): ``force(t)`` and ``torque(t)`` elementwise, in one vectorised call for a callable
+        that offers ``many(ts)`` (:class:`ForceWindow`, ``SampledTorqueNoise``)."""
+        ts = np.asarray(ts, dtype=float)
+        return self._many(self.force_W, ts), self._many(self.torque_B, ts)
+
+    @staticmethod
+    def _many(fn, ts):
+        if fn is None:
+            return np.zeros(ts.shape + (3,))
+        many = getattr(fn, "many", None)
+        if many is not None:
+            return np.asarray(many(ts), dtype=float)
+        return np.array([np.asarray(fn(float(t)), dtype=float) for t in ts.ravel()]).reshape(ts.shape + (3,))
+
 
 NO_DISTURBANCE = Disturbance()
 
 
+class ForceWindow:
+    """A constant world-frame force applied for ``t_on <= t < t_off`` (Sec. 4.2.4): a callable
+    ``t -> (3,)`` N, and :meth:`many` for an array of times."""
+
+    def __init__(self, force_W, t_on, t_off):
+        self.f = np.asarray(force_W, dtype=float)
+        self.t_on, self.t_off = float(t_on), float(t_off)
+
+    def __call__(self, t):
+        return self.f if self.t_on <= t < self.t_off else _ZERO3
+
+    def many(self, ts):
+        """The force at each time of the array ``ts``, shape ``ts.shape + (3,)``."""
+        ts = np.asarray(ts, dtype=float)
+        on = (self.t_on <= ts) & (ts < self.t_off)
+        return np.where(on[..., None], self.f, 0.0)
+
+
 def constant_force_window(force_W, t_on, t_off):
     """A constant world-frame force applied for ``t_on <= t < t_off`` (Sec. 4.2.4)."""
-    f = np.asarray(force_W, dtype=float)
-
-    def force(t):
-        return f if t_on <= t < t_off else _ZERO3
-    return force
+    return ForceWindow(force_W, t_on, t_off)
 
 
 def make_state(p=(0, 0, 0), v=(0, 0, 0), R=None, q=None, w=(0, 0, 0), rpm=None, vehicle=None):
@@ -92,10 +127,12 @@ def make_state(p=(0, 0, 0), v=(0, 0, 0), R=None, q=None, w=(0, 0, 0), rpm=None, 
     return x
 
 
-def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE):
-    """Time derivative of the state ``x`` under motor commands ``rpm_cmd`` (RPM)."""
+def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE, mixer=None):
+    """Time derivative of the state ``x`` under motor commands ``rpm_cmd`` (RPM); ``mixer``
+    replaces the vehicle's D (a motor fault's)."""
     q, w, rpm = x[Q], x[W], x[RPM]
-    wrench = vehicle.mixer @ (rpm * rpm)                     # Eq. (3): [tau_x, tau_y, tau_z, T]
+    D = vehicle.mixer if mixer is None else mixer
+    wrench = D @ (rpm * rpm)                                 # Eq. (3): [tau_x, tau_y, tau_z, T]
     R = quat_to_rot(q)
     J = vehicle.inertia
     dx = np.empty(STATE_SIZE)
@@ -114,12 +151,12 @@ def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE):
     return dx
 
 
-def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE):
+def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE, mixer=None):
     """One classical Runge-Kutta step; the quaternion is re-normalised onto S^3 (so R on SO(3))."""
-    k1 = state_derivative(t, x, rpm_cmd, vehicle, disturbance)
-    k2 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k1, rpm_cmd, vehicle, disturbance)
-    k3 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k2, rpm_cmd, vehicle, disturbance)
-    k4 = state_derivative(t + dt, x + dt * k3, rpm_cmd, vehicle, disturbance)
+    k1 = state_derivative(t, x, rpm_cmd, vehicle, disturbance, mixer)
+    k2 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k1, rpm_cmd, vehicle, disturbance, mixer)
+    k3 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k2, rpm_cmd, vehicle, disturbance, mixer)
+    k4 = state_derivative(t + dt, x + dt * k3, rpm_cmd, vehicle, disturbance, mixer)
     xn = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     xn[Q] /= np.linalg.norm(xn[Q])
     np.clip(xn[RPM], vehicle.omega_min, vehicle.omega_max, out=xn[RPM])
@@ -127,6 +164,11 @@ def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE):
 
 
 PLANT_BACKENDS = ("numba", "numpy")
+
+
+def motor_mixer(D, scale):
+    """D with column i scaled by ``scale[i]`` (a motor keeping that share of its thrust and drag)."""
+    return np.asarray(D, dtype=float) * np.asarray(scale, dtype=float)[None, :]
 
 
 class PlantConstants(NamedTuple):
@@ -181,10 +223,25 @@ class Plant:
             raise ValueError(f"plant backend: expected one of {PLANT_BACKENDS}, got {backend!r}")
         self.vehicle, self.dt, self.disturbance = vehicle, float(dt), disturbance
         self.backend = backend
-        v = vehicle
         self.constants = plant_constants(vehicle)
+        self._nominal = self.constants
         self._quiet = disturbance.force_W is None and disturbance.torque_B is None
         self._zeros = {}
+        self.motor_scale = np.ones(4)
+
+    def set_motor_scale(self, scale):
+        """Each motor's share of its thrust and drag coefficients from now on (4,), 1 = healthy
+        (a motor fault, :mod:`quadmpc.faults`): the columns of D scaled."""
+        scale = np.asarray(scale, dtype=float)
+        if np.array_equal(scale, self.motor_scale):
+            return
+        self.motor_scale = scale.copy()
+        self.constants = self._nominal._replace(D=motor_mixer(self._nominal.D, scale))
+
+    @property
+    def mixer(self):
+        """The D of Eq. (3) the plant flies now (the vehicle's, with the motor scale)."""
+        return self.constants.D
 
     def disturbance_samples(self, t, n):
         """Force and torque at the RK4 stage times t + i dt / 2, i = 0..2n."""
@@ -202,14 +259,14 @@ class Plant:
         """``n`` physics steps from ``(t, x)`` with the motor command held."""
         if self.backend == "numpy":
             for i in range(n):
-                x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance)
+                x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance, self.mixer)
             return x
         f, tau = self.disturbance_samples(t, n)
         return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
                          f, tau, *self.constants)
 
     def derivative(self, t, x, rpm_cmd):
-        return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance)
+        return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance, self.mixer)
 
     def step(self, t, x, rpm_cmd):
         return self.advance(t, x, rpm_cmd, 1)
@@ -219,7 +276,7 @@ class Plant:
         Eq. (5), T R z_b / m - g z_w plus the external force."""
         v = self.vehicle
         rpm = x[RPM]
-        T = float(v.mixer[3] @ (rpm * rpm))
+        T = float(self.mixer[3] @ (rpm * rpm))
         qw, qx, qy, qz = x[Q]
         zb = np.array([2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)])
         a = (T * zb + self.disturbance.force(t)) / v.mass
@@ -322,3 +379,11 @@ def acceleration_nb(x, f, mass, D, g, out):
     out[0] = (T * (2.0 * (qx * qz + qw * qy)) + f[0]) / mass
     out[1] = (T * (2.0 * (qy * qz - qw * qx)) + f[1]) / mass
     out[2] = (T * (1.0 - 2.0 * (qx * qx + qy * qy)) + f[2]) / mass - g
+
+
+@njit(**NB)
+def motor_mixer_nb(D, scale, out):
+    """:func:`motor_mixer` into ``out`` (4, 4)."""
+    for i in range(4):
+        for j in range(4):
+            out[i, j] = D[i, j] * scale[j]

@@ -180,8 +180,9 @@ def attitude_errors(log):
 
 
 def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
-                 plan_only=False, controller_vehicle=None, config=None):
-    """Fly one controller on scenario ``sc`` and measure it as the paper's tables do."""
+                 plan_only=False, controller_vehicle=None, config=None, faults=()):
+    """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
+    (``faults``: injected faults, :func:`quadmpc.sim.simulate`)."""
     from .control.controllers import AttitudeOnlyController
     from .control.registry import make_controller
     from .control.attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS
@@ -198,7 +199,7 @@ def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
         ctrl = make_controller(controller, nominal, mpc_overrides=sc.mpc_overrides)
     cfg = config or SimConfig(t_final=sc.t_final)
     res = simulate(vehicle, ctrl, reference, _initial_state(sc, vehicle, reference), cfg,
-                   noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed)
+                   noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed, faults=faults)
     log = res.log
     if sc.attitude_only:
         err = attitude_errors(log)

@@ -10,6 +10,10 @@ Each error is drawn uniformly within +-amplitude, independently per axis and per
 sample (docs/design.md "Observation errors"). The attitude error is a rotation
 vector in the body frame: ``R_meas = R exp(hat(delta))``. The acceleration the
 controller sees is the world-frame kinematic acceleration plus its error.
+
+Sensor faults (:mod:`quadmpc.faults`: stuck, garbage, delayed, off) act on the measurement
+after its errors, in :meth:`Sensor.measure` (the readable form) and in
+:func:`sensor_faults_nb` (the compiled loop's); docs/design.md "Faults".
 """
 from __future__ import annotations
 
@@ -19,12 +23,20 @@ import numpy as np
 from numba import njit
 
 from ._nbvec import NB
-from .interfaces import Measurement
+from .faults import DELAYED, GARBAGE, GARBAGE_SCALE, OFF, STUCK, fault_tables
+from .interfaces import CHANNELS, Measurement
 from .plant import P, Q, V, W
 from .so3 import exp_so3, exp_so3_nb, quat_to_rot
 
 __all__ = ["Measurement", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41", "Sensor",
-           "SampledTorqueNoise", "rng_streams", "measure_nb"]
+           "SampledTorqueNoise", "rng_streams", "measure_nb", "sensor_faults_nb", "GARBAGE_DRAWS",
+           "garbage_stream", "pack_measurement"]
+
+GARBAGE_DRAWS = 4 * len(CHANNELS)
+"""Uniforms a flight with a garbage fault draws per measured step (4 per channel: NaN or
+not, then three values), from its own stream (:func:`garbage_stream`)."""
+_WIDTH = 9
+"""Values per channel in the packed form (the attitude's 9; the others use 3)."""
 
 
 @dataclass(frozen=True)
@@ -75,30 +87,88 @@ def rng_streams(seed, n):
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
 
 
-class Sensor:
-    """Turns the true state into a :class:`Measurement` with seeded uniform errors."""
+def garbage_stream(seed):
+    """The generator of a flight's garbage values: the third stream of ``seed``
+    (:func:`rng_streams`; the first is the observation errors', the second the torque noise's)."""
+    return rng_streams(seed, 3)[2]
 
-    def __init__(self, noise=NO_NOISE, rng=None):
+
+def pack_measurement(p, v, a, R, w, out=None):
+    """The five channels as a (5, 9) array (p, v, a and w in the first 3 columns, R row by row)."""
+    out = np.zeros((len(CHANNELS), _WIDTH)) if out is None else out
+    out[0, :3], out[1, :3], out[2, :3], out[3], out[4, :3] = p, v, a, np.asarray(R).reshape(9), w
+    return out
+
+
+class Sensor:
+    """Turns the true state into a :class:`Measurement` with seeded uniform errors and,
+    optionally, sensor faults.
+
+    Parameters
+    ----------
+    noise : ObservationNoise
+    rng : numpy Generator of the observation errors
+    faults : sequence of Fault or str, optional
+        Sensor faults (:mod:`quadmpc.faults`; motor faults are the plant's and ignored here).
+    dt : float, s
+        The attitude step, which turns fault times into steps (``t = k dt``).
+    garbage_rng : numpy Generator, optional
+        Of the garbage values (default :func:`garbage_stream` of seed 0).
+    """
+
+    def __init__(self, noise=NO_NOISE, rng=None, faults=(), dt=5e-3, garbage_rng=None):
         self.noise = noise
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.dt = float(dt)
+        tab = fault_tables([f for f in faults or () if getattr(f, "is_sensor", True)], self.dt)
+        self.faults = tab if len(tab.s_unit) else None
+        if self.faults is not None:
+            self.garbage_rng = garbage_rng if garbage_rng is not None else garbage_stream(0)
+            self._hold = np.zeros((len(CHANNELS), _WIDTH))
+            self._ring = np.zeros((tab.n_ring, len(CHANNELS), _WIDTH))
 
     def measure(self, t, x, a_true):
         R = quat_to_rot(x[Q])
         p, v, w, a = x[P].copy(), x[V].copy(), x[W].copy(), np.array(a_true, dtype=float)
         n = self.noise
-        if n.is_zero:
+        if not n.is_zero:
+            # 15 uniforms per measured step, in this order; the compiled loop draws the whole
+            # flight's block at once from the same generator (row k = step k, C order)
+            e = self.rng.uniform(-1.0, 1.0, size=15)
+            p, v, a = p + n.position * e[0:3], v + n.velocity * e[3:6], a + n.acceleration * e[6:9]
+            R, w = R @ exp_so3(n.attitude * e[9:12]), w + n.rate * e[12:15]
+        if self.faults is None:
             return Measurement(t, p, v, a, R, w)
-        # 15 uniforms per measured step, in this order; the compiled loop draws the whole
-        # flight's block at once from the same generator (row k = step k, C order)
-        e = self.rng.uniform(-1.0, 1.0, size=15)
-        return Measurement(
-            t,
-            p + n.position * e[0:3],
-            v + n.velocity * e[3:6],
-            a + n.acceleration * e[6:9],
-            R @ exp_so3(n.attitude * e[9:12]),
-            w + n.rate * e[12:15],
-        )
+        return self._faulty(int(round(t / self.dt)), t, pack_measurement(p, v, a, R, w))
+
+    def _faulty(self, k, t, vals):
+        """The measurement ``vals`` (packed) of step ``k`` with the active faults applied."""
+        tab = self.faults
+        g = self.garbage_rng.uniform(-1.0, 1.0, size=GARBAGE_DRAWS) if tab.garbage else None
+        self._ring[k % tab.n_ring] = vals     # what a delayed channel reads later
+        if k == 0:
+            self._hold[:] = vals
+        out, valid = vals.copy(), np.ones(len(CHANNELS), dtype=bool)
+        for c, kind, k0, k1, d in zip(tab.s_unit, tab.s_kind, tab.s_k0, tab.s_k1, tab.s_delay):
+            if not k0 <= k < k1:
+                continue
+            if kind == STUCK:           # the last value it gave
+                out[c] = self._hold[c]
+            elif kind == DELAYED:       # the value of d steps ago (of step 0 before that)
+                out[c] = self._ring[max(k - d, 0) % tab.n_ring, c]
+            elif kind == OFF:
+                out[c], valid[c] = np.nan, False
+            elif kind == GARBAGE:
+                u = g[4 * c:4 * c + 4]
+                if u[0] < 0.0:
+                    out[c] = np.nan
+                elif c == 3:            # the attitude: a random rotation
+                    out[c] = exp_so3(GARBAGE_SCALE[c] * u[1:4]).reshape(9)
+                else:
+                    out[c, :3] = GARBAGE_SCALE[c] * u[1:4]
+        self._hold[:] = out
+        return Measurement(t, out[0, :3].copy(), out[1, :3].copy(), out[2, :3].copy(), out[3].reshape(3, 3).copy(),
+                           out[4, :3].copy(), valid)
 
 
 class SampledTorqueNoise:
@@ -125,6 +195,12 @@ class SampledTorqueNoise:
 
     def __call__(self, t):
         k = min(max(int(t / self.period), 0), len(self.samples) - 1)
+        return self.samples[k]
+
+    def many(self, ts):
+        """The torque at each time of the array ``ts`` (..., 3): ``__call__`` elementwise."""
+        ts = np.asarray(ts, dtype=float)
+        k = np.clip(np.trunc(ts / self.period), 0, len(self.samples) - 1).astype(np.int64)
         return self.samples[k]
 
 
@@ -154,3 +230,54 @@ def measure_nb(x, a_true, R, e, noisy, amp, mb):
     for i in range(3):
         for j in range(3):
             mb.R_WB[i, j] = R[i, 0] * Ex[0, j] + R[i, 1] * Ex[1, j] + R[i, 2] * Ex[2, j]
+
+
+@njit(**NB)
+def sensor_faults_nb(k, mb, tab, hold, ring, g):
+    """:meth:`Sensor._faulty` in place on the :class:`~quadmpc.interfaces.MeasurementBuffers`
+    ``mb`` (step ``k``'s measurement with its errors; ``mb.valid`` is set): ``tab`` the
+    :class:`~quadmpc.faults.FaultTables`, ``hold`` (5, 9) the last values given, ``ring``
+    (n_ring, 5, 9) the past measurements, ``g`` (20,) the step's garbage uniforms."""
+    vals = np.empty((5, 9))
+    for i in range(3):
+        vals[0, i], vals[1, i], vals[2, i], vals[4, i] = mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i]
+        for j in range(3):
+            vals[3, 3 * i + j] = mb.R_WB[i, j]
+    for c in (0, 1, 2, 4):
+        for i in range(3, 9):
+            vals[c, i] = 0.0
+    ring[k % tab.n_ring] = vals
+    if k == 0:
+        hold[:, :] = vals
+    out = vals.copy()
+    for c in range(5):
+        mb.valid[c] = 1.0
+    for f in range(len(tab.s_unit)):
+        if not (tab.s_k0[f] <= k < tab.s_k1[f]):
+            continue
+        c, kind = tab.s_unit[f], tab.s_kind[f]
+        if kind == STUCK:
+            out[c] = hold[c]
+        elif kind == DELAYED:
+            out[c] = ring[max(k - tab.s_delay[f], 0) % tab.n_ring, c]
+        elif kind == OFF:
+            out[c] = np.nan
+            mb.valid[c] = 0.0
+        elif kind == GARBAGE:
+            if g[4 * c] < 0.0:
+                out[c] = np.nan
+            elif c == 3:
+                E = np.empty((3, 3))
+                s = GARBAGE_SCALE[3]
+                exp_so3_nb(s * g[13], s * g[14], s * g[15], E)
+                for i in range(3):
+                    for j in range(3):
+                        out[3, 3 * i + j] = E[i, j]
+            else:
+                for i in range(3):
+                    out[c, i] = GARBAGE_SCALE[c] * g[4 * c + 1 + i]
+    hold[:, :] = out
+    for i in range(3):
+        mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i] = out[0, i], out[1, i], out[2, i], out[4, i]
+        for j in range(3):
+            mb.R_WB[i, j] = out[3, 3 * i + j]

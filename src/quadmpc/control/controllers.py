@@ -34,6 +34,7 @@ from ..vehicle import G
 from .allocation import Allocator, AllocatorArrays, allocate_core
 from .attitude import PROPOSED_GAINS, AttitudeLaw, torque_core
 from .flatness import FlatParams, FlatState, flat_core, flat_params, flat_to_attitude, flat_to_attitude_transported
+from .guard import GuardParams, GuardSettings, GuardState, MeasurementGuard, guard_nb, guard_responses
 from .mpc import LinearMPC, MPCSettings
 from .mpc.plan import plan_core, plan_eval
 
@@ -126,6 +127,7 @@ class CascadeState(NamedTuple):
     plan_states : (N+1, 3, 4) [p, v, a, j] per sample and axis (``Plan.states()``)
     plan_snaps : (N, 3) snap per interval and axis, m/s^4
     info : (3,) solver_ok (0/1), solve_ms, mpc_failures of the last plan
+    guard : GuardState, the measurement guard's (:mod:`.guard`)
     """
 
     y_prev: np.ndarray
@@ -136,11 +138,12 @@ class CascadeState(NamedTuple):
     plan_states: np.ndarray
     plan_snaps: np.ndarray
     info: np.ndarray
+    guard: GuardState
 
 
-def _cascade_state(motors, N=1):
+def _cascade_state(motors, guard, N=1):
     return CascadeState(np.zeros(3), np.zeros(1), motors.rpm, motors.rate, np.array([0.0, 1.0]),
-                        np.zeros((N + 1, 3, 4)), np.zeros((N, 3)), np.array([1.0, np.nan, 0.0]))
+                        np.zeros((N + 1, 3, 4)), np.zeros((N, 3)), np.array([1.0, np.nan, 0.0]), guard.state)
 
 
 class _CascadeBase:
@@ -148,21 +151,32 @@ class _CascadeBase:
 
     plan_period = None
     compiled = False
+    guard_settings = GuardSettings(uses=(True, True, False, True, True))
+    """The measurement guard's gates and limits (docs/design.md "Faults"); the cascades with an
+    MPC use the measured acceleration only at the first solve (``accel_source="plan"``)."""
 
     def __init__(self, vehicle, attitude_law, dt_attitude=5e-3, Q=(5.0, 5.0, 5.0, 10.0),
-                 motor_lead=True, reachable_allocation=False):
+                 motor_lead=True, reachable_allocation=False, guard=None):
         self.vehicle = vehicle
         self.attitude = attitude_law
         self.allocator = Allocator(vehicle, Q)
         self.motors = MotorLead(vehicle, dt_attitude, enabled=motor_lead,
                                 reachable_allocation=reachable_allocation)
         self.dt = float(dt_attitude)
-        self.state = _cascade_state(self.motors)
+        self.guard = MeasurementGuard(vehicle, dt_attitude, guard or self.guard_settings)
+        self.state = _cascade_state(self.motors, self.guard)
 
     def reset(self):
         self.motors.reset()
+        self.guard.reset()
         self.state.y_prev[:] = 0.0
         self.state.flags[HAVE_PREV] = 0.0
+
+    @property
+    def fault_responses(self):
+        """What this controller does about each kind of fault
+        (:class:`~quadmpc.interfaces.FaultResponse` per (unit, type) of FAULT_KINDS)."""
+        return guard_responses(self.guard.settings)
 
     def plan(self, t, meas, reference):
         """No slow-rate part by default."""
@@ -221,6 +235,7 @@ class AttitudeOnlyController(_CascadeBase):
         self.name = name
 
     def update(self, t, meas, reference):
+        meas = self.guard(t, meas, self.motors.rpm)
         ref = reference.sample(t)
         T = self.vehicle.mass * G / max(meas.R_WB[2, 2], 0.5)
         flat = FlatState(T, 0.0, 0.0, ref.R, ref.w_B, ref.dw_B, ref.euler)
@@ -237,6 +252,7 @@ class MPCStepConstants(NamedTuple):
     lead: LeadParams
     lead_time: float
     continuous_branch: bool
+    guard: GuardParams
 
 
 class MPCController(_CascadeBase):
@@ -266,7 +282,7 @@ class MPCController(_CascadeBase):
         self.accel_source = accel_source
         self.name = name
         self.plan_ = None
-        self.state = _cascade_state(self.motors, mpc_settings.N)
+        self.state = _cascade_state(self.motors, self.guard, mpc_settings.N)
         self.compiled = bool(compiled)
         self._step = None
         self._plan_out = tuple(np.empty(3) for _ in range(5))
@@ -301,6 +317,7 @@ class MPCController(_CascadeBase):
         return None
 
     def plan(self, t, meas, reference):
+        meas = self.guard(t, meas, self.motors.rpm)   # the same decision as the attitude step's at t
         a0, j0 = self._initial_accel_jerk(t, meas)
         self.plan_ = self.mpc.solve(t, meas.p_W, meas.v_W, a0, j0, reference.positions(self._horizon(t)),
                                     self.motors.rpm, self.motors.rate, accel_offset=self._accel_offset())
@@ -325,6 +342,7 @@ class MPCController(_CascadeBase):
         acceleration and jerk before flatness (``proposed-dob``: f_hat / m and its rate)."""
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
         # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
+        meas = self.guard(t, meas, self.motors.rpm)
         p, v, a, j, s = self.plan_.evaluate(t)
         ref = reference.sample(t)
         flat = self._flat(a - accel_offset, j - jerk_offset, s, ref.yaw, ref.yaw_rate, ref.yaw_acc)
@@ -346,7 +364,8 @@ class MPCController(_CascadeBase):
 
     def _constants(self):
         return MPCStepConstants(flat_params(self.vehicle.mass), self.attitude.params, self.allocator.arrays,
-                                self.motors.params, float(self.lead_time), bool(self.continuous_branch))
+                                self.motors.params, float(self.lead_time), bool(self.continuous_branch),
+                                self.guard.params)
 
     def compiled_step(self):
         """The :class:`~quadmpc.interfaces.CompiledStep` of this controller (built once)."""
@@ -454,9 +473,14 @@ def desired_attitude_nb(t, ref, k, s, accel_offset, jerk_offset, out):
 @njit(**NB)
 def mpc_step(t, meas, ref, k, s, out):
     """One attitude step of :class:`MPCController`: plan -> flatness -> Eq. (27) -> Eq. (43)
-    -> motor lead (the :class:`~quadmpc.interfaces.CompiledStep` calling convention)."""
+    -> motor lead (the :class:`~quadmpc.interfaces.CompiledStep` calling convention), after the
+    measurement guard (:func:`~quadmpc.control.guard.guard_nb`)."""
+    code = guard_nb(t, meas, k.guard, s.guard, s.rpm_pred, out.scalars)
+    if code != KERNEL_OK:
+        return code
+    m = s.guard.meas
     zero = (0.0, 0.0, 0.0)
     T, x_b, y_b, z_b, w_d, dw_d = desired_attitude_nb(t, ref, k, s, zero, zero, out)
-    tq = torque_core(meas.R_WB, vec3(meas.w_B), x_b, y_b, z_b, w_d, dw_d, k.law)
+    tq = torque_core(m.R_WB, vec3(m.w_B), x_b, y_b, z_b, w_d, dw_d, k.law)
     return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
 

@@ -33,12 +33,13 @@ import numpy as np
 from numba import njit
 
 from .._nbvec import NB, cross, mat_vec, vec3
-from ..interfaces import CompiledStep
+from ..interfaces import KERNEL_OK, CompiledStep
 from ..vehicle import G
 from .allocation import AllocatorArrays
 from .attitude import PROPOSED_GAINS, AttitudeLaw, LawParams, torque_core
 from .controllers import LeadParams, MPCController, desired_attitude_nb, finish_nb
 from .flatness import FlatParams
+from .guard import GuardParams, GuardSettings, GuardState, guard_nb
 from .mpc import MPCSettings
 
 __all__ = ["ObserverSettings", "DisturbanceObserver", "DOBAttitudeLaw", "DOBController", "ObserverState",
@@ -180,6 +181,10 @@ class DOBAttitudeLaw(AttitudeLaw):
 class DOBController(MPCController):
     """``proposed`` (Table 2 MPC, Eq. 27 with K_R) plus the disturbance observer."""
 
+    guard_settings = GuardSettings()
+    """The observer uses the measured acceleration at every step, so the guard's limit on its
+    prediction applies (docs/design.md "Faults")."""
+
     def __init__(self, vehicle, mpc_settings=MPCSettings(), name="proposed-dob", observer=ObserverSettings(),
                  dt_attitude=5e-3, **kw):
         super().__init__(vehicle, mpc_settings, attitude_law=DOBAttitudeLaw(vehicle.inertia), name=name,
@@ -195,6 +200,7 @@ class DOBController(MPCController):
         return self.observer.force / self.vehicle.mass
 
     def _update_python(self, t, meas, reference):
+        meas = self.guard(t, meas, self.motors.rpm)
         # the motors now run at the speeds predicted after the previous command
         f_hat, tau_hat = self.observer.update(meas, self.motors.rpm)
         self.attitude.tau_hat = tau_hat.copy()
@@ -208,7 +214,7 @@ class DOBController(MPCController):
             st = self.mpc.settings
             base = self._constants()
             consts = DOBConstants(base.flat, base.law, base.alloc, base.lead, base.lead_time,
-                                  base.continuous_branch, self.observer.params,
+                                  base.continuous_branch, base.guard, self.observer.params,
                                   float(self.observer.settings.rate_gain))
             state = DOBState(*self.state, *self.observer.state)
             self._step = CompiledStep(dob_step, consts, state, self.plan, self.plan_period, self.dt,
@@ -226,6 +232,7 @@ class DOBConstants(NamedTuple):
     lead: LeadParams
     lead_time: float
     continuous_branch: bool
+    guard: GuardParams
     obs: ObserverParams
     rate_gain: float
 
@@ -241,6 +248,7 @@ class DOBState(NamedTuple):
     plan_states: np.ndarray
     plan_snaps: np.ndarray
     info: np.ndarray
+    guard: GuardState
     force: np.ndarray
     force_slow: np.ndarray
     force_rate: np.ndarray
@@ -284,7 +292,12 @@ def observer_update_nb(R, w, a, rpm, k, force, force_slow, force_rate, torque, L
 @njit(**NB)
 def dob_step(t, meas, ref, k, s, out):
     """One attitude step of ``proposed-dob``: the observer, then the plan -> flatness with the
-    force estimate and half its rate -> Eq. (27) minus the torque estimate -> Eq. (43) -> lead."""
+    force estimate and half its rate -> Eq. (27) minus the torque estimate -> Eq. (43) -> lead, after
+    the measurement guard."""
+    code = guard_nb(t, meas, k.guard, s.guard, s.rpm_pred, out.scalars)
+    if code != KERNEL_OK:
+        return code
+    meas = s.guard.meas
     observer_update_nb(meas.R_WB, meas.w_B, meas.a_W, s.rpm_pred, k.obs, s.force, s.force_slow, s.force_rate,
                        s.torque, s.L0, s.integral, s.drive, s.obs_flags)
     m = k.obs.mass

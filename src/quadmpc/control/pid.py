@@ -25,13 +25,14 @@ import numpy as np
 from numba import njit
 
 from .._nbvec import NB, cross, mat_vec, norm, vec3, write3, write_cols
-from ..interfaces import CompiledStep
+from ..interfaces import KERNEL_OK, CompiledStep
 from ..so3 import angle_log_nb, log_so3, rotation_error_nb
 from ..vehicle import G
 from .allocation import AllocatorArrays
 from .controllers import (HAVE_PREV, CascadeState, LeadParams, MPCController, _CascadeBase, desired_attitude_nb,
                           finish_nb)
 from .flatness import FlatParams, flat_core, flat_params
+from .guard import GuardParams, GuardState, guard_nb
 from .mpc import MPCSettings
 
 try:  # Python >= 3.11
@@ -319,6 +320,7 @@ class PIDFFController(_CascadeBase):
     def update(self, t, meas, reference):
         if self.compiled:
             return self._run_compiled(t, meas, reference)
+        meas = self.guard(t, meas, self.motors.rpm)
         ref = reference.sample(t)
         e_p = ref.p - meas.p_W
         self.integral[:] = np.clip(self.integral + e_p * self.dt, -self._i_max, self._i_max)
@@ -335,7 +337,8 @@ class PIDFFController(_CascadeBase):
             pos = PositionPIDParams(self._kp.copy(), self._kd.copy(), self._ki.copy(), self._i_max.copy(),
                                     float(self.c_max), float(pg.c_z_min), float(self._tan_tilt), float(self.dt))
             consts = PIDFFConstants(flat_params(self.vehicle.mass), self.attitude.params, pos,
-                                    self.allocator.arrays, self.motors.params, bool(self.continuous_branch))
+                                    self.allocator.arrays, self.motors.params, bool(self.continuous_branch),
+                                    self.guard.params)
             state = PIDFFState(self.state, self.attitude.state, self.integral)
             self._step = CompiledStep(pid_ff_step, consts, state, None, None, self.dt)
         return self._step
@@ -352,7 +355,7 @@ class MPCPIDController(MPCController):
     def _constants(self):
         base = super()._constants()
         return MPCPIDConstants(base.flat, self.attitude.params, base.alloc, base.lead, base.lead_time,
-                               base.continuous_branch)
+                               base.continuous_branch, base.guard)
 
     def compiled_step(self):
         if self._step is None:
@@ -492,6 +495,7 @@ class PIDFFConstants(NamedTuple):
     alloc: AllocatorArrays
     lead: LeadParams
     continuous_branch: bool
+    guard: GuardParams
 
 
 class PIDFFState(NamedTuple):
@@ -507,6 +511,7 @@ class MPCPIDConstants(NamedTuple):
     lead: LeadParams
     lead_time: float
     continuous_branch: bool
+    guard: GuardParams
 
 
 class MPCPIDState(NamedTuple):
@@ -520,6 +525,7 @@ class MPCPIDState(NamedTuple):
     plan_states: np.ndarray
     plan_snaps: np.ndarray
     info: np.ndarray
+    guard: GuardState
     integral: np.ndarray
     dw_filt: np.ndarray
     w_prev: np.ndarray
@@ -582,8 +588,13 @@ def clamp_nb(a, pos, continuous_branch, g):
 
 @njit(**NB)
 def pid_ff_step(t, meas, ref, k, s, out):
-    """One attitude step of ``pid-ff`` (the CompiledStep calling convention)."""
+    """One attitude step of ``pid-ff`` (the CompiledStep calling convention), after the
+    measurement guard."""
     pos, cs = k.pos, s.cascade
+    code = guard_nb(t, meas, k.guard, cs.guard, cs.rpm_pred, out.scalars)
+    if code != KERNEL_OK:
+        return code
+    meas = cs.guard.meas
     D = ref.D
     e_p = (D[0, 0] - meas.p_W[0], D[0, 1] - meas.p_W[1], D[0, 2] - meas.p_W[2])
     for i in range(3):
@@ -614,7 +625,11 @@ def pid_ff_step(t, meas, ref, k, s, out):
 @njit(**NB)
 def mpc_pid_step(t, meas, ref, k, s, out):
     """One attitude step of ``mpc-pid``: the MPC's plan -> flatness -> the attitude PID ->
-    Eq. (43) -> motor lead."""
+    Eq. (43) -> motor lead, after the measurement guard."""
+    code = guard_nb(t, meas, k.guard, s.guard, s.rpm_pred, out.scalars)
+    if code != KERNEL_OK:
+        return code
+    meas = s.guard.meas
     zero = (0.0, 0.0, 0.0)
     T, x_b, y_b, z_b, w_d, dw_d = desired_attitude_nb(t, ref, k, s, zero, zero, out)
     tq = pid_torque_core(meas.R_WB, vec3(meas.w_B), x_b, y_b, z_b, w_d, dw_d, k.law, s.integral, s.dw_filt,

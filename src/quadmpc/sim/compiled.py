@@ -45,18 +45,20 @@ from __future__ import annotations
 
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
 from .._nbvec import NB
-from ..interfaces import (KERNEL_ERRORS, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
-                          THRUST, AllocationError, Measurement, ReferenceRow, command_buffers, controller_stopped,
-                          measurement_buffers)
-from ..plant import Plant, acceleration_nb, rk4_steps
+from ..faults import fault_tables, motor_scale_nb
+from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
+                          THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
+                          controller_stopped, kernel_status, lost_status, measurement_buffers)
+from ..plant import Plant, acceleration_nb, motor_mixer_nb, rk4_steps
 from ..references import TabulatedReference
-from ..sensors import measure_nb, rng_streams
+from ..sensors import GARBAGE_DRAWS, garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
 from . import log as L
 from .log import LOG_COLUMNS, FlightLog, FlightResult
@@ -65,15 +67,21 @@ from .loop import plan_every
 __all__ = ["simulate_compiled"]
 
 # Return codes of _segment: the reasons of loop.check_state, the motor check, a kernel error
-_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL = 0, 1, 2, 3, 4, 5, 6
+_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL, _LOST = 0, 1, 2, 3, 4, 5, 6, 7
 
 
 @njit(**NB)
-def _check(x, lim, value):
-    """loop.check_state as a code; ``value[0]`` gets the speed or rate it reports."""
+def _check(x, lim, p_ref, value):
+    """loop.check_state as a code; ``value[0]`` gets the error, speed or rate it reports.
+    ``lim`` = (max position, max speed, max rate, envelope), ``p_ref`` the reference position."""
     for i in range(17):
         if not math.isfinite(x[i]):
             return _NONFINITE
+    e0, e1, e2 = x[0] - p_ref[0], x[1] - p_ref[1], x[2] - p_ref[2]
+    err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if err > lim[3]:       # False for a NaN reference
+        value[0] = err
+        return _LOST
     if max(abs(x[0]), abs(x[1]), abs(x[2])) > lim[0]:
         return _POSITION
     speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
@@ -88,22 +96,35 @@ def _check(x, lim, value):
 
 
 @njit(**NB)
-def _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value):
+def _plant_mixer(k, ft, pc, fw):
+    """The mixer the plant flies at step ``k``: the vehicle's, or with a motor fault's shares."""
+    if len(ft.m_unit) == 0:
+        return pc.D
+    motor_scale_nb(k, ft, fw.scale)
+    motor_mixer_nb(pc.D, fw.scale, fw.D)
+    return fw.D
+
+
+@njit(**NB)
+def _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw):
     """The first half of step ``k``: the state check (returns its code), Plant.acceleration
-    into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) into ``mb``; ``R`` gets the true
-    attitude."""
-    code = _check(x, lim, value)
+    into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) and the sensor faults into ``mb``;
+    ``R`` gets the true attitude."""
+    p_ref = (D[0, k, 0], D[0, k, 1], D[0, k, 2])
+    code = _check(x, lim, p_ref, value)
     if code != _OK:
         return code
-    acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
+    acceleration_nb(x, F[s, 0], pc.mass, _plant_mixer(k, ft, pc, fw), pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, E[k], noisy, amp, mb)
+    if len(ft.s_unit):
+        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
     return _OK
 
 
 @njit(**NB)
 def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
-             F, TAU, lim, n_sub, dt_phys, pc, log, prog, value):
+             F, TAU, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw):
     """Steps ``k0 .. k1 - 1`` of the loop, then the first half of step ``k1``.
 
     On entry ``mb`` holds step ``k0``'s measurement (the one ``plan`` saw) and ``x`` (17,)
@@ -111,19 +132,21 @@ def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E,
     ``k0 == k1`` only senses. ``F``, ``TAU`` (k1 - k0 + 1, 2 n_sub + 1, 3) are the
     disturbance at the RK4 stage times of steps ``k0 .. k1``. ``prog[0]`` is set to each
     step as it starts (the rows written are ``log[:prog[0]]`` if the kernel raises);
-    ``value[0]`` is the speed or rate a check reports, or the kernel's error code.
+    ``value[0]`` is the error, speed or rate a check reports, or the kernel's error code
+    (``value[1]`` its fault's time). ``ft`` are the flight's :class:`~quadmpc.faults.FaultTables`,
+    ``fw`` their work buffers (:class:`_FaultWork`).
     """
     R, a_true = np.empty((3, 3)), np.empty(3)
     for k in range(k0, k1):
         prog[0] = k
         s = k - k0
         if k > k0:
-            code = _sense(k, s, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+            code = _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw)
             if code != _OK:
                 return code
         else:
             quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
-            acceleration_nb(x, F[s, 0], pc.mass, pc.D, pc.g, a_true)
+            acceleration_nb(x, F[s, 0], pc.mass, _plant_mixer(k, ft, pc, fw), pc.g, a_true)
         t = k * dt_att
         for i in range(5):
             for j in range(3):
@@ -133,6 +156,7 @@ def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E,
         code = kernel(t, mb, ref, consts, state, out)
         if code != KERNEL_OK:
             value[0] = code
+            value[1] = out.scalars[FAULT_SINCE]
             return _KERNEL
         for i in range(4):
             if not math.isfinite(out.rpm[i]):
@@ -163,10 +187,22 @@ def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E,
         r[L.SATURATED], r[L.MPC_FAILURES] = sc[SATURATED], sc[MPC_FAILURES]
         if k == n_steps:
             return _OK
-        x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv, pc.D,
-                         pc.k_m, pc.omega_min, pc.omega_max)
+        x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
+                         _plant_mixer(k, ft, pc, fw), pc.k_m, pc.omega_min, pc.omega_max)
     prog[0] = k1
-    return _sense(k1, k1 - k0, x, E, noisy, amp, F, pc, lim, R, a_true, mb, value)
+    return _sense(k1, k1 - k0, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw)
+
+
+class _FaultWork(NamedTuple):
+    """Work buffers of the faults in the compiled loop: the motors' shares (4,) and the mixer
+    they give (4, 4), the last values given per channel (5, 9), the past measurements
+    (n_ring, 5, 9) and the garbage uniforms (n_steps + 1 or 1, 20)."""
+
+    scale: np.ndarray
+    D: np.ndarray
+    hold: np.ndarray
+    ring: np.ndarray
+    G: np.ndarray
 
 
 class _KernelPointer:
@@ -204,18 +240,20 @@ def _segment_for(args):
 
 
 def _reason(code, t, value, cfg):
-    """The status string of loop.check_state (codes 1-4), of the motor check (5), of a
-    kernel error (6)."""
+    """The status string of loop.check_state (codes 1-4, 7), of the motor check (5), of a
+    kernel's code (6)."""
+    if code == _LOST:
+        return lost_status(t, value[0])
     if code == _NONFINITE:
         return f"non-finite state at t={t:.3f} s"
     if code == _POSITION:
         return f"diverged at t={t:.3f} s: position beyond {cfg.max_position:g} m"
     if code == _SPEED:
-        return f"diverged at t={t:.3f} s: speed {value:.3g} m/s above {cfg.max_speed:g}"
+        return f"diverged at t={t:.3f} s: speed {value[0]:.3g} m/s above {cfg.max_speed:g}"
     if code == _RATE:
-        return f"diverged at t={t:.3f} s: body rate {value:.3g} rad/s above {cfg.max_rate:g}"
+        return f"diverged at t={t:.3f} s: body rate {value[0]:.3g} rad/s above {cfg.max_rate:g}"
     if code == _KERNEL:
-        return controller_stopped(t, KERNEL_ERRORS[int(value)][1])
+        return kernel_status(value[0], t, value[1])
     return controller_stopped(t, "non-finite motor command")
 
 
@@ -253,7 +291,7 @@ class _PreviewReference:
         return self._tab.positions(ts)
 
 
-def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed):
+def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed, faults=()):
     """:func:`quadmpc.sim.simulate` for a controller with a compiled step and the built-in
     sensor, with the attitude level and the plant in one compiled call per plan period.
 
@@ -295,25 +333,30 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     quiet = disturbance.force_W is None and disturbance.torque_B is None
     n_stage = 2 * n_sub + 1
     zeros = np.zeros((period + 1, n_stage, 3))
+    offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)   # Plant.disturbance_samples' stage times
 
     def stage_samples(k0, k1):  # force and torque of steps k0 .. k1 at their RK4 stage times
         if quiet:
             return zeros, zeros
-        F, TAU = np.empty((k1 - k0 + 1, n_stage, 3)), np.empty((k1 - k0 + 1, n_stage, 3))
-        for s, k in enumerate(range(k0, k1 + 1)):
-            F[s], TAU[s] = plant.disturbance_samples(k * dt, n_sub)
-        return F, TAU
+        ts = (np.arange(k0, k1 + 1) * dt)[:, None] + offsets[None, :]
+        return disturbance.samples(ts)
+
+    ft = fault_tables(faults, dt)
+    G = np.zeros((1, GARBAGE_DRAWS))
+    if ft.garbage:  # row k: the 20 numbers Sensor draws at step k for the garbage
+        G = garbage_stream(seed).uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))
+    fw = _FaultWork(np.ones(4), np.array(plant.constants.D), np.zeros((5, 9)), np.zeros((ft.n_ring, 5, 9)), G)
 
     mb = measurement_buffers()
     ref_row = ReferenceRow(np.zeros((5, 3)), np.zeros(3), np.zeros(3))
     out = command_buffers()
     log = np.empty((n_steps + 1, len(LOG_COLUMNS)))
     prog = np.zeros(1, dtype=np.int64)
-    value = np.zeros(1)
-    lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate))
+    value = np.zeros(2)
+    lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate), cfg.envelope_m)
     head = (step.kernel, step.consts, step.state, mb, ref_row, out)
     fixed = (n_steps, dt, x, E, noisy, amp, D, Y, YL)
-    tail = (lim, n_sub, float(cfg.dt_physics), plant.constants, log, prog, value)
+    tail = (lim, n_sub, float(cfg.dt_physics), plant.constants, log, prog, value, ft, fw)
     seg, pointer = _segment_for(head + (0, 0) + fixed + stage_samples(0, 0) + tail)
     head = (pointer,) + head[1:]
 
@@ -330,6 +373,9 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
                 plan_ref.i = i_plan
             try:
                 step.plan(t, meas, plan_ref)
+            except ControllerStop as e:
+                status, n_rows = e.status, int(k0)
+                break
             except (FloatingPointError, AllocationError) as e:
                 status, n_rows = controller_stopped(t, e), int(k0)
                 break
@@ -342,7 +388,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
             break
     if code != _OK and status == STATUS_OK:
         k = int(prog[0])
-        status, n_rows = _reason(code, k * dt, float(value[0]), cfg), k
+        status, n_rows = _reason(code, k * dt, value, cfg), k
     wall = time.perf_counter() - wall0
     data = log[:n_rows] if n_rows == len(log) else log[:n_rows].copy()
     return FlightResult(FlightLog(data), status, getattr(controller, "name", ""), wall)

@@ -17,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..interfaces import STATUS_OK, AllocationError, controller_stopped
+from ..faults import fault_tables, motor_scale_nb, parse_faults
+from ..interfaces import STATUS_OK, AllocationError, ControllerStop, controller_stopped, lost_status
 from ..plant import NO_DISTURBANCE, P, Q, RPM, V, W, Plant, make_state
 from ..references import TabulatedReference
-from ..sensors import NO_NOISE, Sensor, rng_streams
+from ..sensors import NO_NOISE, Sensor, garbage_stream, rng_streams
 from ..so3 import quat_to_rot, rot_to_euler_zxy
 from . import log as L
 from .log import LOG_COLUMNS, FlightLog, FlightResult
@@ -38,6 +39,10 @@ class SimConfig:
     dt_physics : float, s (RK4 step; 1 ms)
     dt_attitude : float, s (attitude level; 1/200 s, Sec. 4.2); the controller's ``dt``
         must equal it (its motor model and integrators assume it)
+    envelope : float or None, m
+        Radius of the tube around the reference the true position must stay in; a flight
+        that leaves it ends with ``lost at t=... s: position error ... m``
+        (:func:`~quadmpc.interfaces.lost_status`). None: no tube (attitude references have none).
     max_position : float, m (a run beyond it has diverged)
     max_speed : float, m/s
     max_rate : float, rad/s
@@ -51,6 +56,7 @@ class SimConfig:
     t_final: float | None = 20.0
     dt_physics: float = 1e-3
     dt_attitude: float = 5e-3
+    envelope: float | None = 10.0
     max_position: float = 1e3
     max_speed: float = 100.0
     max_rate: float = 200.0
@@ -65,6 +71,13 @@ class SimConfig:
         ratio = self.dt_attitude / self.dt_physics
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError("dt_attitude must be a whole multiple of dt_physics")
+        if self.envelope is not None and (isinstance(self.envelope, bool) or not self.envelope > 0):
+            raise ValueError(f"envelope: must be a positive distance in metres (or None), got {self.envelope!r}")
+
+    @property
+    def envelope_m(self):
+        """The envelope's radius, m (inf without one)."""
+        return float("inf") if self.envelope is None else float(self.envelope)
 
 
 def plan_every(controller, cfg):
@@ -104,10 +117,16 @@ def start_state(vehicle, reference):
     return make_state(p=np.asarray(reference.positions([0.0]), dtype=float)[0], vehicle=vehicle)
 
 
-def check_state(t, x, cfg):
-    """The reason a flight has diverged at ``(t, x)``, or None."""
+def check_state(t, x, cfg, p_ref=None):
+    """The reason a flight has diverged or is lost at ``(t, x)``, or None: a non-finite state,
+    the true position farther than ``cfg.envelope`` from the reference position ``p_ref`` (m;
+    NaN or None: no reference position), then the limits on position, speed and rate."""
     if not np.all(np.isfinite(x)):
         return f"non-finite state at t={t:.3f} s"
+    if p_ref is not None and cfg.envelope is not None:
+        err = float(np.linalg.norm(x[P] - p_ref))
+        if err > cfg.envelope:     # False for a NaN reference
+            return lost_status(t, err)
     if np.max(np.abs(x[P])) > cfg.max_position:
         return f"diverged at t={t:.3f} s: position beyond {cfg.max_position:g} m"
     speed = float(np.linalg.norm(x[V]))
@@ -153,7 +172,7 @@ def _reference_pose(reference, t):
 
 
 def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOISE,
-             disturbance=NO_DISTURBANCE, seed=0, sensor=None):
+             disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=()):
     """Fly ``controller`` on ``vehicle`` along ``reference``.
 
     Parameters
@@ -172,7 +191,10 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     seed : int
         Seeds the observation errors; the same seed gives the same flight, bit for bit.
     sensor : Sensor, optional
-        Overrides ``noise``/``seed`` (e.g. a faulty sensor).
+        Overrides ``noise``/``seed`` (e.g. a sensor of one's own); not with sensor faults.
+    faults : sequence of str or Fault
+        Injected faults, ``UNIT:TYPE[=VALUE]@START[-END]`` (:mod:`quadmpc.faults`): sensor
+        faults act on the measurement, motor faults on the plant, the same in both loops.
 
     Returns
     -------
@@ -191,14 +213,19 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     if x0 is None:
         x0 = start_state(vehicle, reference)
     cfg = config
+    faults = parse_faults(faults, cfg.t_final)
+    if sensor is not None and any(f.is_sensor for f in faults):
+        raise ValueError("simulate: sensor faults act on the built-in sensor; do not pass sensor= with them")
     n_plan = plan_every(controller, cfg)
     if (cfg.fast_loop and sensor is None and cfg.plant_backend == "numba" and hasattr(reference, "sample_many")
             and compiled_step_of(controller) is not None):
         from .compiled import simulate_compiled
-        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed)
+        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed, faults)
     plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend)
+    tables = fault_tables(faults, cfg.dt_attitude)
+    scale = np.ones(4)
     if sensor is None:
-        sensor = Sensor(noise, rng_streams(seed, 1)[0])
+        sensor = Sensor(noise, rng_streams(seed, 1)[0], faults, cfg.dt_attitude, garbage_stream(seed))
     n_sub = int(round(cfg.dt_attitude / cfg.dt_physics))
     n_steps = int(round(cfg.t_final / cfg.dt_attitude))
     if hasattr(reference, "sample_many"):  # one vectorised evaluation on the attitude grid
@@ -209,24 +236,30 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
         t = k * cfg.dt_attitude
-        reason = check_state(t, x, cfg)
+        pose = _reference_pose(reference, t)
+        reason = check_state(t, x, cfg, pose[0])
         if reason:
             status = reason
             break
+        if len(tables.m_unit):
+            motor_scale_nb(k, tables, scale)
+            plant.set_motor_scale(scale)
         a_true = plant.acceleration(t, x)
         meas = sensor.measure(t, x, a_true)
         try:
             if n_plan and k % n_plan == 0:
                 controller.plan(t, meas, reference)
             cmd = controller.update(t, meas, reference)
+        except ControllerStop as e:  # the controller ends the flight on purpose (a fault)
+            status = e.status
+            break
         except (FloatingPointError, AllocationError) as e:  # a stage detected a non-finite number
             status = controller_stopped(t, e)
             break
         if not np.all(np.isfinite(cmd.rpm)):
             status = controller_stopped(t, "non-finite motor command")
             break
-        rows.append(_row(t, x, a_true, meas, _reference_pose(reference, t), cmd,
-                         disturbance.force(t), disturbance.torque(t)))
+        rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t)))
         if k == n_steps:
             break
         x = plant.advance(t, x, cmd.rpm, n_sub)
