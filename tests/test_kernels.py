@@ -28,6 +28,7 @@ from roundoff import (HAS_EXTENDED, U, allocation_tie, fsum_matvec, gamma, matve
 from quadmpc.control.allocation import AllocationError, Allocator, allocate_nb, mat4_vec
 from quadmpc.control.attitude import PAPER_LITERAL_GAINS, AttitudeGains, AttitudeLaw, attitude_torque_nb
 from quadmpc.control.controllers import MotorLead, MPCController, lead_core, mpc_step
+from quadmpc.control.guard import GuardSettings
 from quadmpc.control.flatness import flat_params, flat_to_attitude, flat_to_attitude_nb
 from quadmpc.control.mpc import MPCSettings, Plan
 from quadmpc.control.mpc.plan import plan_eval
@@ -699,7 +700,9 @@ def test_motor_lead_kernel_matches_motor_lead(enabled):
 # ---------------------------------------------------------------------------------------
 def _copy_state(state):
     """A deep copy of a (nested) named tuple of arrays."""
-    return type(state)(*(np.array(v, copy=True) for v in state))
+    if isinstance(state, tuple) and hasattr(state, "_fields"):
+        return type(state)(*(_copy_state(v) for v in state))
+    return np.array(state, copy=True)
 
 
 class FusedRunner:
@@ -746,14 +749,20 @@ class FusedRunner:
         return self.buf.scalars[THRUST], bool(self.buf.scalars[SATURATED])
 
 
+OPEN_GUARD = GuardSettings(gate=(math.inf,) * 5, motor_gain=0.0)
+"""A measurement guard that takes every finite value: these tests feed the chain independent
+random measurements (far apart in the state), which a guard would rightly reject; what they
+compare is the control law after it (the guard is tested in test_faults.py)."""
+
 STEP_CONTROLLERS = {   # compiled=False: update() runs the Python chain the fused kernel must equal
-    "proposed": lambda: MPCController(PAPER, MPCSettings(), compiled=False),
+    "proposed": lambda: MPCController(PAPER, MPCSettings(), compiled=False, guard=OPEN_GUARD),
     "paper-literal, no motor lead": lambda: MPCController(
         PAPER, MPCSettings(), attitude_law=AttitudeLaw(PAPER.inertia, PAPER_LITERAL_GAINS), motor_lead=False,
-        compiled=False),
-    "inverted branch, lead": lambda: MPCController(PAPER, MPCSettings(inverted=True), lead=True, compiled=False),
+        compiled=False, guard=OPEN_GUARD),
+    "inverted branch, lead": lambda: MPCController(PAPER, MPCSettings(inverted=True), lead=True, compiled=False,
+                                                   guard=OPEN_GUARD),
     "reachable allocation": lambda: MPCController(PAPER, MPCSettings(), reachable_allocation=True,
-                                                  compiled=False),
+                                                  compiled=False, guard=OPEN_GUARD),
 }
 
 
@@ -785,13 +794,15 @@ def test_fused_step_matches_mpc_controller_on_a_real_plan(name):
     n_sat = 0
     t_plan = 1.3
     for cycle in range(3):                   # three MPC solves, ten attitude steps each
-        ctrl.plan(t_plan, _measurement(rng, t_plan, ref, far=False), ref)
+        planned = _measurement(rng, t_plan, ref, far=False)
+        ctrl.plan(t_plan, planned, ref)
         assert ctrl.plan_.status == "solved"
         times = t_plan + dt * np.arange(10)
         if cycle == 2:                       # and further inside the plan (up to its end)
             times = np.concatenate([times, t_plan + rng.uniform(0.0, ctrl.mpc.settings.N * Ts, 10)])
         for i, t in enumerate(times):
-            meas = _measurement(rng, t, ref, far=i % 3 == 2)   # some saturate the motors
+            # the plan's instant has the plan's measurement (as in a loop: the guard decides once per time)
+            meas = planned if i == 0 else _measurement(rng, t, ref, far=i % 3 == 2)   # some saturate the motors
             bounds = (ctrl.motors.reachable() if ctrl.motors.reachable_allocation
                       else ctrl.allocator.omega_sq_bounds)
             cmd = ctrl.update(t, meas, ref)
@@ -819,17 +830,26 @@ def test_fused_step_matches_mpc_controller_on_a_real_plan(name):
     assert max(worst.values()) <= RTOL, worst
 
 
+class _NaNYaw(AggressiveReference):
+    """Eq. (45) with a NaN yaw: the attitude law's torque is then NaN (a measurement cannot
+    make it so any more: the guard rejects a non-finite one)."""
+
+    def sample(self, t):
+        from dataclasses import replace
+        return replace(super().sample(t), yaw=np.nan)
+
+
 def test_fused_step_raises_on_a_non_finite_torque_as_the_controller_does():
     ctrl = MPCController(PAPER)
     ref = AggressiveReference()
     rng = np.random.default_rng(SEED)
-    ctrl.plan(0.0, _measurement(rng, 0.0, ref, far=False), ref)
     meas = _measurement(rng, 0.0, ref, far=False)
-    meas = Measurement(meas.t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, np.array([np.inf, 0.0, 0.0]))
+    ctrl.plan(0.0, meas, ref)
     fused = FusedRunner(ctrl)
     rpm0 = fused.rpm_pred.copy()
     python = MPCController(PAPER, compiled=False)
-    python.plan(0.0, Measurement(0.0, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, np.zeros(3)), ref)
+    python.plan(0.0, meas, ref)
+    ref = _NaNYaw()
     with pytest.raises(FloatingPointError), np.errstate(invalid="ignore"):
         python.update(0.0, meas, ref)
     with pytest.raises(FloatingPointError, match="non-finite torque"):
@@ -869,7 +889,7 @@ def _allocations(fn, n, args):
 
 
 def test_fused_step_and_saturated_allocation_allocate_nothing():
-    ctrl = MPCController(PAPER, MPCSettings(inverted=True), lead=True)
+    ctrl = MPCController(PAPER, MPCSettings(inverted=True), lead=True, guard=OPEN_GUARD)
     ref = AggressiveReference()
     rng = np.random.default_rng(SEED)
     ctrl.plan(0.0, _measurement(rng, 0.0, ref, far=False), ref)

@@ -22,7 +22,7 @@ from quadmpc.plant import Disturbance, make_state
 from quadmpc.references import AggressiveReference
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, run_scenario
 from quadmpc.sensors import TABLE6, Sensor, rng_streams
-from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
+from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate, start_state
 from quadmpc.vehicle import PAPER
 
 LOOP_RTOL = 1e-8
@@ -121,16 +121,18 @@ def _both(run):
     return fast, slow
 
 
-def _fly(reference, t_final, disturbance, x0=None, noise=None, **controller_kw):
-    """A ``proposed`` flight with the controllers kept, for both loops."""
+def _fly(reference, t_final, disturbance, x0=None, noise=None, envelope=10.0, faults=(), name="proposed",
+         seed=4, **controller_kw):
+    """A flight (``proposed`` by default) with the controllers kept, for both loops."""
     ctrls = []
 
     def run(fast):
-        ctrl = make_controller("proposed", PAPER, **controller_kw)
+        ctrl = make_controller(name, PAPER, **controller_kw)
         ctrls.append(ctrl)
-        kw = {} if noise is None else {"noise": noise, "seed": 4}
+        kw = {} if noise is None else {"noise": noise, "seed": seed}
         return simulate(PAPER, ctrl, reference, make_state(vehicle=PAPER) if x0 is None else x0,
-                        SimConfig(t_final=t_final, fast_loop=fast), disturbance=disturbance, **kw)
+                        SimConfig(t_final=t_final, fast_loop=fast, envelope=envelope), disturbance=disturbance,
+                        faults=faults, **kw)
 
     fast, slow = _both(run)
     return fast, slow, ctrls
@@ -220,10 +222,32 @@ def test_saturation_ties_are_the_demands_on_a_motor_limit():
 
 def test_divergence_agrees():
     push = np.array([0.0, 400.0, 0.0])  # N: 400 m/s^2 sideways, far beyond the thrust
-    fast, slow, _ = _fly(AggressiveReference(), 2.0, Disturbance(force_W=lambda t: push))
+    fast, slow, _ = _fly(AggressiveReference(), 2.0, Disturbance(force_W=lambda t: push), envelope=None)
     assert fast.status.startswith("diverged at t=") and "speed" in fast.status
     assert fast.status == slow.status
     _assert_same_log(fast, slow)
+
+
+def test_leaving_the_envelope_is_lost_in_both_loops():
+    """A flight whose true position leaves the tube around the reference ends with 'lost at t=...
+    s: position error ... m' at the first attitude step outside it, the same in both loops; the
+    error it names is the log's, just above the tube's radius."""
+    push = np.array([0.0, 40.0, 0.0])  # N: about 41 m/s^2 sideways, beyond what the MPC's box allows
+    for envelope in (10.0, 3.0):
+        ref = AggressiveReference()
+        fast, slow, _ = _fly(ref, 3.0, Disturbance(force_W=lambda t: push), x0=start_state(PAPER, ref),
+                             envelope=envelope)
+        assert fast.status == slow.status and fast.status.startswith("lost at t="), fast.status
+        _assert_same_log(fast, slow)
+        log = fast.log
+        err = np.linalg.norm(log.position() - log.reference_position(), axis=1)
+        assert np.all(err <= envelope)          # every logged step was inside
+        t_lost = float(fast.status.split("t=")[1].split(" s")[0])
+        assert t_lost == pytest.approx(log.t[-1] + 5e-3, abs=1e-9)
+        named = float(fast.status.rsplit("error ", 1)[1].split(" m")[0])
+        assert envelope < named < envelope + 0.5   # the step after the last logged one: 41 m/s^2 x 5 ms x ~1.5 s
+    with pytest.raises(ValueError, match="envelope"):
+        SimConfig(envelope=0.0)
 
 
 def test_non_finite_state_agrees():

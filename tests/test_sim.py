@@ -63,7 +63,7 @@ def test_same_seed_same_log_bit_for_bit():
 
 def test_divergence_and_nan_stop_with_a_status():
     r = simulate(PAPER, Recorder(rpm=np.array([42000.0, 1200.0, 42000.0, 1200.0])), AggressiveReference(),
-                 make_state(vehicle=PAPER), SimConfig(t_final=5.0))
+                 make_state(vehicle=PAPER), SimConfig(t_final=5.0, envelope=None))
     assert r.status.startswith("diverged at t=") and "rate" in r.status
     r = simulate(PAPER, Recorder(rpm=np.array([np.nan] * 4)), AggressiveReference(),
                  make_state(vehicle=PAPER), SimConfig(t_final=1.0))
@@ -87,13 +87,13 @@ def test_config_is_validated():
         SimConfig(t_final=-1)
 
 
-def test_a_nan_measurement_stops_the_flight_naming_the_stage():
-    """Issue 6: non-finite numbers never reach the motors; the stage that sees one is named."""
+def test_a_nan_measurement_is_predicted_then_stops_the_flight_naming_the_fault():
+    """Non-finite numbers never reach the motors: a position that turns NaN at 1 s (with valid
+    True, as garbage arrives) is rejected and predicted for the guard's 2 s, then the flight
+    stops with the named status; the motor commands stay finite throughout."""
     from quadmpc.control.registry import make_controller
-    from quadmpc.references import AggressiveReference
     from quadmpc.interfaces import Measurement
     from quadmpc.sensors import Sensor
-    from quadmpc.vehicle import PAPER
 
     class NaNAfterOneSecond(Sensor):
         def measure(self, t, x, a_true):
@@ -102,8 +102,11 @@ def test_a_nan_measurement_stops_the_flight_naming_the_stage():
                 return Measurement(m.t, m.p_W * np.nan, m.v_W, m.a_W, m.R_WB, m.w_B)
             return m
 
-    res = simulate(PAPER, make_controller("proposed", PAPER), AggressiveReference(), make_state(vehicle=PAPER),
-                   SimConfig(t_final=3.0), sensor=NaNAfterOneSecond())
-    assert res.status == "controller stopped at t=1.000 s: MPC input p: must be finite", res.status
+    ctrl = make_controller("proposed", PAPER)
+    res = simulate(PAPER, ctrl, AggressiveReference(), make_state(vehicle=PAPER), SimConfig(t_final=4.0),
+                   sensor=NaNAfterOneSecond())
+    assert ctrl.guard.settings.max_predict[0] == 2.0
+    assert res.status == "sensor fault: position garbage since 1.0 s", res.status
     assert np.all(np.isfinite(res.log["motor1_cmd_rpm"]))
-    assert res.log.t[-1] < 1.0
+    assert res.log.t[-1] == pytest.approx(3.0 - 5e-3)
+    assert np.all(np.isnan(res.log["x_meas"][res.log.t >= 1.0]))

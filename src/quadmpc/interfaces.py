@@ -384,7 +384,7 @@ def motor_fault_status(motor, reason, since):
 def lost_status(t, error):
     """The status of a flight whose true position left the envelope around the reference:
     ``lost at t=... s: position error ... m``."""
-    return f"lost at t={t:.3f} s: position error {error:.3g} m"
+    return f"lost at t={t:.3f} s: position error {error:.4g} m"
 
 
 def kernel_status(code, t, since):
