@@ -112,7 +112,7 @@ def cmd_scenarios(args):
     return 0
 
 
-def _run_one(sc, name, args, vehicle, windows, out):
+def _run_one(sc, name, args, vehicle, windows, out, config=None, faults=()):
     from .scenarios import run_scenario
     if args.plan_only and name in ("pid-ff", "paper-literal", "mpc-pid"):
         from .scenarios import RunResult
@@ -123,7 +123,8 @@ def _run_one(sc, name, args, vehicle, windows, out):
         r = run_scenario(sc, floor, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=True)
         r.controller = name   # the same MPC and weights as proposed: the same floor
         return r
-    r = run_scenario(sc, name, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=args.plan_only)
+    r = run_scenario(sc, name, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=args.plan_only,
+                     config=config, faults=faults)
     if out is not None and r.log is not None:
         r.log.to_csv(out / f"{sc.name}_{name}.csv")
     return r
@@ -174,12 +175,16 @@ def cmd_run(args):
     if windows and any(b > sc.t_final + 1e-9 for _, b in windows):
         raise UsageError(f"--windows: the flight lasts {sc.t_final:g} s")
     names = _controllers(args.controller, sc)
+    faults, config = _faults_and_config(args, sc)
+    if args.plan_only and faults:
+        raise UsageError("--fault needs a closed-loop flight, not --plan-only")
     out = _out_dir(args.out) if args.out else None
+    _reference_warning(sc, vehicle)
     results = []
     progress = Progress(len(names), args.quiet or args.json)
     for name in names:
         progress(f"flying {name} on {sc.name}")
-        results.append(_run_one(sc, name, args, vehicle, windows, out))
+        results.append(_run_one(sc, name, args, vehicle, windows, out, config, faults))
     if out is not None and not args.plan_only:
         flown = {r.controller: r for r in results if r.log is not None}
         if flown:
@@ -195,6 +200,46 @@ def cmd_run(args):
         print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels))
     return 0
+
+
+def _envelope(text):
+    """``--envelope METRES``: a positive number (``inf``: no envelope)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}': expected a distance in metres, e.g. 10") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"'{text}': must be a positive distance in metres (inf: none)")
+    return value
+
+
+def _add_fault_options(p):
+    """``--fault`` (repeatable) and ``--envelope`` on a subcommand."""
+    p.add_argument("--fault", action="append", default=[], metavar="UNIT:TYPE[=VALUE]@START[-END]",
+                   help="inject a fault (repeatable): position|velocity|acceleration|attitude|rate with "
+                        "stuck|garbage|delayed[=S]|off, or motor1-motor4 with weak[=SHARE]|off; "
+                        "e.g. position:stuck@8-8.5, rate:delayed=0.02@10, motor2:weak=0.8@5")
+    p.add_argument("--envelope", type=_envelope, default=10.0, metavar="METRES",
+                   help="a flight whose position leaves this tube around the reference is lost (default 10 m)")
+
+
+def _faults_and_config(args, sc):
+    """The parsed faults and the SimConfig of a ``run`` (its envelope)."""
+    from .faults import parse_faults
+    from .sim import SimConfig
+    faults = parse_faults(args.fault, sc.t_final)     # FaultError: one line, exit 2
+    envelope = None if np.isinf(args.envelope) else args.envelope
+    return faults, SimConfig(t_final=sc.t_final, envelope=envelope)
+
+
+def _reference_warning(sc, vehicle):
+    """One line on stderr, before the flight, if ``vehicle`` cannot fly the reference."""
+    if sc.attitude_only:
+        return
+    from .references import reference_warning
+    line = reference_warning(sc.make_reference(), vehicle, sc.t_final)
+    if line:
+        print(f"quadmpc: {line}", file=sys.stderr, flush=True)
 
 
 def cmd_reproduce(args):
@@ -226,6 +271,7 @@ def add_campaign_parser(subparsers):
     p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no cluster warnings")
+    _add_fault_options(p)
     p.set_defaults(func=cmd_campaign)
     return p
 
@@ -239,15 +285,19 @@ def cmd_campaign(args):
     out = args.out or f"campaign-{sc.name}"
     quiet = args.quiet
     note = None if quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    from .faults import parse_faults
+    faults = parse_faults(args.fault, sc.t_final)     # FaultError: one line, exit 2
+    envelope = None if np.isinf(args.envelope) else args.envelope
     result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
                           scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
-                          log=note, quiet=quiet)
+                          log=note, quiet=quiet, faults=faults, envelope=envelope,
+                          warn=lambda text: print(f"quadmpc: {text}", file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(result.to_json()))
     else:
         print(format_summary(result))
-    if result.lost:
-        print(f"quadmpc: {len(result.lost)} flights could not be run; run the same command again to retry them",
+    if result.n_lost:
+        print(f"quadmpc: {result.n_lost} flights could not be run; run the same command again to retry them",
               file=sys.stderr)
         return 1
     return 0
@@ -270,6 +320,7 @@ def build_parser():
     r.add_argument("--out", help="folder for flight logs (CSV)")
     r.add_argument("--json", action="store_true", help="one JSON object on stdout")
     r.add_argument("--quiet", action="store_true")
+    _add_fault_options(r)
     r.set_defaults(func=cmd_run)
     rp = sub.add_parser("reproduce", help="every scenario, every controller, a report")
     rp.add_argument("--out", default="out")

@@ -3,10 +3,13 @@
 :func:`fly` flies one seed's perturbed world (:mod:`.draws`) and returns one plain row;
 :func:`run_campaign` sends the flights to a Dask cluster (a local cluster of processes, or
 a running one given by its address) and writes every row into the store (:mod:`.store`) as
-soon as it arrives. ``dask`` is imported only when a campaign has flights to fly.
-:func:`summarize` and :func:`format_summary` give the 50/90/99th MSE percentiles per
-controller. The flight functions run in Dask worker processes: everything they need is
-importable at module level.
+soon as it arrives. It streams: the flights still to fly are drawn from the store in
+chunks, grouped into batches of a few tenths of a second and sent in a bounded window of
+:data:`WINDOW_PER_WORKER` batches per worker, so the client's memory does not grow with the
+number of flights (docs/design.md "Campaigns that stream"). ``dask`` is imported only when a
+campaign has flights to fly. :func:`summarize_store` and :func:`format_summary` give the
+50/90/99th MSE percentiles per controller, computed in the store. The flight functions run
+in Dask worker processes: everything they need is importable at module level.
 """
 from __future__ import annotations
 
@@ -24,10 +27,11 @@ from .draws import AXES, as_scenario, draw_flight
 from .progress import format_duration
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
 
-__all__ = ["fly", "run_campaign", "CampaignResult", "summarize", "format_summary"]
+__all__ = ["fly", "fly_batch", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
+           "WINDOW_PER_WORKER", "MIN_WINDOW", "TASK_SECONDS"]
 
 
-def fly(scenario, controller, seed):
+def fly(scenario, controller, seed, faults=(), envelope=10.0):
     """Fly campaign flight ``seed`` of ``controller`` on ``scenario`` and return its row.
 
     Parameters
@@ -35,6 +39,10 @@ def fly(scenario, controller, seed):
     scenario : str or Scenario
     controller : str, a name of ``CONTROLLER_NAMES``
     seed : int >= 0
+    faults : sequence of str or Fault
+        Injected faults (:mod:`quadmpc.faults`), the same in every flight.
+    envelope : float or None, m
+        The tube around the reference (:class:`~quadmpc.sim.SimConfig`).
 
     Returns
     -------
@@ -57,9 +65,9 @@ def fly(scenario, controller, seed):
                    success=0)
         draw = draw_flight(sc, seed)
         row.update(draw.as_row())
-        cfg = SimConfig(t_final=sc.t_final)
+        cfg = SimConfig(t_final=sc.t_final, envelope=envelope)
         r = run_scenario(draw.apply(sc), controller, seed=int(seed), vehicle=draw.vehicle(PAPER),
-                         controller_vehicle=PAPER, config=cfg)
+                         controller_vehicle=PAPER, config=cfg, faults=faults)
         row.update(result_fields(r, cfg.dt_attitude))
     except Exception as e:  # a flight never takes the campaign down: its row says what happened
         if row is None:
@@ -70,6 +78,25 @@ def fly(scenario, controller, seed):
                worker=f"{socket.gethostname()}:{os.getpid()}")
     return row
 
+
+def fly_batch(flight, scenario, pairs, options):
+    """``[flight(scenario, c, s, **options) for c, s in pairs]``: one Dask task of a campaign."""
+    return [flight(scenario, c, s, **options) for c, s in pairs]
+
+
+WINDOW_PER_WORKER = 4
+"""Batches in flight per worker (at least :data:`MIN_WINDOW` in all): enough that a worker
+never waits for the client, few enough that the client holds a bounded number of futures."""
+MIN_WINDOW = 8
+TASK_SECONDS = 0.5
+"""Target duration of one batch (s): the flights of a batch are sent as one Dask task, so the
+scheduler's and the store's cost per task (about 5 ms of client CPU and one commit) is
+shared by the flights of a batch."""
+MAX_BATCH = 64
+LOST_KEPT = 1000
+"""At most this many lost flights are listed (all are counted)."""
+PLOT_SEEDS = 10000
+"""The plots show the first this many seeds of each controller (a bounded sample)."""
 
 
 @dataclass
@@ -86,11 +113,15 @@ class CampaignResult:
     summary : dict, see :func:`summarize`
     computed : int, flights flown by this call (the others were already in the store)
     compute_s : float, s, from the first submission to the last result
+    warmup_s : float, s, the workers' warm-up before it (imports, compiled code loaded from disk)
     wall_s : float, s, the whole call (cluster start and plots included)
     workers : int or None, workers of the cluster (None if nothing had to be flown)
-    lost : list of (controller, seed, reason), flights the cluster could not run (not stored)
+    lost : list of (controller, seed, reason), flights the cluster could not run (not stored;
+        the first :data:`LOST_KEPT`), ``n_lost`` how many
     plots : dict name -> Path
     units : str, of the MSE: "m^2" (position), "rad^2" (attitude scenarios)
+    warnings : list of str, e.g. that the vehicle cannot fly the reference somewhere
+    faults : tuple of str, the injected faults; envelope : float or None, m
     """
 
     scenario: str
@@ -106,6 +137,11 @@ class CampaignResult:
     lost: list = field(default_factory=list)
     plots: dict = field(default_factory=dict)
     units: str = "m^2"
+    warmup_s: float = 0.0
+    n_lost: int = 0
+    warnings: list = field(default_factory=list)
+    faults: tuple = ()
+    envelope: float | None = 10.0
 
     @property
     def throughput_flights_per_min(self):
@@ -117,7 +153,9 @@ class CampaignResult:
                 "controllers": self.summary,
                 "throughput_flights_per_min": self.throughput_flights_per_min,
                 "workers": self.workers, "computed": self.computed, "mse_units": self.units,
-                "compute_s": self.compute_s, "wall_s": self.wall_s,
+                "compute_s": self.compute_s, "warmup_s": self.warmup_s, "wall_s": self.wall_s,
+                "faults": list(self.faults), "envelope": self.envelope, "warnings": list(self.warnings),
+                "n_lost": self.n_lost,
                 "lost": [{"controller": c, "seed": s, "reason": why} for c, s, why in self.lost],
                 "store": str(self.store), "plots": {k: str(v) for k, v in self.plots.items()}}
 
@@ -166,7 +204,8 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
 
 def run_campaign(scenario, runs, controllers=("proposed",), workers=None, scheduler=None, out="campaign",
                  progress=None, *, log=None, t_final=None, mpc_overrides=None, flight=None,
-                 allowed_failures=3, scheduler_timeout=5.0, quiet=False, plots=True):
+                 allowed_failures=3, scheduler_timeout=5.0, quiet=False, plots=True, faults=(), envelope=10.0,
+                 warn=None, batch=None, window=None):
     """Fly ``runs`` flights (seeds 0 ... runs-1) of each controller on ``scenario``.
 
     Parameters
@@ -188,7 +227,8 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     mpc_overrides : dict, optional
         MPCSettings fields added to the scenario's; part of the store's configuration.
     flight : callable, optional
-        Replaces :func:`fly` (same signature and row); for fault-injection tests.
+        Replaces :func:`fly` (same signature, ``faults`` and ``envelope`` as keywords, same
+        row); for tests that make the engine fail.
     allowed_failures : int
         A flight whose worker dies is run again, up to this many worker deaths
         (``distributed.scheduler.allowed-failures`` of the local cluster; a remote
@@ -196,6 +236,17 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     scheduler_timeout : float, s
     quiet : bool, silence the cluster's warnings
     plots : bool
+    faults : sequence of str or Fault
+        Injected in every flight (``UNIT:TYPE[=VALUE]@START[-END]``, :mod:`quadmpc.faults`);
+        part of the store's configuration.
+    envelope : float or None, m
+        The tube around the reference a flight must stay in; part of the store's configuration.
+    warn : callable ``(text)``, optional
+        Receives warnings (the reference the nominal vehicle cannot fly); default ``log``.
+    batch : int, optional
+        Flights per Dask task; default: adaptive, about :data:`TASK_SECONDS` per task.
+    window : int, optional
+        Tasks in flight; default :data:`WINDOW_PER_WORKER` per worker, at least :data:`MIN_WINDOW`.
 
     Returns
     -------
@@ -236,35 +287,57 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         from ..control.mpc import MPCSettings
         replace(MPCSettings(), **{**sc.mpc_overrides, **mpc_overrides})  # unknown or bad fields raise here
         sc = replace(sc, mpc_overrides={**sc.mpc_overrides, **mpc_overrides})
+    from ..faults import parse_faults
+    faults = parse_faults(faults, sc.t_final)
+    if envelope is not None and (isinstance(envelope, bool) or not isinstance(envelope, (int, float))
+                                 or not envelope > 0):
+        raise ValueError(f"envelope: must be a positive distance in metres (or None), got {envelope!r}")
+    for name, value in (("batch", batch), ("window", window)):
+        if value is not None:
+            _check_count(name, value)
     flight = flight or fly
     say = log or (lambda text: None)
+    warn = warn or say
     labels = window_labels(sc)
+    options = {"faults": tuple(str(f) for f in faults), "envelope": envelope}
 
-    with CampaignStore(out, campaign_config(sc)) as store:
-        missing = store.missing(sc.name, controllers, runs)
+    with CampaignStore(out, campaign_config(sc, faults=faults, envelope=envelope)) as store:
         total = runs * len(controllers)
+        n_missing = total - store.count_flown(sc.name, controllers, runs)
         result = CampaignResult(sc.name, runs, controllers, store.path, labels, {},
-                                units="rad^2" if sc.attitude_only else "m^2")
-        if len(missing) < total:
-            say(f"{total - len(missing)} of {total} flights already in {store.path}; {len(missing)} to fly")
-        if missing:
-            client, cluster, n = _connect(workers, scheduler, len(missing), allowed_failures,
+                                units="rad^2" if sc.attitude_only else "m^2", faults=options["faults"],
+                                envelope=envelope)
+        if not sc.attitude_only:
+            from ..references import reference_warning
+            from ..vehicle import PAPER
+            line = reference_warning(sc.make_reference(), PAPER, sc.t_final)
+            if line:
+                result.warnings.append(line)
+                warn(line)
+        if n_missing < total:
+            say(f"{total - n_missing} of {total} flights already in {store.path}; {n_missing} to fly")
+        if n_missing:
+            client, cluster, n = _connect(workers, scheduler, n_missing, allowed_failures,
                                           scheduler_timeout, quiet)
             result.workers = n
             if n == 0:
                 say(f"the scheduler at {scheduler} has no worker yet; the flights wait for one")
-            say(f"flying {len(missing)} flights of {sc.name} on {n} worker(s)"
-                + (f" at {scheduler}" if scheduler else ""))
+            say(f"flying {n_missing} flights of {sc.name} on {n} worker(s)"
+                + (f" at {scheduler}" if scheduler else "")
+                + (f" with faults {', '.join(options['faults'])}" if faults else ""))
             try:
-                _fly_all(client, flight, sc, missing, store, progress, result)
+                _warm_up(client, sc, controllers, result)
+                _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store, progress,
+                         result, options, batch, window)
             finally:
                 _shutdown(client, cluster)
-        rows = store.rows(sc.name, controllers, runs)
-    result.summary = summarize(rows, labels, controllers)
+        result.summary = summarize_store(store, sc.name, labels, controllers, runs)
+        sample = store.sample_rows(sc.name, controllers, runs, PLOT_SEEDS) if plots else []
     for c, s, why in result.lost:
         say(f"flight {c} seed {s} could not be run: {why}")
-    if plots and rows:
-        result.plots = _save_plots(rows, labels, controllers, Path(out), sc.name, result.units)
+    if plots and sample:
+        title = sc.name if runs <= PLOT_SEEDS else f"{sc.name} (first {PLOT_SEEDS} seeds)"
+        result.plots = _save_plots(sample, labels, controllers, Path(out), title, result.units)
     result.wall_s = time.perf_counter() - wall0
     return result
 
@@ -278,43 +351,138 @@ def _save_plots(rows, labels, controllers, out, title, units):
     return paths
 
 
-def _fly_all(client, flight, sc, missing, store, progress, result):
+def _warm_up(client, sc, controllers, result):
+    """Each worker imports quadmpc and flies a 0.05 s flight of each controller once, so the
+    compiled code is loaded before the clock of the throughput starts (``result.warmup_s``)."""
+    t0 = time.perf_counter()
+    try:
+        client.run(_warm_worker, sc, tuple(controllers))
+    except Exception:  # noqa: BLE001 - a worker that cannot warm up fails its flights, which say why
+        pass
+    result.warmup_s = time.perf_counter() - t0
+
+
+def _warm_worker(sc, controllers):
+    from ..sim import SimConfig
+    from ..scenarios import run_scenario
+    for c in controllers:
+        try:
+            run_scenario(sc, c, config=SimConfig(t_final=min(0.05, sc.t_final)))
+        except Exception:  # noqa: BLE001 - the real flight reports it
+            pass
+
+
+class _Batcher:
+    """Groups the pending flights into batches: single flights first (to measure them and to
+    retry the flights of a batch that killed its workers), then batches sized so that one
+    takes about TASK_SECONDS, from the flights' measured wall times."""
+
+    def __init__(self, pending, fixed):
+        self.pending, self.fixed = pending, fixed
+        self.retry = []
+        self.flight_s, self.n_measured = 0.0, 0
+        self.exhausted = False
+
+    def size(self):
+        if self.fixed:
+            return self.fixed
+        if self.n_measured < 4:
+            return 1
+        return max(1, min(MAX_BATCH, int(TASK_SECONDS / max(self.flight_s, 1e-4))))
+
+    def measured(self, rows):
+        for r in rows:
+            w = r.get("wall_s")
+            if w is not None and math.isfinite(w):
+                self.n_measured += 1
+                self.flight_s += (w - self.flight_s) / min(self.n_measured, 50)   # a running mean
+
+    def next(self):
+        """The next batch (a list of (controller, seed)), or None when nothing is left."""
+        if self.retry:
+            return [self.retry.pop()]
+        out = []
+        if not self.exhausted:
+            n = self.size()
+            for pair in self.pending:
+                out.append(pair)
+                if len(out) == n:
+                    break
+            else:
+                self.exhausted = True
+        return out or None
+
+
+def _fly_all(client, flight, sc, pending, total, store, progress, result, options, batch=None, window=None):
+    """Fly the pending pairs in a bounded window of batches; store each batch's rows as they
+    arrive (one transaction). A batch whose worker died ``allowed_failures`` + 1 times is split
+    and its flights retried one by one, so only a flight that kills its workers by itself is lost."""
     from dask.distributed import as_completed
     tag = uuid.uuid4().hex[:8]
-    total = len(missing)
     if progress:
         progress(0, total, 0)
     t0 = time.perf_counter()
-    # one map, one graph: the scheduler sees the whole group at once and queues it (a worker
-    # then holds only the flight it flies); seed-major, so an interrupted campaign has whole seeds
-    ctrls, seeds = [c for c, _ in missing], [s for _, s in missing]
-    futs = client.map(flight, [sc] * total, ctrls, seeds, pure=False,
-                      key=[f"quadmpc-fly-{sc.name}-{c}-{s}-{tag}" for c, s in missing])
-    futures = dict(zip(futs, missing))
+    batcher = _Batcher(pending, batch)
+    inflight = {}
+    ac = as_completed(loop=client.loop)
+    counter = [0]
+
+    def width():
+        if window:
+            return window
+        n = len(client.scheduler_info().get("workers", {})) or 1
+        return max(MIN_WINDOW, WINDOW_PER_WORKER * n)
+
+    def refill():
+        w = width()
+        while len(inflight) < w:
+            pairs = batcher.next()
+            if pairs is None:
+                return
+            counter[0] += 1
+            c0, s0 = pairs[0]
+            key = f"quadmpc-fly-{sc.name}-{c0}-{s0}" + (f"+{len(pairs) - 1}" if len(pairs) > 1 else "")
+            fut = client.submit(fly_batch, flight, sc, pairs, options, pure=False, key=f"{key}-{tag}-{counter[0]}")
+            inflight[fut] = pairs
+            ac.add(fut)
+
     done = failed = 0
     try:
-        for fut in as_completed(list(futures), loop=client.loop):
-            c, s = futures.pop(fut)
+        refill()
+        for fut in ac:
+            pairs = inflight.pop(fut)
             try:
-                row = fut.result()
+                rows = fut.result()
             except Exception as e:  # KilledWorker after allowed_failures, or a flight function that raised
-                first = str(e).splitlines()[0] if str(e) else ""
-                result.lost.append((c, s, f"{type(e).__name__}: {first}" if first else type(e).__name__))
+                if len(pairs) > 1:     # retry each flight on its own: only the culprit is lost
+                    batcher.retry.extend(reversed(pairs))
+                else:
+                    first = str(e).splitlines()[0] if str(e) else ""
+                    result.n_lost += 1
+                    if len(result.lost) < LOST_KEPT:
+                        c, s = pairs[0]
+                        result.lost.append((c, s, f"{type(e).__name__}: {first}" if first else type(e).__name__))
+                    done += 1
             else:
-                if (row.get("controller"), row.get("seed"), row.get("scenario")) != (c, s, sc.name):
-                    raise RuntimeError(f"flight {c} seed {s} returned the row of "
-                                       f"{row.get('controller')} seed {row.get('seed')}")
-                store.insert(row)
-                result.computed += 1
-                failed += 0 if row["success"] else 1
+                for (c, s), row in zip(pairs, rows):
+                    if (row.get("controller"), row.get("seed"), row.get("scenario")) != (c, s, sc.name):
+                        raise RuntimeError(f"flight {c} seed {s} returned the row of "
+                                           f"{row.get('controller')} seed {row.get('seed')}")
+                if len(rows) != len(pairs):
+                    raise RuntimeError(f"a batch of {len(pairs)} flights returned {len(rows)} rows")
+                store.insert_many(rows)
+                batcher.measured(rows)
+                result.computed += len(rows)
+                failed += sum(0 if r["success"] else 1 for r in rows)
+                done += len(rows)
             fut.release()
-            done += 1
             result.compute_s = time.perf_counter() - t0
             if progress:
                 progress(done, total, failed)
+            refill()
     finally:  # Ctrl-C or an error: a shared cluster must not go on flying for nobody
-        if futures:
-            client.cancel(list(futures))
+        if inflight:
+            client.cancel(list(inflight))
 
 
 def _shutdown(client, cluster):
@@ -328,20 +496,20 @@ _PERCENTILES = (50, 90, 99)
 
 
 def _status_kind(status):
-    """"diverged at t=3.2 s: speed ..." -> "diverged"; "error: ValueError: ..." -> "error"."""
-    if status == "ok":
-        return "ok"
-    for sep in (" at t=", ":"):
-        if sep in status:
-            return status.split(sep)[0]
-    return status
+    """"diverged at t=3.2 s: speed ..." -> "diverged"; "error: ValueError: ..." -> "error"
+    (:func:`quadmpc.interfaces.status_kind`)."""
+    from ..interfaces import status_kind
+    return status_kind(status)
 
 
 def summarize(rows, labels, controllers):
-    """Per controller: flights, success rate and the 50/90/99th MSE percentiles.
+    """Per controller: flights, success rate and the 50/90/99th MSE percentiles, from rows
+    in memory (:func:`summarize_store` computes the same in the store).
 
-    Percentiles are over the successful flights only (a diverged flight's MSE covers the
-    part it flew); ``None`` where there is none.
+    Success: status "ok" (flown to the end, inside the envelope, without a stop); failures
+    are counted by :func:`~quadmpc.interfaces.status_kind`. Percentiles are over the
+    successful flights only (a flight that stopped has an MSE of the part it flew); ``None``
+    where there is none.
     """
     out = {}
     for c in controllers:
@@ -374,6 +542,26 @@ def summarize(rows, labels, controllers):
     return out
 
 
+def summarize_store(store, scenario, labels, controllers, runs):
+    """:func:`summarize` of the seeds < ``runs`` of each controller, computed in the store
+    (:meth:`CampaignStore.tally`, :meth:`CampaignStore.quantiles`: SQL aggregates and exact
+    percentiles by selection), so its memory does not depend on the number of flights."""
+    out = {}
+    for c in controllers:
+        n, ok, kinds, fb, n_fb = store.tally(scenario, c, runs)
+        mse = {}
+        for lab in labels:
+            per_axis = [store.quantiles(scenario, c, runs, mse_column(lab, a), _PERCENTILES) for a in AXES]
+            entry = {}
+            for i, q in enumerate(_PERCENTILES):
+                vals = [per_axis[j][i] for j in range(len(AXES))]
+                entry[f"p{q}"] = None if all(v is None for v in vals) else [
+                    None if v is None else finite_or_none(v) for v in vals]
+            mse[lab] = entry
+        out[c] = {"flights": n, "ok": ok, "success_rate": (ok / n) if n else None, "failures": kinds, "mse": mse,
+                  "mpc_failures_total": fb, "flights_with_mpc_failures": n_fb}
+    return out
+
 
 def _vec(v):
     return "-" if v is None else "[" + ", ".join("-" if x is None else f"{x:.3g}" for x in v) + "]"
@@ -383,6 +571,9 @@ def format_summary(result):
     """The campaign's summary as text (what ``quadmpc campaign`` prints)."""
     lines = [f"{result.scenario}: {result.runs} flights per controller (seeds 0-{result.runs - 1}), "
              f"store {result.store}"]
+    if result.faults:
+        lines.append(f"faults: {', '.join(result.faults)}")
+    lines.extend(result.warnings)
     for c, s in result.summary.items():
         rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"
         why = ", ".join(f"{n} {k}" for k, n in sorted(s["failures"].items()))
@@ -394,11 +585,12 @@ def format_summary(result):
     tp = result.throughput_flights_per_min
     if tp is not None:
         lines.append(f"throughput: {tp:.1f} flights/min on {result.workers} worker(s) "
-                     f"({result.computed} flights in {format_duration(result.compute_s)})")
+                     f"({result.computed} flights in {format_duration(result.compute_s)}, after a warm-up of "
+                     f"{result.warmup_s:.1f} s)")
     else:
         lines.append("nothing to fly: every flight was already in the store")
-    if result.lost:
-        lines.append(f"{len(result.lost)} flights could not be run; run the same command again to retry them")
+    if result.n_lost:
+        lines.append(f"{result.n_lost} flights could not be run; run the same command again to retry them")
     for p in result.plots.values():
         lines.append(f"plot: {p}")
     return "\n".join(lines)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..interfaces import status_kind
 from .draws import AXES, DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, NOISE_FIELDS, as_scenario
 
 __all__ = ["CampaignStore", "campaign_config", "row_columns", "mse_column", "WALL_CLOCK_FIELDS"]
@@ -120,15 +121,19 @@ def _public_name(x):
     return f"{module}.{name}"
 
 
-def campaign_config(scenario, settings=DEFAULT_DRAW):
+def campaign_config(scenario, settings=DEFAULT_DRAW, faults=(), envelope=10.0):
     """What determines a row's content, as stored in (and compared with) a campaign store.
 
     The number of runs and the controllers are not part of it: a store can be extended
-    with more seeds or more controllers.
+    with more seeds or more controllers. The injected faults (canonical strings,
+    :mod:`quadmpc.faults`) and the envelope (m, None: none) are: they change the flights.
     """
     sc = as_scenario(scenario)
+    from ..faults import parse_faults
     return {
-        "schema": 1,
+        "schema": 2,
+        "faults": [str(f) for f in parse_faults(faults)],
+        "envelope": None if envelope is None else float(envelope),
         "draw_version": DRAW_VERSION,
         "draw_salt": DRAW_SALT,
         "draw": _jsonable(asdict(settings)),
@@ -189,6 +194,8 @@ class CampaignStore:
         if stored:
             self._check(config, {k: json.loads(v) for k, v in stored.items()})
         self.config = config
+        self._db.execute("PRAGMA temp_store=FILE")   # sorts of the summary spill to disk, not to memory
+        self._db.create_function("status_kind", 1, status_kind, deterministic=True)
         from ..metrics import format_window
         spec = row_columns([format_window(w) for w in config["windows"]])
         self.columns = [c for c, _ in spec]
@@ -225,26 +232,117 @@ class CampaignStore:
         return set(cur.fetchall())
 
     def missing(self, scenario, controllers, runs):
-        """The (controller, seed) pairs of the campaign not yet in the store, seed-major."""
-        done = self.done(scenario)
-        return [(c, s) for s in range(runs) for c in controllers if (c, s) not in done]
+        """The (controller, seed) pairs of the campaign not yet in the store, seed-major (a list;
+        :meth:`pending` gives them with bounded memory)."""
+        return list(self.pending(scenario, controllers, runs))
+
+    PENDING_CHUNK = 4096
+    """Seeds read from the store at a time by :meth:`pending`."""
+
+    def pending(self, scenario, controllers, runs):
+        """The pairs of :meth:`missing` as a generator that holds the flown pairs of
+        :attr:`PENDING_CHUNK` seeds at a time (memory independent of ``runs``). Each chunk is
+        read when the generator reaches it, so rows stored meanwhile count as flown."""
+        for a in range(0, runs, self.PENDING_CHUNK):
+            b = min(runs, a + self.PENDING_CHUNK)
+            done = set(self._db.execute("SELECT controller, seed FROM flights WHERE scenario = ? AND seed >= ? "
+                                        "AND seed < ? AND status NOT LIKE 'error:%'", (scenario, a, b)))
+            for s in range(a, b):
+                for c in controllers:
+                    if (c, s) not in done:
+                        yield c, s
+
+    def count_flown(self, scenario, controllers, runs):
+        """How many (controller, seed < runs) pairs of ``scenario`` the store holds, error rows aside."""
+        marks = ", ".join("?" for _ in controllers)
+        return self._db.execute(f"SELECT COUNT(*) FROM flights WHERE scenario = ? AND controller IN ({marks}) "
+                                "AND seed < ? AND status NOT LIKE 'error:%'",
+                                (scenario, *controllers, runs)).fetchone()[0]
 
     def insert(self, row):
         """Insert one flight's row in its own transaction; False if it was already there.
 
         A row already there is kept (flights are deterministic), unless it is an error row.
         """
-        if set(row) != set(self.columns):
-            extra, lack = sorted(set(row) - set(self.columns)), sorted(set(self.columns) - set(row))
-            raise ValueError(f"row of {row.get('controller')} seed {row.get('seed')} does not fit the store "
-                             f"(unknown: {extra}, missing: {lack})")
+        return self.insert_many([row]) == 1
+
+    def insert_many(self, rows):
+        """Insert rows in one transaction (one commit to disk); returns how many were new.
+        Each row as :meth:`insert`: a flight already there is kept unless its row is an error."""
+        for row in rows:
+            if set(row) != set(self.columns):
+                extra, lack = sorted(set(row) - set(self.columns)), sorted(set(self.columns) - set(row))
+                raise ValueError(f"row of {row.get('controller')} seed {row.get('seed')} does not fit the store "
+                                 f"(unknown: {extra}, missing: {lack})")
         marks = ", ".join("?" for _ in self.columns)
+        new = 0
         with self._db:
-            self._db.execute("DELETE FROM flights WHERE scenario = ? AND controller = ? AND seed = ? "
-                             "AND status LIKE 'error:%'", (row["scenario"], row["controller"], row["seed"]))
-            cur = self._db.execute(f"INSERT OR IGNORE INTO flights ({', '.join(self.columns)}) VALUES ({marks})",
-                                   [row[c] for c in self.columns])
-        return cur.rowcount == 1
+            for row in rows:
+                self._db.execute("DELETE FROM flights WHERE scenario = ? AND controller = ? AND seed = ? "
+                                 "AND status LIKE 'error:%'", (row["scenario"], row["controller"], row["seed"]))
+                cur = self._db.execute(f"INSERT OR IGNORE INTO flights ({', '.join(self.columns)}) "
+                                       f"VALUES ({marks})", [row[c] for c in self.columns])
+                new += cur.rowcount
+        return new
+
+    def _where(self, scenario, controller, runs):
+        return "scenario = ? AND controller = ? AND seed < ?", (scenario, controller, runs)
+
+    def tally(self, scenario, controller, runs):
+        """(flights, successes, {status kind: count of the failures}, total MPC fallbacks, flights with
+        MPC fallbacks) of one controller's seeds < ``runs``, by SQL aggregates (bounded memory)."""
+        w, args = self._where(scenario, controller, runs)
+        n, ok, fb, n_fb = self._db.execute(
+            f"SELECT COUNT(*), COALESCE(SUM(success), 0), COALESCE(SUM(COALESCE(mpc_failures, 0)), 0), "
+            f"COALESCE(SUM(COALESCE(mpc_failures, 0) > 0), 0) FROM flights WHERE {w}", args).fetchone()
+        kinds = dict(self._db.execute(f"SELECT status_kind(status), COUNT(*) FROM flights WHERE {w} AND success = 0 "
+                                      "GROUP BY 1", args))
+        return int(n), int(ok), kinds, int(fb), int(n_fb)
+
+    def quantiles(self, scenario, controller, runs, column, qs):
+        """Percentiles ``qs`` (0-100) of ``column`` over the successful flights of one controller,
+        NULLs left out, exactly as ``numpy.percentile`` (linear) would give them, or None without
+        a value.
+
+        Exact selection in SQLite: the count, then one sorted pass that returns only the ranks
+        the interpolation needs (a window function over ORDER BY). Memory: SQLite's sorter keeps
+        at most its page cache in memory (``cache_size``, 2 MB by default) and spills sorted runs
+        to temporary files (``temp_store=FILE``), so it does not grow with the number of flights;
+        Python holds 2 values per percentile.
+        """
+        if column not in self.columns:
+            raise ValueError(f"no column {column!r} in the store")
+        w, args = self._where(scenario, controller, runs)
+        w += f" AND success = 1 AND {column} IS NOT NULL"
+        n = self._db.execute(f"SELECT COUNT(*) FROM flights WHERE {w}", args).fetchone()[0]
+        if n == 0:
+            return [None for _ in qs]
+        ranks = {}
+        for q in qs:
+            pos = q / 100.0 * (n - 1)
+            lo = int(math.floor(pos))
+            ranks[q] = (lo, min(lo + 1, n - 1), pos - lo)
+        wanted = sorted({r for lo, hi, _ in ranks.values() for r in (lo, hi)})
+        marks = ", ".join("?" for _ in wanted)
+        vals = dict(self._db.execute(
+            f"SELECT r, v FROM (SELECT ROW_NUMBER() OVER (ORDER BY {column}) - 1 AS r, {column} AS v "
+            f"FROM flights WHERE {w}) WHERE r IN ({marks})", (*args, *wanted)))
+        out = []
+        for q in qs:
+            lo, hi, frac = ranks[q]
+            a, b = vals[lo], vals[hi]
+            d = b - a           # numpy's _lerp: from the nearer end
+            out.append(a + d * frac if frac < 0.5 else b - d * (1.0 - frac))
+        return out
+
+    def sample_rows(self, scenario, controllers, runs, limit):
+        """The rows of the first ``limit`` seeds (< ``runs``) of each controller, ordered by
+        controller then seed: a bounded sample for the plots."""
+        marks = ", ".join("?" for _ in controllers)
+        cur = self._db.execute(f"SELECT * FROM flights WHERE scenario = ? AND controller IN ({marks}) AND seed < ? "
+                               "ORDER BY controller, seed", (scenario, *controllers, min(runs, limit)))
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, r)) for r in cur.fetchall()]
 
     def rows(self, scenario=None, controllers=None, runs=None):
         """Rows as dicts, ordered by controller then seed; optionally only a campaign's."""

@@ -151,9 +151,10 @@ class _CascadeBase:
 
     plan_period = None
     compiled = False
-    guard_settings = GuardSettings(uses=(True, True, False, True, True))
-    """The measurement guard's gates and limits (docs/design.md "Faults"); the cascades with an
-    MPC use the measured acceleration only at the first solve (``accel_source="plan"``)."""
+    guard_settings = GuardSettings(uses=(True, True, False, True, True), motor_stop_share=0.1)
+    """The measurement guard's gates and limits (docs/design.md "Faults"): the cascades with an
+    MPC use the measured acceleration only at the first solve (``accel_source="plan"``); Eq. (27)
+    has no integral action, so a motor missing 10 % or more of its thrust is a reason to stop."""
 
     def __init__(self, vehicle, attitude_law, dt_attitude=5e-3, Q=(5.0, 5.0, 5.0, 10.0),
                  motor_lead=True, reachable_allocation=False, guard=None):

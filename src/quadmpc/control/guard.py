@@ -42,6 +42,7 @@ from .._nbvec import NB
 from ..interfaces import (CHANNELS, FAULT_KINDS, FAULT_SINCE, KERNEL_OK, MOTOR_FAULT_BASE, SENSOR_FAULT_BASE,
                           ControllerStop, FaultResponse, Measurement, MeasurementBuffers, kernel_status,
                           measurement_buffers)
+from ..faults import DEFAULT_WEAK
 from ..so3 import exp_so3_nb
 from ..vehicle import G
 
@@ -66,9 +67,11 @@ class GuardSettings:
     gate : (5,)
         Largest distance from the prediction a value may have (norm; attitude: the angle).
         Twice the noise of Table 6 at 1.5 times its amplitude (a campaign's largest) is
-        0.26 m, 0.26 m/s, 0.16 m/s^2, 0.1 rad, 0.05 rad/s; the rate's model error in a
-        saturated transient reaches about 1 rad/s per step, an external force's onset 7 m/s^2
-        (a campaign's largest force); the gates are 2-6 times these.
+        0.26 m, 0.26 m/s, 0.16 m/s^2, 0.1 rad, 0.05 rad/s; an external force's onset adds
+        7 m/s^2 (a campaign's largest force); the gates are 2-6 times these. The rate's gate
+        is at least 1.5 times the rate one motor's full torque adds in a step (a failed
+        motor the model still counts on: 7.8 rad/s for Table 1's vehicle), so that a motor
+        fault is seen as one (below), not as garbage rates.
     gate_rate : (5,)
         Growth of the gate per second of prediction (unit/s).
     max_predict : (5,) s
@@ -79,11 +82,12 @@ class GuardSettings:
         use is still checked and predicted (for the log) but never stops it.
     motor_gain : float, 1/s
         Bandwidth of the momentum observer of the torque residual (0: no motor check).
-    motor_off_share, motor_fit, motor_min_share, motor_confirm
-        A motor is judged off when the residual is that motor's torque missing to at least
-        ``motor_off_share`` of it, explains at least ``motor_fit`` of the residual's square
-        (cosine^2), the motor is predicted at ``motor_min_share`` of its hover thrust or more,
-        for ``motor_confirm`` seconds.
+    motor_stop_share, motor_off_share, motor_fit, motor_min_share, motor_confirm
+        The controller stops for a motor fault when the residual is one motor's torque
+        missing to at least ``motor_stop_share`` of it (``inf``: never), explains at least
+        ``motor_fit`` of the residual's square (cosine^2), with the motor predicted at
+        ``motor_min_share`` of its hover thrust or more, for ``motor_confirm`` seconds; the
+        status calls the motor "off" from ``motor_off_share`` missing, "weak" below.
     """
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
@@ -91,10 +95,11 @@ class GuardSettings:
     max_predict: tuple = (2.0, 2.0, 2.0, 2.0, 0.5)
     uses: tuple = (True, True, True, True, True)
     motor_gain: float = 20.0
+    motor_stop_share: float = 0.6
     motor_off_share: float = 0.6
     motor_fit: float = 0.8
     motor_min_share: float = 0.25
-    motor_confirm: float = 0.03
+    motor_confirm: float = 0.1
 
     def __post_init__(self):
         for name in ("gate", "gate_rate", "max_predict", "uses"):
@@ -124,6 +129,7 @@ class GuardParams(NamedTuple):
     max_predict: np.ndarray
     uses: np.ndarray
     motor_gain: float
+    motor_stop_share: float
     motor_off_share: float
     motor_fit: float
     motor_min_u: float
@@ -211,8 +217,14 @@ def guard_responses(settings):
         else:
             out[(c, k)] = FaultResponse("predict", _INF, f"rejected ({seen}), predicted by {how[i]}; not used "
                                         "after the first step, so never a reason to stop")
-    out[("motor", "weak")] = FaultResponse("degrade", _INF, "the attitude feedback absorbs the missing torque (below "
-                                           f"{settings.motor_off_share:.0%} missing the motor check does not stop)")
+    if settings.motor_gain > 0 and settings.motor_stop_share < 1.0 - DEFAULT_WEAK:
+        out[("motor", "weak")] = FaultResponse(
+            "stop", 0.25, f"the torque residual points at the motor ({settings.motor_stop_share:.0%} or more of it "
+            "missing): stops with 'motor fault: motorN weak since T s' (its attitude law has no integral action or "
+            "torque estimate; at 20 % missing it would leave its reference)")
+    else:
+        out[("motor", "weak")] = FaultResponse("degrade", _INF, "the attitude loop's integral action or torque "
+                                               "estimate takes the missing torque")
     if settings.motor_gain > 0:
         out[("motor", "off")] = FaultResponse("stop", 0.25, "the torque residual points at the motor: stops with "
                                               "'motor fault: motorN off since T s' (no controller here flies on three "
@@ -228,12 +240,18 @@ class MeasurementGuard:
 
     def __init__(self, vehicle, dt, settings=GuardSettings()):
         self.settings = settings
+        gate = np.array(settings.gate, dtype=float)
+        D = np.array(vehicle.mixer, dtype=float)
+        one_motor = np.linalg.norm(D[:3], axis=0).max() * vehicle.omega_max ** 2     # N m
+        gate[4] = max(gate[4], 1.5 * dt * one_motor / np.linalg.eigvalsh(vehicle.inertia).min())
+        self.gates = gate
         self.params = GuardParams(float(dt), float(vehicle.mass), float(G), np.array(vehicle.inertia, dtype=float),
-                                  np.array(vehicle.inertia_inv, dtype=float), np.array(vehicle.mixer, dtype=float),
-                                  np.array(settings.gate, dtype=float), np.array(settings.gate_rate, dtype=float),
+                                  np.array(vehicle.inertia_inv, dtype=float), D,
+                                  gate, np.array(settings.gate_rate, dtype=float),
                                   np.array(settings.max_predict, dtype=float),
                                   np.array([1.0 if u else 0.0 for u in settings.uses]),
-                                  float(settings.motor_gain), float(settings.motor_off_share),
+                                  float(settings.motor_gain), float(settings.motor_stop_share),
+                                  float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
                                   float(settings.motor_confirm))
         self.state = _state()
@@ -413,12 +431,12 @@ def _motors(t, first, u, tau, k, s, scalars):
         rd = r[0] * d0 + r[1] * d1 + r[2] * d2
         lost = -rd / dd if dd > 0.0 else 0.0           # the share of motor j the residual says is missing
         fits = rr > 0.0 and rd * rd >= k.motor_fit * dd * rr
-        if u[j] >= k.motor_min_u and lost >= k.motor_off_share and fits:
+        if u[j] >= k.motor_min_u and lost >= k.motor_stop_share and fits:
             if math.isnan(s.motor_since[j]):
                 s.motor_since[j] = t
             elif t - s.motor_since[j] >= k.motor_confirm:
                 scalars[FAULT_SINCE] = s.motor_since[j]
-                return motor_fault_code(j, 1)
+                return motor_fault_code(j, 1 if lost >= k.motor_off_share else 0)
         else:
             s.motor_since[j] = np.nan
     return KERNEL_OK

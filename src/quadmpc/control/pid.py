@@ -32,7 +32,7 @@ from .allocation import AllocatorArrays
 from .controllers import (HAVE_PREV, CascadeState, LeadParams, MPCController, _CascadeBase, desired_attitude_nb,
                           finish_nb)
 from .flatness import FlatParams, flat_core, flat_params
-from .guard import GuardParams, GuardState, guard_nb
+from .guard import GuardParams, GuardSettings, GuardState, guard_nb
 from .mpc import MPCSettings
 
 try:  # Python >= 3.11
@@ -276,6 +276,9 @@ class PIDFFController(_CascadeBase):
     """
 
     name = "pid-ff"
+    guard_settings = GuardSettings(uses=(True, True, False, True, True))
+    """The measurement guard (docs/design.md "Faults"): it never reads the measured acceleration;
+    the rate loop's integral takes a weak motor's missing torque, so only an off motor stops it."""
 
     def __init__(self, vehicle, position_gains=PositionPIDGains(), attitude_gains=PIDGains(),
                  dt_attitude=5e-3, continuous_branch=False, name="pid-ff", compiled=True, **kw):
@@ -348,6 +351,10 @@ class MPCPIDController(MPCController):
     """``mpc-pid``: :class:`~quadmpc.control.controllers.MPCController` with the attitude PID
     (:class:`CascadedPIDAttitude`) in place of Eq. (27); its compiled step is
     :func:`mpc_pid_step`."""
+
+    guard_settings = GuardSettings(uses=(True, True, False, True, True))
+    """As ``proposed``'s, but the rate loop's integral takes a weak motor's missing torque, so
+    only an off motor stops it (docs/design.md "Faults")."""
 
     def _kernel(self):
         return mpc_pid_step
