@@ -92,7 +92,7 @@ class GuardSettings:
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
     gate_rate: tuple = (0.5, 1.0, 2.0, 0.2, 3.0)
-    max_predict: tuple = (2.0, 2.0, 2.0, 2.0, 0.5)
+    max_predict: tuple = (2.0, 2.0, 2.0, 2.0, 2.0)
     uses: tuple = (True, True, True, True, True)
     motor_gain: float = 20.0
     motor_stop_share: float = 0.6

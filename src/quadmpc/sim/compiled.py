@@ -179,7 +179,10 @@ def _segment(kernel, consts, state, mb, ref, out, k0, k1, n_steps, dt_att, x, E,
             r[L.W_DES + i], r[L.DW_DES + i] = out.w_B_des[i], out.dw_B_des[i]
             r[L.TORQUE_CMD + i] = out.torque_B[i]
         euler_zxy_nb(R, r, L.EULER)
-        euler_zxy_nb(mb.R_WB, r, L.EULER_MEAS)
+        if np.all(np.isfinite(mb.R_WB)):
+            euler_zxy_nb(mb.R_WB, r, L.EULER_MEAS)
+        else:      # as loop._row: an attitude that is off logs NaN angles
+            r[L.EULER_MEAS], r[L.EULER_MEAS + 1], r[L.EULER_MEAS + 2] = np.nan, np.nan, np.nan
         euler_zxy_nb(out.R_WB_des, r, L.EULER_DES)
         sc = out.scalars
         r[L.THRUST_CMD] = sc[THRUST]

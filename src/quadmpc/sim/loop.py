@@ -150,7 +150,8 @@ def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext):
     r[L.ACC:L.ACC + 3] = a_true
     r[L.EULER:L.EULER + 3] = rot_to_euler_zxy(quat_to_rot(x[Q]))
     r[L.P_MEAS:L.P_MEAS + 3], r[L.V_MEAS:L.V_MEAS + 3], r[L.A_MEAS:L.A_MEAS + 3] = meas.p_W, meas.v_W, meas.a_W
-    r[L.EULER_MEAS:L.EULER_MEAS + 3] = rot_to_euler_zxy(meas.R_WB)
+    # a measured attitude that is off (NaN) logs NaN angles, not the gimbal-lock branch NaN falls into
+    r[L.EULER_MEAS:L.EULER_MEAS + 3] = rot_to_euler_zxy(meas.R_WB) if np.all(np.isfinite(meas.R_WB)) else np.nan
     r[L.W_MEAS:L.W_MEAS + 3] = meas.w_B
     r[L.P_DES:L.P_DES + 3], r[L.V_DES:L.V_DES + 3], r[L.A_DES:L.A_DES + 3] = cmd.p_W_des, cmd.v_W_des, cmd.a_W_des
     r[L.EULER_DES:L.EULER_DES + 3] = rot_to_euler_zxy(cmd.R_WB_des)
