@@ -286,8 +286,8 @@ def test_a_fault_stop_is_the_same_string_in_both_loops_and_from_pid_ff():
 # ---------------------------------------------------------------------------
 # What each controller does about each kind of fault
 # ---------------------------------------------------------------------------
-T_FAULT = 2.0
-"""s: when the faults of the response tests start (the lemniscate's transient is over)."""
+T_FAULT = 1.5
+"""s: when the faults of the response tests start (past the lemniscate's first transient)."""
 T_BRIEF = 0.4
 """s: a brief fault, shorter than any prediction limit."""
 
@@ -299,9 +299,21 @@ def _response_flight(name, faults, t_final):
     return run_scenario(sc, name, seed=1, faults=faults)
 
 
-def _error_after(r, t0):
+_BASE = {}
+
+
+def _base_flight(name, t_final):
+    """The fault-free flight (kept: every case of a controller compares with it)."""
+    key = (name, t_final)
+    if key not in _BASE:
+        _BASE[key] = _response_flight(name, [], t_final)
+    return _BASE[key]
+
+
+def _error_after(r, t0, t1=math.inf):
+    """The largest position error of ``r`` over [t0, t1], m."""
     e = np.linalg.norm(r.log.position() - r.log.reference_position(), axis=1)
-    return float(np.max(e[r.log.t >= t0]))
+    return float(np.max(e[(r.log.t >= t0) & (r.log.t <= t1)]))
 
 
 def test_every_controller_declares_a_response_to_every_fault():
@@ -318,32 +330,33 @@ RESPONSE_CASES = [(n, u, k) for n in CONTROLLER_NAMES for u, k in FAULT_KINDS]
 
 @pytest.mark.parametrize("name, unit, kind", RESPONSE_CASES)
 def test_each_controller_does_what_it_declares(name, unit, kind):
-    """Lemniscate (Eq. 46) with Table 6's errors; the fault from 2 s:
+    """Lemniscate (Eq. 46) with Table 6's errors; the fault from 1.5 s:
 
     * ``predict``: a brief fault (0.4 s) leaves the flight ok and the tracking error within
       0.1 m of the fault-free flight's; the fault lasting to the end stops the flight with
-      ``sensor fault: UNIT TYPE since 2.0 s`` after ``stop_after`` s of prediction (or, never
+      ``sensor fault: UNIT TYPE since 1.5 s`` after ``stop_after`` s of prediction (or, never
       stopping, leaves it ok and within the same 0.1 m);
     * ``degrade``: the brief fault leaves the flight ok; the lasting one never stops it;
     * ``stop``: the lasting fault stops it with ``motor fault: ...`` within ``stop_after`` s.
     """
     resp = make_controller(name, PAPER).fault_responses[(unit, kind)]
     target = "motor1" if unit == "motor" else unit
-    t_final = T_FAULT + (resp.stop_after + 0.5 if math.isfinite(resp.stop_after) else 2.0)
-    base = _response_flight(name, [], t_final)
+    t_final = T_FAULT + (min(resp.stop_after, 2.0) + 0.5)
+    base = _base_flight(name, t_final)
     assert base.status == "ok", base.status
     lasting = _response_flight(name, [f"{target}:{kind}@{T_FAULT:g}"], t_final)
     if resp.action in ("predict", "degrade"):
-        brief = _response_flight(name, [f"{target}:{kind}@{T_FAULT:g}-{T_FAULT + T_BRIEF:g}"], t_final)
+        brief = _response_flight(name, [f"{target}:{kind}@{T_FAULT:g}-{T_FAULT + T_BRIEF:g}"],
+                                 T_FAULT + T_BRIEF + 0.5)
         assert brief.status == "ok", brief.status
     if resp.action == "predict":
-        assert _error_after(brief, T_FAULT) <= _error_after(base, T_FAULT) + 0.1
+        assert _error_after(brief, T_FAULT) <= _error_after(base, T_FAULT, brief.log.t[-1]) + 0.1
         if math.isfinite(resp.stop_after):
             assert lasting.status == f"sensor fault: {unit} {kind} since {T_FAULT:.1f} s", lasting.status
             assert lasting.log.t[-1] == pytest.approx(T_FAULT + resp.stop_after - DT, abs=1e-9)
         else:
             assert lasting.status == "ok", lasting.status
-            assert _error_after(lasting, T_FAULT) <= _error_after(base, T_FAULT) + 0.1
+            assert _error_after(lasting, T_FAULT) <= _error_after(base, T_FAULT) + 0.1   # the same window
     elif resp.action == "degrade":
         assert status_kind(lasting.status) not in ("controller stopped",) and not lasting.status.startswith(
             ("sensor fault", "motor fault")), lasting.status

@@ -80,6 +80,9 @@ class GuardSettings:
     uses : (5,) bool
         Whether the controller uses the channel after its first step; a channel it does not
         use is still checked and predicted (for the log) but never stops it.
+    reaccept_steps : int
+        A rejected channel is taken again after this many plausible values in a row (a
+        garbage value that happens to fall inside the gate does not end the rejection).
     motor_gain : float, 1/s
         Bandwidth of the momentum observer of the torque residual (0: no motor check).
     motor_stop_share, motor_off_share, motor_fit, motor_min_share, motor_confirm
@@ -94,6 +97,7 @@ class GuardSettings:
     gate_rate: tuple = (0.5, 1.0, 2.0, 0.2, 3.0)
     max_predict: tuple = (2.0, 2.0, 2.0, 2.0, 2.0)
     uses: tuple = (True, True, True, True, True)
+    reaccept_steps: int = 3
     motor_gain: float = 20.0
     motor_stop_share: float = 0.6
     motor_off_share: float = 0.6
@@ -128,6 +132,7 @@ class GuardParams(NamedTuple):
     gate_rate: np.ndarray
     max_predict: np.ndarray
     uses: np.ndarray
+    reaccept_steps: float
     motor_gain: float
     motor_stop_share: float
     motor_off_share: float
@@ -151,6 +156,8 @@ class GuardState(NamedTuple):
         Per channel, when its current rejection began (NaN while accepted).
     reason : (5,)
         Per channel, the reason of the current rejection (an index of SENSOR_REASONS).
+    good : (5,)
+        Per rejected channel, how many plausible values in a row it has given since.
     t_ok : (5,) s
         Per channel, when it was last accepted.
     tau_prev : (3,) N m
@@ -171,6 +178,7 @@ class GuardState(NamedTuple):
     raw_prev: MeasurementBuffers
     since: np.ndarray
     reason: np.ndarray
+    good: np.ndarray
     t_ok: np.ndarray
     tau_prev: np.ndarray
     a_model: np.ndarray
@@ -188,7 +196,7 @@ class GuardState(NamedTuple):
 
 def _state():
     return GuardState(measurement_buffers(), measurement_buffers(), measurement_buffers(), np.full(5, np.nan),
-                      np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                      np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
                       np.zeros(3), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
                       np.zeros((3, 3)), np.zeros((3, 3)))
 
@@ -250,6 +258,7 @@ class MeasurementGuard:
                                   gate, np.array(settings.gate_rate, dtype=float),
                                   np.array(settings.max_predict, dtype=float),
                                   np.array([1.0 if u else 0.0 for u in settings.uses]),
+                                  float(settings.reaccept_steps),
                                   float(settings.motor_gain), float(settings.motor_stop_share),
                                   float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
@@ -266,6 +275,7 @@ class MeasurementGuard:
                 a[...] = 0.0
         st.since[:] = np.nan
         st.reason[:] = 0.0
+        st.good[:] = 0.0
         st.t_ok[:] = 0.0
         for a in (st.tau_prev, st.a_model, st.residual, st.L0, st.integral, st.drive, st.code, st.work):
             a[:] = 0.0
@@ -358,10 +368,17 @@ def _decide(c, t, raw, raw_prev, pred, prev, valid, k, s, dst):
     elif _distance(c, raw, pred) > k.gate[c] + k.gate_rate[c] * (t - s.t_ok[c]):
         reason = REASON_GARBAGE
     else:
+        if not math.isnan(s.since[c]):      # rejected so far: taken again after a few good values
+            s.good[c] += 1.0
+            if s.good[c] < k.reaccept_steps:
+                dst[:] = pred
+                return
         s.since[c] = np.nan
+        s.good[c] = 0.0
         s.t_ok[c] = t
         dst[:] = raw
         return
+    s.good[c] = 0.0
     if math.isnan(s.since[c]):
         s.since[c] = t
         s.reason[c] = reason
