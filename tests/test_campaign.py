@@ -119,16 +119,18 @@ def test_fly_gives_the_true_vehicle_to_the_plant_and_the_nominal_one_to_the_cont
     import quadmpc.scenarios as scenarios
     seen = {}
 
-    def fake_run(sc, controller, seed, vehicle, controller_vehicle, config):
-        seen.update(sc=sc, seed=seed, vehicle=vehicle, controller_vehicle=controller_vehicle, config=config)
+    def fake_run(sc, controller, seed, vehicle, controller_vehicle, config, faults):
+        seen.update(sc=sc, seed=seed, vehicle=vehicle, controller_vehicle=controller_vehicle, config=config,
+                    faults=faults)
         raise RuntimeError("stop here")
     monkeypatch.setattr(scenarios, "run_scenario", fake_run)
-    row = campaign.fly(SC, "proposed", 4)
+    row = campaign.fly(SC, "proposed", 4, faults=("rate:off@3",), envelope=4.0)
     d = draw_flight(SC, 4)
     assert seen["controller_vehicle"] is PAPER
     assert seen["vehicle"].mass == pytest.approx(PAPER.mass * (1 + d.mass_error))
     assert seen["sc"].force == (d.force_W, d.t_on, d.t_off) and seen["sc"].noise == d.noise
     assert seen["config"].t_final == 20.0 and seen["seed"] == 4
+    assert seen["config"].envelope == 4.0 and seen["faults"] == ("rate:off@3",)
     # fly never raises; the row has every column and says what happened
     assert row["status"] == "error: RuntimeError: stop here" and row["success"] == 0
     assert set(row) == {c for c, _ in row_columns(("0-8", "8-12", "12-20"))}
@@ -207,19 +209,19 @@ def test_killed_campaign_resumes_to_the_table_of_an_uninterrupted_one(tmp_path):
     assert _table(out / "campaign.sqlite") == _table(tmp_path / "ref" / "campaign.sqlite")
 
 
-def _crash_once(scenario, controller, seed, *, marker, victim):
+def _crash_once(scenario, controller, seed, *, marker, victim, **options):
     """A flight that kills its worker process the first time it flies ``victim``."""
     if seed == victim and not os.path.exists(marker):
         with open(marker, "w") as f:
             f.write(str(os.getpid()))
         os._exit(1)
-    return campaign.fly(scenario, controller, seed)
+    return campaign.fly(scenario, controller, seed, **options)
 
 
-def _crash_always(scenario, controller, seed, *, victim):
+def _crash_always(scenario, controller, seed, *, victim, **options):
     if seed == victim:
         os._exit(1)
-    return campaign.fly(scenario, controller, seed)
+    return campaign.fly(scenario, controller, seed, **options)
 
 
 def test_worker_killed_mid_flight_is_flown_again_once(cluster, tmp_path):
@@ -247,10 +249,10 @@ def test_flight_that_always_kills_its_worker_is_not_stored_and_is_retried_next_t
     assert res.computed == 1 and [r["seed"] for r in _table(tmp_path / "campaign.sqlite")] == [0, 1, 2, 3, 4]
 
 
-def _absurd_force_on_seed_1(scenario, controller, seed):
+def _absurd_force_on_seed_1(scenario, controller, seed, **options):
     if seed == 1:
         scenario = replace(scenario, force=((1e5, 0.0, 0.0),) + tuple(scenario.force[1:]))
-    return campaign.fly(scenario, controller, seed)
+    return campaign.fly(scenario, controller, seed, **options)
 
 
 def test_diverging_flight_is_reported_and_the_campaign_goes_on(cluster, tmp_path):
@@ -325,3 +327,157 @@ def test_progress_bar_shows_counts_and_eta():
     lines = buf.getvalue().splitlines()
     assert lines[0].startswith("[") and "0/3 flights" in lines[0] and "ETA --" in lines[0]
     assert "3/3 flights 100%" in lines[-1] and "ETA 0m00s" in lines[-1] and "(1 not ok)" in lines[-1]
+
+
+# ---------------------------------------------------------------------------
+# Campaigns that stream
+# ---------------------------------------------------------------------------
+def _cheap_row(scenario, controller, seed, *, log_path, **options):
+    """A row without a flight (a few microseconds), its values a function of the seed; every
+    7th flight is lost, every 5th has no 8-12 s window. It notes the seed it was asked for."""
+    from quadmpc.campaign.store import row_columns, window_labels
+    with open(log_path, "a") as f:
+        f.write(f"{seed}\n")
+    row = dict.fromkeys(c for c, _ in row_columns(window_labels(scenario)))
+    row.update(draw_flight(scenario, seed).as_row())
+    lost = seed % 7 == 3
+    row.update(scenario=scenario.name, controller=controller, seed=seed, success=int(not lost),
+               status="lost at t=1.000 s: position error 10.5 m" if lost else "ok", t_end=1.0, saturation_s=0.0,
+               mpc_failures=seed % 3, wall_s=1e-4, finished_at=0.0, worker="w")
+    rng = np.random.default_rng(seed)
+    for c in row:
+        if c.startswith("mse_") and not (seed % 5 == 1 and "8_12" in c):
+            row[c] = float(rng.lognormal(-4, 2))
+    return row
+
+
+def _traced(fn):
+    """(result, peak and final growth of the Python heap during ``fn`` in bytes, heap at the
+    marks ``fn`` records)."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        marks = []
+        out = fn(lambda: marks.append(tracemalloc.get_traced_memory()[0] - base))
+        now, peak = tracemalloc.get_traced_memory()
+        return out, peak - base, now - base, marks
+    finally:
+        tracemalloc.stop()
+
+
+def test_a_campaign_much_larger_than_its_window_streams_and_stores_each_seed_once(cluster, tmp_path):
+    """20000 flights (that fly nothing, :func:`null_flight`) through a window of 4 batches of 50:
+    whenever a batch arrives the scheduler (in this process) knows at most the window's 4 tasks
+    (an engine that submits everything up front has 400 there), the Python heap of the client and
+    the scheduler at the end is within 5 MB of the heap at a quarter of the campaign (an engine
+    that kept one future, key or row per flight would add at least 15000 x 0.37 kB = 5.6 MB, the
+    3.7 GB per 10 million flights measured before streaming; Dask's own bounded caches add about
+    1 kB per task here), and every seed is stored exactly once."""
+    from quadmpc.campaign.engine import null_flight
+    n, batch, window = 20000, 50, 4
+    tasks = []
+
+    def run(mark):
+        def progress(done, total, failed):
+            tasks.append(len(cluster.scheduler.tasks))
+            if done in (n // 4, n):
+                mark()
+        return run_campaign(SC, n, scheduler=cluster.scheduler_address, out=tmp_path / "c", t_final=T_SHORT,
+                            flight=null_flight, plots=False, batch=batch, window=window, progress=progress)
+
+    res, peak, final, marks = _traced(run)
+    assert res.computed == n and res.n_lost == 0 and res.duplicates == 0
+    assert len(tasks) == n // batch + 1 and max(tasks) <= window, max(tasks)
+    assert len(marks) == 2 and marks[1] - marks[0] < 5e6, marks
+    db = sqlite3.connect(tmp_path / "c" / "campaign.sqlite")
+    try:
+        assert db.execute("SELECT COUNT(*), COUNT(DISTINCT seed), MIN(seed), MAX(seed) FROM flights").fetchone() == (
+            n, n, 0, n - 1)
+    finally:
+        db.close()
+    assert res.summary["proposed"]["flights"] == n and res.summary["proposed"]["success_rate"] == 1.0
+
+
+def test_every_seed_is_asked_for_once_and_the_summary_is_numpys(cluster, tmp_path):
+    """600 cheap flights with failures and missing windows, batched: each seed asked for once;
+    the summary computed in the store (counts by kind, MPC fallbacks, percentiles) is the one
+    numpy gives on the stored rows."""
+    n = 600
+    seen = tmp_path / "seen.txt"
+    res = run_campaign(SC, n, scheduler=cluster.scheduler_address, out=tmp_path / "c", t_final=T_SHORT,
+                       flight=functools.partial(_cheap_row, log_path=str(seen)), plots=False, window=6)
+    assert res.computed == n and res.duplicates == 0
+    assert sorted(int(x) for x in seen.read_text().split()) == list(range(n))
+    rows = _table(tmp_path / "c" / "campaign.sqlite")
+    s = res.summary["proposed"]
+    assert s["flights"] == n and s["failures"] == {"lost": sum(1 for r in rows if not r["success"])}
+    assert s["mpc_failures_total"] == sum(r["mpc_failures"] for r in rows)
+    for lab, col in (("0-8", "mse_0_8_y"), ("8-12", "mse_8_12_y")):
+        vals = [r[col] for r in rows if r["success"] and r[col] is not None]
+        for q in (50, 90, 99):
+            assert s["mse"][lab][f"p{q}"][1] == pytest.approx(np.percentile(vals, q), rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 257])
+def test_percentiles_from_the_store_are_numpys(tmp_path, n):
+    """Exact selection in SQLite against numpy.percentile (linear), with NULLs, failures and ties."""
+    from quadmpc.campaign.store import row_columns, window_labels
+    sc = get_scenario(SC)
+    store = CampaignStore(tmp_path, campaign_config(sc))
+    rng = np.random.default_rng(n)
+    rows = []
+    for seed in range(n + 5):
+        row = dict.fromkeys(c for c, _ in row_columns(window_labels(sc)))
+        row.update(scenario=SC, controller="proposed", seed=seed, status="ok", success=1)
+        row["mse_0_8_x"] = float(rng.choice([0.5, 1.0, rng.normal()])) if seed < n else None
+        rows.append(row)
+    rows.append({**rows[0], "seed": n + 5, "status": "lost at t=1.000 s: position error 11 m", "success": 0,
+                 "mse_0_8_x": 1e9})
+    store.insert_many(rows)
+    vals = [r["mse_0_8_x"] for r in rows if r["success"] and r["mse_0_8_x"] is not None]
+    qs = (0, 1, 25, 50, 90, 99, 100)
+    got = store.quantiles(SC, "proposed", n + 10, "mse_0_8_x", qs)
+    np.testing.assert_allclose(got, [np.percentile(vals, q) for q in qs], rtol=1e-14, atol=1e-300)
+    assert store.quantiles(SC, "proposed", n + 10, "mse_8_12_x", qs) == [None] * len(qs)
+    assert store.tally(SC, "proposed", n + 10)[:3] == (n + 6, n + 5, {"lost": 1})
+    with pytest.raises(ValueError, match="no column"):
+        store.quantiles(SC, "proposed", 3, "mse_0_8_x; DROP TABLE flights", (50,))
+    store.close()
+
+
+def _rss_mb(pid):
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the client's memory from /proc")
+def test_ten_million_flights_start_within_seconds_and_the_client_stays_small(tmp_path):
+    """The issue's campaign: ``--runs 10000000 --workers 1``. The first flights are stored
+    within a minute of the command (cluster start and the worker's imports included; measured
+    about 15 s on the loaded 2-core machine) and the client process stays far under 1 GB
+    (measured about 0.2 GB); then it is killed."""
+    out = tmp_path / "huge"
+    argv = [sys.executable, "-m", "quadmpc.cli", "campaign", "aggressive", "--runs", "10000000", "--workers", "1",
+            "--out", str(out), "--quiet"]
+    t0 = time.monotonic()
+    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        rss = []
+        while _count(out / "campaign.sqlite") < 2 and p.poll() is None and time.monotonic() - t0 < 120:
+            rss.append(_rss_mb(p.pid))
+            time.sleep(0.2)
+        first = time.monotonic() - t0
+        assert p.poll() is None, "the campaign ended"
+        for _ in range(15):         # a few more seconds of streaming
+            rss.append(_rss_mb(p.pid))
+            time.sleep(0.2)
+        stored = _count(out / "campaign.sqlite")
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    assert stored >= 2 and first < 60, (stored, first)
+    assert max(rss) < 1024, max(rss)

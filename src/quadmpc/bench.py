@@ -22,7 +22,11 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
 5. MPC step time against the horizon N (plan-only runs) and wall time against flight length;
 6. every registered controller (:data:`~quadmpc.control.registry.CONTROLLER_NAMES`) on the
    same flight in the compiled loop: real-time factor and compiled step time;
-7. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed.
+7. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed;
+8. the campaign engine's efficiency: the time of one campaign flight (:func:`~quadmpc.campaign.fly`,
+   in this process, warmed up) and a short campaign of the same flights on a local cluster of
+   ``CAMPAIGN_WORKERS`` workers, in the same run: throughput / (workers / single-flight time);
+   also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`).
 
 Speed claims live here, never in unit tests.
 """
@@ -44,7 +48,7 @@ from .scenarios import SCENARIOS, _initial_state
 from .sim import SimConfig, simulate
 from .vehicle import PAPER
 
-__all__ = ["run_bench", "format_bench"]
+__all__ = ["run_bench", "format_bench", "run_campaign_bench", "campaign_efficiency", "engine_rate"]
 
 REFERENCE_MPC = MPCSettings(solver="osqp-fresh", shortcut=False)
 """The paper's setup: OSQP defaults, the QP built and solved cold at every step."""
@@ -184,6 +188,61 @@ def _controllers(t_final):
 REPEATS = 3
 """Repeats of the benchmark flight; each MPC step's time is its fastest repeat."""
 
+CAMPAIGN_WORKERS = 2
+CAMPAIGNS = (("proposed", "aggressive"), ("proposed-dob", "aggressive-disturbed"))
+"""(controller, scenario) of the efficiency measurement: the paper's flight and the disturbed one."""
+
+
+def _load():
+    try:
+        import os
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):  # pragma: no cover
+        return None
+
+
+def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CAMPAIGN_WORKERS, flights=600,
+                        single=20):
+    """The campaign engine against the flights it runs, measured in one run.
+
+    ``single`` flights of :func:`~quadmpc.campaign.fly` in this process (after one warm-up)
+    give the single-flight time t1 (mean, s); a campaign of ``flights`` flights of the same
+    kind on a local cluster of ``workers`` processes (after its warm-up) gives the throughput
+    (flights/min); the ideal is workers * 60 / t1 and the efficiency their ratio. The flights
+    are 20 s ones as the campaign flies them (``scenario``'s duration).
+    """
+    import tempfile
+
+    from .campaign import fly, run_campaign
+    fly(scenario, controller, 10 ** 6)             # warm-up: imports, compiled code
+    t0 = time.perf_counter()
+    for seed in range(single):
+        fly(scenario, controller, seed)
+    t1 = (time.perf_counter() - t0) / single
+    load0 = _load()
+    with tempfile.TemporaryDirectory() as out:
+        res = run_campaign(scenario, flights, (controller,), workers=workers, out=out, plots=False, quiet=True)
+    ideal = workers * 60.0 / t1
+    tp = res.throughput_flights_per_min
+    return {"controller": controller, "scenario": scenario, "workers": res.workers, "flights": res.computed,
+            "single_flight_s": t1, "ideal_flights_per_min": ideal, "throughput_flights_per_min": tp,
+            "efficiency": tp / ideal if tp else None, "warmup_s": res.warmup_s,
+            "success_rate": res.summary[controller]["success_rate"], "load_average": [load0, _load()]}
+
+
+def engine_rate(workers=CAMPAIGN_WORKERS, flights=20000):
+    """The engine's own rate (flights/min) with flights that fly nothing
+    (:func:`~quadmpc.campaign.engine.null_flight`): its ceiling, whatever the flights cost."""
+    import tempfile
+
+    from .campaign import run_campaign
+    from .campaign.engine import null_flight
+    with tempfile.TemporaryDirectory() as out:
+        res = run_campaign("aggressive", flights, ("proposed",), workers=workers, out=out, plots=False, quiet=True,
+                           flight=null_flight)
+    return {"workers": res.workers, "flights": res.computed,
+            "throughput_flights_per_min": res.throughput_flights_per_min}
+
 
 def _side(settings, compiled, plant_backend, t_final):
     runs = [_flight(settings, compiled, plant_backend, t_final) for _ in range(REPEATS)]
@@ -240,7 +299,19 @@ def _rotorpy_realtime_factor(t_final):
     return t_final / (time.perf_counter() - t0)
 
 
-def run_bench(quick=False, progress=None):
+def run_campaign_bench(quick=False, progress=None):
+    """Only item 8 of the benchmark (``quadmpc bench --campaign``): the same keys."""
+    say = progress or (lambda s: None)
+    engine = []
+    for c, sc in CAMPAIGNS:
+        say(f"campaign engine: {c} on {sc}, one flight in this process and a {CAMPAIGN_WORKERS}-worker campaign ...")
+        engine.append(campaign_efficiency(c, sc, flights=100 if quick else 600, single=5 if quick else 20))
+    say("campaign engine with flights that fly nothing ...")
+    return {"campaigns": engine, "campaign_engine_null": engine_rate(flights=2000 if quick else 20000),
+            "quick": bool(quick)}
+
+
+def run_bench(quick=False, progress=None, campaigns=True):
     """Run the benchmark; returns the JSON-ready dict of ``quadmpc bench --json``."""
     say = progress or (lambda s: None)
     t_final = 5.0 if quick else 20.0
@@ -266,13 +337,23 @@ def run_bench(quick=False, progress=None):
     controllers = _controllers(t_final)
     say("RotorPy SE3Control (if installed) ...")
     rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
+    engine = []
+    if campaigns:
+        for c, sc in CAMPAIGNS:
+            say(f"campaign engine: {c} on {sc}, one flight in this process and a {CAMPAIGN_WORKERS}-worker campaign ...")
+            engine.append(campaign_efficiency(c, sc, flights=100 if quick else 600, single=5 if quick else 20))
+        say("campaign engine with flights that fly nothing ...")
+        engine_null = engine_rate(flights=2000 if quick else 20000)
     return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling, "controllers": controllers,
             "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
-            "rotorpy_realtime_factor": rotorpy, "quick": bool(quick)}
+            "rotorpy_realtime_factor": rotorpy, "campaigns": engine,
+            "campaign_engine_null": engine_null if campaigns else None, "quick": bool(quick)}
 
 
 def format_bench(b):
     """The benchmark as a short table."""
+    if "reference" not in b:      # the campaign part only
+        return "\n".join(_campaign_lines(b))
     r, s = b["reference"], b["speedup"]
     lines = [f"{'':28} {'quadmpc':>12} {'reference':>12} {'ratio':>8}",
              f"{'MPC step median (ms)':28} {b['mpc_step_ms']['median']:12.4f} {r['mpc_step_ms']['median']:12.4f} "
@@ -294,4 +375,19 @@ def format_bench(b):
              f"compilation (first flight): {b['compile_s']:.1f} s",
              "RotorPy SE3Control real-time factor at 1 ms: " +
              ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]
-    return "\n".join(lines)
+    return "\n".join(lines + _campaign_lines(b))
+
+
+def _campaign_lines(b):
+    lines = []
+    for e in b.get("campaigns") or ():
+        eff = "-" if e["efficiency"] is None else f"{100 * e['efficiency']:.0f} %"
+        lines.append(f"campaign {e['controller']} on {e['scenario']}: one flight {1e3 * e['single_flight_s']:.1f} ms, "
+                     f"{e['flights']} flights on {e['workers']} workers at {e['throughput_flights_per_min']:.0f} "
+                     f"flights/min, ideal {e['ideal_flights_per_min']:.0f}: efficiency {eff} (warm-up "
+                     f"{e['warmup_s']:.1f} s, load average {e['load_average'][0]:.2f})")
+    if b.get("campaign_engine_null"):
+        n = b["campaign_engine_null"]
+        lines.append(f"campaign engine alone (flights that fly nothing): {n['throughput_flights_per_min']:.0f} "
+                     f"flights/min on {n['workers']} workers")
+    return lines

@@ -252,8 +252,10 @@ def cmd_reproduce(args):
 
 
 def cmd_bench(args):
-    from .bench import format_bench, run_bench
-    result = run_bench(quick=args.quick, progress=lambda s: _progress(args.quiet or args.json, s))
+    from .bench import format_bench, run_bench, run_campaign_bench
+    say = lambda s: _progress(args.quiet or args.json, s)  # noqa: E731
+    result = (run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
+              run_bench(quick=args.quick, progress=say))
     print(json.dumps(result) if args.json else format_bench(result))
     return 0
 
@@ -330,6 +332,8 @@ def build_parser():
     b.add_argument("--json", action="store_true", help="one JSON object on stdout")
     b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
     b.add_argument("--quiet", action="store_true")
+    b.add_argument("--campaign", action="store_true",
+                   help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
     b.set_defaults(func=cmd_bench)
     add_campaign_parser(sub)
     return p

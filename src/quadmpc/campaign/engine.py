@@ -27,7 +27,7 @@ from .draws import AXES, as_scenario, draw_flight
 from .progress import format_duration
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
 
-__all__ = ["fly", "fly_batch", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
+__all__ = ["fly", "fly_batch", "null_flight", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
            "WINDOW_PER_WORKER", "MIN_WINDOW", "TASK_SECONDS"]
 
 
@@ -79,6 +79,20 @@ def fly(scenario, controller, seed, faults=(), envelope=10.0):
     return row
 
 
+def null_flight(scenario, controller, seed, faults=(), envelope=10.0):
+    """A flight that flies nothing: :func:`fly`'s row of the seed's draw with status "ok", zero
+    errors and no MSE, in microseconds. ``quadmpc bench`` measures the engine's own rate with it
+    (what the Dask cluster and the store cost per flight), and tests use it for campaigns of
+    many flights."""
+    sc = as_scenario(scenario)
+    row = dict.fromkeys(name for name, _ in row_columns(window_labels(sc)))
+    row.update(draw_flight(sc, seed).as_row())
+    row.update(scenario=sc.name, controller=str(controller), seed=int(seed), status="ok", success=1, t_end=0.0,
+               saturation_s=0.0, mpc_failures=0, wall_s=0.0, finished_at=time.time(),
+               worker=f"{socket.gethostname()}:{os.getpid()}")
+    return row
+
+
 def fly_batch(flight, scenario, pairs, options):
     """``[flight(scenario, c, s, **options) for c, s in pairs]``: one Dask task of a campaign."""
     return [flight(scenario, c, s, **options) for c, s in pairs]
@@ -114,6 +128,7 @@ class CampaignResult:
     computed : int, flights flown by this call (the others were already in the store)
     compute_s : float, s, from the first submission to the last result
     warmup_s : float, s, the workers' warm-up before it (imports, compiled code loaded from disk)
+    duplicates : int, rows this call received for flights already in the store (0: each flown once)
     wall_s : float, s, the whole call (cluster start and plots included)
     workers : int or None, workers of the cluster (None if nothing had to be flown)
     lost : list of (controller, seed, reason), flights the cluster could not run (not stored;
@@ -139,6 +154,7 @@ class CampaignResult:
     units: str = "m^2"
     warmup_s: float = 0.0
     n_lost: int = 0
+    duplicates: int = 0
     warnings: list = field(default_factory=list)
     faults: tuple = ()
     envelope: float | None = 10.0
@@ -434,15 +450,26 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
         return max(MIN_WINDOW, WINDOW_PER_WORKER * n)
 
     def refill():
-        w = width()
-        while len(inflight) < w:
+        # the batches to send go in one client.map: the scheduler sees them as one group of more
+        # than two tasks per thread and queues them (a worker then holds only the batch it flies,
+        # so its death charges that batch alone), from the first window on
+        w, new = width(), []
+        while len(inflight) + len(new) < w:
             pairs = batcher.next()
             if pairs is None:
-                return
+                break
+            new.append(pairs)
+        if not new:
+            return
+        keys = []
+        for pairs in new:
             counter[0] += 1
             c0, s0 = pairs[0]
-            key = f"quadmpc-fly-{sc.name}-{c0}-{s0}" + (f"+{len(pairs) - 1}" if len(pairs) > 1 else "")
-            fut = client.submit(fly_batch, flight, sc, pairs, options, pure=False, key=f"{key}-{tag}-{counter[0]}")
+            keys.append(f"quadmpc-fly-{sc.name}-{c0}-{s0}" + (f"+{len(pairs) - 1}" if len(pairs) > 1 else "")
+                        + f"-{tag}-{counter[0]}")
+        futs = client.map(fly_batch, [flight] * len(new), [sc] * len(new), new, [options] * len(new), pure=False,
+                          key=keys)
+        for fut, pairs in zip(futs, new):
             inflight[fut] = pairs
             ac.add(fut)
 
@@ -470,7 +497,7 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
                                            f"{row.get('controller')} seed {row.get('seed')}")
                 if len(rows) != len(pairs):
                     raise RuntimeError(f"a batch of {len(pairs)} flights returned {len(rows)} rows")
-                store.insert_many(rows)
+                result.duplicates += len(rows) - store.insert_many(rows)
                 batcher.measured(rows)
                 result.computed += len(rows)
                 failed += sum(0 if r["success"] else 1 for r in rows)

@@ -337,12 +337,19 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     n_stage = 2 * n_sub + 1
     zeros = np.zeros((period + 1, n_stage, 3))
     offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)   # Plant.disturbance_samples' stage times
+    chunk = {"k": -1, "F": None, "TAU": None}
+    CHUNK = 2048                # steps tabulated at a time (one vectorised call; 1 MB)
 
     def stage_samples(k0, k1):  # force and torque of steps k0 .. k1 at their RK4 stage times
         if quiet:
             return zeros, zeros
-        ts = (np.arange(k0, k1 + 1) * dt)[:, None] + offsets[None, :]
-        return disturbance.samples(ts)
+        c = chunk
+        if not (c["k"] <= k0 and k1 < c["k"] + CHUNK):
+            c["k"] = k0
+            ts = (np.arange(k0, min(k0 + CHUNK, n_steps + 1)) * dt)[:, None] + offsets[None, :]
+            c["F"], c["TAU"] = disturbance.samples(ts)
+        i0, i1 = k0 - c["k"], k1 - c["k"] + 1
+        return c["F"][i0:i1], c["TAU"][i0:i1]
 
     ft = fault_tables(faults, dt)
     G = np.zeros((1, GARBAGE_DRAWS))
