@@ -306,3 +306,21 @@ def test_a_controller_that_overrides_update_is_refused_loudly():
     r = simulate(PAPER, Custom(PAPER), AggressiveReference(), make_state(vehicle=PAPER),
                  SimConfig(t_final=0.1, fast_loop=False))
     assert r.status == "ok"
+
+
+@pytest.mark.parametrize("name", ["pid-ff", "proposed"])
+def test_the_compiled_loop_integrates_the_disturbance_function_at_every_step(name):
+    """The force and torque of the compiled loop are tabulated ahead (in chunks of steps); at
+    every logged step they are the disturbance's functions of time, also for a controller
+    without a plan, which flies the whole flight (here 2401 steps) in one compiled segment."""
+    from quadmpc.plant import constant_force_window
+    from quadmpc.sensors import SampledTorqueNoise
+    force = constant_force_window((2.5, 2.0, 1.5), 9.0, 11.0)
+    torque = SampledTorqueNoise(np.full(3, 1e-3), 0.2, 12.0, np.random.default_rng(0))
+    ref = AggressiveReference()
+    res = simulate(PAPER, make_controller(name, PAPER), ref, start_state(PAPER, ref), SimConfig(t_final=12.0),
+                   disturbance=Disturbance(force_W=force, torque_B=torque))
+    assert res.status == "ok" and len(res.log) == 2401
+    t = res.log.t
+    np.testing.assert_array_equal(res.log[["f_ext_x", "f_ext_y", "f_ext_z"]], [force(s) for s in t])
+    np.testing.assert_array_equal(res.log[["tau_ext_x", "tau_ext_y", "tau_ext_z"]], [torque(s) for s in t])

@@ -344,9 +344,9 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
         if quiet:
             return zeros, zeros
         c = chunk
-        if not (c["k"] <= k0 and k1 < c["k"] + CHUNK):
-            c["k"] = k0
-            ts = (np.arange(k0, min(k0 + CHUNK, n_steps + 1)) * dt)[:, None] + offsets[None, :]
+        if c["F"] is None or not (c["k"] <= k0 and k1 < c["k"] + len(c["F"])):
+            c["k"] = k0   # the next CHUNK steps, or all that a segment asks for (a controller without a plan)
+            ts = (np.arange(k0, min(max(k0 + CHUNK, k1 + 1), n_steps + 1)) * dt)[:, None] + offsets[None, :]
             c["F"], c["TAU"] = disturbance.samples(ts)
         i0, i1 = k0 - c["k"], k1 - c["k"] + 1
         return c["F"][i0:i1], c["TAU"][i0:i1]
