@@ -34,13 +34,14 @@ from numba import njit
 
 from .._nbvec import NB, cross, dot, mat_vec, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_nb
-from ..interfaces import MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep
+from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
 from ..vehicle import G
 from .allocation import AllocatorArrays
 from .attitude import AttitudeGains, AttitudeLaw, LawParams
 from .controllers import HAVE_PREV, LeadParams, MPCController, finish_nb
 from .estimation import EstimatorParams, EstimatorSettings, StateEstimator, estimator_update_nb
 from .flatness import FlatParams, FlatState, flat_core
+from .guard import GuardParams, GuardSettings, GuardState, guard_nb
 from .mpc.plan import plan_core
 from .mpc import MPCSettings
 
@@ -319,6 +320,11 @@ class _Window(NamedTuple):
 class RobustController(MPCController):
     """The ``robust`` controller (module docstring) for the nominal ``vehicle``.
 
+    Its measurement guard (:mod:`.guard`) checks every channel first; a channel the guard
+    rejects does not update the filters (they predict through it) instead of entering as the
+    guard's prediction. The torque estimate takes a weak motor's missing torque, so a weak
+    motor is not a reason to stop; a motor that is off is.
+
     Parameters
     ----------
     vehicle : Vehicle
@@ -362,9 +368,15 @@ class RobustController(MPCController):
         self.attitude.alpha_d = np.zeros(3)
         self._window = None
 
+    guard_settings = GuardSettings()
+
     # the estimator, both paths --------------------------------------------------------
     def _estimate(self, t, meas):
-        """Update the filters with ``meas`` at ``t`` (skipped if already done at ``t``)."""
+        """Update the filters with ``meas`` at ``t`` (skipped if already done at ``t``), after
+        the guard: the channels it rejects are not used."""
+        guarded = self.guard(t, meas, self.motors.rpm)
+        valid = np.asarray(meas.valid, dtype=float) * np.isnan(self.guard.state.since)
+        meas = Measurement(guarded.t, guarded.p_W, guarded.v_W, guarded.a_W, guarded.R_WB, guarded.w_B, valid > 0.0)
         if self.compiled:
             estimator_update_nb(float(t), meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B,
                                 np.asarray(meas.valid, dtype=float), self.motors.rpm, self.estimator.params,
@@ -442,7 +454,7 @@ class RobustController(MPCController):
             st = self.mpc.settings
             base = self._constants()
             consts = RobustConstants(base.flat, base.law, base.alloc, base.lead, float(self.feedforward_lead),
-                                     base.continuous_branch, self.estimator.params,
+                                     base.continuous_branch, base.guard, self.estimator.params,
                                      THRUST_MODES.index(self.robust_settings.thrust),
                                      float(self.robust_settings.vertical_weight),
                                      float(self.robust_settings.yaw_share))
@@ -507,6 +519,7 @@ class RobustConstants(NamedTuple):
     lead: LeadParams
     lead_time: float
     continuous_branch: bool
+    guard: GuardParams
     est: EstimatorParams
     thrust_mode: int
     vertical_weight: float
@@ -525,6 +538,7 @@ class RobustState(NamedTuple):
     plan_states: np.ndarray
     plan_snaps: np.ndarray
     info: np.ndarray
+    guard: GuardState
     p: np.ndarray
     v: np.ndarray
     d: np.ndarray
@@ -657,8 +671,16 @@ def robust_desired_nb(t, ref, k, s, off_a, out):
 def robust_step(t, meas, ref, k, s, out):
     """One attitude step of ``robust``: the filters, then the plan -> flatness with the
     disturbance estimate -> Eq. (27) on the estimated attitude and rates, minus J alpha_d ->
-    Eq. (43) within the reachable speeds -> motor lead."""
-    estimator_update_nb(t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B, meas.valid, s.rpm_pred, k.est, s)
+    Eq. (43) within the reachable speeds -> motor lead; first the measurement guard, whose
+    rejected channels do not update the filters."""
+    code = guard_nb(t, meas, k.guard, s.guard, s.rpm_pred, out.scalars)
+    if code != KERNEL_OK:
+        return code
+    g = s.guard
+    m = g.meas
+    for c in range(5):   # the guard's own buffer of this step: the accepted channels
+        m.valid[c] = meas.valid[c] if math.isnan(g.since[c]) else 0.0
+    estimator_update_nb(t, m.p_W, m.v_W, m.a_W, m.R_WB, m.w_B, m.valid, s.rpm_pred, k.est, s)
     off_a = (s.d[0], s.d[1], s.d[2])
     T, x_b, y_b, z_b, w_d, dw_d = robust_desired_nb(t, ref, k, s, off_a, out)
     tq = robust_torque_nb(s.R, vec3(s.w), x_b, y_b, z_b, w_d, dw_d, k.law, k.yaw_share)
