@@ -198,6 +198,31 @@ def test_every_registered_controller_is_an_expert_that_reproduces_simulate(name)
     assert np.max(np.abs(applied - cmd)) <= 1e-6 * PAPER.omega_max + SENSITIVITY_FACTOR * spread * 1e6
 
 
+@pytest.mark.parametrize("faults", [("motor2:weak=0.7@0.5", "rate:delayed@1.0"),
+                                    ("position:garbage@0.6-0.9", "velocity:stuck@1.0-1.4", "attitude:off@1.5-1.6")])
+def test_faults_in_the_environment_are_simulates_faults(faults):
+    """options['faults'] are simulate(faults=...)'s: the same motor shares in the plant and the
+    same faulty measurements (garbage from simulate's stream with sensor_seed), so the expert
+    flies the compiled loop's flight within the loop's sensitivity, and the fault acts (the
+    flight differs from the fault-free one by far more than that)."""
+    sc = SCENARIOS["aggressive-disturbed"]
+    t_final, seed, name = 2.0, 3, "proposed-dob"
+    ref, x0 = sc.make_reference(), make_state(p=sc.p0, vehicle=PAPER)
+
+    def flight(start, f=faults):
+        return simulate(PAPER, name, ref, start, SimConfig(t_final=t_final), noise=sc.noise, seed=seed, faults=f)
+    res = flight(x0)
+    spread = max(np.max(np.abs(flight(perturbed_start(x0, k)).log.position() - res.log.position()))
+                 for k in range(2))
+    clean = flight(x0, ())
+    options = {"scenario": sc.name, "t_final": t_final, "sensor_seed": seed, "disturbance": None, "faults": faults}
+    pos, status, infos = _expert_flight(name, options, np.float64)
+    assert status == res.status == "ok"
+    err = np.max(np.abs(pos - res.log.position()))
+    assert err <= max(SENSITIVITY_FACTOR * spread, 1e-12), (faults, err, spread)
+    assert np.max(np.abs(clean.log.position() - res.log.position())) > 1e3 * max(err, 1e-12)
+
+
 @pytest.mark.parametrize("name", CONTROLLER_NAMES)
 def test_every_registered_controller_flies_the_ctbr_mode_as_an_expert(name):
     """Collective thrust and w_des + k log(R^T R_des) through the rate loop: 10 s of Eq. (45) from
@@ -319,7 +344,7 @@ def test_leaving_the_envelope_terminates_as_lost():
     _, _, terminated, _, info = env.step(hover)
     error = np.linalg.norm(info["p"] - info["p_ref"])
     assert terminated and 4.0 < error
-    assert info["termination_reason"] == f"lost at t=0.005 s: position error {error:.3g} m"
+    assert info["termination_reason"] == f"lost at t=0.005 s: position error {error:.4g} m"
     assert check_state(info["t"], info["state"], SimConfig()) is None    # not diverged: lost
 
 
@@ -478,7 +503,9 @@ def test_reset_options_name_the_task_like_the_command_line(tmp_path):
     ({"scenario": "nope"}, "unknown scenario 'nope'"),
     ({"scenario": "attitude"}, "attitude test"),
     ({"scenario": "aggressive", "reference": HelixReference()}, "one of"),
-    ({"faults": {"motor": 1}}, "fault injection is not available"),
+    ({"faults": ["motor9:off@1"]}, r"options\['faults'\]: .*motor9"),
+    ({"faults": ["rate:stuck@30"]}, r"options\['faults'\]: .*not before the flight's end"),
+    ({"faults": [3]}, r"options\['faults'\]"),
     ({"t_final": -1.0}, "t_final"),
     ({"start": "1,2"}, "start"),
     ({"x0": [0, 0, 0]}, "x0"),

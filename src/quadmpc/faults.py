@@ -268,3 +268,40 @@ def motor_scale_nb(k, tab, out):
             out[tab.m_unit[f]] = tab.m_scale[f]
             any_ = True
     return any_
+
+
+class FaultWork(NamedTuple):
+    """Work buffers of a flight's faults in a compiled loop (the simulator's and the gymnasium
+    environment's): the motors' shares (4,) and the mixer they give (4, 4), the last values
+    given per channel (5, 9), the past measurements (n_ring, 5, 9) and the garbage uniforms
+    (n_steps + 1, or 1 without a garbage fault, by 20)."""
+
+    scale: np.ndarray
+    D: np.ndarray
+    hold: np.ndarray
+    ring: np.ndarray
+    G: np.ndarray
+
+
+def fault_work(tables, D, n_steps, garbage_rng):
+    """Fresh :class:`FaultWork` of ``tables`` (:class:`FaultTables`) for the mixer ``D`` (4, 4)
+    and ``n_steps + 1`` steps; ``garbage_rng`` (a numpy Generator) draws row k, the 20
+    uniforms the sensor uses at step k, only if a garbage fault is present."""
+    from .sensors import GARBAGE_DRAWS
+    G = np.zeros((1, GARBAGE_DRAWS))
+    if tables.garbage:
+        G = garbage_rng.uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))
+    return FaultWork(np.ones(4), np.array(D, dtype=float), np.zeros((5, 9)), np.zeros((tables.n_ring, 5, 9)), G)
+
+
+@njit(cache=True, fastmath=False)
+def plant_mixer_nb(k, tab, D, work):
+    """The mixer the plant flies at attitude step ``k``: ``D`` itself without a motor fault,
+    else ``work.D``, ``D`` with each motor's column scaled by its share at ``k``."""
+    if len(tab.m_unit) == 0:
+        return D
+    motor_scale_nb(k, tab, work.scale)
+    for i in range(4):
+        for j in range(4):
+            work.D[i, j] = D[i, j] * work.scale[j]
+    return work.D

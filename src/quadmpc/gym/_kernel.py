@@ -28,8 +28,9 @@ from .._nbvec import NB, cross, mat_vec, npclip, vec3
 from ..control.allocation import AllocatorArrays
 from ..control.controllers import LeadParams, finish_nb
 from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
+from ..faults import FaultTables, FaultWork, plant_mixer_nb
 from ..plant import PlantConstants, acceleration_nb, rk4_steps
-from ..sensors import measure_nb
+from ..sensors import measure_nb, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
@@ -179,6 +180,10 @@ class EnvTables(NamedTuple):
         The sensor's uniforms, row k for step k.
     F, TAU : ndarray, shape (n_steps + 1, 2 n_sub + 1, 3)
         External force (N, world) and torque (N m, body) at the RK4 stage times of each step.
+    faults : FaultTables
+        The episode's injected faults (:mod:`quadmpc.faults`), as in the compiled loop.
+    fault_work : FaultWork
+        Their buffers (the faulty mixer, the sensor's held and past values, garbage uniforms).
     """
 
     D: np.ndarray
@@ -186,6 +191,8 @@ class EnvTables(NamedTuple):
     E: np.ndarray
     F: np.ndarray
     TAU: np.ndarray
+    faults: FaultTables
+    fault_work: FaultWork
 
 
 @njit(**NB)
@@ -293,9 +300,12 @@ def env_observe(k, c, s, tab):
     D, Y = tab.D, tab.Y
     code = _check(x, D[0, k], c.limits, s.value)
     a_true, R, euler = s.work[8:11], s.R, s.work[11:14]
-    acceleration_nb(x, tab.F[k, 0], pc.mass, pc.D, pc.g, a_true)
+    ft, fw = tab.faults, tab.fault_work
+    acceleration_nb(x, tab.F[k, 0], pc.mass, plant_mixer_nb(k, ft, pc.D, fw), pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
+    if len(ft.s_unit):
+        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
     info[I_T], info[I_STEP] = k * c.dt, k
     for i in range(17):
         info[I_STATE + i] = x[i]
@@ -351,7 +361,8 @@ def env_step(action, k, c, s, tab):
         return code
     pc = c.plant
     s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
-                       pc.J_inv, pc.D, pc.k_m, pc.omega_min, pc.omega_max)
+                       pc.J_inv, plant_mixer_nb(k, tab.faults, pc.D, tab.fault_work), pc.k_m, pc.omega_min,
+                       pc.omega_max)
     return env_observe(k + 1, c, s, tab)
 
 

@@ -37,10 +37,11 @@ from gymnasium import spaces
 from ..control.allocation import Allocator
 from ..control.controllers import LeadParams
 from ..interfaces import (KERNEL_ALLOCATION, KERNEL_ERRORS, STATUS_OK, Measurement, command_buffers,
-                          controller_stopped, measurement_buffers)
+                          controller_stopped, lost_status, measurement_buffers)
 from ..plant import P, RPM, Plant, plant_constants
 from ..references import TabulatedReference
-from ..sensors import rng_streams
+from ..faults import fault_tables, fault_work
+from ..sensors import garbage_stream, rng_streams
 from . import _kernel as K
 from .tasks import StartSpread, Task, build_task
 
@@ -128,11 +129,6 @@ def observation_layout(n_preview):
     return ObservationLayout(slice(K.O_PERR, K.O_PERR + 3), slice(K.O_VERR, K.O_VERR + 3),
                              slice(K.O_QUAT, K.O_QUAT + 4), slice(K.O_RATE, K.O_RATE + 3),
                              slice(K.O_MOTOR, K.O_MOTOR + 4), slice(K.O_PREVIEW, p), slice(p, p + 1), n_preview)
-
-
-def lost_status(t, error):
-    """The status of a flight whose true position left the envelope around the reference."""
-    return f"lost at t={t:.3f} s: position error {error:.3g} m"
 
 
 def _status(code, t, value, limits):
@@ -326,6 +322,7 @@ class QuadrotorEnv(gymnasium.Env):
         the constructor's for this episode (one naming a reference replaces the constructor's).
         Draws, in this order, from ``self.np_random``: the start spread (12 uniforms, if any), then
         the sensor's uniforms ((n_steps + 1) x 15, if the task has observation errors and no
+        ``sensor_seed``), then a garbage fault's ((n_steps + 1) x 20, if the task has one and no
         ``sensor_seed``)."""
         self._done = True            # until this reset has succeeded
         super().reset(seed=seed)
@@ -343,7 +340,10 @@ class QuadrotorEnv(gymnasium.Env):
         else:
             E = self.np_random.uniform(-1.0, 1.0, size=(n_rows, 15))
         ref = self.reference
-        self._tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU)
+        ft = fault_tables(task.faults, self.dt)
+        garbage = garbage_stream(task.sensor_seed) if task.sensor_seed is not None else self.np_random
+        fw = fault_work(ft, c.plant.D, self.n_steps, garbage)     # draws only with a garbage fault
+        self._tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU, ft, fw)
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0

@@ -135,6 +135,9 @@ class Task:
     sensor_seed : int or None
         Take the sensor's uniforms from ``rng_streams(sensor_seed, 1)[0]``, the stream
         :func:`quadmpc.sim.simulate` uses for ``seed=sensor_seed``; None: from ``env.np_random``.
+    faults : tuple of Fault
+        Injected faults (:mod:`quadmpc.faults`, times from the episode's start), as
+        ``simulate(faults=...)``: the same sensor and motor faults, in the kernel's tables.
     """
 
     name: str
@@ -146,6 +149,7 @@ class Task:
     disturbance: Disturbance = NO_DISTURBANCE
     mpc_overrides: dict = field(default_factory=dict)
     sensor_seed: int | None = None
+    faults: tuple = ()
 
 
 def _start(text, what):
@@ -180,11 +184,6 @@ def build_task(options):
     unknown = sorted(set(options) - set(TASK_OPTIONS))
     if unknown:
         raise ValueError(f"options: unknown key '{unknown[0]}' (known: {', '.join(TASK_OPTIONS)})")
-    if options.get("faults") is not None:
-        # the hook where the fault API (faults= of simulate) is wired in: the faults go into
-        # the Task and, from there, into the kernel's sensor and plant tables
-        raise ValueError("options['faults']: fault injection is not available in the gymnasium environment yet "
-                         "(it is planned: the faults= argument of quadmpc.sim.simulate)")
     given = [k for k in ("scenario", "waypoints", "reference") if options.get(k) is not None]
     if len(given) > 1:
         raise ValueError(f"options: give one of 'scenario', 'waypoints', 'reference', got {' and '.join(given)}")
@@ -246,8 +245,17 @@ def build_task(options):
         if not isinstance(disturbance, Disturbance):
             raise ValueError(f"options['disturbance']: expected a quadmpc.plant.Disturbance, "
                              f"got {type(disturbance).__name__}")
+    faults = ()
+    if options.get("faults") is not None:   # as simulate(faults=...): the same strings, the same tables
+        from ..faults import FaultError, parse_faults
+        specs = options["faults"]
+        specs = [specs] if isinstance(specs, str) else specs
+        try:
+            faults = parse_faults(specs, t_final)
+        except (FaultError, TypeError, AttributeError) as e:
+            raise ValueError(f"options['faults']: {e}") from None
     seed = options.get("sensor_seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"options['sensor_seed']: expected an integer >= 0 (simulate's seed), got {seed!r}")
     return Task(name, reference, vehicle, x0, t_final, noise, disturbance, overrides,
-                None if seed is None else int(seed))
+                None if seed is None else int(seed), tuple(faults))

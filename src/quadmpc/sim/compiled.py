@@ -46,20 +46,19 @@ from __future__ import annotations
 
 import math
 import time
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit, objmode, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
 from .._nbvec import NB
-from ..faults import fault_tables, motor_scale_nb
+from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
                           controller_stopped, kernel_status, lost_status, measurement_buffers)
-from ..plant import Plant, acceleration_nb, motor_mixer_nb, rk4_steps
+from ..plant import Plant, acceleration_nb, rk4_steps
 from ..references import TabulatedReference
-from ..sensors import GARBAGE_DRAWS, garbage_stream, measure_nb, rng_streams, sensor_faults_nb
+from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
 from . import log as L
 from .log import LOG_COLUMNS, FlightLog, FlightResult
@@ -97,16 +96,6 @@ def _check(x, lim, p_ref, value):
 
 
 @njit(**NB)
-def _plant_mixer(k, ft, pc, fw):
-    """The mixer the plant flies at step ``k``: the vehicle's, or with a motor fault's shares."""
-    if len(ft.m_unit) == 0:
-        return pc.D
-    motor_scale_nb(k, ft, fw.scale)
-    motor_mixer_nb(pc.D, fw.scale, fw.D)
-    return fw.D
-
-
-@njit(**NB)
 def _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw):
     """The first half of step ``k``: the state check (returns its code), Plant.acceleration
     into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) and the sensor faults into ``mb``;
@@ -115,7 +104,7 @@ def _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw):
     code = _check(x, lim, p_ref, value)
     if code != _OK:
         return code
-    acceleration_nb(x, F[s, 0], pc.mass, _plant_mixer(k, ft, pc, fw), pc.g, a_true)
+    acceleration_nb(x, F[s, 0], pc.mass, plant_mixer_nb(k, ft, pc.D, fw), pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, E[k if noisy else 0], noisy, amp, mb)
     if len(ft.s_unit):
@@ -140,7 +129,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
     ``prog[0]`` is set to each step as it starts (the rows written are ``log[:prog[0]]``
     when it returns early); ``value[0]`` is the error, speed or rate a check reports, or the
     kernel's error code (``value[1]`` its fault's time). ``ft`` are the flight's
-    :class:`~quadmpc.faults.FaultTables`, ``fw`` their work buffers (:class:`_FaultWork`).
+    :class:`~quadmpc.faults.FaultTables`, ``fw`` their :class:`~quadmpc.faults.FaultWork`.
     """
     R, a_true = np.empty((3, 3)), np.empty(3)
     for k in range(n_steps + 1):
@@ -198,20 +187,8 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if k == n_steps:
             return _OK
         x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
-                         _plant_mixer(k, ft, pc, fw), pc.k_m, pc.omega_min, pc.omega_max)
+                         plant_mixer_nb(k, ft, pc.D, fw), pc.k_m, pc.omega_min, pc.omega_max)
     return _OK
-
-
-class _FaultWork(NamedTuple):
-    """Work buffers of the faults in the compiled loop: the motors' shares (4,) and the mixer
-    they give (4, 4), the last values given per channel (5, 9), the past measurements
-    (n_ring, 5, 9) and the garbage uniforms (n_steps + 1 or 1, 20)."""
-
-    scale: np.ndarray
-    D: np.ndarray
-    hold: np.ndarray
-    ring: np.ndarray
-    G: np.ndarray
 
 
 class _KernelPointer:
@@ -346,10 +323,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
         offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)
         F, TAU = disturbance.samples((np.arange(n_steps + 1) * dt)[:, None] + offsets[None, :])
     ft = fault_tables(faults, dt)
-    G = np.zeros((1, GARBAGE_DRAWS))
-    if ft.garbage:  # row k: the 20 numbers Sensor draws at step k for the garbage
-        G = garbage_stream(seed).uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))
-    fw = _FaultWork(np.ones(4), np.array(plant.constants.D), np.zeros((5, 9)), np.zeros((ft.n_ring, 5, 9)), G)
+    fw = fault_work(ft, plant.constants.D, n_steps, garbage_stream(seed))   # garbage: Sensor's draws
     mb = measurement_buffers()
     ref_row = ReferenceRow(np.zeros((5, 3)), np.zeros(3), np.zeros(3))
     out = command_buffers()
