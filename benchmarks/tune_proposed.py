@@ -4,7 +4,7 @@ One closed-loop grid over G2's scale (Table 2's G2 times 1e-3 ... 1e-4), the acc
 box's thrust fraction and the snap box's rotation share, each point flown on Eqs. (45), (46)
 and (47) from the scenarios' starts, allocating within the motor speeds reachable by the
 next step (``reachable_allocation=True``; with each lead command clipped instead the grid is
-chaotic: neighbouring points swing between 1e-8 and 100 m^2). A point *meets* issue 3 when Eq. (45) is no worse than
+chaotic: neighbouring points swing between 1e-8 and 100 m^2). A point *meets* the targets when Eq. (45) is no worse than
 `proposed` on every window and axis, Eq. (46) 6-12 s is at most 1e-4 per axis and Eq. (47)
 4-8 s at most 5e-3 on x and z. Each meeting point is then flown again on vehicles 2 % and 4 %
 lighter and heavier than Table 1 (the controller keeps Table 1's): it is *robust* when every

@@ -8,7 +8,7 @@ from quadmpc.scenarios import attitude_errors, run_scenario
 from quadmpc.so3 import euler_zxy_to_rot, exp_so3, quat_to_rot
 from quadmpc.vehicle import PAPER
 
-SETTLE_TOL = 0.01   # rad, Fig. 3 / issue 3
+SETTLE_TOL = 0.01   # rad, Fig. 3's settling
 SETTLE_TIME = 2.0   # s
 
 
@@ -26,7 +26,7 @@ def test_proposed_settles_within_two_seconds_and_stays(runs):
 
 
 def test_paper_literal_is_slow_as_predicted(runs):
-    """With the unit gain on log(R_e) the slow pole sits near -0.1 1/s (issue 3)."""
+    """With the unit gain on log(R_e) the slow pole sits near -0.1 1/s."""
     e = np.linalg.norm(attitude_errors(runs["paper-literal"].log), axis=1)
     t = runs["paper-literal"].log.t
     assert e[np.argmin(abs(t - 6.0))] > 0.2

@@ -461,7 +461,7 @@ def _rss_mb(pid):
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the client's memory from /proc")
 def test_ten_million_flights_start_within_seconds_and_the_client_stays_small(tmp_path):
-    """The issue's campaign: ``--runs 10000000 --workers 1``. The first flights are stored
+    """A user's largest campaign: ``--runs 10000000 --workers 1``. The first flights are stored
     within a minute of the command (cluster start and the worker's imports included; measured
     about 15 s on the loaded 2-core machine) and the client process stays far under 1 GB
     (measured about 0.2 GB); then it is killed."""

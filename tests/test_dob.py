@@ -1,4 +1,4 @@
-"""The disturbance observer of proposed-dob (issue 8): convergence, noise, closed loop."""
+"""The disturbance observer of proposed-dob: convergence, noise, closed loop."""
 import numpy as np
 import pytest
 

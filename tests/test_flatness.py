@@ -11,7 +11,7 @@ from quadmpc.references import AcrobaticLoopReference, HelixReference, Lemniscat
 from quadmpc.so3 import rot_to_euler_zxy, vee
 from quadmpc.vehicle import G, PAPER
 
-RATE_TOL = 1e-4      # rad/s (issue 3)
+RATE_TOL = 1e-4      # rad/s: the desired rate's agreement required of the flatness chain
 ACC_TOL = 1e-3       # rad/s^2, relative to max(1, |dw|)
 H = 1e-5             # s, central differences
 M = PAPER.mass

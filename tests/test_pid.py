@@ -1,4 +1,4 @@
-"""The Sec. 4.2 baselines (issue 4): the attitude PID, pid-ff, mpc-pid, their gains file
+"""The Sec. 4.2 baselines: the attitude PID, pid-ff, mpc-pid, their gains file
 and the tuning objective."""
 from dataclasses import replace
 

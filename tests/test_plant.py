@@ -7,7 +7,7 @@ from quadmpc.plant import (P, Q, RPM, V, W, Disturbance, Plant, make_state, rk4_
 from quadmpc.so3 import quat_to_rot
 from quadmpc.vehicle import PAPER, Vehicle, x_layout
 
-HOVER_TOL = 1e-9          # m over 10 s (issue 2)
+HOVER_TOL = 1e-9          # m over 10 s: hover at the hover speeds stays put
 CONSERVATION_TOL = 1e-6   # relative, over 10 s
 ORTHO_TOL = 1e-12
 

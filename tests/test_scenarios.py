@@ -1,6 +1,6 @@
-"""End to end: the paper's scenarios flown by the paper's controller (issue 3 outcomes).
+"""End to end: the paper's scenarios flown by the paper's controller.
 
-Thresholds are the issue's targets where we meet them; where we do not yet, the test
+Thresholds are the required figures where we meet them; where we do not yet, the test
 asserts what we do meet and the note says the rest (docs/design.md, 'Status')."""
 import numpy as np
 import pytest
@@ -49,7 +49,7 @@ def test_a_broken_controller_fails_these_thresholds():
     assert res.status != "ok" or np.any(m.mse["10-20"] > 1e-4)
 
 
-# End to end, one per scenario (issue 4): thresholds a broken controller fails ------------------
+# End to end, one per scenario: thresholds a broken controller fails ------------------
 def test_attitude_scenario_converges_and_paper_literal_does_not():
     """Fig. 3: proposed below 1e-4 rad^2 after 2 s; Eq. (27) as printed (K_R = 1) is far off."""
     good = run_scenario("attitude", "proposed")
@@ -87,7 +87,7 @@ def test_acrobatic_loop_stays_in_its_plane_and_realises_the_plan(name):
 def test_jerk_box_keeps_proposed_in_the_plane_of_the_loop():
     """docs/design.md "Jerk box": without it the loop's entry swings a 3.5 m/s^2 thrust
     through 90 degrees in 0.1 s (desired rate 21 rad/s), saturates the motors and leaves y
-    at 3.3e-5 m^2 over 4-8 s, above issue 3's 2e-5; with rate_limit = 10 1/s the plan turns
+    at 3.3e-5 m^2 over 4-8 s, above the required 2e-5; with rate_limit = 10 1/s the plan turns
     at most 14 rad/s and y stays under 1e-6."""
     from dataclasses import replace
     sc = get_scenario("acrobatic")
@@ -102,7 +102,7 @@ def test_jerk_box_keeps_proposed_in_the_plane_of_the_loop():
 
 
 def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
-    """Issue 3: the 2 pi pitch manoeuvre with no singularity and no crash."""
+    """The 2 pi pitch manoeuvre with no singularity and no crash."""
     from quadmpc.so3 import quat_to_rot
     r = run_scenario("acrobatic", "proposed")
     assert r.status == "ok"
@@ -113,8 +113,8 @@ def test_acrobatic_loop_flies_through_full_pitch_turns_without_a_crash():
     assert np.all(np.isfinite(r.log.data[:, 1:14]))
 
 
-def test_proposed_tuned_meets_issue_3_on_the_acrobatic_loop():
-    """Issue 3: proposed-tuned, Eq. (47) over 4-8 s at most 5e-3 on x and z (measured
+def test_proposed_tuned_keeps_the_acrobatic_loop_under_5e_3():
+    """proposed-tuned, Eq. (47) over 4-8 s at most 5e-3 on x and z (measured
     [4.3e-3, 1e-9, 4.2e-3]); the previous weights (G2 x 1e-3) gave 1.1e-2 on z."""
     r = run_scenario("acrobatic", "proposed-tuned")
     assert r.status == "ok"

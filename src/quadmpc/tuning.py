@@ -1,4 +1,4 @@
-"""Tuning of the Sec. 4.2 baselines, ``pid-ff`` and ``mpc-pid`` (issue 4).
+"""Tuning of the Sec. 4.2 baselines, ``pid-ff`` and ``mpc-pid``.
 
 The paper gives no gains for its baselines. To compare against baselines that were
 tuned with equal effort, and not against ones detuned by accident, each gets:
@@ -261,7 +261,7 @@ def gains_toml(results, budget, seed, t_final, command):
     """The text of the gains file for the results of :func:`tune_baselines`."""
     date = _dt.date.today().isoformat()
     lines = [
-        "# Gains of the Sec. 4.2 baselines (issue 4), read by quadmpc.control.pid.",
+        "# Gains of the Sec. 4.2 baselines (mpc-pid, pid-ff), read by quadmpc.control.pid.",
         "#",
         "# Found by quadmpc.tuning (docs/design.md \"Baselines\"): compass search in log-gain",
         f"# space, {budget} closed-loop evaluations per baseline (start included), seed {seed},",

@@ -165,7 +165,7 @@ class DOBAttitudeLaw(AttitudeLaw):
     """Eq. (27) minus the torque estimate: u = Eq. (27) - tau_hat.
 
     ``replace_sliding=True`` also drops the sliding-mode term h_max tanh(w_e / b) (the
-    issue's wording, "in place of"); by default it stays: with the estimate it no longer has
+    wording of the requirement, "in place of"); by default it stays: with the estimate it no longer has
     a disturbance to ride out, but it is also the law's rate gain h_max / b for small errors,
     and dropping it cost 13-15 % on the undisturbed z steady states (docs/design.md).
     """
