@@ -10,6 +10,8 @@ the motor speeds (``motors``), or the thrust and the desired body rates (``ctbr`
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..control.registry import controller_spec, make_controller
@@ -37,7 +39,9 @@ class ExpertPolicy:
         Of the actions returned: float32 (the action space's) by default; float64 keeps the
         controller's motor commands to round-off (the environment flies float64 actions as given).
     attitude_gain : float, 1/s
-        ``ctbr``: the gain k of the commanded rates w_des + k log(R^T R_des), R measured.
+        ``ctbr``: the gain k of the commanded rates w_des + k log(R^T R_des), R measured. In
+        ``ctbr`` the controller's measurement guard runs without its motor check (the
+        environment's rate loop, not the controller, sets the motor speeds).
     **options
         Passed on to :func:`~quadmpc.control.registry.make_controller`.
 
@@ -63,6 +67,13 @@ class ExpertPolicy:
         if key != self._key:
             self.controller = make_controller(self.name, task.vehicle, mpc_overrides=task.mpc_overrides,
                                               dt_attitude=self.base.dt, **self.options)
+            guard = self.controller.guard.settings
+            if self.base.action_mode != "motors" and guard.motor_gain > 0.0 and "guard" not in self.options:
+                # in ctbr the environment's rate loop, not the controller, sets the motor speeds: the
+                # torque residual of the controller's motor model would name a healthy motor as failed
+                self.controller = make_controller(self.name, task.vehicle, mpc_overrides=task.mpc_overrides,
+                                                  dt_attitude=self.base.dt, guard=replace(guard, motor_gain=0.0),
+                                                  **self.options)
             self._n_plan = plan_every(self.controller, SimConfig(t_final=None, dt_attitude=self.base.dt,
                                                                  dt_physics=self.base.dt_physics))
             self._key = key
