@@ -31,7 +31,7 @@ from .._nbvec import NB, cross, dot, mat_vec, vec3, write3
 from ..so3 import angle_log_nb, log_so3, rotation_angle, rotation_error_nb
 
 __all__ = ["AttitudeGains", "PROPOSED_GAINS", "PAPER_LITERAL_GAINS", "AttitudeLaw", "lyapunov", "LawParams",
-           "torque_core", "attitude_torque_nb"]
+           "torque_core", "eq27_core", "attitude_torque_nb"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,15 @@ def torque_core(R, w, d0, d1, d2, w_d, dw_d, law):
     ``d0, d1, d2`` the columns of R^d, ``w`` the measured rates, ``w_d``, ``dw_d`` as tuples;
     ``law`` a :class:`LawParams`."""
     theta, log_Re = angle_log_nb(rotation_error_nb(R, d0, d1, d2))   # Eqs. (24), (25), (28)
+    return eq27_core(theta, log_Re, w, w_d, dw_d, law)
+
+
+@njit(**NB)
+def eq27_core(theta, xi, w, w_d, dw_d, law):
+    """Eq. (27) from the attitude error: ``theta`` its angle (rad), ``xi`` the vector in the
+    K_R term (log(R_e) in Eq. (28); a controller may give another error vector), ``w`` the
+    measured rates, ``w_d``, ``dw_d`` the desired ones (body frame, tuples); ``law`` a
+    :class:`LawParams`. The body torque (N m) as a 3-tuple."""
     w_e = (w_d[0] - w[0], w_d[1] - w[1], w_d[2] - w[2])               # Eq. (26)
     J = law.J
     cr = cross(w, mat_vec(J, w))
@@ -133,9 +142,9 @@ def torque_core(R, w, d0, d1, d2, w_d, dw_d, law):
     robust = (theta * math.sqrt(dot(w_d, w_d)) + law.K2 * theta * theta) / (dot(w_e, w_e) + law.w_reg * law.w_reg)
     hb, K1, K_R = law.h_max, law.K1, law.K_R
     b = law.sign_boundary
-    dw_cmd = (dw_d[0] + hb * math.tanh(w_e[0] / b) + K1 * w_e[0] + robust * w_e[0] + K_R * log_Re[0],
-              dw_d[1] + hb * math.tanh(w_e[1] / b) + K1 * w_e[1] + robust * w_e[1] + K_R * log_Re[1],
-              dw_d[2] + hb * math.tanh(w_e[2] / b) + K1 * w_e[2] + robust * w_e[2] + K_R * log_Re[2])
+    dw_cmd = (dw_d[0] + hb * math.tanh(w_e[0] / b) + K1 * w_e[0] + robust * w_e[0] + K_R * xi[0],
+              dw_d[1] + hb * math.tanh(w_e[1] / b) + K1 * w_e[1] + robust * w_e[1] + K_R * xi[1],
+              dw_d[2] + hb * math.tanh(w_e[2] / b) + K1 * w_e[2] + robust * w_e[2] + K_R * xi[2])
     Jd = mat_vec(J, dw_cmd)                                           # Eq. (27)
     return (Jd[0] - zeta_J[0], Jd[1] - zeta_J[1], Jd[2] - zeta_J[2])
 

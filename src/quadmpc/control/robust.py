@@ -32,12 +32,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, dot, mat_vec, pymax, pymin, vec3, write3, write_cols
+from .._nbvec import NB, dot, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_nb
 from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
 from ..vehicle import G
 from .allocation import AllocatorArrays
-from .attitude import AttitudeGains, AttitudeLaw, LawParams
+from .attitude import AttitudeGains, AttitudeLaw, LawParams, eq27_core
 from .controllers import HAVE_PREV, LeadParams, MPCController, finish_nb
 from .estimation import EstimatorParams, EstimatorSettings, StateEstimator, estimator_update_nb
 from .flatness import FlatParams, FlatState, flat_core
@@ -597,18 +597,7 @@ def robust_torque_nb(R, w, d0, d1, d2, w_d, dw_d, law, yaw_share):
     xi, theta = tilt_yaw_error_nb(R, d0, d1, d2, yaw_share)
     w_d = _transport_nb(R, d0, d1, d2, w_d)                           # w^d, dw^d in the body frame
     dw_d = _transport_nb(R, d0, d1, d2, dw_d)
-    w_e = (w_d[0] - w[0], w_d[1] - w[1], w_d[2] - w[2])               # Eq. (26)
-    J = law.J
-    cr = cross(w, mat_vec(J, w))
-    zeta_J = (-cr[0], -cr[1], -cr[2])                                 # J zeta, Eq. (23)
-    robust = (theta * math.sqrt(dot(w_d, w_d)) + law.K2 * theta * theta) / (dot(w_e, w_e) + law.w_reg * law.w_reg)
-    hb, K1, K_R = law.h_max, law.K1, law.K_R
-    b = law.sign_boundary
-    dw_cmd = (dw_d[0] + hb * math.tanh(w_e[0] / b) + K1 * w_e[0] + robust * w_e[0] + K_R * xi[0],
-              dw_d[1] + hb * math.tanh(w_e[1] / b) + K1 * w_e[1] + robust * w_e[1] + K_R * xi[1],
-              dw_d[2] + hb * math.tanh(w_e[2] / b) + K1 * w_e[2] + robust * w_e[2] + K_R * xi[2])
-    Jd = mat_vec(J, dw_cmd)                                           # Eq. (27)
-    return (Jd[0] - zeta_J[0], Jd[1] - zeta_J[1], Jd[2] - zeta_J[2])
+    return eq27_core(theta, xi, w, w_d, dw_d, law)
 
 
 @njit(**NB)
