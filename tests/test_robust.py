@@ -566,10 +566,12 @@ def test_the_cli_refuses_with_exit_status_2(tmp_path, capsys):
 
 NOT_MET = {("acrobatic", "4-8", 0): 3e-3, ("acrobatic", "4-8", 2): 5e-3}
 """Cells ``robust`` does not bring to the paper's number, with the bound the test keeps them
-under (m^2; measured 1.8e-3 and 3.1e-3): Table 5's 4-8 s x and z, where the loop's bottom needs
-67.1 m/s^2 against T_max / m = 64.7 and the first-order motors near full speed cannot follow
-the thrust's swing (plan-only floor with the motors' thrust rate [7.5e-4, 0, 1.7e-3]; paper
-[2.4e-4, 0, 3.3e-4]; docs/design.md "Robust controller")."""
+under (m^2; measured 2.07e-3 and 3.48e-3, paper 2.4e-4 and 3.3e-4): Table 5's 4-8 s x and z.
+The closed loop sits on its plan-only floor there ([2.1e-3, 0, 3.47e-3]): the loop's bottom
+needs 67.1 m/s^2 against T_max / m = 64.7, and the plan's thrust-rate rows (first-order motors
+near full speed) slow its swing; without those rows the floor is [7.5e-6, 0, 1.34e-3], still
+above the paper on z, because the thrust ball cannot hold the bottom (docs/design.md "Robust
+controller")."""
 
 
 @pytest.fixture(scope="module")
@@ -607,6 +609,30 @@ def test_robust_is_offset_free_against_a_force_and_a_mass_error():
         offsets[name] = np.abs(np.mean(r.log.position()[late] - r.log.reference_position()[late], axis=0))
     assert np.all(offsets["robust"] < 1e-3), offsets
     assert np.max(offsets["proposed"]) > 10 * np.max(offsets["robust"]), offsets
+
+
+# --- campaigns ------------------------------------------------------------------------------
+
+CAMPAIGN_LIMITS = {"aggressive-disturbed": (100, "12-20", 5e-3), "acrobatic": (60, "4-8", 0.05)}
+"""Scenario: (flights, window, bound on the p99 of its MSE per axis, m^2): every flight ok and
+the p99 under the bound (docs/design.md "Robust controller", "Campaigns")."""
+
+
+@pytest.mark.parametrize("scenario", sorted(CAMPAIGN_LIMITS))
+def test_robust_campaign_flights_are_ok_and_their_p99_is_bounded(scenario):
+    """The campaign's own flight function (perturbed mass, inertia, k_f, noise and force per
+    seed, as ``quadmpc campaign``) for seeds 0 ... n-1; the p99 is numpy's linear percentile,
+    the store's (tests/test_campaign.py)."""
+    from quadmpc.campaign.engine import fly
+    from quadmpc.campaign.store import mse_column
+    runs, window, bound = CAMPAIGN_LIMITS[scenario]
+    rows = [fly(scenario, "robust", seed) for seed in range(runs)]
+    bad = [(r["seed"], r["status"]) for r in rows if r["status"] != "ok"]
+    assert not bad, bad
+    mse = np.array([[r[mse_column(window, a)] for a in "xyz"] for r in rows], dtype=float)
+    assert np.all(np.isfinite(mse))
+    p99 = np.percentile(mse, 99, axis=0)
+    assert np.all(p99 <= bound), (scenario, window, p99)
 
 
 # --- vehicles it was not tuned on ----------------------------------------------------------------
