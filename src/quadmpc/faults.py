@@ -296,10 +296,12 @@ def fault_work(tables, D, n_steps, garbage_rng):
 
 @njit(cache=True, fastmath=False)
 def plant_mixer_nb(k, tab, D, work):
-    """The mixer the plant flies at attitude step ``k``: ``D`` itself without a motor fault,
-    else ``work.D``, ``D`` with each motor's column scaled by its share at ``k``."""
+    """The mixer the plant flies at attitude step ``k``, always ``work.D`` (one array type for
+    the plant's kernels: returning ``D`` or ``work.D`` made numba type the result as any layout,
+    which slowed the RK4 substeps by half): ``D`` with each motor's column scaled by its share
+    at ``k`` (``work.D`` starts as ``D``, so without a motor fault it is left as it is)."""
     if len(tab.m_unit) == 0:
-        return D
+        return work.D
     motor_scale_nb(k, tab, work.scale)
     for i in range(4):
         for j in range(4):

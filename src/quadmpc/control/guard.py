@@ -357,42 +357,63 @@ def _distance(c, raw, pred):
 
 
 @njit(**NB)
-def _decide(c, t, raw, raw_prev, pred, prev, valid, k, s, dst):
-    """Channel ``c`` (flat arrays): ``dst`` gets ``raw`` if accepted, else ``pred``."""
+def _verdict(c, raw, raw_prev, pred, prev, valid, gate):
+    """Why channel ``c``'s value ``raw`` is rejected (a REASON_ index), or -1 if it is accepted
+    (flat arrays; ``gate`` the distance allowed from the prediction)."""
     if valid == 0.0:
-        reason = REASON_OFF
-    elif not _finite(raw):
-        reason = REASON_GARBAGE
-    elif _same(raw, raw_prev) and _moved(pred, prev):
-        reason = REASON_STUCK
-    elif _distance(c, raw, pred) > k.gate[c] + k.gate_rate[c] * (t - s.t_ok[c]):
-        reason = REASON_GARBAGE
-    else:
-        if not math.isnan(s.since[c]):      # rejected so far: taken again after a few good values
-            s.good[c] += 1.0
-            if s.good[c] < k.reaccept_steps:
-                dst[:] = pred
+        return REASON_OFF
+    if not _finite(raw):
+        return REASON_GARBAGE
+    if _same(raw, raw_prev) and _moved(pred, prev):
+        return REASON_STUCK
+    if _distance(c, raw, pred) > gate:
+        return REASON_GARBAGE
+    return -1
+
+
+@njit(**NB)
+def _decide(c, t, raw, raw_prev, pred, prev, valid, gate, reaccept, since, good, t_ok, reason_, dst):
+    """Channel ``c`` (flat arrays): ``dst`` gets ``raw`` if accepted, else ``pred``; ``gate`` the
+    distance allowed from the prediction; ``since``, ``good``, ``t_ok``, ``reason_`` the
+    :class:`GuardState` arrays of that name. (It takes arrays, not the guard's named tuples:
+    handing those to a function costs a reference count per array, ~0.8 us a call here.)"""
+    reason = _verdict(c, raw, raw_prev, pred, prev, valid, gate)
+    if reason < 0:
+        if not math.isnan(since[c]):      # rejected so far: taken again after a few good values
+            good[c] += 1.0
+            if good[c] < reaccept:
+                _set(dst, pred)
                 return
-        s.since[c] = np.nan
-        s.good[c] = 0.0
-        s.t_ok[c] = t
-        dst[:] = raw
+        since[c] = np.nan
+        good[c] = 0.0
+        t_ok[c] = t
+        _set(dst, raw)
         return
-    s.good[c] = 0.0
-    if math.isnan(s.since[c]):
-        s.since[c] = t
-        s.reason[c] = reason
-    dst[:] = pred
+    good[c] = 0.0
+    if math.isnan(since[c]):
+        since[c] = t
+        reason_[c] = reason
+    _set(dst, pred)
+
+
+@njit(**NB)
+def _set(dst, src):
+    """``dst[:] = src`` for small 1-D arrays, as a loop: numba's slice assignment checks the
+    two for overlap and costs about 0.5 us here, which made the guard 30 us a step."""
+    for i in range(dst.size):
+        dst[i] = src[i]
 
 
 @njit(**NB)
 def _copy(src, dst):
-    dst.p_W[:] = src.p_W
-    dst.v_W[:] = src.v_W
-    dst.a_W[:] = src.a_W
-    dst.R_WB[:, :] = src.R_WB
-    dst.w_B[:] = src.w_B
-    dst.valid[:] = src.valid
+    _set(dst.p_W, src.p_W)
+    _set(dst.v_W, src.v_W)
+    _set(dst.a_W, src.a_W)
+    for i in range(3):
+        for j in range(3):
+            dst.R_WB[i, j] = src.R_WB[i, j]
+    _set(dst.w_B, src.w_B)
+    _set(dst.valid, src.valid)
 
 
 @njit(**NB)
@@ -409,7 +430,7 @@ def _flat(mb, c):
     return mb.R_WB.reshape(9)
 
 
-@njit(**NB)
+@njit(inline="always", **NB)
 def _sensor_stop(t, k, s, scalars):
     """The stop code of the first used channel predicted for its ``max_predict``, or OK."""
     for c in range(5):
@@ -419,7 +440,7 @@ def _sensor_stop(t, k, s, scalars):
     return KERNEL_OK
 
 
-@njit(**NB)
+@njit(inline="always", **NB)
 def _motors(t, first, u, tau, k, s, scalars):
     """The momentum observer of the torque residual (Eq. 22 with the rate in use) and the
     motor it points at: returns a motor-off stop code, or OK."""
@@ -490,13 +511,14 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
             s.since[c] = t
             s.reason[c] = REASON_OFF if raw.valid[c] == 0.0 else REASON_GARBAGE
             if c == ACCELERATION:     # the thrust model stands in
-                m.a_W[:] = s.a_model
+                _set(m.a_W, s.a_model)
             elif code == KERNEL_OK and k.uses[c] != 0.0:   # nothing to predict from
                 code = sensor_fault_code(c, int(s.reason[c]))
                 scalars[FAULT_SINCE] = t
     else:
         dt, h = k.dt, 0.5 * k.dt
         pred = s.work
+        rs, si, go, tk, rn, gt, gr = k.reaccept_steps, s.since, s.good, s.t_ok, s.reason, k.gate, k.gate_rate
         # rate: Eq. (22) with the predicted torque, trapezoid over the step
         w = p.w_B
         J, Ji = k.J, k.J_inv
@@ -507,7 +529,8 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
               0.5 * (s.tau_prev[2] + tau[2]) - (w[0] * L[1] - w[1] * L[0]))
         for i in range(3):
             pred[i] = w[i] + dt * (Ji[i, 0] * dr[0] + Ji[i, 1] * dr[1] + Ji[i, 2] * dr[2])
-        _decide(RATE, t, raw.w_B, q.w_B, pred[:3], p.w_B, raw.valid[RATE], k, s, m.w_B)
+        _decide(RATE, t, raw.w_B, q.w_B, pred[:3], p.w_B, raw.valid[RATE], gt[RATE] + gr[RATE] * (t - tk[RATE]),
+                rs, si, go, tk, rn, m.w_B)
         # attitude: the rate integrated over the step
         E, Rp = s.E, s.R_pred
         exp_so3_nb(h * (w[0] + m.w_B[0]), h * (w[1] + m.w_B[1]), h * (w[2] + m.w_B[2]), E)
@@ -516,20 +539,24 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
             for j in range(3):
                 Rp[i, j] = R0[i, 0] * E[0, j] + R0[i, 1] * E[1, j] + R0[i, 2] * E[2, j]
         _decide(ATTITUDE, t, raw.R_WB.reshape(9), q.R_WB.reshape(9), Rp.reshape(9), R0.reshape(9),
-                raw.valid[ATTITUDE], k, s, m.R_WB.reshape(9))
+                raw.valid[ATTITUDE], gt[ATTITUDE] + gr[ATTITUDE] * (t - tk[ATTITUDE]), rs, si, go, tk, rn,
+                m.R_WB.reshape(9))
         # acceleration: the thrust model, the last residual held
         for i in range(3):
             a_model = thrust * m.R_WB[i, 2] / k.mass - (k.g if i == 2 else 0.0)
             pred[3 + i] = p.a_W[i] + (a_model - s.a_model[i])
             s.a_model[i] = a_model
-        _decide(ACCELERATION, t, raw.a_W, q.a_W, pred[3:6], p.a_W, raw.valid[ACCELERATION], k, s, m.a_W)
+        _decide(ACCELERATION, t, raw.a_W, q.a_W, pred[3:6], p.a_W, raw.valid[ACCELERATION],
+                gt[ACCELERATION] + gr[ACCELERATION] * (t - tk[ACCELERATION]), rs, si, go, tk, rn, m.a_W)
         for i in range(3):
             pred[6 + i] = p.v_W[i] + h * (p.a_W[i] + m.a_W[i])
-        _decide(VELOCITY, t, raw.v_W, q.v_W, pred[6:9], p.v_W, raw.valid[VELOCITY], k, s, m.v_W)
+        _decide(VELOCITY, t, raw.v_W, q.v_W, pred[6:9], p.v_W, raw.valid[VELOCITY],
+                gt[VELOCITY] + gr[VELOCITY] * (t - tk[VELOCITY]), rs, si, go, tk, rn, m.v_W)
         for i in range(3):
             pred[9 + i] = p.p_W[i] + h * (p.v_W[i] + m.v_W[i])
-        _decide(POSITION, t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION], k, s, m.p_W)
-        m.valid[:] = raw.valid
+        _decide(POSITION, t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION],
+                gt[POSITION] + gr[POSITION] * (t - tk[POSITION]), rs, si, go, tk, rn, m.p_W)
+        _set(m.valid, raw.valid)
         code = _sensor_stop(t, k, s, scalars)
     if code == KERNEL_OK and k.motor_gain > 0.0:
         code = _motors(t, first, u, tau, k, s, scalars)

@@ -96,19 +96,18 @@ def _check(x, lim, p_ref, value):
 
 
 @njit(**NB)
-def _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw):
+def _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value):
     """The first half of step ``k``: the state check (returns its code), Plant.acceleration
-    into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) and the sensor faults into ``mb``;
-    ``R`` gets the true attitude."""
+    with the plant's ``mixer`` into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) into
+    ``mb``; ``R`` gets the true attitude. (Scalars and arrays only: a named tuple handed to a
+    function costs a reference count per array it holds.)"""
     p_ref = (D[0, k, 0], D[0, k, 1], D[0, k, 2])
     code = _check(x, lim, p_ref, value)
     if code != _OK:
         return code
-    acceleration_nb(x, F[s, 0], pc.mass, plant_mixer_nb(k, ft, pc.D, fw), pc.g, a_true)
+    acceleration_nb(x, F[s, 0], mass, mixer, g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, E[k if noisy else 0], noisy, amp, mb)
-    if len(ft.s_unit):
-        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
     return _OK
 
 
@@ -132,12 +131,18 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
     :class:`~quadmpc.faults.FaultTables`, ``fw`` their :class:`~quadmpc.faults.FaultWork`.
     """
     R, a_true = np.empty((3, 3)), np.empty(3)
+    mass, mixer, g = pc.mass, fw.D, pc.g         # fw.D starts as pc.D; a motor fault rescales it
+    motor_faults, sensor_faults = len(ft.m_unit) > 0, len(ft.s_unit) > 0
     for k in range(n_steps + 1):
         prog[0] = k
         s = 0 if quiet else k
-        code = _sense(k, s, x, E, noisy, amp, D, F, pc, lim, R, a_true, mb, value, ft, fw)
+        if motor_faults:
+            plant_mixer_nb(k, ft, pc.D, fw)      # fw.D: the mixer with the motors' shares at k
+        code = _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value)
         if code != _OK:
             return code
+        if sensor_faults:
+            sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
         if n_plan > 0 and k % n_plan == 0:
             with objmode(hc="int64"):
                 hc = _run_hook(hook_id, k)
@@ -187,7 +192,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if k == n_steps:
             return _OK
         x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
-                         plant_mixer_nb(k, ft, pc.D, fw), pc.k_m, pc.omega_min, pc.omega_max)
+                         mixer, pc.k_m, pc.omega_min, pc.omega_max)
     return _OK
 
 
