@@ -374,7 +374,7 @@ THROUGH_FAULTS = ("motor1:weak@8", "rate:delayed@8", "position:stuck@14-14.5", "
                   "velocity:off@14-14.5")
 """A weak motor and a 20 ms rate delay from 8 s (so 12-20 s is their steady state), and 0.5 s
 of a stuck position, garbage attitude and no velocity inside the 12-20 s window."""
-FAULT_TOLERANT = ("proposed-dob",)
+FAULT_TOLERANT = ("proposed-dob", "robust")
 """Controllers required to keep Eq. (45)'s 12-20 s MSE <= 1e-2 m^2 per axis through each of
 THROUGH_FAULTS (docs/design.md "Faults": measured for every registered controller)."""
 

@@ -74,6 +74,10 @@ class EstimatorSettings:
         Spectral density of the white error of the predicted angular acceleration, rad^2/s^3.
     torque_process : float
         Spectral density of the angular-acceleration disturbance's random walk, rad^2/s^5.
+        10 (was 1e4): a fast ``alpha_d`` takes a late rate (a 20 ms gyro delay) for a torque
+        and feeds it back, which loses ``robust`` on the aggressive trajectory (lost at 11.0 s);
+        at 10 it flies through (12-20 s MSE 1.8e-6 m^2), with campaign figures unchanged to
+        the third digit (docs/design.md "Faults").
     initial_disturbance : float
         Standard deviation of the disturbance before the first update, m/s^2 (and rad/s^2
         for the rotation).
@@ -97,7 +101,7 @@ class EstimatorSettings:
     accel_process: float = 0.05
     disturbance_process: float = 400.0
     rate_process: float = 0.5
-    torque_process: float = 1e4
+    torque_process: float = 10.0
     initial_disturbance: float = 1.0
     use_acceleration: bool = True
     scale_prior: float = 0.1
