@@ -15,8 +15,9 @@ one instead). Each campaign has its own store, so a run that is killed resumes w
 stopped (each store computes only its missing flights).
 
 Printed: one row per fault with the success rate of each controller (``success``: flown to the
-end, inside the 10 m envelope, without a stop; docs/design.md "Campaigns") and the failures
-by status kind, then the wall time. ``--json FILE`` also writes the rows. Not a test: it takes
+end, inside the 10 m envelope, without a stop; docs/design.md "Campaigns"), the failures by
+status kind and the 99th percentile of the successful flights' MSE over ``--window`` (default
+10-20 s, the aggressive trajectory's second half; the worst axis, m^2), then the wall time. ``--json FILE`` also writes the rows. Not a test: it takes
 about 20 minutes with 50 flights on one worker of this machine.
 """
 from __future__ import annotations
@@ -56,6 +57,7 @@ def main(argv=None):
     ap.add_argument("--scheduler", default=None, help="a running Dask scheduler (default: a local cluster)")
     ap.add_argument("--out", default="fault-campaigns")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
+    ap.add_argument("--window", default="10-20", help="the MSE window of the table's percentile")
     args = ap.parse_args(argv)
 
     cluster = None
@@ -82,7 +84,10 @@ def main(argv=None):
             row = {"fault": spec or "none", "wall_s": j["wall_s"], "computed": j["computed"]}
             for c in args.controller:
                 s = j["controllers"][c]
-                row[c] = {"success_rate": s["success_rate"], "flights": s["flights"], "failures": s["failures"]}
+                late = s["mse"][args.window]["p99"]
+                row[c] = {"success_rate": s["success_rate"], "flights": s["flights"], "failures": s["failures"],
+                          "late_window": args.window,
+                          "late_p99_worst_axis": None if late is None else max(v for v in late if v is not None)}
             rows.append(row)
             print(_format(row, args.controller), flush=True)
     finally:
@@ -99,7 +104,8 @@ def _format(row, controllers):
     for c in controllers:
         s = row[c]
         fails = ", ".join(f"{k} {n}" for k, n in sorted(s["failures"].items())) or "-"
-        cells.append(f"{c} {100 * s['success_rate']:5.1f} % ({fails})")
+        p99 = "-" if s["late_p99_worst_axis"] is None else f"{s['late_p99_worst_axis']:.2g}"
+        cells.append(f"{c} {100 * s['success_rate']:5.1f} % ({fails}; p99 {s['late_window']} s {p99})")
     return f"{row['fault']:28s} " + " | ".join(cells)
 
 
