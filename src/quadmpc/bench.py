@@ -24,8 +24,9 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
    same flight in the compiled loop: real-time factor and compiled step time;
 7. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed;
 8. the campaign engine's efficiency: the time of one campaign flight (:func:`~quadmpc.campaign.fly`,
-   in this process, warmed up) and a short campaign of the same flights on a local cluster of
-   ``CAMPAIGN_WORKERS`` workers, in the same run: throughput / (workers / single-flight time);
+   warmed up, on one worker of a local cluster of ``CAMPAIGN_WORKERS`` workers) and a short
+   campaign of the same flights on that cluster, in the same run: throughput / (workers /
+   single-flight time);
    also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`).
 
 Speed claims live here, never in unit tests.
@@ -202,32 +203,57 @@ def _load():
         return None
 
 
+def _time_flights(scenario, controller, seeds):
+    """Mean wall time (s) and CPU time (s) of :func:`~quadmpc.campaign.fly` over ``seeds``,
+    after one warm-up flight; run on a campaign worker (its environment: one BLAS thread)."""
+    from .campaign import fly
+    fly(scenario, controller, 10 ** 6)             # warm-up: imports, compiled code
+    w0, c0 = time.perf_counter(), time.process_time()
+    for seed in seeds:
+        fly(scenario, controller, seed)
+    n = max(len(seeds), 1)
+    return (time.perf_counter() - w0) / n, (time.process_time() - c0) / n
+
+
 def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CAMPAIGN_WORKERS, flights=600,
                         single=20):
-    """The campaign engine against the flights it runs, measured in one run.
+    """The campaign engine against the flights it runs, measured in one run on one cluster.
 
-    ``single`` flights of :func:`~quadmpc.campaign.fly` in this process (after one warm-up)
-    give the single-flight time t1 (mean, s); a campaign of ``flights`` flights of the same
-    kind on a local cluster of ``workers`` processes (after its warm-up) gives the throughput
-    (flights/min); the ideal is workers * 60 / t1 and the efficiency their ratio. The flights
-    are 20 s ones as the campaign flies them (``scenario``'s duration).
+    A local cluster of ``workers`` processes is started; ``single`` flights of
+    :func:`~quadmpc.campaign.fly` on one of its workers, alone (after one warm-up), give the
+    single-flight time t1 (mean wall time, s); then a campaign of ``flights`` flights of the same
+    kind on the same cluster (after its warm-up) gives the throughput (flights/min). The ideal is
+    workers * 60 / t1 and the efficiency their ratio. The single flights run in a worker, not in
+    this process, so that both figures have the workers' environment (Dask starts its workers
+    with one BLAS thread; this process may have more, which changes a flight's time). The
+    flights are 20 s ones as the campaign flies them (``scenario``'s duration).
     """
+    import logging
     import tempfile
 
-    from .campaign import fly, run_campaign
-    fly(scenario, controller, 10 ** 6)             # warm-up: imports, compiled code
-    t0 = time.perf_counter()
-    for seed in range(single):
-        fly(scenario, controller, seed)
-    t1 = (time.perf_counter() - t0) / single
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    from .campaign import run_campaign
     load0 = _load()
-    with tempfile.TemporaryDirectory() as out:
-        res = run_campaign(scenario, flights, (controller,), workers=workers, out=out, plots=False, quiet=True)
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    try:
+        with Client(cluster, set_as_default=False) as client:
+            one = sorted(client.scheduler_info()["workers"])[0]
+            t1, cpu1 = client.submit(_time_flights, scenario, controller, list(range(single)), workers=[one],
+                                     pure=False).result()
+            with tempfile.TemporaryDirectory() as out:
+                res = run_campaign(scenario, flights, (controller,), scheduler=cluster.scheduler_address, out=out,
+                                   plots=False, quiet=True)
+    finally:
+        cluster.close()
     ideal = workers * 60.0 / t1
     tp = res.throughput_flights_per_min
     return {"controller": controller, "scenario": scenario, "workers": res.workers, "flights": res.computed,
-            "single_flight_s": t1, "ideal_flights_per_min": ideal, "throughput_flights_per_min": tp,
-            "efficiency": tp / ideal if tp else None, "warmup_s": res.warmup_s,
+            "single_flight_s": t1, "single_flight_cpu_s": cpu1, "ideal_flights_per_min": ideal,
+            "throughput_flights_per_min": tp, "efficiency": tp / ideal if tp else None, "warmup_s": res.warmup_s,
             "success_rate": res.summary[controller]["success_rate"], "load_average": [load0, _load()]}
 
 
@@ -386,7 +412,8 @@ def _campaign_lines(b):
     lines = []
     for e in b.get("campaigns") or ():
         eff = "-" if e["efficiency"] is None else f"{100 * e['efficiency']:.0f} %"
-        lines.append(f"campaign {e['controller']} on {e['scenario']}: one flight {1e3 * e['single_flight_s']:.1f} ms, "
+        lines.append(f"campaign {e['controller']} on {e['scenario']}: one flight {1e3 * e['single_flight_s']:.1f} ms "
+                     f"({1e3 * e['single_flight_cpu_s']:.1f} ms of CPU), "
                      f"{e['flights']} flights on {e['workers']} workers at {e['throughput_flights_per_min']:.0f} "
                      f"flights/min, ideal {e['ideal_flights_per_min']:.0f}: efficiency {eff} (warm-up "
                      f"{e['warmup_s']:.1f} s, load average {e['load_average'][0]:.2f})")
