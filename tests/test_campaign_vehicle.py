@@ -17,7 +17,7 @@ def test_fly_perturbs_the_given_nominal_vehicle(monkeypatch):
     import quadmpc.scenarios as scenarios
     seen = {}
 
-    def fake_run(sc, controller, seed, vehicle, controller_vehicle, config):
+    def fake_run(sc, controller, seed, vehicle, controller_vehicle, config, faults=()):
         seen.update(vehicle=vehicle, controller_vehicle=controller_vehicle)
         raise RuntimeError("stop here")
     monkeypatch.setattr(scenarios, "run_scenario", fake_run)
