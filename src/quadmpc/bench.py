@@ -215,6 +215,16 @@ def _time_flights(scenario, controller, seeds):
     return (time.perf_counter() - w0) / n, (time.process_time() - c0) / n
 
 
+def _flight_seconds(store_path):
+    """The sum of the stored flights' own wall times (s, ``wall_s``: inside :func:`fly`)."""
+    import sqlite3
+    db = sqlite3.connect(store_path)
+    try:
+        return float(db.execute("SELECT COALESCE(SUM(wall_s), 0) FROM flights").fetchone()[0])
+    finally:
+        db.close()
+
+
 def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CAMPAIGN_WORKERS, flights=600,
                         single=20):
     """The campaign engine against the flights it runs, measured in one run on one cluster.
@@ -223,7 +233,10 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
     :func:`~quadmpc.campaign.fly` on one of its workers, alone (after one warm-up), give the
     single-flight time t1 (mean wall time, s); then a campaign of ``flights`` flights of the same
     kind on the same cluster (after its warm-up) gives the throughput (flights/min). The ideal is
-    workers * 60 / t1 and the efficiency their ratio. The single flights run in a worker, not in
+    workers * 60 / t1 and the efficiency their ratio. ``busy_share`` is the share of the workers'
+    time spent inside the flights (the rows' ``wall_s`` summed over workers x compute time): the
+    engine's efficiency whatever the flights' speed, which on a loaded machine differs between
+    one worker alone and two busy ones. The single flights run in a worker, not in
     this process, so that both figures have the workers' environment (Dask starts its workers
     with one BLAS thread; this process may have more, which changes a flight's time). The
     flights are 20 s ones as the campaign flies them (``scenario``'s duration).
@@ -247,13 +260,16 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
             with tempfile.TemporaryDirectory() as out:
                 res = run_campaign(scenario, flights, (controller,), scheduler=cluster.scheduler_address, out=out,
                                    plots=False, quiet=True)
+                in_flights = _flight_seconds(res.store)
     finally:
         cluster.close()
     ideal = workers * 60.0 / t1
     tp = res.throughput_flights_per_min
     return {"controller": controller, "scenario": scenario, "workers": res.workers, "flights": res.computed,
             "single_flight_s": t1, "single_flight_cpu_s": cpu1, "ideal_flights_per_min": ideal,
-            "throughput_flights_per_min": tp, "efficiency": tp / ideal if tp else None, "warmup_s": res.warmup_s,
+            "throughput_flights_per_min": tp, "efficiency": tp / ideal if tp else None,
+            "busy_share": in_flights / (res.workers * res.compute_s) if res.compute_s > 0 and res.workers else None,
+            "warmup_s": res.warmup_s,
             "success_rate": res.summary[controller]["success_rate"], "load_average": [load0, _load()]}
 
 
@@ -412,10 +428,12 @@ def _campaign_lines(b):
     lines = []
     for e in b.get("campaigns") or ():
         eff = "-" if e["efficiency"] is None else f"{100 * e['efficiency']:.0f} %"
+        busy = "-" if e.get("busy_share") is None else f"{100 * e['busy_share']:.0f} %"
         lines.append(f"campaign {e['controller']} on {e['scenario']}: one flight {1e3 * e['single_flight_s']:.1f} ms "
                      f"({1e3 * e['single_flight_cpu_s']:.1f} ms of CPU), "
                      f"{e['flights']} flights on {e['workers']} workers at {e['throughput_flights_per_min']:.0f} "
-                     f"flights/min, ideal {e['ideal_flights_per_min']:.0f}: efficiency {eff} (warm-up "
+                     f"flights/min, ideal {e['ideal_flights_per_min']:.0f}: efficiency {eff}, workers busy in flights "
+                     f"{busy} (warm-up "
                      f"{e['warmup_s']:.1f} s, load average {e['load_average'][0]:.2f})")
     if b.get("campaign_engine_null"):
         n = b["campaign_engine_null"]
