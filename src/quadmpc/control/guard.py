@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof, types
+from numba.experimental import structref
 
 from .._nbvec import NB
 from ..interfaces import (CHANNELS, FAULT_KINDS, FAULT_SINCE, KERNEL_OK, MOTOR_FAULT_BASE, SENSOR_FAULT_BASE,
@@ -266,7 +267,19 @@ class MeasurementGuard:
         self.state = _state()
         self._raw = measurement_buffers()
         self._scalars = np.full(6, np.nan)
+        self._handle = None
         self.reset()
+
+    def _entry(self):
+        """The compiled :func:`guard_handle_call` and this guard's handle, made at the first call
+        (a handle is one pointer across the border: handing the named tuples to guard_nb from
+        Python unboxes each of their 50 arrays at every call, about 30 us here)."""
+        if self._handle is None:
+            self._handle = make_guard_handle(self.params, self.state, self._raw, self._scalars)
+            sig = (types.float64, typeof(self._handle), typeof(np.zeros(4)))
+            guard_handle_call.compile(sig)
+            self._call = guard_handle_call.overloads[sig].entry_point
+        return self._call, self._handle
 
     def reset(self):
         st = self.state
@@ -290,7 +303,8 @@ class MeasurementGuard:
         raw.p_W[:], raw.v_W[:], raw.a_W[:] = meas.p_W, meas.v_W, meas.a_W
         raw.R_WB[:, :], raw.w_B[:] = meas.R_WB, meas.w_B
         raw.valid[:] = meas.valid
-        code = guard_nb(float(t), raw, self.params, self.state, rpm_pred, self._scalars)
+        call, handle = self._entry()
+        code = call(float(t), handle, np.ascontiguousarray(rpm_pred, dtype=float))
         if code != KERNEL_OK:
             raise ControllerStop(kernel_status(code, t, self._scalars[FAULT_SINCE]))
         m = self.state.meas
@@ -567,3 +581,34 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
     s.code[0] = code
     s.code[1] = scalars[FAULT_SINCE] if code != KERNEL_OK else np.nan
     return code
+
+
+# ---------------------------------------------------------------------------------------
+# The handle the Python path holds: one pointer across the Python/numba border per call
+# ---------------------------------------------------------------------------------------
+@structref.register
+class GuardHandleType(types.StructRef):
+    """numba type of :class:`GuardHandle`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class GuardHandle(structref.StructRefProxy):
+    """A guard's :class:`GuardParams`, :class:`GuardState`, raw measurement buffers and scalars
+    behind one reference (the arrays shared, not copied: what guard_nb writes Python reads)."""
+
+
+structref.define_proxy(GuardHandle, GuardHandleType, ["params", "state", "raw", "scalars"])
+
+
+@njit(**NB)
+def make_guard_handle(params, state, raw, scalars):
+    """A :class:`GuardHandle` of a guard's parts."""
+    return GuardHandle(params, state, raw, scalars)
+
+
+@njit(**NB)
+def guard_handle_call(t, h, rpm_pred):
+    """:func:`guard_nb` through a handle."""
+    return guard_nb(t, h.raw, h.params, h.state, rpm_pred, h.scalars)
