@@ -368,7 +368,11 @@ class RobustController(MPCController):
         self.attitude.alpha_d = np.zeros(3)
         self._window = None
 
-    guard_settings = GuardSettings()
+    guard_settings = GuardSettings(uses=(True, True, False, True, True))
+    """The guard's defaults, except that a lost acceleration is never a reason to stop: the
+    filters fly on position and velocity alone, as in RotorPy (measured on Eq. (45) with
+    Table 6's errors and the force, ``aggressive-disturbed``, the acceleration off from 8 s:
+    12-20 s MSE [1.6e-4, 2.3e-4, 1.9e-4] m^2 against [1.4e-5, 8.7e-6, 9.0e-6] with it)."""
 
     # the estimator, both paths --------------------------------------------------------
     def _estimate(self, t, meas):
