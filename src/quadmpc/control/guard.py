@@ -494,7 +494,7 @@ def _motors(t, first, u, tau, k, s, scalars):
     return KERNEL_OK
 
 
-@njit(**NB)
+@njit(inline="always", **NB)   # inlined in each kernel: called, it cost 6 us more a step
 def guard_nb(t, raw, k, s, rpm_pred, scalars):
     """One step of the guard at ``t`` (s): ``raw`` the measurement
     (:class:`~quadmpc.interfaces.MeasurementBuffers`), ``k`` :class:`GuardParams`, ``s``
