@@ -32,7 +32,7 @@ numpy copy would add nothing but a chance to differ). It is idempotent per time:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np

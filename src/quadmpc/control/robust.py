@@ -26,7 +26,7 @@ the speeds reachable by the next step, and the motor lead compensates the motor 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
