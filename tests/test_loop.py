@@ -324,3 +324,49 @@ def test_the_compiled_loop_integrates_the_disturbance_function_at_every_step(nam
     t = res.log.t
     np.testing.assert_array_equal(res.log[["f_ext_x", "f_ext_y", "f_ext_z"]], [force(s) for s in t])
     np.testing.assert_array_equal(res.log[["tau_ext_x", "tau_ext_y", "tau_ext_z"]], [torque(s) for s in t])
+
+
+_ALLOCATIONS = r"""
+import gc, json, sys
+from numba.core.runtime import rtsys
+from quadmpc.control.registry import make_controller, CONTROLLER_NAMES
+from quadmpc.faults import parse_faults
+from quadmpc.scenarios import SCENARIOS, _initial_state
+from quadmpc.sim import SimConfig, simulate
+from quadmpc.vehicle import PAPER
+sc = SCENARIOS["aggressive"]; ref = sc.make_reference(); x0 = _initial_state(sc, PAPER, ref)
+faults = parse_faults(["attitude:garbage@0.5-0.6", "position:stuck@0.7-0.8", "motor2:weak@0.9"])
+out = {}
+for name in CONTROLLER_NAMES:
+    c = make_controller(name, PAPER)
+    simulate(PAPER, c, ref, x0, SimConfig(t_final=1.0), faults=faults)
+    counts = []
+    for t_final in (1.0, 2.0):
+        gc.collect(); a = rtsys.get_allocation_stats()
+        r = simulate(PAPER, c, ref, x0, SimConfig(t_final=t_final), faults=faults)
+        gc.collect(); b = rtsys.get_allocation_stats()
+        counts.append([b.alloc - a.alloc, (b.alloc - b.free) - (a.alloc - a.free),
+                       (b.mi_alloc - b.mi_free) - (a.mi_alloc - a.mi_free), r.status])
+    out[name] = counts
+json.dump(out, sys.stdout)
+"""
+
+
+def test_the_compiled_loop_leaks_nothing_and_allocates_nothing_per_step():
+    """The compiled loop and everything it calls are built without numba's reference counts
+    (docs/design.md "Speed"): it must neither leak numba's memory (what the kernels allocate is
+    freed) nor allocate per step. ``pid-ff`` has no plan hook, so its whole flight, faults
+    included, is compiled code: it allocates nothing at all, for one second as for two. The MPC
+    controllers allocate in their Python plan only, and free all of it."""
+    import json
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, NUMBA_NRT_STATS="1")
+    run = subprocess.run([sys.executable, "-c", _ALLOCATIONS], capture_output=True, text=True, env=env,
+                         timeout=1200)
+    assert run.returncode == 0, run.stderr[-2000:]
+    counts = json.loads(run.stdout)
+    for name, ((n1, net1, mi1, _), (n2, net2, mi2, _)) in counts.items():
+        assert (net1, mi1, net2, mi2) == (0, 0, 0, 0), (name, counts[name])
+    assert counts["pid-ff"][0][0] == 0 and counts["pid-ff"][1][0] == 0, counts["pid-ff"]

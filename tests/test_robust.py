@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from quadmpc.control.estimation import (EstimatorSettings, StateEstimator, chain_model, chain_process_noise,
-                                        estimator_update_nb, steady_state_covariance)
+from quadmpc.control.estimation import (SCRATCH, EstimatorSettings, StateEstimator, chain_model,
+                                        chain_process_noise, estimator_update_nb, steady_state_covariance)
 from quadmpc.control.mpc import LinearMPC, MPCSettings, simulate_plan_only
 from quadmpc.control.registry import make_controller
 from quadmpc.control.robust import (RobustController, RobustSettings, angular_jerk_authority, attitude_bandwidth,
@@ -162,6 +162,8 @@ def test_compiled_estimator_equals_the_numpy_one():
         estimator_update_nb(t, meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B, valid, rpm, b.params, b.state)
         x = plant.advance(t, x, rpm, 5)
     for name, u, v in zip(a.state._fields, a.state, b.state):
+        if name in SCRATCH:        # the compiled update's scratch, not a state
+            continue
         scale = max(1.0, float(np.max(np.abs(u))))
         np.testing.assert_allclose(v, u, rtol=RTOL, atol=RTOL * scale, err_msg=name)
 

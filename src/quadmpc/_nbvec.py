@@ -12,7 +12,7 @@ import math
 from numba import njit
 
 __all__ = ["NB", "pymax", "pymin", "npclip", "vec3", "dot", "norm", "cross", "mat_cols_vec", "mat_vec",
-           "set4", "write3", "write_cols"]
+           "set4", "write3", "write_cols", "copy_into", "fill", "all_finite"]
 
 NB = dict(cache=True, fastmath=False)
 """Options of every quadmpc kernel: cached on disk, IEEE arithmetic."""
@@ -97,3 +97,31 @@ def write_cols(out, c0, c1, c2):
         out[i, 0] = c0[i]
         out[i, 1] = c1[i]
         out[i, 2] = c2[i]
+
+
+@njit(**NB)
+def copy_into(dst, src):
+    """``dst[...] = src`` for C-contiguous arrays of one size, as a loop: slice assignment
+    needs numba's runtime (an overlap check, a temporary), which the loop's kernels are
+    compiled without (docs/design.md "Speed")."""
+    d, s = dst.reshape(dst.size), src.reshape(src.size)
+    for i in range(d.size):
+        d[i] = s[i]
+
+
+@njit(**NB)
+def fill(dst, value):
+    """``dst[...] = value`` for a C-contiguous array, as a loop (see :func:`copy_into`)."""
+    d = dst.reshape(dst.size)
+    for i in range(d.size):
+        d[i] = value
+
+
+@njit(**NB)
+def all_finite(a):
+    """``np.all(np.isfinite(a))`` for a C-contiguous array, without a temporary."""
+    d = a.reshape(a.size)
+    for i in range(d.size):
+        if not math.isfinite(d[i]):
+            return False
+    return True

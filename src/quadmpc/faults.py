@@ -273,14 +273,17 @@ def motor_scale_nb(k, tab, out):
 class FaultWork(NamedTuple):
     """Work buffers of a flight's faults in a compiled loop (the simulator's and the gymnasium
     environment's): the motors' shares (4,) and the mixer they give (4, 4), the last values
-    given per channel (5, 9), the past measurements (n_ring, 5, 9) and the garbage uniforms
-    (n_steps + 1, or 1 without a garbage fault, by 20)."""
+    given per channel (5, 9), the past measurements (n_ring, 5, 9), the garbage uniforms
+    (n_steps + 1, or 1 without a garbage fault, by 20), and scratch: the step's values and
+    those given (2, 5, 9), a rotation (3, 3) (the compiled loop allocates nothing per step)."""
 
     scale: np.ndarray
     D: np.ndarray
     hold: np.ndarray
     ring: np.ndarray
     G: np.ndarray
+    vals: np.ndarray
+    E: np.ndarray
 
 
 def fault_work(tables, D, n_steps, garbage_rng):
@@ -291,19 +294,20 @@ def fault_work(tables, D, n_steps, garbage_rng):
     G = np.zeros((1, GARBAGE_DRAWS))
     if tables.garbage:
         G = garbage_rng.uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))
-    return FaultWork(np.ones(4), np.array(D, dtype=float), np.zeros((5, 9)), np.zeros((tables.n_ring, 5, 9)), G)
+    return FaultWork(np.ones(4), np.array(D, dtype=float), np.zeros((5, 9)), np.zeros((tables.n_ring, 5, 9)), G,
+                     np.zeros((2, 5, 9)), np.zeros((3, 3)))
 
 
 @njit(cache=True, fastmath=False)
 def plant_mixer_nb(k, tab, D, work):
-    """The mixer the plant flies at attitude step ``k``, always ``work.D`` (one array type for
-    the plant's kernels: returning ``D`` or ``work.D`` made numba type the result as any layout,
-    which slowed the RK4 substeps by half): ``D`` with each motor's column scaled by its share
-    at ``k`` (``work.D`` starts as ``D``, so without a motor fault it is left as it is)."""
+    """Sets ``work.D`` to the mixer the plant flies at attitude step ``k``: ``D`` with each
+    motor's column scaled by its share at ``k`` (``work.D`` starts as ``D``, so without a motor
+    fault it is left as it is). The plant's kernels always read ``work.D`` (one array type; a
+    kernel that returns an array it did not get as an argument cannot be compiled without
+    numba's reference counts, docs/design.md "Speed")."""
     if len(tab.m_unit) == 0:
-        return work.D
+        return
     motor_scale_nb(k, tab, work.scale)
     for i in range(4):
         for j in range(4):
             work.D[i, j] = D[i, j] * work.scale[j]
-    return work.D

@@ -336,15 +336,18 @@ def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_m
     ``forces`` and ``torques`` are (2 n + 1, 3): the disturbance at t0 + i dt / 2.
     Returns the new state (quaternion re-normalised, motor speeds clipped each step).
     """
-    cmd = np.empty(4)
+    x = x0.copy()
+    rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, np.empty((6, 17)))
+    return x
+
+
+@njit(**NB)
+def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work):
+    """:func:`rk4_steps` on ``x`` in place, ``work`` (6, 17) its scratch (no allocation: the
+    compiled loop's form)."""
+    cmd, k1, k2, k3, k4, y = work[0, :4], work[1], work[2], work[3], work[4], work[5]
     for i in range(4):
         cmd[i] = min(max(rpm_cmd[i], w_min), w_max)  # Eq. (2)
-    x = x0.copy()
-    k1 = np.empty(17)
-    k2 = np.empty(17)
-    k3 = np.empty(17)
-    k4 = np.empty(17)
-    y = np.empty(17)
     h = 0.5 * dt
     for s in range(n):
         a, b, c = forces[2 * s], forces[2 * s + 1], forces[2 * s + 2]
@@ -366,7 +369,6 @@ def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_m
             x[i] /= nq
         for i in range(13, 17):
             x[i] = min(max(x[i], w_min), w_max)
-    return x
 
 
 @njit(**NB)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ._nbvec import NB
+from ._nbvec import NB, copy_into, fill
 from .faults import DELAYED, GARBAGE, GARBAGE_SCALE, OFF, STUCK, fault_tables
 from .interfaces import CHANNELS, Measurement
 from .plant import P, Q, V, W
@@ -218,27 +218,29 @@ def measure_nb(x, a_true, R, e, noisy, amp, mb):
     if not noisy:
         for i in range(3):
             mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i] = x[i], x[3 + i], a_true[i], x[10 + i]
-        mb.R_WB[:, :] = R
+        copy_into(mb.R_WB, R)
         return
     for i in range(3):
         mb.p_W[i] = x[i] + amp[0] * e[i]
         mb.v_W[i] = x[3 + i] + amp[1] * e[3 + i]
         mb.a_W[i] = a_true[i] + amp[2] * e[6 + i]
         mb.w_B[i] = x[10 + i] + amp[4] * e[12 + i]
-    Ex = np.empty((3, 3))
+    Ex = mb.R_WB     # the noise rotation, then R Ex in place column by column (no scratch)
     exp_so3_nb(amp[3] * e[9], amp[3] * e[10], amp[3] * e[11], Ex)
-    for i in range(3):
-        for j in range(3):
-            mb.R_WB[i, j] = R[i, 0] * Ex[0, j] + R[i, 1] * Ex[1, j] + R[i, 2] * Ex[2, j]
+    for j in range(3):
+        c0, c1, c2 = Ex[0, j], Ex[1, j], Ex[2, j]
+        for i in range(3):
+            Ex[i, j] = R[i, 0] * c0 + R[i, 1] * c1 + R[i, 2] * c2
 
 
 @njit(**NB)
-def sensor_faults_nb(k, mb, tab, hold, ring, g):
+def sensor_faults_nb(k, mb, tab, hold, ring, g, work, E):
     """:meth:`Sensor._faulty` in place on the :class:`~quadmpc.interfaces.MeasurementBuffers`
     ``mb`` (step ``k``'s measurement with its errors; ``mb.valid`` is set): ``tab`` the
     :class:`~quadmpc.faults.FaultTables`, ``hold`` (5, 9) the last values given, ``ring``
-    (n_ring, 5, 9) the past measurements, ``g`` (20,) the step's garbage uniforms."""
-    vals = np.empty((5, 9))
+    (n_ring, 5, 9) the past measurements, ``g`` (20,) the step's garbage uniforms, ``work``
+    (2, 5, 9) and ``E`` (3, 3) scratch."""
+    vals = work[0]
     for i in range(3):
         vals[0, i], vals[1, i], vals[2, i], vals[4, i] = mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i]
         for j in range(3):
@@ -246,10 +248,11 @@ def sensor_faults_nb(k, mb, tab, hold, ring, g):
     for c in (0, 1, 2, 4):
         for i in range(3, 9):
             vals[c, i] = 0.0
-    ring[k % tab.n_ring] = vals
+    copy_into(ring[k % tab.n_ring], vals)
     if k == 0:
-        hold[:, :] = vals
-    out = vals.copy()
+        copy_into(hold, vals)
+    out = work[1]
+    copy_into(out, vals)
     for c in range(5):
         mb.valid[c] = 1.0
     for f in range(len(tab.s_unit)):
@@ -257,17 +260,16 @@ def sensor_faults_nb(k, mb, tab, hold, ring, g):
             continue
         c, kind = tab.s_unit[f], tab.s_kind[f]
         if kind == STUCK:
-            out[c] = hold[c]
+            copy_into(out[c], hold[c])
         elif kind == DELAYED:
-            out[c] = ring[max(k - tab.s_delay[f], 0) % tab.n_ring, c]
+            copy_into(out[c], ring[max(k - tab.s_delay[f], 0) % tab.n_ring, c])
         elif kind == OFF:
-            out[c] = np.nan
+            fill(out[c], np.nan)
             mb.valid[c] = 0.0
         elif kind == GARBAGE:
             if g[4 * c] < 0.0:
-                out[c] = np.nan
+                fill(out[c], np.nan)
             elif c == 3:
-                E = np.empty((3, 3))
                 s = GARBAGE_SCALE[3]
                 exp_so3_nb(s * g[13], s * g[14], s * g[15], E)
                 for i in range(3):
@@ -276,7 +278,7 @@ def sensor_faults_nb(k, mb, tab, hold, ring, g):
             else:
                 for i in range(3):
                     out[c, i] = GARBAGE_SCALE[c] * g[4 * c + 1 + i]
-    hold[:, :] = out
+    copy_into(hold, out)
     for i in range(3):
         mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i] = out[0, i], out[1, i], out[2, i], out[4, i]
         for j in range(3):

@@ -190,8 +190,10 @@ def quat_to_rot_nb(w, x, y, z, out):
 
 
 @njit(**NB)
-def exp_so3_nb(p0, p1, p2, out):
-    """:func:`exp_so3` of ``(p0, p1, p2)`` into ``out``: ``I + a K + b K K`` (Rodrigues)."""
+def exp_so3_tuple(p0, p1, p2):
+    """:func:`exp_so3` of ``(p0, p1, p2)`` as a 9-tuple, row by row: ``I + a K + b K K``
+    (Rodrigues). A tuple, not an array: a kernel compiled without reference counts allocates
+    nothing."""
     theta2 = p0 * p0 + p1 * p1 + p2 * p2
     if theta2 < 1e-12:
         a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
@@ -199,10 +201,24 @@ def exp_so3_nb(p0, p1, p2, out):
         theta = math.sqrt(theta2)
         a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
     K = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
+    return (_rodrigues(K, a, b, 0, 0), _rodrigues(K, a, b, 0, 1), _rodrigues(K, a, b, 0, 2),
+            _rodrigues(K, a, b, 1, 0), _rodrigues(K, a, b, 1, 1), _rodrigues(K, a, b, 1, 2),
+            _rodrigues(K, a, b, 2, 0), _rodrigues(K, a, b, 2, 1), _rodrigues(K, a, b, 2, 2))
+
+
+@njit(**NB)
+def _rodrigues(K, a, b, i, j):
+    kk = K[i][0] * K[0][j] + K[i][1] * K[1][j] + K[i][2] * K[2][j]
+    return ((1.0 if i == j else 0.0) + a * K[i][j]) + b * kk
+
+
+@njit(**NB)
+def exp_so3_nb(p0, p1, p2, out):
+    """:func:`exp_so3` of ``(p0, p1, p2)`` into ``out`` (3, 3) (:func:`exp_so3_tuple`)."""
+    e = exp_so3_tuple(p0, p1, p2)
     for i in range(3):
         for j in range(3):
-            kk = K[i][0] * K[0][j] + K[i][1] * K[1][j] + K[i][2] * K[2][j]
-            out[i, j] = ((1.0 if i == j else 0.0) + a * K[i][j]) + b * kk
+            out[i, j] = e[3 * i + j]
 
 
 @njit(**NB)

@@ -197,6 +197,7 @@ class EstimatorState(NamedTuple):
     P_s : (4, 4) covariance of (eta, b)
     t_last : (1,) time of the last update, s
     initialised : (1,) 1 once initialised
+    work, work_v : (6, 3, 3), (5, 4) scratch of the compiled update (it allocates nothing)
     """
 
     p: np.ndarray
@@ -214,12 +215,18 @@ class EstimatorState(NamedTuple):
     P_s: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
+    work: np.ndarray
+    work_v: np.ndarray
+
+
+SCRATCH = ("work", "work_v")
+"""The fields of :class:`EstimatorState` that are the compiled update's scratch, not state."""
 
 
 def _fresh_state():
     return EstimatorState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((3, 3)), np.eye(3), np.zeros(3),
                           np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros(1), np.zeros(3),
-                          np.zeros((4, 4)), np.full(1, -np.inf), np.zeros(1))
+                          np.zeros((4, 4)), np.full(1, -np.inf), np.zeros(1), np.zeros((6, 3, 3)), np.zeros((5, 4)))
 
 
 class StateEstimator:
@@ -405,15 +412,22 @@ def _wrench_nb(D, rpm):
 
 
 @njit(**NB)
-def _predict_cov_nb(F, P, Q, out):
-    """out = F P F' + Q (3, 3), in the order numpy's products sum."""
-    FP = np.empty((3, 3))
+def _predict_cov_nb(F, P, Q, out, FP):
+    """out = F P F' + Q (3, 3), in the order numpy's products sum; ``FP`` (3, 3) scratch."""
     for i in range(3):
         for j in range(3):
             FP[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
     for i in range(3):
         for j in range(3):
             out[i, j] = (FP[i, 0] * F[j, 0] + FP[i, 1] * F[j, 1] + FP[i, 2] * F[j, 2]) + Q[i, j]
+
+
+@njit(**NB)
+def _fill(a, value):
+    """``a[:, :] = value`` as a loop (slice assignment needs numba's runtime)."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            a[i, j] = value
 
 
 @njit(**NB)
@@ -512,15 +526,13 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
              0.5 * (s.tau_prev[2] + wr[2]) - gyro[2])
     ai = mat_vec(k.J_inv, tau_m)
     alpha = (ai[0] + s.alpha_d[0], ai[1] + s.alpha_d[1], ai[2] + s.alpha_d[2])
-    E = np.empty((3, 3))
+    E, R_pred, P, delta, M, FP = s.work[0], s.work[1], s.work[2], s.work[3], s.work[4], s.work[5]
     exp_so3_nb(dt * w[0] + 0.5 * dt * dt * alpha[0], dt * w[1] + 0.5 * dt * dt * alpha[1],
                dt * w[2] + 0.5 * dt * dt * alpha[2], E)
-    R_pred = np.empty((3, 3))
     _matmul3_nb(s.R, E, R_pred)
     w_pred = (w[0] + dt * alpha[0], w[1] + dt * alpha[1], w[2] + dt * alpha[2])
-    P = np.empty((3, 3))
-    _predict_cov_nb(k.F, s.P_r, k.Q_r, P)
-    delta = np.zeros((3, 3))
+    _predict_cov_nb(k.F, s.P_r, k.Q_r, P, FP)
+    _fill(delta, 0.0)
     if ok[3]:   # innovation log(R_pred^T R_meas), body frame
         e = (R_pred[0, 0] * R_m[0, 0] + R_pred[1, 0] * R_m[1, 0] + R_pred[2, 0] * R_m[2, 0],
              R_pred[0, 0] * R_m[0, 1] + R_pred[1, 0] * R_m[1, 1] + R_pred[2, 0] * R_m[2, 1],
@@ -540,7 +552,6 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
         for j in range(3):
             s.P_r[i, j] = P[i, j]
     exp_so3_nb(delta[0, 0], delta[1, 0], delta[2, 0], E)
-    M = np.empty((3, 3))
     _matmul3_nb(R_pred, E, M)
     _orthonormal_nb(M, s.R)
     for i in range(3):
@@ -548,13 +559,12 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
         s.alpha_d[i] = s.alpha_d[i] + delta[i, 2]
     # translation: predict with the thrust acceleration, linear over the step
     u = (T / k.mass * s.R[0, 2], T / k.mass * s.R[1, 2], T / k.mass * s.R[2, 2] - k.g)
-    p_pred = np.empty(3)
-    v_pred = np.empty(3)
+    p_pred, v_pred = s.work_v[0, :3], s.work_v[1, :3]
     for i in range(3):
         p_pred[i] = s.p[i] + dt * s.v[i] + dt * dt * (s.u_prev[i] / 3.0 + u[i] / 6.0 + 0.5 * s.d[i])
         v_pred[i] = s.v[i] + dt * (0.5 * (s.u_prev[i] + u[i]) + s.d[i])
-    _predict_cov_nb(k.F, s.P_t, k.Q_t, P)
-    delta[:, :] = 0.0
+    _predict_cov_nb(k.F, s.P_t, k.Q_t, P, FP)
+    _fill(delta, 0.0)
     if ok[0]:
         r = (p_m[0] - p_pred[0], p_m[1] - p_pred[1], p_m[2] - p_pred[2])
         _scalar_update_nb(P, delta, 0, r, k.var[0])
@@ -585,12 +595,10 @@ def _split_nb(u_T, k, s):
     P = s.P_s
     for i in range(4):
         P[i, i] += k.split_q[i]
-    x = np.empty(4)
+    x, Ph, K = s.work_v[2], s.work_v[3], s.work_v[4]
     x[0] = s.eta[0]
     for i in range(3):
         x[1 + i] = s.b[i]
-    Ph = np.empty(4)
-    K = np.empty(4)
     for i in range(3):
         # h = (u_T[i], e_i): P h, h' P h, the gain and the update, in numpy's summation order
         for r in range(4):

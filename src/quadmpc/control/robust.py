@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from .._nbvec import NB, dot, pymax, pymin, vec3, write3, write_cols
-from ..so3 import exp_so3, exp_so3_nb
+from ..so3 import exp_so3, exp_so3_tuple
 from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
 from ..vehicle import G
 from .allocation import AllocatorArrays
@@ -558,6 +558,8 @@ class RobustState(NamedTuple):
     P_s: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
+    work: np.ndarray
+    work_v: np.ndarray
 
 
 @njit(**NB)
@@ -574,12 +576,11 @@ def tilt_yaw_error_nb(R, d0, d1, d2, yaw_share):
     else:
         ax = (1.0 if e[2] < 0.0 else 0.0, 0.0, 0.0)
     tilt = (alpha * ax[0], alpha * ax[1], alpha * ax[2])
-    E = np.empty((3, 3))
-    exp_so3_nb(tilt[0], tilt[1], tilt[2], E)
+    E = exp_so3_tuple(tilt[0], tilt[1], tilt[2])      # row by row
     # first column of R_e: (r0 . d0, r1 . d0, r2 . d0); R_yaw = E^T R_e
     c0 = (dot(r0, d0), dot(r1, d0), dot(r2, d0))
-    y00 = E[0, 0] * c0[0] + E[1, 0] * c0[1] + E[2, 0] * c0[2]
-    y10 = E[0, 1] * c0[0] + E[1, 1] * c0[1] + E[2, 1] * c0[2]
+    y00 = E[0] * c0[0] + E[3] * c0[1] + E[6] * c0[2]
+    y10 = E[1] * c0[0] + E[4] * c0[1] + E[7] * c0[2]
     psi = math.atan2(y10, y00)
     xi = (tilt[0], tilt[1], tilt[2] + yaw_share * psi)
     return xi, math.sqrt(dot(xi, xi))

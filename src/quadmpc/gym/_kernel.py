@@ -301,11 +301,12 @@ def env_observe(k, c, s, tab):
     code = _check(x, D[0, k], c.limits, s.value)
     a_true, R, euler = s.work[8:11], s.R, s.work[11:14]
     ft, fw = tab.faults, tab.fault_work
-    acceleration_nb(x, tab.F[k, 0], pc.mass, plant_mixer_nb(k, ft, pc.D, fw), pc.g, a_true)
+    plant_mixer_nb(k, ft, pc.D, fw)
+    acceleration_nb(x, tab.F[k, 0], pc.mass, fw.D, pc.g, a_true)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
     if len(ft.s_unit):
-        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
+        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals, fw.E)
     info[I_T], info[I_STEP] = k * c.dt, k
     for i in range(17):
         info[I_STATE + i] = x[i]
@@ -360,9 +361,10 @@ def env_step(action, k, c, s, tab):
     if code != OK:
         return code
     pc = c.plant
+    fw = tab.fault_work
+    plant_mixer_nb(k, tab.faults, pc.D, fw)
     s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
-                       pc.J_inv, plant_mixer_nb(k, tab.faults, pc.D, tab.fault_work), pc.k_m, pc.omega_min,
-                       pc.omega_max)
+                       pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max)
     return env_observe(k + 1, c, s, tab)
 
 

@@ -51,12 +51,12 @@ import numpy as np
 from numba import njit, objmode, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
-from .._nbvec import NB
+from .._nbvec import NB, all_finite
 from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
                           controller_stopped, kernel_status, lost_status, measurement_buffers)
-from ..plant import Plant, acceleration_nb, rk4_steps
+from ..plant import Plant, acceleration_nb, rk4_inplace
 from ..references import TabulatedReference
 from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
@@ -120,9 +120,9 @@ def _run_hook(hook_id, k):
     return _HOOKS[hook_id](k)
 
 
-@njit(**NB)
+@njit(_nrt=False, **NB)
 def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
-             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw):
+             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work):
     """The whole flight: steps 0 .. n_steps; the plan hook (Python) at every n_plan-th step.
 
     ``prog[0]`` is set to each step as it starts (the rows written are ``log[:prog[0]]``
@@ -130,7 +130,6 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
     kernel's error code (``value[1]`` its fault's time). ``ft`` are the flight's
     :class:`~quadmpc.faults.FaultTables`, ``fw`` their :class:`~quadmpc.faults.FaultWork`.
     """
-    R, a_true = np.empty((3, 3)), np.empty(3)
     mass, mixer, g = pc.mass, fw.D, pc.g         # fw.D starts as pc.D; a motor fault rescales it
     motor_faults, sensor_faults = len(ft.m_unit) > 0, len(ft.s_unit) > 0
     for k in range(n_steps + 1):
@@ -142,7 +141,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if code != _OK:
             return code
         if sensor_faults:
-            sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0])
+            sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals, fw.E)
         if n_plan > 0 and k % n_plan == 0:
             with objmode(hc="int64"):
                 hc = _run_hook(hook_id, k)
@@ -180,7 +179,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
             r[L.W_DES + i], r[L.DW_DES + i] = out.w_B_des[i], out.dw_B_des[i]
             r[L.TORQUE_CMD + i] = out.torque_B[i]
         euler_zxy_nb(R, r, L.EULER)
-        if np.all(np.isfinite(mb.R_WB)):
+        if all_finite(mb.R_WB):
             euler_zxy_nb(mb.R_WB, r, L.EULER_MEAS)
         else:      # as loop._row: an attitude that is off logs NaN angles
             r[L.EULER_MEAS], r[L.EULER_MEAS + 1], r[L.EULER_MEAS + 2] = np.nan, np.nan, np.nan
@@ -191,8 +190,8 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         r[L.SATURATED], r[L.MPC_FAILURES] = sc[SATURATED], sc[MPC_FAILURES]
         if k == n_steps:
             return _OK
-        x[:] = rk4_steps(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
-                         mixer, pc.k_m, pc.omega_min, pc.omega_max)
+        rk4_inplace(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
+                    mixer, pc.k_m, pc.omega_min, pc.omega_max, work)
     return _OK
 
 
@@ -358,7 +357,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     _HOOKS[hook_id] = hook
     args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if step.plan else 0, n_steps,
             dt, x, E, noisy, amp, D, Y, YL, F, TAU, quiet, lim, n_sub, float(cfg.dt_physics), plant.constants,
-            log, prog, value, ft, fw)
+            log, prog, value, ft, fw, np.empty((3, 3)), np.empty(3), np.empty((6, 17)))
     seg, pointer = _segment_for(args)
     status, n_rows = STATUS_OK, n_steps + 1
     try:
