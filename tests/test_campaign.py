@@ -290,6 +290,7 @@ def test_qp_failures_use_the_fallback_and_are_counted_in_the_row(cluster, tmp_pa
 
 
 def test_cli_json_is_one_object(cluster, tmp_path, capsys):
+    cluster.wait_for_workers(2, timeout=120)   # the worker-loss tests above kill workers; the nanny restarts them
     assert main(["campaign", SC, "--runs", "2", "--scheduler", cluster.scheduler_address,
                  "--out", str(tmp_path), "--json", "--quiet"]) == 0
     obj = json.loads(capsys.readouterr().out)

@@ -15,7 +15,7 @@ from test_loop import _assert_same_log, perturbed_start
 from quadmpc.control.registry import CONTROLLER_NAMES, REGISTRY, make_controller
 from quadmpc.interfaces import Controller
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
-from quadmpc.sim import SimConfig, simulate
+from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
 from quadmpc.vehicle import PAPER
 
 T_CONTRACT = 3.0
@@ -52,6 +52,32 @@ def test_every_controller_flies_the_same_flight_in_both_loops(name, monkeypatch)
     perturbed = [_flight(name, True, k)[0] for k in range(2)]   # the loop's own round-off amplification
     _assert_same_log(fast, slow, reachable=ctrl.motors.reachable_allocation, perturbed=perturbed)
     np.testing.assert_allclose(ctrl.motors.rpm, slow_ctrl.motors.rpm, rtol=1e-8)
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+@pytest.mark.parametrize("fast", [True, False], ids=["compiled", "python"])
+def test_a_reset_controller_flies_as_a_fresh_one(name, fast):
+    """simulate resets its controller, so one controller flies flight after flight (the campaign
+    workers keep one per controller): after a different flight, with other noise, another
+    force and faults, its flight is the fresh controller's bit for bit."""
+    from quadmpc.faults import parse_faults
+    sc = SCENARIOS["aggressive-disturbed"]
+    ref = sc.make_reference()
+    x0 = _initial_state(sc, PAPER, ref)
+    cfg = SimConfig(t_final=1.5, fast_loop=fast)
+
+    def fly(ctrl, seed, faults=()):
+        dist = _disturbance(sc.__class__(**{**sc.__dict__, "force": ((2.0 + seed, -1.0, 0.5), 0.5, 1.0)}), PAPER,
+                            ref, seed)
+        return simulate(PAPER, ctrl, ref, x0, cfg, noise=sc.noise, disturbance=dist, seed=seed, faults=faults)
+
+    fresh = fly(make_controller(name, PAPER, compiled=fast), 3)
+    used = make_controller(name, PAPER, compiled=fast)
+    fly(used, 7, parse_faults(["velocity:off@0.2-0.5", "motor3:weak@0.6"]))
+    again = fly(used, 3)
+    assert again.status == fresh.status
+    flown = [c for c in LOG_COLUMNS if c != "solve_ms"]      # the solver's wall-clock time differs
+    assert np.array_equal(again.log[flown], fresh.log[flown], equal_nan=True)
 
 
 def test_the_registry_describes_every_controller():

@@ -11,11 +11,15 @@ import math
 
 from numba import njit
 
-__all__ = ["NB", "pymax", "pymin", "npclip", "vec3", "dot", "norm", "cross", "mat_cols_vec", "mat_vec",
+__all__ = ["NB", "NB_LOOP", "pymax", "pymin", "npclip", "vec3", "dot", "norm", "cross", "mat_cols_vec", "mat_vec",
            "set4", "write3", "write_cols", "copy_into", "fill", "all_finite"]
 
 NB = dict(cache=True, fastmath=False)
 """Options of every quadmpc kernel: cached on disk, IEEE arithmetic."""
+NB_LOOP = dict(NB, _nrt=False)
+"""Options of the compiled loop and the controllers' step kernels: ``NB`` without numba's
+runtime (no reference counts; nothing they call may allocate; docs/design.md "One controller
+interface, one compiled path")."""
 
 
 @njit(**NB)

@@ -179,24 +179,36 @@ def attitude_errors(log):
     return out
 
 
-def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
-                 plan_only=False, controller_vehicle=None, config=None, faults=()):
-    """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
-    (``faults``: injected faults, :func:`quadmpc.sim.simulate`)."""
+def scenario_controller(sc, controller, vehicle):
+    """The controller :func:`run_scenario` flies on scenario ``sc``: the registered name
+    ``controller`` built for ``vehicle`` (the nominal one) with the scenario's MPC settings; on
+    an attitude scenario, the attitude law alone with that controller's gains."""
     from .control.controllers import AttitudeOnlyController
     from .control.registry import make_controller
     from .control.attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS
+    sc = get_scenario(sc) if isinstance(sc, str) else sc
+    if sc.attitude_only:
+        gains = PAPER_LITERAL_GAINS if controller == "paper-literal" else PROPOSED_GAINS
+        return AttitudeOnlyController(vehicle, gains, name=controller)
+    return make_controller(controller, vehicle, mpc_overrides=sc.mpc_overrides)
+
+
+def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
+                 plan_only=False, controller_vehicle=None, config=None, faults=()):
+    """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
+    (``faults``: injected faults, :func:`quadmpc.sim.simulate`). ``controller`` is a registered
+    name, or a controller :func:`scenario_controller` made for this scenario (simulate resets
+    it: a campaign worker flies one flight after flight)."""
     sc = get_scenario(sc) if isinstance(sc, str) else sc
     windows = tuple(windows) if windows else sc.windows
     reference = sc.make_reference()
     nominal = controller_vehicle or vehicle
     if plan_only:
         return _run_plan_only(sc, controller, reference, nominal, windows)
-    if sc.attitude_only:
-        gains = PAPER_LITERAL_GAINS if controller == "paper-literal" else PROPOSED_GAINS
-        ctrl = AttitudeOnlyController(nominal, gains, name=controller)
+    if isinstance(controller, str):
+        ctrl = scenario_controller(sc, controller, nominal)
     else:
-        ctrl = make_controller(controller, nominal, mpc_overrides=sc.mpc_overrides)
+        ctrl, controller = controller, controller.name
     cfg = config or SimConfig(t_final=sc.t_final)
     res = simulate(vehicle, ctrl, reference, _initial_state(sc, vehicle, reference), cfg,
                    noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed, faults=faults)

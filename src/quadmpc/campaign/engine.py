@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import OrderedDict
 import os
 import socket
 import time
@@ -71,10 +72,12 @@ def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0):
         row.update(draw.as_row())
         cfg = SimConfig(t_final=sc.t_final, envelope=envelope)
         nominal = PAPER if vehicle is None else vehicle
-        r = run_scenario(draw.apply(sc), controller, seed=int(seed), vehicle=draw.vehicle(nominal),
-                         controller_vehicle=nominal, config=cfg, faults=faults)
+        flown = draw.apply(sc)
+        r = run_scenario(flown, _worker_controller(flown, str(controller), nominal), seed=int(seed),
+                         vehicle=draw.vehicle(nominal), controller_vehicle=nominal, config=cfg, faults=faults)
         row.update(result_fields(r, cfg.dt_attitude))
     except Exception as e:  # a flight never takes the campaign down: its row says what happened
+        _CONTROLLERS.clear()    # nor leaves a controller behind in a state no flight has tested
         if row is None:
             row = {"scenario": str(getattr(scenario, "name", scenario)), "controller": str(controller),
                    "seed": int(seed)}
@@ -82,6 +85,26 @@ def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0):
     row.update(wall_s=time.perf_counter() - wall0, finished_at=time.time(),
                worker=f"{socket.gethostname()}:{os.getpid()}")
     return row
+
+
+_CONTROLLERS = OrderedDict()
+"""This process's controllers, by (name, nominal vehicle, scenario's controller settings): the
+last :data:`CONTROLLERS_KEPT` used. simulate resets a controller before it flies, and a reset
+controller flies as a fresh one (tests/test_contract.py), so a worker builds each once (its
+construction, the MPC's prediction matrices among it, was about 8 % of a campaign flight)."""
+CONTROLLERS_KEPT = 8
+
+
+def _worker_controller(sc, name, vehicle):
+    from ..scenarios import scenario_controller
+    key = (name, vehicle, sc.attitude_only, repr(sorted(sc.mpc_overrides.items())))
+    ctrl = _CONTROLLERS.pop(key, None)
+    if ctrl is None:
+        ctrl = scenario_controller(sc, name, vehicle)
+    _CONTROLLERS[key] = ctrl
+    while len(_CONTROLLERS) > CONTROLLERS_KEPT:
+        _CONTROLLERS.popitem(last=False)
+    return ctrl
 
 
 def null_flight(scenario, controller, seed, faults=(), envelope=10.0):

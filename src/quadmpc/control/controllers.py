@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, npclip, set4, vec3, write3, write_cols
+from .._nbvec import NB, NB_LOOP, npclip, set4, vec3, write3, write_cols
 from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, THRUST,
                           Command, CompiledStep, ControllerError, command_buffers, measurement_buffers,
                           run_compiled_step)
@@ -471,7 +471,7 @@ def desired_attitude_nb(t, ref, k, s, accel_offset, jerk_offset, out):
     return T, x_b, y_b, z_b, w_d, dw_d
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def mpc_step(t, meas, ref, k, s, out):
     """One attitude step of :class:`MPCController`: plan -> flatness -> Eq. (27) -> Eq. (43)
     -> motor lead (the :class:`~quadmpc.interfaces.CompiledStep` calling convention), after the

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, mat_vec, vec3
+from .._nbvec import NB, NB_LOOP, cross, mat_vec, vec3
 from ..interfaces import KERNEL_OK, CompiledStep
 from ..vehicle import G
 from .allocation import AllocatorArrays
@@ -289,7 +289,7 @@ def observer_update_nb(R, w, a, rpm, k, force, force_slow, force_rate, torque, L
         torque[i] = k.torque_gain * (L[i] - L0[i] - integral[i])
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def dob_step(t, meas, ref, k, s, out):
     """One attitude step of ``proposed-dob``: the observer, then the plan -> flatness with the
     force estimate and half its rate -> Eq. (27) minus the torque estimate -> Eq. (43) -> lead, after

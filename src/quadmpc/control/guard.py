@@ -430,7 +430,7 @@ def _copy(src, dst):
     _set(dst.valid, src.valid)
 
 
-@njit(**NB)
+@njit(inline="always", **NB)   # inlined: returning an array it did not get needs numba's runtime
 def _flat(mb, c):
     """Channel ``c`` of a MeasurementBuffers as a flat view."""
     if c == POSITION:

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, mat_vec, norm, vec3, write3, write_cols
+from .._nbvec import NB, NB_LOOP, cross, mat_vec, norm, vec3, write3, write_cols
 from ..interfaces import KERNEL_OK, CompiledStep
 from ..so3 import angle_log_nb, log_so3, rotation_error_nb
 from ..vehicle import G
@@ -593,7 +593,7 @@ def clamp_nb(a, pos, continuous_branch, g):
     return (h0, h1, cz - g)
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def pid_ff_step(t, meas, ref, k, s, out):
     """One attitude step of ``pid-ff`` (the CompiledStep calling convention), after the
     measurement guard."""
@@ -629,7 +629,7 @@ def pid_ff_step(t, meas, ref, k, s, out):
     return finish_nb(tq, T, k.alloc, k.lead, cs.rpm_pred, cs.rpm_rate, out)
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def mpc_pid_step(t, meas, ref, k, s, out):
     """One attitude step of ``mpc-pid``: the MPC's plan -> flatness -> the attitude PID ->
     Eq. (43) -> motor lead, after the measurement guard."""

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, dot, pymax, pymin, vec3, write3, write_cols
+from .._nbvec import NB, NB_LOOP, dot, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_tuple
 from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
 from ..vehicle import G
@@ -661,7 +661,7 @@ def robust_desired_nb(t, ref, k, s, off_a, out):
     return T_l, x_b, y_b, z_b, w_d, dw_l
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def robust_step(t, meas, ref, k, s, out):
     """One attitude step of ``robust``: the filters, then the plan -> flatness with the
     disturbance estimate -> Eq. (27) on the estimated attitude and rates, minus J alpha_d ->

@@ -51,7 +51,7 @@ import numpy as np
 from numba import njit, objmode, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
-from .._nbvec import NB, all_finite
+from .._nbvec import NB, NB_LOOP, all_finite
 from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
@@ -120,7 +120,7 @@ def _run_hook(hook_id, k):
     return _HOOKS[hook_id](k)
 
 
-@njit(_nrt=False, **NB)
+@njit(**NB_LOOP)
 def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
              F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work):
     """The whole flight: steps 0 .. n_steps; the plan hook (Python) at every n_plan-th step.
@@ -212,11 +212,30 @@ _ENTRY = {}
 """Compiled _segment and kernel pointers per argument types: one function-pointer type for
 the kernel, so the loop's machine code is shared by every controller whose constants and
 state have these types, and cached on disk."""
+_BY_LAYOUT = {}
+"""The same, by :func:`_layout` of the arguments (numba's ``typeof`` of the nested named tuples
+took about 3 ms a flight, 4 % of a ``proposed`` flight; the layout takes a few hundred us)."""
+
+
+def _layout(a):
+    """What numba's type of ``a`` depends on, for the loop's arguments: an array's dtype, number
+    of dimensions, contiguity, writability and alignment; a tuple's class and its items'
+    layouts; any other value's class (int, float, bool)."""
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(a, tuple):
+        return (type(a), tuple(_layout(x) for x in a))
+    return type(a)
 
 
 def _segment_for(args):
     """(entry point of :func:`_segment`, kernel pointer) for ``args`` (the kernel first)."""
     kernel = args[0]
+    layout = (kernel, _layout(args[1:]))
+    found = _BY_LAYOUT.get(layout)
+    if found is not None:
+        return found
     arg_types = [typeof(a) for a in args[1:]]    # consts, state, mb, ref, out, k0, ...
     consts, state, mb, ref, out = arg_types[:5]
     ksig = types.int64(types.float64, mb, ref, consts, state, out)   # kernel(t, mb, ref, consts, state, out)
@@ -226,6 +245,7 @@ def _segment_for(args):
         sig = types.int64(types.FunctionType(ksig), *arg_types)
         _segment.compile(sig)
         found = _ENTRY[key] = (_segment.overloads[sig.args].entry_point, _KernelPointer(kernel, ksig))
+    _BY_LAYOUT[layout] = found
     return found
 
 
