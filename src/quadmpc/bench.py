@@ -26,7 +26,9 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
 8. the campaign engine's efficiency: the time of one campaign flight (:func:`~quadmpc.campaign.fly`,
    warmed up, on one worker of a local cluster of ``CAMPAIGN_WORKERS`` workers) and a short
    campaign of the same flights on that cluster, in the same run: throughput / (workers /
-   single-flight time);
+   single-flight time); and the machine's own scaling: the same flights on every worker at once,
+   without the engine (how much slower a flight is when all the cores fly), with the engine's
+   efficiency against that;
    also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`).
 
 Speed claims live here, never in unit tests.
@@ -257,6 +259,10 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
             one = sorted(client.scheduler_info()["workers"])[0]
             t1, cpu1 = client.submit(_time_flights, scenario, controller, list(range(single)), workers=[one],
                                      pure=False).result()
+            everyone = sorted(client.scheduler_info()["workers"])
+            together = [client.submit(_time_flights, scenario, controller, list(range(single)), workers=[w],
+                                      pure=False) for w in everyone]
+            t_all = float(np.mean([f.result()[0] for f in together]))
             with tempfile.TemporaryDirectory() as out:
                 res = run_campaign(scenario, flights, (controller,), scheduler=cluster.scheduler_address, out=out,
                                    plots=False, quiet=True)
@@ -265,9 +271,12 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
         cluster.close()
     ideal = workers * 60.0 / t1
     tp = res.throughput_flights_per_min
+    machine = len(everyone) * 60.0 / t_all
     return {"controller": controller, "scenario": scenario, "workers": res.workers, "flights": res.computed,
             "single_flight_s": t1, "single_flight_cpu_s": cpu1, "ideal_flights_per_min": ideal,
             "throughput_flights_per_min": tp, "efficiency": tp / ideal if tp else None,
+            "parallel_flight_s": t_all, "machine_scaling": t1 / t_all,
+            "efficiency_vs_machine": tp / machine if tp else None,
             "busy_share": in_flights / (res.workers * res.compute_s) if res.compute_s > 0 and res.workers else None,
             "warmup_s": res.warmup_s,
             "success_rate": res.summary[controller]["success_rate"], "load_average": [load0, _load()]}
@@ -433,7 +442,9 @@ def _campaign_lines(b):
                      f"({1e3 * e['single_flight_cpu_s']:.1f} ms of CPU), "
                      f"{e['flights']} flights on {e['workers']} workers at {e['throughput_flights_per_min']:.0f} "
                      f"flights/min, ideal {e['ideal_flights_per_min']:.0f}: efficiency {eff}, workers busy in flights "
-                     f"{busy} (warm-up "
+                     f"{busy}; a flight with every worker flying {1e3 * e['parallel_flight_s']:.1f} ms (the machine "
+                     f"scales {100 * e['machine_scaling']:.0f} %), efficiency against that "
+                     f"{100 * (e['efficiency_vs_machine'] or 0):.0f} % (warm-up "
                      f"{e['warmup_s']:.1f} s, load average {e['load_average'][0]:.2f})")
     if b.get("campaign_engine_null"):
         n = b["campaign_engine_null"]
