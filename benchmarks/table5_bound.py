@@ -1,4 +1,4 @@
-"""A lower bound of Table 5's 4-8 s MSE (Eq. 47) that the thrust limit alone sets, for any controller.
+"""What the thrust limit alone allows of Table 5's 4-8 s MSE (Eq. 47).
 
     python benchmarks/table5_bound.py [STEP_S [W_X W_Z]]      (default 0.01 1 1; about 2 min)
 
@@ -7,7 +7,11 @@ the loop's bottom needs 67.06), the state at 4 s free, a piecewise constant over
 over the samples 4..8 s; the motor lag and thrust rate, the minimum thrust, the attitude dynamics
 and the noise dropped; y = 0 (a_y only tightens the disc). OSQP minimises W_X MSE_x + W_Z MSE_z
 with the disc as tangent planes, added where the solution leaves it (cutting planes) until it
-leaves it by less than 1e-7 relative. Measured (docs/design.md "Robust controller"): MSE
+leaves it by less than 1e-7 relative. The result is then made exactly feasible and re-flown: each
+acceleration scaled into the disc, the positions integrated again from the solution's state at
+4 s (not OSQP's own, which hold the dynamics only to its tolerance), and the MSE taken of those.
+So the figure is an upper bound of the relaxation's optimum: a point mass can do this well under
+the thrust limit. Measured (docs/design.md "Robust controller"): MSE
 [6.3e-7, 0, 2.1e-6] m^2 at 10 ms, far below the paper's [2.4e-4, 0, 3.26e-4]: the thrust limit
 does not keep a controller from the paper's cells; the motors' rate (k_m = 10 1/s), which this
 bound leaves out, is what our MPC's floor meets."""
@@ -63,3 +67,17 @@ for it in range(40):
         break
     for j in np.nonzero(viol > 1e-7)[0]:
         planes[j].append(np.array([ax_[j], az_[j] + G]) / nrm[j])
+# exactly feasible: scale into the disc, integrate again, measure
+scale = np.minimum(1.0, c / nrm)
+a2 = np.stack([ax_ * scale, (az_ + G) * scale - G], axis=1)
+p = np.array([x[idx(0, "p", 0)], x[idx(1, "p", 0)]]); v = np.array([x[idx(0, "v", 0)], x[idx(1, "v", 0)]])
+P_ = [p.copy()]
+for j in range(n):
+    p = p + h * v + 0.5 * h * h * a2[j]
+    v = v + h * a2[j]
+    P_.append(p.copy())
+P_ = np.array(P_)
+err = P_ - r[:, [0, 2]]
+print(f"feasible (|a + g| <= {c:.4f} m/s^2 at every step, max {np.max(np.hypot(a2[:, 0], a2[:, 1] + G)):.4f}): "
+      f"MSE over 4-8 s [x, y, z] = [{np.mean(err[:, 0] ** 2):.3e}, 0, {np.mean(err[:, 1] ** 2):.3e}] m^2 "
+      f"(the paper: [2.4e-4, 0, 3.26e-4])")
