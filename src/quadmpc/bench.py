@@ -256,10 +256,9 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
                                silence_logs=logging.ERROR)
     try:
         with Client(cluster, set_as_default=False) as client:
-            one = sorted(client.scheduler_info()["workers"])[0]
-            t1, cpu1 = client.submit(_time_flights, scenario, controller, list(range(single)), workers=[one],
-                                     pure=False).result()
             everyone = sorted(client.scheduler_info()["workers"])
+            t1, cpu1 = client.submit(_time_flights, scenario, controller, list(range(single)), workers=everyone[:1],
+                                     pure=False).result()
             together = [client.submit(_time_flights, scenario, controller, list(range(single)), workers=[w],
                                       pure=False) for w in everyone]
             t_all = float(np.mean([f.result()[0] for f in together]))

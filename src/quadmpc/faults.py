@@ -275,7 +275,7 @@ class FaultWork(NamedTuple):
     environment's): the motors' shares (4,) and the mixer they give (4, 4), the last values
     given per channel (5, 9), the past measurements (n_ring, 5, 9), the garbage uniforms
     (n_steps + 1, or 1 without a garbage fault, by 20), and scratch: the step's values and
-    those given (2, 5, 9), a rotation (3, 3) (the compiled loop allocates nothing per step)."""
+    those given (2, 5, 9) (the compiled loop allocates nothing per step)."""
 
     scale: np.ndarray
     D: np.ndarray
@@ -283,7 +283,6 @@ class FaultWork(NamedTuple):
     ring: np.ndarray
     G: np.ndarray
     vals: np.ndarray
-    E: np.ndarray
 
 
 def fault_work(tables, D, n_steps, garbage_rng):
@@ -295,7 +294,7 @@ def fault_work(tables, D, n_steps, garbage_rng):
     if tables.garbage:
         G = garbage_rng.uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))
     return FaultWork(np.ones(4), np.array(D, dtype=float), np.zeros((5, 9)), np.zeros((tables.n_ring, 5, 9)), G,
-                     np.zeros((2, 5, 9)), np.zeros((3, 3)))
+                     np.zeros((2, 5, 9)))
 
 
 @njit(cache=True, fastmath=False)
@@ -304,7 +303,7 @@ def plant_mixer_nb(k, tab, D, work):
     motor's column scaled by its share at ``k`` (``work.D`` starts as ``D``, so without a motor
     fault it is left as it is). The plant's kernels always read ``work.D`` (one array type; a
     kernel that returns an array it did not get as an argument cannot be compiled without
-    numba's reference counts, docs/design.md "Speed")."""
+    numba's reference counts, docs/design.md "One controller interface, one compiled path")."""
     if len(tab.m_unit) == 0:
         return
     motor_scale_nb(k, tab, work.scale)

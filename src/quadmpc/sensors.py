@@ -26,7 +26,7 @@ from ._nbvec import NB, copy_into, fill
 from .faults import DELAYED, GARBAGE, GARBAGE_SCALE, OFF, STUCK, fault_tables
 from .interfaces import CHANNELS, Measurement
 from .plant import P, Q, V, W
-from .so3 import exp_so3, exp_so3_nb, quat_to_rot
+from .so3 import exp_so3, exp_so3_tuple, quat_to_rot
 
 __all__ = ["Measurement", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41", "Sensor",
            "SampledTorqueNoise", "rng_streams", "measure_nb", "sensor_faults_nb", "GARBAGE_DRAWS",
@@ -225,21 +225,19 @@ def measure_nb(x, a_true, R, e, noisy, amp, mb):
         mb.v_W[i] = x[3 + i] + amp[1] * e[3 + i]
         mb.a_W[i] = a_true[i] + amp[2] * e[6 + i]
         mb.w_B[i] = x[10 + i] + amp[4] * e[12 + i]
-    Ex = mb.R_WB     # the noise rotation, then R Ex in place column by column (no scratch)
-    exp_so3_nb(amp[3] * e[9], amp[3] * e[10], amp[3] * e[11], Ex)
-    for j in range(3):
-        c0, c1, c2 = Ex[0, j], Ex[1, j], Ex[2, j]
-        for i in range(3):
-            Ex[i, j] = R[i, 0] * c0 + R[i, 1] * c1 + R[i, 2] * c2
+    Ex = exp_so3_tuple(amp[3] * e[9], amp[3] * e[10], amp[3] * e[11])     # row by row
+    for i in range(3):
+        for j in range(3):
+            mb.R_WB[i, j] = R[i, 0] * Ex[j] + R[i, 1] * Ex[3 + j] + R[i, 2] * Ex[6 + j]
 
 
 @njit(**NB)
-def sensor_faults_nb(k, mb, tab, hold, ring, g, work, E):
+def sensor_faults_nb(k, mb, tab, hold, ring, g, work):
     """:meth:`Sensor._faulty` in place on the :class:`~quadmpc.interfaces.MeasurementBuffers`
     ``mb`` (step ``k``'s measurement with its errors; ``mb.valid`` is set): ``tab`` the
     :class:`~quadmpc.faults.FaultTables`, ``hold`` (5, 9) the last values given, ``ring``
     (n_ring, 5, 9) the past measurements, ``g`` (20,) the step's garbage uniforms, ``work``
-    (2, 5, 9) and ``E`` (3, 3) scratch."""
+    (2, 5, 9) scratch."""
     vals = work[0]
     for i in range(3):
         vals[0, i], vals[1, i], vals[2, i], vals[4, i] = mb.p_W[i], mb.v_W[i], mb.a_W[i], mb.w_B[i]
@@ -271,10 +269,9 @@ def sensor_faults_nb(k, mb, tab, hold, ring, g, work, E):
                 fill(out[c], np.nan)
             elif c == 3:
                 s = GARBAGE_SCALE[3]
-                exp_so3_nb(s * g[13], s * g[14], s * g[15], E)
-                for i in range(3):
-                    for j in range(3):
-                        out[3, 3 * i + j] = E[i, j]
+                E = exp_so3_tuple(s * g[13], s * g[14], s * g[15])
+                for i in range(9):
+                    out[3, i] = E[i]
             else:
                 for i in range(3):
                     out[c, i] = GARBAGE_SCALE[c] * g[4 * c + 1 + i]

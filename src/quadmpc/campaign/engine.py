@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import functools
 import math
-from collections import OrderedDict
 import os
 import socket
 import time
 import uuid
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 

@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, cross, mat_vec, pymax, pymin, vec3
+from .._nbvec import NB, cross, fill, mat_vec, pymax, pymin, vec3
 from ..sensors import TABLE6, ObservationNoise
 from ..so3 import angle_log_nb, exp_so3, exp_so3_nb, log_so3
 from ..vehicle import G
@@ -423,14 +423,6 @@ def _predict_cov_nb(F, P, Q, out, FP):
 
 
 @njit(**NB)
-def _fill(a, value):
-    """``a[:, :] = value`` as a loop (slice assignment needs numba's runtime)."""
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            a[i, j] = value
-
-
-@njit(**NB)
 def _scalar_update_nb(P, delta, c, innovation, var):
     """_scalar_update in place (``P`` and ``delta`` (3 axes, 3 states))."""
     S = P[c, c] + var
@@ -532,7 +524,7 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
     _matmul3_nb(s.R, E, R_pred)
     w_pred = (w[0] + dt * alpha[0], w[1] + dt * alpha[1], w[2] + dt * alpha[2])
     _predict_cov_nb(k.F, s.P_r, k.Q_r, P, FP)
-    _fill(delta, 0.0)
+    fill(delta, 0.0)
     if ok[3]:   # innovation log(R_pred^T R_meas), body frame
         e = (R_pred[0, 0] * R_m[0, 0] + R_pred[1, 0] * R_m[1, 0] + R_pred[2, 0] * R_m[2, 0],
              R_pred[0, 0] * R_m[0, 1] + R_pred[1, 0] * R_m[1, 1] + R_pred[2, 0] * R_m[2, 1],
@@ -564,7 +556,7 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
         p_pred[i] = s.p[i] + dt * s.v[i] + dt * dt * (s.u_prev[i] / 3.0 + u[i] / 6.0 + 0.5 * s.d[i])
         v_pred[i] = s.v[i] + dt * (0.5 * (s.u_prev[i] + u[i]) + s.d[i])
     _predict_cov_nb(k.F, s.P_t, k.Q_t, P, FP)
-    _fill(delta, 0.0)
+    fill(delta, 0.0)
     if ok[0]:
         r = (p_m[0] - p_pred[0], p_m[1] - p_pred[1], p_m[2] - p_pred[2])
         _scalar_update_nb(P, delta, 0, r, k.var[0])

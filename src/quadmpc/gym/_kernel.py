@@ -306,7 +306,7 @@ def env_observe(k, c, s, tab):
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
     if len(ft.s_unit):
-        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals, fw.E)
+        sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals)
     info[I_T], info[I_STEP] = k * c.dt, k
     for i in range(17):
         info[I_STATE + i] = x[i]

@@ -141,7 +141,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if code != _OK:
             return code
         if sensor_faults:
-            sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals, fw.E)
+            sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals)
         if n_plan > 0 and k % n_plan == 0:
             with objmode(hc="int64"):
                 hc = _run_hook(hook_id, k)
