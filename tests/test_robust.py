@@ -471,6 +471,85 @@ def test_staged_snap_box_kernel_equals_the_numpy_form():
     np.testing.assert_allclose(out, want, rtol=RTOL)
 
 
+# --- reference shaping ------------------------------------------------------------------------
+
+def _shaped(shaper, ref, t_final):
+    """The shaper's trajectory over [0, t_final]: the first sample of each shaped window, and the
+    raw windows' first samples (times, shaped (n, 5, 3), raw (n, 5, 3))."""
+    from quadmpc.control.robust import _derivatives
+    st = shaper.mpc.settings
+    ts, out, raw = [], [], []
+    for k in range(int(round(t_final / st.Ts)) + 1):
+        t = k * st.Ts
+        D = _derivatives(ref, t + st.Ts * np.arange(st.N + 1))
+        ts.append(t)
+        out.append(shaper.shape(t, D)[:, 0])
+        raw.append(D[:, 0])
+    return np.array(ts), np.array(out), np.array(raw)
+
+
+def test_the_shaper_passes_a_reference_it_can_fly_unchanged():
+    """A reference of the MPC's own model (constant snap, well inside the thrust ball): the shaper
+    starts on it at once and its trajectory is the reference to round-off, position through
+    jerk. Bound: the plan is a Cholesky solve, relative error about cond(H) u (backward
+    stable); 10 cond(H) u = 3.8e-8 for the shaper's H (cond 3.4e7; measured 4e-10 on the jerk,
+    3e-13 on the position)."""
+    from roundoff import U
+    from quadmpc.control.mpc.shaping import ReferenceShaper
+    from quadmpc.control.robust import shaping_mpc_settings
+    shaper = ReferenceShaper(PAPER, shaping_mpc_settings(PAPER))
+    ts, out, raw = _shaped(shaper, POLY, 4.5)
+    assert shaper.engaged_at == 0.0
+    bound = 10.0 * np.linalg.cond(shaper.mpc.hessian) * U
+    for k in range(4):
+        err = np.max(np.abs(out[:, k] - raw[:, k])) / np.max(np.abs(raw[:, k]))
+        assert err < bound, ("pvaj"[k], err, bound)
+
+
+def test_the_shaper_flies_the_acrobatic_loop_within_the_thrust_ball_far_below_the_trackers_floor():
+    """Eq. (47): the loop's bottom needs 67 m/s^2 of thrust acceleration against T_max / m = 64.7.
+    The shaper starts at the first plan where the reference's own thrust acceleration is inside
+    the ball (computed here from the reference), stays inside it, and its 4-8 s MSE is below
+    Table 5's and a tenth of the tracking MPC's own plan-only floor (measured [8.1e-5, 0, 1.0e-4]
+    against [2.1e-3, 0, 3.5e-3] m^2)."""
+    from quadmpc.control.mpc.shaping import ReferenceShaper
+    from quadmpc.control.robust import shaping_mpc_settings
+    sc = SCENARIOS["acrobatic"]
+    ref = sc.make_reference()
+    st = shaping_mpc_settings(PAPER, RobustSettings(), sc.mpc_overrides)
+    Tm = st.thrust_fraction * PAPER.thrust_max / PAPER.mass
+    shaper = ReferenceShaper(PAPER, st)
+    ts, out, raw = _shaped(shaper, ref, 8.0)
+    c_ref = np.linalg.norm(raw[:, 2] + [0.0, 0.0, G], axis=1)
+    assert c_ref.max() > Tm
+    first = ts[np.argmax(c_ref <= Tm)]
+    assert first > 0.0 and shaper.engaged_at == first
+    on = ts >= first
+    assert np.all(np.linalg.norm(out[on, 2] + [0.0, 0.0, G], axis=1) <= Tm)
+    np.testing.assert_array_equal(out[~on], raw[~on])   # the reference as it is before
+    m = (ts >= 4.0 - 1e-9) & (ts <= 8.0 + 1e-9)
+    shaped = np.mean((out[m, 0] - raw[m, 0]) ** 2, axis=0)
+    floor = simulate_plan_only(LinearMPC(PAPER, robust_mpc_settings(PAPER, overrides=sc.mpc_overrides)), ref, 8.0,
+                               p0=np.array(sc.p0, float))
+    floor = tracking_metrics(floor.ts, floor.positions, ref.positions(floor.ts), ((4, 8),)).mse["4-8"]
+    paper = sc.paper["proposed"]["4-8"]
+    for i in (0, 2):
+        assert shaped[i] <= paper[i] and shaped[i] <= 0.1 * floor[i], ("xyz"[i], shaped[i], paper[i], floor[i])
+    assert shaped[1] < 1e-20
+
+
+def test_the_shaper_starts_again_when_plans_are_not_one_step_apart():
+    from quadmpc.control.mpc.shaping import ReferenceShaper
+    from quadmpc.control.robust import _derivatives, shaping_mpc_settings
+    shaper = ReferenceShaper(PAPER, shaping_mpc_settings(PAPER))
+    st = shaper.mpc.settings
+    for t in (1.0, 1.0 + st.Ts, 1.0 + 3 * st.Ts):
+        shaper.shape(t, _derivatives(POLY, t + st.Ts * np.arange(st.N + 1)))
+    assert shaper.engaged_at == 1.0 + 3 * st.Ts
+    shaper.reset()
+    assert shaper.engaged_at is None
+
+
 # --- the attitude law and the thrust ----------------------------------------------------------
 
 def test_tilt_and_heading_split_of_the_attitude_error():
@@ -566,16 +645,6 @@ def test_the_cli_refuses_with_exit_status_2(tmp_path, capsys):
 
 # --- the paper's tables, closed loop, seed 0 -------------------------------------------------
 
-NOT_MET = {("acrobatic", "4-8", 0): 3e-3, ("acrobatic", "4-8", 2): 5e-3}
-"""Cells ``robust`` does not bring to the paper's number, with the bound the test keeps them
-under (m^2; measured 2.07e-3 and 3.48e-3, paper 2.4e-4 and 3.3e-4): Table 5's 4-8 s x and z.
-The closed loop sits on its plan-only floor there ([2.1e-3, 0, 3.47e-3]): the loop's bottom
-needs 67.1 m/s^2 against T_max / m = 64.7, and the plan's thrust-rate rows (first-order motors
-near full speed) slow its swing; without those rows the floor is [7.5e-6, 0, 1.34e-3], still
-above the paper on z, because the thrust ball cannot hold the bottom (docs/design.md "Robust
-controller")."""
-
-
 @pytest.fixture(scope="module")
 def tables():
     return {n: run_scenario(n, "robust") for n in ("aggressive", "lemniscate", "acrobatic", "aggressive-disturbed")}
@@ -588,8 +657,7 @@ def test_robust_is_at_or_below_the_paper_in_every_cell(tables, scenario):
     for w, paper in SCENARIOS[scenario].paper["proposed"].items():
         for i, p in enumerate(paper):
             o = r.mse[w][i]
-            bound = NOT_MET.get((scenario, w, i), max(p, 1e-6 if p == 0 else p))
-            assert o <= bound, (scenario, w, "xyz"[i], o, p)
+            assert o <= max(p, 1e-6 if p == 0 else p), (scenario, w, "xyz"[i], o, p)
 
 
 def test_robust_is_offset_free_against_a_force_and_a_mass_error():

@@ -19,6 +19,10 @@ the speeds reachable by the next step, and the motor lead compensates the motor 
 * **Reference feed-forward in the MPC** (``MPCSettings(cost="reference")``): the cost penalises
   the deviation of the predicted state from the reference's own state and of the snap from the
   reference's, not the snap increments, so a feasible reference is tracked with no floor.
+* **Reference shaping** (:class:`~.mpc.shaping.ReferenceShaper`): a second MPC with the same
+  constraints and a bandwidth the feedback could not have flies the reference on its own model
+  and hands the tracking MPC the closest trajectory the vehicle can fly; a feasible reference
+  passes unchanged.
 * **Vehicle-aware settings** (:func:`robust_settings`): the MPC's weights come from a position
   bandwidth relative to the vehicle's inner loops, the constraints from its thrust-to-weight
   ratio, motor bandwidth and angular-acceleration authority.
@@ -44,8 +48,10 @@ from .flatness import FlatParams, FlatState, flat_core
 from .guard import GuardParams, GuardSettings, GuardState, guard_nb
 from .mpc.plan import plan_core
 from .mpc import MPCSettings
+from .mpc.shaping import ReferenceShaper
 
-__all__ = ["RobustSettings", "RobustController", "robust_mpc_settings", "robust_attitude_gains", "robust_step"]
+__all__ = ["RobustSettings", "RobustController", "robust_mpc_settings", "shaping_mpc_settings", "robust_attitude_gains",
+           "robust_step"]
 
 
 THRUST_MODES = ("flatness", "projected", "vertical", "weighted")
@@ -114,6 +120,14 @@ class RobustSettings:
         splitting.
     K2, h_max, sign_boundary, w_reg : float
         Eq. (27)'s other gains (:class:`~quadmpc.control.attitude.AttitudeGains`).
+    shaping : bool
+        Whether the reference is shaped to the vehicle's limits before the MPC tracks it
+        (:class:`~.mpc.shaping.ReferenceShaper`).
+    shaping_bandwidth : float or None
+        The shaping MPC's position bandwidth (rad/s); None: the MPC's rate 1 / Ts. It has no
+        feedback, so the inner loops do not limit it.
+    shaping_g2_share : float
+        The shaping MPC's G2 as a share of Table 2's.
     estimator : EstimatorSettings
     """
 
@@ -135,6 +149,9 @@ class RobustSettings:
     h_max: float = 1.0
     sign_boundary: float = 0.1
     w_reg: float = 0.5
+    shaping: bool = True
+    shaping_bandwidth: float | None = None
+    shaping_g2_share: float = 1e-6
     estimator: EstimatorSettings = EstimatorSettings()
 
     def __post_init__(self):
@@ -144,8 +161,9 @@ class RobustSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
                 raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
-        names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg", "headroom"]
-        names += [n for n in ("attitude_bandwidth", "bandwidth") if getattr(self, n) is not None]
+        names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg", "headroom",
+                 "shaping_g2_share"]
+        names += [n for n in ("attitude_bandwidth", "bandwidth", "shaping_bandwidth") if getattr(self, n) is not None]
         for name in names:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
@@ -257,6 +275,16 @@ def robust_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5
     return replace(base, **taken)
 
 
+def shaping_mpc_settings(vehicle, settings=RobustSettings(), overrides=None, dt=5e-3):
+    """The :class:`MPCSettings` of ``robust``'s reference shaper: :func:`robust_mpc_settings`
+    with the position bandwidth ``shaping_bandwidth`` (default the MPC's rate 1 / Ts) and G2
+    times ``shaping_g2_share``: the same constraints, cost and horizon."""
+    Ts = float(dict(overrides or {}).get("Ts", MPCSettings.Ts))
+    w = settings.shaping_bandwidth if settings.shaping_bandwidth is not None else 1.0 / Ts
+    return robust_mpc_settings(vehicle, replace(settings, bandwidth=float(w), g2_share=settings.shaping_g2_share),
+                               overrides, dt)
+
+
 def robust_attitude_gains(vehicle, dt, settings=RobustSettings()):
     """Eq. (27)'s gains for ``vehicle`` at the attitude step ``dt`` (s): K_R = omega_a^2,
     K1 = 2 zeta omega_a with omega_a of :func:`attitude_bandwidth`."""
@@ -360,6 +388,8 @@ class RobustController(MPCController):
         # one step ahead is the reference's at t continued by its rate and acceleration
         self.feedforward_lead = float(dt_attitude)
         self.estimator = StateEstimator(vehicle, dt_attitude, settings.estimator)
+        self.shaper = (ReferenceShaper(vehicle, shaping_mpc_settings(vehicle, settings, mpc_overrides, dt_attitude))
+                       if settings.shaping else None)
         self._window = None
 
     def reset(self):
@@ -367,6 +397,8 @@ class RobustController(MPCController):
         self.estimator.reset()
         self.attitude.alpha_d = np.zeros(3)
         self._window = None
+        if self.shaper is not None:
+            self.shaper.reset()
 
     guard_settings = GuardSettings(uses=(True, True, False, True, True))
     """The guard's defaults, except that a lost acceleration is never a reason to stop: the
@@ -419,6 +451,8 @@ class RobustController(MPCController):
         else:
             a0, j0 = self._initial_accel_jerk(t, meas)
         D = self._reference_window(t, reference)
+        if self.shaper is not None:   # the reference within the vehicle's limits
+            D = self.shaper.shape(t, D, est.b, 1.0 + est.eta[0])
         # the MPC's thrust bounds with the estimated thrust scale, the external part of d as the
         # offset (the estimator's "Thrust scale"); flatness keeps d, which is current
         self.plan_ = self.mpc.solve(t, p, v, a0, j0, D[0, 1:], self.motors.rpm, self.motors.rate,

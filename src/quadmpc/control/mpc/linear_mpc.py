@@ -172,13 +172,17 @@ class LinearMPC:
             raise NonFiniteInput("MPC input ref_derivatives: must be finite")
         return out, out[4 * N:]
 
-    def reset(self):
-        """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters."""
+    def reset(self, u_prev=None):
+        """Forget the previous plan, the previous snap u(k-1), the warm starts and the counters.
+
+        ``u_prev`` (3,), m/s^4: the snap applied before the next solve, the reference's own
+        (the state then is on a reference it has followed so far, as a shaper that starts on
+        it); default 0, a vehicle at rest."""
         self._prev_snaps = None
         self._prev_states = None
         self._no_states = np.zeros((self.settings.N + 1, 3, 4))
-        self._u_prev = np.zeros(3)
-        self._u_ref_prev = None
+        self._u_prev = np.zeros(3) if u_prev is None else np.array(u_prev, dtype=float).reshape(3)
+        self._u_ref_prev = None if u_prev is None else self._u_prev.copy()
         self.n_failures = 0
         self.n_solves = 0
         for backend in self._solvers:
