@@ -86,7 +86,8 @@ class RobustSettings:
         N, the MPC's steps (Table 2: 50). The terminal weight is the stage cost's infinite-horizon
         cost-to-go (the Riccati solution), so the unconstrained plan does not depend on N; the
         horizon only has to see the constraints coming. 25 (1.25 s): Tables 3-7 within 1 % of
-        N = 50 but Table 5's 4-8 s (2.1e-3 against 1.8e-3 on x), a quarter of the work.
+        N = 50 (Table 5's 4-8 s without the reference shaping 2.1e-3 against 1.8e-3 on x), a
+        quarter of the work.
     g1 : float
         Position weight, 1/m^2 (Table 2's G1); the other weights scale with it.
     g2_share : float

@@ -11,6 +11,8 @@ Each world axis (x, y, z) has its own quadruple integrator, state ``[p, v, a, j]
 * :mod:`.fallback`: what a failed axis solve does (relaxation, shifted previous plan).
 * :mod:`.linear_mpc`: :class:`LinearMPC`, the condensed QPs built once.
 * :mod:`.plan_only`: the plan-only floor, the vehicle following the MPC's own model.
+* :mod:`.shaping`: :class:`ReferenceShaper`, a reference shaped to the vehicle's limits by a
+  plan-only MPC of its own.
 * :mod:`._kernel`: the compiled hot path (numba).
 """
 from .backends import SOLVERS, DAQPSolver, OSQPFreshSolver, OSQPSolver, QPSolver
@@ -21,9 +23,10 @@ from .model import AXES, discretize, increment_matrices, prediction_matrices
 from .plan import Plan
 from .plan_only import PlanOnlyResult, simulate_plan_only
 from .settings import MPCSettings
+from .shaping import ReferenceShaper
 
 __all__ = [
-    "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only",
+    "MPCSettings", "LinearMPC", "Plan", "PlanOnlyResult", "simulate_plan_only", "ReferenceShaper",
     "discretize", "prediction_matrices", "increment_matrices", "accel_box", "adaptive_accel_box",
     "snap_bound",
     "motor_inputs_for_thrust", "QPSolver", "OSQPSolver", "OSQPFreshSolver", "DAQPSolver", "SOLVERS",

@@ -144,10 +144,11 @@ def motor_inputs_for_thrust(vehicle, a, j):
     a, j : array_like, shape (3,)
         Acceleration (m/s^2) and jerk (m/s^3) in the world frame.
     """
-    c = np.asarray(a, dtype=float) + np.array([0.0, 0.0, G])
-    norm_c = float(np.linalg.norm(c))
+    c0, c1, c2 = float(a[0]), float(a[1]), float(a[2]) + G   # scalar arithmetic: a plan calls it each step
+    norm_c = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
     T = vehicle.mass * norm_c
     w = min(max(math.sqrt(T / (4.0 * vehicle.k_f)), vehicle.omega_min), vehicle.omega_max)
-    dT = vehicle.mass * float(c @ np.asarray(j, dtype=float)) / norm_c if norm_c > 0.0 else 0.0
+    dT = (vehicle.mass * (c0 * float(j[0]) + c1 * float(j[1]) + c2 * float(j[2])) / norm_c
+          if norm_c > 0.0 else 0.0)
     wd = dT / (8.0 * vehicle.k_f * w) if w > 0.0 else 0.0
     return np.full(4, w), np.full(4, wd)

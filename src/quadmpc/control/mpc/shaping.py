@@ -24,8 +24,6 @@ again.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ...vehicle import G
@@ -90,7 +88,7 @@ class ReferenceShaper:
         off = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
         k = 1.0 if scale is None else float(scale)
         t = float(t)
-        if self._t is not None and not math.isclose(t, self._t + Ts, rel_tol=0.0, abs_tol=1e-9 * max(1.0, abs(t))):
+        if self._t is not None and abs(t - (self._t + Ts)) > 1e-9 * max(1.0, abs(t)):
             self.reset()
         self._t = t
         if self._x is None:
@@ -104,7 +102,7 @@ class ReferenceShaper:
         rpm, rate = motor_inputs_for_thrust(self.vehicle, x[:, 2] - off, x[:, 3])
         plan = self.mpc.solve(t, x[:, 0], x[:, 1], x[:, 2], x[:, 3], D[0, 1:], rpm, rate, accel_offset=off,
                               ref_derivatives=D, thrust_scale=k)
-        states = plan.states()                           # (N+1, 3, 4): [p, v, a, j] at the samples
+        states = plan._states                            # (N+1, 3, 4): [p, v, a, j] at the samples
         out = np.empty_like(D)
         out[0:4] = np.transpose(states, (2, 0, 1))
         out[4, :N] = plan.snaps
