@@ -61,7 +61,7 @@ class ReferenceShaper:
     def reset(self):
         """Forget the shaped trajectory: the next :meth:`shape` waits for a feasible reference."""
         self.mpc.reset()
-        self._x = None        # the shaper's model state [p, v, a, j] (3, 4) at the next plan
+        self._x = None        # the shaper's model state [p, v, a, j] (3, 4) at the next plan, once started
         self._t = None
         self.engaged_at = None
 
@@ -91,7 +91,7 @@ class ReferenceShaper:
         if self._t is not None and abs(t - (self._t + Ts)) > 1e-9 * max(1.0, abs(t)):
             self.reset()
         self._t = t
-        if self._x is None:
+        if self.engaged_at is None:
             if not self._feasible(D, off, k):
                 return D
             # on the reference as if it had followed it: its state, and its snap before t
@@ -107,5 +107,5 @@ class ReferenceShaper:
         out[0:4] = np.transpose(states, (2, 0, 1))
         out[4, :N] = plan.snaps
         out[4, N] = plan.snaps[N - 1]
-        self._x = x @ self.mpc.A.T + plan.first_snap[:, None] * self.mpc.B[:, 0]   # Eq. (9)
+        self._x = np.ascontiguousarray(states[1])     # the state the first snap reaches (Eq. 9)
         return out
