@@ -24,7 +24,7 @@ from gymnasium.utils.env_checker import check_env, data_equivalence  # noqa: E40
 from test_loop import SENSITIVITY_FACTOR, perturbed_start  # noqa: E402
 
 import quadmpc.gym as qg  # noqa: E402
-from quadmpc.control.registry import CONTROLLER_NAMES  # noqa: E402
+from quadmpc.control.registry import CONTROLLER_NAMES, make_controller  # noqa: E402
 from quadmpc.plant import P, Q, RPM, V, W, Disturbance, constant_force_window, make_state  # noqa: E402
 from quadmpc.references import HelixReference  # noqa: E402
 from quadmpc.scenarios import SCENARIOS  # noqa: E402
@@ -156,8 +156,8 @@ def test_the_expert_reproduces_simulate_on_aggressive_with_proposed():
     moved by exactly that much in random directions (measured: float64 4.1e-12 m against the
     loop's 5.8e-12 m; float32 3.4e-7 m against 9.7e-6 m)."""
     res, x0 = _simulated("proposed", "aggressive", 20.0)
-    perturbed = [simulate(PAPER, "proposed", SCENARIOS["aggressive"].make_reference(), perturbed_start(x0, k),
-                          SimConfig(t_final=20.0)).log.position() for k in range(2)]
+    perturbed = [simulate(PAPER, make_controller("proposed", PAPER), SCENARIOS["aggressive"].make_reference(),
+                          perturbed_start(x0, k), SimConfig(t_final=20.0)).log.position() for k in range(2)]
     ref_pos = res.log.position()
     options = {"scenario": "aggressive"}
     pos64, status64, _ = _expert_flight("proposed", options, np.float64)

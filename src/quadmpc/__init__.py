@@ -16,7 +16,7 @@ Everything is imported on first use, so ``import quadmpc`` itself is light.
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "simulate": "quadmpc.sim", "SimConfig": "quadmpc.sim",
+    "SimConfig": "quadmpc.sim",
     "make_controller": "quadmpc.control.registry", "CONTROLLER_NAMES": "quadmpc.control.registry",
     "Vehicle": "quadmpc.vehicle", "load_vehicle": "quadmpc.vehicle", "get_vehicle": "quadmpc.vehicle",
     "run_scenario": "quadmpc.scenarios", "SCENARIOS": "quadmpc.scenarios",
@@ -24,7 +24,18 @@ _EXPORTS = {
     "write_flight_animation": "quadmpc.animation",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "simulate"])
+
+
+def simulate(vehicle, controller, reference, *args, **kwargs):
+    """Fly ``controller`` on ``vehicle`` along ``reference``: :func:`quadmpc.sim.simulate`,
+    whose arguments and result it takes, with ``controller`` also a registry name
+    (:data:`CONTROLLER_NAMES`, built for ``vehicle`` by :func:`make_controller`)."""
+    if isinstance(controller, str):
+        from .control.registry import make_controller
+        controller = make_controller(controller, vehicle)
+    from .sim import simulate as sim_simulate
+    return sim_simulate(vehicle, controller, reference, *args, **kwargs)
 
 
 def __getattr__(name):

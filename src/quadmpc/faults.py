@@ -35,11 +35,11 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .interfaces import CHANNELS
+from .interfaces import CHANNELS, DEFAULT_WEAK
 
 __all__ = ["Fault", "parse_fault", "parse_faults", "SENSOR_FAULTS", "MOTOR_FAULTS", "MOTOR_UNITS", "UNITS",
            "GARBAGE_SCALE", "DEFAULT_DELAY", "DEFAULT_WEAK", "FaultTables", "fault_tables", "fault_steps",
-           "STUCK", "GARBAGE", "DELAYED", "OFF", "FaultError", "motor_scale_nb"]
+           "STUCK", "GARBAGE", "DELAYED", "OFF", "FaultError", "motor_scale_nb", "GARBAGE_DRAWS"]
 
 SENSOR_FAULTS = ("stuck", "garbage", "delayed", "off")
 """Fault types of a sensor unit (:data:`~quadmpc.interfaces.CHANNELS`)."""
@@ -53,8 +53,9 @@ STUCK, GARBAGE, DELAYED, OFF = range(4)
 
 DEFAULT_DELAY = 0.02
 """s, the delay of ``delayed`` without a value."""
-DEFAULT_WEAK = 0.8
-"""Share of its thrust a ``weak`` motor keeps without a value."""
+GARBAGE_DRAWS = 4 * len(CHANNELS)
+"""Uniforms a flight with a garbage fault draws per measured step (4 per channel: NaN or
+not, then three values), from its own stream (:func:`quadmpc.sensors.garbage_stream`)."""
 MAX_DELAY = 1.0
 """s, the longest delay accepted (the loops keep a buffer that long)."""
 
@@ -289,7 +290,6 @@ def fault_work(tables, D, n_steps, garbage_rng):
     """Fresh :class:`FaultWork` of ``tables`` (:class:`FaultTables`) for the mixer ``D`` (4, 4)
     and ``n_steps + 1`` steps; ``garbage_rng`` (a numpy Generator) draws row k, the 20
     uniforms the sensor uses at step k, only if a garbage fault is present."""
-    from .sensors import GARBAGE_DRAWS
     G = np.zeros((1, GARBAGE_DRAWS))
     if tables.garbage:
         G = garbage_rng.uniform(-1.0, 1.0, size=(n_steps + 1, GARBAGE_DRAWS))

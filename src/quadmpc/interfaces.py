@@ -28,13 +28,60 @@ __all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementB
            "SOLVE_MS", "MPC_FAILURES", "FAULT_SINCE", "ControllerStop", "SENSOR_REASONS", "sensor_fault_code",
            "motor_fault_code", "kernel_status", "sensor_fault_status", "motor_fault_status", "lost_status",
            "status_kind", "FaultResponse", "FAULT_KINDS", "fault_response", "format_since", "SENSOR_FAULT_BASE",
-           "MOTOR_FAULT_BASE", "MOTOR_REASONS"]
+           "MOTOR_FAULT_BASE", "MOTOR_REASONS", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41",
+           "DEFAULT_WEAK"]
 
 CHANNELS = ("position", "velocity", "acceleration", "attitude", "rate")
 """The measured channels of Table 6, in the order of :attr:`Measurement.valid`."""
 
 _ALL_VALID = np.ones(len(CHANNELS), dtype=bool)
 _ALL_VALID.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class ObservationNoise:
+    """Amplitudes of uniform observation errors (each field: +-amplitude per axis).
+
+    Attributes
+    ----------
+    position : float, m
+    velocity : float, m/s
+    acceleration : float, m/s^2
+    attitude : float, rad (rotation vector in the body frame)
+    rate : float, rad/s
+    """
+
+    position: float = 0.0
+    velocity: float = 0.0
+    acceleration: float = 0.0
+    attitude: float = 0.0
+    rate: float = 0.0
+
+    def __post_init__(self):
+        for k in ("position", "velocity", "acceleration", "attitude", "rate"):
+            val = getattr(self, k)
+            if not (np.isfinite(val) and val >= 0):
+                raise ValueError(f"noise {k}: must be a finite amplitude >= 0, got {val}")
+
+    @property
+    def is_zero(self):
+        return not any((self.position, self.velocity, self.acceleration, self.attitude, self.rate))
+
+    def amplitudes(self):
+        """The five amplitudes as an array, in the order of :data:`quadmpc.interfaces.CHANNELS`."""
+        return np.array([self.position, self.velocity, self.acceleration, self.attitude, self.rate],
+                        dtype=float)
+
+
+NO_NOISE = ObservationNoise()
+TABLE6 = ObservationNoise(0.05, 0.05, 0.03, 0.02, 0.01)
+"""Table 6 (Sec. 4.2.4): the world's sensors in the paper's campaigns, and the noise a
+controller's filter assumes by default."""
+SEC41 = ObservationNoise(attitude=0.1, rate=0.1)
+"""Sec. 4.1: 'observation errors with an amplitude of 0.1' on attitude and angular rate."""
+DEFAULT_WEAK = 0.8
+"""Share of its thrust a ``weak`` motor keeps when the fault names no share (the fault
+grammar's default, :mod:`quadmpc.faults`), and the share a controller's guard calls weak by default."""
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,8 @@ import numpy as np
 from numba import njit
 
 from ._nbvec import NB, copy_into, fill
-from .faults import DELAYED, GARBAGE, GARBAGE_SCALE, OFF, STUCK, fault_tables
-from .interfaces import CHANNELS, Measurement
+from .faults import DELAYED, GARBAGE, GARBAGE_DRAWS, GARBAGE_SCALE, OFF, STUCK, fault_tables
+from .interfaces import CHANNELS, NO_NOISE, SEC41, TABLE6, Measurement, ObservationNoise
 from .plant import P, Q, V, W
 from .so3 import exp_so3, exp_so3_tuple, quat_to_rot
 
@@ -32,53 +32,10 @@ __all__ = ["Measurement", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41", "Se
            "SampledTorqueNoise", "rng_streams", "measure_nb", "sensor_faults_nb", "GARBAGE_DRAWS",
            "garbage_stream", "pack_measurement"]
 
-GARBAGE_DRAWS = 4 * len(CHANNELS)
-"""Uniforms a flight with a garbage fault draws per measured step (4 per channel: NaN or
-not, then three values), from its own stream (:func:`garbage_stream`)."""
 _WIDTH = 9
 """Values per channel in the packed form (the attitude's 9; the others use 3)."""
 
 
-@dataclass(frozen=True)
-class ObservationNoise:
-    """Amplitudes of uniform observation errors (each field: +-amplitude per axis).
-
-    Attributes
-    ----------
-    position : float, m
-    velocity : float, m/s
-    acceleration : float, m/s^2
-    attitude : float, rad (rotation vector in the body frame)
-    rate : float, rad/s
-    """
-
-    position: float = 0.0
-    velocity: float = 0.0
-    acceleration: float = 0.0
-    attitude: float = 0.0
-    rate: float = 0.0
-
-    def __post_init__(self):
-        for k in ("position", "velocity", "acceleration", "attitude", "rate"):
-            val = getattr(self, k)
-            if not (np.isfinite(val) and val >= 0):
-                raise ValueError(f"noise {k}: must be a finite amplitude >= 0, got {val}")
-
-    @property
-    def is_zero(self):
-        return not any((self.position, self.velocity, self.acceleration, self.attitude, self.rate))
-
-    def amplitudes(self):
-        """The five amplitudes as an array, in the order of :data:`quadmpc.interfaces.CHANNELS`."""
-        return np.array([self.position, self.velocity, self.acceleration, self.attitude, self.rate],
-                        dtype=float)
-
-
-NO_NOISE = ObservationNoise()
-TABLE6 = ObservationNoise(0.05, 0.05, 0.03, 0.02, 0.01)
-"""Table 6 (Sec. 4.2.4)."""
-SEC41 = ObservationNoise(attitude=0.1, rate=0.1)
-"""Sec. 4.1: 'observation errors with an amplitude of 0.1' on attitude and angular rate."""
 
 
 def rng_streams(seed, n):

@@ -44,7 +44,7 @@ import numpy as np
 from numba import njit
 
 from .._nbvec import NB, cross, fill, mat_vec, pymax, pymin, vec3
-from ..sensors import TABLE6, ObservationNoise
+from ..interfaces import TABLE6, ObservationNoise
 from ..so3 import angle_log_nb, exp_so3, exp_so3_nb, log_so3
 from ..vehicle import G
 
@@ -63,8 +63,9 @@ class EstimatorSettings:
     Attributes
     ----------
     noise : ObservationNoise
-        Measurement error amplitudes (uniform half-widths, Table 6 by default): position m,
-        velocity m/s, acceleration m/s^2, attitude rad, rate rad/s.
+        The measurement error amplitudes the filter assumes (uniform half-widths): position m,
+        velocity m/s, acceleration m/s^2, attitude rad, rate rad/s. The caller gives the noise
+        of its own sensors; the default is Table 6's (:data:`quadmpc.interfaces.TABLE6`).
     accel_process : float
         Spectral density of the white error of the predicted thrust acceleration,
         (m/s^2)^2 / Hz = m^2/s^3.

@@ -40,10 +40,9 @@ from numba import njit, typeof, types
 from numba.experimental import structref
 
 from .._nbvec import NB
-from ..interfaces import (CHANNELS, FAULT_KINDS, FAULT_SINCE, KERNEL_OK, MOTOR_FAULT_BASE, SENSOR_FAULT_BASE,
-                          ControllerStop, FaultResponse, Measurement, MeasurementBuffers, kernel_status,
+from ..interfaces import (CHANNELS, DEFAULT_WEAK, FAULT_KINDS, FAULT_SINCE, KERNEL_OK, MOTOR_FAULT_BASE,
+                          SENSOR_FAULT_BASE, ControllerStop, FaultResponse, Measurement, MeasurementBuffers, kernel_status,
                           measurement_buffers)
-from ..faults import DEFAULT_WEAK
 from ..so3 import exp_so3_nb
 from ..vehicle import G
 
@@ -92,6 +91,10 @@ class GuardSettings:
         ``motor_fit`` of the residual's square (cosine^2), with the motor predicted at
         ``motor_min_share`` of its hover thrust or more, for ``motor_confirm`` seconds; the
         status calls the motor "off" from ``motor_off_share`` missing, "weak" below.
+    weak_share : float
+        The share of its thrust the motor faults this controller is described against keep
+        (:attr:`fault_responses`: a motor that keeps it is "weak"); by default the fault
+        grammar's :data:`~quadmpc.interfaces.DEFAULT_WEAK`.
     """
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
@@ -105,6 +108,7 @@ class GuardSettings:
     motor_fit: float = 0.8
     motor_min_share: float = 0.25
     motor_confirm: float = 0.1
+    weak_share: float = DEFAULT_WEAK
 
     def __post_init__(self):
         for name in ("gate", "gate_rate", "max_predict", "uses"):
@@ -115,6 +119,8 @@ class GuardSettings:
             for x in getattr(self, name):
                 if not (x > lo) or math.isnan(x):
                     raise ValueError(f"guard {name}: must be {'> 0' if lo == 0 else '>= 0'}, got {getattr(self, name)!r}")
+        if not 0.0 < self.weak_share < 1.0:
+            raise ValueError(f"guard weak_share: must be a share of thrust between 0 and 1, got {self.weak_share!r}")
 
 
 class GuardParams(NamedTuple):
@@ -226,7 +232,7 @@ def guard_responses(settings):
         else:
             out[(c, k)] = FaultResponse("predict", _INF, f"rejected ({seen}), predicted by {how[i]}; not used "
                                         "after the first step, so never a reason to stop")
-    if settings.motor_gain > 0 and settings.motor_stop_share < 1.0 - DEFAULT_WEAK:
+    if settings.motor_gain > 0 and settings.motor_stop_share < 1.0 - settings.weak_share:
         out[("motor", "weak")] = FaultResponse(
             "stop", 0.25, f"the torque residual points at the motor ({settings.motor_stop_share:.0%} or more of it "
             "missing): stops with 'motor fault: motorN weak since T s' (its attitude law has no integral action or "

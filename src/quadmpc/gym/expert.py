@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from ..control.registry import controller_spec, make_controller
-from ..sim.loop import SimConfig, plan_every
+from ..sim.loop import SimConfig
+from ..sim.schedule import plan_every
 from ..so3 import log_so3
 
 __all__ = ["ExpertPolicy", "CTBR_ATTITUDE_GAIN"]

@@ -62,7 +62,7 @@ from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
 from . import log as L
 from .log import LOG_COLUMNS, FlightLog, FlightResult
-from .loop import plan_every
+from .schedule import plan_every
 
 __all__ = ["simulate_compiled"]
 

@@ -25,6 +25,7 @@ from ..sensors import NO_NOISE, Sensor, garbage_stream, rng_streams
 from ..so3 import quat_to_rot, rot_to_euler_zxy
 from . import log as L
 from .log import LOG_COLUMNS, FlightLog, FlightResult
+from .schedule import plan_every
 
 __all__ = ["SimConfig", "simulate", "check_state", "plan_every", "start_state", "compiled_step_of"]
 
@@ -78,23 +79,6 @@ class SimConfig:
     def envelope_m(self):
         """The envelope's radius, m (inf without one)."""
         return float("inf") if self.envelope is None else float(self.envelope)
-
-
-def plan_every(controller, cfg):
-    """Attitude steps between two ``plan`` calls (0: the controller has no slow part);
-    checks the controller's rates against the loop's."""
-    dt = getattr(controller, "dt", cfg.dt_attitude)
-    if abs(dt - cfg.dt_attitude) > 1e-12 * cfg.dt_attitude:
-        raise ValueError(f"controller {getattr(controller, 'name', '')!r} was built for an attitude step of "
-                         f"{dt:g} s, the loop steps {cfg.dt_attitude:g} s (pass dt_attitude to make_controller)")
-    period = getattr(controller, "plan_period", None)
-    if period is None:
-        return 0
-    ratio = period / cfg.dt_attitude
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ValueError(f"controller {getattr(controller, 'name', '')!r}: its plan period {period:g} s is not a "
-                         f"whole multiple of the attitude step {cfg.dt_attitude:g} s")
-    return int(round(ratio))
 
 
 def compiled_step_of(controller):
@@ -180,9 +164,9 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     ----------
     vehicle : Vehicle
         The true vehicle (the controller may hold a different, nominal one).
-    controller : Controller or str
-        A controller (:class:`~quadmpc.interfaces.Controller`), or a registry name
-        (:data:`~quadmpc.control.registry.CONTROLLER_NAMES`), built for ``vehicle``.
+    controller : Controller
+        A controller object (:class:`~quadmpc.interfaces.Controller`); the loop knows no
+        controller by name (``quadmpc.simulate``, the front door, also takes a registry name).
     reference : a position reference (``sample(t).p``) or an attitude reference
     x0 : (17,) initial state (see :mod:`quadmpc.plant`); default at rest, level, motors at
         hover speed, on the reference's first point
@@ -203,8 +187,8 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
         Never raises for a flight that goes wrong: the status says what happened.
     """
     if isinstance(controller, str):
-        from ..control.registry import make_controller
-        controller = make_controller(controller, vehicle)
+        raise TypeError(f"quadmpc.sim.simulate takes a controller object, not the name {controller!r}: build it with "
+                        "quadmpc.make_controller(name, vehicle), or call quadmpc.simulate, which takes a name")
     if config is None or config.t_final is None:
         duration = float(getattr(reference, "duration", np.inf))
         if not np.isfinite(duration) or duration <= 0.0:
