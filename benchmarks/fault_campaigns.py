@@ -23,13 +23,13 @@ about 20 minutes with 50 flights on one worker of this machine.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 from quadmpc.campaign import run_campaign
 from quadmpc.interfaces import FAULT_KINDS
+from quadmpc.jsonout import dumps
 
 SENSOR_WINDOW = "@8-8.5"
 """A sensor fault of 0.5 s at 8 s (inside the aggressive trajectory's fast second half)."""
@@ -49,7 +49,7 @@ def _name(spec):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     ap.add_argument("--runs", type=int, default=50)
     ap.add_argument("--controller", nargs="+", default=["proposed", "robust"])
     ap.add_argument("--scenario", default="aggressive")
@@ -87,7 +87,8 @@ def main(argv=None):
                 late = s["mse"][args.window]["p99"]
                 row[c] = {"success_rate": s["success_rate"], "flights": s["flights"], "failures": s["failures"],
                           "late_window": args.window,
-                          "late_p99_worst_axis": None if late is None else max(v for v in late if v is not None)}
+                          "late_p99_worst_axis": None if late is None else
+                          max((v for v in late if v is not None), default=None)}
             rows.append(row)
             print(_format(row, args.controller), flush=True)
     finally:
@@ -95,7 +96,7 @@ def main(argv=None):
             cluster.close()
     print(f"wall {time.perf_counter() - t0:.0f} s, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        Path(args.json).write_text(dumps(rows, indent=1))
     return 0
 
 

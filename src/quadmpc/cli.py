@@ -6,7 +6,6 @@ with one line on stderr naming the problem and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -14,6 +13,7 @@ from pathlib import Path
 # imports neither (docs/design.md "Packaging and imports").
 
 from .extras import MissingExtraError
+from .jsonout import dumps
 
 __all__ = ["main"]
 
@@ -23,8 +23,48 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    """Errors as UsageError; options only by their full names (an abbreviation such as
+    ``--wind`` is an unknown option, not ``--windows``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):
         raise UsageError(message)
+
+    def parse_args(self, args=None, namespace=None):
+        argv = list(sys.argv[1:] if args is None else args)
+        try:
+            ns, extra = self.parse_known_args(argv, namespace)
+        except UsageError:
+            unknown = self._unknown_option(argv)   # name it, not what its absence left unparsed
+            if unknown:
+                raise UsageError(unknown) from None
+            raise
+        if extra:
+            raise UsageError(self._unknown_option(argv) or f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+    def _unknown_option(self, argv):
+        """The error naming the first ``--option`` of ``argv`` that neither this parser nor the
+        subcommand it names knows, or None."""
+        parser, command = self, self.prog
+        subcommands = {}
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                subcommands = action.choices
+        for token in argv:
+            if token == "--":
+                break
+            if parser is self and token in subcommands:
+                parser, command = subcommands[token], f"{self.prog} {token}"
+                continue
+            if token.startswith("--"):
+                name = token.split("=", 1)[0]
+                if not any(name in a.option_strings for a in parser._actions):
+                    return f"unknown option '{name}' of '{command}' (see '{command} --help')"
+        return None
 
 
 def _progress(quiet, text):
@@ -90,21 +130,39 @@ def _controllers(arg, scenario):
 
 
 def _result_json(r):
-    return {"status": r.status,
-            "mse": {k: [float(x) for x in v] for k, v in r.mse.items()},
-            "rmse": [float(x) for x in r.rmse], "max_error": [float(x) for x in r.max_error],
-            "mpc_solve_ms": None if r.mpc_solve_ms is None else
-            {"median": r.mpc_solve_ms[0], "p99": r.mpc_solve_ms[1]}}
+    """One controller's entry of ``run --json``: null where there is no number, and the
+    reason in ``null_reasons`` (field name -> why)."""
+    import numpy as np
+
+    from .metrics import EMPTY_WINDOW_REASON, NO_SAMPLE_REASON
+    out = {"status": r.status, "mse": dict(r.mse), "rmse": r.rmse, "max_error": r.max_error,
+           "mpc_solve_ms": None if r.mpc_solve_ms is None else
+           {"median": r.mpc_solve_ms[0], "p99": r.mpc_solve_ms[1]}}
+    reasons = {}
+    if any(v is None for v in r.mse.values()):
+        reasons["mse"] = EMPTY_WINDOW_REASON
+    for key in ("rmse", "max_error"):
+        if not np.all(np.isfinite(out[key])):
+            reasons[key] = NO_SAMPLE_REASON if r.log is not None and len(r.log) == 0 else r.status
+    if reasons:
+        out["null_reasons"] = reasons
+    return out
 
 
 def _table(results, windows):
+    """The MSE table of ``quadmpc run``; ``-`` where a window has no MSE, with a footnote."""
+    from .metrics import EMPTY_WINDOW_NOTE
     lines = [f"{'controller':<16} " + " ".join(f"{w:>34}" for w in windows)]
+    empty = False
     for r in results:
         cells = []
         for w in windows:
             v = r.mse.get(w)
+            empty |= w in r.mse and v is None
             cells.append(f"{'[' + ', '.join(f'{x:.3g}' for x in v) + ']':>34}" if v is not None else f"{'-':>34}")
         lines.append(f"{r.controller:<16} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
+    if empty:
+        lines.append(EMPTY_WINDOW_NOTE)
     return "\n".join(lines)
 
 
@@ -208,8 +266,8 @@ def cmd_run(args):
         _animate(sc, results, vehicle, out, args.quiet or args.json)
     labels = [format_window(w) for w in (windows or sc.windows)]
     if args.json:
-        print(json.dumps({"scenario": sc.name, "seed": args.seed,
-                          "controllers": {r.controller: _result_json(r) for r in results}}))
+        print(dumps({"scenario": sc.name, "seed": args.seed,
+                     "controllers": {r.controller: _result_json(r) for r in results}}))
     else:
         print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels))
@@ -294,7 +352,7 @@ def cmd_bench(args):
     say = lambda s: _progress(args.quiet or args.json, s)  # noqa: E731
     result = (run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
               run_bench(quick=args.quick, progress=say))
-    print(json.dumps(result) if args.json else format_bench(result))
+    print(dumps(result) if args.json else format_bench(result))
     return 0
 
 
@@ -337,7 +395,7 @@ def cmd_campaign(args):
                           log=note, quiet=quiet, vehicle=vehicle, faults=faults, envelope=envelope,
                           warn=lambda text: print(f"quadmpc: {text}", file=sys.stderr, flush=True))
     if args.json:
-        print(json.dumps(result.to_json()))
+        print(dumps(result.to_json()))
     else:
         print(format_summary(result))
     if result.n_lost:

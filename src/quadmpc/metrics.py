@@ -5,7 +5,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["window_mse", "parse_windows", "format_window", "TrackingMetrics", "tracking_metrics"]
+__all__ = ["window_mse", "parse_windows", "format_window", "TrackingMetrics", "tracking_metrics",
+           "MIN_WINDOW_SAMPLES", "EMPTY_WINDOW_REASON", "NO_SAMPLE_REASON", "EMPTY_WINDOW_NOTE"]
+
+MIN_WINDOW_SAMPLES = 2
+"""A window's MSE needs at least this many samples of the flight inside it (docs/design.md
+"Windows without data"): one sample is one instant, the start state or the edge a window
+shares with the previous one, not a mean over the window."""
+
+EMPTY_WINDOW_REASON = "the flight flew fewer than two samples of this window"
+"""Why a window has no MSE (None in Python, ``null`` in JSON, ``-`` in tables)."""
+
+EMPTY_WINDOW_NOTE = f"- : {EMPTY_WINDOW_REASON}"
+"""The footnote of a table that shows ``-`` for a window without MSE."""
+
+NO_SAMPLE_REASON = "the flight flew no sample"
+"""Why a flight's RMSE and max error are not numbers (NaN in Python, ``null`` in JSON)."""
 
 
 def parse_windows(text):
@@ -31,11 +46,12 @@ def format_window(w):
 
 
 def window_mse(t, err, t0, t1):
-    """Per-axis mean of ``err**2`` over samples with ``t0 <= t <= t1`` (m^2)."""
+    """Per-axis mean of ``err**2`` over samples with ``t0 <= t <= t1`` (m^2), or None when
+    fewer than :data:`MIN_WINDOW_SAMPLES` samples lie in the window (the flight did not fly it)."""
     t = np.asarray(t)
     sel = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
-    if not np.any(sel):
-        return np.full(np.shape(err)[1], np.nan)
+    if np.count_nonzero(sel) < MIN_WINDOW_SAMPLES:
+        return None
     return np.mean(np.asarray(err)[sel] ** 2, axis=0)
 
 
@@ -45,9 +61,10 @@ class TrackingMetrics:
 
     Attributes
     ----------
-    mse : dict window-label -> (3,) m^2
-    rmse : (3,) m, over the whole flight
-    max_error : (3,) m, over the whole flight
+    mse : dict window-label -> (3,) m^2, or None where the flight flew fewer than
+        :data:`MIN_WINDOW_SAMPLES` samples of the window
+    rmse : (3,) m, over the whole flight (NaN without a sample)
+    max_error : (3,) m, over the whole flight (NaN without a sample)
     """
 
     mse: dict
@@ -57,6 +74,9 @@ class TrackingMetrics:
 
 def tracking_metrics(t, p, p_ref, windows):
     """MSE over each window, RMSE and max |error| over all samples, per axis [x, y, z]."""
-    err = np.asarray(p) - np.asarray(p_ref)
+    err = np.asarray(p, dtype=float) - np.asarray(p_ref, dtype=float)
     mse = {format_window(w): window_mse(t, err, *w) for w in windows}
+    if len(err) == 0:           # lost at t = 0: no sample
+        nan = np.full(err.shape[1] if err.ndim == 2 else 3, np.nan)
+        return TrackingMetrics(mse, nan, nan.copy())
     return TrackingMetrics(mse, np.sqrt(np.mean(err ** 2, axis=0)), np.max(np.abs(err), axis=0))

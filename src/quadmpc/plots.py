@@ -26,7 +26,8 @@ def _series(ax, t, ys, labels, style="-", color=None, lw=1.2):
 
 def trajectory_figure(scenario, results):
     """(a) 3D path of every controller against the waypoints; (b)-(f) position, velocity,
-    acceleration, attitude and body rates of ``proposed``, actual against desired.
+    acceleration, attitude and body rates of ``proposed``, actual against desired (each
+    panel's title names the controller of its "actual" lines).
 
     Parameters
     ----------
@@ -67,8 +68,7 @@ def trajectory_figure(scenario, results):
         for y, d, lab, c in zip(act.T, des.T, labels, ("tab:blue", "tab:orange", "tab:green")):
             ax.plot(t, d, "-", color=c, lw=3.0, alpha=0.35, label=f"{lab} desired")
             ax.plot(t, y, "--", color=c, lw=1.1, label=f"{lab} actual")
-        ax.text(0.01, 0.02, f"actual: {main.controller}", transform=ax.transAxes, fontsize=7)
-        ax.set_title(title)
+        ax.set_title(f"{title}; actual: {main.controller}")   # above the axes: no legend covers it
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=2)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .metrics import EMPTY_WINDOW_REASON
 from .scenarios import SCENARIOS, run_scenario
 
 __all__ = ["reproduce", "report_controllers", "FLOOR_OF"]
@@ -33,8 +34,9 @@ def cells_above_paper(sc, result):
     paper = sc.paper.get("proposed", {})
     out = []
     for w, pv in paper.items():
+        v = result.mse.get(w) if result.status == "ok" else None
         for i, p in enumerate(pv):
-            o = result.mse[w][i] if result.status == "ok" else np.inf
+            o = np.inf if v is None else v[i]
             if not (o <= p or (p == 0 and o <= 1e-6)):
                 out.append(f"{w} s {'xyz'[i]}")
     return out
@@ -160,6 +162,8 @@ def _ranking(sc, ours, floors):
         r, p = ours["mpc-pid"], ours["proposed"]
         if r.status != "ok":
             lines.append(f"- mpc-pid on the loop fails, as the paper reports: {r.status}.")
+        elif p.status != "ok":
+            lines.append(f"- mpc-pid flies the loop, proposed does not ({p.status}): the paper reports the opposite.")
         else:
             ratio = _total(r.mse.get("4-8")) / _total(p.mse.get("4-8"))
             verdict = ("mpc-pid is clearly worse, as the paper describes" if ratio > 2.0 else
@@ -220,6 +224,8 @@ def reproduce(out, progress=None, seed=0):
         for ctrl, f in floors.items():
             lines.append(f"| {ctrl} | plan-only floor | " + " | ".join(_fmt(f.mse.get(w)) for w in labels) + " |")
         lines.append("")
+        if any(w in r.mse and r.mse[w] is None for r in (*ours.values(), *floors.values()) for w in labels):
+            lines += [f"`-`: {EMPTY_WINDOW_REASON}.", ""]
         if "proposed-tuned" in ours and "proposed-tuned" in floors and sc.noise.is_zero and sc.force is None:
             t_, f_ = ours["proposed-tuned"], floors["proposed-tuned"]
             w2 = labels[1]

@@ -293,7 +293,8 @@ def gains_toml(results, budget, seed, t_final, command):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m quadmpc.tuning", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m quadmpc.tuning", description=__doc__.split("\n")[0],
+                                 allow_abbrev=False)
     ap.add_argument("--budget", type=int, default=80, help="closed-loop evaluations per baseline")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--t-final", type=float, default=TUNING_T_FINAL, help="tuning flight, s")

@@ -193,15 +193,37 @@ class CampaignResult:
         return 60.0 * self.computed / self.compute_s if self.computed and self.compute_s > 0 else None
 
     def to_json(self):
-        return {"scenario": self.scenario, "runs": self.runs,
-                "controllers": self.summary,
-                "throughput_flights_per_min": self.throughput_flights_per_min,
-                "workers": self.workers, "computed": self.computed, "mse_units": self.units,
-                "compute_s": self.compute_s, "warmup_s": self.warmup_s, "wall_s": self.wall_s,
-                "faults": list(self.faults), "envelope": self.envelope, "warnings": list(self.warnings),
-                "n_lost": self.n_lost,
-                "lost": [{"controller": c, "seed": s, "reason": why} for c, s, why in self.lost],
-                "store": str(self.store), "plots": {k: str(v) for k, v in self.plots.items()}}
+        """The result as JSON values (``quadmpc campaign --json``): null where there is no
+        number, with the reason in ``null_reasons`` (field name -> why)."""
+        controllers = {}
+        for c, s in self.summary.items():
+            s = dict(s)
+            if _has_null_mse(s):
+                s["null_reasons"] = {"mse": NO_MSE_REASON}
+            controllers[c] = s
+        out = {"scenario": self.scenario, "runs": self.runs,
+               "controllers": controllers,
+               "throughput_flights_per_min": self.throughput_flights_per_min,
+               "workers": self.workers, "computed": self.computed, "mse_units": self.units,
+               "compute_s": self.compute_s, "warmup_s": self.warmup_s, "wall_s": self.wall_s,
+               "faults": list(self.faults), "envelope": self.envelope, "warnings": list(self.warnings),
+               "n_lost": self.n_lost,
+               "lost": [{"controller": c, "seed": s, "reason": why} for c, s, why in self.lost],
+               "store": str(self.store), "plots": {k: str(v) for k, v in self.plots.items()}}
+        if self.throughput_flights_per_min is None:
+            out["null_reasons"] = {"throughput_flights_per_min": NOTHING_FLOWN}
+        return out
+
+
+NO_MSE_REASON = ("no successful flight flew two samples or more of this window "
+                 "(the percentiles are over the successful flights)")
+"""Why a campaign's MSE percentile is None (``-`` in the summary, ``null`` in JSON)."""
+NOTHING_FLOWN = "nothing to fly: every flight was already in the store"
+
+
+def _has_null_mse(summary):
+    """Whether a controller's summary has an MSE percentile (or an axis of one) without a value."""
+    return any(p is None or any(v is None for v in p) for m in summary["mse"].values() for p in m.values())
 
 
 def _check_count(name, value):
@@ -651,7 +673,9 @@ def format_summary(result):
                      f"({result.computed} flights in {format_duration(result.compute_s)}, after a warm-up of "
                      f"{result.warmup_s:.1f} s)")
     else:
-        lines.append("nothing to fly: every flight was already in the store")
+        lines.append(NOTHING_FLOWN)
+    if any(_has_null_mse(s) for s in result.summary.values()):
+        lines.append(f"- : {NO_MSE_REASON}")
     if result.n_lost:
         lines.append(f"{result.n_lost} flights could not be run; run the same command again to retry them")
     for p in result.plots.values():

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..interfaces import status_kind
+from ..jsonout import dumps, plain
 from .draws import AXES, DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, NOISE_FIELDS, as_scenario
 
 __all__ = ["CampaignStore", "campaign_config", "row_columns", "mse_column", "WALL_CLOCK_FIELDS"]
@@ -68,9 +69,9 @@ def result_fields(r, dt_attitude):
     """The row columns of a flight's :class:`~quadmpc.scenarios.RunResult` (status, MSE, errors,
     saturation time with attitude step ``dt_attitude`` s, MPC failures and solve times)."""
     row = {"status": r.status, "success": int(r.status == "ok")}
-    for lab, v in r.mse.items():
+    for lab, v in r.mse.items():       # NULL: the flight flew fewer than two samples of the window
         for i, a in enumerate(AXES):
-            row[mse_column(lab, a)] = finite_or_none(v[i])
+            row[mse_column(lab, a)] = None if v is None else finite_or_none(v[i])
     for i, a in enumerate(AXES):
         row[f"max_error_{a}"] = finite_or_none(r.max_error[i])
         row[f"rmse_{a}"] = finite_or_none(r.rmse[i])
@@ -98,7 +99,7 @@ def _jsonable(x):
     if isinstance(x, (int, np.integer)):
         return int(x)
     if isinstance(x, (float, np.floating)):
-        return float(x)
+        return finite_or_none(x)        # JSON has no NaN or infinity
     if x is None or isinstance(x, str):
         return x
     if isinstance(x, type) or callable(x):
@@ -143,7 +144,7 @@ def campaign_config(scenario, settings=DEFAULT_DRAW, vehicle=None, faults=(), en
     return {
         "schema": 2,
         "faults": [str(f) for f in parse_faults(faults)],
-        "envelope": None if envelope is None else float(envelope),
+        "envelope": None if envelope is None else finite_or_none(envelope),   # inf: no tube, as None
         "draw_version": DRAW_VERSION,
         "draw_salt": DRAW_SALT,
         "draw": _jsonable(asdict(settings)),
@@ -198,11 +199,12 @@ class CampaignStore:
                 stored = dict(self._db.execute("SELECT key, value FROM campaign_config"))
                 if not stored:
                     self._db.executemany("INSERT INTO campaign_config VALUES (?, ?)",
-                                         [(k, json.dumps(v, sort_keys=True)) for k, v in config.items()])
+                                         [(k, dumps(v, sort_keys=True)) for k, v in config.items()])
         except sqlite3.DatabaseError as e:
             raise ValueError(f"campaign store '{self.path}' cannot be used ({e})") from None
         if stored:
-            self._check(config, {k: json.loads(v) for k, v in stored.items()})
+            # a store written before its configuration was strict JSON may hold NaN or Infinity
+            self._check(config, {k: plain(json.loads(v)) for k, v in stored.items()})
         self.config = config
         self._db.execute("PRAGMA temp_store=FILE")   # sorts of the summary spill to disk, not to memory
         self._db.create_function("status_kind", 1, status_kind, deterministic=True)
@@ -217,7 +219,7 @@ class CampaignStore:
     def _check(self, config, stored):
         diff = [k for k in sorted(set(config) | set(stored)) if config.get(k) != stored.get(k)]
         if diff:
-            parts = [f"{k} {json.dumps(stored.get(k))} in the store, {json.dumps(config.get(k))} now" for k in diff[:3]]
+            parts = [f"{k} {dumps(stored.get(k))} in the store, {dumps(config.get(k))} now" for k in diff[:3]]
             more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
             self.close()
             raise ValueError(f"campaign store '{self.path}' holds a different campaign: " + "; ".join(parts)
