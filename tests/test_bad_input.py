@@ -54,7 +54,7 @@ def test_bad_vehicle_toml(tmp_path, capsys, toml, words):
     (["run", "nowhere"], ("unknown scenario 'nowhere'",)),
     (["run", "aggressive", "--controller", "lqr"], ("unknown controller 'lqr'",)),
     (["run", "aggressive", "--seed", "x"], ("--seed",)),
-    (["reproduce", "--frobnicate"], ("unrecognized arguments",)),
+    (["reproduce", "--frobnicate"], ("unknown option '--frobnicate'",)),
     (["campaign", "aggressive", "--runs", "0"], ("runs", ">= 1")),
     (["campaign", "aggressive", "--runs", "-3"], ("runs", ">= 1")),
 ])

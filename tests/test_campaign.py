@@ -303,6 +303,36 @@ def test_cli_json_is_one_object(cluster, tmp_path, capsys):
     assert (tmp_path / "mse_distribution.png").exists() and (tmp_path / "success_vs_force.png").exists()
 
 
+def _strict_json(text):
+    """JSON as strict parsers read it: NaN, Infinity and -Infinity are errors."""
+    return json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+
+
+def test_cli_summary_of_flights_lost_at_5_ms_is_strict_json_with_the_reason_of_its_nulls(cluster, tmp_path, capsys):
+    """Eq. (46) with a 1 mm envelope: every flight is lost at 0.005 s (one sample), no window
+    has an MSE; --json gives null and the reason, the text summary '-' and the reason once."""
+    from quadmpc.campaign.engine import NO_MSE_REASON, NOTHING_FLOWN
+    cluster.wait_for_workers(2, timeout=120)
+    argv = ["campaign", "lemniscate", "--runs", "2", "--scheduler", cluster.scheduler_address,
+            "--out", str(tmp_path), "--envelope", "1e-3", "--quiet"]
+    assert main(argv + ["--json"]) == 0
+    obj = _strict_json(capsys.readouterr().out)
+    c = obj["controllers"]["proposed"]
+    assert c["flights"] == 2 and c["ok"] == 0 and c["failures"] == {"lost": 2}
+    assert set(c["mse"]) == {"0-6", "6-12", "0-12"}
+    assert all(c["mse"][w][p] is None for w in c["mse"] for p in ("p50", "p90", "p99"))
+    assert c["null_reasons"] == {"mse": NO_MSE_REASON}
+    rows = _table(tmp_path / "campaign.sqlite")
+    assert all(r["status"].startswith("lost at t=0.005 s") for r in rows)
+    assert all(r[k] is None for r in rows for k in r if k.startswith("mse_"))        # NULL in the store
+    assert main(argv) == 0                       # again: every flight is in the store
+    out = capsys.readouterr().out
+    assert out.count(NO_MSE_REASON) == 1 and "nan" not in out.lower()
+    assert main(argv + ["--json"]) == 0
+    obj = _strict_json(capsys.readouterr().out)
+    assert obj["throughput_flights_per_min"] is None and obj["null_reasons"] == {"throughput_flights_per_min": NOTHING_FLOWN}
+
+
 @pytest.mark.parametrize("argv, words", [
     (["campaign", "nope", "--runs", "2"], "unknown scenario 'nope'"),
     (["campaign", SC, "--runs", "2", "--controller", "proposed", "bogus"], "unknown controller 'bogus'"),

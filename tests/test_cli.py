@@ -33,7 +33,8 @@ def test_run_plan_only_json_shape(capsys):
     (["run", "nope"], "unknown scenario 'nope'"),
     (["run", "aggressive", "--controller", "bogus"], "unknown controller 'bogus'"),
     (["run", "aggressive", "--windows", "9-3"], "window '9-3'"),
-    (["run", "aggressive", "--bogus-option"], "unrecognized arguments"),
+    (["run", "aggressive", "--bogus-option"], "unknown option '--bogus-option'"),
+    (["run", "aggressive", "extra"], "unrecognized arguments: extra"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, argv, word):
@@ -109,3 +110,66 @@ def test_run_baseline_json_shape(capsys):
     c = obj["controllers"]["pid-ff"]
     assert c["status"] == "ok" and set(c) == {"status", "mse", "rmse", "max_error", "mpc_solve_ms"}
     assert c["mpc_solve_ms"] is None   # no MPC in pid-ff
+
+
+def _subcommands():
+    """(name, parser) of every subcommand of the CLI, read from the parser itself."""
+    import argparse
+    from quadmpc.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return parser, sorted(sub.choices.items())
+
+
+def _required(parser):
+    """Placeholder values of a parser's required arguments (they parse; nothing runs)."""
+    out = []
+    for a in parser._actions:
+        if not a.option_strings and a.nargs is None:
+            out.append(str(a.choices[0]) if a.choices else "1")
+        elif a.option_strings and a.required:
+            out += [a.option_strings[-1], "1"]
+    return out
+
+
+def test_every_subcommand_is_covered():
+    _, subs = _subcommands()
+    assert {"scenarios", "vehicles", "run", "reproduce", "bench", "campaign"} <= {n for n, _ in subs}
+
+
+@pytest.mark.parametrize("name", [n for n, _ in _subcommands()[1]])
+def test_abbreviated_options_are_unknown_options(name):
+    """Every long option of every subcommand, shortened by one letter, is refused and named,
+    not taken for the option it abbreviates (--wind is not --windows)."""
+    from quadmpc.cli import UsageError
+    parser, subs = _subcommands()
+    sub = dict(subs)[name]
+    known = {s for a in sub._actions for s in a.option_strings}
+    options = sorted(s for s in known if s.startswith("--"))
+    assert "--help" in options
+    for option in options:
+        short = option[:-1]
+        if short in known or len(short) < 3:
+            continue
+        with pytest.raises(UsageError, match=f"unknown option '{short}' of 'quadmpc {name}'"):
+            parser.parse_args([name, *_required(sub), short])
+
+
+@pytest.mark.parametrize("name", [n for n, _ in _subcommands()[1]])
+def test_an_unknown_option_is_one_line_exit_2(capsys, name):
+    sub = dict(_subcommands()[1])[name]
+    assert main([name, *_required(sub), "--hel"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"quadmpc: error: unknown option '--hel' of 'quadmpc {name}' (see 'quadmpc {name} --help')\n"
+
+
+@pytest.mark.parametrize("argv, option, command", [
+    (["run", "aggressive", "--wind", "2,1,0"], "--wind", "quadmpc run"),
+    (["run", "--wind=2,1,0", "aggressive"], "--wind", "quadmpc run"),
+    (["campaign", "aggressive", "--run", "3"], "--run", "quadmpc campaign"),   # named before the missing --runs
+    (["--hel"], "--hel", "quadmpc"),
+])
+def test_unknown_option_is_named(capsys, argv, option, command):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"unknown option '{option}' of '{command}'" in err and err.count("\n") == 1

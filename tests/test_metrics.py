@@ -24,3 +24,22 @@ def test_sine_error_mse_is_half_amplitude_squared():
 def test_bad_windows_name_the_window(bad):
     with pytest.raises(ValueError, match="window"):
         parse_windows(bad)
+
+
+def test_a_window_needs_two_samples_of_the_flight():
+    """A window holding fewer than two samples has no MSE (None); with two it is their mean."""
+    t = np.array([0.0, 0.005, 0.010])
+    err = np.array([[1.0, 2.0, 3.0], [3.0, 0.0, 1.0], [5.0, 5.0, 5.0]])
+    assert window_mse(t[:1], err[:1], 0.0, 1.0) is None            # lost at 0.005 s: one sample
+    assert window_mse(t, err, 1.0, 2.0) is None                     # not reached
+    assert window_mse(t, err, 0.010, 1.0) is None                   # only the sample at its start
+    np.testing.assert_array_equal(window_mse(t, err, 0.0, 0.005), [5.0, 2.0, 5.0])   # (1+9)/2, (4+0)/2, (9+1)/2
+    m = tracking_metrics(t[:1], err[:1], np.zeros((1, 3)), parse_windows("0-1,1-2"))
+    assert m.mse == {"0-1": None, "1-2": None}
+    np.testing.assert_array_equal(m.rmse, [1.0, 2.0, 3.0])
+
+
+def test_a_flight_without_samples_has_nan_errors_and_no_window_mse():
+    m = tracking_metrics(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), parse_windows("0-1"))
+    assert m.mse == {"0-1": None}
+    assert np.isnan(m.rmse).all() and np.isnan(m.max_error).all() and m.rmse.shape == (3,)

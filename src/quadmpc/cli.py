@@ -256,7 +256,7 @@ def cmd_run(args):
         progress(f"flying {name} on {sc.name}")
         results.append(_run_one(sc, name, args, vehicle, windows, out, config, faults))
     if out is not None and not args.plan_only:
-        flown = {r.controller: r for r in results if r.log is not None}
+        flown = {r.controller: r for r in results if r.log is not None and len(r.log)}
         if flown:
             _use_agg()
             from .plots import attitude_figure, trajectory_figure
