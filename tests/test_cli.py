@@ -166,7 +166,7 @@ def test_an_unknown_option_is_one_line_exit_2(capsys, name):
 @pytest.mark.parametrize("argv, option, command", [
     (["run", "aggressive", "--wind", "2,1,0"], "--wind", "quadmpc run"),
     (["run", "--wind=2,1,0", "aggressive"], "--wind", "quadmpc run"),
-    (["campaign", "aggressive", "--run", "3"], "--run", "quadmpc campaign"),   # named before the missing --runs
+    (["campaign", "nope", "--run", "3"], "--run", "quadmpc campaign"),   # named before the missing --runs
     (["--hel"], "--hel", "quadmpc"),
 ])
 def test_unknown_option_is_named(capsys, argv, option, command):
