@@ -330,7 +330,8 @@ def test_cli_summary_of_flights_lost_at_5_ms_is_strict_json_with_the_reason_of_i
     assert out.count(NO_MSE_REASON) == 1 and "nan" not in out.lower()
     assert main(argv + ["--json"]) == 0
     obj = _strict_json(capsys.readouterr().out)
-    assert obj["throughput_flights_per_min"] is None and obj["null_reasons"] == {"throughput_flights_per_min": NOTHING_FLOWN}
+    assert obj["throughput_flights_per_min"] is None
+    assert obj["null_reasons"] == {"throughput_flights_per_min": NOTHING_FLOWN}
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -91,7 +91,8 @@ def test_reproduce_report_shows_windows_without_samples_as_dashes(tmp_path, monk
     monkeypatch.setattr(report, "SCENARIOS", {sc.name: sc})
     monkeypatch.setattr(report, "run_scenario", lambda s, ctrl, seed=0, plan_only=False: replace(lost, controller=ctrl))
     text = report.reproduce(tmp_path).read_text()
-    rows = [line for line in text.splitlines() if line.startswith("| ") and ("| quadmpc" in line or "| plan-only" in line)]
+    rows = [line for line in text.splitlines()
+            if line.startswith("| ") and ("| quadmpc" in line or "| plan-only" in line)]
     assert len(rows) == 7, rows          # proposed, pid-ff, mpc-pid, proposed-tuned, robust; 2 floors
     assert all(line.split(" | ")[-3:] == ["-", "-", "- |"] for line in rows), rows
     assert text.count(EMPTY_WINDOW_REASON) == 1
@@ -123,8 +124,9 @@ def test_store_configuration_is_strict_json_and_reopens(tmp_path):
         for value in stored.values():
             strict(value)
         assert strict(stored["envelope"]) is None
-        db.execute("UPDATE campaign_config SET value = 'Infinity' WHERE key = 'envelope'")   # a store written
-        db.commit()                                                                            # before: still its campaign
+        # a store written before its configuration was strict JSON is still the same campaign
+        db.execute("UPDATE campaign_config SET value = 'Infinity' WHERE key = 'envelope'")
+        db.commit()
     finally:
         db.close()
     with CampaignStore(tmp_path, campaign_config("lemniscate", envelope=math.inf)):
