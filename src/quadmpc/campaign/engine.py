@@ -14,6 +14,7 @@ in Dask worker processes: everything they need is importable at module level.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import os
 import socket
@@ -27,6 +28,7 @@ import numpy as np
 
 from .draws import AXES, as_scenario, draw_flight
 from .progress import format_duration
+from .scheduler import client_logs_at, lost as scheduler_lost
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
 
 __all__ = ["fly", "fly_batch", "null_flight", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
@@ -219,8 +221,6 @@ def _default_workers():
 
 def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout, quiet):
     """(client, cluster or None, number of workers)."""
-    import logging
-
     try:
         import dask
         from dask.distributed import Client, LocalCluster
@@ -228,11 +228,8 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
         from ..extras import MissingExtraError
         raise MissingExtraError("campaigns", "dask[distributed]", "campaign") from None
     if scheduler:
-        try:
-            client = Client(scheduler, timeout=scheduler_timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError, TypeError) as e:
-            raise ValueError(f"cannot reach the Dask scheduler at '{scheduler}' "
-                             f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        from .scheduler import open_client
+        client = open_client(scheduler, scheduler_timeout)     # SchedulerError: the reason in words
         return client, None, len(client.scheduler_info().get("workers", {}))
     k = max(1, min(workers or _default_workers(), n_flights))
     # worker-saturation 1.0: once the scheduler queues the flights (a campaign of more than
@@ -377,12 +374,21 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
             say(f"flying {n_missing} flights of {sc.name} on {n} worker(s)"
                 + (f" at {scheduler}" if scheduler else "")
                 + (f" with faults {', '.join(options['faults'])}" if faults else ""))
+            gone = None
             try:
-                _warm_up(client, sc, controllers, result)
-                _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store, progress,
-                         result, options, batch, window)
+                with client_logs_at(logging.WARNING):  # a closed connection is said once, below
+                    _warm_up(client, sc, controllers, result)
+                    _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store,
+                             progress, result, options, batch, window)
+            except Exception as e:
+                if not _scheduler_gone(client, e):
+                    raise
+                gone = e
             finally:
-                _shutdown(client, cluster)
+                _shutdown(client, cluster, quiet=gone is not None)
+            if gone is not None:   # what was flown is stored; the same call resumes from there
+                raise scheduler_lost(scheduler or cluster.scheduler_address, "the connection to it closed",
+                                     store.count_flown(sc.name, controllers, runs)) from None
         result.summary = summarize_store(store, sc.name, labels, controllers, runs)
         sample = store.sample_rows(sc.name, controllers, runs, PLOT_SEEDS) if plots else []
     for c, s, why in result.lost:
@@ -517,6 +523,9 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
             try:
                 rows = fut.result()
             except Exception as e:  # KilledWorker after allowed_failures, or a flight function that raised
+                if _scheduler_gone(client, e):
+                    inflight.clear()   # cancelled by the client itself; a scheduler that is gone cancels nothing
+                    raise
                 if len(pairs) > 1:     # retry each flight on its own: only the culprit is lost
                     batcher.retry.extend(reversed(pairs))
                 else:
@@ -544,12 +553,21 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
                 progress(done, total, failed)
             refill()
     finally:  # Ctrl-C or an error: a shared cluster must not go on flying for nobody
-        if inflight:
+        if inflight and client.status == "running":
             client.cancel(list(inflight))
 
 
-def _shutdown(client, cluster):
-    client.close()
+def _scheduler_gone(client, e):
+    """Whether ``e`` comes of the client having lost its scheduler: the client cancels every
+    future with the reason "scheduler-connection-lost" and leaves the "running" status."""
+    return client.status != "running" or getattr(e, "reason", None) == "scheduler-connection-lost"
+
+
+def _shutdown(client, cluster, quiet=False):
+    """Close the client (and the local cluster). ``quiet``: the scheduler is gone, so the
+    client's own note that it could not reconnect is not logged (the caller says it)."""
+    with client_logs_at(logging.CRITICAL if quiet else logging.NOTSET):
+        client.close()
     if cluster is not None:
         cluster.close()
 
