@@ -307,7 +307,9 @@ def add_campaign_parser(subparsers):
                    help="controllers to fly (default: proposed)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
-    g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler, e.g. tcp://HOST:8786, or tls://HOST:8786 with the certificates "
+                        "in Dask's configuration (distributed.comm.tls.*)")
     p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
     p.add_argument("--vehicle", metavar="NAME|FILE.toml",
                    help="nominal vehicle: a preset of 'quadmpc vehicles' or a TOML file (default: paper)")

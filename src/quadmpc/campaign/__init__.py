@@ -8,14 +8,16 @@ row; the engine (:func:`run_campaign`, :mod:`.engine`) sends the flights to a Da
 into a SQLite store (:class:`CampaignStore`, :mod:`.store`) as soon as it arrives, so an
 interrupted campaign resumes where it stopped. :mod:`.plots` draws the campaign's figures
 and :mod:`.progress` its progress bar; the command line is ``quadmpc campaign``
-(:mod:`quadmpc.cli`). docs/design.md "Campaigns" gives the distributions, the store's
+(:mod:`quadmpc.cli`); :mod:`.scheduler` reaches a running scheduler (plain or TLS) and
+says in one line why it cannot. docs/design.md "Campaigns" gives the distributions, the store's
 schema and the semantics of resume and worker loss.
 """
 from .draws import DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, DrawSettings, FlightDraw, draw_flight
 from .engine import CampaignResult, fly, format_summary, run_campaign, summarize
 from .progress import ProgressBar
+from .scheduler import SchedulerError
 from .store import WALL_CLOCK_FIELDS, CampaignStore, campaign_config, mse_column, row_columns
 
 __all__ = ["DRAW_SALT", "DRAW_VERSION", "DrawSettings", "DEFAULT_DRAW", "FlightDraw", "draw_flight",
            "fly", "row_columns", "mse_column", "WALL_CLOCK_FIELDS", "CampaignStore", "campaign_config",
-           "CampaignResult", "ProgressBar", "run_campaign", "summarize", "format_summary"]
+           "CampaignResult", "ProgressBar", "run_campaign", "summarize", "format_summary", "SchedulerError"]

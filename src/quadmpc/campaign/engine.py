@@ -262,7 +262,10 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         Processes of the local Dask cluster (default: this machine's cores, at most one per
         flight to fly). Exclusive with ``scheduler``.
     scheduler : str, optional
-        Address of a running Dask scheduler (``tcp://HOST:PORT``); its workers need quadmpc.
+        Address of a running Dask scheduler (``tcp://HOST:PORT``, ``tls://HOST:PORT``); its
+        workers need quadmpc. The address picks the scheduler and the protocol only: the
+        certificates of a ``tls://`` scheduler come from Dask's configuration
+        (``distributed.comm.tls.*``, :mod:`.scheduler`).
     out : path
         Folder of the store (``campaign.sqlite``) and the plots; created if needed.
     progress : callable ``(done, total, failed)``, optional (e.g. :class:`ProgressBar`)
@@ -278,7 +281,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         A flight whose worker dies is run again, up to this many worker deaths
         (``distributed.scheduler.allowed-failures`` of the local cluster; a remote
         scheduler keeps its own setting).
-    scheduler_timeout : float, s
+    scheduler_timeout : float, s, to connect to ``scheduler`` (a refused connection is retried until then)
     quiet : bool, silence the cluster's warnings
     plots : bool
     vehicle : Vehicle, optional
@@ -303,7 +306,10 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     ------
     ValueError
         Unknown scenario or controller, bad counts, an unwritable ``out``, a store holding
-        a different campaign, an unreachable scheduler.
+        a different campaign.
+    SchedulerError
+        (a ValueError) The scheduler cannot be reached, refuses the connection, or goes away
+        mid-campaign (the flights flown before are stored; the same call resumes).
     """
     from ..control.registry import CONTROLLER_NAMES
     wall0 = time.perf_counter()
