@@ -8,6 +8,7 @@ address and the reason in words, and exit status 2 from the command line.
 """
 import importlib.util
 import json
+import logging
 import os
 import shutil
 import signal
@@ -208,7 +209,8 @@ def _unused_port():
 def test_nothing_listening_is_one_line_exit_2_after_the_timeout(tls_cluster, tmp_path, capfd):
     t0 = time.monotonic()
     why = _cli_error(capfd, tmp_path, f"tls://127.0.0.1:{_unused_port()}", tls_cluster.client_config())
-    assert why == "connection refused for 5 s: nothing listens on that port"
+    # (the reason's end is the last attempt's: refused, or cut short by the deadline)
+    assert why.startswith("no answer within 5 s"), why
     assert 5.0 <= time.monotonic() - t0 < 10.0   # distributed retries a refused connection until the timeout
     # a port that accepts connections and never answers
     with socket.socket() as silent:
@@ -222,6 +224,15 @@ def test_nothing_listening_is_one_line_exit_2_after_the_timeout(tls_cluster, tmp
                            "(is a scheduler running at that address?)"
 
 
+class _Notes(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.NOTSET)
+        self.lines = []
+
+    def emit(self, record):
+        self.lines.append(f"{record.name} {record.levelname}: {record.getMessage()}")
+
+
 def test_scheduler_that_goes_away_keeps_what_was_flown_and_the_rerun_resumes(tls_cluster, tmp_path, capfd):
     doomed = TLSCluster(tmp_path / "doomed", tls_cluster.config)
     stored_when_killed = []
@@ -232,16 +243,20 @@ def test_scheduler_that_goes_away_keeps_what_was_flown_and_the_rerun_resumes(tls
             doomed.scheduler.send_signal(signal.SIGKILL)
             doomed.scheduler.wait()
 
+    notes = _Notes()   # what distributed's own handler (on the "distributed" logger) would print
+    logging.getLogger("distributed").addHandler(notes)
     capfd.readouterr()
     try:
         with dask.config.set(tls_cluster.client_config()), pytest.raises(SchedulerError) as e:
             run_campaign(SC, 4, scheduler=doomed.address, out=tmp_path / "c", t_final=T_SHORT, flight=null_flight,
                          plots=False, batch=1, window=1, progress=kill_after_two)
     finally:
+        logging.getLogger("distributed").removeHandler(notes)
         doomed.close()
     assert str(e.value) == (f"lost the Dask scheduler at '{doomed.address}' mid-campaign: the connection to it "
                             "closed; 2 flights are stored, run the same command again to fly the rest")
-    assert capfd.readouterr().err == ""      # distributed's own notes of the closed connection are not printed
+    # the closed connection and the failed reconnection are said once, by the error, not logged too
+    assert capfd.readouterr().err == "" and notes.lines == [], notes.lines
     assert _flights(tmp_path / "c" / "campaign.sqlite") == stored_when_killed[0] == [(0, "ok"), (1, "ok")]
     with dask.config.set(tls_cluster.client_config()):
         again = run_campaign(SC, 4, scheduler=tls_cluster.address, out=tmp_path / "c", t_final=T_SHORT,

@@ -14,7 +14,6 @@ in Dask worker processes: everything they need is importable at module level.
 from __future__ import annotations
 
 import functools
-import logging
 import math
 import os
 import socket
@@ -28,7 +27,7 @@ import numpy as np
 
 from .draws import AXES, as_scenario, draw_flight
 from .progress import format_duration
-from .scheduler import client_logs_at, lost as scheduler_lost
+from .scheduler import lost as scheduler_lost, lost_connection_unlogged
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
 
 __all__ = ["fly", "fly_batch", "null_flight", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
@@ -221,6 +220,8 @@ def _default_workers():
 
 def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout, quiet):
     """(client, cluster or None, number of workers)."""
+    import logging
+
     try:
         import dask
         from dask.distributed import Client, LocalCluster
@@ -381,17 +382,17 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
                 + (f" at {scheduler}" if scheduler else "")
                 + (f" with faults {', '.join(options['faults'])}" if faults else ""))
             gone = None
-            try:
-                with client_logs_at(logging.WARNING):  # a closed connection is said once, below
+            with lost_connection_unlogged():    # a lost scheduler is said once, below
+                try:
                     _warm_up(client, sc, controllers, result)
                     _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store,
                              progress, result, options, batch, window)
-            except Exception as e:
-                if not _scheduler_gone(client, e):
-                    raise
-                gone = e
-            finally:
-                _shutdown(client, cluster, quiet=gone is not None)
+                except Exception as e:
+                    if not _scheduler_gone(client, e):
+                        raise
+                    gone = e
+                finally:
+                    _shutdown(client, cluster)
             if gone is not None:   # what was flown is stored; the same call resumes from there
                 raise scheduler_lost(scheduler or cluster.scheduler_address, "the connection to it closed",
                                      store.count_flown(sc.name, controllers, runs)) from None
@@ -569,11 +570,8 @@ def _scheduler_gone(client, e):
     return client.status != "running" or getattr(e, "reason", None) == "scheduler-connection-lost"
 
 
-def _shutdown(client, cluster, quiet=False):
-    """Close the client (and the local cluster). ``quiet``: the scheduler is gone, so the
-    client's own note that it could not reconnect is not logged (the caller says it)."""
-    with client_logs_at(logging.CRITICAL if quiet else logging.NOTSET):
-        client.close()
+def _shutdown(client, cluster):
+    client.close()
     if cluster is not None:
         cluster.close()
 

@@ -19,7 +19,7 @@ import socket
 import ssl
 
 __all__ = ["SchedulerError", "open_client", "scheduler_security", "failure_reason", "unreachable", "lost",
-           "client_logs_at"]
+           "lost_connection_unlogged"]
 
 
 class SchedulerError(ValueError):
@@ -192,37 +192,52 @@ def failure_reason(e, address, timeout):
             return f"TLS handshake failed ({words})"
     if encrypted and isinstance(e, ValueError) and "ssl" in str(e).lower():
         return not_tls       # "IOStream is not idle; cannot convert to SSL": the plain scheduler spoke first
-    root = chain[-1]
-    if isinstance(root, socket.gaierror):
-        host = str(address).partition("://")[2].rsplit(":", 1)[0] or str(address)
-        return f"unknown host '{host}' ({root.strerror or root})"
-    if isinstance(root, ConnectionRefusedError):
-        return f"connection refused for {timeout:g} s: nothing listens on that port"
     if isinstance(e, CommClosedError):
         if encrypted:   # TLS 1.3: a refused client certificate may reach the client as a closed stream
             return ("TLS refused by the scheduler: it closed the connection in the handshake (does it accept "
                     "this client's certificate, distributed.comm.tls.client.cert?)")
         return ("the scheduler closed the connection during the handshake; a TLS-only scheduler does this "
                 "to an address that is not tls://")
-    if isinstance(e, OSError) and (isinstance(root, TimeoutError) or "timed out" in str(e).lower()):
-        return f"no answer within {timeout:g} s (is a scheduler running at that address?)"
+    if isinstance(e, OSError):
+        # distributed retries until the timeout; the cause is the last attempt's (refused, unknown
+        # host, or the attempt the deadline cut short), so the reason starts the same for all
+        root = chain[-1]
+        if isinstance(root, ConnectionRefusedError):
+            return f"no answer within {timeout:g} s: connection refused (nothing listens on that port)"
+        if isinstance(root, socket.gaierror):
+            host = str(address).partition("://")[2].rsplit(":", 1)[0] or str(address)
+            return f"no answer within {timeout:g} s: unknown host '{host}' ({root.strerror or root})"
+        if isinstance(root, TimeoutError) or "timed out" in str(e).lower():
+            return f"no answer within {timeout:g} s (is a scheduler running at that address?)"
     if isinstance(e, ImportError):
         return f"the scheduler refused this client ({_words(e)})"
     return _words(e)
 
 
-@contextlib.contextmanager
-def client_logs_at(level, names=("distributed.batched", "distributed.client")):
-    """Distributed's client-side loggers ``names`` at ``level`` or above inside the block.
+class _LostConnectionNotes(logging.Filter):
+    """Drops the client's own notes of a lost scheduler: the closed stream ("Batched Comm
+    Closed", with a traceback), "Client report stream closed", "Reconnecting...", "Failed to
+    reconnect" and the traceback of a task cancelled by closing the client (its reconnection)."""
 
-    When the scheduler goes away, the client logs the closed connection (with a traceback)
-    and its failed reconnection; the campaign says it in one line instead."""
+    PREFIXES = ("Batched Comm Closed", "Client report stream closed", "Reconnecting", "Failed to reconnect")
+
+    def filter(self, record):
+        if record.getMessage().startswith(self.PREFIXES):
+            return False
+        import asyncio
+        return not (record.exc_info and isinstance(record.exc_info[1], asyncio.CancelledError))
+
+
+@contextlib.contextmanager
+def lost_connection_unlogged(names=("distributed.batched", "distributed.client")):
+    """Inside the block, distributed's client does not log that it lost its scheduler (the
+    campaign says it in one line); every other record passes."""
+    notes = _LostConnectionNotes()
     loggers = [logging.getLogger(n) for n in names]
-    before = [lg.level for lg in loggers]
     for lg in loggers:
-        lg.setLevel(max(level, lg.getEffectiveLevel()))
+        lg.addFilter(notes)
     try:
         yield
     finally:
-        for lg, lv in zip(loggers, before):
-            lg.setLevel(lv)
+        for lg in loggers:
+            lg.removeFilter(notes)
