@@ -195,6 +195,8 @@ def test_refused_tls_is_one_line_exit_2(tls_cluster, certs, tmp_path, capfd):
                                              "distributed.comm.tls.client.key": stranger_key})
     # (TLS 1.3: the scheduler's refusal reaches the client as an alert or as the end of the stream)
     assert why.startswith("TLS refused by the scheduler: ") and "distributed.comm.tls.client.cert" in why, why
+    why = _cli_error(capfd, tmp_path, addr, {**tls_cluster.client_config(), "distributed.comm.tls.client.key": stranger_key})
+    assert why == "the TLS files of Dask's configuration cannot be loaded (key values mismatch)"
     missing = str(tmp_path / "no-such.pem")
     why = _cli_error(capfd, tmp_path, addr, {**tls_cluster.client_config(), "distributed.comm.tls.ca-file": missing})
     assert why == f"distributed.comm.tls.ca-file '{missing}' cannot be read (No such file or directory)"
@@ -204,6 +206,10 @@ def _unused_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_malformed_address_is_one_line_exit_2(tmp_path, capfd):
+    assert _cli_error(capfd, tmp_path, "127.0.0.1", {}) == "missing port number in address '127.0.0.1'"
 
 
 def test_nothing_listening_is_one_line_exit_2_after_the_timeout(tls_cluster, tmp_path, capfd):

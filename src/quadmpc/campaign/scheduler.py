@@ -211,6 +211,8 @@ def failure_reason(e, address, timeout):
             return f"no answer within {timeout:g} s (is a scheduler running at that address?)"
     if isinstance(e, ImportError):
         return f"the scheduler refused this client ({_words(e)})"
+    if type(e) is ValueError and str(e):   # distributed's own words on the address
+        return _words(e).split(": ", 1)[1]
     return _words(e)
 
 
