@@ -27,6 +27,7 @@ import numpy as np
 
 from .draws import AXES, as_scenario, draw_flight
 from .progress import format_duration
+from .scheduler import lost as scheduler_lost, lost_connection_unlogged
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
 
 __all__ = ["fly", "fly_batch", "null_flight", "run_campaign", "CampaignResult", "summarize", "summarize_store", "format_summary",
@@ -250,11 +251,8 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
         from ..extras import MissingExtraError
         raise MissingExtraError("campaigns", "dask[distributed]", "campaign") from None
     if scheduler:
-        try:
-            client = Client(scheduler, timeout=scheduler_timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError, TypeError) as e:
-            raise ValueError(f"cannot reach the Dask scheduler at '{scheduler}' "
-                             f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+        from .scheduler import open_client
+        client = open_client(scheduler, scheduler_timeout)     # SchedulerError: the reason in words
         return client, None, len(client.scheduler_info().get("workers", {}))
     k = max(1, min(workers or _default_workers(), n_flights))
     # worker-saturation 1.0: once the scheduler queues the flights (a campaign of more than
@@ -287,7 +285,10 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         Processes of the local Dask cluster (default: this machine's cores, at most one per
         flight to fly). Exclusive with ``scheduler``.
     scheduler : str, optional
-        Address of a running Dask scheduler (``tcp://HOST:PORT``); its workers need quadmpc.
+        Address of a running Dask scheduler (``tcp://HOST:PORT``, ``tls://HOST:PORT``); its
+        workers need quadmpc. The address picks the scheduler and the protocol only: the
+        certificates of a ``tls://`` scheduler come from Dask's configuration
+        (``distributed.comm.tls.*``, :mod:`.scheduler`).
     out : path
         Folder of the store (``campaign.sqlite``) and the plots; created if needed.
     progress : callable ``(done, total, failed)``, optional (e.g. :class:`ProgressBar`)
@@ -303,7 +304,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         A flight whose worker dies is run again, up to this many worker deaths
         (``distributed.scheduler.allowed-failures`` of the local cluster; a remote
         scheduler keeps its own setting).
-    scheduler_timeout : float, s
+    scheduler_timeout : float, s, to connect to ``scheduler`` (a refused connection is retried until then)
     quiet : bool, silence the cluster's warnings
     plots : bool
     vehicle : Vehicle, optional
@@ -328,7 +329,10 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     ------
     ValueError
         Unknown scenario or controller, bad counts, an unwritable ``out``, a store holding
-        a different campaign, an unreachable scheduler.
+        a different campaign.
+    SchedulerError
+        (a ValueError) The scheduler cannot be reached, refuses the connection, or goes away
+        mid-campaign (the flights flown before are stored; the same call resumes).
     """
     from ..control.registry import CONTROLLER_NAMES
     wall0 = time.perf_counter()
@@ -399,12 +403,21 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
             say(f"flying {n_missing} flights of {sc.name} on {n} worker(s)"
                 + (f" at {scheduler}" if scheduler else "")
                 + (f" with faults {', '.join(options['faults'])}" if faults else ""))
-            try:
-                _warm_up(client, sc, controllers, result)
-                _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store, progress,
-                         result, options, batch, window)
-            finally:
-                _shutdown(client, cluster)
+            gone = None
+            with lost_connection_unlogged():    # a lost scheduler is said once, below
+                try:
+                    _warm_up(client, sc, controllers, result)
+                    _fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store,
+                             progress, result, options, batch, window)
+                except Exception as e:
+                    if not _scheduler_gone(client, e):
+                        raise
+                    gone = e
+                finally:
+                    _shutdown(client, cluster)
+            if gone is not None:   # what was flown is stored; the same call resumes from there
+                raise scheduler_lost(scheduler or cluster.scheduler_address, "the connection to it closed",
+                                     store.count_flown(sc.name, controllers, runs)) from None
         result.summary = summarize_store(store, sc.name, labels, controllers, runs)
         sample = store.sample_rows(sc.name, controllers, runs, PLOT_SEEDS) if plots else []
     for c, s, why in result.lost:
@@ -539,6 +552,9 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
             try:
                 rows = fut.result()
             except Exception as e:  # KilledWorker after allowed_failures, or a flight function that raised
+                if _scheduler_gone(client, e):
+                    inflight.clear()   # cancelled by the client itself; a scheduler that is gone cancels nothing
+                    raise
                 if len(pairs) > 1:     # retry each flight on its own: only the culprit is lost
                     batcher.retry.extend(reversed(pairs))
                 else:
@@ -566,8 +582,14 @@ def _fly_all(client, flight, sc, pending, total, store, progress, result, option
                 progress(done, total, failed)
             refill()
     finally:  # Ctrl-C or an error: a shared cluster must not go on flying for nobody
-        if inflight:
+        if inflight and client.status == "running":
             client.cancel(list(inflight))
+
+
+def _scheduler_gone(client, e):
+    """Whether ``e`` comes of the client having lost its scheduler: the client cancels every
+    future with the reason "scheduler-connection-lost" and leaves the "running" status."""
+    return client.status != "running" or getattr(e, "reason", None) == "scheduler-connection-lost"
 
 
 def _shutdown(client, cluster):
