@@ -94,7 +94,8 @@ class EstimatorSettings:
     split_noise : float
         Standard deviation of the fast estimate d as the split's measurement, m/s^2.
     scale_limit : float
-        |eta| is clipped to this (a thrust 30 % off the model is a wrong vehicle, not an error).
+        Bound on |eta| (a thrust 30 % off the model is a wrong vehicle, not an error); the
+        estimate is projected onto it (:meth:`StateEstimator._split`).
     """
 
     noise: ObservationNoise = TABLE6
@@ -359,8 +360,14 @@ class StateEstimator:
         by (1 + eta) (eta = k_f m_model / (k_f_model m) - 1): its share of d grows with the thrust.
         A Kalman filter of (eta, b) (random walks) measures d with H = [u_T, I]: while the thrust
         varies, eta and b separate; at a constant thrust only their sum along u_T is known, and
-        the priors share it. eta is clipped to +-scale_limit. The controller plans with the
-        thrust limits scaled by (1 + eta) and the external acceleration b."""
+        the priors share it. |eta| <= scale_limit is a constraint of the estimate: an update that
+        leaves it is projected back onto it in the metric of P^-1 (the estimate-projection method
+        of constrained Kalman filtering, Simon 2010), x -> x + P[:, 0] (eta_c - eta) / P[0, 0], so
+        b moves with eta along their correlation and eta u_T + b, which d measures, is kept.
+        Clipping eta alone would leave b where the unconstrained eta put it; the next update
+        moves both again and b runs away (docs/design.md "A flight lost in its first second").
+        The controller plans with the thrust limits scaled by (1 + eta) and the external
+        acceleration b."""
         k, s = self.params, self.state
         P = s.P_s + np.diag(k.split_q)
         x = np.concatenate([s.eta, s.b])
@@ -372,7 +379,10 @@ class StateEstimator:
             x = x + K * (s.d[i] - h @ x)
             P = P - np.outer(K, Ph)
         s.P_s[:] = 0.5 * (P + P.T)
-        s.eta[0] = min(max(x[0], -k.scale_limit), k.scale_limit)
+        eta_c = min(max(x[0], -k.scale_limit), k.scale_limit)
+        if eta_c != x[0]:   # projected onto the bound, b along with it
+            x = x + s.P_s[:, 0] * ((eta_c - x[0]) / s.P_s[0, 0])
+        s.eta[0] = eta_c
         s.b[:] = x[1:]
 
 
@@ -611,6 +621,11 @@ def _split_nb(u_T, k, s):
             m = 0.5 * (P[r, c] + P[c, r])
             P[r, c] = m
             P[c, r] = m
-    s.eta[0] = pymin(pymax(x[0], -k.scale_limit), k.scale_limit)
+    eta_c = pymin(pymax(x[0], -k.scale_limit), k.scale_limit)
+    if eta_c != x[0]:   # projected onto the bound, b along with it (StateEstimator._split)
+        step = (eta_c - x[0]) / P[0, 0]
+        for r in range(1, 4):
+            x[r] = x[r] + P[r, 0] * step
+    s.eta[0] = eta_c
     for i in range(3):
         s.b[i] = x[1 + i]
