@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from quadmpc.control.estimation import (SCRATCH, EstimatorSettings, StateEstimator, chain_model,
+from quadmpc.control.estimation import (SCRATCH, EstimatorSettings, StateEstimator, _split_nb, chain_model,
                                         chain_process_noise, estimator_update_nb, steady_state_covariance)
 from quadmpc.control.mpc import LinearMPC, MPCSettings, simulate_plan_only
 from quadmpc.control.registry import make_controller
@@ -198,6 +198,68 @@ def test_thrust_scale_is_learnt_while_the_thrust_varies():
     eta_true = 1.0 / 1.1 - 1.0
     assert est.state.eta[0] == pytest.approx(eta_true, abs=0.005)   # measured -0.0894 after 6 s
     np.testing.assert_allclose(est.state.b, 0.0, atol=0.05)
+
+
+def _start_transient(steps=80):
+    """(d, u_T) of a start 20 % heavier than the model, as robust's first 0.4 s see them: the fast
+    estimate d settling to -1.9 m/s^2 while the controller raises the thrust by 10 %."""
+    k = np.arange(1, steps + 1)
+    d = -1.9 * (1.0 - np.exp(-k / 4.0))
+    return d, G * (1.0 + 0.1 * (1.0 - np.exp(-k / 6.0)))
+
+
+def _started_estimator():
+    est = StateEstimator(PAPER, 5e-3)
+    est.update(0.0, Measurement(0.0, np.zeros(3), np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)),
+               np.full(4, PAPER.hover_rpm))
+    return est
+
+
+def test_the_split_at_its_bound_is_the_constrained_least_squares_estimate():
+    """Where the update leaves |eta| <= scale_limit, (eta, b) is the point of the bound closest to
+    the unconstrained posterior in the metric of its covariance P^-1: recomputed here as one batch
+    Kalman update of the three rows and the KKT system of that projection, both by linear solves."""
+    est = _started_estimator()
+    s, k = est.state, est.params
+    projected = 0
+    for d, uT in zip(*_start_transient(40)):
+        x0, P0 = np.concatenate([s.eta, s.b]), s.P_s + np.diag(k.split_q)
+        s.d[:] = [0.0, 0.0, d]
+        u_T = np.array([0.05 * d, -0.02 * d, uT])    # a little thrust on every axis
+        est._split(u_T)
+        H = np.hstack([u_T[:, None], np.eye(3)])      # d = eta u_T + b, one row per axis
+        S = H @ P0 @ H.T + k.split_r * np.eye(3)
+        K = np.linalg.solve(S, H @ P0).T
+        x = x0 + K @ (s.d - H @ x0)
+        P = P0 - K @ H @ P0
+        if abs(x[0]) > k.scale_limit:
+            projected += 1
+            e0 = np.eye(4)[0]
+            Pinv = np.linalg.inv(P)
+            kkt = np.block([[Pinv, e0[:, None]], [e0[None, :], np.zeros((1, 1))]])
+            x = np.linalg.solve(kkt, np.concatenate([Pinv @ x, [np.sign(x[0]) * k.scale_limit]]))[:4]
+        np.testing.assert_allclose(np.concatenate([s.eta, s.b]), x, rtol=RTOL, atol=RTOL * max(1.0, np.abs(x).max()))
+    assert projected >= 5   # the bound was active (measured: from the 3rd step on)
+
+
+def test_the_external_acceleration_stays_what_d_leaves_when_eta_is_at_its_bound():
+    """At the start of a flight 20 % heavier than the model eta reaches its bound; b = d - eta u_T
+    then stays within |d| + scale_limit u_T of zero (clipping eta alone took b to 154 m/s^2 while
+    |d| < 1.9), and the compiled split is the numpy one."""
+    est, other = _started_estimator(), _started_estimator()
+    s, k = est.state, est.params
+    d_seq, u_seq = _start_transient()
+    for d, uT in zip(d_seq, u_seq):
+        for st in (s, other.state):
+            st.d[:] = [0.0, 0.0, d]
+        est._split(np.array([0.0, 0.0, uT]))
+        _split_nb((0.0, 0.0, uT), other.params, other.state)
+        assert abs(s.b[2]) <= abs(d) + k.scale_limit * uT
+        for name in ("eta", "b", "P_s"):
+            u, v = getattr(s, name), getattr(other.state, name)
+            np.testing.assert_allclose(v, u, rtol=RTOL, atol=RTOL * max(1.0, float(np.abs(u).max())), err_msg=name)
+    assert s.eta[0] == pytest.approx(-k.scale_limit, abs=1e-3)   # the bound was reached
+    assert abs(s.eta[0] * u_seq[-1] + s.b[2] - d_seq[-1]) < 1e-3  # and d is explained
 
 
 # --- the feed-forward MPC ------------------------------------------------------------------
