@@ -28,7 +28,7 @@ __all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementB
            "SOLVE_MS", "MPC_FAILURES", "FAULT_SINCE", "ControllerStop", "SENSOR_REASONS", "sensor_fault_code",
            "motor_fault_code", "kernel_status", "sensor_fault_status", "motor_fault_status", "lost_status",
            "status_kind", "FaultResponse", "FAULT_KINDS", "fault_response", "format_since", "SENSOR_FAULT_BASE",
-           "MOTOR_FAULT_BASE", "MOTOR_REASONS"]
+           "MOTOR_FAULT_BASE", "MOTOR_REASONS", "LOST_TRACKING_BASE", "lost_tracking_status"]
 
 CHANNELS = ("position", "velocity", "acceleration", "attitude", "rate")
 """The measured channels of Table 6, in the order of :attr:`Measurement.valid`."""
@@ -346,9 +346,10 @@ SENSOR_REASONS = ("off", "garbage", "stuck")
 that is not finite or not plausible, a value that does not change while the vehicle moves.
 The words are the fault types of :mod:`quadmpc.faults` a controller would name."""
 
-SENSOR_FAULT_BASE, MOTOR_FAULT_BASE = 16, 48
+SENSOR_FAULT_BASE, MOTOR_FAULT_BASE, LOST_TRACKING_BASE = 16, 48, 64
 """Kernel codes of fault stops: ``SENSOR_FAULT_BASE + 4 channel + reason``,
-``MOTOR_FAULT_BASE + 2 motor + reason`` (:func:`sensor_fault_code`, :func:`motor_fault_code`)."""
+``MOTOR_FAULT_BASE + 2 motor + reason`` (:func:`sensor_fault_code`, :func:`motor_fault_code`),
+``LOST_TRACKING_BASE + channel`` (:func:`lost_tracking_status`)."""
 _SENSOR_BASE, _MOTOR_BASE = SENSOR_FAULT_BASE, MOTOR_FAULT_BASE
 MOTOR_REASONS = ("weak", "off")
 
@@ -381,6 +382,14 @@ def motor_fault_status(motor, reason, since):
     return f"motor fault: motor{motor + 1} {MOTOR_REASONS[reason]} since {format_since(since)} s"
 
 
+def lost_tracking_status(channel, since):
+    """``lost tracking: motors saturated since 0.15 s (then the velocity left its prediction)``:
+    a channel's rejection that began while the motors had long been saturated is the vehicle out
+    of control, not a sensor fault; the status names the saturation, the first cause."""
+    return (f"lost tracking: motors saturated since {format_since(since)} s (then the {CHANNELS[channel]} left its "
+            f"prediction)")
+
+
 def lost_status(t, error):
     """The status of a flight whose true position left the envelope around the reference:
     ``lost at t=... s: position error ... m``."""
@@ -397,6 +406,8 @@ def kernel_status(code, t, since):
         return sensor_fault_status((code - _SENSOR_BASE) // 4, (code - _SENSOR_BASE) % 4, since)
     if _MOTOR_BASE <= code < _MOTOR_BASE + 8:
         return motor_fault_status((code - _MOTOR_BASE) // 2, (code - _MOTOR_BASE) % 2, since)
+    if LOST_TRACKING_BASE <= code < LOST_TRACKING_BASE + len(CHANNELS):
+        return lost_tracking_status(code - LOST_TRACKING_BASE, since)
     return controller_stopped(t, f"unknown kernel code {code}")
 
 

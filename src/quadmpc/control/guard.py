@@ -24,6 +24,15 @@ the time the channel has been predicted (``gate + gate_rate * t_predicted``), so
 that comes back after a long outage is taken again. A delayed channel is not detected: it
 is smooth and plausible, so the controller flies on with it ("degrade").
 
+A rejection is not always a sensor's fault: a vehicle out of control leaves every prediction
+behind. The guard therefore follows the motors' saturation too: the command the motor model
+followed over the last step, c = (omega_pred(t) - omega_pred(t - dt) e^{-k_m dt}) / (1 - e^{-k_m dt})
+(the model's own relation, so it needs nothing but the speeds it is given), at a speed limit on
+any motor is a saturated step; gaps shorter than ``saturation_gap`` do not end a saturation. A
+stop for a channel whose rejection began when the motors had been saturated for
+``saturation_lost`` or more names the first cause, ``lost tracking: motors saturated since T s``
+(:func:`~quadmpc.interfaces.lost_tracking_status`), not the sensor.
+
 The guard is one compiled function (:func:`guard_nb`), called by the compiled steps and,
 from Python, by the readable paths (a numba function is callable from Python; a second
 numpy copy would add nothing but a chance to differ). It is idempotent per time: the plan
@@ -46,6 +55,7 @@ from ..interfaces import (CHANNELS, FAULT_KINDS, FAULT_SINCE, KERNEL_OK, MOTOR_F
 from ..faults import DEFAULT_WEAK
 from ..so3 import exp_so3_nb
 from ..vehicle import G
+from ..interfaces import LOST_TRACKING_BASE
 
 __all__ = ["GuardSettings", "GuardParams", "GuardState", "MeasurementGuard", "guard_nb", "guard_responses",
            "REASON_OFF", "REASON_GARBAGE", "REASON_STUCK"]
@@ -55,6 +65,11 @@ REASON_OFF, REASON_GARBAGE, REASON_STUCK = range(3)
 
 POSITION, VELOCITY, ACCELERATION, ATTITUDE, RATE = range(5)
 _INF = math.inf
+
+SATURATION_MARGIN = 1e-6
+"""Share of omega_max within which a reconstructed motor command counts as on a limit: the
+reconstruction divides round-off by 1 - e^{-k_m dt} (0.049 for Table 1's motors at 5 ms), so
+1e-15 becomes 2e-14, far below this."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +107,11 @@ class GuardSettings:
         ``motor_fit`` of the residual's square (cosine^2), with the motor predicted at
         ``motor_min_share`` of its hover thrust or more, for ``motor_confirm`` seconds; the
         status calls the motor "off" from ``motor_off_share`` missing, "weak" below.
+    saturation_lost : float, s
+        A stop for a channel whose rejection began after the motors had been saturated this long
+        is named ``lost tracking: motors saturated since T s`` (module docstring; ``inf``: never).
+    saturation_gap : float, s
+        Steps off the speed limits shorter than this do not end a saturation.
     """
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
@@ -105,6 +125,8 @@ class GuardSettings:
     motor_fit: float = 0.8
     motor_min_share: float = 0.25
     motor_confirm: float = 0.1
+    saturation_lost: float = 0.5
+    saturation_gap: float = 0.1
 
     def __post_init__(self):
         for name in ("gate", "gate_rate", "max_predict", "uses"):
@@ -115,13 +137,19 @@ class GuardSettings:
             for x in getattr(self, name):
                 if not (x > lo) or math.isnan(x):
                     raise ValueError(f"guard {name}: must be {'> 0' if lo == 0 else '>= 0'}, got {getattr(self, name)!r}")
+        for name in ("saturation_lost", "saturation_gap"):
+            x = getattr(self, name)
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not x > 0:
+                raise ValueError(f"guard {name}: must be a positive number of seconds, got {x!r}")
 
 
 class GuardParams(NamedTuple):
     """Constants of :func:`guard_nb`: the step ``dt`` (s), mass (kg), g, J and its inverse,
     the nominal mixer D (4, 4), :class:`GuardSettings` as arrays (``uses`` as 0/1), and the
     motor check's settings (``motor_min_u`` the squared speed, RPM^2, below which a motor is
-    not judged)."""
+    not judged), and the saturation check's: the motor model's ``decay`` exp(-k_m dt), the speed
+    limits ``omega_lo`` and ``omega_hi`` (RPM, with a round-off margin), ``saturation_lost`` and
+    ``saturation_gap`` (s)."""
 
     dt: float
     mass: float
@@ -140,6 +168,11 @@ class GuardParams(NamedTuple):
     motor_fit: float
     motor_min_u: float
     motor_confirm: float
+    decay: float
+    omega_lo: float
+    omega_hi: float
+    saturation_lost: float
+    saturation_gap: float
 
 
 class GuardState(NamedTuple):
@@ -172,6 +205,14 @@ class GuardState(NamedTuple):
     code : (2,)
         That step's kernel code and its fault's first time (s).
     work, E, R_pred : scratch (12,), (3, 3), (3, 3)
+    rpm_prev : (4,) RPM
+        The motor speeds the previous step was given (the saturation check).
+    saturation : (2,) s
+        When the current saturation began (NaN: the motors are not saturated) and its last
+        saturated step.
+    saturated_before : (5,) s
+        Per rejected channel, when the saturation in progress at its rejection's start began, if
+        it had lasted ``saturation_lost`` by then (NaN otherwise).
     """
 
     meas: MeasurementBuffers
@@ -193,13 +234,16 @@ class GuardState(NamedTuple):
     work: np.ndarray
     E: np.ndarray
     R_pred: np.ndarray
+    rpm_prev: np.ndarray
+    saturation: np.ndarray
+    saturated_before: np.ndarray
 
 
 def _state():
     return GuardState(measurement_buffers(), measurement_buffers(), measurement_buffers(), np.full(5, np.nan),
                       np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
                       np.zeros(3), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
-                      np.zeros((3, 3)), np.zeros((3, 3)))
+                      np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(4), np.full(2, np.nan), np.full(5, np.nan))
 
 
 def guard_responses(settings):
@@ -263,7 +307,10 @@ class MeasurementGuard:
                                   float(settings.motor_gain), float(settings.motor_stop_share),
                                   float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
-                                  float(settings.motor_confirm))
+                                  float(settings.motor_confirm), math.exp(-vehicle.k_m * dt),
+                                  float(vehicle.omega_min + SATURATION_MARGIN * vehicle.omega_max),
+                                  float(vehicle.omega_max * (1.0 - SATURATION_MARGIN)),
+                                  float(settings.saturation_lost), float(settings.saturation_gap))
         self.state = _state()
         self._raw = measurement_buffers()
         self._scalars = np.full(6, np.nan)
@@ -294,6 +341,9 @@ class MeasurementGuard:
             a[:] = 0.0
         st.motor_since[:] = np.nan
         st.t_last[:] = np.nan
+        st.rpm_prev[:] = 0.0
+        st.saturation[:] = np.nan
+        st.saturated_before[:] = np.nan
 
     def __call__(self, t, meas, rpm_pred):
         """The measurement the controller uses at ``t`` (s), from ``meas`` and the predicted
@@ -449,9 +499,35 @@ def _sensor_stop(t, k, s, scalars):
     """The stop code of the first used channel predicted for its ``max_predict``, or OK."""
     for c in range(5):
         if not math.isnan(s.since[c]) and k.uses[c] != 0.0 and t - s.since[c] >= k.max_predict[c]:
+            if not math.isnan(s.saturated_before[c]):   # out of control first: the first cause
+                scalars[FAULT_SINCE] = s.saturated_before[c]
+                return LOST_TRACKING_BASE + c
             scalars[FAULT_SINCE] = s.since[c]
             return sensor_fault_code(c, int(s.reason[c]))
     return KERNEL_OK
+
+
+@njit(inline="always", **NB)
+def _saturation(t, rpm_pred, k, s):
+    """Follow the motors' saturation (module docstring) from the speeds ``rpm_pred`` of this
+    step and ``s.rpm_prev`` of the last one, and note, for each channel whose rejection begins
+    now, the saturation that came before it."""
+    on = False
+    for i in range(4):
+        c = (rpm_pred[i] - s.rpm_prev[i] * k.decay) / (1.0 - k.decay)
+        if c >= k.omega_hi or c <= k.omega_lo:
+            on = True
+    sat = s.saturation
+    if on:
+        if math.isnan(sat[0]) or t - sat[1] > k.saturation_gap:
+            sat[0] = t - k.dt   # the saturated command was issued a step ago
+        sat[1] = t
+    elif not math.isnan(sat[0]) and t - sat[1] > k.saturation_gap:
+        sat[0] = np.nan
+    long_enough = not math.isnan(sat[0]) and t - sat[0] >= k.saturation_lost
+    for c in range(5):
+        if s.since[c] == t:
+            s.saturated_before[c] = sat[0] if long_enough else np.nan
 
 
 @njit(inline="always", **NB)
@@ -571,6 +647,7 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
         _decide(POSITION, t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION],
                 gt[POSITION] + gr[POSITION] * (t - tk[POSITION]), rs, si, go, tk, rn, m.p_W)
         _set(m.valid, raw.valid)
+        _saturation(t, rpm_pred, k, s)
         code = _sensor_stop(t, k, s, scalars)
     if code == KERNEL_OK and k.motor_gain > 0.0:
         code = _motors(t, first, u, tau, k, s, scalars)
@@ -578,6 +655,8 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
     _copy(raw, q)
     for i in range(3):
         s.tau_prev[i] = tau[i]
+    for i in range(4):
+        s.rpm_prev[i] = rpm_pred[i]
     s.code[0] = code
     s.code[1] = scalars[FAULT_SINCE] if code != KERNEL_OK else np.nan
     return code
