@@ -5,8 +5,8 @@ sensor fault it looks like.
 
 The guard is fed a synthetic flight whose measurements are exactly what its predictions integrate
 (the trapezoid rules of its module docstring, level and at rest in rotation), so that only the
-velocity's jump at 1 s is rejected; the motor speeds follow the controller's motor model
-omega(t + dt) = c + (omega(t) - c) e^{-k_m dt} from the commands c the test chooses.
+velocity's jump at 1 s is rejected; the motor speeds are the test's (the guard reads the speeds
+the controller's motor model predicts, whatever brought them there).
 """
 import math
 
@@ -22,16 +22,15 @@ T_JUMP = 1.0         # s: the velocity measurement jumps by 5 m/s (beyond its ga
 JUMP = 5.0           # m/s
 
 
-def _fly(commands, t_final=4.0, vehicle=PAPER, settings=GuardSettings()):
+def _fly(speeds, t_final=4.0, vehicle=PAPER, settings=GuardSettings()):
     """The guard's status at the end of the synthetic flight (``"ok"`` if it did not stop);
-    ``commands(t)`` the four motor commands (RPM) issued at ``t``."""
+    ``speeds(t)`` the four motor speeds (RPM) at ``t``."""
     guard = MeasurementGuard(vehicle, DT, settings)
-    decay = math.exp(-vehicle.k_m * DT)
-    rpm = np.full(4, vehicle.hover_rpm)
     p, v = np.array([0.0, 0.0, 1.0]), np.zeros(3)
     a_prev = None
     for k in range(int(round(t_final / DT)) + 1):
         t = k * DT
+        rpm = speeds(t)
         a = vehicle.mixer[3] @ (rpm * rpm) / vehicle.mass * np.array([0.0, 0.0, 1.0]) - G * np.array([0.0, 0.0, 1.0])
         if a_prev is not None:   # the guard's own trapezoid rules
             v_new = v + 0.5 * DT * (a_prev + a)
@@ -43,8 +42,6 @@ def _fly(commands, t_final=4.0, vehicle=PAPER, settings=GuardSettings()):
             guard(t, Measurement(t, p.copy(), v_meas, a.copy(), np.eye(3), np.zeros(3)), rpm)
         except ControllerStop as stop:
             return stop.status
-        c = commands(t)
-        rpm = c + (rpm - c) * decay
     return "ok"
 
 
@@ -53,7 +50,7 @@ def _hover(t):
 
 
 def _saturated_from(t0, t1=math.inf):
-    """All four motors commanded to their largest speed on [t0, t1), hover otherwise."""
+    """All four motors at their largest speed on [t0, t1), at hover speed otherwise."""
     return lambda t: np.full(4, PAPER.omega_max) if t0 - 1e-9 <= t < t1 else _hover(t)
 
 
@@ -66,6 +63,16 @@ def test_a_rejection_after_a_long_saturation_is_named_lost_tracking():
 def test_a_rejection_without_saturation_is_the_sensor_fault():
     status = _fly(_hover)
     assert status == f"sensor fault: velocity garbage since {T_JUMP:.1f} s", status
+
+
+def test_a_motor_near_but_not_within_saturation_share_of_its_limit_is_not_saturated():
+    share = GuardSettings().saturation_share
+    near = PAPER.omega_max - 2.0 * share * (PAPER.omega_max - PAPER.omega_min)
+    status = _fly(lambda t: np.full(4, near) if t >= 0.15 - 1e-9 else _hover(t))
+    assert status.startswith("sensor fault: velocity garbage"), status
+    low = PAPER.omega_min + 0.5 * share * (PAPER.omega_max - PAPER.omega_min)   # at the bottom: falling
+    status = _fly(lambda t: np.full(4, low) if t >= 0.15 - 1e-9 else _hover(t))
+    assert status.startswith("lost tracking: motors saturated since 0.15 s"), status
 
 
 def test_a_saturation_that_ended_before_the_rejection_is_not_its_cause():
@@ -96,3 +103,5 @@ def test_the_saturation_settings_are_checked():
         GuardSettings(saturation_lost=0.0)
     with pytest.raises(ValueError, match="saturation_gap"):
         GuardSettings(saturation_gap=-1.0)
+    with pytest.raises(ValueError, match="saturation_share"):
+        GuardSettings(saturation_share=float("nan"))

@@ -25,10 +25,10 @@ that comes back after a long outage is taken again. A delayed channel is not det
 is smooth and plausible, so the controller flies on with it ("degrade").
 
 A rejection is not always a sensor's fault: a vehicle out of control leaves every prediction
-behind. The guard therefore follows the motors' saturation too: the command the motor model
-followed over the last step, c = (omega_pred(t) - omega_pred(t - dt) e^{-k_m dt}) / (1 - e^{-k_m dt})
-(the model's own relation, so it needs nothing but the speeds it is given), at a speed limit on
-any motor is a saturated step; gaps shorter than ``saturation_gap`` do not end a saturation. A
+behind. The guard therefore follows the motors' saturation too: a step at which a motor's
+predicted speed is within ``saturation_share`` of its range from omega_max or omega_min is
+saturated (the speed itself, not the command: with the motor lead a command often sits on a limit
+to reach a speed sooner); gaps shorter than ``saturation_gap`` do not end a saturation. A
 stop for a channel whose rejection began when the motors had been saturated for
 ``saturation_lost`` or more names the first cause, ``lost tracking: motors saturated since T s``
 (:func:`~quadmpc.interfaces.lost_tracking_status`), not the sensor.
@@ -65,11 +65,6 @@ REASON_OFF, REASON_GARBAGE, REASON_STUCK = range(3)
 
 POSITION, VELOCITY, ACCELERATION, ATTITUDE, RATE = range(5)
 _INF = math.inf
-
-SATURATION_MARGIN = 1e-6
-"""Share of omega_max within which a reconstructed motor command counts as on a limit: the
-reconstruction divides round-off by 1 - e^{-k_m dt} (0.049 for Table 1's motors at 5 ms), so
-1e-15 becomes 2e-14, far below this."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +107,8 @@ class GuardSettings:
         is named ``lost tracking: motors saturated since T s`` (module docstring; ``inf``: never).
     saturation_gap : float, s
         Steps off the speed limits shorter than this do not end a saturation.
+    saturation_share : float
+        A motor is saturated within this share of its speed range from a limit.
     """
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
@@ -127,6 +124,7 @@ class GuardSettings:
     motor_confirm: float = 0.1
     saturation_lost: float = 0.5
     saturation_gap: float = 0.1
+    saturation_share: float = 0.02
 
     def __post_init__(self):
         for name in ("gate", "gate_rate", "max_predict", "uses"):
@@ -137,19 +135,18 @@ class GuardSettings:
             for x in getattr(self, name):
                 if not (x > lo) or math.isnan(x):
                     raise ValueError(f"guard {name}: must be {'> 0' if lo == 0 else '>= 0'}, got {getattr(self, name)!r}")
-        for name in ("saturation_lost", "saturation_gap"):
+        for name in ("saturation_lost", "saturation_gap", "saturation_share"):
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not x > 0:
-                raise ValueError(f"guard {name}: must be a positive number of seconds, got {x!r}")
+                raise ValueError(f"guard {name}: must be a positive number, got {x!r}")
 
 
 class GuardParams(NamedTuple):
     """Constants of :func:`guard_nb`: the step ``dt`` (s), mass (kg), g, J and its inverse,
     the nominal mixer D (4, 4), :class:`GuardSettings` as arrays (``uses`` as 0/1), and the
     motor check's settings (``motor_min_u`` the squared speed, RPM^2, below which a motor is
-    not judged), and the saturation check's: the motor model's ``decay`` exp(-k_m dt), the speed
-    limits ``omega_lo`` and ``omega_hi`` (RPM, with a round-off margin), ``saturation_lost`` and
-    ``saturation_gap`` (s)."""
+    not judged), and the saturation check's: the speeds ``omega_lo`` and ``omega_hi`` (RPM) beyond
+    which a motor is saturated, ``saturation_lost`` and ``saturation_gap`` (s)."""
 
     dt: float
     mass: float
@@ -168,7 +165,6 @@ class GuardParams(NamedTuple):
     motor_fit: float
     motor_min_u: float
     motor_confirm: float
-    decay: float
     omega_lo: float
     omega_hi: float
     saturation_lost: float
@@ -205,8 +201,6 @@ class GuardState(NamedTuple):
     code : (2,)
         That step's kernel code and its fault's first time (s).
     work, E, R_pred : scratch (12,), (3, 3), (3, 3)
-    rpm_prev : (4,) RPM
-        The motor speeds the previous step was given (the saturation check).
     saturation : (2,) s
         When the current saturation began (NaN: the motors are not saturated) and its last
         saturated step.
@@ -234,7 +228,6 @@ class GuardState(NamedTuple):
     work: np.ndarray
     E: np.ndarray
     R_pred: np.ndarray
-    rpm_prev: np.ndarray
     saturation: np.ndarray
     saturated_before: np.ndarray
 
@@ -243,7 +236,7 @@ def _state():
     return GuardState(measurement_buffers(), measurement_buffers(), measurement_buffers(), np.full(5, np.nan),
                       np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
                       np.zeros(3), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
-                      np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(4), np.full(2, np.nan), np.full(5, np.nan))
+                      np.zeros((3, 3)), np.zeros((3, 3)), np.full(2, np.nan), np.full(5, np.nan))
 
 
 def guard_responses(settings):
@@ -298,6 +291,7 @@ class MeasurementGuard:
         one_motor = np.linalg.norm(D[:3], axis=0).max() * vehicle.omega_max ** 2     # N m
         gate[4] = max(gate[4], 1.5 * dt * one_motor / np.linalg.eigvalsh(vehicle.inertia).min())
         self.gates = gate
+        speed_range = vehicle.omega_max - vehicle.omega_min
         self.params = GuardParams(float(dt), float(vehicle.mass), float(G), np.array(vehicle.inertia, dtype=float),
                                   np.array(vehicle.inertia_inv, dtype=float), D,
                                   gate, np.array(settings.gate_rate, dtype=float),
@@ -307,9 +301,9 @@ class MeasurementGuard:
                                   float(settings.motor_gain), float(settings.motor_stop_share),
                                   float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
-                                  float(settings.motor_confirm), math.exp(-vehicle.k_m * dt),
-                                  float(vehicle.omega_min + SATURATION_MARGIN * vehicle.omega_max),
-                                  float(vehicle.omega_max * (1.0 - SATURATION_MARGIN)),
+                                  float(settings.motor_confirm),
+                                  float(vehicle.omega_min + settings.saturation_share * speed_range),
+                                  float(vehicle.omega_max - settings.saturation_share * speed_range),
                                   float(settings.saturation_lost), float(settings.saturation_gap))
         self.state = _state()
         self._raw = measurement_buffers()
@@ -341,7 +335,6 @@ class MeasurementGuard:
             a[:] = 0.0
         st.motor_since[:] = np.nan
         st.t_last[:] = np.nan
-        st.rpm_prev[:] = 0.0
         st.saturation[:] = np.nan
         st.saturated_before[:] = np.nan
 
@@ -509,18 +502,16 @@ def _sensor_stop(t, k, s, scalars):
 
 @njit(inline="always", **NB)
 def _saturation(t, rpm_pred, k, s):
-    """Follow the motors' saturation (module docstring) from the speeds ``rpm_pred`` of this
-    step and ``s.rpm_prev`` of the last one, and note, for each channel whose rejection begins
-    now, the saturation that came before it."""
+    """Follow the motors' saturation (module docstring) from the predicted speeds ``rpm_pred``,
+    and note, for each channel whose rejection begins now, the saturation that came before it."""
     on = False
     for i in range(4):
-        c = (rpm_pred[i] - s.rpm_prev[i] * k.decay) / (1.0 - k.decay)
-        if c >= k.omega_hi or c <= k.omega_lo:
+        if rpm_pred[i] >= k.omega_hi or rpm_pred[i] <= k.omega_lo:
             on = True
     sat = s.saturation
     if on:
         if math.isnan(sat[0]) or t - sat[1] > k.saturation_gap:
-            sat[0] = t - k.dt   # the saturated command was issued a step ago
+            sat[0] = t
         sat[1] = t
     elif not math.isnan(sat[0]) and t - sat[1] > k.saturation_gap:
         sat[0] = np.nan
@@ -655,8 +646,6 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
     _copy(raw, q)
     for i in range(3):
         s.tau_prev[i] = tau[i]
-    for i in range(4):
-        s.rpm_prev[i] = rpm_pred[i]
     s.code[0] = code
     s.code[1] = scalars[FAULT_SINCE] if code != KERNEL_OK else np.nan
     return code
