@@ -5,7 +5,7 @@ sensor fault it looks like.
 
 The guard is fed a synthetic flight whose measurements are exactly what its predictions integrate
 (the trapezoid rules of its module docstring, level and at rest in rotation), so that only the
-velocity's jump at 1 s is rejected; the motor speeds are the test's (the guard reads the speeds
+velocity's jump at 1.5 s is rejected; the motor speeds are the test's (the guard reads the speeds
 the controller's motor model predicts, whatever brought them there).
 """
 import math
@@ -18,11 +18,11 @@ from quadmpc.interfaces import ControllerStop, Measurement, status_kind
 from quadmpc.vehicle import G, PAPER
 
 DT = 5e-3            # s
-T_JUMP = 1.0         # s: the velocity measurement jumps by 5 m/s (beyond its gate) and stays off
+T_JUMP = 1.5         # s: the velocity measurement jumps by 5 m/s (beyond its gate) and stays off
 JUMP = 5.0           # m/s
 
 
-def _fly(speeds, t_final=4.0, vehicle=PAPER, settings=GuardSettings()):
+def _fly(speeds, t_final=4.5, vehicle=PAPER, settings=GuardSettings()):
     """The guard's status at the end of the synthetic flight (``"ok"`` if it did not stop);
     ``speeds(t)`` the four motor speeds (RPM) at ``t``."""
     guard = MeasurementGuard(vehicle, DT, settings)

@@ -122,7 +122,7 @@ class GuardSettings:
     motor_fit: float = 0.8
     motor_min_share: float = 0.25
     motor_confirm: float = 0.1
-    saturation_lost: float = 0.5
+    saturation_lost: float = 1.0
     saturation_gap: float = 0.1
     saturation_share: float = 0.02
 
