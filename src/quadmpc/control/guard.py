@@ -24,6 +24,15 @@ the time the channel has been predicted (``gate + gate_rate * t_predicted``), so
 that comes back after a long outage is taken again. A delayed channel is not detected: it
 is smooth and plausible, so the controller flies on with it ("degrade").
 
+A rejection is not always a sensor's fault: a vehicle out of control leaves every prediction
+behind. The guard therefore follows the motors' saturation too: a step at which a motor's
+predicted speed is within ``saturation_share`` of its range from omega_max or omega_min is
+saturated (the speed itself, not the command: with the motor lead a command often sits on a limit
+to reach a speed sooner); gaps shorter than ``saturation_gap`` do not end a saturation. A
+stop for a channel whose rejection began when the motors had been saturated for
+``saturation_lost`` or more names the first cause, ``lost tracking: motors saturated since T s``
+(:func:`~quadmpc.interfaces.lost_tracking_status`), not the sensor.
+
 The guard is one compiled function (:func:`guard_nb`), called by the compiled steps and,
 from Python, by the readable paths (a numba function is callable from Python; a second
 numpy copy would add nothing but a chance to differ). It is idempotent per time: the plan
@@ -45,6 +54,7 @@ from ..interfaces import (CHANNELS, DEFAULT_WEAK, FAULT_KINDS, FAULT_SINCE, KERN
                           measurement_buffers)
 from ..so3 import exp_so3_nb
 from ..vehicle import G
+from ..interfaces import LOST_TRACKING_BASE
 
 __all__ = ["GuardSettings", "GuardParams", "GuardState", "MeasurementGuard", "guard_nb", "guard_responses",
            "REASON_OFF", "REASON_GARBAGE", "REASON_STUCK"]
@@ -95,6 +105,13 @@ class GuardSettings:
         The share of its thrust the motor faults this controller is described against keep
         (:attr:`fault_responses`: a motor that keeps it is "weak"); by default the fault
         grammar's :data:`~quadmpc.interfaces.DEFAULT_WEAK`.
+    saturation_lost : float, s
+        A stop for a channel whose rejection began after the motors had been saturated this long
+        is named ``lost tracking: motors saturated since T s`` (module docstring; ``inf``: never).
+    saturation_gap : float, s
+        Steps off the speed limits shorter than this do not end a saturation.
+    saturation_share : float
+        A motor is saturated within this share of its speed range from a limit.
     """
 
     gate: tuple = (0.5, 0.5, 12.0, 0.3, 3.0)
@@ -109,6 +126,9 @@ class GuardSettings:
     motor_min_share: float = 0.25
     motor_confirm: float = 0.1
     weak_share: float = DEFAULT_WEAK
+    saturation_lost: float = 1.0
+    saturation_gap: float = 0.1
+    saturation_share: float = 0.02
 
     def __post_init__(self):
         for name in ("gate", "gate_rate", "max_predict", "uses"):
@@ -121,13 +141,18 @@ class GuardSettings:
                     raise ValueError(f"guard {name}: must be {'> 0' if lo == 0 else '>= 0'}, got {getattr(self, name)!r}")
         if not 0.0 < self.weak_share < 1.0:
             raise ValueError(f"guard weak_share: must be a share of thrust between 0 and 1, got {self.weak_share!r}")
+        for name in ("saturation_lost", "saturation_gap", "saturation_share"):
+            x = getattr(self, name)
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not x > 0:
+                raise ValueError(f"guard {name}: must be a positive number, got {x!r}")
 
 
 class GuardParams(NamedTuple):
     """Constants of :func:`guard_nb`: the step ``dt`` (s), mass (kg), g, J and its inverse,
     the nominal mixer D (4, 4), :class:`GuardSettings` as arrays (``uses`` as 0/1), and the
     motor check's settings (``motor_min_u`` the squared speed, RPM^2, below which a motor is
-    not judged)."""
+    not judged), and the saturation check's: the speeds ``omega_lo`` and ``omega_hi`` (RPM) beyond
+    which a motor is saturated, ``saturation_lost`` and ``saturation_gap`` (s)."""
 
     dt: float
     mass: float
@@ -146,6 +171,10 @@ class GuardParams(NamedTuple):
     motor_fit: float
     motor_min_u: float
     motor_confirm: float
+    omega_lo: float
+    omega_hi: float
+    saturation_lost: float
+    saturation_gap: float
 
 
 class GuardState(NamedTuple):
@@ -178,6 +207,12 @@ class GuardState(NamedTuple):
     code : (2,)
         That step's kernel code and its fault's first time (s).
     work, E, R_pred : scratch (12,), (3, 3), (3, 3)
+    saturation : (2,) s
+        When the current saturation began (NaN: the motors are not saturated) and its last
+        saturated step.
+    saturated_before : (5,) s
+        Per rejected channel, when the saturation in progress at its rejection's start began, if
+        it had lasted ``saturation_lost`` by then (NaN otherwise).
     """
 
     meas: MeasurementBuffers
@@ -199,13 +234,15 @@ class GuardState(NamedTuple):
     work: np.ndarray
     E: np.ndarray
     R_pred: np.ndarray
+    saturation: np.ndarray
+    saturated_before: np.ndarray
 
 
 def _state():
     return GuardState(measurement_buffers(), measurement_buffers(), measurement_buffers(), np.full(5, np.nan),
                       np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
                       np.zeros(3), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
-                      np.zeros((3, 3)), np.zeros((3, 3)))
+                      np.zeros((3, 3)), np.zeros((3, 3)), np.full(2, np.nan), np.full(5, np.nan))
 
 
 def guard_responses(settings):
@@ -260,6 +297,7 @@ class MeasurementGuard:
         one_motor = np.linalg.norm(D[:3], axis=0).max() * vehicle.omega_max ** 2     # N m
         gate[4] = max(gate[4], 1.5 * dt * one_motor / np.linalg.eigvalsh(vehicle.inertia).min())
         self.gates = gate
+        speed_range = vehicle.omega_max - vehicle.omega_min
         self.params = GuardParams(float(dt), float(vehicle.mass), float(G), np.array(vehicle.inertia, dtype=float),
                                   np.array(vehicle.inertia_inv, dtype=float), D,
                                   gate, np.array(settings.gate_rate, dtype=float),
@@ -269,7 +307,10 @@ class MeasurementGuard:
                                   float(settings.motor_gain), float(settings.motor_stop_share),
                                   float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
-                                  float(settings.motor_confirm))
+                                  float(settings.motor_confirm),
+                                  float(vehicle.omega_min + settings.saturation_share * speed_range),
+                                  float(vehicle.omega_max - settings.saturation_share * speed_range),
+                                  float(settings.saturation_lost), float(settings.saturation_gap))
         self.state = _state()
         self._raw = measurement_buffers()
         self._scalars = np.full(6, np.nan)
@@ -300,6 +341,8 @@ class MeasurementGuard:
             a[:] = 0.0
         st.motor_since[:] = np.nan
         st.t_last[:] = np.nan
+        st.saturation[:] = np.nan
+        st.saturated_before[:] = np.nan
 
     def __call__(self, t, meas, rpm_pred):
         """The measurement the controller uses at ``t`` (s), from ``meas`` and the predicted
@@ -455,9 +498,33 @@ def _sensor_stop(t, k, s, scalars):
     """The stop code of the first used channel predicted for its ``max_predict``, or OK."""
     for c in range(5):
         if not math.isnan(s.since[c]) and k.uses[c] != 0.0 and t - s.since[c] >= k.max_predict[c]:
+            if not math.isnan(s.saturated_before[c]):   # out of control first: the first cause
+                scalars[FAULT_SINCE] = s.saturated_before[c]
+                return LOST_TRACKING_BASE + c
             scalars[FAULT_SINCE] = s.since[c]
             return sensor_fault_code(c, int(s.reason[c]))
     return KERNEL_OK
+
+
+@njit(inline="always", **NB)
+def _saturation(t, rpm_pred, k, s):
+    """Follow the motors' saturation (module docstring) from the predicted speeds ``rpm_pred``,
+    and note, for each channel whose rejection begins now, the saturation that came before it."""
+    on = False
+    for i in range(4):
+        if rpm_pred[i] >= k.omega_hi or rpm_pred[i] <= k.omega_lo:
+            on = True
+    sat = s.saturation
+    if on:
+        if math.isnan(sat[0]) or t - sat[1] > k.saturation_gap:
+            sat[0] = t
+        sat[1] = t
+    elif not math.isnan(sat[0]) and t - sat[1] > k.saturation_gap:
+        sat[0] = np.nan
+    long_enough = not math.isnan(sat[0]) and t - sat[0] >= k.saturation_lost
+    for c in range(5):
+        if s.since[c] == t:
+            s.saturated_before[c] = sat[0] if long_enough else np.nan
 
 
 @njit(inline="always", **NB)
@@ -577,6 +644,7 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
         _decide(POSITION, t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION],
                 gt[POSITION] + gr[POSITION] * (t - tk[POSITION]), rs, si, go, tk, rn, m.p_W)
         _set(m.valid, raw.valid)
+        _saturation(t, rpm_pred, k, s)
         code = _sensor_stop(t, k, s, scalars)
     if code == KERNEL_OK and k.motor_gain > 0.0:
         code = _motors(t, first, u, tau, k, s, scalars)
