@@ -16,6 +16,16 @@ Dynamics, with T and tau from the actual motor speeds through D (Eqs. 3-4)::
     J w' = tau + tau_ext_B - w x J w                      # Eqs. (6) and (22)
     rpm' = k_m (clip(rpm_cmd) - rpm)                      # Eq. (1) read as first order
 
+On a vehicle with aerodynamic coefficients (:attr:`Vehicle.has_aero
+<quadmpc.vehicle.Vehicle.has_aero>`), the body also feels the aerodynamic wrench of
+:func:`aero_wrench_B` (RotorPy 3.0.0's ``Multirotor`` terms: parasitic drag, rotor drag,
+translational lift, blade flapping) from the air-relative velocity ``v - wind``::
+
+    m v' = ... + R F_aero_B,        J w' = ... + M_aero_B
+
+Without them the plant's arithmetic is the rigid-body one above, bit for bit, and the wind
+has no effect (docs/design.md "Aerodynamics and wind").
+
 Eq. (1) writes a second derivative; see docs/design.md "Motor model" for why the
 first-order reading is used. The plant is a pure function; time is the simulator's.
 
@@ -25,6 +35,8 @@ motor keeps (:meth:`Plant.set_motor_scale`; the controller's model is not change
 """
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -39,7 +51,8 @@ from .vehicle import G
 __all__ = ["P", "V", "Q", "W", "RPM", "STATE_SIZE", "Disturbance", "NO_DISTURBANCE",
            "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window",
            "PlantConstants", "plant_constants", "rk4_steps", "acceleration_nb", "ForceWindow", "motor_mixer",
-           "motor_mixer_nb"]
+           "motor_mixer_nb", "aero_wrench_B", "aero_force_W", "AeroConstants", "aero_constants",
+           "rk4_aero_inplace", "derivative_nb"]
 
 P, V, Q, W, RPM = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 STATE_SIZE = 17
@@ -127,9 +140,64 @@ def make_state(p=(0, 0, 0), v=(0, 0, 0), R=None, q=None, w=(0, 0, 0), rpm=None, 
     return x
 
 
-def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE, mixer=None):
+def aero_wrench_B(vehicle, v_air_B, w_B, rpm):
+    """The aerodynamic force and moment on the body, body frame, as RotorPy 3.0.0 models them
+    (``Multirotor.compute_body_wrench``; docs/design.md "Aerodynamics and wind").
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        Its coefficients ``c_Dx, c_Dy, c_Dz, k_d, k_z, k_h, k_flap`` and rotor positions.
+    v_air_B : (3,) array
+        Airspeed of the centre of mass in the body frame, ``R^T (v - wind)``, m/s.
+    w_B : (3,) array
+        Body rates, rad/s.
+    rpm : (4,) array
+        Rotor speeds, RPM.
+
+    Returns
+    -------
+    F_B, M_B : (3,) arrays
+        N and N m about the centre of mass: parasitic drag ``-|v_a| C_D v_a``; at each hub, with
+        the hub's airspeed ``u_i = v_a + w x r_i``, the rotor drag ``H_i = -omega_i K u_i``
+        (``K = diag(k_d, k_d, k_z)``) and the translational lift ``k_h (u_ix^2 + u_iy^2) z_b``,
+        with their moments ``r_i x (H_i + lift_i)``; the flapping moments
+        ``-k_flap omega_i (u_i x z_b)``. The thrust ``k_f omega^2`` and the drag torque are not
+        included (they are the mixer's, Eq. 3).
+    """
+    v_a = np.asarray(v_air_B, dtype=float)
+    w = np.asarray(w_B, dtype=float)
+    rpm = np.asarray(rpm, dtype=float)
+    C = np.array([vehicle.c_Dx, vehicle.c_Dy, vehicle.c_Dz])
+    K = np.array([vehicle.k_d, vehicle.k_d, vehicle.k_z])
+    F = -np.linalg.norm(v_a) * C * v_a               # parasitic drag at the centre of mass
+    M = np.zeros(3)
+    for r_i, om in zip(np.asarray(vehicle.rotor_positions), rpm):
+        u = v_a + np.cross(w, r_i)                     # the hub's airspeed
+        f_i = -om * K * u                              # rotor drag (H force)
+        f_i[2] += vehicle.k_h * (u[0] * u[0] + u[1] * u[1])   # translational lift
+        F += f_i
+        M += np.cross(r_i, f_i) - vehicle.k_flap * om * np.array([u[1], -u[0], 0.0])   # u x z_b
+    return F, M
+
+
+def aero_force_W(x, vehicle, wind=None):
+    """The aerodynamic force on the vehicle in state ``x``, world frame, N (0 on a vehicle
+    without aerodynamic coefficients): ``R F_aero_B`` of :func:`aero_wrench_B` with the
+    airspeed from ``v - wind`` (``wind`` (3,) m/s, world frame; None is still air)."""
+    if not vehicle.has_aero:
+        return np.zeros(3)
+    R = quat_to_rot(x[Q])
+    v_rel = x[V] if wind is None else x[V] - np.asarray(wind, dtype=float)
+    F, _ = aero_wrench_B(vehicle, R.T @ v_rel, x[W], x[RPM])
+    return R @ F
+
+
+def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE, mixer=None, wind=None):
     """Time derivative of the state ``x`` under motor commands ``rpm_cmd`` (RPM); ``mixer``
-    replaces the vehicle's D (a motor fault's)."""
+    replaces the vehicle's D (a motor fault's). ``wind`` is the wind at the vehicle, (3,)
+    m/s, world frame (None: still air); it acts only through the aerodynamic terms
+    (:func:`aero_wrench_B`), so not at all on a vehicle without aerodynamic coefficients."""
     q, w, rpm = x[Q], x[W], x[RPM]
     D = vehicle.mixer if mixer is None else mixer
     wrench = D @ (rpm * rpm)                                 # Eq. (3): [tau_x, tau_y, tau_z, T]
@@ -137,7 +205,13 @@ def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE, mixer=N
     J = vehicle.inertia
     dx = np.empty(STATE_SIZE)
     dx[P] = x[V]
-    dx[V] = (wrench[3] * R[:, 2] + disturbance.force(t)) / vehicle.mass
+    if vehicle.has_aero:
+        v_rel = x[V] if wind is None else x[V] - np.asarray(wind, dtype=float)
+        F_aero, M_aero = aero_wrench_B(vehicle, R.T @ v_rel, w, rpm)
+        dx[V] = (wrench[3] * R[:, 2] + R @ F_aero + disturbance.force(t)) / vehicle.mass
+        wrench[:3] += M_aero
+    else:
+        dx[V] = (wrench[3] * R[:, 2] + disturbance.force(t)) / vehicle.mass
     dx[5] -= G                                              # Eq. (5)
     qw, qx, qy, qz = q
     wx, wy, wz = w
@@ -151,12 +225,17 @@ def state_derivative(t, x, rpm_cmd, vehicle, disturbance=NO_DISTURBANCE, mixer=N
     return dx
 
 
-def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE, mixer=None):
-    """One classical Runge-Kutta step; the quaternion is re-normalised onto S^3 (so R on SO(3))."""
-    k1 = state_derivative(t, x, rpm_cmd, vehicle, disturbance, mixer)
-    k2 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k1, rpm_cmd, vehicle, disturbance, mixer)
-    k3 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k2, rpm_cmd, vehicle, disturbance, mixer)
-    k4 = state_derivative(t + dt, x + dt * k3, rpm_cmd, vehicle, disturbance, mixer)
+def rk4_step(t, x, rpm_cmd, dt, vehicle, disturbance=NO_DISTURBANCE, mixer=None, wind=None):
+    """One classical Runge-Kutta step; the quaternion is re-normalised onto S^3 (so R on SO(3)).
+    ``wind`` is None (still air) or a callable ``t -> (3,)`` m/s, world frame, evaluated at
+    the stage times."""
+    wa = wb = wc = None
+    if wind is not None:
+        wa, wb, wc = wind(t), wind(t + 0.5 * dt), wind(t + dt)
+    k1 = state_derivative(t, x, rpm_cmd, vehicle, disturbance, mixer, wa)
+    k2 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k1, rpm_cmd, vehicle, disturbance, mixer, wb)
+    k3 = state_derivative(t + 0.5 * dt, x + 0.5 * dt * k2, rpm_cmd, vehicle, disturbance, mixer, wb)
+    k4 = state_derivative(t + dt, x + dt * k3, rpm_cmd, vehicle, disturbance, mixer, wc)
     xn = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     xn[Q] /= np.linalg.norm(xn[Q])
     np.clip(xn[RPM], vehicle.omega_min, vehicle.omega_max, out=xn[RPM])
@@ -214,9 +293,13 @@ class Plant:
     backend : "numba" (compiled, :func:`rk4_steps`) or "numpy"
         (:func:`rk4_step`, the readable reference). Both integrate the same equations
         with the disturbance evaluated at the same stage times.
+    wind : callable or None
+        ``t -> (3,)`` wind velocity at the vehicle, world frame, m/s (:mod:`quadmpc.wind`);
+        None is still air. It acts through the aerodynamic terms only: on a vehicle without
+        aerodynamic coefficients it has no effect, and a warning says so.
     """
 
-    def __init__(self, vehicle, dt=1e-3, disturbance=NO_DISTURBANCE, backend="numba"):
+    def __init__(self, vehicle, dt=1e-3, disturbance=NO_DISTURBANCE, backend="numba", wind=None):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive number, got {dt}")
         if backend not in PLANT_BACKENDS:
@@ -228,6 +311,13 @@ class Plant:
         self._quiet = disturbance.force_W is None and disturbance.torque_B is None
         self._zeros = {}
         self.motor_scale = np.ones(4)
+        if wind is not None and not callable(wind):
+            raise ValueError(f"wind: expected a callable t -> (3,) m/s or None, got {type(wind).__name__}")
+        if wind is not None and not vehicle.has_aero:
+            warnings.warn(f"vehicle {vehicle.name!r} has no aerodynamic coefficients: the wind has no effect",
+                          stacklevel=2)
+        self.wind = wind if vehicle.has_aero else None
+        self.aero = aero_constants(vehicle)
 
     def set_motor_scale(self, scale):
         """Each motor's share of its thrust and drag coefficients from now on (4,), 1 = healthy
@@ -255,31 +345,53 @@ class Plant:
         return (np.array([d.force(s) for s in ts], dtype=float),
                 np.array([d.torque(s) for s in ts], dtype=float))
 
+    def wind_samples(self, t, n):
+        """The wind (2 n + 1, 3), m/s, world frame, at the RK4 stage times t + i dt / 2."""
+        ts = t + 0.5 * self.dt * np.arange(2 * n + 1)
+        if self.wind is None:
+            return np.zeros((2 * n + 1, 3))
+        many = getattr(self.wind, "many", None)
+        if many is not None:
+            return np.asarray(many(ts), dtype=float).reshape(2 * n + 1, 3)
+        return np.array([np.asarray(self.wind(float(s)), dtype=float) for s in ts])
+
+    def wind_at(self, t):
+        """The wind at time ``t``, (3,) m/s, world frame (zeros in still air)."""
+        return _ZERO3 if self.wind is None else np.asarray(self.wind(t), dtype=float)
+
     def advance(self, t, x, rpm_cmd, n):
         """``n`` physics steps from ``(t, x)`` with the motor command held."""
         if self.backend == "numpy":
             for i in range(n):
-                x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance, self.mixer)
+                x = rk4_step(t + i * self.dt, x, rpm_cmd, self.dt, self.vehicle, self.disturbance, self.mixer,
+                             self.wind)
             return x
         f, tau = self.disturbance_samples(t, n)
+        if self.aero is None:
+            return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
+                             f, tau, *self.constants)
         return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
-                         f, tau, *self.constants)
+                         f, tau, *self.constants, self.wind_samples(t, n), self.aero)
 
     def derivative(self, t, x, rpm_cmd):
-        return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance, self.mixer)
+        wind = None if self.wind is None else self.wind(t)
+        return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance, self.mixer, wind)
 
     def step(self, t, x, rpm_cmd):
         return self.advance(t, x, rpm_cmd, 1)
 
     def acceleration(self, t, x):
         """World-frame kinematic acceleration v' at ``(t, x)`` (independent of the command):
-        Eq. (5), T R z_b / m - g z_w plus the external force."""
+        Eq. (5), T R z_b / m - g z_w plus the external and the aerodynamic force."""
         v = self.vehicle
         rpm = x[RPM]
         T = float(self.mixer[3] @ (rpm * rpm))
         qw, qx, qy, qz = x[Q]
         zb = np.array([2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)])
-        a = (T * zb + self.disturbance.force(t)) / v.mass
+        if v.has_aero:
+            a = (T * zb + aero_force_W(x, v, self.wind_at(t)) + self.disturbance.force(t)) / v.mass
+        else:
+            a = (T * zb + self.disturbance.force(t)) / v.mass
         a[2] -= G
         return a
 
@@ -290,8 +402,72 @@ class Plant:
 # times (Plant.disturbance_samples) and passes them in as arrays, so any function of time is
 # integrated exactly as the numpy path integrates it. tests/test_plant.py checks both agree.
 # ---------------------------------------------------------------------------------------
+class AeroConstants(NamedTuple):
+    """A vehicle's aerodynamic coefficients as the compiled plant reads them (the fields of
+    :class:`~quadmpc.vehicle.Vehicle`, same units; ``r`` (4, 3) the rotor positions, m, body frame)."""
+
+    c_Dx: float
+    c_Dy: float
+    c_Dz: float
+    k_d: float
+    k_z: float
+    k_h: float
+    k_flap: float
+    r: np.ndarray
+
+
+def aero_constants(vehicle):
+    """:class:`AeroConstants` of a vehicle, or None for one without aerodynamic coefficients
+    (the compiled plant then runs the rigid-body arithmetic alone)."""
+    if not vehicle.has_aero:
+        return None
+    v = vehicle
+    return AeroConstants(float(v.c_Dx), float(v.c_Dy), float(v.c_Dz), float(v.k_d), float(v.k_z),
+                         float(v.k_h), float(v.k_flap), np.array(v.rotor_positions, dtype=float))
+
+
 @njit(**NB)
-def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out):
+def _aero_nb(x, wind, ac, fm):
+    """:func:`aero_wrench_B` in scalars, at state ``x`` in the wind ``wind`` (3,) m/s, world:
+    ``fm[0:3]`` the force, world frame (R F_aero_B), N; ``fm[3:6]`` the moment, body frame, N m."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    wx, wy, wz = x[10], x[11], x[12]
+    r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+    r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+    ex, ey, ez = x[3] - wind[0], x[4] - wind[1], x[5] - wind[2]
+    vx = r00 * ex + r10 * ey + r20 * ez       # R^T (v - wind)
+    vy = r01 * ex + r11 * ey + r21 * ez
+    vz = r02 * ex + r12 * ey + r22 * ez
+    sp = math.sqrt(vx * vx + vy * vy + vz * vz)
+    Fx, Fy, Fz = -sp * ac.c_Dx * vx, -sp * ac.c_Dy * vy, -sp * ac.c_Dz * vz
+    Mx = My = Mz = 0.0
+    for i in range(4):
+        rx, ry, rz = ac.r[i, 0], ac.r[i, 1], ac.r[i, 2]
+        ux = vx + (wy * rz - wz * ry)
+        uy = vy + (wz * rx - wx * rz)
+        uz = vz + (wx * ry - wy * rx)
+        om = x[13 + i]
+        hx = -om * ac.k_d * ux
+        hy = -om * ac.k_d * uy
+        hz = -om * ac.k_z * uz + ac.k_h * (ux * ux + uy * uy)
+        Fx += hx
+        Fy += hy
+        Fz += hz
+        Mx += (ry * hz - rz * hy) - ac.k_flap * om * uy
+        My += (rz * hx - rx * hz) + ac.k_flap * om * ux
+        Mz += rx * hy - ry * hx
+    fm[0] = r00 * Fx + r01 * Fy + r02 * Fz
+    fm[1] = r10 * Fx + r11 * Fy + r12 * Fz
+    fm[2] = r20 * Fx + r21 * Fy + r22 * Fz
+    fm[3], fm[4], fm[5] = Mx, My, Mz
+
+
+@njit(**NB)
+def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm=None):
+    """The state derivative into ``out``; with ``ac`` (:class:`AeroConstants`), ``wind`` (3,)
+    and ``fm`` (6,) scratch, the aerodynamic wrench is added (without, numba compiles the
+    rigid-body arithmetic alone)."""
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     wx, wy, wz = x[10], x[11], x[12]
     s0 = x[13] * x[13]
@@ -309,9 +485,18 @@ def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out):
     out[0] = x[3]
     out[1] = x[4]
     out[2] = x[5]
-    out[3] = (T * zx + f[0]) / mass
-    out[4] = (T * zy + f[1]) / mass
-    out[5] = (T * zz + f[2]) / mass - g
+    if ac is None:
+        out[3] = (T * zx + f[0]) / mass
+        out[4] = (T * zy + f[1]) / mass
+        out[5] = (T * zz + f[2]) / mass - g
+    else:
+        _aero_nb(x, wind, ac, fm)
+        out[3] = (T * zx + fm[0] + f[0]) / mass
+        out[4] = (T * zy + fm[1] + f[1]) / mass
+        out[5] = (T * zz + fm[2] + f[2]) / mass - g
+        tx += fm[3]
+        ty += fm[4]
+        tz += fm[5]
     out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
     out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
     out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -330,21 +515,43 @@ def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out):
 
 
 @njit(**NB)
-def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max):
+def derivative_nb(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm=None):
+    """The compiled state derivative (the RK4 stages' function) into ``out``, for tests: the
+    command ``cmd`` as given (unclipped); ``ac``, ``wind``, ``fm`` as :func:`_deriv`."""
+    _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind, ac, fm)
+
+
+@njit(**NB)
+def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, winds=None, ac=None):
     """``n`` RK4 steps of length ``dt`` from ``x0`` under a held motor command.
 
-    ``forces`` and ``torques`` are (2 n + 1, 3): the disturbance at t0 + i dt / 2.
+    ``forces`` and ``torques`` are (2 n + 1, 3): the disturbance at t0 + i dt / 2; so are
+    ``winds`` (m/s, world frame), read only with ``ac`` (:class:`AeroConstants`, the
+    aerodynamics; None: none).
     Returns the new state (quaternion re-normalised, motor speeds clipped each step).
     """
     x = x0.copy()
-    rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, np.empty((6, 17)))
+    if ac is None:
+        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, np.empty((6, 17)))
+    else:
+        rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max,
+                         np.empty((6, 17)), winds, ac, np.empty(6))
     return x
 
 
 @njit(**NB)
 def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work):
     """:func:`rk4_steps` on ``x`` in place, ``work`` (6, 17) its scratch (no allocation: the
-    compiled loop's form)."""
+    compiled loop's form), for a vehicle without aerodynamics."""
+    rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work)
+
+
+@njit(**NB)
+def rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work,
+                     winds=None, ac=None, fm=None):
+    """:func:`rk4_inplace` with the aerodynamics ``ac`` (:class:`AeroConstants`) in the winds
+    ``winds`` (2 n + 1, 3) at the RK4 stage times, ``fm`` (6,) scratch; with ``ac`` None it is
+    :func:`rk4_inplace`."""
     cmd, k1, k2, k3, k4, y = work[0, :4], work[1], work[2], work[3], work[4], work[5]
     for i in range(4):
         cmd[i] = min(max(rpm_cmd[i], w_min), w_max)  # Eq. (2)
@@ -352,16 +559,28 @@ def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_
     for s in range(n):
         a, b, c = forces[2 * s], forces[2 * s + 1], forces[2 * s + 2]
         ta, tb, tc = torques[2 * s], torques[2 * s + 1], torques[2 * s + 2]
-        _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1)
+        if ac is None:
+            _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1)
+        else:
+            _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1, winds[2 * s], ac, fm)
         for i in range(17):
             y[i] = x[i] + h * k1[i]
-        _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2)
+        if ac is None:
+            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2)
+        else:
+            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2, winds[2 * s + 1], ac, fm)
         for i in range(17):
             y[i] = x[i] + h * k2[i]
-        _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3)
+        if ac is None:
+            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3)
+        else:
+            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3, winds[2 * s + 1], ac, fm)
         for i in range(17):
             y[i] = x[i] + dt * k3[i]
-        _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4)
+        if ac is None:
+            _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4)
+        else:
+            _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4, winds[2 * s + 2], ac, fm)
         for i in range(17):
             x[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         nq = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
@@ -372,15 +591,22 @@ def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_
 
 
 @njit(**NB)
-def acceleration_nb(x, f, mass, D, g, out):
+def acceleration_nb(x, f, mass, D, g, out, wind=None, ac=None, fm=None):
     """:meth:`Plant.acceleration` into ``out``: Eq. (5), T R z_b / m - g z_w plus the external
-    force ``f`` (3,), N, world frame."""
+    force ``f`` (3,), N, world frame; with ``ac`` (:class:`AeroConstants`), ``wind`` (3,) and
+    ``fm`` (6,) scratch, plus the aerodynamic force."""
     T = (D[3, 0] * (x[13] * x[13]) + D[3, 1] * (x[14] * x[14])
          + D[3, 2] * (x[15] * x[15]) + D[3, 3] * (x[16] * x[16]))
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    out[0] = (T * (2.0 * (qx * qz + qw * qy)) + f[0]) / mass
-    out[1] = (T * (2.0 * (qy * qz - qw * qx)) + f[1]) / mass
-    out[2] = (T * (1.0 - 2.0 * (qx * qx + qy * qy)) + f[2]) / mass - g
+    if ac is None:
+        out[0] = (T * (2.0 * (qx * qz + qw * qy)) + f[0]) / mass
+        out[1] = (T * (2.0 * (qy * qz - qw * qx)) + f[1]) / mass
+        out[2] = (T * (1.0 - 2.0 * (qx * qx + qy * qy)) + f[2]) / mass - g
+    else:
+        _aero_nb(x, wind, ac, fm)
+        out[0] = (T * (2.0 * (qx * qz + qw * qy)) + fm[0] + f[0]) / mass
+        out[1] = (T * (2.0 * (qy * qz - qw * qx)) + fm[1] + f[1]) / mass
+        out[2] = (T * (1.0 - 2.0 * (qx * qx + qy * qy)) + fm[2] + f[2]) / mass - g
 
 
 @njit(**NB)

@@ -19,7 +19,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 __all__ = ["Vehicle", "VehicleError", "PAPER", "EGO_PLANNER", "CRAZYFLIE", "HUMMINGBIRD", "PRESETS",
            "PRESET_SOURCES", "get_vehicle", "load_vehicle", "vehicle_from_dict", "vehicle_from_rotorpy",
-           "rotorpy_params", "mixer_matrix", "plus_layout", "x_layout", "G", "RAD_S_TO_RPM"]
+           "rotorpy_params", "mixer_matrix", "AERO_FIELDS", "plus_layout", "x_layout", "G", "RAD_S_TO_RPM"]
 
 G = 9.81
 """Gravitational acceleration (m/s^2), Sec. 2 with the world z axis up."""
@@ -48,6 +48,10 @@ def x_layout(arm):
     a = arm / math.sqrt(2.0)
     pos = ((a, a, 0.0), (-a, a, 0.0), (-a, -a, 0.0), (a, -a, 0.0))
     return pos, (1, -1, 1, -1)
+
+
+AERO_FIELDS = ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_h", "k_flap")
+"""The aerodynamic coefficients of :class:`Vehicle` (all 0: no aerodynamics)."""
 
 
 def _as_tuple3x3(J):
@@ -86,6 +90,19 @@ class Vehicle:
         +1 for a counter-clockwise rotor (drag torque -k_n omega^2 about z_b), -1 otherwise.
     name : str
         A label for logs and reports.
+    c_Dx, c_Dy, c_Dz : float
+        Parasitic drag coefficients along the body axes, N/(m/s)^2: the frame's drag is
+        ``-|v_a| diag(c_Dx, c_Dy, c_Dz) v_a`` at the centre of mass, ``v_a`` the body-frame
+        airspeed (docs/design.md "Aerodynamics and wind"). 0 by default, as every coefficient below.
+    k_d, k_z : float
+        Rotor drag (H force) coefficients, N/(m/s)/RPM: rotor i feels
+        ``-omega_i diag(k_d, k_d, k_z) u_i`` at its hub, ``u_i`` the hub's body-frame airspeed.
+    k_h : float
+        Translational lift coefficient, N/(m/s)^2: rotor i's thrust gains
+        ``k_h (u_ix^2 + u_iy^2)`` along z_b.
+    k_flap : float
+        Blade-flapping moment coefficient, N m/(m/s)/RPM: rotor i adds the moment
+        ``-k_flap omega_i (u_i x z_b)``.
     """
 
     mass: float = 0.98
@@ -99,6 +116,13 @@ class Vehicle:
     rotor_positions: tuple | None = None
     rotor_spins: tuple = (1, -1, 1, -1)
     name: str = "paper"
+    c_Dx: float = 0.0
+    c_Dy: float = 0.0
+    c_Dz: float = 0.0
+    k_d: float = 0.0
+    k_z: float = 0.0
+    k_h: float = 0.0
+    k_flap: float = 0.0
     _J: np.ndarray = field(init=False, repr=False, compare=False)
     _J_inv: np.ndarray = field(init=False, repr=False, compare=False)
     _D: np.ndarray = field(init=False, repr=False, compare=False)
@@ -108,7 +132,7 @@ class Vehicle:
         set_("J", _as_tuple3x3(self.J))
         if self.rotor_positions is None:
             set_("rotor_positions", plus_layout(self.arm)[0])
-        for name in ("mass", "k_f", "k_n", "k_m", "arm", "omega_min", "omega_max"):
+        for name in ("mass", "k_f", "k_n", "k_m", "arm", "omega_min", "omega_max") + AERO_FIELDS:
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, (int, float)):
                 raise VehicleError(f"{name}: expected a number, got {val!r}")
@@ -118,8 +142,9 @@ class Vehicle:
         for name in ("mass", "k_f", "k_n", "k_m", "arm", "omega_max"):
             if getattr(self, name) <= 0.0:
                 raise VehicleError(f"{name}: must be positive, got {getattr(self, name)}")
-        if self.omega_min < 0.0:
-            raise VehicleError(f"omega_min: must be >= 0, got {self.omega_min}")
+        for name in ("omega_min",) + AERO_FIELDS:
+            if getattr(self, name) < 0.0:
+                raise VehicleError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if self.omega_min >= self.omega_max:
             raise VehicleError(f"omega_min ({self.omega_min}) must be < omega_max ({self.omega_max})")
         J = np.array(self.J)
@@ -158,6 +183,12 @@ class Vehicle:
     def mixer(self):
         """D of Eq. (3): maps squared speeds (RPM^2) to [tau_x, tau_y, tau_z, T] (N m, N)."""
         return self._D
+
+    @property
+    def has_aero(self):
+        """Whether any aerodynamic coefficient (:data:`AERO_FIELDS`) is non-zero: only then do
+        airspeed and wind enter the plant."""
+        return any(getattr(self, name) != 0.0 for name in AERO_FIELDS)
 
     @property
     def thrust_min(self):
@@ -303,8 +334,9 @@ def vehicle_from_rotorpy(quad_params, name="rotorpy"):
     * Spins: RotorPy's yaw moment of rotor i is ``+rotor_directions[i] k_m omega_i^2`` about
       z_b; ours is ``-rotor_spins[i] k_n omega_i^2``, so ``rotor_spins = -rotor_directions``.
     * Rotors keep RotorPy's order (the order of ``rotor_pos``), so motor i is RotorPy's motor i.
-    * RotorPy's aerodynamic terms (``c_D*``, ``k_d``, ``k_z``, ``k_h``, ``k_flap``) and motor
-      noise have no counterpart in our plant and are ignored.
+    * Aerodynamics (absent keys are 0, as in RotorPy): ``c_Dx, c_Dy, c_Dz`` and ``k_h`` keep
+      their units; ``k_d``, ``k_z`` and ``k_flap`` multiply a rotor speed, so they are divided by
+      ``60 / (2 pi)`` (per RPM instead of per rad/s). Motor noise has no counterpart and is ignored.
     """
     missing = [k for k in _ROTORPY_KEYS if k not in quad_params]
     if missing:
@@ -330,7 +362,10 @@ def vehicle_from_rotorpy(quad_params, name="rotorpy"):
             omega_max=float(q["rotor_speed_max"]) * RAD_S_TO_RPM,
             rotor_positions=tuple(tuple(r) for r in pos),
             rotor_spins=tuple(-int(d) for d in dirs),
-            name=name)
+            name=name,
+            c_Dx=float(q.get("c_Dx", 0.0)), c_Dy=float(q.get("c_Dy", 0.0)), c_Dz=float(q.get("c_Dz", 0.0)),
+            k_h=float(q.get("k_h", 0.0)),
+            **{k: float(q.get(k, 0.0)) / RAD_S_TO_RPM for k in ("k_d", "k_z", "k_flap")})
     except (VehicleError, TypeError, ValueError, ZeroDivisionError) as e:
         raise VehicleError(f"{name}: {e}") from None
 
@@ -375,11 +410,11 @@ def rotorpy_params(name):
 
 CRAZYFLIE = vehicle_from_rotorpy(rotorpy_params("crazyflie"), name="crazyflie")
 """Bitcraze Crazyflie 2.0 (30 g, 'x' frame, thrust-to-weight 1.95, tau_m 72 ms), from RotorPy's
-published parameters through :func:`vehicle_from_rotorpy` (its aerodynamics left out)."""
+published parameters through :func:`vehicle_from_rotorpy`, aerodynamic coefficients included."""
 
 HUMMINGBIRD = vehicle_from_rotorpy(rotorpy_params("hummingbird"), name="hummingbird")
 """AscTec Hummingbird (0.5 kg, 'x' frame, thrust-to-weight 10.2, tau_m 5 ms), from RotorPy's
-published parameters through :func:`vehicle_from_rotorpy` (its aerodynamics left out)."""
+published parameters through :func:`vehicle_from_rotorpy`, aerodynamic coefficients included."""
 
 PRESETS = {"paper": PAPER, "ego-planner": EGO_PLANNER, "crazyflie": CRAZYFLIE, "hummingbird": HUMMINGBIRD}
 """Vehicles by name: ``--vehicle NAME`` on the command line, ``preset = "NAME"`` in a TOML file."""
