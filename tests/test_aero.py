@@ -25,7 +25,7 @@ import pytest
 
 from quadmpc.plant import (Plant, aero_constants, aero_force_W, derivative_nb, plant_constants,
                            state_derivative)
-from quadmpc.vehicle import AERO_FIELDS, PAPER, RAD_S_TO_RPM, get_vehicle, rotorpy_params
+from quadmpc.vehicle import AERO_FIELDS, PAPER, RAD_S_TO_RPM, get_vehicle, rotorpy_params, vehicle_from_rotorpy
 
 from roundoff import U
 
@@ -38,6 +38,19 @@ V_MAX = 15.0             # m/s, the largest speed drawn
 WIND_MAX = 10.0          # m/s, the largest wind drawn
 RATE_MAX = 10.0          # rad/s, per axis
 N_ROUND = 32             # roundings along a path, two evaluations (module docstring)
+
+
+FLAP = 1e-6   # kg m/rad: a flapping coefficient for the check (both presets publish 0)
+
+
+def _rotorpy_case(case):
+    """(RotorPy params, our vehicle) of a preset; "hummingbird+flap" adds FLAP to the Hummingbird
+    so that the flapping moment is checked too."""
+    if case == "hummingbird+flap":
+        q = rotorpy_params("hummingbird")
+        q["k_flap"] = FLAP
+        return q, vehicle_from_rotorpy(q, name=case)
+    return rotorpy_params(case), get_vehicle(case)
 
 
 def _draws(vehicle, rng, n):
@@ -86,14 +99,14 @@ def _check(ours, theirs, bounds, what):
 
 
 @needs_rotorpy
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", PRESETS + ("hummingbird+flap",))
 def test_state_derivative_equals_rotorpy_multirotor_term_by_term(name):
     """For random states, commands and winds, quadmpc's state_derivative equals RotorPy's
     Multirotor._s_dot_fn (aerodynamics on) in every component, to round-off."""
     from rotorpy.vehicles.multirotor import Multirotor
-    vehicle = get_vehicle(name)
+    params, vehicle = _rotorpy_case(name)
     assert vehicle.has_aero
-    mr = Multirotor(rotorpy_params(name), aero=True)
+    mr = Multirotor(params, aero=True)
     rng = np.random.default_rng(20261219)
     for x, cmd, wind in _draws(vehicle, rng, N_STATES):
         qw, qx, qy, qz = x[6:10]
@@ -112,8 +125,8 @@ def test_aero_force_is_rotorpy_body_force_less_thrust(name):
     """aero_force_W is RotorPy's total force without the rotors' k_eta omega^2 thrust."""
     from rotorpy.vehicles.multirotor import Multirotor
     from scipy.spatial.transform import Rotation
-    vehicle = get_vehicle(name)
-    mr = Multirotor(rotorpy_params(name), aero=True)
+    params, vehicle = _rotorpy_case(name)
+    mr = Multirotor(params, aero=True)
     rng = np.random.default_rng(7)
     for x, cmd, wind in _draws(vehicle, rng, 50):
         qw, qx, qy, qz = x[6:10]
@@ -221,3 +234,72 @@ def test_presets_carry_rotorpy_coefficients_in_quadmpc_units():
             assert getattr(v, f) == q[f]
         for f in ("k_d", "k_z", "k_flap"):
             assert getattr(v, f) == q[f] / RAD_S_TO_RPM
+
+
+# Whole flights: the same open-loop command sequence in both simulators, 10 s. Hover speed with a
+# 2 % collective sine (0.5 Hz), a 0.02 % roll differential cosine (1 Hz) and a 1 % yaw
+# differential sine (0.3 Hz), held for 10 ms each, in a steady 2.2 m/s wind: the vehicle stays
+# near level and drifts downwind with the air (an open-loop quadrotor has no attitude feedback;
+# the roll term is small so that its mean tilt stays small over 10 s).
+FLIGHT_T, FLIGHT_H = 10.0, 0.01      # s, command period
+FLIGHT_WIND = np.array([2.0, -1.0, 0.0])
+RK45_LOOSE = 1e6   # rtol and atol of RotorPy's RK45: no step is rejected, so each call takes one step
+
+
+def _rk45_one_step(h):
+    """RotorPy's integrator (solve_ivp's RK45, Dormand-Prince 5(4)) as a fixed-step method of step
+    ``h``: first and largest step ``h``, tolerances that never reject it."""
+    return {"method": "RK45", "first_step": h, "max_step": h, "rtol": RK45_LOOSE, "atol": RK45_LOOSE}
+
+
+def _command(vehicle, t):
+    h = vehicle.hover_rpm
+    roll, yaw = 2e-4 * h * np.cos(2 * np.pi * t), 0.01 * h * np.sin(2 * np.pi * 0.3 * t)
+    # RotorPy's order: r1 (+x, +y), r2 (+x, -y), r3 (-x, -y), r4 (-x, +y)
+    return (h * (1 + 0.02 * np.sin(np.pi * t)) + roll * np.array([1, -1, -1, 1])
+            + yaw * np.array([1, -1, 1, -1]))
+
+
+def _fly_ours(vehicle, sub):
+    plant = Plant(vehicle, FLIGHT_H / sub, wind=lambda t: FLIGHT_WIND)
+    x = np.zeros(17)
+    x[6], x[13:17] = 1.0, vehicle.hover_rpm
+    xs = [x]
+    for k in range(int(round(FLIGHT_T / FLIGHT_H))):
+        x = plant.advance(k * FLIGHT_H, x, _command(vehicle, k * FLIGHT_H), sub)
+        xs.append(x)
+    return np.array(xs)
+
+
+def _fly_rotorpy(name, vehicle, sub):
+    from rotorpy.vehicles.multirotor import Multirotor
+    mr = Multirotor(rotorpy_params(name), aero=True, integrator_kwargs=_rk45_one_step(FLIGHT_H / sub))
+    st = {"x": np.zeros(3), "v": np.zeros(3), "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3),
+          "wind": FLIGHT_WIND.copy(), "rotor_speeds": np.full(4, vehicle.hover_rpm / RAD_S_TO_RPM)}
+    ps = [st["x"].copy()]
+    for k in range(int(round(FLIGHT_T / FLIGHT_H))):
+        u = {"cmd_motor_speeds": _command(vehicle, k * FLIGHT_H) / RAD_S_TO_RPM}
+        st = mr.step(st, u, FLIGHT_H)              # sub steps of FLIGHT_H / sub inside
+        st["wind"] = FLIGHT_WIND.copy()
+        ps.append(st["x"].copy())
+    return np.array(ps)
+
+
+@needs_rotorpy
+@pytest.mark.parametrize("name", PRESETS)
+def test_open_loop_flight_agrees_with_rotorpy_within_the_integrators_error(name):
+    """10 s of the same open-loop commands from the same state: positions agree within the
+    sum of the two integrators' errors, each estimated by halving its step (ours RK4 at 1 and
+    0.5 ms; RotorPy's RK45 as one step of 10 and of 5 ms). For a convergent
+    method the finer run's error is below the coarse-fine difference, so
+    |ours_fine - rotorpy_fine| <= |ours_coarse - ours_fine| + |rotorpy_coarse - rotorpy_fine|."""
+    vehicle = get_vehicle(name)
+    a1, a2 = _fly_ours(vehicle, 10), _fly_ours(vehicle, 20)
+    b1, b2 = _fly_rotorpy(name, vehicle, 1), _fly_rotorpy(name, vehicle, 2)
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (a2[:, 7] ** 2 + a2[:, 8] ** 2), -1, 1)))
+    assert tilt.max() < 10.0                      # the flight stays near level
+    err = lambda d: np.linalg.norm(d, axis=1)     # noqa: E731
+    bound = err(a1[:, :3] - a2[:, :3]) + err(b1 - b2)
+    gap = err(a2[:, :3] - b2)
+    assert np.all(gap <= bound), f"largest gap {gap.max():.3g} m, bound there {bound[np.argmax(gap - bound)]:.3g} m"
+    assert np.max(err(a2[:, :3] - a2[0, :3])) > 1.0   # the flight goes somewhere (the wind carries it)

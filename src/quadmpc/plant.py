@@ -52,7 +52,7 @@ __all__ = ["P", "V", "Q", "W", "RPM", "STATE_SIZE", "Disturbance", "NO_DISTURBAN
            "make_state", "state_derivative", "rk4_step", "Plant", "PLANT_BACKENDS", "constant_force_window",
            "PlantConstants", "plant_constants", "rk4_steps", "acceleration_nb", "ForceWindow", "motor_mixer",
            "motor_mixer_nb", "aero_wrench_B", "aero_force_W", "AeroConstants", "aero_constants",
-           "rk4_aero_inplace", "derivative_nb"]
+           "derivative_nb"]
 
 P, V, Q, W, RPM = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 STATE_SIZE = 17
@@ -534,24 +534,18 @@ def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_m
     if ac is None:
         rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, np.empty((6, 17)))
     else:
-        rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max,
-                         np.empty((6, 17)), winds, ac, np.empty(6))
+        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max,
+                    np.empty((6, 17)), winds, ac, np.empty(6))
     return x
 
 
 @njit(**NB)
-def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work):
+def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work,
+                winds=None, ac=None, fm=None):
     """:func:`rk4_steps` on ``x`` in place, ``work`` (6, 17) its scratch (no allocation: the
-    compiled loop's form), for a vehicle without aerodynamics."""
-    rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work)
-
-
-@njit(**NB)
-def rk4_aero_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work,
-                     winds=None, ac=None, fm=None):
-    """:func:`rk4_inplace` with the aerodynamics ``ac`` (:class:`AeroConstants`) in the winds
-    ``winds`` (2 n + 1, 3) at the RK4 stage times, ``fm`` (6,) scratch; with ``ac`` None it is
-    :func:`rk4_inplace`."""
+    compiled loop's form). With ``ac`` (:class:`AeroConstants`), the aerodynamics in the winds
+    ``winds`` (2 n + 1, 3), m/s, world frame, at the RK4 stage times, ``fm`` (6,) scratch;
+    without (a vehicle without aerodynamics), numba compiles the rigid-body arithmetic alone."""
     cmd, k1, k2, k3, k4, y = work[0, :4], work[1], work[2], work[3], work[4], work[5]
     for i in range(4):
         cmd[i] = min(max(rpm_cmd[i], w_min), w_max)  # Eq. (2)

@@ -96,16 +96,17 @@ def _check(x, lim, p_ref, value):
 
 
 @njit(**NB)
-def _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value):
+def _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value, wind, ac, fm):
     """The first half of step ``k``: the state check (returns its code), Plant.acceleration
-    with the plant's ``mixer`` into ``a_true``, Sensor.measure (pre-drawn row ``E[k]``) into
-    ``mb``; ``R`` gets the true attitude. (Scalars and arrays only: a named tuple handed to a
-    function costs a reference count per array it holds.)"""
+    with the plant's ``mixer`` (and the aerodynamics ``ac`` in the ``wind``) into ``a_true``,
+    Sensor.measure (pre-drawn row ``E[k]``) into ``mb``; ``R`` gets the true attitude.
+    (Scalars and arrays only: a named tuple handed to a function costs a reference count per
+    array it holds; ``ac`` is None on a vehicle without aerodynamics.)"""
     p_ref = (D[0, k, 0], D[0, k, 1], D[0, k, 2])
     code = _check(x, lim, p_ref, value)
     if code != _OK:
         return code
-    acceleration_nb(x, F[s, 0], mass, mixer, g, a_true)
+    acceleration_nb(x, F[s, 0], mass, mixer, g, a_true, wind, ac, fm)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, E[k if noisy else 0], noisy, amp, mb)
     return _OK
@@ -122,22 +123,26 @@ def _run_hook(hook_id, k):
 
 @njit(**NB_LOOP)
 def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
-             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work):
+             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work, WND, still, ac, fm):
     """The whole flight: steps 0 .. n_steps; the plan hook (Python) at every n_plan-th step.
 
     ``prog[0]`` is set to each step as it starts (the rows written are ``log[:prog[0]]``
     when it returns early); ``value[0]`` is the error, speed or rate a check reports, or the
     kernel's error code (``value[1]`` its fault's time). ``ft`` are the flight's
     :class:`~quadmpc.faults.FaultTables`, ``fw`` their :class:`~quadmpc.faults.FaultWork`.
+    ``WND`` are the winds at every step's RK4 stage times (one row when ``still``), ``ac``
+    the vehicle's :class:`~quadmpc.plant.AeroConstants` (None: no aerodynamics), ``fm`` (6,)
+    scratch.
     """
     mass, mixer, g = pc.mass, fw.D, pc.g         # fw.D starts as pc.D; a motor fault rescales it
     motor_faults, sensor_faults = len(ft.m_unit) > 0, len(ft.s_unit) > 0
     for k in range(n_steps + 1):
         prog[0] = k
         s = 0 if quiet else k
+        sw = 0 if still else k
         if motor_faults:
             plant_mixer_nb(k, ft, pc.D, fw)      # fw.D: the mixer with the motors' shares at k
-        code = _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value)
+        code = _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value, WND[sw, 0], ac, fm)
         if code != _OK:
             return code
         if sensor_faults:
@@ -191,7 +196,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if k == n_steps:
             return _OK
         rk4_inplace(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
-                    mixer, pc.k_m, pc.omega_min, pc.omega_max, work)
+                    mixer, pc.k_m, pc.omega_min, pc.omega_max, work, WND[sw], ac, fm)
     return _OK
 
 
@@ -301,7 +306,16 @@ class _PreviewReference:
         return self._tab.positions(ts)
 
 
-def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed, faults=()):
+def _wind_table(wind, ts):
+    """The wind (ts.shape + (3,)), m/s, at the times ``ts``: one vectorised call for a wind
+    that offers ``many(ts)`` (:mod:`quadmpc.wind`), else one call per time."""
+    many = getattr(wind, "many", None)
+    if many is not None:
+        return np.asarray(many(ts), dtype=float).reshape(ts.shape + (3,))
+    return np.array([np.asarray(wind(float(t)), dtype=float) for t in ts.ravel()]).reshape(ts.shape + (3,))
+
+
+def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed, faults=(), wind=None):
     """:func:`quadmpc.sim.simulate` for a controller with a compiled step and the built-in
     sensor: the whole flight in one compiled call, the plan hook called back from it.
 
@@ -313,7 +327,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     if cfg.plant_backend != "numba":
         raise ValueError(f"simulate_compiled needs plant_backend 'numba', got {cfg.plant_backend!r}")
     n_plan = plan_every(controller, cfg)
-    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend="numba")
+    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend="numba", wind=wind)
     n_sub = int(round(cfg.dt_attitude / cfg.dt_physics))
     n_steps = int(round(cfg.t_final / cfg.dt_attitude))
     dt = cfg.dt_attitude
@@ -346,6 +360,13 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     else:   # at Plant.disturbance_samples' RK4 stage times of every step, in one vectorised call
         offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)
         F, TAU = disturbance.samples((np.arange(n_steps + 1) * dt)[:, None] + offsets[None, :])
+    still = plant.wind is None
+    if still:
+        WND = np.zeros((1, n_stage, 3))
+    else:   # at Plant.wind_samples' RK4 stage times of every step
+        offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)
+        ts = (np.arange(n_steps + 1) * dt)[:, None] + offsets[None, :]
+        WND = _wind_table(plant.wind, ts)
     ft = fault_tables(faults, dt)
     fw = fault_work(ft, plant.constants.D, n_steps, garbage_stream(seed))   # garbage: Sensor's draws
     mb = measurement_buffers()
@@ -377,7 +398,8 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     _HOOKS[hook_id] = hook
     args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if step.plan else 0, n_steps,
             dt, x, E, noisy, amp, D, Y, YL, F, TAU, quiet, lim, n_sub, float(cfg.dt_physics), plant.constants,
-            log, prog, value, ft, fw, np.empty((3, 3)), np.empty(3), np.empty((6, 17)))
+            log, prog, value, ft, fw, np.empty((3, 3)), np.empty(3), np.empty((6, 17)), WND, still, plant.aero,
+            np.empty(6))
     seg, pointer = _segment_for(args)
     status, n_rows = STATUS_OK, n_steps + 1
     try:

@@ -173,7 +173,7 @@ def _reference_pose(reference, t):
 
 
 def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOISE,
-             disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=()):
+             disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=(), wind=None):
     """Fly ``controller`` on ``vehicle`` along ``reference``.
 
     Parameters
@@ -196,6 +196,10 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     faults : sequence of str or Fault
         Injected faults, ``UNIT:TYPE[=VALUE]@START[-END]`` (:mod:`quadmpc.faults`): sensor
         faults act on the measurement, motor faults on the plant, the same in both loops.
+    wind : callable or None
+        ``t -> (3,)`` wind at the vehicle, world frame, m/s (:mod:`quadmpc.wind`; None: still
+        air). It acts through the vehicle's aerodynamic terms only; on a vehicle without
+        them it has no effect, and a warning says so.
 
     Returns
     -------
@@ -221,8 +225,8 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     if (cfg.fast_loop and sensor is None and cfg.plant_backend == "numba" and hasattr(reference, "sample_many")
             and compiled_step_of(controller) is not None):
         from .compiled import simulate_compiled
-        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed, faults)
-    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend)
+        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed, faults, wind)
+    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend, wind=wind)
     tables = fault_tables(faults, cfg.dt_attitude)
     scale = np.ones(4)
     if sensor is None:
