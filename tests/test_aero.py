@@ -138,11 +138,11 @@ def test_aero_force_is_rotorpy_body_force_less_thrust(name):
         np.testing.assert_allclose(aero_force_W(x, vehicle, wind), R @ F_B, rtol=0, atol=tol)
 
 
-@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("name", PRESETS + ("hummingbird+flap",))
 def test_compiled_derivative_equals_the_readable_one(name):
     """The compiled plant's derivative (the RK4 stage function) equals state_derivative with
     aerodynamics and wind, to the round-off of two evaluations."""
-    vehicle = get_vehicle(name)
+    vehicle = _rotorpy_case(name)[1]
     pc, ac = plant_constants(vehicle), aero_constants(vehicle)
     rng = np.random.default_rng(11)
     out, fm, zero = np.empty(17), np.empty(6), np.zeros(3)
