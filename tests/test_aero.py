@@ -303,3 +303,29 @@ def test_open_loop_flight_agrees_with_rotorpy_within_the_integrators_error(name)
     gap = err(a2[:, :3] - b2)
     assert np.all(gap <= bound), f"largest gap {gap.max():.3g} m, bound there {bound[np.argmax(gap - bound)]:.3g} m"
     assert np.max(err(a2[:, :3] - a2[0, :3])) > 1.0   # the flight goes somewhere (the wind carries it)
+
+
+def test_both_loops_fly_the_aerodynamics_in_a_wind_alike():
+    """The compiled loop (winds tabulated at the RK4 stage times) and the Python loop fly the
+    same flight of a vehicle with aerodynamics in a gust over a Dryden wind, to the loops'
+    agreement bound (tests/test_loop.py LOOP_RTOL); the wind is felt, and the log's true
+    acceleration includes the aerodynamic force."""
+    from test_loop import _assert_same_log, _both
+
+    from quadmpc import path_reference
+    from quadmpc.control.registry import make_controller
+    from quadmpc.sim import SimConfig, simulate, start_state
+    from quadmpc.wind import DiscreteGust, DrydenWind
+    vehicle = get_vehicle("hummingbird")
+    ref = path_reference([[0.0, 0.0, 1.0], [1.0, 0.5, 1.0]], speed=0.5)
+    wind = DrydenWind((2.0, 1.0, 0.0), seed=3) + DiscreteGust(3.0, (0.0, 1.0, 0.0), start=0.5, length=1.0)
+
+    def run(fast, w=wind):
+        return simulate(vehicle, make_controller("proposed", vehicle), ref, start_state(vehicle, ref),
+                        SimConfig(t_final=2.0, fast_loop=fast), wind=w)
+
+    fast, slow = _both(run)
+    assert fast.status == slow.status == "ok"
+    _assert_same_log(fast, slow, vehicle)
+    calm = run(True, None)
+    assert np.max(np.abs(calm.log.position() - fast.log.position())) > 1e-3

@@ -161,7 +161,7 @@ def _fly_both(params, vehicle):
     q0 = Rotation.from_euler("xyz", [0.1, -0.05, 0.4]).as_quat()  # [i, j, k, w]
     s = _rotorpy_state([0.1, -0.2, 1.0], [0.2, 0.1, -0.1], q0, [0.1, -0.05, 0.2], np.full(4, hover))
     x = make_state(p=s["x"], v=s["v"], q=[q0[3], *q0[:3]], w=s["w"], rpm=s["rotor_speeds"] * RAD_S_TO_RPM)
-    mr = Multirotor(params, initial_state=copy.deepcopy(s), aero=False)
+    mr = Multirotor(params, initial_state=copy.deepcopy(s), aero=vehicle.has_aero)
     plant = Plant(vehicle, dt=PLANT_DT_OURS)
     dt = 1.0 / SIM_RATE
     n_sub = int(round(dt / PLANT_DT_OURS))
@@ -175,7 +175,8 @@ def _fly_both(params, vehicle):
 
 @pytest.mark.parametrize("name", ["crazyflie", "hummingbird"])
 def test_our_plant_and_rotorpys_agree(name):
-    """Same vehicle, same motor commands, same initial state, RotorPy's aerodynamics off."""
+    """Same vehicle, same motor commands, same initial state, both with RotorPy's aerodynamics
+    (the presets carry its coefficients; tests/test_aero.py checks them term by term)."""
     params = VEHICLES[name]
     s, x = _fly_both(params, vehicle_from_rotorpy(params, name))
     assert np.max(np.abs(x[P] - s["x"])) < PLANT_TOL

@@ -115,7 +115,7 @@ def cmd_scenarios(args):
     return 0
 
 
-def _run_one(sc, name, args, vehicle, windows, out, config=None, faults=()):
+def _run_one(sc, name, args, vehicle, windows, out, config=None, faults=(), wind=None):
     import numpy as np
 
     from .scenarios import run_scenario
@@ -129,7 +129,7 @@ def _run_one(sc, name, args, vehicle, windows, out, config=None, faults=()):
         r.controller = name   # the same MPC and weights as proposed: the same floor
         return r
     r = run_scenario(sc, name, seed=args.seed, vehicle=vehicle, windows=windows, plan_only=args.plan_only,
-                     config=config, faults=faults)
+                     config=config, faults=faults, wind=wind)
     if out is not None and r.log is not None:
         r.log.to_csv(out / f"{sc.name}_{name}.csv")
     return r
@@ -183,6 +183,7 @@ def cmd_run(args):
         except ValueError as e:
             raise UsageError(str(e)) from None
     vehicle = get_vehicle(args.vehicle) if args.vehicle else PAPER
+    vehicle, wind = _aero_and_wind(args, vehicle)
     windows = parse_windows(args.windows) if args.windows else None
     if windows and any(b > sc.t_final + 1e-9 for _, b in windows):
         raise UsageError(f"--windows: the flight lasts {sc.t_final:g} s")
@@ -196,7 +197,7 @@ def cmd_run(args):
     progress = Progress(len(names), args.quiet or args.json)
     for name in names:
         progress(f"flying {name} on {sc.name}")
-        results.append(_run_one(sc, name, args, vehicle, windows, out, config, faults))
+        results.append(_run_one(sc, name, args, vehicle, windows, out, config, faults, wind))
     if out is not None and not args.plan_only:
         flown = {r.controller: r for r in results if r.log is not None}
         if flown:
@@ -214,6 +215,29 @@ def cmd_run(args):
         print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels))
     return 0
+
+
+def _aero_and_wind(args, vehicle):
+    """The vehicle with its aerodynamics on or off (``--aero``) and the wind of ``--wind``
+    (seeded by ``--seed``), or None; one line on stderr when the wind can have no effect."""
+    from .vehicle import AERO_FIELDS
+    from .wind import wind_from_spec
+    if args.aero == "off" and vehicle.has_aero:
+        vehicle = vehicle.with_(**{f: 0.0 for f in AERO_FIELDS})
+    if args.wind is None:
+        return vehicle, None
+    if args.plan_only:
+        raise UsageError("--wind needs a closed-loop flight, not --plan-only")
+    try:
+        wind = wind_from_spec(args.wind, seed=args.seed)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if not vehicle.has_aero:
+        why = "its aerodynamics are off (--aero off)" if args.aero == "off" else "it has no aerodynamic coefficients"
+        print(f"quadmpc: warning: --wind has no effect on vehicle '{vehicle.name}': {why}", file=sys.stderr,
+              flush=True)
+        return vehicle, None
+    return vehicle, wind
 
 
 def _animate(sc, results, vehicle, out, quiet):
@@ -365,6 +389,12 @@ def build_parser():
                    help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
     r.add_argument("--windows", help="MSE windows, e.g. 0-10,10-20")
     r.add_argument("--plan-only", action="store_true", help="the MPC's own model instead of the vehicle")
+    r.add_argument("--wind", metavar="SPEC",
+                   help="wind (m/s, s, m; several joined by '+'): constant:WX,WY,WZ, "
+                        "gust:AMPLITUDE,DX,DY,DZ,START,LENGTH or dryden:WX,WY,WZ[,ALTITUDE[,W20]] "
+                        "(seeded by --seed); it acts through the vehicle's aerodynamic terms only")
+    r.add_argument("--aero", choices=("on", "off"), default="on",
+                   help="the vehicle's aerodynamic terms (default on; the paper's vehicle has none)")
     r.add_argument("--out", help="folder for flight logs (CSV)")
     r.add_argument("--animate", action="store_true",
                    help="also write an animation of each flight into --out (GIF, or MP4 with ffmpeg)")

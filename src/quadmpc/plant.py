@@ -377,6 +377,11 @@ class Plant:
         wind = None if self.wind is None else self.wind(t)
         return state_derivative(t, x, rpm_cmd, self.vehicle, self.disturbance, self.mixer, wind)
 
+    def aero_force(self, t, x):
+        """The aerodynamic force at ``(t, x)``, world frame, N (:func:`aero_force_W` in the
+        plant's wind; zeros on a vehicle without aerodynamics)."""
+        return aero_force_W(x, self.vehicle, self.wind_at(t))
+
     def step(self, t, x, rpm_cmd):
         return self.advance(t, x, rpm_cmd, 1)
 

@@ -194,9 +194,10 @@ def scenario_controller(sc, controller, vehicle):
 
 
 def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
-                 plan_only=False, controller_vehicle=None, config=None, faults=()):
+                 plan_only=False, controller_vehicle=None, config=None, faults=(), wind=None):
     """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
-    (``faults``: injected faults, :func:`quadmpc.sim.simulate`). ``controller`` is a registered
+    (``faults``: injected faults; ``wind``: the wind, :mod:`quadmpc.wind`; both as
+    :func:`quadmpc.sim.simulate` takes them). ``controller`` is a registered
     name, or a controller :func:`scenario_controller` made for this scenario (simulate resets
     it: a campaign worker flies one flight after flight)."""
     sc = get_scenario(sc) if isinstance(sc, str) else sc
@@ -211,7 +212,8 @@ def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
         ctrl, controller = controller, controller.name
     cfg = config or SimConfig(t_final=sc.t_final)
     res = simulate(vehicle, ctrl, reference, _initial_state(sc, vehicle, reference), cfg,
-                   noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed, faults=faults)
+                   noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed, faults=faults,
+                   wind=wind)
     log = res.log
     if sc.attitude_only:
         err = attitude_errors(log)

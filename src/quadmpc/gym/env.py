@@ -291,6 +291,10 @@ class QuadrotorEnv(gymnasium.Env):
     def _vehicle_parts(self, vehicle):
         parts = self._per_vehicle.get(vehicle)
         if parts is None:
+            if vehicle.has_aero:
+                import warnings
+                warnings.warn(f"vehicle {vehicle.name!r}: the gym environment flies the rigid body; its aerodynamic "
+                              "coefficients are left out", stacklevel=3)
             pc = plant_constants(vehicle)
             alloc = Allocator(vehicle).arrays
             lead = LeadParams(math.exp(-vehicle.k_m * self.dt), True, float(vehicle.omega_min),

@@ -183,6 +183,8 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
             r[L.P_DES + i], r[L.V_DES + i], r[L.A_DES + i] = out.p_W_des[i], out.v_W_des[i], out.a_W_des[i]
             r[L.W_DES + i], r[L.DW_DES + i] = out.w_B_des[i], out.dw_B_des[i]
             r[L.TORQUE_CMD + i] = out.torque_B[i]
+            r[L.WIND + i] = WND[sw, 0, i]
+            r[L.F_AERO + i] = fm[i]       # _sense's aerodynamic force at (t, x); zeros without aerodynamics
         euler_zxy_nb(R, r, L.EULER)
         if all_finite(mb.R_WB):
             euler_zxy_nb(mb.R_WB, r, L.EULER_MEAS)
@@ -399,7 +401,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if step.plan else 0, n_steps,
             dt, x, E, noisy, amp, D, Y, YL, F, TAU, quiet, lim, n_sub, float(cfg.dt_physics), plant.constants,
             log, prog, value, ft, fw, np.empty((3, 3)), np.empty(3), np.empty((6, 17)), WND, still, plant.aero,
-            np.empty(6))
+            np.zeros(6))
     seg, pointer = _segment_for(args)
     status, n_rows = STATUS_OK, n_steps + 1
     try:

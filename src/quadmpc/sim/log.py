@@ -28,6 +28,7 @@ LOG_COLUMNS = (
     "thrust_cmd", "tau_x_cmd", "tau_y_cmd", "tau_z_cmd",
     "motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm",
     "solver_ok", "solve_ms", "saturated", "mpc_failures",
+    "wind_x", "wind_y", "wind_z", "f_aero_x", "f_aero_y", "f_aero_z",
 )
 """The columns of a flight log, in order (README "Flight-log columns")."""
 
@@ -50,6 +51,7 @@ EULER_DES, W_DES, DW_DES = COL["roll_des"], COL["wx_des"], COL["dwx_des"]
 THRUST_CMD, TORQUE_CMD, RPM_CMD = COL["thrust_cmd"], COL["tau_x_cmd"], COL["motor1_cmd_rpm"]
 SOLVER_OK, SOLVE_MS, SATURATED, MPC_FAILURES = (COL["solver_ok"], COL["solve_ms"], COL["saturated"],
                                                 COL["mpc_failures"])
+WIND, F_AERO = COL["wind_x"], COL["f_aero_x"]   # the wind the vehicle flies in, its aerodynamic force (3 each)
 for _first, _names in ((STATE, ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")),
                        (P_DES, ("x_des", "y_des", "z_des", "vx_des", "vy_des", "vz_des", "ax_des", "ay_des",
                                 "az_des")),

@@ -138,7 +138,7 @@ def check_state(t, x, cfg, p_ref=None):
     return None
 
 
-def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext):
+def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext, wind, f_aero):
     r = np.empty(len(LOG_COLUMNS))
     r[L.T_] = t
     r[L.STATE:L.STATE + 13] = x[:13]
@@ -161,6 +161,8 @@ def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext):
     r[L.RPM_CMD:L.RPM_CMD + 4] = cmd.rpm
     r[L.SOLVER_OK], r[L.SOLVE_MS] = cmd.solver_ok, cmd.solve_ms
     r[L.SATURATED], r[L.MPC_FAILURES] = cmd.saturated, cmd.mpc_failures
+    r[L.WIND:L.WIND + 3] = wind
+    r[L.F_AERO:L.F_AERO + 3] = f_aero
     return r
 
 
@@ -264,7 +266,8 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
         if not np.all(np.isfinite(cmd.rpm)):
             status = controller_stopped(t, "non-finite motor command")
             break
-        rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t)))
+        rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t),
+                         plant.wind_at(t), plant.aero_force(t, x)))
         if k == n_steps:
             break
         x = plant.advance(t, x, cmd.rpm, n_sub)
