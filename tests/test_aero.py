@@ -329,3 +329,12 @@ def test_both_loops_fly_the_aerodynamics_in_a_wind_alike():
     _assert_same_log(fast, slow, vehicle)
     calm = run(True, None)
     assert np.max(np.abs(calm.log.position() - fast.log.position())) > 1e-3
+    # the log's wind is the wind at each step; its aerodynamic force that of the logged state in it
+    log = fast.log
+    np.testing.assert_array_equal(log[["wind_x", "wind_y", "wind_z"]], wind.many(log.t))
+    cols = ["x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+            "motor1_rpm", "motor2_rpm", "motor3_rpm", "motor4_rpm"]
+    f = np.array([aero_force_W(x, vehicle, w) for x, w in zip(log[cols], wind.many(log.t))])
+    np.testing.assert_allclose(log[["f_aero_x", "f_aero_y", "f_aero_z"]], f, rtol=1e-12, atol=1e-12 * np.abs(f).max())
+    assert np.abs(f).max() > 0.05                      # N: the wind is felt
+    assert np.all(calm.log[["wind_x", "wind_y", "wind_z"]] == 0)

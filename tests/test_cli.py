@@ -35,6 +35,11 @@ def test_run_plan_only_json_shape(capsys):
     (["run", "aggressive", "--windows", "9-3"], "window '9-3'"),
     (["run", "aggressive", "--bogus-option"], "unrecognized arguments"),
     (["frobnicate"], "invalid choice"),
+    (["run", "aggressive", "--wind", "breeze:3"], "--wind 'breeze:3'"),
+    (["run", "aggressive", "--wind", "constant:1,x,0"], "expected numbers"),
+    (["run", "aggressive", "--wind", "dryden:0,0,0"], "airspeed"),
+    (["run", "aggressive", "--aero", "maybe"], "invalid choice"),
+    (["run", "aggressive", "--wind", "constant:1,0,0", "--plan-only"], "closed-loop"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, argv, word):
     assert main(argv) == 2
@@ -109,3 +114,18 @@ def test_run_baseline_json_shape(capsys):
     c = obj["controllers"]["pid-ff"]
     assert c["status"] == "ok" and set(c) == {"status", "mse", "rmse", "max_error", "mpc_solve_ms"}
     assert c["mpc_solve_ms"] is None   # no MPC in pid-ff
+
+
+@pytest.mark.parametrize("extra, why", [([], "no aerodynamic coefficients"),
+                                        (["--vehicle", "hummingbird", "--aero", "off"], "--aero off")])
+def test_a_wind_that_cannot_act_gets_one_warning_line(capsys, extra, why):
+    """The paper's vehicle has no aerodynamics (nor one with --aero off): --wind warns in one
+    line, and the flight is the windless one."""
+    argv = ["run", "aggressive", "--controller", "pid-ff", "--json", "--quiet", "--windows", "0-2"] + extra
+    assert main(argv + ["--wind", "constant:3,0,0"]) == 0
+    out, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if "--wind" in ln]
+    assert len(lines) == 1 and why in lines[0] and "Traceback" not in err
+    assert main(argv) == 0
+    calm = capsys.readouterr().out
+    assert json.loads(out)["controllers"]["pid-ff"]["mse"] == json.loads(calm)["controllers"]["pid-ff"]["mse"]
