@@ -36,8 +36,8 @@ from quadmpc.vehicle import G, RAD_S_TO_RPM, VehicleError, vehicle_from_rotorpy 
 VEHICLES = {"crazyflie": CRAZYFLIE, "hummingbird": HUMMINGBIRD, "px4-sih-quadx": PX4_SIH}
 
 WRENCH_RTOL = 1e-12       # our mixer against RotorPy's compute_body_wrench
-PLANT_TOL = 1e-3          # m after 2 s; measured 2.5e-10 m (Crazyflie), 2.0e-5 m (Hummingbird)
-ROTOR_RTOL = 1e-3         # rotor speeds after 2 s, relative; measured 5e-11, 2.7e-5
+PLANT_TOL = 1e-3          # m after 2 s, aerodynamics on; measured 3.1e-10 m (Crazyflie), 7.5e-6 m (Hummingbird)
+ROTOR_RTOL = 1e-3         # rotor speeds after 2 s, relative; measured 4.6e-11, 2.7e-5
 PLANT_T = 2.0             # s
 PLANT_DT_OURS = 1e-3      # s, our RK4 step (RotorPy: its RK45 over each 0.01 s step)
 SIM_RATE = 100            # Hz, RotorPy's Environment default
