@@ -43,9 +43,13 @@ def test_store_records_the_nominal_vehicle_and_refuses_another(tmp_path):
                     reason="Dask is the campaign extra: pip install 'quadmpc[campaign]'")
 def test_campaign_flies_the_given_vehicle(tmp_path):
     """The vehicle reaches the worker processes: the same seeds give other errors than with
-    the paper's vehicle (a vehicle dropped on the way would give the same rows)."""
+    the paper's vehicle (a vehicle dropped on the way would give the same rows). The
+    Hummingbird's rigid body: with its aerodynamics the guard of ``proposed`` reads the rotor
+    drag as a weak motor and stops a flight (docs/design.md "Aerodynamics and wind")."""
+    from quadmpc.vehicle import AERO_FIELDS
     kw = dict(workers=1, t_final=2.0, plots=False, quiet=True)
-    res = run_campaign("lemniscate", 2, out=tmp_path / "hb", vehicle=HUMMINGBIRD, **kw)
+    rigid = HUMMINGBIRD.with_(**{f: 0.0 for f in AERO_FIELDS})
+    res = run_campaign("lemniscate", 2, out=tmp_path / "hb", vehicle=rigid, **kw)
     ref = run_campaign("lemniscate", 2, out=tmp_path / "paper", **kw)
     s, p = res.summary["proposed"], ref.summary["proposed"]
     assert s["flights"] == 2 and s["success_rate"] == 1.0

@@ -345,15 +345,21 @@ class Plant:
         return (np.array([d.force(s) for s in ts], dtype=float),
                 np.array([d.torque(s) for s in ts], dtype=float))
 
-    def wind_samples(self, t, n):
-        """The wind (2 n + 1, 3), m/s, world frame, at the RK4 stage times t + i dt / 2."""
-        ts = t + 0.5 * self.dt * np.arange(2 * n + 1)
+    def winds(self, ts):
+        """The wind at the times of the array ``ts``, shape ``ts.shape + (3,)``, m/s, world frame
+        (zeros in still air): one vectorised call for a wind that offers ``many(ts)``
+        (:mod:`quadmpc.wind`), else one call per time."""
+        ts = np.asarray(ts, dtype=float)
         if self.wind is None:
-            return np.zeros((2 * n + 1, 3))
+            return np.zeros(ts.shape + (3,))
         many = getattr(self.wind, "many", None)
         if many is not None:
-            return np.asarray(many(ts), dtype=float).reshape(2 * n + 1, 3)
-        return np.array([np.asarray(self.wind(float(s)), dtype=float) for s in ts])
+            return np.asarray(many(ts), dtype=float).reshape(ts.shape + (3,))
+        return np.array([np.asarray(self.wind(float(s)), dtype=float) for s in ts.ravel()]).reshape(ts.shape + (3,))
+
+    def wind_samples(self, t, n):
+        """The wind (2 n + 1, 3), m/s, world frame, at the RK4 stage times t + i dt / 2."""
+        return self.winds(t + 0.5 * self.dt * np.arange(2 * n + 1))
 
     def wind_at(self, t):
         """The wind at time ``t``, (3,) m/s, world frame (zeros in still air)."""

@@ -30,6 +30,9 @@ What is done beforehand so that the numbers are the Python loop's:
 * disturbances: the Python callables are evaluated beforehand at every step's RK4 stage times
   (:meth:`Plant.disturbance_samples <quadmpc.plant.Plant.disturbance_samples>`: the same
   function, the same times); their stage-0 samples are the log's ``f_ext``, ``tau_ext``.
+* the wind (on a vehicle with aerodynamics): likewise at every step's RK4 stage times
+  (:meth:`Plant.winds <quadmpc.plant.Plant.winds>`); its stage-0 samples are the log's
+  ``wind_*``, and ``f_aero_*`` is the aerodynamic force of the true acceleration.
 * the reference: the same :class:`~quadmpc.references.TabulatedReference` as the Python
   loop; the positions ``plan`` previews (:attr:`CompiledStep.preview`) are tabulated for
   every plan time in one vectorised call.
@@ -308,15 +311,6 @@ class _PreviewReference:
         return self._tab.positions(ts)
 
 
-def _wind_table(wind, ts):
-    """The wind (ts.shape + (3,)), m/s, at the times ``ts``: one vectorised call for a wind
-    that offers ``many(ts)`` (:mod:`quadmpc.wind`), else one call per time."""
-    many = getattr(wind, "many", None)
-    if many is not None:
-        return np.asarray(many(ts), dtype=float).reshape(ts.shape + (3,))
-    return np.array([np.asarray(wind(float(t)), dtype=float) for t in ts.ravel()]).reshape(ts.shape + (3,))
-
-
 def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturbance, seed, faults=(), wind=None):
     """:func:`quadmpc.sim.simulate` for a controller with a compiled step and the built-in
     sensor: the whole flight in one compiled call, the plan hook called back from it.
@@ -365,10 +359,9 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     still = plant.wind is None
     if still:
         WND = np.zeros((1, n_stage, 3))
-    else:   # at Plant.wind_samples' RK4 stage times of every step
+    else:   # at Plant.wind_samples' RK4 stage times of every step, in one vectorised call
         offsets = np.arange(n_stage) * (0.5 * cfg.dt_physics)
-        ts = (np.arange(n_steps + 1) * dt)[:, None] + offsets[None, :]
-        WND = _wind_table(plant.wind, ts)
+        WND = plant.winds((np.arange(n_steps + 1) * dt)[:, None] + offsets[None, :])
     ft = fault_tables(faults, dt)
     fw = fault_work(ft, plant.constants.D, n_steps, garbage_stream(seed))   # garbage: Sensor's draws
     mb = measurement_buffers()
