@@ -36,6 +36,11 @@ def test_run_plan_only_json_shape(capsys):
     (["run", "aggressive", "--bogus-option"], "unknown option '--bogus-option'"),
     (["run", "aggressive", "extra"], "unrecognized arguments: extra"),
     (["frobnicate"], "invalid choice"),
+    (["run", "aggressive", "--wind", "breeze:3"], "--wind 'breeze:3'"),
+    (["run", "aggressive", "--wind", "constant:1,x,0"], "expected numbers"),
+    (["run", "aggressive", "--wind", "dryden:0,0,0"], "airspeed"),
+    (["run", "aggressive", "--aero", "maybe"], "invalid choice"),
+    (["run", "aggressive", "--wind", "constant:1,0,0", "--plan-only"], "closed-loop"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, argv, word):
     assert main(argv) == 2
@@ -140,7 +145,7 @@ def test_every_subcommand_is_covered():
 @pytest.mark.parametrize("name", [n for n, _ in _subcommands()[1]])
 def test_abbreviated_options_are_unknown_options(name):
     """Every long option of every subcommand, shortened by one letter, is refused and named,
-    not taken for the option it abbreviates (--wind is not --windows)."""
+    not taken for the option it abbreviates (--win is neither --wind nor --windows)."""
     from quadmpc.cli import UsageError
     parser, subs = _subcommands()
     sub = dict(subs)[name]
@@ -164,8 +169,8 @@ def test_an_unknown_option_is_one_line_exit_2(capsys, name):
 
 
 @pytest.mark.parametrize("argv, option, command", [
-    (["run", "aggressive", "--wind", "2,1,0"], "--wind", "quadmpc run"),
-    (["run", "--wind=2,1,0", "aggressive"], "--wind", "quadmpc run"),
+    (["run", "aggressive", "--win", "2,1,0"], "--win", "quadmpc run"),       # --wind's and --windows' prefix
+    (["run", "--win=2,1,0", "aggressive"], "--win", "quadmpc run"),
     (["campaign", "nope", "--run", "3"], "--run", "quadmpc campaign"),   # named before the missing --runs
     (["--hel"], "--hel", "quadmpc"),
 ])
@@ -173,3 +178,16 @@ def test_unknown_option_is_named(capsys, argv, option, command):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert f"unknown option '{option}' of '{command}'" in err and err.count("\n") == 1
+@pytest.mark.parametrize("extra, why", [([], "no aerodynamic coefficients"),
+                                        (["--vehicle", "hummingbird", "--aero", "off"], "--aero off")])
+def test_a_wind_that_cannot_act_gets_one_warning_line(capsys, extra, why):
+    """The paper's vehicle has no aerodynamics (nor one with --aero off): --wind warns in one
+    line, and the flight is the windless one."""
+    argv = ["run", "aggressive", "--controller", "pid-ff", "--json", "--quiet", "--windows", "0-2"] + extra
+    assert main(argv + ["--wind", "constant:3,0,0"]) == 0
+    out, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if "--wind" in ln]
+    assert len(lines) == 1 and why in lines[0] and "Traceback" not in err
+    assert main(argv) == 0
+    calm = capsys.readouterr().out
+    assert json.loads(out)["controllers"]["pid-ff"]["mse"] == json.loads(calm)["controllers"]["pid-ff"]["mse"]

@@ -122,7 +122,7 @@ def check_state(t, x, cfg, p_ref=None):
     return None
 
 
-def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext):
+def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext, wind, f_aero):
     r = np.empty(len(LOG_COLUMNS))
     r[L.T_] = t
     r[L.STATE:L.STATE + 13] = x[:13]
@@ -145,6 +145,8 @@ def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext):
     r[L.RPM_CMD:L.RPM_CMD + 4] = cmd.rpm
     r[L.SOLVER_OK], r[L.SOLVE_MS] = cmd.solver_ok, cmd.solve_ms
     r[L.SATURATED], r[L.MPC_FAILURES] = cmd.saturated, cmd.mpc_failures
+    r[L.WIND:L.WIND + 3] = wind
+    r[L.F_AERO:L.F_AERO + 3] = f_aero
     return r
 
 
@@ -157,7 +159,7 @@ def _reference_pose(reference, t):
 
 
 def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOISE,
-             disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=()):
+             disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=(), wind=None):
     """Fly ``controller`` on ``vehicle`` along ``reference``.
 
     Parameters
@@ -180,6 +182,10 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     faults : sequence of str or Fault
         Injected faults, ``UNIT:TYPE[=VALUE]@START[-END]`` (:mod:`quadmpc.faults`): sensor
         faults act on the measurement, motor faults on the plant, the same in both loops.
+    wind : callable or None
+        ``t -> (3,)`` wind at the vehicle, world frame, m/s (:mod:`quadmpc.wind`; None: still
+        air). It acts through the vehicle's aerodynamic terms only; on a vehicle without
+        them it has no effect, and a warning says so.
 
     Returns
     -------
@@ -205,8 +211,8 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
     if (cfg.fast_loop and sensor is None and cfg.plant_backend == "numba" and hasattr(reference, "sample_many")
             and compiled_step_of(controller) is not None):
         from .compiled import simulate_compiled
-        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed, faults)
-    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend)
+        return simulate_compiled(vehicle, controller, reference, x0, cfg, noise, disturbance, seed, faults, wind)
+    plant = Plant(vehicle, cfg.dt_physics, disturbance, backend=cfg.plant_backend, wind=wind)
     tables = fault_tables(faults, cfg.dt_attitude)
     scale = np.ones(4)
     if sensor is None:
@@ -244,7 +250,8 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
         if not np.all(np.isfinite(cmd.rpm)):
             status = controller_stopped(t, "non-finite motor command")
             break
-        rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t)))
+        rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t),
+                         plant.wind_at(t), plant.aero_force(t, x)))
         if k == n_steps:
             break
         x = plant.advance(t, x, cmd.rpm, n_sub)
