@@ -347,6 +347,31 @@ def cmd_campaign(args):
     return 0
 
 
+def _export_controller(name, vehicle_spec, scenario=None):
+    """The Python controller an export transcribes: ``name`` for the vehicle (a scenario's
+    MPC settings with ``scenario``)."""
+    from .export import EXPORTABLE
+    from .vehicle import PAPER, get_vehicle
+    if name not in EXPORTABLE:
+        raise UsageError(f"--controller '{name}': not exportable (exportable: {', '.join(EXPORTABLE)})")
+    vehicle = get_vehicle(vehicle_spec) if vehicle_spec else PAPER
+    if scenario is not None:
+        from .scenarios import scenario_controller
+        return scenario_controller(scenario, name, vehicle), vehicle
+    from .control.registry import make_controller
+    return make_controller(name, vehicle), vehicle
+
+
+def cmd_export_c(args):
+    from .export import export_c
+    ctrl, vehicle = _export_controller(args.controller, args.vehicle)
+    out = _out_dir(args.out)
+    files = export_c(ctrl, out, float32=args.float32)
+    print(f"wrote {len(files)} files of {ctrl.name} for {vehicle.name} "
+          f"({'float' if args.float32 else 'double'}) into {out}; API: {out / 'quadmpc_proposed.h'}")
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -383,6 +408,13 @@ def build_parser():
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
     b.set_defaults(func=cmd_bench)
+    ex = sub.add_parser("export-c", help="write a controller as a self-contained C99 library")
+    ex.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    ex.add_argument("--vehicle", metavar="NAME|FILE.toml",
+                    help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
+    ex.add_argument("--out", required=True, help="folder for the C sources")
+    ex.add_argument("--float32", action="store_true", help="real_t float instead of double")
+    ex.set_defaults(func=cmd_export_c)
     add_campaign_parser(sub)
     return p
 

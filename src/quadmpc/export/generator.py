@@ -1,0 +1,253 @@
+"""The C export of a controller: templates plus ``const`` tables generated from the Python objects.
+
+:func:`export_c` writes a self-contained C99 library of ``proposed``'s whole step (the MPC's
+plan, flatness, Eq. (27), Eq. (43), the motor lead) for one vehicle into a folder: the
+header ``quadmpc_proposed.h`` (the API), ``quadmpc_proposed.c`` (the law, transcribed from
+the numba kernels), ``qm_tables.c``/``qm_tables.h`` (every number: the vehicle, the MPC's
+matrices, the gains, generated here from the controller object), ``qm_config.h`` (``real_t``)
+and DAQP's C sources (vendored, docs/design.md "C export"). Nothing in the templates is a
+number of the vehicle or the controller.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..control.mpc.fallback import relaxed_stages
+from ..control.mpc.model import cached_model
+from ..vehicle import G
+
+__all__ = ["export_c", "ExportError", "DAQP_VERSION", "EXPORTABLE", "LIBM_DOUBLE", "LIBM_FLOAT", "c_sources"]
+
+DAQP_VERSION = "0.11.0"
+"""The vendored DAQP (vendor/daqp/VENDORED.md); the same version as the Python package's."""
+
+EXPORTABLE = ("proposed",)
+"""Controllers :func:`export_c` can export."""
+
+LIBM_DOUBLE = ("sqrt", "sin", "cos", "acos", "tanh", "floor", "fabs", "fmax")
+LIBM_FLOAT = ("sqrtf", "sinf", "cosf", "acosf", "tanhf", "floorf", "fabsf", "fmaxf")
+"""The libm functions the exported library calls (DAQP: sqrt, fabs, fmax; the law: the rest)."""
+
+_HERE = Path(__file__).resolve().parent
+_TEMPLATES = _HERE / "templates"
+_DAQP = _HERE / "vendor" / "daqp"
+
+_LAW_LITERALS = {
+    # constants of the numba kernels the C transcribes, named where they are used
+    "QM_SAMPLE_EPS": (1e-9, "plan.plan_core: a time within round-off of a sample starts its interval"),
+    "QM_NORM_FLOOR": (1e-9, "_kernel.thrust_aligned_limits: floor of |c| when dividing by it"),
+    "QM_LOG_SMALL": (1e-4, "so3.angle_log_nb: below this angle log(R) uses its series"),
+    "QM_LOG_NEAR_PI": (1e-3, "so3.angle_log_nb: within this of pi the axis comes from sym(R)"),
+    "QM_PI": (math.pi, "pi"),
+}
+
+
+class ExportError(ValueError):
+    """A controller, vehicle or setting that the C export does not cover (the message names it)."""
+
+
+def _check_exportable(ctrl):
+    """The settings of ``ctrl`` that the C transcribes; anything else is refused by name."""
+    from ..control.controllers import MPCController
+    if type(ctrl) is not MPCController:
+        raise ExportError(f"export-c: controller {getattr(ctrl, 'name', ctrl)!r} is not exportable "
+                          f"(exportable: {', '.join(EXPORTABLE)})")
+    st = ctrl.mpc.settings
+    need = {"box": "fixed", "snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
+            "rate_limit": 0.0}
+    for name, want in need.items():
+        if getattr(st, name) != want:
+            raise ExportError(f"export-c: MPC setting {name}={getattr(st, name)!r} is not exported (only {want!r})")
+    checks = [("lead", ctrl.lead_time == 0.0, "a lead time (lead=True)"),
+              ("accel_source", ctrl.accel_source == "plan", "accel_source='measured'"),
+              ("reachable_allocation", not ctrl.motors.reachable_allocation, "reachable_allocation"),
+              ("continuous_branch", not ctrl.continuous_branch, "inverted flight")]
+    for name, ok, what in checks:
+        if not ok:
+            raise ExportError(f"export-c: {what} is not exported")
+
+
+def _c_number(x):
+    """A double as C source that reads back to the same double (17 significant digits)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ExportError(f"export-c: a table entry is not finite ({x})")
+    return repr(x) if ("e" in repr(x) or "." in repr(x)) else repr(x) + ".0"
+
+
+def _array(name, values, comment):
+    flat = np.ascontiguousarray(values, dtype=float).ravel()
+    body = ",\n    ".join(", ".join(_c_number(v) for v in flat[i:i + 4]) for i in range(0, len(flat), 4))
+    decl = f"const real_t {name}[{len(flat)}]"
+    return decl, f"/* {comment} */\n{decl} = {{\n    {body}\n}};\n"
+
+
+def _scalar(name, value, comment, kind="real_t"):
+    decl = f"const {kind} {name}"
+    val = str(int(value)) if kind == "int" else _c_number(value)
+    return decl, f"/* {comment} */\n{decl} = {val};\n"
+
+
+def _arena_words(n, m):
+    """Words (doubles) of the static arena one axis's DAQP workspace takes: what DAQP's
+    allocate_daqp_workspace and allocate_daqp_ldp ask for (api.c) for n variables, m general
+    constraints and no simple bounds, each request rounded up to a word. qm_init checks that
+    nothing more was asked (tests/test_export_c.py)."""
+    reals = [n + 1, n + 1, n + 1, n + 1, n + 1, (n + 1) * (n + 2) // 2, n, n,        # workspace
+             m, n * m, m, m, m, (n + 1) * n // 2, n]                                   # LDP
+    ints = [n + 1, n, m]
+    return reals, ints
+
+
+def _tables(ctrl):
+    """(declarations, definitions) of every table of the exported controller."""
+    v, mpc, st = ctrl.vehicle, ctrl.mpc, ctrl.mpc.settings
+    law, al, lead, flat = ctrl.attitude.params, ctrl.allocator.arrays, ctrl.motors.params, None
+    from ..control.flatness import flat_params
+    flat = flat_params(v.mass)
+    A_model, B_model = cached_model(st.Ts)
+    N = st.N
+    lo, hi = mpc._accel_lo, mpc._accel_hi
+    if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
+        raise ExportError("export-c: the acceleration box is not the same at every stage")
+    rows = [
+        _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row"),
+        _array("QM_CONSTRAINT_MATRIX", mpc.constraint_matrix, "rows a(k+1..k+N) (Eq. 17) then U (Eq. 19), (2N, N)"),
+        _array("QM_K_REF", mpc._K_ref, "unconstrained minimiser U* = K_ref Gamma + K_x x(k) + K_u u(k-1)"),
+        _array("QM_K_X", mpc._K_x, "(N, 4)"),
+        _array("QM_K_U", mpc._K_u, "(N,)"),
+        _array("QM_Q_REF", mpc._q_ref, "q = q_ref Gamma + q_x x(k) + q_u u(k-1), Eq. (21)"),
+        _array("QM_Q_X", mpc._q_x, "(N, 4)"),
+        _array("QM_Q_U", mpc._q_u, "(N,)"),
+        _array("QM_PA", mpc._Pa, "a(k+1..k+N) = Pa U + Ma x(k), Eq. (12)"),
+        _array("QM_MA", mpc._Ma, "(N, 4)"),
+        _array("QM_MODEL_A", A_model, "A of Eq. (10)"),
+        _array("QM_MODEL_B", B_model, "B of Eq. (10)"),
+        _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design.md reads them), m/s^2"),
+        _array("QM_ACCEL_HI", hi[0], "m/s^2"),
+        _scalar("QM_TS", st.Ts, "the MPC's sample time, s"),
+        _scalar("QM_PLAN_PERIOD", ctrl.plan_period, "period of qm_plan, s"),
+        _scalar("QM_DT", ctrl.dt, "period of qm_update, s"),
+        _scalar("QM_G", G, "gravity, m/s^2"),
+        _scalar("QM_K_F", v.k_f, "thrust coefficient, N/RPM^2"),
+        _scalar("QM_MASS", v.mass, "mass, kg"),
+        _scalar("QM_K_M", v.k_m, "motor rate constant, 1/s"),
+        _scalar("QM_OMEGA_MIN", v.omega_min, "motor speed limits, RPM"),
+        _scalar("QM_OMEGA_MAX", v.omega_max, "RPM"),
+        _scalar("QM_ROTATION_LIMIT", st.rotation_share * mpc._alpha_max,
+                "rotation_share times the largest roll/pitch angular acceleration, rad/s^2"),
+        _scalar("QM_SHORTCUT", st.shortcut, "try the unconstrained minimiser first", "int"),
+        _scalar("QM_QP_MAX_ITER", st.max_iter, "DAQP iteration limit", "int"),
+        _array("QM_RELAXED_STAGES_R", relaxed_stages(N), "unused"),  # replaced below by ints
+        _scalar("QM_FLAT_MASS", flat.mass, "flatness: mass, kg"),
+        _scalar("QM_FLAT_G", flat.g, "flatness: g, m/s^2"),
+        _scalar("QM_EPS_AXIS", flat.eps_axis, "flatness: |z_b x x_c| below which y_b is projected"),
+        _scalar("QM_EPS_COS", flat.eps_cos, "flatness: regularisation of 1/cos(theta)"),
+        _scalar("QM_C_MIN", flat.c_min, "flatness: floor of |c| and of c_z upright, m/s^2"),
+        _array("QM_INERTIA", law.J, "J, kg m^2, row by row"),
+        _scalar("QM_K1", law.K1, "Eq. (27) gains: K1, 1/s"),
+        _scalar("QM_K2", law.K2, "K2"),
+        _scalar("QM_K_R", law.K_R, "K_R, 1/s^2"),
+        _scalar("QM_H_MAX", law.h_max, "h_max, rad/s^2"),
+        _scalar("QM_SIGN_BOUNDARY", law.sign_boundary, "tanh boundary layer, rad/s"),
+        _scalar("QM_W_REG", law.w_reg, "regularisation of 1/|w_e|^2, rad/s"),
+        _array("QM_D_INV", al.D_inv, "Eq. (43): D^-1, [N m, N m, N m, N] -> RPM^2"),
+        _array("QM_ALLOC_A", al.A, "sqrt(Q) D omega_max^2"),
+        _array("QM_ALLOC_A_INV", al.A_inv, "its inverse"),
+        _array("QM_W_SQRT", al.w_sqrt, "sqrt of diag(Q)"),
+        _array("QM_FACES", al.faces, "per free-variable mask: x_F = M [c, x], (16, 4, 8)"),
+        _scalar("QM_U_LO", al.u_lo, "omega_min^2, RPM^2"),
+        _scalar("QM_U_HI", al.u_hi, "omega_max^2, RPM^2"),
+        _scalar("QM_ALLOC_SCALE", al.scale, "u = scale x"),
+        _scalar("QM_NORM_A", al.norm_A, "spectral norm of A"),
+        _scalar("QM_MULT_RTOL", al.mult_rtol, "relative tolerance on a negative multiplier"),
+        _scalar("QM_ALLOC_MAX_ITER", al.max_iter, "active-set iteration cap", "int"),
+        _scalar("QM_LEAD_DECAY", lead.decay, "motor lead: exp(-k_m dt)"),
+        _scalar("QM_LEAD_ENABLED", lead.enabled, "motor lead on", "int"),
+        _scalar("QM_LEAD_OMEGA_MIN", lead.omega_min, "RPM"),
+        _scalar("QM_LEAD_OMEGA_MAX", lead.omega_max, "RPM"),
+        _scalar("QM_LEAD_DT", lead.dt, "s"),
+        _array("QM_HOVER_RPM", np.full(4, v.hover_rpm), "the motor model's speeds after qm_reset, RPM"),
+    ]
+    rows = [r for r in rows if not r[0].startswith("const real_t QM_RELAXED_STAGES_R")]
+    stages = relaxed_stages(N)
+    rows.append((f"const int QM_RELAXED_STAGES[{len(stages)}]",
+                 "/* fallback.relaxed_stages: leading stages without the acceleration box, per retry */\n"
+                 f"const int QM_RELAXED_STAGES[{len(stages)}] = {{{', '.join(str(int(s)) for s in stages)}}};\n"))
+    rows.append(_scalar("QM_N_RELAXED", len(stages), "retries", "int"))
+    for name, (val, why) in _LAW_LITERALS.items():
+        rows.append(_scalar(name, val, why))
+    return rows, N
+
+
+def export_c(controller, out_dir, float32=False):
+    """Write the C library of ``controller`` (an :class:`~quadmpc.control.controllers.MPCController`
+    built as ``proposed``) into ``out_dir`` (created); returns the list of files written.
+
+    Raises :class:`ExportError` naming what the export does not cover.
+    """
+    _check_exportable(controller)
+    rows, N = _tables(controller)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from .. import __version__
+    libm = LIBM_FLOAT if float32 else LIBM_DOUBLE
+    subst = {"@CONTROLLER@": controller.name, "@VEHICLE@": controller.vehicle.name, "@N@": str(N),
+             "@QUADMPC_VERSION@": __version__, "@DAQP_VERSION@": DAQP_VERSION, "@LIBM@": ", ".join(libm)}
+    written = []
+
+    def put(name, text):
+        (out / name).write_text(text)
+        written.append(out / name)
+
+    for name in ("quadmpc_proposed.h", "quadmpc_proposed.c", "qm_daqp_alloc.h", "qm_daqp_alloc.c", "qm_daqp_arena.h"):
+        text = (_TEMPLATES / name).read_text()
+        for k, val in subst.items():
+            text = text.replace(k, val)
+        put(name, text)
+    reals, ints = _arena_words(N, 2 * N)
+    real_bytes, word = (4 if float32 else 8), 8
+    words = sum(-(-r * real_bytes // word) for r in reals) + sum(-(-i * 4 // word) for i in ints)
+    names = ("SQRT", "SIN", "COS", "ACOS", "TANH", "FLOOR")
+    fns = dict(zip(names, libm))
+    config = ["/* qm_config.h -- the exported library's number type. Generated by `quadmpc export-c`. */",
+              "#ifndef QM_CONFIG_H", "#define QM_CONFIG_H", "#include <math.h>"]
+    if float32:
+        config += ["#define QM_FLOAT32 1", "#ifndef DAQP_SINGLE_PRECISION", "#define DAQP_SINGLE_PRECISION",
+                   "#endif", "typedef float real_t;"]
+    else:
+        config += ["typedef double real_t;"]
+    config += [f"#define QM_{k} {f}" for k, f in fns.items()]
+    config += ["/* the smallest positive number the near-pi branch of log(R) divides by (so3.angle_log_nb) */",
+               f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})",
+               f"#define QM_DAQP_ARENA_WORDS {words}", "#endif", ""]
+    put("qm_config.h", "\n".join(config))
+    decls = "\n".join(f"extern {d};" for d, _ in rows)
+    put("qm_tables.h", "/* qm_tables.h -- generated by `quadmpc export-c` from the Python objects; do not edit. */\n"
+        "#ifndef QM_TABLES_H\n#define QM_TABLES_H\n#include \"qm_config.h\"\n" + decls + "\n#endif\n")
+    put("qm_tables.c", f"/* qm_tables.c -- {controller.name} for {controller.vehicle.name}, generated by "
+        "`quadmpc export-c` from the Python objects; do not edit. */\n#include \"qm_tables.h\"\n\n"
+        + "\n".join(d for _, d in rows))
+    daqp = out / "daqp"
+    for sub in ("src", "include"):
+        (daqp / sub).mkdir(parents=True, exist_ok=True)
+        for f in sorted((_DAQP / sub).iterdir()):
+            if f.suffix in (".c", ".h"):
+                shutil.copyfile(f, daqp / sub / f.name)
+                written.append(daqp / sub / f.name)
+    for f in ("LICENSE", "VENDORED.md"):
+        shutil.copyfile(_DAQP / f, daqp / f)
+        written.append(daqp / f)
+    return written
+
+
+def c_sources(out_dir):
+    """(our sources, DAQP's sources, include folders) of an exported library, for a build."""
+    out = Path(out_dir)
+    ours = [out / "quadmpc_proposed.c", out / "qm_tables.c", out / "qm_daqp_alloc.c"]
+    daqp = sorted((out / "daqp" / "src").glob("*.c"))
+    return ours, daqp, [out, out / "daqp" / "include"]

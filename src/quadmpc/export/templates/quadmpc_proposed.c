@@ -1,0 +1,850 @@
+/*
+ * quadmpc_proposed.c -- the controller of quadmpc_proposed.h. Exported by `quadmpc export-c`
+ * from a template; every number of the vehicle, the MPC and the gains is in qm_tables.c,
+ * generated from the Python objects. Do not edit: regenerate.
+ *
+ * Each function names the quadmpc function it transcribes (same formulas, same order of
+ * operations, same branches), so that the two agree to round-off (tests/test_export_c.py).
+ */
+#include <math.h>
+#include <string.h>
+#include "quadmpc_proposed.h"
+#include "qm_tables.h"
+#include "qm_daqp_arena.h"
+#include "types.h"
+#include "constants.h"
+#include "api.h"
+#include "utils.h"
+
+#define N QM_N
+#define NROWS (2 * QM_N)
+
+/* ------------------------------------------------------------------------------------ */
+/* State (quadmpc's CascadeState and LinearMPC's memory), all static.                    */
+/* ------------------------------------------------------------------------------------ */
+static struct {
+    real_t y_prev[3];
+    int have_prev;              /* HAVE_PREV */
+    real_t rpm_pred[4];         /* MotorLead.rpm, RPM */
+    real_t rpm_rate[4];         /* MotorLead.rate, RPM/s */
+    int have_plan;
+    real_t plan_t0, plan_Ts;
+    real_t plan_states[N + 1][3][4];   /* Plan.states(): [p, v, a, j] per sample and axis */
+    real_t plan_snaps[N][3];
+    real_t u_prev[3];           /* LinearMPC._u_prev */
+    int have_prev_snaps;        /* LinearMPC._prev_snaps is not None (and _prev_states) */
+    int solver_ok;
+    int n_failures;
+    int shortcut[3], exitflag[3], iterations[3];
+    int ready;
+} S;
+
+/* DAQP: one persistent workspace per axis (quadmpc's DAQPSolver holds one daqp.Model each). */
+static DAQPWorkspace qp_work[3];
+static DAQPSettings qp_settings[3];
+static DAQPProblem qp_prob[3];
+static c_float qp_f[3][N];
+static c_float qp_bu[3][NROWS];
+static c_float qp_bl[3][NROWS];
+static int qp_sense[3][NROWS];
+static c_float qp_x[N];
+static c_float qp_lam[NROWS];
+static QM_ARENA_WORD qp_arena[3][QM_DAQP_ARENA_WORDS];
+
+/* Scratch of qm_plan. */
+static real_t w_snaps[N][3];
+static real_t w_lim[N][3];       /* snap half-widths per stage and axis */
+static real_t w_c[N][3];         /* predicted |c| per stage and axis */
+static c_float w_q[N], w_l[NROWS], w_u[NROWS], w_lr[NROWS], w_ur[NROWS];
+
+static void qp_daqp_arena_open(int i);
+
+static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
+static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
+static real_t rclip(real_t x, real_t lo, real_t hi)               /* np.clip of a float */
+{
+    if (x < lo) x = lo;
+    if (x > hi) x = hi;
+    return x;
+}
+static int finite(real_t x) { return x == x && x - x == 0; }
+
+/* ------------------------------------------------------------------------------------ */
+/* The QP backend: backends.DAQPSolver.                                                  */
+/* ------------------------------------------------------------------------------------ */
+static int qp_setup(int i)      /* DAQPSolver._new_model */
+{
+    int k, flag;
+    unsigned long before = qm_daqp_alloc_failures();
+    memset(&qp_work[i], 0, sizeof(qp_work[i]));
+    daqp_default_settings(&qp_settings[i]);
+    qp_work[i].settings = &qp_settings[i];
+    for (k = 0; k < N; k++) qp_f[i][k] = 0;
+    for (k = 0; k < NROWS; k++) {
+        qp_bu[i][k] = (c_float)DAQP_INF;
+        qp_bl[i][k] = -(c_float)DAQP_INF;
+        qp_sense[i][k] = 0;
+    }
+    memset(&qp_prob[i], 0, sizeof(qp_prob[i]));
+    qp_prob[i].n = N;
+    qp_prob[i].m = NROWS;
+    qp_prob[i].ms = 0;
+    /* DAQP only reads the problem's H and A (it forms its own factors from them) */
+    qp_prob[i].H = (c_float *)QM_HESSIAN;
+    qp_prob[i].A = (c_float *)QM_CONSTRAINT_MATRIX;
+    qp_prob[i].f = qp_f[i];
+    qp_prob[i].bupper = qp_bu[i];
+    qp_prob[i].blower = qp_bl[i];
+    qp_prob[i].sense = qp_sense[i];
+    qp_daqp_arena_open(i);
+    flag = setup_daqp_main(&qp_prob[i], &qp_work[i], NULL, 0);
+    qm_daqp_arena(NULL, 0);
+    qp_settings[i].iter_limit = QM_QP_MAX_ITER;
+    if (flag < 0 || qm_daqp_alloc_failures() != before) return QM_ERR_SETUP;
+    return QM_OK;
+}
+
+static void qp_daqp_arena_open(int i) { qm_daqp_arena(qp_arena[i], sizeof(qp_arena[i])); }
+
+static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_float *u, DAQPResult *res)
+{
+    int k, flag;
+    for (k = 0; k < N; k++) qp_f[i][k] = q[k];
+    for (k = 0; k < NROWS; k++) {   /* DAQP wants finite bounds; DAQP_INF is its "no bound" */
+        qp_bl[i][k] = rmax(l[k], -(c_float)DAQP_INF);   /* np.maximum: a NaN stays (checked before) */
+        qp_bu[i][k] = rmin(u[k], (c_float)DAQP_INF);
+    }
+    flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &qp_work[i], &qp_prob[i]);
+    if (flag < 0) return flag;
+    memset(res, 0, sizeof(*res));
+    res->x = qp_x;
+    res->lam = qp_lam;
+    daqp_solve(res, &qp_work[i]);
+    return 0;
+}
+
+/* DAQPSolver.solve: returns 1 if solved, writes U. */
+static int qp_solve(int i, const c_float *q, const c_float *l, const c_float *u, real_t *U)
+{
+    DAQPResult res;
+    int k, flag = qp_update_solve(i, q, l, u, &res);
+    if (flag < 0) {
+        S.exitflag[i] = flag;
+        return 0;
+    }
+    if (res.exitflag != 1 && res.exitflag != -1) {   /* not infeasible: retry once from scratch */
+        if (qp_setup(i) != QM_OK) return 0;
+        qp_update_solve(i, q, l, u, &res);
+    }
+    S.exitflag[i] = res.exitflag;
+    S.iterations[i] = res.iter;
+    for (k = 0; k < N; k++) U[k] = qp_x[k];
+    return res.exitflag == 1;
+}
+
+/* ------------------------------------------------------------------------------------ */
+/* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
+/* ------------------------------------------------------------------------------------ */
+/* _kernel._affine_row */
+static real_t affine_row(int r, int i, const real_t *M_ref, const real_t *M_x, const real_t *m_u,
+                         const real_t (*ref)[3], const real_t (*x)[4], const real_t *u_prev)
+{
+    int c;
+    real_t acc = m_u[r] * u_prev[i];
+    for (c = 0; c < 4; c++) acc += M_x[4 * r + c] * x[i][c];
+    for (c = 0; c < N; c++) acc += M_ref[N * r + c] * ref[c][i];
+    return acc;
+}
+
+static real_t free_accel(int r, int i, const real_t (*x)[4])   /* Ma x(k), row r */
+{
+    const real_t *Ma = QM_MA + 4 * r;
+    return Ma[0] * x[i][0] + Ma[1] * x[i][1] + Ma[2] * x[i][2] + Ma[3] * x[i][3];
+}
+
+/* _kernel.unconstrained (no jerk box): U* per axis and whether it meets every bound */
+static void unconstrained(const real_t (*ref)[3], const real_t (*x)[4], int free_axis[3])
+{
+    int i, r, c;
+    for (i = 0; i < 3; i++) {
+        int ok = 1;
+        for (r = 0; r < N; r++) w_snaps[r][i] = affine_row(r, i, QM_K_REF, QM_K_X, QM_K_U, ref, x, S.u_prev);
+        for (r = 0; r < N; r++) {
+            real_t U = w_snaps[r][i];
+            if ((U < 0 ? -U : U) > w_lim[r][i]) {
+                ok = 0;
+                break;
+            }
+        }
+        if (ok) {
+            for (r = 0; r < N; r++) {
+                real_t a = free_accel(r, i, x);
+                for (c = 0; c <= r; c++) a += QM_PA[N * r + c] * w_snaps[c][i];   /* Pa lower triangular */
+                if (a < QM_ACCEL_LO[i] || a > QM_ACCEL_HI[i]) {
+                    ok = 0;
+                    break;
+                }
+            }
+        }
+        free_axis[i] = ok;
+    }
+}
+
+/* _kernel.predicted_thrust_accel (use_ref=True) */
+static void predicted_thrust_accel(const real_t (*ref)[3])
+{
+    int r, i;
+    const real_t h2 = QM_TS * QM_TS;
+    for (r = 0; r < N; r++) {
+        int k = r < 1 ? 1 : r;
+        int kp = r + 2 < N ? r + 2 : N;
+        if (k > N - 2) k = N - 2;
+        for (i = 0; i < 3; i++) {
+            real_t c = (ref[k + 1][i] - 2 * ref[k][i] + ref[k - 1][i]) / h2;
+            if (i == 2) c += QM_G;
+            c = c < 0 ? -c : c;
+            if (S.have_prev_snaps) {
+                real_t cp = S.plan_states[kp][i][2] + (i == 2 ? QM_G : 0);
+                c = rmax(c, cp < 0 ? -cp : cp);
+            }
+            w_c[r][i] = c;
+        }
+    }
+}
+
+/* _kernel.thrust_aligned_limits */
+static void thrust_aligned_limits(real_t Sb, real_t rot)
+{
+    int r, i;
+    for (r = 0; r < N; r++) {
+        real_t n = QM_SQRT(w_c[r][0] * w_c[r][0] + w_c[r][1] * w_c[r][1] + w_c[r][2] * w_c[r][2]);
+        real_t m = rmax(n, QM_NORM_FLOOR);
+        for (i = 0; i < 3; i++) {
+            real_t d = w_c[r][i] / m;
+            w_lim[r][i] = Sb * d + n * rot * QM_SQRT(rmin(rmax(1 - d * d, 0), 1));
+        }
+    }
+}
+
+/* _kernel.snap_bounds and constraints.snap_bound: S = max(S_hi, -S_lo, 0), Eqs. (19)-(20) */
+static real_t snap_bound(const real_t *w, const real_t *wd)
+{
+    int i;
+    real_t hi = 0, lo = 0, k;
+    for (i = 0; i < 4; i++) {
+        real_t d2 = wd[i] * wd[i];
+        hi += w[i] * QM_K_M * (QM_OMEGA_MAX - w[i]) + d2;
+        lo += w[i] * QM_K_M * (QM_OMEGA_MIN - w[i]) + d2;
+    }
+    k = 2 * QM_K_F / QM_MASS;
+    hi = k * hi;
+    lo = k * lo;
+    return rmax(rmax(hi, -lo), 0);
+}
+
+/* _kernel.qp_axis (no jerk box) */
+static void qp_axis(int i, const real_t (*ref)[3], const real_t (*x)[4])
+{
+    int r;
+    for (r = 0; r < N; r++) {
+        real_t a_free = free_accel(r, i, x);
+        w_q[r] = affine_row(r, i, QM_Q_REF, QM_Q_X, QM_Q_U, ref, x, S.u_prev);
+        w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
+        w_u[r] = QM_ACCEL_HI[i] - a_free;
+        w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
+        w_u[N + r] = w_lim[r][i];
+    }
+}
+
+static int valid_qp(void)       /* fallback.invalid_qp_data == "" */
+{
+    int r;
+    for (r = 0; r < N; r++)
+        if (!finite(w_q[r])) return 0;
+    for (r = 0; r < NROWS; r++)
+        if (w_l[r] != w_l[r] || w_u[r] != w_u[r] || w_l[r] > w_u[r]) return 0;
+    return 1;
+}
+
+/* fallback.recover_axis with relax_acceleration_box */
+static void recover_axis(int i, int relax, real_t *U)
+{
+    int r, j, any_finite = 0;
+    if (relax) {
+        for (r = 0; r < N; r++)
+            if (finite(w_l[r])) any_finite = 1;
+    }
+    if (relax && any_finite) {
+        for (j = 0; j < QM_N_RELAXED; j++) {
+            int m = QM_RELAXED_STAGES[j];
+            int ok;
+            memcpy(w_lr, w_l, sizeof(w_lr));
+            memcpy(w_ur, w_u, sizeof(w_ur));
+            for (r = 0; r < m; r++) {
+                w_lr[r] = -(c_float)INFINITY;
+                w_ur[r] = (c_float)INFINITY;
+            }
+            ok = qp_solve(i, w_q, w_lr, w_ur, U);
+            for (r = 0; ok && r < N; r++)
+                if (!finite(U[r])) ok = 0;
+            if (ok) return;
+        }
+    }
+    if (S.have_prev_snaps) {                       /* fallback.shifted */
+        for (r = 0; r < N - 1; r++) U[r] = S.plan_snaps[r + 1][i];
+        U[N - 1] = S.plan_snaps[N - 1][i];
+    } else {
+        for (r = 0; r < N; r++) U[r] = 0;
+    }
+}
+
+/* _kernel.propagate: x(k+1) = A x(k) + B u(k), Eq. (9) */
+static void propagate(const real_t (*x0)[4])
+{
+    int k, i, r, c;
+    for (i = 0; i < 3; i++)
+        for (c = 0; c < 4; c++) S.plan_states[0][i][c] = x0[i][c];
+    for (k = 0; k < N; k++)
+        for (i = 0; i < 3; i++) {
+            real_t u = S.plan_snaps[k][i];
+            for (r = 0; r < 4; r++) {
+                real_t acc = QM_MODEL_B[r] * u;
+                for (c = 0; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * S.plan_states[k][i][c];
+                S.plan_states[k + 1][i][r] = acc;
+            }
+        }
+}
+
+/* plan.plan_core: (p, v, a, j, s) of the stored plan at t, each per axis */
+static void plan_core(real_t t, real_t p[3], real_t v[3], real_t a[3], real_t j[3], real_t s[3])
+{
+    int i, k, ks;
+    real_t kf = QM_FLOOR((t - S.plan_t0) / S.plan_Ts + QM_SAMPLE_EPS);
+    real_t tau;
+    if (!(kf >= 0)) kf = 0;   /* also NaN */
+    if (kf > N) kf = (real_t)N;
+    k = (int)kf;
+    tau = t - (S.plan_t0 + k * S.plan_Ts);
+    ks = k < N - 1 ? k : N - 1;
+    for (i = 0; i < 3; i++) {   /* plan_axis_nb: exactly its Horner forms */
+        real_t p0 = S.plan_states[k][i][0], v0 = S.plan_states[k][i][1];
+        real_t a0 = S.plan_states[k][i][2], j0 = S.plan_states[k][i][3];
+        real_t sn = S.plan_snaps[ks][i];
+        p[i] = p0 + tau * (v0 + tau * (a0 / 2 + tau * (j0 / 6 + tau * sn / 24)));
+        v[i] = v0 + tau * (a0 + tau * (j0 / 2 + tau * sn / 6));
+        a[i] = a0 + tau * (j0 + tau * sn / 2);
+        j[i] = j0 + tau * sn;
+        s[i] = sn;
+    }
+}
+
+static int meas_finite(const qm_measurement_t *m)
+{
+    int i;
+    for (i = 0; i < 3; i++)
+        if (!finite(m->p_W[i]) || !finite(m->v_W[i]) || !finite(m->a_W[i]) || !finite(m->w_B[i])) return 0;
+    for (i = 0; i < 9; i++)
+        if (!finite(m->R_WB[i])) return 0;
+    return 1;
+}
+
+int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[][3])
+{
+    real_t x[3][4];
+    real_t pp[3], vv[3], aa[3], jj[3], ss[3];
+    int i, r, free_axis[3] = {0, 0, 0}, failed = 0;
+    real_t Sb;
+    if (!S.ready) return QM_ERR_SETUP;
+    /* MPCController._initial_accel_jerk: the previous plan's a and j at t, the measured a
+     * and zero jerk at the first solve */
+    if (S.have_plan) {
+        plan_core(t, pp, vv, aa, jj, ss);
+    } else {
+        for (i = 0; i < 3; i++) {
+            aa[i] = meas->a_W[i];
+            jj[i] = 0;
+        }
+    }
+    for (i = 0; i < 3; i++) {   /* x(k) per axis: [p, v, a, j] */
+        x[i][0] = meas->p_W[i];
+        x[i][1] = meas->v_W[i];
+        x[i][2] = aa[i];
+        x[i][3] = jj[i];
+    }
+    /* linear_mpc._inputs: every input finite (NonFiniteInput) */
+    for (i = 0; i < 3; i++)
+        for (r = 0; r < 4; r++)
+            if (!finite(x[i][r])) return QM_ERR_INPUT;
+    for (r = 0; r < N; r++)
+        for (i = 0; i < 3; i++)
+            if (!finite(ref_positions[r][i])) return QM_ERR_INPUT;
+    for (i = 0; i < 4; i++)
+        if (!finite(S.rpm_pred[i]) || !finite(S.rpm_rate[i])) return QM_ERR_INPUT;
+
+    Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
+    predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
+    thrust_aligned_limits(Sb, QM_ROTATION_LIMIT);
+    for (i = 0; i < 3; i++) {
+        S.shortcut[i] = 0;
+        S.exitflag[i] = 0;
+        S.iterations[i] = 0;
+    }
+    if (QM_SHORTCUT) {   /* without an active constraint the unconstrained minimiser is exact */
+        unconstrained(ref_positions, (const real_t (*)[4])x, free_axis);
+        for (i = 0; i < 3; i++) S.shortcut[i] = free_axis[i];
+    }
+    for (i = 0; i < 3; i++) {
+        real_t U[N];
+        int ok, bad;
+        if (free_axis[i]) continue;
+        qp_axis(i, ref_positions, (const real_t (*)[4])x);
+        bad = !valid_qp();
+        ok = 0;
+        if (!bad) {
+            ok = qp_solve(i, w_q, w_l, w_u, U);
+            for (r = 0; ok && r < N; r++)
+                if (!finite(U[r])) ok = 0;
+        }
+        if (!ok) {
+            recover_axis(i, !bad, U);
+            failed++;
+        }
+        for (r = 0; r < N; r++) w_snaps[r][i] = U[r];
+    }
+    S.n_failures += failed;
+    S.solver_ok = failed == 0;
+    for (r = 0; r < N; r++)
+        for (i = 0; i < 3; i++) S.plan_snaps[r][i] = w_snaps[r][i];
+    for (i = 0; i < 3; i++) S.u_prev[i] = w_snaps[0][i];
+    propagate((const real_t (*)[4])x);
+    S.plan_t0 = t;
+    S.plan_Ts = QM_TS;
+    S.have_plan = 1;
+    S.have_prev_snaps = 1;
+    return QM_OK;
+}
+
+void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])
+{
+    int i;
+    for (i = 0; i < 3; i++) {
+        shortcut[i] = S.shortcut[i];
+        exitflag[i] = S.exitflag[i];
+        iterations[i] = S.iterations[i];
+    }
+}
+
+/* ------------------------------------------------------------------------------------ */
+/* Flatness (Sec. 3.3): flatness.flat_core, upright branch (use_prev False).             */
+/* ------------------------------------------------------------------------------------ */
+static real_t dot3(const real_t *u, const real_t *v) { return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]; }
+static void cross3(const real_t *u, const real_t *v, real_t *o)
+{
+    real_t o0 = u[1] * v[2] - u[2] * v[1], o1 = u[2] * v[0] - u[0] * v[2], o2 = u[0] * v[1] - u[1] * v[0];
+    o[0] = o0;
+    o[1] = o1;
+    o[2] = o2;
+}
+static real_t norm3(const real_t *u) { return QM_SQRT(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]); }
+static void mat_cols_vec(const real_t *c0, const real_t *c1, const real_t *c2, const real_t *v, real_t *o)
+{
+    o[0] = c0[0] * v[0] + c1[0] * v[1] + c2[0] * v[2];
+    o[1] = c0[1] * v[0] + c1[1] * v[1] + c2[1] * v[2];
+    o[2] = c0[2] * v[0] + c1[2] * v[1] + c2[2] * v[2];
+}
+static real_t reg_div(real_t num, real_t c, real_t eps) { return num * c / (c * c + eps * eps); }
+
+typedef struct {
+    real_t T, x_b[3], y_b[3], z_b[3], w[3], dw[3];
+} flat_t;
+
+static void flat_core(const real_t *a, const real_t *j, const real_t *s, const qm_yaw_t *Y, flat_t *f)
+{
+    const real_t mass = QM_FLAT_MASS;
+    real_t cx = a[0] + 0, cy = a[1] + 0, cz = a[2] + QM_FLAT_G;   /* c = a + g e3 */
+    real_t c_norm, T, cyaw, syaw, x_c[3], y_c[3], n[3], n_norm, xc_xb, xc_zb, yc_yb;
+    real_t zj, mT, h[3], T_dot, w_x, w_y, w_z, w_W[3], mj[3], ms[3], T_ddot, wh[3], tT, zeta[3];
+    real_t dw_x, dw_y, w_x_ey[3], dy_b[3], r2, ddx_c[3], wc[3], Rwc[3], num;
+    int k;
+    if (cz < QM_C_MIN) cz = QM_C_MIN;                              /* the upright clamp */
+    c_norm = QM_SQRT(cx * cx + cy * cy + cz * cz);
+    T = mass * rmax(c_norm, QM_C_MIN);
+    if (c_norm > 0) {                                              /* Eq. (35) */
+        f->z_b[0] = cx / c_norm;
+        f->z_b[1] = cy / c_norm;
+        f->z_b[2] = cz / c_norm;
+    } else {
+        f->z_b[0] = 0;
+        f->z_b[1] = 0;
+        f->z_b[2] = 1;
+    }
+    cyaw = QM_COS(Y->yaw);
+    syaw = QM_SIN(Y->yaw);
+    x_c[0] = cyaw;
+    x_c[1] = syaw;
+    x_c[2] = 0;
+    cross3(f->z_b, x_c, n);
+    n_norm = norm3(n);
+    if (n_norm > QM_EPS_AXIS) {
+        for (k = 0; k < 3; k++) f->y_b[k] = n[k] / n_norm;          /* Eq. (35) */
+    } else {
+        real_t ref[3], rz, yb[3], nb;
+        ref[0] = -syaw;
+        ref[1] = cyaw;
+        ref[2] = 0;
+        rz = dot3(ref, f->z_b);
+        for (k = 0; k < 3; k++) yb[k] = ref[k] - rz * f->z_b[k];
+        nb = norm3(yb);
+        for (k = 0; k < 3; k++) f->y_b[k] = yb[k] / nb;
+    }
+    cross3(f->y_b, f->z_b, f->x_b);
+
+    y_c[0] = -syaw;
+    y_c[1] = cyaw;
+    y_c[2] = 0;
+    xc_xb = dot3(x_c, f->x_b);
+    xc_zb = dot3(x_c, f->z_b);
+    yc_yb = dot3(y_c, f->y_b);
+
+    /* Eq. (36): first derivative (first_derivative_nb) */
+    zj = dot3(f->z_b, j);
+    mT = mass / T;
+    for (k = 0; k < 3; k++) h[k] = mT * (j[k] - zj * f->z_b[k]);
+    T_dot = mass * zj;
+    w_x = -dot3(h, f->y_b);
+    w_y = dot3(h, f->x_b);
+    w_z = reg_div(Y->yaw_rate * yc_yb + w_x * xc_zb, xc_xb, QM_EPS_COS);   /* Eq. (38) */
+    f->w[0] = w_x;
+    f->w[1] = w_y;
+    f->w[2] = w_z;
+    mat_cols_vec(f->x_b, f->y_b, f->z_b, f->w, w_W);
+
+    /* Eqs. (39)-(41): second derivative (second_derivative_nb) */
+    for (k = 0; k < 3; k++) {
+        mj[k] = mass * j[k];
+        ms[k] = mass * s[k];
+    }
+    T_ddot = dot3(h, mj) + dot3(f->z_b, ms);                       /* Eq. (40) */
+    cross3(w_W, h, wh);
+    tT = 2 * T_dot;
+    for (k = 0; k < 3; k++) zeta[k] = (ms[k] - T_ddot * f->z_b[k] - tT * h[k] - T * wh[k]) / T;
+    dw_x = -dot3(zeta, f->y_b);                                    /* Eq. (41) */
+    dw_y = dot3(zeta, f->x_b);
+
+    /* Eq. (42): second derivative of x_c . y_b = 0 */
+    w_x_ey[0] = -w_z;
+    w_x_ey[1] = 0;
+    w_x_ey[2] = w_x;
+    mat_cols_vec(f->x_b, f->y_b, f->z_b, w_x_ey, dy_b);
+    r2 = Y->yaw_rate * Y->yaw_rate;
+    for (k = 0; k < 3; k++) ddx_c[k] = Y->yaw_acc * y_c[k] - r2 * x_c[k];
+    cross3(f->w, w_x_ey, wc);
+    mat_cols_vec(f->x_b, f->y_b, f->z_b, wc, Rwc);
+    num = dot3(ddx_c, f->y_b) + 2 * Y->yaw_rate * dot3(y_c, dy_b) + dot3(x_c, Rwc) + dw_x * xc_zb;
+    f->dw[0] = dw_x;
+    f->dw[1] = dw_y;
+    f->dw[2] = reg_div(num, xc_xb, QM_EPS_COS);                    /* Eq. (42) */
+    f->T = T;
+}
+
+/* ------------------------------------------------------------------------------------ */
+/* Eq. (27): attitude.torque_core with so3.rotation_error_nb and so3.angle_log_nb.       */
+/* ------------------------------------------------------------------------------------ */
+static void angle_log(const real_t *e, real_t *theta_out, real_t *xi)
+{
+    real_t ct = (real_t)0.5 * (e[0] + e[4] + e[8] - 1);
+    real_t theta = QM_ACOS(rmin(1, rmax(-1, ct)));
+    real_t sw[3], f;
+    sw[0] = (real_t)0.5 * (e[7] - e[5]);   /* sin(theta) n */
+    sw[1] = (real_t)0.5 * (e[2] - e[6]);
+    sw[2] = (real_t)0.5 * (e[3] - e[1]);
+    *theta_out = theta;
+    if (theta < QM_LOG_SMALL) {
+        f = 1 + theta * theta / 6;
+        xi[0] = f * sw[0];
+        xi[1] = f * sw[1];
+        xi[2] = f * sw[2];
+        return;
+    }
+    if (QM_PI - theta > QM_LOG_NEAR_PI) {
+        f = theta / QM_SIN(theta);
+        xi[0] = f * sw[0];
+        xi[1] = f * sw[1];
+        xi[2] = f * sw[2];
+        return;
+    }
+    {   /* near pi: the axis from the largest column of n n^T = (sym(R) - cos I) / (1 - cos) */
+        real_t cc = rmin(1, rmax(-1, ct)), den = 1 - cc;
+        real_t b00 = (e[0] - cc) / den, b11 = (e[4] - cc) / den, b22 = (e[8] - cc) / den;
+        real_t s01 = (real_t)0.5 * (e[1] + e[3]) / den, s02 = (real_t)0.5 * (e[2] + e[6]) / den;
+        real_t s12 = (real_t)0.5 * (e[5] + e[7]) / den;
+        real_t best = b00, col[3], r, nv[3], nn;
+        int k = 0;
+        if (best == best) {
+            if (b11 > best || b11 != b11) {
+                k = 1;
+                best = b11;
+            }
+            if (best == best && (b22 > best || b22 != b22)) {
+                k = 2;
+                best = b22;
+            }
+        }
+        if (k == 0) {
+            col[0] = b00; col[1] = s01; col[2] = s02;
+        } else if (k == 1) {
+            col[0] = s01; col[1] = b11; col[2] = s12;
+        } else {
+            col[0] = s02; col[1] = s12; col[2] = b22;
+        }
+        r = QM_SQRT(rmax(best, QM_TINY));
+        nv[0] = col[0] / r;
+        nv[1] = col[1] / r;
+        nv[2] = col[2] / r;
+        nn = norm3(nv);
+        nv[0] /= nn;
+        nv[1] /= nn;
+        nv[2] /= nn;
+        if (dot3(nv, sw) < 0) {
+            nv[0] = -nv[0];
+            nv[1] = -nv[1];
+            nv[2] = -nv[2];
+        }
+        xi[0] = theta * nv[0];
+        xi[1] = theta * nv[1];
+        xi[2] = theta * nv[2];
+    }
+}
+
+static void torque(const real_t *R, const real_t *w, const flat_t *f, real_t *tq)
+{
+    real_t e[9], theta, xi[3], w_e[3], Jw[3], cr[3], zeta_J[3], robust, dw_cmd[3];
+    const real_t *J = QM_INERTIA;
+    int i;
+    for (i = 0; i < 3; i++) {   /* R_e = R^T R^d (Eq. 24): e_ij = (column i of R) . d_j */
+        real_t ri[3];
+        ri[0] = R[0 + i];
+        ri[1] = R[3 + i];
+        ri[2] = R[6 + i];
+        e[3 * i + 0] = dot3(ri, f->x_b);
+        e[3 * i + 1] = dot3(ri, f->y_b);
+        e[3 * i + 2] = dot3(ri, f->z_b);
+    }
+    angle_log(e, &theta, xi);                                     /* Eqs. (25), (28) */
+    for (i = 0; i < 3; i++) w_e[i] = f->w[i] - w[i];              /* Eq. (26) */
+    for (i = 0; i < 3; i++) Jw[i] = J[3 * i] * w[0] + J[3 * i + 1] * w[1] + J[3 * i + 2] * w[2];
+    cross3(w, Jw, cr);
+    for (i = 0; i < 3; i++) zeta_J[i] = -cr[i];                    /* J zeta, Eq. (23) */
+    robust = (theta * QM_SQRT(dot3(f->w, f->w)) + QM_K2 * theta * theta)
+             / (dot3(w_e, w_e) + QM_W_REG * QM_W_REG);
+    for (i = 0; i < 3; i++)
+        dw_cmd[i] = f->dw[i] + QM_H_MAX * QM_TANH(w_e[i] / QM_SIGN_BOUNDARY) + QM_K1 * w_e[i]
+                    + robust * w_e[i] + QM_K_R * xi[i];
+    for (i = 0; i < 3; i++) {                                      /* Eq. (27) */
+        real_t Jd = J[3 * i] * dw_cmd[0] + J[3 * i + 1] * dw_cmd[1] + J[3 * i + 2] * dw_cmd[2];
+        tq[i] = Jd - zeta_J[i];
+    }
+}
+
+/* ------------------------------------------------------------------------------------ */
+/* Eq. (43): allocation.allocate_core and active_set_nb.                                 */
+/* ------------------------------------------------------------------------------------ */
+static void mat4_vec(const real_t *M, const real_t *v, real_t *o)
+{
+    int r;
+    for (r = 0; r < 4; r++) o[r] = M[4 * r] * v[0] + M[4 * r + 1] * v[1] + M[4 * r + 2] * v[2] + M[4 * r + 3] * v[3];
+}
+
+static int active_set(const real_t *c, const real_t *lo, const real_t *hi, real_t *x, int *state)
+{
+    real_t c_norm = QM_SQRT(c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3]);
+    real_t tol = QM_MULT_RTOL * QM_NORM_A * (QM_NORM_A + c_norm);
+    int i, it;
+    mat4_vec(QM_ALLOC_A_INV, c, x);   /* feasible start: the unconstrained minimiser clipped */
+    for (i = 0; i < 4; i++) {
+        state[i] = 0;
+        if (x[i] <= lo[i]) {
+            x[i] = lo[i];
+            state[i] = -1;
+        } else if (x[i] >= hi[i]) {
+            x[i] = hi[i];
+            state[i] = 1;
+        }
+    }
+    for (it = 0; it < QM_ALLOC_MAX_ITER; it++) {
+        int mask = 0, jj;
+        real_t Ax[4], rr[4], worst;
+        for (i = 0; i < 4; i++)
+            if (state[i] == 0) mask |= 1 << i;
+        if (mask) {
+            const real_t *M = QM_FACES + 32 * mask;
+            real_t x_new[4] = {0, 0, 0, 0}, alpha = 1;
+            int k = 0, block = -1, side = 0;
+            for (i = 0; i < 4; i++) {   /* minimiser on the face; rows of M by free rank */
+                if (state[i] == 0) {
+                    const real_t *Mk = M + 8 * k;
+                    x_new[i] = Mk[0] * c[0] + Mk[1] * c[1] + Mk[2] * c[2] + Mk[3] * c[3]
+                               + Mk[4] * x[0] + Mk[5] * x[1] + Mk[6] * x[2] + Mk[7] * x[3];
+                    k++;
+                }
+            }
+            for (i = 0; i < 4; i++) {   /* ratio test against the bounds */
+                real_t a;
+                int sd;
+                if (state[i] != 0) continue;
+                if (x_new[i] < lo[i]) {
+                    a = (lo[i] - x[i]) / (x_new[i] - x[i]);
+                    sd = -1;
+                } else if (x_new[i] > hi[i]) {
+                    a = (hi[i] - x[i]) / (x_new[i] - x[i]);
+                    sd = 1;
+                } else {
+                    continue;
+                }
+                a = rmax(a, 0);
+                if (a < alpha) {
+                    alpha = a;
+                    block = i;
+                    side = sd;
+                }
+            }
+            if (block >= 0) {           /* step to the first bound hit */
+                for (i = 0; i < 4; i++)
+                    if (state[i] == 0) x[i] = x[i] + alpha * (x_new[i] - x[i]);
+                x[block] = side < 0 ? lo[block] : hi[block];
+                state[block] = side;
+                continue;
+            }
+            for (i = 0; i < 4; i++)
+                if (state[i] == 0) x[i] = x_new[i];
+        }
+        mat4_vec(QM_ALLOC_A, x, Ax);    /* at the minimiser of the face: the multipliers */
+        for (i = 0; i < 4; i++) rr[i] = Ax[i] - c[i];
+        jj = -1;
+        worst = -tol;
+        for (i = 0; i < 4; i++) {
+            const real_t *A = QM_ALLOC_A;
+            real_t grad_i = A[i] * rr[0] + A[4 + i] * rr[1] + A[8 + i] * rr[2] + A[12 + i] * rr[3];
+            real_t lam = (real_t)state[i] * -grad_i;
+            if (state[i] != 0 && lam < worst) {
+                jj = i;
+                worst = lam;
+            }
+        }
+        if (jj < 0) return 1;
+        state[jj] = 0;                  /* release the most violated bound */
+    }
+    return 0;
+}
+
+static int allocate(const real_t *tq, real_t T, real_t *omega, int *saturated)
+{
+    real_t b[4], u[4];
+    int i, inside = 1;
+    b[0] = tq[0];
+    b[1] = tq[1];
+    b[2] = tq[2];
+    b[3] = T;
+    mat4_vec(QM_D_INV, b, u);           /* Eq. (3) inverted */
+    for (i = 0; i < 4; i++)
+        if (!(u[i] > QM_U_LO && u[i] < QM_U_HI)) inside = 0;   /* strict: on a limit is saturated */
+    *saturated = 0;
+    if (!inside) {
+        real_t c[4], lo[4], hi[4], x[4];
+        int state[4];
+        for (i = 0; i < 4; i++) {
+            c[i] = QM_W_SQRT[i] * b[i];
+            lo[i] = QM_U_LO / QM_ALLOC_SCALE;
+            hi[i] = QM_U_HI / QM_ALLOC_SCALE;
+        }
+        if (!active_set(c, lo, hi, x, state)) return QM_ERR_ALLOCATION;
+        for (i = 0; i < 4; i++) {
+            if (state[i] < 0) u[i] = QM_U_LO;   /* bound values exactly */
+            else if (state[i] > 0) u[i] = QM_U_HI;
+            else u[i] = rclip(x[i] * QM_ALLOC_SCALE, QM_U_LO, QM_U_HI);
+            if (state[i] != 0) *saturated = 1;
+        }
+    }
+    for (i = 0; i < 4; i++) omega[i] = QM_SQRT(u[i]);
+    return QM_OK;
+}
+
+/* controllers.lead_core: the command that brings the predicted speed to omega_des by t + dt */
+static void lead(const real_t *rpm_des, real_t *cmd)
+{
+    int i;
+    for (i = 0; i < 4; i++) {
+        real_t ci, nw;
+        if (QM_LEAD_ENABLED) ci = (rpm_des[i] - S.rpm_pred[i] * QM_LEAD_DECAY) / (1 - QM_LEAD_DECAY);
+        else ci = rpm_des[i];
+        ci = rclip(ci, QM_LEAD_OMEGA_MIN, QM_LEAD_OMEGA_MAX);
+        nw = ci + (S.rpm_pred[i] - ci) * QM_LEAD_DECAY;
+        S.rpm_rate[i] = (nw - S.rpm_pred[i]) / QM_LEAD_DT;
+        S.rpm_pred[i] = nw;
+        cmd[i] = ci;
+    }
+}
+
+/* controllers.mpc_step after the guard: plan -> flatness -> Eq. (27) -> Eq. (43) -> lead */
+int qm_update(real_t t, const qm_measurement_t *meas, const qm_yaw_t *yaw, qm_command_t *out)
+{
+    real_t p[3], v[3], a[3], j[3], s[3], tq[3], omega[4];
+    flat_t f;
+    int i, code, saturated;
+    if (!S.ready) return QM_ERR_SETUP;
+    if (!S.have_plan) return QM_ERR_NO_PLAN;
+    if (!meas_finite(meas) || !finite(yaw->yaw) || !finite(yaw->yaw_rate) || !finite(yaw->yaw_acc) || !finite(t))
+        return QM_ERR_INPUT;
+    plan_core(t, p, v, a, j, s);
+    flat_core(a, j, s, yaw, &f);
+    for (i = 0; i < 3; i++) {
+        out->R_WB_des[3 * i + 0] = f.x_b[i];   /* columns x_b, y_b, z_b */
+        out->R_WB_des[3 * i + 1] = f.y_b[i];
+        out->R_WB_des[3 * i + 2] = f.z_b[i];
+        out->w_B_des[i] = f.w[i];
+        out->dw_B_des[i] = f.dw[i];
+        out->p_W_des[i] = p[i];
+        out->v_W_des[i] = v[i];
+        out->a_W_des[i] = a[i];
+        S.y_prev[i] = f.y_b[i];
+    }
+    S.have_prev = 1;
+    out->solver_ok = S.solver_ok;
+    out->mpc_failures = S.n_failures;
+    torque(meas->R_WB, meas->w_B, &f, tq);
+    if (!(finite(tq[0]) && finite(tq[1]) && finite(tq[2]) && finite(f.T))) return QM_ERR_NONFINITE;
+    code = allocate(tq, f.T, omega, &saturated);
+    if (code != QM_OK) return code;
+    lead(omega, out->rpm);
+    for (i = 0; i < 3; i++) out->torque_B[i] = tq[i];
+    out->thrust = f.T;
+    out->saturated = saturated;
+    return QM_OK;
+}
+
+void qm_reset(void)
+{
+    int i;
+    memset(&S.y_prev, 0, sizeof(S.y_prev));
+    S.have_prev = 0;
+    for (i = 0; i < 4; i++) {
+        S.rpm_pred[i] = QM_HOVER_RPM[i];
+        S.rpm_rate[i] = 0;
+    }
+    S.have_plan = 0;
+    S.have_prev_snaps = 0;
+    for (i = 0; i < 3; i++) S.u_prev[i] = 0;
+    S.solver_ok = 1;
+    S.n_failures = 0;
+}
+
+int qm_init(void)
+{
+    int i;
+    S.ready = 0;
+    for (i = 0; i < 3; i++)
+        if (qp_setup(i) != QM_OK) return QM_ERR_SETUP;
+    qm_reset();
+    S.ready = 1;
+    return QM_OK;
+}
