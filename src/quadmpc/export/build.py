@@ -110,6 +110,8 @@ class CLibrary:
         lib.qm_update.argtypes = [real, ctypes.POINTER(Meas), ctypes.POINTER(Yaw), ctypes.POINTER(Cmd)]
         lib.qm_plan_info.argtypes = [ctypes.c_int * 3] * 3
         lib.qm_daqp_alloc_failures.restype = ctypes.c_ulong
+        lib.qm_plan_snaps.restype = real
+        lib.qm_plan_snaps.argtypes = [ctypes.c_void_p]
         self._meas, self._yaw, self._cmd = Meas(), Yaw(), Cmd()
         self._ref = np.zeros((self.N, 3), dtype=self.dtype)
         code = lib.qm_init()
@@ -139,6 +141,16 @@ class CLibrary:
         y.yaw, y.yaw_rate, y.yaw_acc = yaw, yaw_rate, yaw_acc
         code = self.lib.qm_update(t, ctypes.byref(self._meas), ctypes.byref(y), ctypes.byref(self._cmd))
         return code, self._cmd
+
+    def plan_snaps(self):
+        """(t0, snaps (N, 3)) of the last qm_plan."""
+        out = np.zeros((self.N, 3), dtype=self.dtype)
+        t0 = self.lib.qm_plan_snaps(out.ctypes.data)
+        return float(t0), out.astype(float)
+
+    def alloc_failures(self):
+        """Requests DAQP made beyond an open arena (0: every workspace fitted, none after qm_init)."""
+        return int(self.lib.qm_daqp_alloc_failures())
 
     def plan_info(self):
         """Per axis: settled by the shortcut, DAQP exit flag, iterations (of the last qm_plan)."""

@@ -424,6 +424,14 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
     return QM_OK;
 }
 
+real_t qm_plan_snaps(real_t snaps[][3])
+{
+    int r, i;
+    for (r = 0; r < N; r++)
+        for (i = 0; i < 3; i++) snaps[r][i] = S.plan_snaps[r][i];
+    return S.plan_t0;
+}
+
 void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])
 {
     int i;

@@ -97,6 +97,10 @@ int qm_update(real_t t, const qm_measurement_t *meas, const qm_yaw_t *yaw, qm_co
  * DAQP exit flag of its last solve (0 if none) and its iterations. */
 void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3]);
 
+/* The last plan: returns its start time t0 (s) and writes its snaps (m/s^4, world) over
+ * [t0 + k QM_PLAN_PERIOD, t0 + (k + 1) QM_PLAN_PERIOD), k = 0 ... QM_N - 1, per axis. */
+real_t qm_plan_snaps(real_t snaps[][3]);
+
 #ifdef __cplusplus
 }
 #endif

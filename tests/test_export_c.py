@@ -1,0 +1,179 @@
+"""The C export of ``proposed`` (quadmpc.export) against the Python controller it transcribes.
+
+The export is built with the host's C compiler (``-ffp-contract=off``) into a shared library
+and driven through ctypes. Step by step: the Python controller flies a short flight of Eq. (45)
+with Table 6's observation errors; its inputs (measurements, reference) are recorded and
+replayed into the C library, and every plan and every attitude step's command is compared.
+
+The bound (tests/roundoff.py's model). Both sides solve the same QP (Eq. 21) with the same
+active set (asserted: the same branch, shortcut or DAQP, per axis and plan), so their
+solutions differ by the round-off of the two evaluations amplified by the QP's condition:
+at most kappa(H) gamma(N) relative per solve (the reduced Hessian of any active set is no
+worse conditioned than H), where kappa(H) = 6.5e5 for Table 2's weights. The plan hands its
+acceleration and jerk to the next solve, so over ``n`` plans the bound is
+``n kappa(H) gamma(N)`` (about 1e-7 relative for one second). The attitude step maps the plan
+at t to the command through Lipschitz stages with O(1) relative condition away from their
+singular branches (test_loop.py: 1e-14 per step), so the commands keep the plan's bound.
+"""
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from roundoff import gamma
+from quadmpc.control.registry import make_controller
+from quadmpc.export import ExportError, export_c
+from quadmpc.export.build import CLibrary, build_shared, find_cc, undefined_symbols
+from quadmpc.export.generator import LIBM_DOUBLE
+from quadmpc.interfaces import Measurement
+from quadmpc.scenarios import SCENARIOS, _initial_state, scenario_controller
+from quadmpc.sim import SimConfig, simulate
+from quadmpc.vehicle import PAPER, get_vehicle
+
+pytestmark = pytest.mark.skipif(find_cc() is None, reason="no host C compiler (cc, gcc or clang)")
+
+T_STEP = 1.0
+"""s of Eq. (45) replayed step by step: 20 plans (two of them DAQP solves with active bounds
+from the 2 m start error) and 200 attitude steps."""
+
+TOOLCHAIN = {"_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable", "__cxa_finalize", "__gmon_start__"}
+LIBC = {"memcpy", "memmove", "memset"}
+SINCOS = {"sincos"}   # the compiler's fusion of sin and cos of one angle (both named in LIBM_DOUBLE)
+
+
+class Recorder:
+    """A Controller that flies ``inner`` and records what it saw and answered."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.dt, self.plan_period = inner, inner.name, inner.dt, inner.plan_period
+        self.events = []
+
+    def reset(self):
+        self.inner.reset()
+        self.events.clear()
+
+    def plan(self, t, meas, reference):
+        self.inner.plan(t, meas, reference)
+        p = self.inner.plan_
+        self.events.append(("plan", t, meas, reference.positions(t + self.inner._offsets), p.snaps.copy(),
+                            tuple(i == 0 for i in p.iterations)))
+
+    def update(self, t, meas, reference):
+        cmd = self.inner.update(t, meas, reference)
+        ref = reference.sample(t)
+        self.events.append(("update", t, meas, (ref.yaw, ref.yaw_rate, ref.yaw_acc), cmd))
+        return cmd
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    ctrl = make_controller("proposed", PAPER)
+    out = tmp_path_factory.mktemp("export64")
+    export_c(ctrl, out)
+    return ctrl, out, build_shared(out)
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    sc = SCENARIOS["aggressive-disturbed"]   # Table 6's observation errors (its force starts at 9 s)
+    ref = sc.make_reference()
+    rec = Recorder(make_controller("proposed", PAPER))
+    res = simulate(PAPER, rec, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=T_STEP, fast_loop=False),
+                   noise=sc.noise, seed=3)
+    assert res.status == "ok"
+    return rec.events, rec.inner
+
+
+def _replay(lib, events):
+    """Feed the recorded inputs to the C library; yields (event, C result)."""
+    lib.reset()
+    for ev in events:
+        if ev[0] == "plan":
+            code = lib.plan(ev[1], ev[2], ev[3])
+            assert code == 0, code
+            yield ev, (lib.plan_snaps()[1], lib.plan_info()[0])
+        else:
+            code, cmd = lib.update(ev[1], ev[2], *ev[3])
+            assert code == 0, code
+            yield ev, cmd
+
+
+def test_plans_and_commands_agree_with_the_python_controller_step_by_step(built, recorded):
+    ctrl, _, path = built
+    events, inner = recorded
+    lib = CLibrary(path, inner.mpc.settings.N)
+    n_plans = sum(ev[0] == "plan" for ev in events)
+    kappa = np.linalg.cond(inner.mpc.hessian)
+    rtol = n_plans * kappa * gamma(inner.mpc.settings.N)
+    worst_plan, worst_rpm, qp_plans = 0.0, 0.0, 0
+    for ev, out in _replay(lib, events):
+        if ev[0] == "plan":
+            snaps, shortcut = out
+            assert tuple(bool(s) for s in shortcut) == ev[5], "the C took another branch (shortcut or QP)"
+            qp_plans += not all(ev[5])
+            scale = max(1.0, float(np.max(np.abs(ev[4]))))
+            worst_plan = max(worst_plan, float(np.max(np.abs(snaps - ev[4]))) / scale)
+        else:
+            cmd = ev[4]
+            rpm = np.array(out.rpm[:])
+            worst_rpm = max(worst_rpm, float(np.max(np.abs(rpm - cmd.rpm))) / PAPER.omega_max)
+            np.testing.assert_allclose(out.thrust, cmd.thrust, rtol=rtol)
+            np.testing.assert_allclose(np.array(out.torque_B[:]), cmd.torque_B, rtol=0,
+                                       atol=rtol * max(1e-3, float(np.max(np.abs(cmd.torque_B)))))
+            np.testing.assert_allclose(np.array(out.R_WB_des[:]).reshape(3, 3), cmd.R_WB_des, rtol=0, atol=rtol)
+            assert bool(out.saturated) == cmd.saturated
+    assert qp_plans >= 1, "no plan needed the QP: the flight does not test DAQP's C"
+    assert worst_plan <= rtol, (worst_plan, rtol)
+    assert worst_rpm <= rtol, (worst_rpm, rtol)
+    assert lib.alloc_failures() == 0
+
+
+def test_the_library_takes_only_the_named_libm_functions_and_no_heap(built):
+    _, _, path = built
+    taken = set(undefined_symbols(path)) - TOOLCHAIN - LIBC
+    assert taken <= set(LIBM_DOUBLE) | SINCOS, taken - set(LIBM_DOUBLE)
+    assert not taken & {"malloc", "calloc", "realloc", "free"}
+
+
+def test_no_number_of_the_vehicle_or_the_controller_is_written_in_the_templates():
+    from quadmpc.export import generator
+    for name in ("quadmpc_proposed.c", "quadmpc_proposed.h"):
+        code = (generator._TEMPLATES / name).read_text()
+        code = re.sub(r"/\*.*?\*/", "", code, flags=re.S)
+        literals = set(re.findall(r"(?<![\w.])(\d+\.\d*(?:e-?\d+)?|\d+e-?\d+)", code))
+        assert literals <= {"0.5"}, literals   # the halves of the formulas themselves
+
+
+def test_the_tables_are_the_python_objects(tmp_path):
+    cf = get_vehicle("crazyflie")
+    ctrl = make_controller("proposed", cf)
+    export_c(ctrl, tmp_path)
+    tables = (tmp_path / "qm_tables.c").read_text()
+
+    def value(name):
+        return float(re.search(rf"{name} = ([^;]+);", tables).group(1))
+
+    assert value("QM_MASS") == cf.mass and value("QM_K_F") == cf.k_f and value("QM_OMEGA_MAX") == cf.omega_max
+    body = re.search(r"QM_HESSIAN\[\d+\] = \{([^}]*)\}", tables).group(1)
+    H = np.array([float(x) for x in body.replace("\n", " ").split(",")]).reshape(ctrl.mpc.hessian.shape)
+    assert np.array_equal(H, ctrl.mpc.hessian)
+
+
+def test_settings_the_export_does_not_transcribe_are_refused_by_name(tmp_path):
+    with pytest.raises(ExportError, match="mpc-pid"):
+        export_c(make_controller("mpc-pid", PAPER), tmp_path)
+    with pytest.raises(ExportError, match="box=.adaptive. is not exported"):
+        export_c(scenario_controller(SCENARIOS["acrobatic"], "proposed", PAPER), tmp_path)
+
+
+def test_export_c_command_writes_the_library_and_refuses_a_bad_controller(tmp_path):
+    import sys
+    run = lambda *a: subprocess.run([sys.executable, "-m", "quadmpc.cli", "export-c", *a], capture_output=True,
+                                    text=True, timeout=300)
+    ok = run("--out", str(tmp_path / "c"), "--float32")
+    assert ok.returncode == 0, ok.stderr
+    assert "typedef float real_t;" in (tmp_path / "c" / "qm_config.h").read_text()
+    assert (tmp_path / "c" / "daqp" / "LICENSE").read_text().startswith("MIT License")
+    bad = run("--out", str(tmp_path / "d"), "--controller", "pid-ff")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "pid-ff" in bad.stderr
