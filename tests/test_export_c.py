@@ -27,7 +27,7 @@ from quadmpc.export import ExportError, export_c
 from quadmpc.export.build import CLibrary, build_shared, find_cc, undefined_symbols
 from quadmpc.export.generator import LIBM_DOUBLE
 from quadmpc.interfaces import Measurement
-from quadmpc.scenarios import SCENARIOS, _initial_state, scenario_controller
+from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, scenario_controller
 from quadmpc.sim import SimConfig, simulate
 from quadmpc.vehicle import PAPER, get_vehicle
 
@@ -177,3 +177,36 @@ def test_export_c_command_writes_the_library_and_refuses_a_bad_controller(tmp_pa
     assert (tmp_path / "c" / "daqp" / "LICENSE").read_text().startswith("MIT License")
     bad = run("--out", str(tmp_path / "d"), "--controller", "pid-ff")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "pid-ff" in bad.stderr
+
+
+T_LOOP = 3.0
+"""s of Eq. (45) in the closed loop: the 2 m start error's saturated transient and its settling."""
+
+
+def test_the_c_controller_flies_the_python_controllers_flight_in_the_closed_loop(tmp_path):
+    """Software in the loop: the C library in quadmpc's Python loop against the Python controller
+    in the compiled loop, on the same flight; the logs agree within test_loop.py's bound (LOOP_RTOL
+    of each column's scale, or SENSITIVITY_FACTOR times the loop's own amplification of a 4 ulp
+    change of the start, measured here as it is there)."""
+    from test_loop import _assert_same_log, perturbed_start
+
+    from quadmpc.export.sil import software_in_the_loop
+    sc = SCENARIOS["aggressive"]
+    cfg = SimConfig(t_final=T_LOOP)
+    r = software_in_the_loop(sc, "proposed", PAPER, config=cfg, build_dir=tmp_path)
+    assert r.python.status == r.c.status == "ok"
+    ref = sc.make_reference()
+    x0 = _initial_state(sc, PAPER, ref)
+    perturbed = [simulate(PAPER, make_controller("proposed", PAPER), ref, perturbed_start(x0, k), cfg, noise=sc.noise,
+                          disturbance=_disturbance(sc, PAPER, ref, 0), seed=0) for k in range(2)]
+    _assert_same_log(r.python, r.c, perturbed=perturbed)
+    assert r.max_rpm_cmd_diff <= 1e-8 * PAPER.omega_max   # LOOP_RTOL of the command's scale
+    assert r.c.log["solver_ok"].all() and r.python.log["mpc_failures"][-1] == r.c.log["mpc_failures"][-1]
+
+
+def test_sil_command_refuses_an_attitude_scenario_and_an_unknown_one():
+    import sys
+    for args in (["attitude"], ["nowhere"]):
+        done = subprocess.run([sys.executable, "-m", "quadmpc.cli", "sil", *args], capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr

@@ -372,6 +372,29 @@ def cmd_export_c(args):
     return 0
 
 
+def cmd_sil(args):
+    from .export.sil import software_in_the_loop
+    from .scenarios import get_scenario
+    try:
+        sc = get_scenario(args.scenario)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if sc.attitude_only:
+        raise UsageError(f"scenario '{sc.name}' tracks an attitude; the exported controller flies positions")
+    ctrl, vehicle = _export_controller(args.controller, args.vehicle)
+    _progress(args.quiet or args.json, f"building the C export and flying {args.controller} on {sc.name} twice")
+    r = software_in_the_loop(sc, args.controller, vehicle, float32=args.float32, seed=args.seed)
+    if args.json:
+        print(json.dumps(r.to_json()))
+        return 0
+    from .metrics import format_window
+    r.c.controller = f"{args.controller} (C{', float32' if args.float32 else ''})"
+    print(f"{sc.title}: MSE per axis [x, y, z], the Python controller and its C export")
+    print(_table([r.python, r.c], [format_window(w) for w in sc.windows]))
+    print(f"largest difference in commanded motor speeds: {r.max_rpm_cmd_diff:.3g} RPM")
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -415,6 +438,15 @@ def build_parser():
     ex.add_argument("--out", required=True, help="folder for the C sources")
     ex.add_argument("--float32", action="store_true", help="real_t float instead of double")
     ex.set_defaults(func=cmd_export_c)
+    si = sub.add_parser("sil", help="software in the loop: the C export flown beside the Python controller")
+    si.add_argument("scenario", help="a position scenario of 'quadmpc scenarios'")
+    si.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    si.add_argument("--vehicle", metavar="NAME|FILE.toml", help="a preset or a vehicle TOML file (default: paper)")
+    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--float32", action="store_true", help="build the C library with real_t float")
+    si.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    si.add_argument("--quiet", action="store_true")
+    si.set_defaults(func=cmd_sil)
     add_campaign_parser(sub)
     return p
 

@@ -62,7 +62,7 @@ def build_shared(src_dir, lib_path=None, cc=None, extra_flags=()):
         if done.returncode != 0:
             raise RuntimeError(f"export-c: compiling {src.name} failed:\n{done.stderr}")
         objs.append(str(obj))
-    done = subprocess.run([cc, "-shared", *extra_flags, "-o", str(lib_path), *objs, "-lm"],
+    done = subprocess.run([cc, "-shared", "-Wl,-Bsymbolic", *extra_flags, "-o", str(lib_path), *objs, "-lm"],
                           capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"export-c: linking failed:\n{done.stderr}")
