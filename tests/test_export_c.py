@@ -183,25 +183,67 @@ T_LOOP = 3.0
 """s of Eq. (45) in the closed loop: the 2 m start error's saturated transient and its settling."""
 
 
-def test_the_c_controller_flies_the_python_controllers_flight_in_the_closed_loop(tmp_path):
+@pytest.fixture(scope="module")
+def sil64(tmp_path_factory):
+    from quadmpc.export.sil import software_in_the_loop
+    return software_in_the_loop(SCENARIOS["aggressive"], "proposed", PAPER, config=SimConfig(t_final=T_LOOP),
+                                build_dir=tmp_path_factory.mktemp("sil64"))
+
+
+def test_the_c_controller_flies_the_python_controllers_flight_in_the_closed_loop(sil64):
     """Software in the loop: the C library in quadmpc's Python loop against the Python controller
     in the compiled loop, on the same flight; the logs agree within test_loop.py's bound (LOOP_RTOL
     of each column's scale, or SENSITIVITY_FACTOR times the loop's own amplification of a 4 ulp
     change of the start, measured here as it is there)."""
     from test_loop import _assert_same_log, perturbed_start
-
-    from quadmpc.export.sil import software_in_the_loop
-    sc = SCENARIOS["aggressive"]
-    cfg = SimConfig(t_final=T_LOOP)
-    r = software_in_the_loop(sc, "proposed", PAPER, config=cfg, build_dir=tmp_path)
+    r, sc = sil64, SCENARIOS["aggressive"]
     assert r.python.status == r.c.status == "ok"
     ref = sc.make_reference()
     x0 = _initial_state(sc, PAPER, ref)
-    perturbed = [simulate(PAPER, make_controller("proposed", PAPER), ref, perturbed_start(x0, k), cfg, noise=sc.noise,
-                          disturbance=_disturbance(sc, PAPER, ref, 0), seed=0) for k in range(2)]
+    perturbed = [simulate(PAPER, make_controller("proposed", PAPER), ref, perturbed_start(x0, k), SimConfig(t_final=T_LOOP),
+                          noise=sc.noise, disturbance=_disturbance(sc, PAPER, ref, 0), seed=0) for k in range(2)]
     _assert_same_log(r.python, r.c, perturbed=perturbed)
     assert r.max_rpm_cmd_diff <= 1e-8 * PAPER.omega_max   # LOOP_RTOL of the command's scale
     assert r.c.log["solver_ok"].all() and r.python.log["mpc_failures"][-1] == r.c.log["mpc_failures"][-1]
+
+
+U32 = 2.0 ** -24
+"""Unit round-off of IEEE single."""
+
+FLOAT32_FACTOR = 10.0
+"""The float32 bound on the commanded speeds, as a multiple of (U32 / U) times the double build's
+difference from the Python controller on the same flight. To first order every rounding error
+is a multiple of the unit round-off and the closed loop maps them linearly, so the float32
+build's difference from the exact flight is U32 / U times a double build's; two double
+evaluations (the C and Python's) differ by a sum of such terms of the same size whose signs
+need not line up with the float32 build's, which this factor covers as test_loop.py's
+SENSITIVITY_FACTOR does (measured ratio 2.7 on Eq. (45), docs/design.md "C export")."""
+
+
+@pytest.fixture(scope="module")
+def sil32(tmp_path_factory):
+    from quadmpc.export.sil import software_in_the_loop
+    return software_in_the_loop(SCENARIOS["aggressive"], "proposed", PAPER, float32=True,
+                                build_dir=tmp_path_factory.mktemp("sil32"))
+
+
+def test_the_float32_build_flies_eq45_with_the_double_builds_table(sil32):
+    """Every MSE cell of Eq. (45) (Table 3's windows) within 10 % of the Python controller's
+    (the double build's, to round-off: the closed-loop test above) or 1e-6 m^2 below it."""
+    r = sil32
+    assert r.python.status == r.c.status == "ok"
+    for w, mse in r.python.mse.items():
+        gap = np.abs(r.c.mse[w] - mse)
+        assert np.all((gap <= 0.1 * mse) | (gap <= 1e-6)), (w, r.c.mse[w], mse)
+
+
+def test_the_float32_commands_stay_within_the_first_order_bound(sil32, sil64):
+    from quadmpc.export.sil import RPM_CMD_COLUMNS
+    n = len(sil64.c.log)
+    d32 = max(float(np.max(np.abs(sil32.c.log[k][:n] - sil32.python.log[k][:n]))) for k in RPM_CMD_COLUMNS)
+    d64 = sil64.max_rpm_cmd_diff
+    bound = FLOAT32_FACTOR * (U32 / (2.0 ** -53)) * d64
+    assert d32 <= bound, (d32, bound)
 
 
 def test_sil_command_refuses_an_attitude_scenario_and_an_unknown_one():
