@@ -16,6 +16,7 @@ at t to the command through Lipschitz stages with O(1) relative condition away f
 singular branches (test_loop.py: 1e-14 per step), so the commands keep the plan's bound.
 """
 import re
+import shutil
 import subprocess
 
 import numpy as np
@@ -26,6 +27,7 @@ from quadmpc.control.registry import make_controller
 from quadmpc.export import ExportError, export_c
 from quadmpc.export.build import CLibrary, build_shared, find_cc, undefined_symbols
 from quadmpc.export.generator import LIBM_DOUBLE
+from quadmpc.export.replay import InputRecorder
 from quadmpc.interfaces import Measurement
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, scenario_controller
 from quadmpc.sim import SimConfig, simulate
@@ -42,30 +44,6 @@ LIBC = {"memcpy", "memmove", "memset"}
 SINCOS = {"sincos"}   # the compiler's fusion of sin and cos of one angle (both named in LIBM_DOUBLE)
 
 
-class Recorder:
-    """A Controller that flies ``inner`` and records what it saw and answered."""
-
-    def __init__(self, inner):
-        self.inner, self.name, self.dt, self.plan_period = inner, inner.name, inner.dt, inner.plan_period
-        self.events = []
-
-    def reset(self):
-        self.inner.reset()
-        self.events.clear()
-
-    def plan(self, t, meas, reference):
-        self.inner.plan(t, meas, reference)
-        p = self.inner.plan_
-        self.events.append(("plan", t, meas, reference.positions(t + self.inner._offsets), p.snaps.copy(),
-                            tuple(i == 0 for i in p.iterations)))
-
-    def update(self, t, meas, reference):
-        cmd = self.inner.update(t, meas, reference)
-        ref = reference.sample(t)
-        self.events.append(("update", t, meas, (ref.yaw, ref.yaw_rate, ref.yaw_acc), cmd))
-        return cmd
-
-
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     ctrl = make_controller("proposed", PAPER)
@@ -78,7 +56,8 @@ def built(tmp_path_factory):
 def recorded():
     sc = SCENARIOS["aggressive-disturbed"]   # Table 6's observation errors (its force starts at 9 s)
     ref = sc.make_reference()
-    rec = Recorder(make_controller("proposed", PAPER))
+    inner = make_controller("proposed", PAPER)
+    rec = InputRecorder(inner, inner.mpc.settings.Ts * np.arange(1, inner.mpc.settings.N + 1))
     res = simulate(PAPER, rec, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=T_STEP, fast_loop=False),
                    noise=sc.noise, seed=3)
     assert res.status == "ok"
@@ -110,10 +89,11 @@ def test_plans_and_commands_agree_with_the_python_controller_step_by_step(built,
     for ev, out in _replay(lib, events):
         if ev[0] == "plan":
             snaps, shortcut = out
-            assert tuple(bool(s) for s in shortcut) == ev[5], "the C took another branch (shortcut or QP)"
-            qp_plans += not all(ev[5])
-            scale = max(1.0, float(np.max(np.abs(ev[4]))))
-            worst_plan = max(worst_plan, float(np.max(np.abs(snaps - ev[4]))) / scale)
+            py_shortcut = tuple(i == 0 for i in ev[4].iterations)   # no QP iterations: the shortcut settled it
+            assert tuple(bool(s) for s in shortcut) == py_shortcut, "the C took another branch (shortcut or QP)"
+            qp_plans += not all(py_shortcut)
+            scale = max(1.0, float(np.max(np.abs(ev[4].snaps))))
+            worst_plan = max(worst_plan, float(np.max(np.abs(snaps - ev[4].snaps))) / scale)
         else:
             cmd = ev[4]
             rpm = np.array(out.rpm[:])
@@ -252,3 +232,31 @@ def test_sil_command_refuses_an_attitude_scenario_and_an_unknown_one():
         done = subprocess.run([sys.executable, "-m", "quadmpc.cli", "sil", *args], capture_output=True, text=True,
                               timeout=300)
         assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+
+
+T_REPLAY = 0.25
+"""s of recorded inputs replayed on the Cortex-M4F: 5 plans (DAQP solves with the start error's active
+bounds) and 50 attitude steps."""
+
+HAVE_M4 = shutil.which("arm-none-eabi-gcc") is not None and shutil.which("qemu-system-arm") is not None
+
+
+@pytest.mark.skipif(not HAVE_M4, reason="arm-none-eabi-gcc or qemu-system-arm not installed")
+def test_the_cortex_m4_build_replays_the_host_float32_build_bit_for_bit(tmp_path, recorded):
+    """The float32 library cross-built for a Cortex-M4F (-ffp-contract=off) and run on qemu's
+    netduinoplus2 prints, for every recorded plan and attitude step, the same bits as the host's
+    float32 build of the same sources: IEEE single arithmetic in the same order, and libm
+    functions that round alike on these inputs."""
+    from quadmpc.export.build import build_host_replay, build_m4, run_qemu
+    from quadmpc.export.replay import parse_replay_output, write_replay
+    events, _ = recorded
+    export_c(make_controller("proposed", PAPER), tmp_path, float32=True)
+    write_replay([e for e in events if e[1] < T_REPLAY - 1e-9], tmp_path)
+    on_m4 = parse_replay_output(run_qemu(build_m4(tmp_path, replay=True)))
+    host = subprocess.run([str(build_host_replay(tmp_path))], capture_output=True, text=True, check=True).stdout
+    on_host = parse_replay_output(host)
+    n = sum(e[1] < T_REPLAY - 1e-9 for e in events)
+    assert len(on_host) == len(on_m4) == n
+    assert all(line[-1] == "code=0" for line in on_host)
+    differ = [i for i, (a, b) in enumerate(zip(on_m4, on_host)) if a != b]
+    assert not differ, f"{len(differ)} of {n} calls differ, the first at call {differ[0]}"

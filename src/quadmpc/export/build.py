@@ -19,7 +19,8 @@ import numpy as np
 from ..interfaces import Command, ControllerError
 from .generator import c_sources, export_c
 
-__all__ = ["find_cc", "build_shared", "CLibrary", "CController", "C_FLAGS", "undefined_symbols"]
+__all__ = ["find_cc", "build_shared", "CLibrary", "CController", "C_FLAGS", "undefined_symbols", "build_m4", "m4_size",
+           "run_qemu", "build_host_replay", "M4_FLAGS"]
 
 C_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-Wall", "-Wno-unused-function")
 """Flags of every host build (``-fno-math-errno``: sqrt and friends set no errno, as on a
@@ -204,3 +205,90 @@ class CController:
                        w_B_des=a(c.w_B_des), dw_B_des=a(c.dw_B_des), p_W_des=a(c.p_W_des), v_W_des=a(c.v_W_des),
                        a_W_des=a(c.a_W_des), solver_ok=bool(c.solver_ok), solve_ms=float("nan"),
                        saturated=bool(c.saturated), mpc_failures=int(c.mpc_failures))
+
+
+M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-Os", "-ffp-contract=off",
+            "-std=c99", "-fno-math-errno", "-ffunction-sections", "-fdata-sections")
+"""Flags of the Cortex-M4F cross-build (single-precision FPU, hard-float calling convention)."""
+
+M4_TEMPLATES = ("qm_m4_start.c", "qm_m4.ld", "qm_size_main.c")
+
+
+def _m4_objects(src_dir, cc, extra=()):
+    src_dir = Path(src_dir)
+    ours, daqp, incs = c_sources(src_dir)
+    inc = [f"-I{p}" for p in incs]
+    objs = []
+    build = src_dir / "build-m4"
+    build.mkdir(exist_ok=True)
+    for src in ours + daqp + [Path(s) for s in extra]:
+        obj = build / (src.stem + ".o")
+        forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
+        done = subprocess.run([cc, *M4_FLAGS, *inc, *forced, "-c", str(src), "-o", str(obj)], capture_output=True,
+                              text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"export-c: cross-compiling {src.name} failed:\n{done.stderr}")
+        objs.append(str(obj))
+    return objs
+
+
+def build_m4(src_dir, replay=False, cc="arm-none-eabi-gcc"):
+    """Cross-build for a Cortex-M4F: with ``replay``, the semihosting replay image for qemu's
+    netduinoplus2 (qm_replay.c, :mod:`.replay`); without, the size image (qm_size_main.c: every
+    API function once). Returns the ELF's path."""
+    from .generator import _TEMPLATES
+    src_dir = Path(src_dir)
+    if shutil.which(cc) is None:
+        raise RuntimeError(f"export-c: {cc} not found (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)")
+    for name in M4_TEMPLATES:
+        shutil.copyfile(_TEMPLATES / name, src_dir / name)
+    if replay:
+        extra, specs, elf = [src_dir / "qm_replay.c", src_dir / "qm_replay_data.c"], "--specs=rdimon.specs", "replay"
+    else:
+        extra, specs, elf = [src_dir / "qm_size_main.c"], "--specs=nosys.specs", "size"
+    objs = _m4_objects(src_dir, cc, [src_dir / "qm_m4_start.c", *extra])
+    out = src_dir / f"quadmpc_proposed_m4_{elf}.elf"
+    done = subprocess.run([cc, *M4_FLAGS, specs, "--specs=nano.specs", f"-T{src_dir / 'qm_m4.ld'}",
+                           "-Wl,--gc-sections", "-o", str(out), *objs, "-lm"], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"export-c: cross-linking failed:\n{done.stderr}")
+    return out
+
+
+def m4_size(elf, tool="arm-none-eabi-size"):
+    """(flash, static RAM) bytes of an ELF: text + data, data + bss (``arm-none-eabi-size``)."""
+    done = subprocess.run([tool, str(elf)], capture_output=True, text=True, check=True)
+    text, data, bss = (int(v) for v in done.stdout.splitlines()[1].split()[:3])
+    return text + data, data + bss
+
+
+def run_qemu(elf, timeout=600):
+    """Run a replay image on qemu's netduinoplus2 with semihosting; returns its output."""
+    done = subprocess.run(["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
+                           "-semihosting-config", "enable=on,target=native", "-kernel", str(elf)],
+                          capture_output=True, text=True, timeout=timeout)
+    return done.stdout
+
+
+def build_host_replay(src_dir, cc=None):
+    """The replay driver built for the host (the same C, ``C_FLAGS``); returns the executable."""
+    cc = cc or find_cc()
+    src_dir = Path(src_dir)
+    ours, daqp, incs = c_sources(src_dir)
+    inc = [f"-I{p}" for p in incs]
+    objs = []
+    build = src_dir / "build-replay"
+    build.mkdir(exist_ok=True)
+    for src in ours + daqp + [src_dir / "qm_replay.c", src_dir / "qm_replay_data.c"]:
+        obj = build / (src.stem + ".o")
+        forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
+        done = subprocess.run([cc, *C_FLAGS, *inc, *forced, "-c", str(src), "-o", str(obj)], capture_output=True,
+                              text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"export-c: compiling {src.name} failed:\n{done.stderr}")
+        objs.append(str(obj))
+    exe = src_dir / "qm_replay_host"
+    done = subprocess.run([cc, "-o", str(exe), *objs, "-lm"], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"export-c: linking the replay failed:\n{done.stderr}")
+    return exe
