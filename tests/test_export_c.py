@@ -234,9 +234,9 @@ def test_sil_command_refuses_an_attitude_scenario_and_an_unknown_one():
         assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
 
 
-T_REPLAY = 0.25
-"""s of recorded inputs replayed on the Cortex-M4F: 5 plans (DAQP solves with the start error's active
-bounds) and 50 attitude steps."""
+T_REPLAY = T_STEP
+"""s of recorded inputs replayed on the Cortex-M4F: the step-by-step flight's 20 plans (most of
+them DAQP solves, the start error's active bounds) and 200 attitude steps."""
 
 HAVE_M4 = shutil.which("arm-none-eabi-gcc") is not None and shutil.which("qemu-system-arm") is not None
 
