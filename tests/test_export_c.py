@@ -36,8 +36,8 @@ from quadmpc.vehicle import PAPER, get_vehicle
 pytestmark = pytest.mark.skipif(find_cc() is None, reason="no host C compiler (cc, gcc or clang)")
 
 T_STEP = 1.0
-"""s of Eq. (45) replayed step by step: 20 plans (two of them DAQP solves with active bounds
-from the 2 m start error) and 200 attitude steps."""
+"""s of Eq. (45) replayed step by step: 21 plans (17 of them DAQP solves, the 2 m start error's
+active bounds) and 201 attitude steps."""
 
 TOOLCHAIN = {"_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable", "__cxa_finalize", "__gmon_start__"}
 LIBC = {"memcpy", "memmove", "memset"}
