@@ -19,7 +19,11 @@ import numpy as np
 from quadmpc.control.registry import make_controller
 from quadmpc.export import export_c
 from quadmpc.export.build import build_host_replay, build_m4, m4_size, run_qemu
-from quadmpc.export.replay import InputRecorder, parse_replay_output, write_replay
+from quadmpc.export.replay import InputRecorder, parse_replay_output, replay_ticks, write_replay
+
+SYSCLK_HZ = 168e6
+"""qemu's netduinoplus2 (STM32F405) core clock, which drives the SysTick; under -icount shift=0
+the emulated time is 1 ns per instruction, so instructions = ticks * 1e9 / SYSCLK_HZ."""
 from quadmpc.scenarios import SCENARIOS, _initial_state
 from quadmpc.sim import SimConfig, simulate
 from quadmpc.vehicle import PAPER
@@ -53,8 +57,21 @@ def main():
     qp = sum(e[0] == "plan" and any(i > 0 for i in e[4].iterations) for e in events)
     write_replay(events, out)
     t0 = time.perf_counter()
-    on_m4 = parse_replay_output(run_qemu(build_m4(out, replay=True)))
+    text = run_qemu(build_m4(out, replay=True))
+    on_m4 = parse_replay_output(text)
     t1 = time.perf_counter()
+    ticks = replay_ticks(text)
+    insn = np.array([t for _, t in ticks]) * 1e9 / SYSCLK_HZ
+    kinds = [k for k, _ in ticks]
+    plans = [e for e in events if e[0] == "plan"]
+    is_qp = np.array([any(i > 0 for i in e[4].iterations) for e in plans])
+    p_insn = insn[[k == "P" for k in kinds]]
+    u_insn = insn[[k == "U" for k in kinds]]
+    for name, x in (("qm_plan with a DAQP solve", p_insn[is_qp]), ("qm_plan, shortcut only", p_insn[~is_qp]),
+                    ("qm_update", u_insn)):
+        if len(x):
+            print(f"{name}: instructions median {np.median(x):.0f}, max {np.max(x):.0f} "
+                  f"({np.max(x) / SYSCLK_HZ * 1e3:.3f} ms at 168 MHz and one instruction a cycle)")
     exe = build_host_replay(out)
     on_host = parse_replay_output(subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout)
     same = sum(x == y for x, y in zip(on_m4, on_host))

@@ -214,7 +214,7 @@ M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard
 M4_TEMPLATES = ("qm_m4_start.c", "qm_m4.ld", "qm_size_main.c")
 
 
-def _m4_objects(src_dir, cc, extra=()):
+def _m4_objects(src_dir, cc, extra=(), defines=()):
     src_dir = Path(src_dir)
     ours, daqp, incs = c_sources(src_dir)
     inc = [f"-I{p}" for p in incs]
@@ -224,8 +224,8 @@ def _m4_objects(src_dir, cc, extra=()):
     for src in ours + daqp + [Path(s) for s in extra]:
         obj = build / (src.stem + ".o")
         forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
-        done = subprocess.run([cc, *M4_FLAGS, *inc, *forced, "-c", str(src), "-o", str(obj)], capture_output=True,
-                              text=True)
+        done = subprocess.run([cc, *M4_FLAGS, *defines, *inc, *forced, "-c", str(src), "-o", str(obj)],
+                              capture_output=True, text=True)
         if done.returncode != 0:
             raise RuntimeError(f"export-c: cross-compiling {src.name} failed:\n{done.stderr}")
         objs.append(str(obj))
@@ -246,7 +246,7 @@ def build_m4(src_dir, replay=False, cc="arm-none-eabi-gcc"):
         extra, specs, elf = [src_dir / "qm_replay.c", src_dir / "qm_replay_data.c"], "--specs=rdimon.specs", "replay"
     else:
         extra, specs, elf = [src_dir / "qm_size_main.c"], "--specs=nosys.specs", "size"
-    objs = _m4_objects(src_dir, cc, [src_dir / "qm_m4_start.c", *extra])
+    objs = _m4_objects(src_dir, cc, [src_dir / "qm_m4_start.c", *extra], ["-DQM_REPLAY_SYSTICK"] if replay else [])
     out = src_dir / f"quadmpc_proposed_m4_{elf}.elf"
     done = subprocess.run([cc, *M4_FLAGS, specs, "--specs=nano.specs", f"-T{src_dir / 'qm_m4.ld'}",
                            "-Wl,--gc-sections", "-o", str(out), *objs, "-lm"], capture_output=True, text=True)
@@ -263,8 +263,11 @@ def m4_size(elf, tool="arm-none-eabi-size"):
 
 
 def run_qemu(elf, timeout=600):
-    """Run a replay image on qemu's netduinoplus2 with semihosting; returns its output."""
+    """Run a replay image on qemu's netduinoplus2 with semihosting; returns its output. With
+    ``-icount shift=0`` the emulated clock advances 1 ns per instruction, so the SysTick (the
+    STM32F405's 168 MHz core clock) counts 0.168 ticks per instruction executed."""
     done = subprocess.run(["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
+                           "-icount", "shift=0",
                            "-semihosting-config", "enable=on,target=native", "-kernel", str(elf)],
                           capture_output=True, text=True, timeout=timeout)
     return done.stdout

@@ -15,7 +15,7 @@ import numpy as np
 
 from .generator import _TEMPLATES, _c_number
 
-__all__ = ["InputRecorder", "write_replay", "parse_replay_output"]
+__all__ = ["InputRecorder", "write_replay", "parse_replay_output", "replay_ticks"]
 
 
 class InputRecorder:
@@ -82,6 +82,16 @@ def write_replay(events, out_dir):
 
 
 def parse_replay_output(text):
-    """The driver's output as a list of lines of hex words (one line per call), the status
-    lines aside."""
-    return [line.split()[1:] for line in text.splitlines() if line.startswith(("P ", "U "))]
+    """The driver's output as a list of lines of hex words and the return code (one line per
+    call), the status lines and the tick counts aside."""
+    return [[w for w in line.split()[1:] if not w.startswith("ticks=")] for line in text.splitlines()
+            if line.startswith(("P ", "U "))]
+
+
+def replay_ticks(text):
+    """(kind "P" or "U", ticks) per call of the driver's output (ticks 0 without SysTick)."""
+    out = []
+    for line in text.splitlines():
+        if line.startswith(("P ", "U ")):
+            out.append((line[0], int(line.rsplit("ticks=", 1)[1])))
+    return out

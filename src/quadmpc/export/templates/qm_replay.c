@@ -1,8 +1,10 @@
 /*
  * qm_replay.c -- replays recorded inputs (qm_replay_data.c) into the exported controller and
  * prints every output as the hex of its bits, one line per call ("P" plan: its snaps; "U"
- * update: rpm, thrust, torque), so that two builds compare bit for bit. Written by
- * quadmpc.export.replay; do not edit.
+ * update: rpm, thrust, torque), so that two builds compare bit for bit. With
+ * QM_REPLAY_SYSTICK (a Cortex-M image) each line also gives the SysTick ticks the call took
+ * ("ticks=", the core clock's cycles on hardware; under qemu -icount shift=0 the emulated
+ * clock's ticks at 1 ns per instruction). Written by quadmpc.export.replay; do not edit.
  */
 #include <stdio.h>
 #include <string.h>
@@ -14,6 +16,17 @@ extern const real_t QM_REPLAY_T[];
 extern const real_t QM_REPLAY_MEAS[];
 extern const real_t QM_REPLAY_REF[];
 extern const real_t QM_REPLAY_YAW[];
+
+#ifdef QM_REPLAY_SYSTICK
+#define QM_SYST_CSR (*(volatile unsigned long *)0xE000E010u)
+#define QM_SYST_RVR (*(volatile unsigned long *)0xE000E014u)
+#define QM_SYST_CVR (*(volatile unsigned long *)0xE000E018u)
+#define QM_TICK() QM_SYST_CVR
+#define QM_TICKS(a, b) (((a) - (b)) & 0xFFFFFFul)   /* a 24-bit down-counter */
+#else
+#define QM_TICK() 0ul
+#define QM_TICKS(a, b) ((a) - (b))
+#endif
 
 static real_t snaps[QM_N][3];
 static real_t ref[QM_N][3];
@@ -43,6 +56,12 @@ int main(void)
     qm_measurement_t m;
     qm_command_t cmd;
     qm_yaw_t y;
+    unsigned long t0, t1;
+#ifdef QM_REPLAY_SYSTICK
+    QM_SYST_RVR = 0xFFFFFFul;   /* the largest reload, the core clock, no interrupt */
+    QM_SYST_CVR = 0;
+    QM_SYST_CSR = 5ul;
+#endif
     if ((code = qm_init()) != QM_OK) {
         printf("qm_init failed %d\n", code);
         return 1;
@@ -52,7 +71,9 @@ int main(void)
         if (QM_REPLAY_KIND[e] == 0) {
             memcpy(ref, QM_REPLAY_REF + 3 * QM_N * n_plan, sizeof(ref));
             n_plan++;
+            t0 = QM_TICK();
             code = qm_plan(QM_REPLAY_T[e], &m, (const real_t (*)[3])ref);
+            t1 = QM_TICK();
             printf("P");
             if (code == QM_OK) {
                 qm_plan_snaps(snaps);
@@ -64,7 +85,9 @@ int main(void)
             y.yaw_rate = QM_REPLAY_YAW[3 * n_update + 1];
             y.yaw_acc = QM_REPLAY_YAW[3 * n_update + 2];
             n_update++;
+            t0 = QM_TICK();
             code = qm_update(QM_REPLAY_T[e], &m, &y, &cmd);
+            t1 = QM_TICK();
             printf("U");
             if (code == QM_OK) {
                 for (i = 0; i < 4; i++) put(cmd.rpm[i]);
@@ -72,7 +95,7 @@ int main(void)
                 for (i = 0; i < 3; i++) put(cmd.torque_B[i]);
             }
         }
-        printf(" code=%d\n", code);
+        printf(" code=%d ticks=%lu\n", code, QM_TICKS(t0, t1));
     }
     printf("done %d\n", QM_REPLAY_N);
     return 0;
