@@ -260,3 +260,47 @@ def test_the_cortex_m4_build_replays_the_host_float32_build_bit_for_bit(tmp_path
     assert all(line[-1] == "code=0" for line in on_host)
     differ = [i for i, (a, b) in enumerate(zip(on_m4, on_host)) if a != b]
     assert not differ, f"{len(differ)} of {n} calls differ, the first at call {differ[0]}"
+
+
+def test_the_c_api_refuses_an_update_before_a_plan_and_non_finite_inputs(built, recorded):
+    """qm_update before the first qm_plan is QM_ERR_NO_PLAN; a NaN in a measurement or the
+    reference is QM_ERR_INPUT and leaves the state as it was: the next calls give the same
+    outputs as without the bad one."""
+    from dataclasses import replace
+    ctrl, _, path = built
+    events, inner = recorded
+    lib = CLibrary(path, inner.mpc.settings.N)
+    lib.reset()
+    plan, update = events[0], events[1]
+    assert lib.update(update[1], update[2], *update[3])[0] == 4
+    bad = replace(plan[2], p_W=np.array([np.nan, 0.0, 0.0]))
+    assert lib.plan(plan[1], bad, plan[3]) == 3
+    ref = plan[3].copy()
+    ref[7, 1] = np.inf
+    assert lib.plan(plan[1], plan[2], ref) == 3
+    assert lib.plan(plan[1], plan[2], plan[3]) == 0
+    assert lib.update(update[1], replace(update[2], w_B=np.array([0.0, np.nan, 0.0])), *update[3])[0] == 3
+    code, cmd = lib.update(update[1], update[2], *update[3])
+    rpm = list(cmd.rpm[:])   # the library reuses its command struct
+    assert code == 0 and rpm == _first_rpm(lib, events)
+
+
+def _first_rpm(lib, events):
+    """The first attitude step's command of a clean replay."""
+    for ev, out in _replay(lib, events[:2]):
+        if ev[0] == "update":
+            return list(out.rpm[:])
+
+
+def test_sil_command_prints_both_tables_and_the_command_difference(sil64, monkeypatch, capsys):
+    import quadmpc.export.sil as sil
+    from quadmpc.cli import main
+    monkeypatch.setattr(sil, "software_in_the_loop", lambda *a, **k: sil64)
+    assert main(["sil", "aggressive"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].startswith("proposed ") and out[3].startswith("proposed (C)")
+    assert out[4] == f"largest difference in commanded motor speeds: {sil64.max_rpm_cmd_diff:.3g} RPM"
+    assert main(["sil", "aggressive", "--json"]) == 0
+    import json
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["max_rpm_cmd_diff"] == sil64.max_rpm_cmd_diff and doc["c"]["status"] == "ok"

@@ -98,13 +98,14 @@ def _result_json(r):
 
 
 def _table(results, windows):
-    lines = [f"{'controller':<16} " + " ".join(f"{w:>34}" for w in windows)]
+    width = max([16] + [len(r.controller) for r in results])
+    lines = [f"{'controller':<{width}} " + " ".join(f"{w:>34}" for w in windows)]
     for r in results:
         cells = []
         for w in windows:
             v = r.mse.get(w)
             cells.append(f"{'[' + ', '.join(f'{x:.3g}' for x in v) + ']':>34}" if v is not None else f"{'-':>34}")
-        lines.append(f"{r.controller:<16} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
+        lines.append(f"{r.controller:<{width}} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
     return "\n".join(lines)
 
 
