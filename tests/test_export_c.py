@@ -304,3 +304,54 @@ def test_sil_command_prints_both_tables_and_the_command_difference(sil64, monkey
     import json
     doc = json.loads(capsys.readouterr().out)
     assert doc["max_rpm_cmd_diff"] == sil64.max_rpm_cmd_diff and doc["c"]["status"] == "ok"
+
+
+DAQP_RECURSION = {"daqp_pivot_last", "daqp_remove_constraint", "daqp_add_constraint_keep_slack", "daqp_solve_avi"}
+"""DAQP's own recursive functions: its working-set pivoting (daqp_pivot_last calls
+daqp_remove_constraint and daqp_add_constraint_keep_slack, which may pivot again) and its AVI
+solver (not reached by this QP). docs/design.md "C export"."""
+
+
+def _call_graph(src_dir, tmp):
+    """Caller -> callees of the exported library as written (-O0: no call inlined or turned into a
+    jump), from gcc's -fcallgraph-info."""
+    from quadmpc.export.generator import c_sources
+    ours, daqp, incs = c_sources(src_dir)
+    edges = {}
+    for src in ours + daqp:
+        forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
+        subprocess.run(["gcc", "-std=c99", "-O0", "-fcallgraph-info", *[f"-I{p}" for p in incs], *forced, "-c",
+                        str(src), "-o", str(tmp / (src.stem + ".o")), "-dumpdir", f"{tmp}/"], check=True,
+                       capture_output=True)
+    for ci in tmp.glob("*.ci"):
+        for a, b in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ci.read_text()):
+            edges.setdefault(a.split(":")[-1], set()).add(b.split(":")[-1])
+    return edges
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc (for -fcallgraph-info) not installed")
+def test_no_recursion_reachable_from_the_api_but_daqps_own(built, tmp_path):
+    _, src, _ = built
+    edges = _call_graph(src, tmp_path)
+    roots = ("qm_init", "qm_reset", "qm_plan", "qm_update")
+    reach, todo = set(), list(roots)
+    while todo:
+        f = todo.pop()
+        if f not in reach:
+            reach.add(f)
+            todo.extend(edges.get(f, ()))
+    assert "qm_plan" in edges and "daqp_solve" in reach, "no call graph read"
+    # a function on a cycle reaches itself
+    on_cycle = set()
+    for f in reach:
+        seen, todo = set(), list(edges.get(f, ()))
+        while todo:
+            g = todo.pop()
+            if g == f:
+                on_cycle.add(f)
+                break
+            if g not in seen:
+                seen.add(g)
+                todo.extend(edges.get(g, ()))
+    assert on_cycle <= DAQP_RECURSION, on_cycle - DAQP_RECURSION
+    assert not any(f.startswith("qm_") or not f.startswith("daqp_") for f in on_cycle)
