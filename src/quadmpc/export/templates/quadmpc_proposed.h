@@ -18,8 +18,9 @@
  * Times s, positions m, velocities m/s, accelerations m/s^2, rates rad/s, angular
  * accelerations rad/s^2, thrust N, torque N m, motor speeds RPM.
  *
- * Memory: static only, no heap, no recursion. DAQP's workspaces are laid out at qm_init
- * in static arenas of this library (DAQP's allocator calls are routed to them).
+ * Memory: static only, no heap. DAQP's workspaces are laid out at qm_init in static
+ * arenas of this library (DAQP's allocator calls are routed to them). No recursion in the
+ * law; DAQP's working-set pivoting is recursive (daqp_pivot_last).
  * libm: @LIBM@ only.
  *
  * Rates: call qm_plan every QM_PLAN_PERIOD seconds (before qm_update at the same t) and
