@@ -152,7 +152,8 @@ def _result_json(r):
 def _table(results, windows):
     """The MSE table of ``quadmpc run``; ``-`` where a window has no MSE, with a footnote."""
     from .metrics import EMPTY_WINDOW_NOTE
-    lines = [f"{'controller':<16} " + " ".join(f"{w:>34}" for w in windows)]
+    width = max([16] + [len(r.controller) for r in results])
+    lines = [f"{'controller':<{width}} " + " ".join(f"{w:>34}" for w in windows)]
     empty = False
     for r in results:
         cells = []
@@ -160,7 +161,7 @@ def _table(results, windows):
             v = r.mse.get(w)
             empty |= w in r.mse and v is None
             cells.append(f"{'[' + ', '.join(f'{x:.3g}' for x in v) + ']':>34}" if v is not None else f"{'-':>34}")
-        lines.append(f"{r.controller:<16} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
+        lines.append(f"{r.controller:<{width}} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
     if empty:
         lines.append(EMPTY_WINDOW_NOTE)
     return "\n".join(lines)
@@ -431,6 +432,54 @@ def cmd_campaign(args):
     return 0
 
 
+def _export_controller(name, vehicle_spec, scenario=None):
+    """The Python controller an export transcribes: ``name`` for the vehicle (a scenario's
+    MPC settings with ``scenario``)."""
+    from .export import EXPORTABLE
+    from .vehicle import PAPER, get_vehicle
+    if name not in EXPORTABLE:
+        raise UsageError(f"--controller '{name}': not exportable (exportable: {', '.join(EXPORTABLE)})")
+    vehicle = get_vehicle(vehicle_spec) if vehicle_spec else PAPER
+    if scenario is not None:
+        from .scenarios import scenario_controller
+        return scenario_controller(scenario, name, vehicle), vehicle
+    from .control.registry import make_controller
+    return make_controller(name, vehicle), vehicle
+
+
+def cmd_export_c(args):
+    from .export import export_c
+    ctrl, vehicle = _export_controller(args.controller, args.vehicle)
+    out = _out_dir(args.out)
+    files = export_c(ctrl, out, float32=args.float32)
+    print(f"wrote {len(files)} files of {ctrl.name} for {vehicle.name} "
+          f"({'float' if args.float32 else 'double'}) into {out}; API: {out / 'quadmpc_proposed.h'}")
+    return 0
+
+
+def cmd_sil(args):
+    from .export.sil import software_in_the_loop
+    from .scenarios import get_scenario
+    try:
+        sc = get_scenario(args.scenario)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if sc.attitude_only:
+        raise UsageError(f"scenario '{sc.name}' tracks an attitude; the exported controller flies positions")
+    ctrl, vehicle = _export_controller(args.controller, args.vehicle)
+    _progress(args.quiet or args.json, f"building the C export and flying {args.controller} on {sc.name} twice")
+    r = software_in_the_loop(sc, args.controller, vehicle, float32=args.float32, seed=args.seed)
+    if args.json:
+        print(json.dumps(r.to_json()))
+        return 0
+    from .metrics import format_window
+    r.c.controller = f"{args.controller} (C{', float32' if args.float32 else ''})"
+    print(f"{sc.title}: MSE per axis [x, y, z], the Python controller and its C export")
+    print(_table([r.python, r.c], [format_window(w) for w in sc.windows]))
+    print(f"largest difference in commanded motor speeds: {r.max_rpm_cmd_diff:.3g} RPM")
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -473,6 +522,22 @@ def build_parser():
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
     b.set_defaults(func=cmd_bench)
+    ex = sub.add_parser("export-c", help="write a controller as a self-contained C99 library")
+    ex.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    ex.add_argument("--vehicle", metavar="NAME|FILE.toml",
+                    help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
+    ex.add_argument("--out", required=True, help="folder for the C sources")
+    ex.add_argument("--float32", action="store_true", help="real_t float instead of double")
+    ex.set_defaults(func=cmd_export_c)
+    si = sub.add_parser("sil", help="software in the loop: the C export flown beside the Python controller")
+    si.add_argument("scenario", help="a position scenario of 'quadmpc scenarios'")
+    si.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    si.add_argument("--vehicle", metavar="NAME|FILE.toml", help="a preset or a vehicle TOML file (default: paper)")
+    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--float32", action="store_true", help="build the C library with real_t float")
+    si.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    si.add_argument("--quiet", action="store_true")
+    si.set_defaults(func=cmd_sil)
     add_campaign_parser(sub)
     return p
 

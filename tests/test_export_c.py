@@ -1,0 +1,357 @@
+"""The C export of ``proposed`` (quadmpc.export) against the Python controller it transcribes.
+
+The export is built with the host's C compiler (``-ffp-contract=off``) into a shared library
+and driven through ctypes. Step by step: the Python controller flies a short flight of Eq. (45)
+with Table 6's observation errors; its inputs (measurements, reference) are recorded and
+replayed into the C library, and every plan and every attitude step's command is compared.
+
+The bound (tests/roundoff.py's model). Both sides solve the same QP (Eq. 21) with the same
+active set (asserted: the same branch, shortcut or DAQP, per axis and plan), so their
+solutions differ by the round-off of the two evaluations amplified by the QP's condition:
+at most kappa(H) gamma(N) relative per solve (the reduced Hessian of any active set is no
+worse conditioned than H), where kappa(H) = 6.5e5 for Table 2's weights. The plan hands its
+acceleration and jerk to the next solve, so over ``n`` plans the bound is
+``n kappa(H) gamma(N)`` (about 1e-7 relative for one second). The attitude step maps the plan
+at t to the command through Lipschitz stages with O(1) relative condition away from their
+singular branches (test_loop.py: 1e-14 per step), so the commands keep the plan's bound.
+"""
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from roundoff import gamma
+from quadmpc.control.registry import make_controller
+from quadmpc.export import ExportError, export_c
+from quadmpc.export.build import CLibrary, build_shared, find_cc, undefined_symbols
+from quadmpc.export.generator import LIBM_DOUBLE
+from quadmpc.export.replay import InputRecorder
+from quadmpc.interfaces import Measurement
+from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, scenario_controller
+from quadmpc.sim import SimConfig, simulate
+from quadmpc.vehicle import PAPER, get_vehicle
+
+pytestmark = pytest.mark.skipif(find_cc() is None, reason="no host C compiler (cc, gcc or clang)")
+
+T_STEP = 1.0
+"""s of Eq. (45) replayed step by step: 21 plans (17 of them DAQP solves, the 2 m start error's
+active bounds) and 201 attitude steps."""
+
+TOOLCHAIN = {"_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable", "__cxa_finalize", "__gmon_start__"}
+LIBC = {"memcpy", "memmove", "memset"}
+SINCOS = {"sincos"}   # the compiler's fusion of sin and cos of one angle (both named in LIBM_DOUBLE)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    ctrl = make_controller("proposed", PAPER)
+    out = tmp_path_factory.mktemp("export64")
+    export_c(ctrl, out)
+    return ctrl, out, build_shared(out)
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    sc = SCENARIOS["aggressive-disturbed"]   # Table 6's observation errors (its force starts at 9 s)
+    ref = sc.make_reference()
+    inner = make_controller("proposed", PAPER)
+    rec = InputRecorder(inner, inner.mpc.settings.Ts * np.arange(1, inner.mpc.settings.N + 1))
+    res = simulate(PAPER, rec, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=T_STEP, fast_loop=False),
+                   noise=sc.noise, seed=3)
+    assert res.status == "ok"
+    return rec.events, rec.inner
+
+
+def _replay(lib, events):
+    """Feed the recorded inputs to the C library; yields (event, C result)."""
+    lib.reset()
+    for ev in events:
+        if ev[0] == "plan":
+            code = lib.plan(ev[1], ev[2], ev[3])
+            assert code == 0, code
+            yield ev, (lib.plan_snaps()[1], lib.plan_info()[0])
+        else:
+            code, cmd = lib.update(ev[1], ev[2], *ev[3])
+            assert code == 0, code
+            yield ev, cmd
+
+
+def test_plans_and_commands_agree_with_the_python_controller_step_by_step(built, recorded):
+    ctrl, _, path = built
+    events, inner = recorded
+    lib = CLibrary(path, inner.mpc.settings.N)
+    n_plans = sum(ev[0] == "plan" for ev in events)
+    kappa = np.linalg.cond(inner.mpc.hessian)
+    rtol = n_plans * kappa * gamma(inner.mpc.settings.N)
+    worst_plan, worst_rpm, qp_plans = 0.0, 0.0, 0
+    for ev, out in _replay(lib, events):
+        if ev[0] == "plan":
+            snaps, shortcut = out
+            py_shortcut = tuple(i == 0 for i in ev[4].iterations)   # no QP iterations: the shortcut settled it
+            assert tuple(bool(s) for s in shortcut) == py_shortcut, "the C took another branch (shortcut or QP)"
+            qp_plans += not all(py_shortcut)
+            scale = max(1.0, float(np.max(np.abs(ev[4].snaps))))
+            worst_plan = max(worst_plan, float(np.max(np.abs(snaps - ev[4].snaps))) / scale)
+        else:
+            cmd = ev[4]
+            rpm = np.array(out.rpm[:])
+            worst_rpm = max(worst_rpm, float(np.max(np.abs(rpm - cmd.rpm))) / PAPER.omega_max)
+            np.testing.assert_allclose(out.thrust, cmd.thrust, rtol=rtol)
+            np.testing.assert_allclose(np.array(out.torque_B[:]), cmd.torque_B, rtol=0,
+                                       atol=rtol * max(1e-3, float(np.max(np.abs(cmd.torque_B)))))
+            np.testing.assert_allclose(np.array(out.R_WB_des[:]).reshape(3, 3), cmd.R_WB_des, rtol=0, atol=rtol)
+            assert bool(out.saturated) == cmd.saturated
+    assert qp_plans >= 1, "no plan needed the QP: the flight does not test DAQP's C"
+    assert worst_plan <= rtol, (worst_plan, rtol)
+    assert worst_rpm <= rtol, (worst_rpm, rtol)
+    assert lib.alloc_failures() == 0
+
+
+def test_the_library_takes_only_the_named_libm_functions_and_no_heap(built):
+    _, _, path = built
+    taken = set(undefined_symbols(path)) - TOOLCHAIN - LIBC
+    assert taken <= set(LIBM_DOUBLE) | SINCOS, taken - set(LIBM_DOUBLE)
+    assert not taken & {"malloc", "calloc", "realloc", "free"}
+
+
+def test_no_number_of_the_vehicle_or_the_controller_is_written_in_the_templates():
+    from quadmpc.export import generator
+    for name in ("quadmpc_proposed.c", "quadmpc_proposed.h"):
+        code = (generator._TEMPLATES / name).read_text()
+        code = re.sub(r"/\*.*?\*/", "", code, flags=re.S)
+        literals = set(re.findall(r"(?<![\w.])(\d+\.\d*(?:e-?\d+)?|\d+e-?\d+)", code))
+        assert literals <= {"0.5"}, literals   # the halves of the formulas themselves
+
+
+def test_the_tables_are_the_python_objects(tmp_path):
+    cf = get_vehicle("crazyflie")
+    ctrl = make_controller("proposed", cf)
+    export_c(ctrl, tmp_path)
+    tables = (tmp_path / "qm_tables.c").read_text()
+
+    def value(name):
+        return float(re.search(rf"{name} = ([^;]+);", tables).group(1))
+
+    assert value("QM_MASS") == cf.mass and value("QM_K_F") == cf.k_f and value("QM_OMEGA_MAX") == cf.omega_max
+    body = re.search(r"QM_HESSIAN\[\d+\] = \{([^}]*)\}", tables).group(1)
+    H = np.array([float(x) for x in body.replace("\n", " ").split(",")]).reshape(ctrl.mpc.hessian.shape)
+    assert np.array_equal(H, ctrl.mpc.hessian)
+
+
+def test_settings_the_export_does_not_transcribe_are_refused_by_name(tmp_path):
+    with pytest.raises(ExportError, match="mpc-pid"):
+        export_c(make_controller("mpc-pid", PAPER), tmp_path)
+    with pytest.raises(ExportError, match="box=.adaptive. is not exported"):
+        export_c(scenario_controller(SCENARIOS["acrobatic"], "proposed", PAPER), tmp_path)
+
+
+def test_export_c_command_writes_the_library_and_refuses_a_bad_controller(tmp_path):
+    import sys
+    run = lambda *a: subprocess.run([sys.executable, "-m", "quadmpc.cli", "export-c", *a], capture_output=True,
+                                    text=True, timeout=300)
+    ok = run("--out", str(tmp_path / "c"), "--float32")
+    assert ok.returncode == 0, ok.stderr
+    assert "typedef float real_t;" in (tmp_path / "c" / "qm_config.h").read_text()
+    assert (tmp_path / "c" / "daqp" / "LICENSE").read_text().startswith("MIT License")
+    bad = run("--out", str(tmp_path / "d"), "--controller", "pid-ff")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "pid-ff" in bad.stderr
+
+
+T_LOOP = 3.0
+"""s of Eq. (45) in the closed loop: the 2 m start error's saturated transient and its settling."""
+
+
+@pytest.fixture(scope="module")
+def sil64(tmp_path_factory):
+    from quadmpc.export.sil import software_in_the_loop
+    return software_in_the_loop(SCENARIOS["aggressive"], "proposed", PAPER, config=SimConfig(t_final=T_LOOP),
+                                build_dir=tmp_path_factory.mktemp("sil64"))
+
+
+def test_the_c_controller_flies_the_python_controllers_flight_in_the_closed_loop(sil64):
+    """Software in the loop: the C library in quadmpc's Python loop against the Python controller
+    in the compiled loop, on the same flight; the logs agree within test_loop.py's bound (LOOP_RTOL
+    of each column's scale, or SENSITIVITY_FACTOR times the loop's own amplification of a 4 ulp
+    change of the start, measured here as it is there)."""
+    from test_loop import _assert_same_log, perturbed_start
+    r, sc = sil64, SCENARIOS["aggressive"]
+    assert r.python.status == r.c.status == "ok"
+    ref = sc.make_reference()
+    x0 = _initial_state(sc, PAPER, ref)
+    perturbed = [simulate(PAPER, make_controller("proposed", PAPER), ref, perturbed_start(x0, k), SimConfig(t_final=T_LOOP),
+                          noise=sc.noise, disturbance=_disturbance(sc, PAPER, ref, 0), seed=0) for k in range(2)]
+    _assert_same_log(r.python, r.c, perturbed=perturbed)
+    assert r.max_rpm_cmd_diff <= 1e-8 * PAPER.omega_max   # LOOP_RTOL of the command's scale
+    assert r.c.log["solver_ok"].all() and r.python.log["mpc_failures"][-1] == r.c.log["mpc_failures"][-1]
+
+
+U32 = 2.0 ** -24
+"""Unit round-off of IEEE single."""
+
+FLOAT32_FACTOR = 10.0
+"""The float32 bound on the commanded speeds, as a multiple of (U32 / U) times the double build's
+difference from the Python controller on the same flight. To first order every rounding error
+is a multiple of the unit round-off and the closed loop maps them linearly, so the float32
+build's difference from the exact flight is U32 / U times a double build's; two double
+evaluations (the C and Python's) differ by a sum of such terms of the same size whose signs
+need not line up with the float32 build's, which this factor covers as test_loop.py's
+SENSITIVITY_FACTOR does (measured ratio 2.7 on Eq. (45), docs/design.md "C export")."""
+
+
+@pytest.fixture(scope="module")
+def sil32(tmp_path_factory):
+    from quadmpc.export.sil import software_in_the_loop
+    return software_in_the_loop(SCENARIOS["aggressive"], "proposed", PAPER, float32=True,
+                                build_dir=tmp_path_factory.mktemp("sil32"))
+
+
+def test_the_float32_build_flies_eq45_with_the_double_builds_table(sil32):
+    """Every MSE cell of Eq. (45) (Table 3's windows) within 10 % of the Python controller's
+    (the double build's, to round-off: the closed-loop test above) or 1e-6 m^2 below it."""
+    r = sil32
+    assert r.python.status == r.c.status == "ok"
+    for w, mse in r.python.mse.items():
+        gap = np.abs(r.c.mse[w] - mse)
+        assert np.all((gap <= 0.1 * mse) | (gap <= 1e-6)), (w, r.c.mse[w], mse)
+
+
+def test_the_float32_commands_stay_within_the_first_order_bound(sil32, sil64):
+    from quadmpc.export.sil import RPM_CMD_COLUMNS
+    n = len(sil64.c.log)
+    d32 = max(float(np.max(np.abs(sil32.c.log[k][:n] - sil32.python.log[k][:n]))) for k in RPM_CMD_COLUMNS)
+    d64 = sil64.max_rpm_cmd_diff
+    bound = FLOAT32_FACTOR * (U32 / (2.0 ** -53)) * d64
+    assert d32 <= bound, (d32, bound)
+
+
+def test_sil_command_refuses_an_attitude_scenario_and_an_unknown_one():
+    import sys
+    for args in (["attitude"], ["nowhere"]):
+        done = subprocess.run([sys.executable, "-m", "quadmpc.cli", "sil", *args], capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+
+
+T_REPLAY = T_STEP
+"""s of recorded inputs replayed on the Cortex-M4F: the step-by-step flight's 20 plans (most of
+them DAQP solves, the start error's active bounds) and 200 attitude steps."""
+
+HAVE_M4 = shutil.which("arm-none-eabi-gcc") is not None and shutil.which("qemu-system-arm") is not None
+
+
+@pytest.mark.skipif(not HAVE_M4, reason="arm-none-eabi-gcc or qemu-system-arm not installed")
+def test_the_cortex_m4_build_replays_the_host_float32_build_bit_for_bit(tmp_path, recorded):
+    """The float32 library cross-built for a Cortex-M4F (-ffp-contract=off) and run on qemu's
+    netduinoplus2 prints, for every recorded plan and attitude step, the same bits as the host's
+    float32 build of the same sources: IEEE single arithmetic in the same order, and libm
+    functions that round alike on these inputs."""
+    from quadmpc.export.build import build_host_replay, build_m4, run_qemu
+    from quadmpc.export.replay import parse_replay_output, write_replay
+    events, _ = recorded
+    export_c(make_controller("proposed", PAPER), tmp_path, float32=True)
+    write_replay([e for e in events if e[1] < T_REPLAY - 1e-9], tmp_path)
+    on_m4 = parse_replay_output(run_qemu(build_m4(tmp_path, replay=True)))
+    host = subprocess.run([str(build_host_replay(tmp_path))], capture_output=True, text=True, check=True).stdout
+    on_host = parse_replay_output(host)
+    n = sum(e[1] < T_REPLAY - 1e-9 for e in events)
+    assert len(on_host) == len(on_m4) == n
+    assert all(line[-1] == "code=0" for line in on_host)
+    differ = [i for i, (a, b) in enumerate(zip(on_m4, on_host)) if a != b]
+    assert not differ, f"{len(differ)} of {n} calls differ, the first at call {differ[0]}"
+
+
+def test_the_c_api_refuses_an_update_before_a_plan_and_non_finite_inputs(built, recorded):
+    """qm_update before the first qm_plan is QM_ERR_NO_PLAN; a NaN in a measurement or the
+    reference is QM_ERR_INPUT and leaves the state as it was: the next calls give the same
+    outputs as without the bad one."""
+    from dataclasses import replace
+    ctrl, _, path = built
+    events, inner = recorded
+    lib = CLibrary(path, inner.mpc.settings.N)
+    lib.reset()
+    plan, update = events[0], events[1]
+    assert lib.update(update[1], update[2], *update[3])[0] == 4
+    bad = replace(plan[2], p_W=np.array([np.nan, 0.0, 0.0]))
+    assert lib.plan(plan[1], bad, plan[3]) == 3
+    ref = plan[3].copy()
+    ref[7, 1] = np.inf
+    assert lib.plan(plan[1], plan[2], ref) == 3
+    assert lib.plan(plan[1], plan[2], plan[3]) == 0
+    assert lib.update(update[1], replace(update[2], w_B=np.array([0.0, np.nan, 0.0])), *update[3])[0] == 3
+    code, cmd = lib.update(update[1], update[2], *update[3])
+    rpm = list(cmd.rpm[:])   # the library reuses its command struct
+    assert code == 0 and rpm == _first_rpm(lib, events)
+
+
+def _first_rpm(lib, events):
+    """The first attitude step's command of a clean replay."""
+    for ev, out in _replay(lib, events[:2]):
+        if ev[0] == "update":
+            return list(out.rpm[:])
+
+
+def test_sil_command_prints_both_tables_and_the_command_difference(sil64, monkeypatch, capsys):
+    import quadmpc.export.sil as sil
+    from quadmpc.cli import main
+    monkeypatch.setattr(sil, "software_in_the_loop", lambda *a, **k: sil64)
+    assert main(["sil", "aggressive"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].startswith("proposed ") and out[3].startswith("proposed (C)")
+    assert out[4] == f"largest difference in commanded motor speeds: {sil64.max_rpm_cmd_diff:.3g} RPM"
+    assert main(["sil", "aggressive", "--json"]) == 0
+    import json
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["max_rpm_cmd_diff"] == sil64.max_rpm_cmd_diff and doc["c"]["status"] == "ok"
+
+
+DAQP_RECURSION = {"daqp_pivot_last", "daqp_remove_constraint", "daqp_add_constraint_keep_slack", "daqp_solve_avi"}
+"""DAQP's own recursive functions: its working-set pivoting (daqp_pivot_last calls
+daqp_remove_constraint and daqp_add_constraint_keep_slack, which may pivot again) and its AVI
+solver (not reached by this QP). docs/design.md "C export"."""
+
+
+def _call_graph(src_dir, tmp):
+    """Caller -> callees of the exported library as written (-O0: no call inlined or turned into a
+    jump), from gcc's -fcallgraph-info."""
+    from quadmpc.export.generator import c_sources
+    ours, daqp, incs = c_sources(src_dir)
+    edges = {}
+    for src in ours + daqp:
+        forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
+        subprocess.run(["gcc", "-std=c99", "-O0", "-fcallgraph-info", *[f"-I{p}" for p in incs], *forced, "-c",
+                        str(src), "-o", str(tmp / (src.stem + ".o")), "-dumpdir", f"{tmp}/"], check=True,
+                       capture_output=True)
+    for ci in tmp.glob("*.ci"):
+        for a, b in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ci.read_text()):
+            edges.setdefault(a.split(":")[-1], set()).add(b.split(":")[-1])
+    return edges
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc (for -fcallgraph-info) not installed")
+def test_no_recursion_reachable_from_the_api_but_daqps_own(built, tmp_path):
+    _, src, _ = built
+    edges = _call_graph(src, tmp_path)
+    roots = ("qm_init", "qm_reset", "qm_plan", "qm_update")
+    reach, todo = set(), list(roots)
+    while todo:
+        f = todo.pop()
+        if f not in reach:
+            reach.add(f)
+            todo.extend(edges.get(f, ()))
+    assert "qm_plan" in edges and "daqp_solve" in reach, "no call graph read"
+    # a function on a cycle reaches itself
+    on_cycle = set()
+    for f in reach:
+        seen, todo = set(), list(edges.get(f, ()))
+        while todo:
+            g = todo.pop()
+            if g == f:
+                on_cycle.add(f)
+                break
+            if g not in seen:
+                seen.add(g)
+                todo.extend(edges.get(g, ()))
+    assert on_cycle <= DAQP_RECURSION, on_cycle - DAQP_RECURSION
+    assert not any(f.startswith("qm_") or not f.startswith("daqp_") for f in on_cycle)
