@@ -29,7 +29,8 @@ from quadmpc.plant import P, Q, RPM, V, W, Disturbance, constant_force_window, m
 from quadmpc.references import HelixReference  # noqa: E402
 from quadmpc.scenarios import SCENARIOS  # noqa: E402
 from quadmpc.sensors import TABLE6  # noqa: E402
-from quadmpc.sim import SimConfig, simulate  # noqa: E402
+from quadmpc import simulate  # noqa: E402  (the front door: controllers by name)
+from quadmpc.sim import SimConfig  # noqa: E402
 from quadmpc.sim.loop import check_state  # noqa: E402
 from quadmpc.so3 import exp_so3, quat_to_rot, rot_to_euler_zxy, rot_to_quat  # noqa: E402
 from quadmpc.vehicle import PAPER  # noqa: E402

@@ -60,7 +60,8 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
 
     from ..plant import make_state
     from ..references import AggressiveReference
-    from ..sim import SimConfig, simulate
+    from .. import simulate   # the front door: controllers by name
+    from ..sim import SimConfig
     from ..vehicle import PAPER
     from . import ENV_IDS
 
