@@ -48,11 +48,17 @@ PAPER_FORCE = np.linalg.norm([2.5, 2.0, 1.5])  # N, Sec. 4.2.4
 @pytest.fixture(scope="module")
 def cluster():
     from dask.distributed import LocalCluster
-    with dask.config.set({"distributed.scheduler.allowed-failures": 3,
-                          "distributed.scheduler.worker-saturation": 1.0}):
-        c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
-    yield c
-    c.close()
+    # Dask's developer logs (each comm's last messages, the scheduler's transitions) keep their
+    # last low-level-log-length entries, 1000 by default, a compute-task message with its batch's
+    # arguments among them: bounded, but at 8 kB a message they fill for the first 16 MB, which the
+    # streaming test would count as the engine's. Ten entries keep them out of its measurement; the
+    # setting holds while the cluster lives, since a worker that replaces a killed one opens new comms.
+    with dask.config.set({"distributed.admin.low-level-log-length": 10}):
+        with dask.config.set({"distributed.scheduler.allowed-failures": 3,
+                              "distributed.scheduler.worker-saturation": 1.0}):
+            c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
+        yield c
+        c.close()
 
 
 def _table(path, drop=WALL_CLOCK_FIELDS):
@@ -389,14 +395,23 @@ def _cheap_row(scenario, controller, seed, *, log_path, **options):
 
 
 def _traced(fn):
-    """(result, peak and final growth of the Python heap during ``fn`` in bytes, heap at the
-    marks ``fn`` records)."""
+    """(result, peak and final growth of the Python heap during ``fn`` in bytes, live heap at
+    the marks ``fn`` records). A mark is taken after a full garbage collection, so that it counts
+    what is kept, not cyclic garbage the collector has not reached yet: after a test module that
+    leaves a large long-lived heap (the gymnasium tests), full collections are rare, and such
+    garbage alone added 4 MB between the marks."""
+    import gc
     import tracemalloc
+
+    def mark():
+        gc.collect()
+        marks.append(tracemalloc.get_traced_memory()[0] - base)
+
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]
         marks = []
-        out = fn(lambda: marks.append(tracemalloc.get_traced_memory()[0] - base))
+        out = fn(mark)
         now, peak = tracemalloc.get_traced_memory()
         return out, peak - base, now - base, marks
     finally:
@@ -409,8 +424,9 @@ def test_a_campaign_much_larger_than_its_window_streams_and_stores_each_seed_onc
     (an engine that submits everything up front has 400 there), the Python heap of the client and
     the scheduler at the end is within 5 MB of the heap at a quarter of the campaign (an engine
     that kept one future, key or row per flight would add at least 15000 x 0.37 kB = 5.6 MB, the
-    3.7 GB per 10 million flights measured before streaming; Dask's own bounded caches add about
-    1 kB per task here), and every seed is stored exactly once."""
+    3.7 GB per 10 million flights of an engine that submits everything up front; with Dask's
+    developer logs kept short (the ``cluster`` fixture) the rest of Dask adds about 0.3 MB here),
+    and every seed is stored exactly once."""
     from quadmpc.campaign.engine import null_flight
     n, batch, window = 20000, 50, 4
     tasks = []
