@@ -299,10 +299,11 @@ def test_sil_command_prints_both_tables_and_the_command_difference(sil64, monkey
     assert main(["sil", "aggressive"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[2].startswith("proposed ") and out[3].startswith("proposed (C)")
-    assert out[4] == f"largest difference in commanded motor speeds: {sil64.max_rpm_cmd_diff:.3g} RPM"
+    # the fixture's short flight leaves Eq. (45)'s later windows without data: '-' and their footnote
+    assert out[-1] == f"largest difference in commanded motor speeds: {sil64.max_rpm_cmd_diff:.3g} RPM"
     assert main(["sil", "aggressive", "--json"]) == 0
-    import json
-    doc = json.loads(capsys.readouterr().out)
+    from test_strict_json import strict
+    doc = strict(capsys.readouterr().out)          # strict JSON: no NaN or Infinity
     assert doc["max_rpm_cmd_diff"] == sil64.max_rpm_cmd_diff and doc["c"]["status"] == "ok"
 
 

@@ -65,7 +65,7 @@ def test_front_door_names_resolve_on_first_use():
 
 
 def test_flying_a_closed_form_reference_needs_no_scipy_interpolate():
-    got = _imported_after("import sys, quadmpc\nquadmpc.simulate\nquadmpc.references.AggressiveReference()\n"
+    got = _imported_after("import sys, quadmpc.sim, quadmpc.references\nquadmpc.references.AggressiveReference()\n"
                           "assert 'scipy.interpolate' not in sys.modules, 'scipy.interpolate imported'")
     assert "numba" in got  # the compiled loop
 

@@ -470,7 +470,7 @@ def cmd_sil(args):
     _progress(args.quiet or args.json, f"building the C export and flying {args.controller} on {sc.name} twice")
     r = software_in_the_loop(sc, args.controller, vehicle, float32=args.float32, seed=args.seed)
     if args.json:
-        print(json.dumps(r.to_json()))
+        print(dumps(r.to_json()))
         return 0
     from .metrics import format_window
     r.c.controller = f"{args.controller} (C{', float32' if args.float32 else ''})"

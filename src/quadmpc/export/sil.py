@@ -40,8 +40,14 @@ class SilResult:
     float32: bool
 
     def to_json(self):
+        from ..metrics import EMPTY_WINDOW_REASON
+
         def one(r):
-            return {"status": r.status, "mse": {k: [float(x) for x in v] for k, v in r.mse.items()}}
+            out = {"status": r.status,
+                   "mse": {k: None if v is None else [float(x) for x in v] for k, v in r.mse.items()}}
+            if any(v is None for v in r.mse.values()):
+                out["null_reasons"] = {"mse": EMPTY_WINDOW_REASON}
+            return out
         return {"scenario": self.python.scenario, "float32": self.float32, "python": one(self.python),
                 "c": one(self.c), "max_rpm_cmd_diff": self.max_rpm_cmd_diff}
 
