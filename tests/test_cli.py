@@ -191,3 +191,10 @@ def test_a_wind_that_cannot_act_gets_one_warning_line(capsys, extra, why):
     assert main(argv) == 0
     calm = capsys.readouterr().out
     assert json.loads(out)["controllers"]["pid-ff"]["mse"] == json.loads(calm)["controllers"]["pid-ff"]["mse"]
+
+
+def test_version_prints_the_package_version(capsys):
+    import quadmpc
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out == f"quadmpc {quadmpc.__version__}\n"

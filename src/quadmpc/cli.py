@@ -481,7 +481,9 @@ def cmd_sil(args):
 
 
 def build_parser():
+    from . import __version__
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
+    p.add_argument("--version", action="version", version=f"quadmpc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("scenarios", help="list the paper's scenarios").set_defaults(func=cmd_scenarios)
     sub.add_parser("vehicles", help="list the vehicle presets").set_defaults(func=cmd_vehicles)
