@@ -10,15 +10,19 @@ it starts from the measured acceleration, which a wrong model can put outside th
 The references are circles of radius 1 m at z = 1 m, the vehicle at rest on their first point:
 speeds 0.5 and 1 m/s, RotorPy's ``ThreeDCircularTraj(radius=[1, 1, 0], freq=[0.2, 0.2, 0])``'s
 1.26 m/s, and :func:`joining_speed`, the circle that needs half the lateral acceleration the true
-vehicle's thrust ball gives, so that the other half is there to catch up from rest.
+vehicle's thrust ball gives, so that the other half is there to catch up from rest. Beyond it, the
+shaper's catch-up (a start from the vehicle when the first plan finds it far from the reference)
+is tested on its own and on circles of 4 m at the thrust ball's whole reach.
 """
 import importlib.util
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 import quadmpc
+import quadmpc.scenarios
 from quadmpc.control.registry import make_controller
 from quadmpc.control.robust import planned_thrust_fraction
 from quadmpc.plant import make_state
@@ -131,4 +135,114 @@ def test_robust_starts_at_rest_on_a_moving_circle_in_rotorpy_with_a_mass_error()
         lost = not worst < ENVELOPE
         if lost or after_first or (v <= ROTORPY_CIRCLE_SPEED + 1e-9 and late > JOINED):
             bad.append((v, share, after_first, worst, late))
+    assert not bad, bad
+
+
+# --- the shaper's catch-up ---------------------------------------------------------------------
+
+def _shaper_run(ref, vehicle_state, t_final):
+    """The robust shaper of Table 1's vehicle fed ``ref``'s windows every Ts from 0 to ``t_final``,
+    ``vehicle_state`` (3, 2), the vehicle's, at every plan: the shaper, the times, the shaped windows' first
+    samples (n, 5, 3) and the raw ones."""
+    from quadmpc.control.mpc.shaping import ReferenceShaper
+    from quadmpc.control.robust import RobustSettings, _derivatives, shaping_mpc_settings
+    rs = RobustSettings()
+    shaper = ReferenceShaper(PAPER, shaping_mpc_settings(PAPER, rs),
+                             shaping_mpc_settings(PAPER, replace(rs, shaping_bandwidth=rs.catchup_bandwidth)),
+                             rs.catchup_far_share)
+    st = shaper.mpc.settings
+    ts, out, raw = [], [], []
+    for k in range(int(round(t_final / st.Ts)) + 1):
+        t = k * st.Ts
+        D = _derivatives(ref, t + st.Ts * np.arange(st.N + 1))
+        ts.append(t)
+        out.append(shaper.shape(t, D, vehicle_state=vehicle_state)[:, 0])
+        raw.append(D[:, 0])
+    return shaper, np.array(ts), np.array(out), np.array(raw)
+
+
+PAPER = quadmpc.get_vehicle("paper")
+
+
+def _ball_speed(vehicle, radius=RADIUS):
+    """m/s: the circle whose centripetal acceleration is the whole horizontal reach of the thrust ball."""
+    return joining_speed(vehicle, radius) * math.sqrt(2.0)
+
+
+def test_the_shaper_catches_up_from_rest_within_the_thrust_ball_and_then_passes_the_reference():
+    """At rest on the first point of a circle at 0.9 of the ball's speed (6.8 m/s): the first plan
+    finds the vehicle far (6.8 m/s off, more than 2 Ts x 58 m/s^2), so the catch-up starts from the
+    vehicle's position and velocity; every shaped state stays in the thrust ball (measured 7 %
+    inside it at most); it joins the reference (measured at 3.15 s) and starts on it there. From
+    then on its position is the reference's but for the start transient of the shaper on a circle,
+    which is not a trajectory of its piecewise-constant-snap model: started on this circle at 0 s
+    the shaper is at most 5.6e-4 m off it, after the join 5.1e-4 m; asserted below 1e-3 m."""
+    speed = 0.9 * _ball_speed(PAPER)
+    ref = _circle(speed)
+    start = np.column_stack([[RADIUS, 0.0, 1.0], np.zeros(3)])
+    shaper, ts, out, raw = _shaper_run(ref, start, 4.0)
+    assert shaper.engaged_at is not None and shaper.joined_at is not None and not shaper.catching_up
+    np.testing.assert_allclose(out[0, 0:2].T, start, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[0, 2:4], 0.0, rtol=0, atol=1e-12)
+    st = shaper.mpc.settings
+    Tm = st.thrust_fraction * PAPER.thrust_max / PAPER.mass
+    c = np.linalg.norm(out[:, 2] + [0.0, 0.0, G], axis=1)
+    assert np.all(c <= Tm), c.max() / Tm - 1.0
+    on = ts >= shaper.joined_at - 1e-9
+    assert on.any() and not on[0]
+    np.testing.assert_array_equal(out[on][0, 0:4], raw[on][0, 0:4])   # started on the reference's state
+    assert np.max(np.linalg.norm(out[on, 0] - raw[on, 0], axis=1)) < 1e-3
+
+
+def test_the_shaper_starts_on_the_reference_when_the_vehicle_is_near_it_or_the_reference_is_outside_the_ball():
+    """No catch-up when the vehicle already moves with the reference, nor when the first plan finds
+    the reference outside the thrust ball (Eq. 47's loop: the shaper waits and starts on it)."""
+    speed = 0.9 * _ball_speed(PAPER)
+    ref = _circle(speed)
+    v0 = ref.sample(0.0).v
+    shaper, ts, out, raw = _shaper_run(ref, np.column_stack([[RADIUS, 0.0, 1.0], v0]), 1.0)
+    assert shaper.engaged_at == 0.0 and shaper.joined_at is None and not shaper.catching_up
+    sc = quadmpc.scenarios.SCENARIOS["acrobatic"]
+    loop = sc.make_reference()
+    shaper, ts, out, raw = _shaper_run(loop, np.column_stack([sc.p0, np.zeros(3)]), 0.5)
+    assert shaper.engaged_at is not None and shaper.engaged_at > 0.0 and shaper.joined_at is None
+    assert not shaper.catching_up
+
+
+# --- at the thrust ball's reach -------------------------------------------------------------------
+
+REACH_RADIUS = 4.0        # m
+REACH_SHARES = (-0.30, 0.0, 0.30)
+REACH_FRACTIONS = (0.9, 1.0)
+T_REACH = 4.0             # s
+"""At the ball's reach the flights do not converge (the error stays 0.5-2 m on circles of 1 m, 1-5
+m on circles of 4 m: no thrust is left to catch up the last of it), so the claim is only "ok, no
+MPC failure after the first plan". On circles of 4 m every flight lost without the catch-up (23 of
+72: these shares at 0.9, 0.95 and 1.0 and -15 %, Table 6's noise seeds 0, 1, 2) was lost by 2.51 s,
+so 4 s show it (docs/design.md "A flight lost in its first second")."""
+
+
+def _reach_speed(nominal, true, fraction, radius=REACH_RADIUS):
+    """m/s: ``fraction`` of the speed of the circle whose centripetal acceleration is the whole
+    horizontal reach of the smaller of the true vehicle's and the model's thrust balls (the ball
+    the first plan knows: the thrust-scale estimate starts at 1)."""
+    return fraction * min(_ball_speed(nominal, radius), _ball_speed(true, radius))
+
+
+@pytest.mark.parametrize("vehicle_name", ["paper", "hummingbird"])
+def test_robust_starts_at_rest_on_a_circle_at_the_thrust_balls_reach(vehicle_name):
+    nominal = quadmpc.get_vehicle(vehicle_name)
+    bad = []
+    for share in REACH_SHARES:
+        true = nominal.with_(mass=nominal.mass * (1.0 + share))
+        for fraction in REACH_FRACTIONS:
+            speed = _reach_speed(nominal, true, fraction)
+            ref = HelixReference(radius=REACH_RADIUS, omega=speed / REACH_RADIUS, climb=0.0, yaw_rate=0.0, z0=1.0)
+            res = simulate(true, make_controller("robust", nominal), ref,
+                           make_state(p=(REACH_RADIUS, 0.0, 1.0), vehicle=true), SimConfig(t_final=T_REACH),
+                           noise=TABLE6, seed=0)
+            fails = res.log["mpc_failures"]
+            after_first = int(fails.max() - fails[res.log.t < TS].max())
+            if res.status != "ok" or after_first:
+                bad.append((share, fraction, round(speed, 2), res.status, after_first))
     assert not bad, bad

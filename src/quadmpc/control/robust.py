@@ -129,6 +129,13 @@ class RobustSettings:
         feedback, so the inner loops do not limit it.
     shaping_g2_share : float
         The shaping MPC's G2 as a share of Table 2's.
+    catchup_bandwidth : float or None
+        The position bandwidth (rad/s) of the shaper's catch-up MPC, which starts from the
+        vehicle when the first plan finds it far from a reference it could fly
+        (:class:`~.mpc.shaping.ReferenceShaper`); None: the shaper always starts on the reference.
+    catchup_far_share : float
+        "Far": the vehicle's velocity differs from the reference's by more than this many plan
+        steps of the thrust ball's acceleration.
     estimator : EstimatorSettings
     """
 
@@ -153,6 +160,8 @@ class RobustSettings:
     shaping: bool = True
     shaping_bandwidth: float | None = None
     shaping_g2_share: float = 1e-6
+    catchup_bandwidth: float | None = 5.0
+    catchup_far_share: float = 2.0
     estimator: EstimatorSettings = EstimatorSettings()
 
     def __post_init__(self):
@@ -163,8 +172,8 @@ class RobustSettings:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
                 raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
         names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg", "headroom",
-                 "shaping_g2_share"]
-        names += [n for n in ("attitude_bandwidth", "bandwidth", "shaping_bandwidth") if getattr(self, n) is not None]
+                 "shaping_g2_share", "catchup_far_share"]
+        names += [n for n in ("attitude_bandwidth", "bandwidth", "shaping_bandwidth", "catchup_bandwidth") if getattr(self, n) is not None]
         for name in names:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
@@ -389,7 +398,11 @@ class RobustController(MPCController):
         # one step ahead is the reference's at t continued by its rate and acceleration
         self.feedforward_lead = float(dt_attitude)
         self.estimator = StateEstimator(vehicle, dt_attitude, settings.estimator)
-        self.shaper = (ReferenceShaper(vehicle, shaping_mpc_settings(vehicle, settings, mpc_overrides, dt_attitude))
+        catchup = (None if settings.catchup_bandwidth is None else
+                   shaping_mpc_settings(vehicle, replace(settings, shaping_bandwidth=settings.catchup_bandwidth),
+                                        mpc_overrides, dt_attitude))
+        self.shaper = (ReferenceShaper(vehicle, shaping_mpc_settings(vehicle, settings, mpc_overrides, dt_attitude),
+                                       catchup, settings.catchup_far_share)
                        if settings.shaping else None)
         self._window = None
 
@@ -453,7 +466,7 @@ class RobustController(MPCController):
             a0, j0 = self._initial_accel_jerk(t, meas)
         D = self._reference_window(t, reference)
         if self.shaper is not None:   # the reference within the vehicle's limits
-            D = self.shaper.shape(t, D, est.b, 1.0 + est.eta[0])
+            D = self.shaper.shape(t, D, est.b, 1.0 + est.eta[0], np.column_stack([p, v]))
         # the MPC's thrust bounds with the estimated thrust scale, the external part of d as the
         # offset (the estimator's "Thrust scale"); flatness keeps d, which is current
         self.plan_ = self.mpc.solve(t, p, v, a0, j0, D[0, 1:], self.motors.rpm, self.motors.rate,
