@@ -173,7 +173,8 @@ class RobustSettings:
                 raise ValueError(f"robust {name}: must be a number in [0, 1], got {v!r}")
         names = ["g1", "g2_share", "attitude_damping", "vertical_weight", "sign_boundary", "w_reg", "headroom",
                  "shaping_g2_share", "catchup_far_share"]
-        names += [n for n in ("attitude_bandwidth", "bandwidth", "shaping_bandwidth", "catchup_bandwidth") if getattr(self, n) is not None]
+        names += [n for n in ("attitude_bandwidth", "bandwidth", "shaping_bandwidth", "catchup_bandwidth")
+                  if getattr(self, n) is not None]
         for name in names:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
