@@ -535,9 +535,10 @@ def test_staged_snap_box_kernel_equals_the_numpy_form():
 
 # --- reference shaping ------------------------------------------------------------------------
 
-def _shaped(shaper, ref, t_final):
+def _shaped(shaper, ref, t_final, vehicle_state=None):
     """The shaper's trajectory over [0, t_final]: the first sample of each shaped window, and the
-    raw windows' first samples (times, shaped (n, 5, 3), raw (n, 5, 3))."""
+    raw windows' first samples (times, shaped (n, 5, 3), raw (n, 5, 3)); ``vehicle_state`` (3, 2)
+    is handed to every plan (the catch-up's comparison)."""
     from quadmpc.control.robust import _derivatives
     st = shaper.mpc.settings
     ts, out, raw = [], [], []
@@ -545,7 +546,7 @@ def _shaped(shaper, ref, t_final):
         t = k * st.Ts
         D = _derivatives(ref, t + st.Ts * np.arange(st.N + 1))
         ts.append(t)
-        out.append(shaper.shape(t, D)[:, 0])
+        out.append(shaper.shape(t, D, vehicle_state=vehicle_state)[:, 0])
         raw.append(D[:, 0])
     return np.array(ts), np.array(out), np.array(raw)
 

@@ -144,21 +144,15 @@ def _shaper_run(ref, vehicle_state, t_final):
     """The robust shaper of Table 1's vehicle fed ``ref``'s windows every Ts from 0 to ``t_final``,
     ``vehicle_state`` (3, 2), the vehicle's, at every plan: the shaper, the times, the shaped windows' first
     samples (n, 5, 3) and the raw ones."""
+    from test_robust import _shaped
+
     from quadmpc.control.mpc.shaping import ReferenceShaper
-    from quadmpc.control.robust import RobustSettings, _derivatives, shaping_mpc_settings
+    from quadmpc.control.robust import RobustSettings, shaping_mpc_settings
     rs = RobustSettings()
     shaper = ReferenceShaper(PAPER, shaping_mpc_settings(PAPER, rs),
                              shaping_mpc_settings(PAPER, replace(rs, shaping_bandwidth=rs.catchup_bandwidth)),
                              rs.catchup_far_share)
-    st = shaper.mpc.settings
-    ts, out, raw = [], [], []
-    for k in range(int(round(t_final / st.Ts)) + 1):
-        t = k * st.Ts
-        D = _derivatives(ref, t + st.Ts * np.arange(st.N + 1))
-        ts.append(t)
-        out.append(shaper.shape(t, D, vehicle_state=vehicle_state)[:, 0])
-        raw.append(D[:, 0])
-    return shaper, np.array(ts), np.array(out), np.array(raw)
+    return (shaper, *_shaped(shaper, ref, t_final, vehicle_state))
 
 
 PAPER = quadmpc.get_vehicle("paper")
