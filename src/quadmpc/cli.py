@@ -67,6 +67,27 @@ class _Parser(argparse.ArgumentParser):
         return None
 
 
+QUICK_REPRODUCE_S = 1.0
+"""``reproduce --quick``: the length of every flight, s."""
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Help with every default shown (an option's help that does not name its default gets
+    ``(default: X)`` when X is a value); a text of several lines (the list of controllers)
+    keeps its lines, a one-line text is wrapped."""
+
+    def _fill_text(self, text, width, indent):
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: {action.default})"
+
+
 def _progress(quiet, text):
     if not quiet:
         print(text, file=sys.stderr, flush=True)
@@ -117,16 +138,42 @@ def _out_dir(path):
     return out
 
 
-def _controllers(arg, scenario):
-    from .control.registry import CONTROLLER_NAMES
-    if arg == "all":  # the attitude tests fly Eq. (27) only; a position flight every controller
-        if scenario.attitude_only:
-            return ["proposed", "paper-literal"]
-        return list(dict.fromkeys(list(scenario.controllers) + list(CONTROLLER_NAMES)))
-    known = set(CONTROLLER_NAMES)
-    if arg not in known:
-        raise UsageError(f"unknown controller '{arg}' (known: {', '.join(sorted(known))}, all)")
-    return [arg]
+def _controllers(args, scenario=None):
+    """The names of ``--controller NAME [NAME ...]`` (default ``proposed``), with ``all``: the
+    scenario's own comparison first, then every other registered controller (the attitude
+    tests fly Eq. (27) only: ``proposed`` and ``paper-literal``)."""
+    from .control.names import CONTROLLER_NAMES
+    names = []
+    for arg in args or ["proposed"]:
+        if arg == "all":
+            if scenario is not None and scenario.attitude_only:
+                names += ["proposed", "paper-literal"]
+            else:
+                names += list(scenario.controllers if scenario is not None else ()) + list(CONTROLLER_NAMES)
+        elif arg in CONTROLLER_NAMES:
+            names.append(arg)
+        else:
+            raise UsageError(f"unknown controller '{arg}' (known: {', '.join(sorted(CONTROLLER_NAMES))}, all)")
+    return list(dict.fromkeys(names))
+
+
+def _controller_help(what):
+    """The ``--controller`` help line of ``run`` and ``campaign``."""
+    return (f"one or several controllers to {what} (listed below), or 'all' for every one "
+            "(default: proposed)")
+
+
+def _controller_epilog():
+    """The registered controllers with their summaries, read from the registry's table."""
+    from .control.names import CONTROLLERS
+    width = max(len(name) for name, _, _ in CONTROLLERS)
+    lines = ["controllers (--controller):"]
+    import textwrap
+    for name, _, summary in CONTROLLERS:
+        lines += textwrap.wrap(summary, 79, initial_indent=f"  {name:<{width}}  ",
+                               subsequent_indent=" " * (width + 4))
+    lines.append(f"  {'all':<{width}}  every one of them (in 'run': the scenario's own comparison first)")
+    return "\n".join(lines)
 
 
 def _result_json(r):
@@ -149,19 +196,30 @@ def _result_json(r):
     return out
 
 
-def _table(results, windows):
-    """The MSE table of ``quadmpc run``; ``-`` where a window has no MSE, with a footnote."""
+def _table(results, windows, paper=None):
+    """The MSE table of ``quadmpc run``; ``-`` where a window has no MSE, with a footnote.
+
+    ``paper`` (controller -> {window: [x, y, z]}, a scenario's table) adds the paper's row
+    under each controller the paper reports, in the windows it reports."""
     from .metrics import EMPTY_WINDOW_NOTE
-    width = max([16] + [len(r.controller) for r in results])
-    lines = [f"{'controller':<{width}} " + " ".join(f"{w:>34}" for w in windows)]
+    paper = paper or {}
+    width = max([16] + [len(r.controller) + (8 if r.controller in paper else 0) for r in results])
+
+    def cell(v):
+        return f"{'[' + ', '.join(f'{x:.3g}' for x in v) + ']':>34}" if v is not None else f"{'-':>34}"
+    lines = [f"{'controller':<{width}} " + " ".join(f"{w + ' s':>34}" for w in windows)]
     empty = False
     for r in results:
         cells = []
         for w in windows:
             v = r.mse.get(w)
             empty |= w in r.mse and v is None
-            cells.append(f"{'[' + ', '.join(f'{x:.3g}' for x in v) + ']':>34}" if v is not None else f"{'-':>34}")
+            cells.append(cell(v))
         lines.append(f"{r.controller:<{width}} " + " ".join(cells) + ("" if r.status == "ok" else f"  ({r.status})"))
+        rows = paper.get(r.controller)
+        if rows and any(w in rows for w in windows):
+            lines.append(f"{r.controller + ' (paper)':<{width}} "
+                         + " ".join(cell(rows[w]) if w in rows else f"{'':>34}" for w in windows))
     if empty:
         lines.append(EMPTY_WINDOW_NOTE)
     return "\n".join(lines)
@@ -271,8 +329,10 @@ def cmd_run(args):
         print(dumps({"scenario": sc.name, "seed": args.seed,
                      "controllers": {r.controller: _result_json(r) for r in results}}))
     else:
-        print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
-        print(_table(results, labels))
+        quantity = ("attitude error, rad^2" if sc.attitude_only else "position error, m^2")
+        print(f"{sc.title}: MSE per axis [x, y, z] of the {quantity}, over each window of the flight's time "
+              f"(s); lower is better" + (" (plan only)" if args.plan_only else ""))
+        print(_table(results, labels, paper=None if args.plan_only else sc.paper))
     return 0
 
 
@@ -367,7 +427,8 @@ def cmd_reproduce(args):
     from .report import reproduce
     out = _out_dir(args.out)
     _use_agg()
-    path = reproduce(out, progress=lambda total: Progress(total, args.quiet))
+    path = reproduce(out, progress=lambda total: Progress(total, args.quiet),
+                     t_final=QUICK_REPRODUCE_S if args.quick else None)
     print(f"report written to {path}")
     return 0
 
@@ -383,17 +444,21 @@ def cmd_bench(args):
 
 def add_campaign_parser(subparsers):
     """Register ``quadmpc campaign`` on the CLI's subparsers."""
-    p = subparsers.add_parser("campaign", help="many seeded flights around a scenario, on a Dask cluster")
-    p.add_argument("scenario")
+    p = subparsers.add_parser(
+        "campaign", help="many seeded flights around a scenario, on a Dask cluster",
+        description="Randomised flights (seeds 0..N-1) around one of the paper's scenarios, on a local "
+                    "Dask cluster or a running one; results in DIR/campaign.sqlite as each flight "
+                    "finishes, so the same command resumes after a crash. Needs quadmpc[campaign].",
+        epilog=_controller_epilog(), formatter_class=_HelpFormatter)
+    p.add_argument("scenario", help="a scenario of 'quadmpc scenarios'")
     p.add_argument("--runs", type=int, required=True, help="flights per controller (seeds 0..N-1)")
-    p.add_argument("--controller", nargs="+", action="extend", metavar="NAME",
-                   help="controllers to fly (default: proposed)")
+    p.add_argument("--controller", nargs="+", action="extend", metavar="NAME", help=_controller_help("fly"))
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="a running Dask scheduler, e.g. tcp://HOST:8786, or tls://HOST:8786 with the certificates "
                         "in Dask's configuration (distributed.comm.tls.*)")
-    p.add_argument("--out", help="folder of the store and plots (default: campaign-SCENARIO)")
+    p.add_argument("--out", metavar="DIR", help="folder of the store (campaign.sqlite) and the figures (default: campaign-SCENARIO)")
     p.add_argument("--vehicle", metavar="NAME|FILE.toml",
                    help="nominal vehicle: a preset of 'quadmpc vehicles' or a TOML file (default: paper)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -417,7 +482,7 @@ def cmd_campaign(args):
     from .faults import parse_faults
     faults = parse_faults(args.fault, sc.t_final)     # FaultError: one line, exit 2
     envelope = None if args.envelope == float("inf") else args.envelope
-    result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
+    result = run_campaign(sc, args.runs, tuple(_controllers(args.controller)), workers=args.workers,
                           scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
                           log=note, quiet=quiet, vehicle=vehicle, faults=faults, envelope=envelope,
                           warn=lambda text: print(f"quadmpc: {text}", file=sys.stderr, flush=True))
@@ -487,18 +552,29 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("scenarios", help="list the paper's scenarios").set_defaults(func=cmd_scenarios)
     sub.add_parser("vehicles", help="list the vehicle presets").set_defaults(func=cmd_vehicles)
-    r = sub.add_parser("run", help="fly a scenario")
-    r.add_argument("scenario", nargs="?", help="a scenario of 'quadmpc scenarios'")
-    r.add_argument("--waypoints", help="CSV of t,x,y,z[,yaw] waypoints, or x,y,z[,yaw] path points, "
-                                       "instead of a scenario")
-    r.add_argument("--speed", type=float, help="mean speed of a --waypoints path without t, m/s (default 1)")
-    r.add_argument("--start", help="x,y,z start (m) of a --waypoints flight; default the first waypoint")
-    r.add_argument("--controller", default="proposed",
-                   help="proposed, proposed-tuned, paper-literal, mpc-pid, pid-ff or all")
-    r.add_argument("--seed", type=int, default=0)
+    r = sub.add_parser(
+        "run", help="fly a scenario, or your own waypoints or path",
+        description="Fly one of the paper's scenarios ('quadmpc scenarios'), or your own waypoints: "
+                    "--waypoints FILE.csv with columns t,x,y,z[,yaw] (timed waypoints, s, m, rad) or "
+                    "x,y,z[,yaw] (a path: flown as a minimum-snap trajectory through every point at the "
+                    "mean speed --speed). A waypoint flight starts at rest at the first waypoint (or "
+                    "--start); its MSE windows are the first and second half of the flight. Prints the "
+                    "MSE per axis [x, y, z] of the position error in m^2 over each window (in seconds), "
+                    "lower is better, with the paper's row under ours where the paper has one.",
+        epilog=_controller_epilog(), formatter_class=_HelpFormatter)
+    r.add_argument("scenario", nargs="?", help="a scenario of 'quadmpc scenarios' (or give --waypoints)")
+    r.add_argument("--waypoints", metavar="FILE.csv",
+                   help="CSV of t,x,y,z[,yaw] waypoints, or x,y,z[,yaw] path points, instead of a scenario")
+    r.add_argument("--speed", type=float, metavar="M_S",
+                   help="mean speed of a --waypoints path without t, m/s (default: 1)")
+    r.add_argument("--start", metavar="X,Y,Z",
+                   help="start position (m) of a --waypoints flight (default: the first waypoint)")
+    r.add_argument("--controller", nargs="+", action="extend", metavar="NAME", help=_controller_help("fly"))
+    r.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances")
     r.add_argument("--vehicle", metavar="NAME|FILE.toml",
                    help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
-    r.add_argument("--windows", help="MSE windows, e.g. 0-10,10-20")
+    r.add_argument("--windows", metavar="T0-T1,...",
+                   help="MSE windows in seconds, e.g. 0-10,10-20 (default: the paper's table's)")
     r.add_argument("--plan-only", action="store_true", help="the MPC's own model instead of the vehicle")
     r.add_argument("--wind", metavar="SPEC",
                    help="wind (m/s, s, m; several joined by '+'): constant:WX,WY,WZ, "
@@ -506,39 +582,51 @@ def build_parser():
                         "(seeded by --seed); it acts through the vehicle's aerodynamic terms only")
     r.add_argument("--aero", choices=("on", "off"), default="on",
                    help="the vehicle's aerodynamic terms (default on; the paper's vehicle has none)")
-    r.add_argument("--out", help="folder for flight logs (CSV)")
+    r.add_argument("--out", metavar="DIR",
+                   help="folder for each flight's log (SCENARIO_CONTROLLER.csv) and a figure (SCENARIO.png)")
     r.add_argument("--animate", action="store_true",
                    help="also write an animation of each flight into --out (GIF, or MP4 with ffmpeg)")
-    r.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    r.add_argument("--quiet", action="store_true")
+    r.add_argument("--json", action="store_true", help="one JSON object on stdout instead of the table")
+    r.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     _add_fault_options(r)
     r.set_defaults(func=cmd_run)
-    rp = sub.add_parser("reproduce", help="every scenario, every controller, a report")
-    rp.add_argument("--out", default="out")
-    rp.add_argument("--quiet", action="store_true")
+    rp = sub.add_parser("reproduce", help="every scenario, every controller, a report",
+                        description="Every scenario of the paper's Sec. 4 with every controller the paper "
+                                    "compares there, plus ours, into DIR/report.md with the paper's numbers "
+                                    "beside ours, figures and flight logs.", formatter_class=_HelpFormatter)
+    rp.add_argument("--out", default="out", metavar="DIR", help="folder for report.md, figures (PNG) and flight logs (CSV)")
+    rp.add_argument("--quick", action="store_true",
+                    help=f"every flight cut to its first {QUICK_REPRODUCE_S:g} s: checks the whole pipeline in "
+                         "seconds, reproduces nothing")
+    rp.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     rp.set_defaults(func=cmd_reproduce)
-    b = sub.add_parser("bench", help="speed of the MPC, the attitude step and the closed loop")
+    b = sub.add_parser("bench", help="speed of the MPC, the attitude step and the closed loop",
+                       formatter_class=_HelpFormatter)
     b.add_argument("--json", action="store_true", help="one JSON object on stdout")
     b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
-    b.add_argument("--quiet", action="store_true")
+    b.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
     b.set_defaults(func=cmd_bench)
-    ex = sub.add_parser("export-c", help="write a controller as a self-contained C99 library")
-    ex.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    ex = sub.add_parser("export-c", help="write a controller as a self-contained C99 library",
+                        formatter_class=_HelpFormatter)
+    ex.add_argument("--controller", default="proposed", metavar="NAME",
+                    help="the controller to export; only proposed is exportable")
     ex.add_argument("--vehicle", metavar="NAME|FILE.toml",
                     help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
-    ex.add_argument("--out", required=True, help="folder for the C sources")
+    ex.add_argument("--out", required=True, metavar="DIR", help="folder for the C sources")
     ex.add_argument("--float32", action="store_true", help="real_t float instead of double")
     ex.set_defaults(func=cmd_export_c)
-    si = sub.add_parser("sil", help="software in the loop: the C export flown beside the Python controller")
+    si = sub.add_parser("sil", help="software in the loop: the C export flown beside the Python controller",
+                        formatter_class=_HelpFormatter)
     si.add_argument("scenario", help="a position scenario of 'quadmpc scenarios'")
-    si.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
+    si.add_argument("--controller", default="proposed", metavar="NAME",
+                    help="the controller to export and fly; only proposed is exportable")
     si.add_argument("--vehicle", metavar="NAME|FILE.toml", help="a preset or a vehicle TOML file (default: paper)")
-    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances")
     si.add_argument("--float32", action="store_true", help="build the C library with real_t float")
     si.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    si.add_argument("--quiet", action="store_true")
+    si.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     si.set_defaults(func=cmd_sil)
     add_campaign_parser(sub)
     return p

@@ -175,18 +175,23 @@ def _ranking(sc, ours, floors):
     return lines
 
 
-def reproduce(out, progress=None, seed=0):
+def reproduce(out, progress=None, seed=0, t_final=None):
     """Fly every scenario (Sec. 4) and write ``out/report.md`` with figures and logs.
 
     ``progress(total)`` returns a callable taking a line of text per flight (the CLI's
-    progress display); None runs silently.
+    progress display); None runs silently. ``t_final`` (s) cuts every flight short (a check
+    of the pipeline, said so at the top of the report; the windows it does not reach have
+    no MSE); None flies each scenario as the paper does.
     """
+    from dataclasses import replace
     import matplotlib.pyplot as plt
 
     from .plots import FIGURE_DPI, attitude_figure, trajectory_figure
     out = Path(out)
-    jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc)]
-    jobs += [(sc, c, True) for sc in SCENARIOS.values() if not sc.attitude_only
+    scenarios = {name: sc if t_final is None else replace(sc, t_final=min(sc.t_final, float(t_final)))
+                 for name, sc in SCENARIOS.items()}
+    jobs = [(sc, c, False) for sc in scenarios.values() for c in report_controllers(sc)]
+    jobs += [(sc, c, True) for sc in scenarios.values() if not sc.attitude_only
              for c in ("proposed", "proposed-tuned")]
     tick = progress(len(jobs)) if progress else (lambda text: None)
     t0 = time.perf_counter()
@@ -205,8 +210,11 @@ def reproduce(out, progress=None, seed=0):
              "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
              "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
              "`SCENARIO_CONTROLLER.csv` beside this file.", ""]
+    if t_final is not None:
+        lines[1:1] = ["", f"**Quick run: every flight cut to its first {float(t_final):g} s. This checks the "
+                      "pipeline and reproduces nothing; run without `--quick` for the paper's tables.**"]
     differ = []
-    for sc in SCENARIOS.values():
+    for sc in scenarios.values():
         ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
         floors = {c: results[(sc.name, c, True)] for c in ("proposed", "proposed-tuned")
                   if (sc.name, c, True) in results}

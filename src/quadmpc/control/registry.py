@@ -10,6 +10,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from .mpc import MPCSettings
+from .names import CONTROLLERS
 
 __all__ = ["ControllerSpec", "REGISTRY", "CONTROLLER_NAMES", "make_controller", "controller_spec", "TUNED_MPC"]
 
@@ -92,25 +93,21 @@ def _robust(vehicle, mpc_overrides=None, **kw):
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
 
 
-REGISTRY = {s.name: s for s in (
-    ControllerSpec("proposed", _mpc_controller(MPCSettings(), name="proposed"),
-                   "the paper's controller, Table 2 weights; Eq. (27) with a gain K_R on log(R_e)", "paper",
-                   has_mpc=True, wants_preview=True),
-    ControllerSpec("proposed-tuned", _mpc_controller(TUNED_MPC, name="proposed-tuned", reachable_allocation=True),
-                   "the same with tuned MPC weights and allocation within the motor speeds reachable by the "
-                   "next step", "paper", has_mpc=True, wants_preview=True),
-    ControllerSpec("paper-literal", _paper_literal, "the same with Eq. (27) exactly as printed (K_R = 1)", "paper",
-                   has_mpc=True, wants_preview=True),
-    ControllerSpec("mpc-pid", _mpc_pid, "the paper's baseline: the same MPC with a cascaded PID attitude controller",
-                   "baseline", has_mpc=True, wants_preview=True),
-    ControllerSpec("pid-ff", _pid_ff, "the paper's baseline: flatness-based cascaded PID with velocity and "
-                   "acceleration feed-forward", "baseline", has_mpc=False),
-    ControllerSpec("proposed-dob", _dob, "proposed plus a disturbance observer (force and torque estimates)",
-                   "ours", has_mpc=True, wants_preview=True),
-    ControllerSpec("robust", _robust, "the cascade made offset-free (disturbance-augmented Kalman filters of the "
-                   "kinematics), reference feed-forward MPC, vehicle-aware settings", "ours", has_mpc=True,
-                   wants_preview=True),
-)}
+_FACTORIES = {
+    "proposed": (_mpc_controller(MPCSettings(), name="proposed"), dict(has_mpc=True, wants_preview=True)),
+    "proposed-tuned": (_mpc_controller(TUNED_MPC, name="proposed-tuned", reachable_allocation=True),
+                       dict(has_mpc=True, wants_preview=True)),
+    "paper-literal": (_paper_literal, dict(has_mpc=True, wants_preview=True)),
+    "mpc-pid": (_mpc_pid, dict(has_mpc=True, wants_preview=True)),
+    "pid-ff": (_pid_ff, dict(has_mpc=False)),
+    "proposed-dob": (_dob, dict(has_mpc=True, wants_preview=True)),
+    "robust": (_robust, dict(has_mpc=True, wants_preview=True)),
+}
+"""Name -> (factory, capabilities); names, summaries and origins live in
+:mod:`quadmpc.control.names`, which the CLI reads without importing this module."""
+
+REGISTRY = {name: ControllerSpec(name, _FACTORIES[name][0], summary, origin, **_FACTORIES[name][1])
+            for name, origin, summary in CONTROLLERS}
 """Every controller by name, in the order the CLI lists them."""
 
 CONTROLLER_NAMES = tuple(REGISTRY)
