@@ -1,19 +1,18 @@
 """Collect expert episodes from quadmpc's gymnasium environment into an .npz (trains nothing).
 
-    python examples/gym_expert_dataset.py [--episodes 10] [--controller proposed]
-        [--env quadmpc/Hover-v0] [--action-mode motors] [--t-final SECONDS] [--out expert.npz]
+    python examples/gym_expert_dataset.py [--quick] [--out DIR] [--episodes 10] [--controller proposed]
+        [--env quadmpc/Hover-v0] [--action-mode motors]
 
 Each episode is flown by ``quadmpc.gym.ExpertPolicy`` from its own seed (0, 1, ...); the file
 holds the concatenated ``obs`` (N, obs_dim) float32, ``action`` (N, 4) float32, ``reward`` (N,),
 ``episode`` (N,) the episode of each row, and ``returns`` (episodes,). Row i is the observation
-the expert saw, the action it took and the reward that followed. ``--t-final`` shortens every
-episode (CI runs it that way; so does ``QUADMPC_EXAMPLE_T_FINAL``).
+the expert saw, the action it took and the reward that followed; it is written to
+``DIR/expert.npz``. ``--quick`` (or ``QUADMPC_EXAMPLES_QUICK=1``, as CI runs it) cuts every
+episode to its first 0.25 s.
 """
-import argparse
-import os
-
 import gymnasium
 import numpy as np
+from _common import example_args
 
 import quadmpc.gym
 
@@ -42,20 +41,26 @@ def collect(env_id, controller, episodes, action_mode, t_final):
             np.array(episode_of), np.array(returns))
 
 
+QUICK_T_FINAL = 0.25
+"""s: the length of an episode with ``--quick``."""
+
+
+def _options(p):
+    p.add_argument("--episodes", type=int, default=10, help="episodes to collect (default 10)")
+    p.add_argument("--controller", default="proposed", help="the expert: a registered controller (default proposed)")
+    p.add_argument("--env", default="quadmpc/Hover-v0", help="the environment (default quadmpc/Hover-v0)")
+    p.add_argument("--action-mode", default="motors", choices=quadmpc.gym.ACTION_MODES,
+                   help="motors (default) or ctbr")
+
+
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--controller", default="proposed")
-    p.add_argument("--env", default="quadmpc/Hover-v0")
-    p.add_argument("--action-mode", default="motors", choices=quadmpc.gym.ACTION_MODES)
-    p.add_argument("--t-final", type=float, default=os.environ.get("QUADMPC_EXAMPLE_T_FINAL"),
-                   help="seconds per episode (default: the task's)")
-    p.add_argument("--out", default="expert.npz")
-    a = p.parse_args()
-    t_final = None if a.t_final is None else float(a.t_final)
+    a = example_args(__doc__.splitlines()[0], "examples-out", _options)
+    a.out.mkdir(parents=True, exist_ok=True)
+    t_final = QUICK_T_FINAL if a.quick else None
     obs, action, reward, episode, returns = collect(a.env, a.controller, a.episodes, a.action_mode, t_final)
-    np.savez(a.out, obs=obs, action=action, reward=reward, episode=episode, returns=returns)
-    print(f"{len(obs)} steps of {a.episodes} episodes in {a.out}; mean return {returns.mean():.2f}")
+    path = a.out / "expert.npz"
+    np.savez(path, obs=obs, action=action, reward=reward, episode=episode, returns=returns)
+    print(f"{len(obs)} steps of {a.episodes} episodes in {path}; mean return {returns.mean():.2f}")
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 
     python examples/own_path.py [--quick] [--out DIR]
 
-The same as ``quadmpc run --waypoints DIR/square.csv --speed 1.5 --vehicle hummingbird``
-(a CSV without a ``t`` column is a path).
+The same as ``quadmpc run --waypoints DIR/square.csv --speed 1.5 --vehicle hummingbird
+--controller robust`` (a CSV without a ``t`` column is a path).
 """
 import numpy as np
 from _common import example_args
@@ -29,7 +29,7 @@ def main():
     print(reference_warning(quadmpc.path_reference(points, speed=8.0), HUMMINGBIRD, 10.0))  # too fast
 
     t_final = 2.0 if args.quick else path.duration + 1.0
-    res = quadmpc.simulate(HUMMINGBIRD, quadmpc.make_controller("proposed", HUMMINGBIRD), path,
+    res = quadmpc.simulate(HUMMINGBIRD, quadmpc.make_controller("robust", HUMMINGBIRD), path,
                            make_state(p=points[0], vehicle=HUMMINGBIRD), quadmpc.SimConfig(t_final=t_final))
     err = np.linalg.norm(res.log.position() - res.log.reference_position(), axis=1)
     print(f"status {res.status}; RMS {np.sqrt(np.mean(err ** 2)):.4f} m, max {err.max():.4f} m")

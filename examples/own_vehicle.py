@@ -1,4 +1,4 @@
-"""Your own vehicle: start from a preset, change what differs, fly the paper's controller.
+"""Your own vehicle: start from a preset, change what differs, fly `robust` (the controller for your airframe).
 
     python examples/own_vehicle.py [--quick] [--out DIR]
 
@@ -32,7 +32,7 @@ def main():
     ref = LemniscateReference(R=1.5, w=math.pi / 4, z=1.0)
     t_final = 2.0 if args.quick else 16.0
     print(reference_warning(ref, vehicle, t_final) or f"{vehicle.name} has the thrust for it")
-    res = quadmpc.simulate(vehicle, quadmpc.make_controller("proposed", vehicle), ref,
+    res = quadmpc.simulate(vehicle, quadmpc.make_controller("robust", vehicle), ref,
                            make_state(p=ref.sample(0.0).p, vehicle=vehicle), quadmpc.SimConfig(t_final=t_final))
     err = np.linalg.norm(res.log.position() - res.log.reference_position(), axis=1)
     late = res.log.t >= t_final / 2

@@ -584,9 +584,9 @@ def test_sensor_seed_takes_the_uniforms_of_simulates_stream():
 # The example
 # ---------------------------------------------------------------------------------------
 def test_the_expert_dataset_example_writes_its_npz(tmp_path):
-    out = tmp_path / "expert.npz"
+    out = tmp_path / "out" / "expert.npz"
     run = subprocess.run([sys.executable, str(ROOT / "examples" / "gym_expert_dataset.py"), "--episodes", "2",
-                          "--t-final", "0.25", "--out", str(out)], capture_output=True, text=True, cwd=tmp_path)
+                          "--quick", "--out", str(out.parent)], capture_output=True, text=True, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     data = np.load(out)
     n = 2 * 50

@@ -25,13 +25,31 @@ def test_license_file_matches_pyproject():
     assert "Permission is hereby granted, free of charge" in text and 'THE SOFTWARE IS PROVIDED "AS IS"' in text
 
 
-def test_changelog_has_an_unreleased_section():
+def _changelog_sections():
+    """{version: text} of CHANGELOG.md's ``## [VERSION]`` sections, in order."""
+    import re
     text = (ROOT / "CHANGELOG.md").read_text()
-    assert "## [Unreleased]" in text and "Keep a Changelog" in text
-    unreleased = text.split("## [Unreleased]", 1)[1].split("\n## [", 1)[0]
+    assert "Keep a Changelog" in text
+    parts = re.split(r"^## \[([^\]]+)\].*$", text, flags=re.M)
+    return dict(zip(parts[1::2], parts[2::2]))
+
+
+def test_changelog_has_unreleased_on_top_then_the_package_version():
+    versions = list(_changelog_sections())
+    assert versions[:2] == ["Unreleased", quadmpc.__version__], versions
+
+
+def test_changelog_release_entry_lists_the_front_door_and_what_a_user_meets():
+    release = _changelog_sections()[quadmpc.__version__]
+    front = release[release.index("The front door"):]
+    front = " ".join(front[:front.index("\n- ")].split())
+    for name in quadmpc.__all__:
+        assert f"`{name}`" in front, name
     for item in ("crazyflie", "path_reference", "as_rotorpy_trajectory", "--animate", "examples/",
-                 "quadmpc[campaign]", "front door", "compiled loop"):
-        assert item in unreleased, item
+                 "quadmpc[campaign]", "compiled loop", "robust", "export-c"):
+        assert item in release, item
+    for section in ("### Added",):
+        assert section in release
 
 
 def test_dask_is_the_campaign_extra_and_the_test_extra_installs_every_extra():
