@@ -1,4 +1,4 @@
-"""Your own vehicle: start from a preset, change what differs, fly `robust` (the controller for your airframe).
+"""Your own vehicle: start from a preset, change what differs, fly ``robust``, the controller for it.
 
     python examples/own_vehicle.py [--quick] [--out DIR]
 

@@ -329,9 +329,9 @@ def cmd_run(args):
         print(dumps({"scenario": sc.name, "seed": args.seed,
                      "controllers": {r.controller: _result_json(r) for r in results}}))
     else:
-        quantity = ("attitude error, rad^2" if sc.attitude_only else "position error, m^2")
-        print(f"{sc.title}: MSE per axis [x, y, z] of the {quantity}, over each window of the flight's time "
-              f"(s); lower is better" + (" (plan only)" if args.plan_only else ""))
+        quantity = "attitude error in rad^2" if sc.attitude_only else "position error in m^2"
+        print(f"{sc.title}: MSE per axis [x, y, z] of the {quantity}, windows in s of flight time; "
+              "lower is better" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels, paper=None if args.plan_only else sc.paper))
     return 0
 
