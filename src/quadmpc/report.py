@@ -78,11 +78,13 @@ def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
     r = ours[ctrl]
     if r.status != "ok":
         return f"the flight did not finish: {r.status}"
+    if r.mse.get(w) is None:
+        return "the flight did not fly this window (a shortened run)"
     o = r.mse[w][axis]
     if o < paper_value:
         return "ours is lower"
     floor = floors.get(FLOOR_OF.get(ctrl))
-    if floor is not None:
+    if floor is not None and floor.mse.get(w) is not None:
         f = floor.mse[w][axis]
         if f > 2.0 * paper_value:
             return (f"the MPC's own plan-only floor is already {_g(f)}: its weights smooth this reference "
@@ -237,7 +239,8 @@ def reproduce(out, progress=None, seed=0, t_final=None):
         if "proposed-tuned" in ours and "proposed-tuned" in floors and sc.noise.is_zero and sc.force is None:
             t_, f_ = ours["proposed-tuned"], floors["proposed-tuned"]
             w2 = labels[1]
-            if t_.status != "ok" or np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5):
+            flown = t_.mse.get(w2) is not None and f_.mse.get(w2) is not None
+            if t_.status != "ok" or (flown and np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5)):
                 lines.append(f"- `proposed-tuned` meets its plan-only floor but the loops below the MPC do not "
                              f"realise its plans ({w2} s: {_fmt(t_.mse.get(w2))} against the floor "
                              f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design.md Status).")
