@@ -4,8 +4,10 @@
 
 The path is examples/waypoints.csv (points without times, flown at 1 m/s mean speed) on
 RotorPy's Crazyflie; the table is the MSE per axis [x, y, z] of the position error in m^2 over
-the first and the second half of the flight, lower is better. The same from the command line:
-``quadmpc run --waypoints examples/waypoints.csv --vehicle crazyflie --controller all``.
+the first and the second half of the flight, lower is better. A controller whose settings the
+vehicle cannot fly (``proposed-tuned``'s acceleration box needs a thrust-to-weight ratio the
+Crazyflie does not have) is listed as refused, with the reason. From the command line:
+``quadmpc run --waypoints examples/waypoints.csv --vehicle crazyflie --controller proposed robust``.
 """
 from pathlib import Path
 
@@ -27,12 +29,17 @@ def main():
     windows = ((0.0, t_final / 2), (t_final / 2, t_final))
     print(f"{WAYPOINTS.name}: {path.length:.2f} m in {path.duration:.2f} s on {vehicle.name}; "
           f"flying {t_final:g} s")
-    print(f"MSE per axis [x, y, z] of the position error, m^2; lower is better")
+    print("MSE per axis [x, y, z] of the position error in m^2; lower is better")
     labels = [f"{a:g}-{b:g} s" for a, b in windows]
     print(f"{'controller':<16}" + "".join(f"{w:>34}" for w in labels) + "   status")
     rows = {}
     for name in quadmpc.CONTROLLER_NAMES:
-        res = quadmpc.simulate(vehicle, name, path, config=quadmpc.SimConfig(t_final=t_final))
+        try:
+            controller = quadmpc.make_controller(name, vehicle)
+        except ValueError as e:          # settings this vehicle cannot fly, named in one line
+            print(f"{name:<16}refused: {e}")
+            continue
+        res = quadmpc.simulate(vehicle, controller, path, config=quadmpc.SimConfig(t_final=t_final))
         m = tracking_metrics(res.log.t, res.log.position(), res.log.reference_position(), windows)
         cells = ["-" if v is None else "[" + ", ".join(f"{x:.3g}" for x in v) + "]" for v in m.mse.values()]
         print(f"{name:<16}" + "".join(f"{c:>34}" for c in cells) + f"   {res.status}")
