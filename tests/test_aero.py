@@ -1,7 +1,7 @@
 """The plant's aerodynamics, term by term against RotorPy 3.0.0's ``Multirotor``.
 
 RotorPy's tests are skipped only when RotorPy is not installed; only its torch-free modules
-are imported (README "RotorPy 3.0.0 and torch": ``rotorpy.vehicles.multirotor`` and the
+are imported (docs/guide/rotorpy.md, "RotorPy 3.0.0 and torch": ``rotorpy.vehicles.multirotor`` and the
 ``*_params`` modules).
 
 Round-off bounds (tests/roundoff.py's model, U = 2^-53). Two float64 evaluations of the same

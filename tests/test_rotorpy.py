@@ -1,7 +1,7 @@
 """The RotorPy extra: vehicle conversion, plant cross-check, closed loop in RotorPy.
 
 Skipped only when RotorPy is not installed (``pip install 'quadmpc[rotorpy]'``). Only
-RotorPy modules that do not import torch are used (README "RotorPy"): never
+RotorPy modules that do not import torch are used (docs/guide/rotorpy.md): never
 ``rotorpy.wind.dryden_winds``, and no world files (the Environment's default empty world).
 """
 import copy
@@ -78,7 +78,7 @@ def _rotorpy_state(x, v, q_xyzw, w, rotor_speeds):
 # --- installation ------------------------------------------------------------------------
 
 def test_the_rotorpy_modules_used_need_no_torch():
-    """RotorPy 3.0.0 imports torch only in rotorpy.wind.dryden_winds (README "RotorPy")."""
+    """RotorPy 3.0.0 imports torch only in rotorpy.wind.dryden_winds (docs/guide/rotorpy.md)."""
     code = ("import sys; sys.modules['torch'] = None\n"  # any 'import torch' now raises
             "import rotorpy.environments, rotorpy.vehicles.multirotor, rotorpy.wind.default_winds\n"
             "import rotorpy.controllers.quadrotor_control, rotorpy.trajectories.circular_traj\n"

@@ -2,7 +2,7 @@
 Eq. 46 in RotorPy's world), and RotorPyController taking its step from RotorPy's times.
 
 Skipped only when RotorPy is not installed (``pip install 'quadmpc[rotorpy]'``). Only the
-torch-free RotorPy modules of the README's RotorPy section are imported.
+torch-free RotorPy modules of docs/guide/rotorpy.md are imported.
 """
 import importlib.util
 import math

@@ -36,7 +36,7 @@ class ControllerSpec:
         ``vehicle``; ``mpc_overrides`` are :class:`~quadmpc.control.mpc.MPCSettings` fields a
         scenario sets (a controller without an MPC reads only ``inverted``).
     summary : str
-        One line for ``--help`` and the README.
+        One line for ``--help`` and the guide (from :mod:`quadmpc.control.names`).
     origin : str
         "paper" (Sec. 3), "baseline" (Sec. 4.2) or "ours" (beyond the paper).
     has_mpc : bool

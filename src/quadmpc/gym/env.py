@@ -472,7 +472,7 @@ class QuadrotorEnv(gymnasium.Env):
 
     @property
     def info_keys(self):
-        """The keys of ``info`` (docs: README "Gymnasium")."""
+        """The keys of ``info`` (docs/guide/gymnasium.md)."""
         return tuple(k for k, _, _ in self._info_keys) + ("p", "rpm", "termination_reason")
 
 

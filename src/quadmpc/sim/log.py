@@ -30,7 +30,7 @@ LOG_COLUMNS = (
     "solver_ok", "solve_ms", "saturated", "mpc_failures",
     "wind_x", "wind_y", "wind_z", "f_aero_x", "f_aero_y", "f_aero_z",
 )
-"""The columns of a flight log, in order (README "Flight-log columns")."""
+"""The columns of a flight log, in order (docs/guide/getting-started.md, "Flight logs")."""
 
 COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 """Column name -> index."""
