@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from quadmpc.cli import UsageError, _controllers, _table, build_parser
+from quadmpc.cli import UsageError, _controllers, _scenario_after_controller, _table, build_parser
 from quadmpc.control.registry import CONTROLLER_NAMES, REGISTRY
 
 HEAVY = ("numpy", "numba", "scipy", "matplotlib", "dask", "distributed", "osqp", "daqp", "pandas")
@@ -71,6 +71,24 @@ def test_controller_takes_one_name_or_several_the_same_way_in_run_and_campaign()
         n for n in CONTROLLER_NAMES if n not in ("pid-ff", "proposed")]
     with pytest.raises(UsageError, match="unknown controller 'bogus'"):
         _controllers(["proposed", "bogus"])
+
+
+@pytest.mark.parametrize("argv, scenario, names", [
+    (["run", "--controller", "robust", "pid-ff", "aggressive"], "aggressive", ["robust", "pid-ff"]),
+    (["run", "lemniscate", "--controller", "robust", "pid-ff"], "lemniscate", ["robust", "pid-ff"]),
+    (["campaign", "--controller", "robust", "acrobatic", "--runs", "2"], "acrobatic", ["robust"]),
+    (["run", "--controller", "bogus"], "bogus", None),      # then named as an unknown scenario
+])
+def test_a_scenario_written_after_the_controller_names_is_the_scenario(argv, scenario, names):
+    args = build_parser().parse_args(argv)
+    _scenario_after_controller(args)
+    assert (args.scenario, args.controller) == (scenario, names)
+
+
+def test_campaign_without_a_scenario_is_a_usage_error():
+    args = build_parser().parse_args(["campaign", "--controller", "robust", "--runs", "2"])
+    with pytest.raises(UsageError, match="required: scenario"):
+        _scenario_after_controller(args)
 
 
 def test_the_table_puts_the_paper_row_under_ours_in_the_windows_the_paper_reports():

@@ -157,6 +157,18 @@ def _controllers(args, scenario=None):
     return list(dict.fromkeys(names))
 
 
+def _scenario_after_controller(args):
+    """``run --controller robust aggressive``: ``--controller`` takes every word after it, so a
+    scenario written after the names lands among them; give it back to ``args.scenario``."""
+    from .control.names import CONTROLLER_NAMES
+    names = args.controller or []
+    if args.scenario is None and not getattr(args, "waypoints", None) and names \
+            and names[-1] not in (*CONTROLLER_NAMES, "all"):
+        args.scenario, args.controller = names[-1], names[:-1] or None
+    if args.scenario is None and not getattr(args, "waypoints", None) and args.command == "campaign":
+        raise UsageError("the following arguments are required: scenario")
+
+
 def _controller_help(what):
     """The ``--controller`` help line of ``run`` and ``campaign``."""
     return (f"one or several controllers to {what} (listed below), or 'all' for every one "
@@ -282,6 +294,7 @@ def cmd_run(args):
     from .metrics import format_window, parse_windows
     from .scenarios import get_scenario
     from .vehicle import PAPER, get_vehicle
+    _scenario_after_controller(args)
     if (args.scenario is None) == (args.waypoints is None):
         raise UsageError("give either a SCENARIO or --waypoints FILE.csv (see 'quadmpc scenarios')")
     if args.start and not args.waypoints:
@@ -450,7 +463,7 @@ def add_campaign_parser(subparsers):
                     "Dask cluster or a running one; results in DIR/campaign.sqlite as each flight "
                     "finishes, so the same command resumes after a crash. Needs quadmpc[campaign].",
         epilog=_controller_epilog(), formatter_class=_HelpFormatter)
-    p.add_argument("scenario", help="a scenario of 'quadmpc scenarios'")
+    p.add_argument("scenario", nargs="?", help="a scenario of 'quadmpc scenarios'")
     p.add_argument("--runs", type=int, required=True, help="flights per controller (seeds 0..N-1)")
     p.add_argument("--controller", nargs="+", action="extend", metavar="NAME", help=_controller_help("fly"))
     g = p.add_mutually_exclusive_group()
@@ -473,6 +486,7 @@ def cmd_campaign(args):
     from .campaign import ProgressBar, format_summary, run_campaign
     from .scenarios import get_scenario
     from .vehicle import get_vehicle
+    _scenario_after_controller(args)
     sc = get_scenario(args.scenario)  # ValueError -> one line, exit 2
     vehicle = get_vehicle(args.vehicle) if args.vehicle else None
     _use_agg()
