@@ -36,7 +36,7 @@ def _needs(script):
 def test_the_examples_the_package_promises_are_there():
     names = {p.stem for p in SCRIPTS}
     assert {"own_vehicle", "own_path", "quadmpc_in_rotorpy", "rotorpy_controller_on_paper_references",
-            "campaign", "animation"} <= names
+            "campaign", "animation", "compare_controllers", "gym_expert_dataset"} <= names
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
