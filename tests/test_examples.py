@@ -51,3 +51,15 @@ def test_example_runs(script, tmp_path):
     print(f"{script.name}: {time.perf_counter() - t0:.1f} s\n{done.stdout}")
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.strip(), "an example says what it did"
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.name)
+def test_every_example_takes_quick_and_out_from_the_shared_parser(script):
+    """One --quick flag and one environment variable for all: each example parses its options
+    through examples/_common.py's example_args and reads no environment of its own."""
+    source = script.read_text()
+    calls = [n for n in ast.walk(ast.parse(source)) if isinstance(n, ast.Call)
+             and getattr(n.func, "id", getattr(n.func, "attr", None)) == "example_args"]
+    assert calls, f"{script.name} does not parse its options with example_args"
+    assert "os.environ" not in source and "argparse" not in source, script.name
+    assert "--quick" in ast.get_docstring(ast.parse(source)), f"{script.name}'s usage line names --quick"
