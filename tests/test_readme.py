@@ -126,6 +126,10 @@ def test_readme_command_runs(command, argv, why, scratch):
         assert "lower is better" in table[0] and table[1].startswith("controller") and len(table) > 2, done.stdout
     else:
         assert done.stdout.strip(), f"{command} says what it did"
+    if argv[len(CLI)] == "reproduce":
+        out = Path(argv[argv.index("--out") + 1])
+        report = (scratch / out / "report.md").read_text()
+        assert "Quick run" in report and "## Table 3" in report and "## Table 7" in report
 
 
 def test_readme_python_snippet_runs_as_pasted(scratch):
