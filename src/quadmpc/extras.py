@@ -5,7 +5,8 @@ extras (``pip install 'quadmpc[NAME]'``, pyproject ``[project.optional-dependenc
 
 * ``campaign``: Dask (``dask[distributed]``) for ``quadmpc campaign`` and
   :func:`quadmpc.campaign.run_campaign`;
-* ``rotorpy``: RotorPy 3.0.0, to fly quadmpc in RotorPy and RotorPy on quadmpc's references.
+* ``rotorpy``: RotorPy 3.0.0, to fly quadmpc in RotorPy and RotorPy on quadmpc's references;
+* ``crazyflie``: cflib, to stream a reference to a Crazyflie (:mod:`quadmpc.integrations.crazyflie`).
 
 This module imports nothing heavy: the CLI catches :class:`MissingExtraError` on every command.
 """
