@@ -1,0 +1,9 @@
+/* Host stand-in for the firmware's controller/controller.h (see README.md): the OOT hooks. */
+#ifndef __CONTROLLER_H__
+#define __CONTROLLER_H__
+#include "stabilizer_types.h"
+void controllerOutOfTreeInit(void);
+bool controllerOutOfTreeTest(void);
+void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const sensorData_t *sensors,
+                         const state_t *state, const stabilizerStep_t stabilizerStep);
+#endif
