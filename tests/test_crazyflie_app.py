@@ -59,7 +59,8 @@ def _build(tmp, float32, wrench_from_rpm=1):
         obj.parent.mkdir(exist_ok=True)
         forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
         warn = ["-Wextra", "-Werror"] if src in app else []
-        cmd = [CC, *C_FLAGS, *warn, "-fPIC", "-DCF_QM_HOST_TEST", f"-DCF_QM_WRENCH_FROM_RPM={wrench_from_rpm}",
+        # -O0: a quick build; the app and the export round alike at any level (-ffp-contract=off)
+        cmd = [CC, *C_FLAGS, "-O0", *warn, "-fPIC", "-DCF_QM_HOST_TEST", f"-DCF_QM_WRENCH_FROM_RPM={wrench_from_rpm}",
                *inc, *forced, "-c", str(src), "-o", str(obj)]
         done = subprocess.run(cmd, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
