@@ -77,7 +77,7 @@ def _build(tmp, float32, wrench_from_rpm=1):
                             ("h_init", [], ctypes.c_int), ("h_step", [F, F, I, ctypes.c_uint, D], ctypes.c_int),
                             ("h_qm_n", [], ctypes.c_int), ("h_plan_period", [], ctypes.c_double),
                             ("h_dt", [], ctypes.c_double), ("h_real_size", [], ctypes.c_int),
-                            ("cf_qm_errors", [], ctypes.c_uint)]:
+                            ("cf_qm_errors", [], ctypes.c_uint), ("cf_qm_last_rpm", [D], None)]:
         fn = getattr(h, name)
         fn.argtypes, fn.restype = args, res
     return h
@@ -206,24 +206,32 @@ def test_yaw_reference_from_degrees_rates_and_the_setpoint_quaternion(app):
     assert out[1] == pytest.approx(math.radians(90.0), rel=1e-6)
 
 
+def _rotor_wrench(veh, rpm):
+    """The vehicle's rotors: T = sum k_f w^2, tau = sum r_i x (0, 0, k_f w_i^2) - s_i k_n w_i^2 e3."""
+    pos, spins = np.asarray(veh.rotor_positions), np.asarray(veh.rotor_spins)
+    f = veh.k_f * rpm ** 2
+    tau = sum(np.cross(r, [0.0, 0.0, fi]) for r, fi in zip(pos, f)) - (spins * veh.k_n * rpm ** 2).sum() * np.array([0, 0, 1.0])
+    return f.sum(), tau
+
+
+def _wrench_bound(veh, tol):
+    """The elimination's error relative to |wrench|: 10 cond(D) 4 eps of the working precision."""
+    eps = 2.0 ** -24 if tol > DBL_TOL else 2.0 ** -53
+    return 10 * np.linalg.cond(veh.mixer) * 4 * eps
+
+
 def test_wrench_from_rpm_is_the_vehicles_rotor_model(app):
-    """Against the vehicle's geometry: T = sum k_f w^2, tau = sum r_i x (0, 0, k_f w_i^2) - s_i k_n w_i^2 e3."""
     h, tol = app
     veh = get_vehicle("crazyflie")
     rng = np.random.default_rng(5)
-    pos, spins = np.asarray(veh.rotor_positions), np.asarray(veh.rotor_spins)
-    D_inv = np.linalg.inv(veh.mixer)
-    # the elimination's error: cond(D) * 4 * eps of the working precision, relative to |wrench|
-    eps = 2.0 ** -24 if tol > DBL_TOL else 2.0 ** -53
-    bound = 10 * np.linalg.cond(D_inv) * 4 * eps
+    bound = _wrench_bound(veh, tol)
     for _ in range(20):
         rpm = rng.uniform(veh.omega_min, veh.omega_max, 4)
-        f = veh.k_f * rpm ** 2
-        tau = sum(np.cross(r, [0.0, 0.0, fi]) for r, fi in zip(pos, f)) - (spins * veh.k_n * rpm ** 2).sum() * np.array([0, 0, 1.0])
+        T, tau = _rotor_wrench(veh, rpm)
         out, op = _d(4)
         assert h.h_wrench_from_rpm(np.ascontiguousarray(rpm).ctypes.data_as(D), op) == 0
-        assert out[0] == pytest.approx(f.sum(), rel=bound)
-        scale = np.linalg.norm(np.concatenate([tau, [f.sum()]]))
+        assert out[0] == pytest.approx(T, rel=bound)
+        scale = np.linalg.norm(np.concatenate([tau, [T]]))
         np.testing.assert_allclose(out[1:], tau, atol=bound * scale)
 
 
@@ -306,3 +314,21 @@ def test_kbuild_of_the_export_lists_every_c_source(tmp_path):
     ours, daqp, _ = c_sources(out)
     assert listed == {str(p.relative_to(out)) for p in ours + daqp}
     assert "-include qm_daqp_alloc.h" in (out / "daqp" / "src" / "Kbuild").read_text()
+
+
+def test_the_apps_wrench_is_that_of_the_commanded_motor_speeds_when_they_saturate(app):
+    """Tilted 60 deg and spinning: the allocation saturates and the motor lead acts, so the
+    output is the wrench of the export's motor commands, not the attitude law's request."""
+    h, tol = app
+    veh = get_vehicle("crazyflie")
+    assert h.h_init() == 1
+    q = Rotation.from_euler("x", 60.0, degrees=True).as_quat()
+    _, out = _fly(h, _state(q, gyro_dps=(300.0, -200.0, 100.0)), _hover_setpoint(),
+                  [MODE_ABS] * 3 + [MODE_ABS, MODE_DISABLE], [100])[0]
+    rpm, rp = _d(4)
+    h.cf_qm_last_rpm(rp)
+    assert np.any(np.isclose(rpm, veh.omega_max, rtol=1e-6)) or np.any(np.isclose(rpm, veh.omega_min, rtol=1e-6))
+    T, tau = _rotor_wrench(veh, rpm)
+    scale = np.linalg.norm(np.concatenate([tau, [T]]))
+    # the float output of a real_t wrench: + one float rounding of each component
+    np.testing.assert_allclose(out, [T, *tau], atol=(_wrench_bound(veh, tol) + 2.0 ** -24) * scale)

@@ -37,6 +37,7 @@ static struct {
     control_t out;             /* held between updates */
     int last_error;            /* the export's last error code (QM_OK if none) */
     uint32_t errors;           /* errors since init */
+    real_t rpm[4];             /* the export's last commanded motor speeds, RPM */
 } cf_qm;
 
 static void cf_qm_zero(control_t *c)
@@ -112,6 +113,7 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const s
     torque[0] = cmd.torque_B[0]; torque[1] = cmd.torque_B[1]; torque[2] = cmd.torque_B[2];
 #endif
     cf_qm.last_error = QM_OK;
+    for (int i = 0; i < 4; i++) cf_qm.rpm[i] = cmd.rpm[i];
     cf_qm.out.controlMode = controlModeForceTorque;
     cf_qm.out.thrustSi = (float)thrust;
     cf_qm.out.torqueX = (float)torque[0];
@@ -121,7 +123,8 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint, const s
 }
 
 #ifdef CF_QM_HOST_TEST
-/* For the host test: the export's last error and the error count. */
+/* For the host test: the export's last error, the error count and the last motor speeds. */
 int cf_qm_last_error(void) { return cf_qm.last_error; }
 uint32_t cf_qm_errors(void) { return cf_qm.errors; }
+void cf_qm_last_rpm(double rpm[4]) { for (int i = 0; i < 4; i++) rpm[i] = cf_qm.rpm[i]; }
 #endif
