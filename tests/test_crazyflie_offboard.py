@@ -275,3 +275,18 @@ def test_bad_streamer_settings_are_refused_by_name(lemniscate):
         cfi.FullStateStreamer(commander, lemniscate, on_end="land")
     with pytest.raises(ValueError, match="t_final"):
         cfi.FullStateStreamer(commander, lemniscate, t_final=float("nan"))
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["fly-crazyflie", "--uri", "radio://0/80/2M/E7E7E7E7E7", "nope"], "unknown scenario 'nope'"),
+    (["fly-crazyflie", "--uri", "bluetooth://x", "lemniscate"], "--uri 'bluetooth://x'"),
+    (["fly-crazyflie", "--uri", "radio://0/80/2M/E7E7E7E7E7", "attitude"], "tracks an attitude"),
+    (["fly-crazyflie", "--uri", "radio://0/80/2M/E7E7E7E7E7", "lemniscate", "--on-end", "land"], "--on-end 'land'"),
+    (["fly-crazyflie", "--uri", "radio://0/80/2M/E7E7E7E7E7", "lemniscate", "--t-final", "nan"], "--t-final nan"),
+    (["fly-crazyflie", "lemniscate"], "--uri"),
+])
+def test_fly_crazyflie_refuses_bad_input_in_one_line_with_status_2(argv, needle, capsys):
+    from quadmpc.cli import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1

@@ -480,6 +480,39 @@ def cmd_sil(args):
     return 0
 
 
+_CF_URI_SCHEMES = ("radio://", "usb://", "udp://", "tcp://", "serial://")
+
+
+def cmd_fly_crazyflie(args):
+    import math
+
+    from .integrations.crazyflie import ON_END, fly
+    from .scenarios import get_scenario
+    if not args.uri.startswith(_CF_URI_SCHEMES):
+        raise UsageError(f"--uri {args.uri!r}: expected a cflib URI ({', '.join(_CF_URI_SCHEMES)}...)")
+    try:
+        sc = get_scenario(args.scenario)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if sc.attitude_only:
+        raise UsageError(f"scenario '{sc.name}' tracks an attitude; full-state setpoints fly positions")
+    if args.t_final is not None and not (math.isfinite(args.t_final) and args.t_final >= 0.0):
+        raise UsageError(f"--t-final {args.t_final}: expected a time >= 0 s")
+    if args.on_end not in ON_END:
+        raise UsageError(f"--on-end {args.on_end!r}: expected one of {', '.join(ON_END)}")
+    reference = sc.make_reference()
+    _progress(args.quiet, f"streaming {sc.name} to {args.uri} at 100 Hz (Ctrl-C stops the motors)")
+    try:
+        res = fly(args.uri, reference, t_final=args.t_final if args.t_final is not None else sc.t_final,
+                  on_end=args.on_end)
+    except ConnectionError as e:
+        print(f"quadmpc: error: {e}", file=sys.stderr)
+        return 1
+    print(f"sent {res.sent} setpoints up to t = {res.t_last:.2f} s ({res.skipped} periods skipped); "
+          f"ended by {res.reason}")
+    return 0
+
+
 def build_parser():
     from . import __version__
     p = _Parser(prog="quadmpc", description="Xu et al. (Drones 2023) quadrotor LMPC: run and reproduce.")
@@ -540,6 +573,13 @@ def build_parser():
     si.add_argument("--json", action="store_true", help="one JSON object on stdout")
     si.add_argument("--quiet", action="store_true")
     si.set_defaults(func=cmd_sil)
+    fc = sub.add_parser("fly-crazyflie", help="stream a scenario's reference to a Crazyflie as full-state setpoints")
+    fc.add_argument("scenario", help="a position scenario of 'quadmpc scenarios'")
+    fc.add_argument("--uri", required=True, help="the Crazyflie's cflib URI, e.g. radio://0/80/2M/E7E7E7E7E7")
+    fc.add_argument("--t-final", type=float, help="last reference time to send, s (default: the scenario's)")
+    fc.add_argument("--on-end", default="notify", help="at the end: notify (hand over) or stop (motors off)")
+    fc.add_argument("--quiet", action="store_true")
+    fc.set_defaults(func=cmd_fly_crazyflie)
     add_campaign_parser(sub)
     return p
 

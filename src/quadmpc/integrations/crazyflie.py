@@ -26,6 +26,7 @@ imports it. The streamer itself takes any object with cflib's ``Commander`` meth
 """
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -242,7 +243,7 @@ def fly(uri, reference, t_final=None, rate_hz=RATE_HZ, on_end="notify"):
 
     The vehicle must already be flying where the reference starts (e.g. after a high-level
     ``takeoff``), with an estimator that knows its position; see docs/guide/crazyflie.md.
-    Returns the StreamResult.
+    Returns the StreamResult; raises ConnectionError (one line) if the link does not open.
     """
     try:
         import cflib.crtp
@@ -251,6 +252,19 @@ def fly(uri, reference, t_final=None, rate_hz=RATE_HZ, on_end="notify"):
     except ImportError:
         from ..extras import MissingExtraError
         raise MissingExtraError("Crazyflie flights", "cflib", "crazyflie") from None
+    streamer_args = (reference, t_final, rate_hz, on_end)
+    FullStateStreamer(None, *streamer_args)          # refuse bad settings before connecting
+    # cflib logs link errors with tracebacks; without a handler of the user's, Python's last-resort
+    # handler would print them beside our one-line error (records still reach the user's handlers)
+    logging.getLogger("cflib").addHandler(logging.NullHandler())
     cflib.crtp.init_drivers()
-    with SyncCrazyflie(uri, cf=Crazyflie(rw_cache="./cache")) as scf:
-        return FullStateStreamer(scf.cf.commander, reference, t_final, rate_hz, on_end).run()
+    scf = SyncCrazyflie(uri, cf=Crazyflie())
+    try:
+        scf.open_link()
+    except Exception as e:  # cflib raises bare Exceptions for a missing radio or no answer
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]   # cflib appends a traceback
+        raise ConnectionError(f"could not connect to the Crazyflie at {uri}: {first}") from None
+    try:
+        return FullStateStreamer(scf.cf.commander, *streamer_args).run()
+    finally:
+        scf.close_link()
