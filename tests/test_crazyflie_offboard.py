@@ -228,12 +228,28 @@ def test_stop_ends_the_stream_with_a_notify_and_on_end_stop_cuts_the_motors_firs
     for on_end, tail in (("notify", [(1, META_NOTIFY_STOP)]), ("stop", [(0, TYPE_STOP), (1, META_NOTIFY_STOP)])):
         clk = SimClock()
         commander, link = captured_commander(clk.clock)
-        streamer = cfi.FullStateStreamer(commander, lemniscate, t_final=5.0, on_end=on_end, clock=clk.clock,
+        streamer = cfi.FullStateStreamer(commander, lemniscate, t_final=1.0, on_end=on_end, clock=clk.clock,
                                          sleep=lambda dt: (clk.sleep(dt), streamer.stop() if clk.calls == 20 else None))
         res = streamer.run()
         assert res.reason == "stopped" and res.sent == 21   # the 21st was due before the stop was seen
         assert [(p[2], p[3][0]) for p in link.packets[-len(tail):]] == tail
         assert all(p[3][0] == TYPE_FULL_STATE for p in link.packets[:-len(tail)])
+
+
+def test_an_exception_mid_stream_sends_stop_then_notify_and_is_raised(lemniscate):
+    """Ctrl-C during the 31st wait: the motors are stopped and the priority released."""
+    clk = SimClock()
+
+    def sleep(dt):
+        clk.sleep(dt)
+        if clk.calls == 30:
+            raise KeyboardInterrupt
+
+    commander, link = captured_commander(clk.clock)
+    with pytest.raises(KeyboardInterrupt):
+        cfi.FullStateStreamer(commander, lemniscate, t_final=1.0, clock=clk.clock, sleep=sleep).run()
+    assert [(p[2], p[3][0]) for p in link.packets[-2:]] == [(0, TYPE_STOP), (1, META_NOTIFY_STOP)]
+    assert len(link.packets) == 30 + 2 and all(p[3][0] == TYPE_FULL_STATE for p in link.packets[:-2])
 
 
 class FailingReference:
@@ -248,13 +264,16 @@ class FailingReference:
         return self.reference.sample(t)
 
 
-def test_an_exception_mid_stream_sends_stop_then_notify_and_is_raised(lemniscate):
-    clk = SimClock()
-    commander, link = captured_commander(clk.clock)
-    with pytest.raises(RuntimeError, match="reference failed"):
-        cfi.FullStateStreamer(commander, FailingReference(lemniscate, 0.3), clock=clk.clock, sleep=clk.sleep).run()
-    assert [(p[2], p[3][0]) for p in link.packets[-2:]] == [(0, TYPE_STOP), (1, META_NOTIFY_STOP)]
-    assert len(link.packets) == 30 + 2 and all(p[3][0] == TYPE_FULL_STATE for p in link.packets[:-2])
+def test_a_reference_that_fails_or_leaves_the_packets_range_sends_nothing(lemniscate):
+    """The stream is computed before the first packet: the vehicle stays with its commander."""
+    acro = get_scenario("acrobatic").make_reference()      # 57 m/s^2 in the loop: beyond int16 mm/s^2
+    for ref, err, match in [(FailingReference(lemniscate, 0.3), RuntimeError, "reference failed"),
+                            (acro, cfi.SetpointRangeError, r"a_W\[2\]")]:
+        clk = SimClock()
+        commander, link = captured_commander(clk.clock)
+        with pytest.raises(err, match=match):
+            cfi.FullStateStreamer(commander, ref, clock=clk.clock, sleep=clk.sleep).run()
+        assert link.packets == []
 
 
 def test_a_value_beyond_the_int16_field_is_refused_by_name_and_nothing_is_sent_for_it():

@@ -14,10 +14,11 @@ reads the rates as milliradians per second. The rates are therefore passed to cf
 although cflib's docstring says degrees/s. The quaternion is ``[x, y, z, w]``, body to world,
 compressed by cflib to 32 bits (``quatcompress``).
 
-Stop behaviour (docs/guide/crazyflie.md "Stopping"): at the end of the reference or on
-:meth:`FullStateStreamer.stop` the streamer sends ``send_notify_setpoint_stop`` (the
-setpoint's priority drops so the high-level commander may take over, e.g. to land); on an
-exception it first sends ``send_stop_setpoint`` (motors off) and re-raises. Without new
+Stop behaviour (docs/guide/crazyflie.md "Stopping"): the whole stream is computed and
+range-checked before the first packet, so a bad reference sends nothing. At the end of the
+reference or on :meth:`FullStateStreamer.stop` the streamer sends ``send_notify_setpoint_stop``
+(the setpoint's priority drops so the high-level commander may take over, e.g. to land); on an
+exception while streaming it first sends ``send_stop_setpoint`` (motors off) and re-raises. Without new
 setpoints the firmware's supervisor levels the vehicle after 500 ms and stops the motors after
 2 s (``COMMANDER_WDT_TIMEOUT_STABILIZE`` / ``_SHUTDOWN`` in ``supervisor.c``).
 
@@ -198,16 +199,33 @@ class FullStateStreamer:
             self.commander.send_stop_setpoint()
         self.commander.send_notify_setpoint_stop()
 
+    def setpoints(self):
+        """Every setpoint of the stream, k = 0 ... t_final * rate_hz, computed and range-checked.
+
+        :meth:`run` calls this before it sends anything, so a reference that fails or leaves the
+        packet's range is refused while the vehicle is still under its previous commander.
+        """
+        n_last = int(math.floor(self.t_final / self.period + 1e-9))
+        out, y_prev = [], None
+        for k in range(n_last + 1):
+            sp, y_prev = full_state_setpoint(self.reference, k * self.period, y_prev)
+            for name in ("p_W", "v_W", "a_W", "w_B"):
+                _check_range(name, getattr(sp, name))
+            out.append(sp)
+        return out
+
     def run(self):
         """Stream until the reference's end, :meth:`stop` or an exception; returns a StreamResult.
 
+        The setpoints are computed first (:meth:`setpoints`; an error there sends nothing).
         Setpoint ``k`` carries the reference at ``t = k / rate_hz`` and is sent once the clock
         has reached ``t0 + t``. A wake-up more than one period late skips to the current period.
         """
+        table = self.setpoints()
         self._stop.clear()
         sent = skipped = 0
-        t_last, y_prev = math.nan, None
-        n_last = int(math.floor(self.t_final / self.period + 1e-9))
+        t_last = math.nan
+        n_last = len(table) - 1
         t0 = self.clock()
         k = 0
         try:
@@ -225,10 +243,8 @@ class FullStateStreamer:
                     late = min(late, n_last - k)
                     skipped += late
                     k += late
-                t = k * self.period
-                sp, y_prev = full_state_setpoint(self.reference, t, y_prev)
-                send_full_state(self.commander, sp)
-                sent, t_last = sent + 1, t
+                send_full_state(self.commander, table[k])
+                sent, t_last = sent + 1, table[k].t
                 k += 1
         except BaseException:
             self.commander.send_stop_setpoint()
