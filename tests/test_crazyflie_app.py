@@ -58,7 +58,8 @@ def _build(tmp, float32, wrench_from_rpm=1):
         obj = out / "obj" / (src.stem + ".o")
         obj.parent.mkdir(exist_ok=True)
         forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
-        warn = ["-Wextra", "-Werror"] if src in app else []
+        # the firmware builds with -Wall -Wdouble-promotion -Werror (tools/kbuild/Makefile.kbuild)
+        warn = ["-Wextra", "-Wdouble-promotion", "-Wmissing-braces", "-Werror"] if src in app else []
         # -O0: a quick build; the app and the export round alike at any level (-ffp-contract=off)
         cmd = [CC, *C_FLAGS, "-O0", *warn, "-fPIC", "-DCF_QM_HOST_TEST", f"-DCF_QM_WRENCH_FROM_RPM={wrench_from_rpm}",
                *inc, *forced, "-c", str(src), "-o", str(obj)]

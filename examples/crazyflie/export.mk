@@ -6,12 +6,13 @@ EXPORT ?= src/export
 
 # DAQP's allocations go to the export's static arenas (forced include, as quadmpc's own builds
 # do); the firmware builds with -Werror, which DAQP's sources are not written for;
-# -ffp-contract=off rounds as quadmpc's host and Cortex-M4 builds of the export do.
+# -std=c99 and -ffp-contract=off build and round it as quadmpc's host and Cortex-M4 builds of the
+# export do (the firmware's gnu dialect declares newlib's finite(), which the export defines).
 .PHONY: export
 export:
 	$(QUADMPC) export-c --controller proposed --vehicle $(VEHICLE) --float32 --out $(EXPORT)
-	printf '%s\n' 'ccflags-y += -ffp-contract=off' \
+	printf '%s\n' 'ccflags-y += -std=c99 -ffp-contract=off' \
 	  'obj-y += quadmpc_proposed.o qm_tables.o qm_daqp_alloc.o' 'obj-y += daqp/' > $(EXPORT)/Kbuild
 	printf '%s\n' 'obj-y += src/' > $(EXPORT)/daqp/Kbuild
-	printf '%s\n' 'ccflags-y += -ffp-contract=off -Wno-error -include qm_daqp_alloc.h' \
+	printf '%s\n' 'ccflags-y += -std=c99 -ffp-contract=off -Wno-error -include qm_daqp_alloc.h' \
 	  "obj-y += $$(cd $(EXPORT)/daqp/src && ls *.c | sed 's/\.c$$/.o/' | tr '\n' ' ')" > $(EXPORT)/daqp/src/Kbuild

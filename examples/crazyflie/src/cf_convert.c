@@ -1,8 +1,25 @@
 /* cf_convert.c -- see cf_convert.h. */
-#include <tgmath.h>   /* sqrt, sin, cos, atan2, floor on real_t: float or double as the export's */
+#include <math.h>
 #include "cf_convert.h"
 #include "qm_tables.h"
 #include "physicalConstants.h"
+
+/* libm on real_t: float functions in a float32 export (no double arithmetic on the MCU) */
+#ifdef QM_FLOAT32
+#define CF_SQRT sqrtf
+#define CF_SIN sinf
+#define CF_COS cosf
+#define CF_ATAN2 atan2f
+#define CF_FLOOR floorf
+#define CF_FABS fabsf
+#else
+#define CF_SQRT sqrt
+#define CF_SIN sin
+#define CF_COS cos
+#define CF_ATAN2 atan2
+#define CF_FLOOR floor
+#define CF_FABS fabs
+#endif
 
 /* degrees to radians: pi / 180 */
 #define CF_DEG2RAD ((real_t)0.017453292519943295769)
@@ -10,7 +27,7 @@
 void cf_rot_from_quat(const quaternion_t *q, real_t R[9])
 {
     real_t x = q->x, y = q->y, z = q->z, w = q->w;
-    real_t n = sqrt(x * x + y * y + z * z + w * w);
+    real_t n = CF_SQRT(x * x + y * y + z * z + w * w);
     if (n > (real_t)0) { x /= n; y /= n; z /= n; w /= n; } else { x = y = z = 0; w = 1; }
     R[0] = 1 - 2 * (y * y + z * z); R[1] = 2 * (x * y - w * z);     R[2] = 2 * (x * z + w * y);
     R[3] = 2 * (x * y + w * z);     R[4] = 1 - 2 * (x * x + z * z); R[5] = 2 * (y * z - w * x);
@@ -22,7 +39,7 @@ void cf_rot_from_legacy_euler(const attitude_t *att, real_t R[9])
     /* kalman_core.c: state->attitude.pitch = -pitch * RAD_TO_DEG; R = Rz(yaw) Ry(pitch) Rx(roll) */
     real_t r = (real_t)att->roll * CF_DEG2RAD, p = -(real_t)att->pitch * CF_DEG2RAD;
     real_t yw = (real_t)att->yaw * CF_DEG2RAD;
-    real_t cr = cos(r), sr = sin(r), cp = cos(p), sp = sin(p), cy = cos(yw), sy = sin(yw);
+    real_t cr = CF_COS(r), sr = CF_SIN(r), cp = CF_COS(p), sp = CF_SIN(p), cy = CF_COS(yw), sy = CF_SIN(yw);
     R[0] = cy * cp; R[1] = cy * sp * sr - sy * cr; R[2] = cy * sp * cr + sy * sr;
     R[3] = sy * cp; R[4] = sy * sp * sr + cy * cr; R[5] = sy * sp * cr - cy * sr;
     R[6] = -sp;     R[7] = cp * sr;                R[8] = cp * cr;
@@ -30,7 +47,7 @@ void cf_rot_from_legacy_euler(const attitude_t *att, real_t R[9])
 
 real_t cf_yaw_of_rot(const real_t R[9])
 {
-    return atan2(-R[1], R[4]);
+    return CF_ATAN2(-R[1], R[4]);
 }
 
 void cf_measurement(const state_t *state, const sensorData_t *sensors, qm_measurement_t *m)
@@ -100,8 +117,8 @@ int cf_wrench_from_rpm(const real_t rpm[4], real_t *thrust, real_t torque_B[3])
     }
     for (int c = 0; c < 4; c++) {
         int piv = c;
-        for (int i = c + 1; i < 4; i++) if (fabs(A[i][c]) > fabs(A[piv][c])) piv = i;
-        if (!(fabs(A[piv][c]) > (real_t)0)) return 1;
+        for (int i = c + 1; i < 4; i++) if (CF_FABS(A[i][c]) > CF_FABS(A[piv][c])) piv = i;
+        if (!(CF_FABS(A[piv][c]) > (real_t)0)) return 1;
         if (piv != c) for (int j = 0; j < 5; j++) { real_t s = A[c][j]; A[c][j] = A[piv][j]; A[piv][j] = s; }
         for (int i = c + 1; i < 4; i++) {
             real_t f = A[i][c] / A[c][c];
@@ -122,7 +139,7 @@ int cf_wrench_from_rpm(const real_t rpm[4], real_t *thrust, real_t torque_B[3])
 uint32_t cf_ticks(real_t period_s, uint32_t rate_hz)
 {
     real_t n = period_s * (real_t)rate_hz;
-    real_t r = floor(n + (real_t)0.5);
-    if (!(r >= 1) || fabs(n - r) > (real_t)1e-6 * r) return 0;
+    real_t r = CF_FLOOR(n + (real_t)0.5);
+    if (!(r >= 1) || CF_FABS(n - r) > (real_t)1e-6 * r) return 0;
     return (uint32_t)r;
 }
