@@ -309,3 +309,10 @@ def test_fly_crazyflie_refuses_bad_input_in_one_line_with_status_2(argv, needle,
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_fly_refuses_bad_settings_before_it_connects(lemniscate, monkeypatch):
+    import cflib.crtp
+    monkeypatch.setattr(cflib.crtp, "init_drivers", lambda *a, **k: pytest.fail("fly tried to connect"))
+    with pytest.raises(ValueError, match="rate_hz"):
+        cfi.fly("radio://0/80/2M/E7E7E7E7E7", lemniscate, rate_hz=-1.0)
