@@ -44,7 +44,7 @@ D = ctypes.POINTER(ctypes.c_double)
 I = ctypes.POINTER(ctypes.c_int)
 
 
-def _build(tmp, float32, wrench_from_rpm=1):
+def _build(tmp, float32, wrench_from_rpm=1, defines=()):
     out = tmp / ("f32" if float32 else "f64")
     cmd = [sys.executable, "-m", "quadmpc.cli", "export-c", "--vehicle", "crazyflie", "--out", str(out)]
     done = subprocess.run(cmd + (["--float32"] if float32 else []), capture_output=True, text=True,
@@ -62,7 +62,7 @@ def _build(tmp, float32, wrench_from_rpm=1):
         warn = ["-Wextra", "-Wdouble-promotion", "-Wmissing-braces", "-Werror"] if src in app else []
         # -O0: a quick build; the app and the export round alike at any level (-ffp-contract=off)
         cmd = [CC, *C_FLAGS, "-O0", *warn, "-fPIC", "-DCF_QM_HOST_TEST", f"-DCF_QM_WRENCH_FROM_RPM={wrench_from_rpm}",
-               *inc, *forced, "-c", str(src), "-o", str(obj)]
+               *defines, *inc, *forced, "-c", str(src), "-o", str(obj)]
         done = subprocess.run(cmd, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         objs.append(str(obj))
@@ -187,7 +187,7 @@ def test_yaw_reference_from_degrees_rates_and_the_setpoint_quaternion(app):
     q = Rotation.from_euler("ZYX", [50.0, 20.0, -15.0], degrees=True).as_quat()
     v[11:15] = q
     vv, vp = _f(v)
-    hold, hp = np.array([0.25]), None
+    hold = np.array([0.25])
     for modes, want in [((MODE_ABS, MODE_DISABLE), (math.radians(30.0), math.radians(90.0))),
                         ((MODE_VELOCITY, MODE_DISABLE), (0.25 + math.radians(90.0) * 0.005, math.radians(90.0))),
                         ((MODE_DISABLE, MODE_DISABLE), (0.25, 0.0))]:
@@ -333,3 +333,37 @@ def test_the_apps_wrench_is_that_of_the_commanded_motor_speeds_when_they_saturat
     scale = np.linalg.norm(np.concatenate([tau, [T]]))
     # the float output of a real_t wrench: + one float rounding of each component
     np.testing.assert_allclose(out, [T, *tau], atol=(_wrench_bound(veh, tol) + 2.0 ** -24) * scale)
+
+
+def _firmware_state(x):
+    """quadmpc's plant state as the Kalman estimator would report it (quaternion x, y, z, w)."""
+    from quadmpc.plant import P, Q, V, W
+    qw, qx, qy, qz = x[Q]
+    return _state([qx, qy, qz, qw], p=x[P], v=x[V], gyro_dps=np.degrees(x[W]))
+
+
+def test_the_app_flies_quadmpcs_plant_to_a_step_setpoint(app):
+    """Closed loop on quadmpc's own plant (RK4 at the update period, the crazyflie vehicle): the
+    app's wrench is turned into motor speeds as the firmware's power distribution would, by the
+    vehicle's exact inverse mixer, clipped. A 0.5 m step in x settles; a wrong sign anywhere in
+    the conversions diverges. Measured 2026-12-20: 3.6 cm overshoot, 2 cm off at 3 s, z within
+    1.2 mm (docs/design/crazyflie.md); the bounds leave room for other compilers' rounding."""
+    from quadmpc.plant import P, make_state, rk4_step
+    h, _ = app
+    veh = get_vehicle("crazyflie")
+    D_inv = np.linalg.inv(veh.mixer)
+    assert h.h_init() == 1
+    x = make_state(p=(0.0, 0.0, 1.0), vehicle=veh)
+    sp = _hover_setpoint(p=(0.5, 0.0, 1.0))
+    period = round(h.h_dt() * 1000)
+    xs = []
+    for tick in range(0, 3000, period):          # the app's output is held between its updates
+        _, out = _fly(h, _firmware_state(x), sp, [MODE_ABS] * 3 + [MODE_ABS, MODE_DISABLE], [tick])[0]
+        w2 = np.clip(D_inv @ np.array([out[1], out[2], out[3], out[0]]), veh.omega_min ** 2, veh.omega_max ** 2)
+        x = rk4_step(tick / 1000, x, np.sqrt(w2), period / 1000, veh)
+        xs.append(x[P].copy())
+    xs = np.array(xs)
+    assert h.cf_qm_errors() == 0
+    assert np.max(xs[:, 0]) < 0.5 + 0.1                       # overshoot below 10 cm
+    assert np.linalg.norm(xs[-1] - [0.5, 0.0, 1.0]) < 0.05     # within 5 cm at 3 s
+    assert np.max(np.abs(xs[:, 2] - 1.0)) < 0.01 and np.max(np.abs(xs[:, 1])) < 1e-3
