@@ -675,12 +675,14 @@ def build_parser():
     si.add_argument("--json", action="store_true", help="one JSON object on stdout")
     si.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     si.set_defaults(func=cmd_sil)
-    fc = sub.add_parser("fly-crazyflie", help="stream a scenario's reference to a Crazyflie as full-state setpoints")
+    fc = sub.add_parser("fly-crazyflie", help="stream a scenario's reference to a Crazyflie as full-state setpoints",
+                        formatter_class=_HelpFormatter)
     fc.add_argument("scenario", help="a position scenario of 'quadmpc scenarios'")
     fc.add_argument("--uri", required=True, help="the Crazyflie's cflib URI, e.g. radio://0/80/2M/E7E7E7E7E7")
     fc.add_argument("--t-final", type=float, help="last reference time to send, s (default: the scenario's)")
-    fc.add_argument("--on-end", default="notify", help="at the end: notify (hand over) or stop (motors off)")
-    fc.add_argument("--quiet", action="store_true")
+    fc.add_argument("--on-end", default="notify",
+                    help="at the end: notify (hand over to another commander) or stop (motors off)")
+    fc.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     fc.set_defaults(func=cmd_fly_crazyflie)
     add_campaign_parser(sub)
     return p
