@@ -9,7 +9,6 @@ source writes); :class:`CLibrary` loads it with ctypes; :class:`CController` imp
 from __future__ import annotations
 
 import ctypes
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -18,13 +17,11 @@ import numpy as np
 
 from ..interfaces import Command, ControllerError
 from .generator import c_sources, export_c
+from .toolchain import C_FLAGS, find_cc
 
 __all__ = ["find_cc", "build_shared", "CLibrary", "CController", "C_FLAGS", "undefined_symbols", "build_m4", "m4_size",
            "run_qemu", "build_host_replay", "M4_FLAGS"]
 
-C_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-Wall", "-Wno-unused-function")
-"""Flags of every host build (``-fno-math-errno``: sqrt and friends set no errno, as on a
-microcontroller; it changes no result)."""
 
 _ERRORS = {1: "attitude law produced a non-finite torque or thrust",
            2: "active-set allocation did not terminate; please report this",
@@ -32,13 +29,6 @@ _ERRORS = {1: "attitude law produced a non-finite torque or thrust",
            5: "C controller: a QP workspace could not be laid out"}
 
 
-def find_cc():
-    """The host C compiler (``$CC``, else ``cc``, ``gcc``, ``clang``) or None."""
-    for name in filter(None, (os.environ.get("CC"), "cc", "gcc", "clang")):
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
 
 
 def build_shared(src_dir, lib_path=None, cc=None, extra_flags=()):

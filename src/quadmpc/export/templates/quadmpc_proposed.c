@@ -10,7 +10,6 @@
 #include <string.h>
 #include "quadmpc_proposed.h"
 #include "qm_tables.h"
-#include "qm_daqp_arena.h"
 #include "types.h"
 #include "constants.h"
 #include "api.h"
@@ -39,25 +38,29 @@ static struct {
     int ready;
 } S;
 
-/* DAQP: one persistent workspace per axis (quadmpc's DAQPSolver holds one daqp.Model each). */
-static DAQPWorkspace qp_work[3];
-static DAQPSettings qp_settings[3];
-static DAQPProblem qp_prob[3];
-static c_float qp_f[3][N];
-static c_float qp_bu[3][NROWS];
-static c_float qp_bl[3][NROWS];
-static int qp_sense[3][NROWS];
-static c_float qp_x[N];
+/* DAQP: one workspace for the three axis QPs, solved one after the other. Its constant part
+ * (M, R^-1, the scaling: DAQP's setup of the axis QP, run on the host at export) is in flash;
+ * per axis only the constraint states are kept, from which the next solve of that axis starts
+ * (the warm start of quadmpc's DAQPSolver, one daqp.Model per axis). Row order of the axis
+ * QP in DAQP: the N simple bounds on U (Eq. 19) first, then the N acceleration rows (Eq. 17). */
+static DAQPWorkspace qp_work;
+static DAQPSettings qp_settings;
+static DAQPProblem qp_prob;
+static c_float qp_f[N], qp_bu[NROWS], qp_bl[NROWS];
+static c_float wk_lam[N + 1], wk_lam_star[N + 1], wk_D[N + 1], wk_xldl[N + 1], wk_zldl[N + 1];
+static c_float wk_L[(N + 1) * (N + 2) / 2];
+static c_float wk_u[N], wk_xold[N], wk_v[N], wk_Mu[N], wk_dupper[NROWS], wk_dlower[NROWS];
+static int wk_WS[N + 1], wk_prox_mask[N], wk_sense[NROWS];
+static unsigned short qp_axis_sense[3][NROWS];   /* DAQP's constraint states per axis */
 static c_float qp_lam[NROWS];
-static QM_ARENA_WORD qp_arena[3][QM_DAQP_ARENA_WORDS];
+static c_float qp_x_out[N];
 
 /* Scratch of qm_plan. */
 static real_t w_snaps[N][3];
 static real_t w_lim[N][3];       /* snap half-widths per stage and axis */
 static real_t w_c[N][3];         /* predicted |c| per stage and axis */
+static real_t w_afree[N][3];     /* free response a(k+1..k+N) = Ma x(k) per axis */
 static c_float w_q[N], w_l[NROWS], w_u[NROWS], w_lr[NROWS], w_ur[NROWS];
-
-static void qp_daqp_arena_open(int i);
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -70,56 +73,113 @@ static real_t rclip(real_t x, real_t lo, real_t hi)               /* np.clip of 
 static int finite(real_t x) { return x == x && x - x == 0; }
 
 /* ------------------------------------------------------------------------------------ */
-/* The QP backend: backends.DAQPSolver.                                                  */
+/* The QP backend: backends.DAQPSolver on DAQP's LDP, without its setup on the target.    */
 /* ------------------------------------------------------------------------------------ */
-static int qp_setup(int i)      /* DAQPSolver._new_model */
+/* The workspace DAQP's allocate_daqp_workspace, allocate_daqp_ldp and setup_daqp_ldp leave
+ * (api.c), on static arrays and the const tables of its setup. */
+static void qp_workspace_init(void)
 {
-    int k, flag;
-    unsigned long before = qm_daqp_alloc_failures();
-    memset(&qp_work[i], 0, sizeof(qp_work[i]));
-    daqp_default_settings(&qp_settings[i]);
-    qp_work[i].settings = &qp_settings[i];
-    for (k = 0; k < N; k++) qp_f[i][k] = 0;
-    for (k = 0; k < NROWS; k++) {
-        qp_bu[i][k] = (c_float)DAQP_INF;
-        qp_bl[i][k] = -(c_float)DAQP_INF;
-        qp_sense[i][k] = 0;
-    }
-    memset(&qp_prob[i], 0, sizeof(qp_prob[i]));
-    qp_prob[i].n = N;
-    qp_prob[i].m = NROWS;
-    qp_prob[i].ms = 0;
-    /* DAQP only reads the problem's H and A (it forms its own factors from them) */
-    qp_prob[i].H = (c_float *)QM_HESSIAN;
-    qp_prob[i].A = (c_float *)QM_CONSTRAINT_MATRIX;
-    qp_prob[i].f = qp_f[i];
-    qp_prob[i].bupper = qp_bu[i];
-    qp_prob[i].blower = qp_bl[i];
-    qp_prob[i].sense = qp_sense[i];
-    qp_daqp_arena_open(i);
-    flag = setup_daqp_main(&qp_prob[i], &qp_work[i], NULL, 0);
-    qm_daqp_arena(NULL, 0);
-    qp_settings[i].iter_limit = QM_QP_MAX_ITER;
-    if (flag < 0 || qm_daqp_alloc_failures() != before) return QM_ERR_SETUP;
-    return QM_OK;
+    DAQPWorkspace *w = &qp_work;
+    int k;
+    memset(w, 0, sizeof(*w));
+    daqp_default_settings(&qp_settings);
+    qp_settings.iter_limit = QM_QP_MAX_ITER;
+    w->settings = &qp_settings;
+    memset(&qp_prob, 0, sizeof(qp_prob));
+    qp_prob.n = N;
+    qp_prob.m = NROWS;
+    qp_prob.ms = N;
+    qp_prob.H = NULL;                              /* factorised at export: R^-1 is in QM_DAQP_RINV */
+    qp_prob.A = (c_float *)QM_PA;                  /* read by DAQP's refinement of x */
+    qp_prob.f = qp_f;
+    qp_prob.bupper = qp_bu;
+    qp_prob.blower = qp_bl;
+    qp_prob.sense = NULL;
+    w->qp = &qp_prob;
+    w->n = N;
+    w->m = NROWS;
+    w->ms = N;
+    w->lam = wk_lam;
+    w->lam_star = wk_lam_star;
+    w->WS = wk_WS;
+    w->D = wk_D;
+    w->xldl = wk_xldl;
+    w->zldl = wk_zldl;
+    w->L = wk_L;
+    for (k = 0; k < N; k++) wk_u[k] = 0;
+    w->u = wk_u;
+    w->x = wk_u;
+    w->xold = wk_xold;
+    for (k = 0; k < N; k++) wk_prox_mask[k] = 0;
+    w->prox_mask = wk_prox_mask;
+    w->n_prox = 0;
+    w->outer_iter = 1;
+    w->scaling = (c_float *)QM_DAQP_SCALING;       /* DAQP reads M, R^-1 and the scaling only */
+    w->M = (c_float *)QM_DAQP_M;
+    w->Rinv = (c_float *)QM_DAQP_RINV;
+    w->RinvD = NULL;
+    w->Mu = wk_Mu;
+    w->dupper = wk_dupper;
+    w->dlower = wk_dlower;
+    w->sense = wk_sense;
+    w->v = wk_v;
+    w->state = QM_DAQP_STATE;
+    reset_daqp_workspace(w);
 }
 
-static void qp_daqp_arena_open(int i) { qm_daqp_arena(qp_arena[i], sizeof(qp_arena[i])); }
+static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint states after setup */
+{
+    int k;
+    for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
+}
 
+/* q (Eq. 21) into DAQP's v = R^-T q (its daqp_update_v) */
+static void qp_set_linear_term(const c_float *q)
+{
+    int k;
+    for (k = 0; k < N; k++) qp_f[k] = q[k];
+    for (k = 0; k < N; k++) wk_v[k] = 0;
+    daqp_update_v(qp_f, &qp_work);
+}
+
+/* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
+ * elimination, branch and bound, hierarchy, AVI or proximal term: the setup at export found
+ * none), starting from axis i's constraint states. l, u in quadmpc's row order (Eq. 17, then
+ * Eq. 19). */
 static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_float *u, DAQPResult *res)
 {
+    DAQPWorkspace *w = &qp_work;
     int k, flag;
-    for (k = 0; k < N; k++) qp_f[i][k] = q[k];
-    for (k = 0; k < NROWS; k++) {   /* DAQP wants finite bounds; DAQP_INF is its "no bound" */
-        qp_bl[i][k] = rmax(l[k], -(c_float)DAQP_INF);   /* np.maximum: a NaN stays (checked before) */
-        qp_bu[i][k] = rmin(u[k], (c_float)DAQP_INF);
+    for (k = 0; k < N; k++) {   /* DAQP wants finite bounds; DAQP_INF is its "no bound" */
+        qp_bl[k] = rmax(l[N + k], -(c_float)DAQP_INF);   /* np.maximum: a NaN stays (checked before) */
+        qp_bu[k] = rmin(u[N + k], (c_float)DAQP_INF);
+        qp_bl[N + k] = rmax(l[k], -(c_float)DAQP_INF);
+        qp_bu[N + k] = rmin(u[k], (c_float)DAQP_INF);
     }
-    flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &qp_work[i], &qp_prob[i]);
-    if (flag < 0) return flag;
+    for (k = 0; k < NROWS; k++) wk_sense[k] = qp_axis_sense[i][k];
+    reset_daqp_workspace(w);
+    w->state &= ~(DAQP_STATE_UNCONSTRAINED | DAQP_STATE_NOISE_FLOOR);
     memset(res, 0, sizeof(*res));
-    res->x = qp_x;
+    res->x = qp_x_out;
     res->lam = qp_lam;
-    daqp_solve(res, &qp_work[i]);
+    flag = daqp_check_bounds(w, qp_bu, qp_bl);
+    if (flag < 0) {
+        reset_daqp_workspace(w);
+        return flag;
+    }
+    qp_set_linear_term(q);
+    daqp_update_d(w, qp_bu, qp_bl);
+    flag = daqp_reactivate_constraints(w);
+    if (flag < 0) return flag;
+    w->outer_iter = 1;
+    res->exitflag = daqp_ldp(w);
+    if (res->exitflag > 0) {
+        ldp2qp_solution(w);
+        daqp_refine_primal(w);
+        if ((w->state & DAQP_STATE_NOISE_FLOOR) && daqp_violates_hard(w)) res->exitflag = DAQP_EXIT_OPTIMAL_INEXACT;
+    }
+    daqp_extract_result(res, w);
+    for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)wk_sense[k];
     return 0;
 }
 
@@ -133,42 +193,71 @@ static int qp_solve(int i, const c_float *q, const c_float *l, const c_float *u,
         return 0;
     }
     if (res.exitflag != 1 && res.exitflag != -1) {   /* not infeasible: retry once from scratch */
-        if (qp_setup(i) != QM_OK) return 0;
+        qp_reset_axis(i);
         qp_update_solve(i, q, l, u, &res);
     }
     S.exitflag[i] = res.exitflag;
     S.iterations[i] = res.iter;
-    for (k = 0; k < N; k++) U[k] = qp_x[k];
+    for (k = 0; k < N; k++) U[k] = qp_x_out[k];
     return res.exitflag == 1;
 }
 
 /* ------------------------------------------------------------------------------------ */
 /* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
-/* _kernel._affine_row */
-static real_t affine_row(int r, int i, const real_t *M_ref, const real_t *M_x, const real_t *m_u,
-                         const real_t (*ref)[3], const real_t (*x)[4], const real_t *u_prev)
+/* The free response of Eq. (12) per axis, x(k+1) = A x(k) (Eq. 9 with U = 0): Mp x(k) into
+ * p_free (axis i), Ma x(k) into w_afree */
+static void free_response(int i, const real_t (*x)[4], real_t *p_free)
 {
-    int c;
-    real_t acc = m_u[r] * u_prev[i];
-    for (c = 0; c < 4; c++) acc += M_x[4 * r + c] * x[i][c];
-    for (c = 0; c < N; c++) acc += M_ref[N * r + c] * ref[c][i];
-    return acc;
+    int k, r, c;
+    real_t s[4], t[4];
+    for (c = 0; c < 4; c++) s[c] = x[i][c];
+    for (k = 0; k < N; k++) {
+        for (r = 0; r < 4; r++) {
+            real_t acc = 0;
+            for (c = 0; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * s[c];
+            t[r] = acc;
+        }
+        for (c = 0; c < 4; c++) s[c] = t[c];
+        p_free[k] = s[0];
+        w_afree[k][i] = s[2];
+    }
 }
 
-static real_t free_accel(int r, int i, const real_t (*x)[4])   /* Ma x(k), row r */
+/* Eq. (21)'s linear term of axis i, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1), with
+ * Pp' y = B' mu by the adjoint of Eq. (9): mu(N) = 0, mu(j-1) = A' mu(j) + e_p y(j), the
+ * j-th position row of Pp being e_p' A^(j-1-l) B (Eq. 12). Also the free response. */
+static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4], c_float *q)
 {
-    const real_t *Ma = QM_MA + 4 * r;
-    return Ma[0] * x[i][0] + Ma[1] * x[i][1] + Ma[2] * x[i][2] + Ma[3] * x[i][3];
+    int k, r, c;
+    real_t p_free[N], mu[4] = {0, 0, 0, 0}, nu[4];
+    free_response(i, x, p_free);
+    for (k = N - 1; k >= 0; k--) {
+        for (c = 0; c < 4; c++) {
+            real_t acc = 0;
+            for (r = 0; r < 4; r++) acc += QM_MODEL_A[4 * r + c] * mu[r];
+            nu[c] = acc;
+        }
+        nu[0] += QM_G1[k] * (ref[k][i] - p_free[k]);
+        for (c = 0; c < 4; c++) mu[c] = nu[c];
+        q[k] = -2 * (QM_MODEL_B[0] * mu[0] + QM_MODEL_B[1] * mu[1] + QM_MODEL_B[2] * mu[2] + QM_MODEL_B[3] * mu[3])
+               + QM_Q_U[k] * S.u_prev[i];
+    }
 }
 
-/* _kernel.unconstrained (no jerk box): U* per axis and whether it meets every bound */
+/* _kernel.unconstrained (no jerk box): U* = -H^-1 q = -R^-1 v per axis (DAQP's own
+ * daqp_apply_Rinv on v = R^-T q) and whether it meets every bound of Eqs. (17) and (19) */
 static void unconstrained(const real_t (*ref)[3], const real_t (*x)[4], int free_axis[3])
 {
     int i, r, c;
+    c_float Ustar[N];
     for (i = 0; i < 3; i++) {
         int ok = 1;
-        for (r = 0; r < N; r++) w_snaps[r][i] = affine_row(r, i, QM_K_REF, QM_K_X, QM_K_U, ref, x, S.u_prev);
+        linear_term(i, ref, x, w_q);
+        qp_set_linear_term(w_q);
+        for (r = 0; r < N; r++) Ustar[r] = -wk_v[r];
+        daqp_apply_Rinv(&qp_work, Ustar);
+        for (r = 0; r < N; r++) w_snaps[r][i] = Ustar[r];
         for (r = 0; r < N; r++) {
             real_t U = w_snaps[r][i];
             if ((U < 0 ? -U : U) > w_lim[r][i]) {
@@ -178,7 +267,7 @@ static void unconstrained(const real_t (*ref)[3], const real_t (*x)[4], int free
         }
         if (ok) {
             for (r = 0; r < N; r++) {
-                real_t a = free_accel(r, i, x);
+                real_t a = w_afree[r][i];
                 for (c = 0; c <= r; c++) a += QM_PA[N * r + c] * w_snaps[c][i];   /* Pa lower triangular */
                 if (a < QM_ACCEL_LO[i] || a > QM_ACCEL_HI[i]) {
                     ok = 0;
@@ -246,9 +335,9 @@ static real_t snap_bound(const real_t *w, const real_t *wd)
 static void qp_axis(int i, const real_t (*ref)[3], const real_t (*x)[4])
 {
     int r;
+    linear_term(i, ref, x, w_q);                   /* and the free response w_afree */
     for (r = 0; r < N; r++) {
-        real_t a_free = free_accel(r, i, x);
-        w_q[r] = affine_row(r, i, QM_Q_REF, QM_Q_X, QM_Q_U, ref, x, S.u_prev);
+        real_t a_free = w_afree[r][i];
         w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
         w_u[r] = QM_ACCEL_HI[i] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
@@ -850,8 +939,8 @@ int qm_init(void)
 {
     int i;
     S.ready = 0;
-    for (i = 0; i < 3; i++)
-        if (qp_setup(i) != QM_OK) return QM_ERR_SETUP;
+    qp_workspace_init();
+    for (i = 0; i < 3; i++) qp_reset_axis(i);
     qm_reset();
     S.ready = 1;
     return QM_OK;
