@@ -102,6 +102,8 @@ def _tables(ctrl):
     flat = flat_params(v.mass)
     A_model, B_model = cached_model(st.Ts)
     N = st.N
+    if np.any(np.tril(A_model, -1) != 0):
+        raise ExportError("export-c: the model's A (Eq. 10) is not upper triangular, as the C's recursions take it")
     lo, hi = mpc._accel_lo, mpc._accel_hi
     if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
         raise ExportError("export-c: the acceleration box is not the same at every stage")

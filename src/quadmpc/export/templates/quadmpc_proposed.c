@@ -28,7 +28,8 @@ static struct {
     real_t rpm_rate[4];         /* MotorLead.rate, RPM/s */
     int have_plan;
     real_t plan_t0, plan_Ts;
-    real_t plan_states[N + 1][3][4];   /* Plan.states(): [p, v, a, j] per sample and axis */
+    real_t plan_x0[3][4];       /* the plan's x(k) per axis: [p, v, a, j] (Plan.states()[0]) */
+    real_t plan_accel[N + 1][3];   /* the plan's accelerations at its samples (Plan.states()[:, :, 2]) */
     real_t plan_snaps[N][3];
     real_t u_prev[3];           /* LinearMPC._u_prev */
     int have_prev_snaps;        /* LinearMPC._prev_snaps is not None (and _prev_states) */
@@ -52,15 +53,12 @@ static c_float wk_L[(N + 1) * (N + 2) / 2];
 static c_float wk_u[N], wk_xold[N], wk_v[N], wk_Mu[N], wk_dupper[NROWS], wk_dlower[NROWS];
 static int wk_WS[N + 1], wk_prox_mask[N], wk_sense[NROWS];
 static unsigned short qp_axis_sense[3][NROWS];   /* DAQP's constraint states per axis */
-static c_float qp_lam[NROWS];
 static c_float qp_x_out[N];
 
 /* Scratch of qm_plan. */
-static real_t w_snaps[N][3];
-static real_t w_lim[N][3];       /* snap half-widths per stage and axis */
-static real_t w_c[N][3];         /* predicted |c| per stage and axis */
-static real_t w_afree[N][3];     /* free response a(k+1..k+N) = Ma x(k) per axis */
-static c_float w_q[N], w_l[NROWS], w_u[NROWS], w_lr[NROWS], w_ur[NROWS];
+static real_t w_lim[N][3];       /* predicted |c|, then the snap half-widths, per stage and axis */
+static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the axis in hand */
+static c_float w_l[NROWS], w_u[NROWS];
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -133,20 +131,11 @@ static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint st
     for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
 }
 
-/* q (Eq. 21) into DAQP's v = R^-T q (its daqp_update_v) */
-static void qp_set_linear_term(const c_float *q)
-{
-    int k;
-    for (k = 0; k < N; k++) qp_f[k] = q[k];
-    for (k = 0; k < N; k++) wk_v[k] = 0;
-    daqp_update_v(qp_f, &qp_work);
-}
-
 /* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
  * elimination, branch and bound, hierarchy, AVI or proximal term: the setup at export found
- * none), starting from axis i's constraint states. l, u in quadmpc's row order (Eq. 17, then
- * Eq. 19). */
-static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_float *u, DAQPResult *res)
+ * none), starting from axis i's constraint states. q is in qp_f and v = R^-T q in the
+ * workspace (linear_term); l, u in quadmpc's row order (Eq. 17, then Eq. 19). */
+static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult *res)
 {
     DAQPWorkspace *w = &qp_work;
     int k, flag;
@@ -161,13 +150,12 @@ static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_fl
     w->state &= ~(DAQP_STATE_UNCONSTRAINED | DAQP_STATE_NOISE_FLOOR);
     memset(res, 0, sizeof(*res));
     res->x = qp_x_out;
-    res->lam = qp_lam;
+    res->lam = NULL;                               /* the multipliers are not used */
     flag = daqp_check_bounds(w, qp_bu, qp_bl);
     if (flag < 0) {
         reset_daqp_workspace(w);
         return flag;
     }
-    qp_set_linear_term(q);
     daqp_update_d(w, qp_bu, qp_bl);
     flag = daqp_reactivate_constraints(w);
     if (flag < 0) return flag;
@@ -184,17 +172,17 @@ static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_fl
 }
 
 /* DAQPSolver.solve: returns 1 if solved, writes U. */
-static int qp_solve(int i, const c_float *q, const c_float *l, const c_float *u, real_t *U)
+static int qp_solve(int i, const c_float *l, const c_float *u, c_float *U)
 {
     DAQPResult res;
-    int k, flag = qp_update_solve(i, q, l, u, &res);
+    int k, flag = qp_update_solve(i, l, u, &res);
     if (flag < 0) {
         S.exitflag[i] = flag;
         return 0;
     }
     if (res.exitflag != 1 && res.exitflag != -1) {   /* not infeasible: retry once from scratch */
         qp_reset_axis(i);
-        qp_update_solve(i, q, l, u, &res);
+        qp_update_solve(i, l, u, &res);
     }
     S.exitflag[i] = res.exitflag;
     S.iterations[i] = res.iter;
@@ -205,78 +193,97 @@ static int qp_solve(int i, const c_float *q, const c_float *l, const c_float *u,
 /* ------------------------------------------------------------------------------------ */
 /* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
-/* The free response of Eq. (12) per axis, x(k+1) = A x(k) (Eq. 9 with U = 0): Mp x(k) into
- * p_free (axis i), Ma x(k) into w_afree */
-static void free_response(int i, const real_t (*x)[4], real_t *p_free)
+/* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate; A of Eq. (10)
+ * is upper triangular (the generator refuses another), so its zero terms are left out */
+static void model_step(const real_t *x, real_t u, real_t *y)
 {
-    int k, r, c;
-    real_t s[4], t[4];
-    for (c = 0; c < 4; c++) s[c] = x[i][c];
-    for (k = 0; k < N; k++) {
-        for (r = 0; r < 4; r++) {
-            real_t acc = 0;
-            for (c = 0; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * s[c];
-            t[r] = acc;
-        }
-        for (c = 0; c < 4; c++) s[c] = t[c];
-        p_free[k] = s[0];
-        w_afree[k][i] = s[2];
+    int r, c;
+    for (r = 0; r < 4; r++) {
+        real_t acc = QM_MODEL_B[r] * u;
+        for (c = r; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * x[c];
+        y[r] = acc;
     }
 }
 
-/* Eq. (21)'s linear term of axis i, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1), with
- * Pp' y = B' mu by the adjoint of Eq. (9): mu(N) = 0, mu(j-1) = A' mu(j) + e_p y(j), the
- * j-th position row of Pp being e_p' A^(j-1-l) B (Eq. 12). Also the free response. */
-static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4], c_float *q)
+/* The state of the stored plan at sample k of axis i: x0 propagated by its snaps (Plan.states) */
+static void plan_state(int k, int i, real_t *s)
+{
+    int c, j;
+    real_t t[4];
+    for (c = 0; c < 4; c++) s[c] = S.plan_x0[i][c];
+    for (j = 0; j < k; j++) {
+        model_step(s, S.plan_snaps[j][i], t);
+        for (c = 0; c < 4; c++) s[c] = t[c];
+    }
+}
+
+/* U of axis i becomes the plan's: its snaps and the accelerations a(k+1..k+N) of its states */
+static void store_axis(int i, const real_t (*x)[4], const c_float *U)
+{
+    int r, c;
+    real_t s[4], t[4];
+    for (c = 0; c < 4; c++) s[c] = x[i][c];
+    S.plan_accel[0][i] = s[2];
+    for (r = 0; r < N; r++) {
+        model_step(s, U[r], t);
+        for (c = 0; c < 4; c++) s[c] = t[c];
+        S.plan_accel[r + 1][i] = s[2];
+        S.plan_snaps[r][i] = U[r];
+    }
+    S.u_prev[i] = U[0];
+}
+
+/* Eq. (21)'s linear term of axis i into qp_f, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1),
+ * with Pp' y = B' mu by the adjoint of Eq. (9): mu(N) = 0, mu(j-1) = A' mu(j) + e_p y(j) (the
+ * j-th position row of Pp is e_p' A^(j-1-l) B, Eq. 12); and the free response of Eq. (12),
+ * x(k+1) = A x(k) with U = 0, its accelerations Ma x(k) into w_afree. Then DAQP's v = R^-T q. */
+static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
 {
     int k, r, c;
-    real_t p_free[N], mu[4] = {0, 0, 0, 0}, nu[4];
-    free_response(i, x, p_free);
+    real_t p_free[N], s[4], t[4], mu[4] = {0, 0, 0, 0}, nu[4];
+    for (c = 0; c < 4; c++) s[c] = x[i][c];
+    for (k = 0; k < N; k++) {
+        model_step(s, 0, t);
+        for (c = 0; c < 4; c++) s[c] = t[c];
+        p_free[k] = s[0];
+        w_afree[k] = s[2];
+    }
     for (k = N - 1; k >= 0; k--) {
-        for (c = 0; c < 4; c++) {
+        for (c = 0; c < 4; c++) {                  /* (A' mu)_c, A upper triangular */
             real_t acc = 0;
-            for (r = 0; r < 4; r++) acc += QM_MODEL_A[4 * r + c] * mu[r];
+            for (r = 0; r <= c; r++) acc += QM_MODEL_A[4 * r + c] * mu[r];
             nu[c] = acc;
         }
         nu[0] += QM_G1[k] * (ref[k][i] - p_free[k]);
         for (c = 0; c < 4; c++) mu[c] = nu[c];
-        q[k] = -2 * (QM_MODEL_B[0] * mu[0] + QM_MODEL_B[1] * mu[1] + QM_MODEL_B[2] * mu[2] + QM_MODEL_B[3] * mu[3])
-               + QM_Q_U[k] * S.u_prev[i];
+        qp_f[k] = -2 * (QM_MODEL_B[0] * mu[0] + QM_MODEL_B[1] * mu[1] + QM_MODEL_B[2] * mu[2]
+                        + QM_MODEL_B[3] * mu[3]) + QM_Q_U[k] * S.u_prev[i];
     }
+    daqp_update_v(qp_f, &qp_work);
 }
 
-/* _kernel.unconstrained (no jerk box): U* = -H^-1 q = -R^-1 v per axis (DAQP's own
- * daqp_apply_Rinv on v = R^-T q) and whether it meets every bound of Eqs. (17) and (19) */
-static void unconstrained(const real_t (*ref)[3], const real_t (*x)[4], int free_axis[3])
+/* _kernel.unconstrained (no jerk box) for axis i: U* = -H^-1 q = -R^-1 v (DAQP's
+ * daqp_apply_Rinv) and whether it meets every bound of Eq. (19), then of Eq. (17) (the
+ * accelerations of its states); if it does, it is the axis's plan. */
+static int unconstrained_axis(int i, const real_t (*x)[4])
 {
-    int i, r, c;
+    int r, c;
     c_float Ustar[N];
-    for (i = 0; i < 3; i++) {
-        int ok = 1;
-        linear_term(i, ref, x, w_q);
-        qp_set_linear_term(w_q);
-        for (r = 0; r < N; r++) Ustar[r] = -wk_v[r];
-        daqp_apply_Rinv(&qp_work, Ustar);
-        for (r = 0; r < N; r++) w_snaps[r][i] = Ustar[r];
-        for (r = 0; r < N; r++) {
-            real_t U = w_snaps[r][i];
-            if ((U < 0 ? -U : U) > w_lim[r][i]) {
-                ok = 0;
-                break;
-            }
-        }
-        if (ok) {
-            for (r = 0; r < N; r++) {
-                real_t a = w_afree[r][i];
-                for (c = 0; c <= r; c++) a += QM_PA[N * r + c] * w_snaps[c][i];   /* Pa lower triangular */
-                if (a < QM_ACCEL_LO[i] || a > QM_ACCEL_HI[i]) {
-                    ok = 0;
-                    break;
-                }
-            }
-        }
-        free_axis[i] = ok;
+    real_t s[4], t[4];
+    for (r = 0; r < N; r++) Ustar[r] = -wk_v[r];
+    daqp_apply_Rinv(&qp_work, Ustar);
+    for (r = 0; r < N; r++) {
+        real_t U = Ustar[r];
+        if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
+    for (c = 0; c < 4; c++) s[c] = x[i][c];
+    for (r = 0; r < N; r++) {
+        model_step(s, Ustar[r], t);
+        for (c = 0; c < 4; c++) s[c] = t[c];
+        if (s[2] < QM_ACCEL_LO[i] || s[2] > QM_ACCEL_HI[i]) return 0;
+    }
+    store_axis(i, x, Ustar);
+    return 1;
 }
 
 /* _kernel.predicted_thrust_accel (use_ref=True) */
@@ -293,23 +300,25 @@ static void predicted_thrust_accel(const real_t (*ref)[3])
             if (i == 2) c += QM_G;
             c = c < 0 ? -c : c;
             if (S.have_prev_snaps) {
-                real_t cp = S.plan_states[kp][i][2] + (i == 2 ? QM_G : 0);
+                real_t cp = S.plan_accel[kp][i] + (i == 2 ? QM_G : 0);
                 c = rmax(c, cp < 0 ? -cp : cp);
             }
-            w_c[r][i] = c;
+            w_lim[r][i] = c;
         }
     }
 }
 
-/* _kernel.thrust_aligned_limits */
+/* _kernel.thrust_aligned_limits: the snap half-widths from the |c| of each stage, in place */
 static void thrust_aligned_limits(real_t Sb, real_t rot)
 {
     int r, i;
     for (r = 0; r < N; r++) {
-        real_t n = QM_SQRT(w_c[r][0] * w_c[r][0] + w_c[r][1] * w_c[r][1] + w_c[r][2] * w_c[r][2]);
+        real_t c[3];
+        real_t n = QM_SQRT(w_lim[r][0] * w_lim[r][0] + w_lim[r][1] * w_lim[r][1] + w_lim[r][2] * w_lim[r][2]);
         real_t m = rmax(n, QM_NORM_FLOOR);
+        for (i = 0; i < 3; i++) c[i] = w_lim[r][i];
         for (i = 0; i < 3; i++) {
-            real_t d = w_c[r][i] / m;
+            real_t d = c[i] / m;
             w_lim[r][i] = Sb * d + n * rot * QM_SQRT(rmin(rmax(1 - d * d, 0), 1));
         }
     }
@@ -331,13 +340,13 @@ static real_t snap_bound(const real_t *w, const real_t *wd)
     return rmax(rmax(hi, -lo), 0);
 }
 
-/* _kernel.qp_axis (no jerk box) */
-static void qp_axis(int i, const real_t (*ref)[3], const real_t (*x)[4])
+/* _kernel.qp_axis (no jerk box): the bounds of axis i, quadmpc's row order (Eq. 17, Eq. 19);
+ * q in qp_f and the free response in w_afree (linear_term) */
+static void qp_axis(int i)
 {
     int r;
-    linear_term(i, ref, x, w_q);                   /* and the free response w_afree */
     for (r = 0; r < N; r++) {
-        real_t a_free = w_afree[r][i];
+        real_t a_free = w_afree[r];
         w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
         w_u[r] = QM_ACCEL_HI[i] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
@@ -349,14 +358,15 @@ static int valid_qp(void)       /* fallback.invalid_qp_data == "" */
 {
     int r;
     for (r = 0; r < N; r++)
-        if (!finite(w_q[r])) return 0;
+        if (!finite(qp_f[r])) return 0;
     for (r = 0; r < NROWS; r++)
         if (w_l[r] != w_l[r] || w_u[r] != w_u[r] || w_l[r] > w_u[r]) return 0;
     return 1;
 }
 
-/* fallback.recover_axis with relax_acceleration_box */
-static void recover_axis(int i, int relax, real_t *U)
+/* fallback.recover_axis with relax_acceleration_box: the acceleration box dropped on the
+ * leading stages, in place (QM_RELAXED_STAGES grows, so each retry keeps the previous one's) */
+static void recover_axis(int i, int relax, c_float *U)
 {
     int r, j, any_finite = 0;
     if (relax) {
@@ -367,13 +377,11 @@ static void recover_axis(int i, int relax, real_t *U)
         for (j = 0; j < QM_N_RELAXED; j++) {
             int m = QM_RELAXED_STAGES[j];
             int ok;
-            memcpy(w_lr, w_l, sizeof(w_lr));
-            memcpy(w_ur, w_u, sizeof(w_ur));
             for (r = 0; r < m; r++) {
-                w_lr[r] = -(c_float)INFINITY;
-                w_ur[r] = (c_float)INFINITY;
+                w_l[r] = -(c_float)INFINITY;
+                w_u[r] = (c_float)INFINITY;
             }
-            ok = qp_solve(i, w_q, w_lr, w_ur, U);
+            ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
             if (ok) return;
@@ -385,23 +393,6 @@ static void recover_axis(int i, int relax, real_t *U)
     } else {
         for (r = 0; r < N; r++) U[r] = 0;
     }
-}
-
-/* _kernel.propagate: x(k+1) = A x(k) + B u(k), Eq. (9) */
-static void propagate(const real_t (*x0)[4])
-{
-    int k, i, r, c;
-    for (i = 0; i < 3; i++)
-        for (c = 0; c < 4; c++) S.plan_states[0][i][c] = x0[i][c];
-    for (k = 0; k < N; k++)
-        for (i = 0; i < 3; i++) {
-            real_t u = S.plan_snaps[k][i];
-            for (r = 0; r < 4; r++) {
-                real_t acc = QM_MODEL_B[r] * u;
-                for (c = 0; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * S.plan_states[k][i][c];
-                S.plan_states[k + 1][i][r] = acc;
-            }
-        }
 }
 
 /* plan.plan_core: (p, v, a, j, s) of the stored plan at t, each per axis */
@@ -416,9 +407,13 @@ static void plan_core(real_t t, real_t p[3], real_t v[3], real_t a[3], real_t j[
     tau = t - (S.plan_t0 + k * S.plan_Ts);
     ks = k < N - 1 ? k : N - 1;
     for (i = 0; i < 3; i++) {   /* plan_axis_nb: exactly its Horner forms */
-        real_t p0 = S.plan_states[k][i][0], v0 = S.plan_states[k][i][1];
-        real_t a0 = S.plan_states[k][i][2], j0 = S.plan_states[k][i][3];
-        real_t sn = S.plan_snaps[ks][i];
+        real_t st[4], p0, v0, a0, j0, sn;
+        plan_state(k, i, st);
+        p0 = st[0];
+        v0 = st[1];
+        a0 = st[2];
+        j0 = st[3];
+        sn = S.plan_snaps[ks][i];
         p[i] = p0 + tau * (v0 + tau * (a0 / 2 + tau * (j0 / 6 + tau * sn / 24)));
         v[i] = v0 + tau * (a0 + tau * (j0 / 2 + tau * sn / 6));
         a[i] = a0 + tau * (j0 + tau * sn / 2);
@@ -441,7 +436,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
 {
     real_t x[3][4];
     real_t pp[3], vv[3], aa[3], jj[3], ss[3];
-    int i, r, free_axis[3] = {0, 0, 0}, failed = 0;
+    int i, r, c, failed = 0;
     real_t Sb;
     if (!S.ready) return QM_ERR_SETUP;
     /* MPCController._initial_accel_jerk: the previous plan's a and j at t, the measured a
@@ -473,24 +468,25 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
     Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
     predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
     thrust_aligned_limits(Sb, QM_ROTATION_LIMIT);
+    /* Each axis in turn (the axes' QPs are independent): the unconstrained minimiser when it
+     * meets every bound (exact without an active constraint), else DAQP, else the fallback.
+     * The previous plan of an axis is kept until its own new plan is stored. */
     for (i = 0; i < 3; i++) {
+        c_float U[N];
+        int ok, bad;
         S.shortcut[i] = 0;
         S.exitflag[i] = 0;
         S.iterations[i] = 0;
-    }
-    if (QM_SHORTCUT) {   /* without an active constraint the unconstrained minimiser is exact */
-        unconstrained(ref_positions, (const real_t (*)[4])x, free_axis);
-        for (i = 0; i < 3; i++) S.shortcut[i] = free_axis[i];
-    }
-    for (i = 0; i < 3; i++) {
-        real_t U[N];
-        int ok, bad;
-        if (free_axis[i]) continue;
-        qp_axis(i, ref_positions, (const real_t (*)[4])x);
+        linear_term(i, ref_positions, (const real_t (*)[4])x);
+        if (QM_SHORTCUT && unconstrained_axis(i, (const real_t (*)[4])x)) {
+            S.shortcut[i] = 1;
+            continue;
+        }
+        qp_axis(i);
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
-            ok = qp_solve(i, w_q, w_l, w_u, U);
+            ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
         }
@@ -498,14 +494,12 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             recover_axis(i, !bad, U);
             failed++;
         }
-        for (r = 0; r < N; r++) w_snaps[r][i] = U[r];
+        store_axis(i, (const real_t (*)[4])x, U);
     }
     S.n_failures += failed;
     S.solver_ok = failed == 0;
-    for (r = 0; r < N; r++)
-        for (i = 0; i < 3; i++) S.plan_snaps[r][i] = w_snaps[r][i];
-    for (i = 0; i < 3; i++) S.u_prev[i] = w_snaps[0][i];
-    propagate((const real_t (*)[4])x);
+    for (i = 0; i < 3; i++)
+        for (c = 0; c < 4; c++) S.plan_x0[i][c] = x[i][c];
     S.plan_t0 = t;
     S.plan_Ts = QM_TS;
     S.have_plan = 1;
