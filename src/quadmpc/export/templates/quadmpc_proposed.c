@@ -193,44 +193,102 @@ static int qp_solve(int i, const c_float *l, const c_float *u, c_float *U)
 /* ------------------------------------------------------------------------------------ */
 /* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
-/* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate; A of Eq. (10)
- * is upper triangular (the generator refuses another), so its zero terms are left out */
+/* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate in its order;
+ * A of Eq. (10) is upper triangular (the generator refuses another), so its zero terms are
+ * left out. y may be x. */
 static void model_step(const real_t *x, real_t u, real_t *y)
 {
-    int r, c;
-    for (r = 0; r < 4; r++) {
-        real_t acc = QM_MODEL_B[r] * u;
-        for (c = r; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * x[c];
-        y[r] = acc;
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    real_t x0 = x[0], x1 = x[1], x2 = x[2], x3 = x[3];
+    y[0] = B[0] * u + A[0] * x0 + A[1] * x1 + A[2] * x2 + A[3] * x3;
+    y[1] = B[1] * u + A[5] * x1 + A[6] * x2 + A[7] * x3;
+    y[2] = B[2] * u + A[10] * x2 + A[11] * x3;
+    y[3] = B[3] * u + A[15] * x3;
+}
+
+/* N steps of Eq. (9) from x0 with the snaps U (NULL: zero), model_step's sums with A and B
+ * held in registers: the positions into p_out, the accelerations into a_out[k * a_stride]
+ * (either may be NULL); with check, 0 as soon as an acceleration leaves [lo, hi] (Eq. 17). */
+static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *a_out, int a_stride, int check,
+                     real_t lo, real_t hi)
+{
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
+    const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
+    real_t s0 = x0[0], s1 = x0[1], s2 = x0[2], s3 = x0[3];
+    int k;
+    for (k = 0; k < N; k++) {
+        real_t u = U != NULL ? U[k] : 0;
+        real_t y0 = b0 * u + a00 * s0 + a01 * s1 + a02 * s2 + a03 * s3;
+        real_t y1 = b1 * u + a11 * s1 + a12 * s2 + a13 * s3;
+        real_t y2 = b2 * u + a22 * s2 + a23 * s3;
+        s3 = b3 * u + a33 * s3;
+        s0 = y0;
+        s1 = y1;
+        s2 = y2;
+        if (p_out != NULL) p_out[k] = s0;
+        if (a_out != NULL) a_out[k * a_stride] = s2;
+        if (check && (s2 < lo || s2 > hi)) return 0;
     }
+    return 1;
 }
 
 /* The state of the stored plan at sample k of axis i: x0 propagated by its snaps (Plan.states) */
 static void plan_state(int k, int i, real_t *s)
 {
     int c, j;
-    real_t t[4];
     for (c = 0; c < 4; c++) s[c] = S.plan_x0[i][c];
-    for (j = 0; j < k; j++) {
-        model_step(s, S.plan_snaps[j][i], t);
-        for (c = 0; c < 4; c++) s[c] = t[c];
-    }
+    for (j = 0; j < k; j++) model_step(s, S.plan_snaps[j][i], s);
 }
 
-/* U of axis i becomes the plan's: its snaps and the accelerations a(k+1..k+N) of its states */
-static void store_axis(int i, const real_t (*x)[4], const c_float *U)
+/* U of axis i becomes the plan's: its snaps, and with states the accelerations a(k..k+N) of
+ * its states (unconstrained_axis has them already) */
+static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states)
 {
-    int r, c;
-    real_t s[4], t[4];
-    for (c = 0; c < 4; c++) s[c] = x[i][c];
-    S.plan_accel[0][i] = s[2];
-    for (r = 0; r < N; r++) {
-        model_step(s, U[r], t);
-        for (c = 0; c < 4; c++) s[c] = t[c];
-        S.plan_accel[r + 1][i] = s[2];
-        S.plan_snaps[r][i] = U[r];
-    }
+    int r;
+    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, 0, 0);
+    S.plan_accel[0][i] = x[i][2];
+    for (r = 0; r < N; r++) S.plan_snaps[r][i] = U[r];
     S.u_prev[i] = U[0];
+}
+
+/* v = R^-T q into DAQP's workspace (daqp_update_v's v for its normalised R^-1 of the N simple
+ * bounds: R^-1 row j is scaled by scaling[j]), two rows of the packed R^-1 per sweep */
+static void rinv_t_apply(const c_float *q, c_float *v)
+{
+    const c_float *R = QM_DAQP_RINV;
+    int i, j;
+    for (i = 0; i < N; i++) v[i] = 0;
+    for (j = 0; j + 1 < N; j += 2) {
+        const c_float fa = q[j] / QM_DAQP_SCALING[j], fb = q[j + 1] / QM_DAQP_SCALING[j + 1];
+        const c_float *ra = R + 1, *rb = R + (N - j);   /* rows j (from column j + 1) and j + 1 */
+        v[j] += R[0] * fa;
+        for (i = j + 1; i < N; i++) v[i] += *ra++ * fa + *rb++ * fb;
+        R = rb;
+    }
+    if (j < N) v[j] += R[0] * (q[j] / QM_DAQP_SCALING[j]);
+}
+
+/* y = -R^-1 v (daqp_apply_Rinv of -v, the normalisation undone), two partial sums per row */
+static void rinv_apply_neg(const c_float *v, c_float *y)
+{
+    const c_float *R = QM_DAQP_RINV;
+    int i, j;
+    for (i = 0; i < N; i++) {
+        c_float s0 = 0, s1 = 0;
+        const c_float *vj = v + i;
+        for (j = i; j + 1 < N; j += 2) {
+            s0 += R[0] * vj[0];
+            s1 += R[1] * vj[1];
+            R += 2;
+            vj += 2;
+        }
+        if (j < N) {
+            s0 += R[0] * vj[0];
+            R++;
+        }
+        y[i] = -((s0 + s1) / QM_DAQP_SCALING[i]);
+    }
 }
 
 /* Eq. (21)'s linear term of axis i into qp_f, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1),
@@ -239,50 +297,40 @@ static void store_axis(int i, const real_t (*x)[4], const c_float *U)
  * x(k+1) = A x(k) with U = 0, its accelerations Ma x(k) into w_afree. Then DAQP's v = R^-T q. */
 static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
 {
-    int k, r, c;
-    real_t p_free[N], s[4], t[4], mu[4] = {0, 0, 0, 0}, nu[4];
-    for (c = 0; c < 4; c++) s[c] = x[i][c];
-    for (k = 0; k < N; k++) {
-        model_step(s, 0, t);
-        for (c = 0; c < 4; c++) s[c] = t[c];
-        p_free[k] = s[0];
-        w_afree[k] = s[2];
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
+    const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
+    const real_t up = S.u_prev[i];
+    real_t p_free[N], m0 = 0, m1 = 0, m2 = 0, m3 = 0;
+    int k;
+    model_run(x[i], NULL, p_free, w_afree, 1, 0, 0, 0);
+    for (k = N - 1; k >= 0; k--) {                 /* mu = A' mu + e_p y, A upper triangular */
+        real_t n3 = a03 * m0 + a13 * m1 + a23 * m2 + a33 * m3;
+        real_t n2 = a02 * m0 + a12 * m1 + a22 * m2;
+        real_t n1 = a01 * m0 + a11 * m1;
+        m0 = a00 * m0 + QM_G1[k] * (ref[k][i] - p_free[k]);
+        m1 = n1;
+        m2 = n2;
+        m3 = n3;
+        qp_f[k] = -2 * (b0 * m0 + b1 * m1 + b2 * m2 + b3 * m3) + QM_Q_U[k] * up;
     }
-    for (k = N - 1; k >= 0; k--) {
-        for (c = 0; c < 4; c++) {                  /* (A' mu)_c, A upper triangular */
-            real_t acc = 0;
-            for (r = 0; r <= c; r++) acc += QM_MODEL_A[4 * r + c] * mu[r];
-            nu[c] = acc;
-        }
-        nu[0] += QM_G1[k] * (ref[k][i] - p_free[k]);
-        for (c = 0; c < 4; c++) mu[c] = nu[c];
-        qp_f[k] = -2 * (QM_MODEL_B[0] * mu[0] + QM_MODEL_B[1] * mu[1] + QM_MODEL_B[2] * mu[2]
-                        + QM_MODEL_B[3] * mu[3]) + QM_Q_U[k] * S.u_prev[i];
-    }
-    daqp_update_v(qp_f, &qp_work);
+    rinv_t_apply(qp_f, wk_v);
 }
 
-/* _kernel.unconstrained (no jerk box) for axis i: U* = -H^-1 q = -R^-1 v (DAQP's
- * daqp_apply_Rinv) and whether it meets every bound of Eq. (19), then of Eq. (17) (the
- * accelerations of its states); if it does, it is the axis's plan. */
+/* _kernel.unconstrained (no jerk box) for axis i: U* = -H^-1 q = -R^-1 v and whether it meets
+ * every bound of Eq. (19), then of Eq. (17) (the accelerations of its states); if it does, it
+ * is the axis's plan. */
 static int unconstrained_axis(int i, const real_t (*x)[4])
 {
-    int r, c;
+    int r;
     c_float Ustar[N];
-    real_t s[4], t[4];
-    for (r = 0; r < N; r++) Ustar[r] = -wk_v[r];
-    daqp_apply_Rinv(&qp_work, Ustar);
+    rinv_apply_neg(wk_v, Ustar);
     for (r = 0; r < N; r++) {
         real_t U = Ustar[r];
         if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
-    for (c = 0; c < 4; c++) s[c] = x[i][c];
-    for (r = 0; r < N; r++) {
-        model_step(s, Ustar[r], t);
-        for (c = 0; c < 4; c++) s[c] = t[c];
-        if (s[2] < QM_ACCEL_LO[i] || s[2] > QM_ACCEL_HI[i]) return 0;
-    }
-    store_axis(i, x, Ustar);
+    if (!model_run(x[i], Ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
+    store_axis(i, x, Ustar, 0);
     return 1;
 }
 
@@ -494,7 +542,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             recover_axis(i, !bad, U);
             failed++;
         }
-        store_axis(i, (const real_t (*)[4])x, U);
+        store_axis(i, (const real_t (*)[4])x, U, 1);
     }
     S.n_failures += failed;
     S.solver_ok = failed == 0;
