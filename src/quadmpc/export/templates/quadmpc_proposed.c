@@ -59,6 +59,8 @@ static c_float qp_x_out[N];
 static real_t w_lim[N][3];       /* predicted |c|, then the snap half-widths, per stage and axis */
 static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the axis in hand */
 static c_float w_l[NROWS], w_u[NROWS];
+static c_float w_ustar[N];       /* the unconstrained minimiser U* of the axis in hand */
+static real_t w_apred[N];        /* the accelerations a(k+1..k+N) of U*'s states */
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -131,6 +133,23 @@ static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint st
     for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
 }
 
+/* DAQP's d = S (b + A R^-1 v) of its LDP (daqp_update_d), from A R^-1 v = -A U*: U* on the
+ * simple bounds, Pa U* = a(U*) - a_free on the acceleration rows (the states of U*, Eq. 9),
+ * instead of DAQP's (2N x N) product with M. */
+static void ldp_d(DAQPWorkspace *w)
+{
+    int k;
+    w->reuse_ind = 0;
+    for (k = 0; k < N; k++) {
+        const c_float s = QM_DAQP_SCALING[k], sg = QM_DAQP_SCALING[N + k];
+        const c_float au = w_apred[k] - w_afree[k];
+        wk_dupper[k] = (qp_bu[k] - w_ustar[k]) * s;
+        wk_dlower[k] = (qp_bl[k] - w_ustar[k]) * s;
+        wk_dupper[N + k] = (qp_bu[N + k] - au) * sg;
+        wk_dlower[N + k] = (qp_bl[N + k] - au) * sg;
+    }
+}
+
 /* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
  * elimination, branch and bound, hierarchy, AVI or proximal term: the setup at export found
  * none), starting from axis i's constraint states. q is in qp_f and v = R^-T q in the
@@ -156,7 +175,7 @@ static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult
         reset_daqp_workspace(w);
         return flag;
     }
-    daqp_update_d(w, qp_bu, qp_bl);
+    ldp_d(w);
     flag = daqp_reactivate_constraints(w);
     if (flag < 0) return flag;
     w->outer_iter = 1;
@@ -294,7 +313,8 @@ static void rinv_apply_neg(const c_float *v, c_float *y)
 /* Eq. (21)'s linear term of axis i into qp_f, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1),
  * with Pp' y = B' mu by the adjoint of Eq. (9): mu(N) = 0, mu(j-1) = A' mu(j) + e_p y(j) (the
  * j-th position row of Pp is e_p' A^(j-1-l) B, Eq. 12); and the free response of Eq. (12),
- * x(k+1) = A x(k) with U = 0, its accelerations Ma x(k) into w_afree. Then DAQP's v = R^-T q. */
+ * x(k+1) = A x(k) with U = 0, its accelerations Ma x(k) into w_afree. Then DAQP's v = R^-T q
+ * and the unconstrained minimiser U* into w_ustar. */
 static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
 {
     const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
@@ -315,22 +335,21 @@ static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
         qp_f[k] = -2 * (b0 * m0 + b1 * m1 + b2 * m2 + b3 * m3) + QM_Q_U[k] * up;
     }
     rinv_t_apply(qp_f, wk_v);
+    rinv_apply_neg(wk_v, w_ustar);                 /* U* = -H^-1 q = -R^-1 v */
 }
 
-/* _kernel.unconstrained (no jerk box) for axis i: U* = -H^-1 q = -R^-1 v and whether it meets
+/* _kernel.unconstrained (no jerk box) for axis i: whether U* (linear_term) meets
  * every bound of Eq. (19), then of Eq. (17) (the accelerations of its states); if it does, it
  * is the axis's plan. */
 static int unconstrained_axis(int i, const real_t (*x)[4])
 {
     int r;
-    c_float Ustar[N];
-    rinv_apply_neg(wk_v, Ustar);
     for (r = 0; r < N; r++) {
-        real_t U = Ustar[r];
+        real_t U = w_ustar[r];
         if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
-    if (!model_run(x[i], Ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
-    store_axis(i, x, Ustar, 0);
+    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
+    store_axis(i, x, w_ustar, 0);
     return 1;
 }
 
@@ -531,6 +550,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             continue;
         }
         qp_axis(i);
+        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, 0, 0);
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
