@@ -72,6 +72,12 @@ static real_t rclip(real_t x, real_t lo, real_t hi)               /* np.clip of 
 }
 static int finite(real_t x) { return x == x && x - x == 0; }
 
+#if defined(__GNUC__)
+#define QM_NOINLINE __attribute__((noinline))   /* a hot loop keeps its registers */
+#else
+#define QM_NOINLINE
+#endif
+
 /* ------------------------------------------------------------------------------------ */
 /* The QP backend: backends.DAQPSolver on DAQP's LDP, without its setup on the target.    */
 /* ------------------------------------------------------------------------------------ */
@@ -272,41 +278,49 @@ static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states
 }
 
 /* v = R^-T q into DAQP's workspace (daqp_update_v's v for its normalised R^-1 of the N simple
- * bounds: R^-1 row j is scaled by scaling[j]), two rows of the packed R^-1 per sweep */
-static void rinv_t_apply(const c_float *q, c_float *v)
+ * bounds: R^-1 row j is scaled by scaling[j]), four rows of the packed R^-1 per sweep */
+static QM_NOINLINE void rinv_t_apply(const c_float *q, c_float *v)
 {
-    const c_float *R = QM_DAQP_RINV;
+    const c_float *R = QM_DAQP_RINV, *sc = QM_DAQP_SCALING;   /* row j at R: its N - j entries */
     int i, j;
     for (i = 0; i < N; i++) v[i] = 0;
-    for (j = 0; j + 1 < N; j += 2) {
-        const c_float fa = q[j] / QM_DAQP_SCALING[j], fb = q[j + 1] / QM_DAQP_SCALING[j + 1];
-        const c_float *ra = R + 1, *rb = R + (N - j);   /* rows j (from column j + 1) and j + 1 */
-        v[j] += R[0] * fa;
-        for (i = j + 1; i < N; i++) v[i] += *ra++ * fa + *rb++ * fb;
-        R = rb;
+    for (j = 0; j + 3 < N; j += 4) {
+        const c_float f0 = q[j] / sc[j], f1 = q[j + 1] / sc[j + 1], f2 = q[j + 2] / sc[j + 2];
+        const c_float f3 = q[j + 3] / sc[j + 3];
+        const c_float *r0 = R, *r1 = r0 + (N - j), *r2 = r1 + (N - j - 1), *r3 = r2 + (N - j - 2);
+        v[j] += r0[0] * f0;
+        v[j + 1] += r0[1] * f0 + r1[0] * f1;
+        v[j + 2] += r0[2] * f0 + r1[1] * f1 + r2[0] * f2;
+        r0 += 3;
+        r1 += 2;
+        r2 += 1;
+        for (i = j + 3; i < N; i++) v[i] += *r0++ * f0 + *r1++ * f1 + *r2++ * f2 + *r3++ * f3;
+        R = r3;
     }
-    if (j < N) v[j] += R[0] * (q[j] / QM_DAQP_SCALING[j]);
+    for (; j < N; j++) {
+        const c_float f = q[j] / sc[j];
+        for (i = j; i < N; i++) v[i] += *R++ * f;
+    }
 }
 
-/* y = -R^-1 v (daqp_apply_Rinv of -v, the normalisation undone), two partial sums per row */
-static void rinv_apply_neg(const c_float *v, c_float *y)
+/* y = -R^-1 v (daqp_apply_Rinv of -v, the normalisation undone), four partial sums per row */
+static QM_NOINLINE void rinv_apply_neg(const c_float *v, c_float *y)
 {
     const c_float *R = QM_DAQP_RINV;
-    int i, j;
+    int i, n;
     for (i = 0; i < N; i++) {
-        c_float s0 = 0, s1 = 0;
+        c_float s0 = 0, s1 = 0, s2 = 0, s3 = 0;
         const c_float *vj = v + i;
-        for (j = i; j + 1 < N; j += 2) {
+        for (n = N - i; n >= 4; n -= 4) {
             s0 += R[0] * vj[0];
             s1 += R[1] * vj[1];
-            R += 2;
-            vj += 2;
+            s2 += R[2] * vj[2];
+            s3 += R[3] * vj[3];
+            R += 4;
+            vj += 4;
         }
-        if (j < N) {
-            s0 += R[0] * vj[0];
-            R++;
-        }
-        y[i] = -((s0 + s1) / QM_DAQP_SCALING[i]);
+        for (; n > 0; n--) s0 += *R++ * *vj++;
+        y[i] = -(((s0 + s1) + (s2 + s3)) / QM_DAQP_SCALING[i]);
     }
 }
 
