@@ -26,7 +26,7 @@ from roundoff import gamma
 from quadmpc.control.registry import make_controller
 from quadmpc.export import ExportError, export_c
 from quadmpc.export.build import CLibrary, build_shared, find_cc, undefined_symbols
-from quadmpc.export.generator import LIBM_DOUBLE
+from quadmpc.export.generator import LIBM_DOUBLE, LIBM_FLOAT
 from quadmpc.export.replay import InputRecorder
 from quadmpc.interfaces import Measurement
 from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state, scenario_controller
@@ -356,3 +356,89 @@ def test_no_recursion_reachable_from_the_api_but_daqps_own(built, tmp_path):
                 todo.extend(edges.get(g, ()))
     assert on_cycle <= DAQP_RECURSION, on_cycle - DAQP_RECURSION
     assert not any(f.startswith("qm_") or not f.startswith("daqp_") for f in on_cycle)
+
+
+MATHF_ULP = 2.0
+"""Largest error of the float32 build's own sine, cosine, arc cosine and hyperbolic tangent
+(qm_mathf.c), in units in the last place of the float32 result: Cephes' single-precision
+polynomials are accurate to about 1 ulp on their reduced ranges, the argument reduction and the
+final additions add at most about one more rounding."""
+
+
+def test_the_float32_builds_own_math_functions_are_accurate_to_two_ulp(tmp_path):
+    """qm_mathf.c against numpy in double on dense grids of the ranges the law uses (yaw angles
+    to 30 rad, the cosine of log(R)'s angle on [-1, 1], tanh's boundary layer to 12 and past its
+    saturation)."""
+    import ctypes
+    from quadmpc.export import generator
+    lib_path = tmp_path / "libmathf.so"
+    subprocess.run([find_cc(), "-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", f"-I{generator._TEMPLATES}",
+                    str(generator._TEMPLATES / "qm_mathf.c"), "-o", str(lib_path), "-lm"], check=True)
+    lib = ctypes.CDLL(str(lib_path))
+    grids = {"qm_sinf": (np.sin, -30, 30), "qm_cosf": (np.cos, -30, 30), "qm_acosf": (np.arccos, -1, 1),
+             "qm_tanhf": (np.tanh, -12, 12)}
+    for name, (ref, lo, hi) in grids.items():
+        f = getattr(lib, name)
+        f.restype, f.argtypes = ctypes.c_float, [ctypes.c_float]
+        x = np.linspace(lo, hi, 200001, dtype=np.float32)
+        got = np.array([f(float(v)) for v in x], dtype=np.float64)
+        exact = ref(x.astype(np.float64))
+        ulp = np.spacing(np.abs(exact).astype(np.float32)).astype(np.float64)
+        err = np.abs(got - exact) / ulp
+        assert err.max() <= MATHF_ULP, (name, float(err.max()), float(x[np.argmax(err)]))
+
+
+def test_the_float32_library_takes_only_exact_or_correctly_rounded_libm_functions(tmp_path):
+    export_c(make_controller("proposed", PAPER), tmp_path, float32=True)
+    taken = set(undefined_symbols(build_shared(tmp_path))) - TOOLCHAIN - LIBC
+    assert taken <= set(LIBM_FLOAT), taken - set(LIBM_FLOAT)
+
+
+def test_daqps_ldp_tables_are_its_setup_of_the_axis_qp(tmp_path):
+    """The const tables of DAQP's LDP (its setup run on the host at export) against numpy:
+    R^-1 is the inverse of the Cholesky factor of H (R' R = H), its rows normalised for the N
+    simple bounds; M = Pa R^-1 with unit rows. Tolerance: the Cholesky factor and its inverse
+    carry a relative error of about kappa(H) times the unit round-off per entry (H's
+    condition number, 6.5e5); 10 times that covers the row norms."""
+    ctrl = make_controller("proposed", PAPER)
+    export_c(ctrl, tmp_path)
+    tables = (tmp_path / "qm_tables.c").read_text()
+
+    def array(name):
+        body = re.search(rf"{name}\[\d+\] = \{{([^}}]*)\}}", tables).group(1)
+        return np.array([float(x) for x in body.replace("\n", " ").split(",")])
+
+    N = ctrl.mpc.settings.N
+    H, Pa = ctrl.mpc.hessian, ctrl.mpc._Pa
+    R_inv = np.linalg.inv(np.linalg.cholesky(H).T)            # upper triangular, R' R = H
+    packed, scaling, M = array("QM_DAQP_RINV"), array("QM_DAQP_SCALING"), array("QM_DAQP_M").reshape(N, N)
+    Rn = np.zeros((N, N))
+    Rn[np.triu_indices(N)] = packed
+    tol = 10 * np.linalg.cond(H) * np.finfo(float).eps
+    np.testing.assert_allclose(Rn / scaling[:N, None], R_inv, rtol=0, atol=tol * np.abs(R_inv).max())
+    np.testing.assert_allclose(np.linalg.norm(Rn, axis=1), 1.0, rtol=tol)
+    want = Pa @ R_inv
+    np.testing.assert_allclose(M / scaling[N:, None], want, rtol=0, atol=tol * np.abs(want).max())
+    np.testing.assert_allclose(np.linalg.norm(M, axis=1), 1.0, rtol=tol)
+
+
+def test_export_c_without_a_host_compiler_says_so(tmp_path, monkeypatch):
+    import quadmpc.export.generator as generator
+    monkeypatch.setattr(generator, "find_cc", lambda: None)
+    with pytest.raises(ExportError, match="no host C compiler"):
+        export_c(make_controller("proposed", PAPER), tmp_path)
+
+
+FLASH_BUDGET, RAM_BUDGET = 64 * 1024, 16 * 1024
+"""The Crazyflie 2.1's STM32F405 budget for the controller: 64 KB of its 1 MB flash and 16 KB of
+its 192 KB RAM (the firmware keeps the rest)."""
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="arm-none-eabi-gcc not installed")
+def test_the_cortex_m4_build_fits_64_kb_of_flash_and_16_kb_of_static_ram(tmp_path):
+    """arm-none-eabi-size of the size image (every API function called once, --gc-sections):
+    text + data within the flash budget, data + bss within the RAM budget."""
+    from quadmpc.export.build import build_m4, m4_size
+    export_c(make_controller("proposed", PAPER), tmp_path, float32=True)
+    flash, ram = m4_size(build_m4(tmp_path))
+    assert flash <= FLASH_BUDGET and ram <= RAM_BUDGET, (flash, ram)
