@@ -442,3 +442,25 @@ def test_the_cortex_m4_build_fits_64_kb_of_flash_and_16_kb_of_static_ram(tmp_pat
     export_c(make_controller("proposed", PAPER), tmp_path, float32=True)
     flash, ram = m4_size(build_m4(tmp_path))
     assert flash <= FLASH_BUDGET and ram <= RAM_BUDGET, (flash, ram)
+
+
+def test_bench_mcu_without_the_arm_toolchain_is_a_one_line_error(monkeypatch, capsys):
+    import quadmpc.export.mcu as mcu
+    from quadmpc.cli import main
+    monkeypatch.setattr(mcu.shutil, "which", lambda name: None)
+    assert main(["bench", "--mcu", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "arm-none-eabi-gcc" in err and "qemu-system-arm" in err
+
+
+@pytest.mark.skipif(not HAVE_M4, reason="arm-none-eabi-gcc or qemu-system-arm not installed")
+def test_mcu_measurement_counts_every_call_and_says_counts_are_not_timings(tmp_path):
+    """measure_mcu on 0.3 s of aggressive (6 plans, 2 of them with a QP on one axis, 60
+    attitude steps): one count per call, every call bit for bit the host float32 build's, a plan
+    with a QP dearer than one by the shortcut, and the plain statement in its text."""
+    from quadmpc.export.mcu import format_mcu, measure_mcu
+    m = measure_mcu("proposed", "aggressive", 0.3, out=tmp_path)
+    assert m["plan"]["calls"] == 6 and m["update"]["calls"] == 60 and m["identical"] == m["calls"] == 66
+    assert m["qp_axes"] >= 1 and m["plan_qp"]["median"] > m["plan_shortcut"]["max"] > m["update"]["max"]
+    assert m["flash"] <= FLASH_BUDGET and m["ram"] <= RAM_BUDGET
+    assert "lower bound on cycles, not a timing" in format_mcu(m)

@@ -373,11 +373,32 @@ def cmd_reproduce(args):
 
 
 def cmd_bench(args):
+    if args.mcu:
+        return _bench_mcu(args)
     from .bench import format_bench, run_bench, run_campaign_bench
     say = lambda s: _progress(args.quiet or args.json, s)  # noqa: E731
     result = (run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
               run_bench(quick=args.quick, progress=say))
     print(dumps(result) if args.json else format_bench(result))
+    return 0
+
+
+def _bench_mcu(args):
+    from .export import EXPORTABLE
+    from .export.mcu import MCUToolchainMissing, format_mcu, measure_mcu
+    seconds = 2.0 if args.quick else 20.0
+    results = []
+    for name in ("proposed", "robust"):
+        if name not in EXPORTABLE:
+            if not (args.quiet or args.json):
+                print(f"{name}: not exported to C yet (quadmpc export-c takes {', '.join(EXPORTABLE)})")
+            continue
+        _progress(args.quiet or args.json, f"{name}: cross-building and replaying {seconds:g} s of aggressive on qemu")
+        try:
+            results.append(measure_mcu(name, "aggressive", seconds))
+        except MCUToolchainMissing as e:
+            raise UsageError(f"bench --mcu: {e}") from None
+    print(dumps(results) if args.json else "\n".join(format_mcu(m) for m in results))
     return 0
 
 
@@ -523,6 +544,9 @@ def build_parser():
     b.add_argument("--quiet", action="store_true")
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
+    b.add_argument("--mcu", action="store_true",
+                   help="instructions per attitude step and per plan of the C export on a Cortex-M4F (qemu), "
+                        "20 s of aggressive (2 s with --quick); needs gcc-arm-none-eabi and qemu-system-arm")
     b.set_defaults(func=cmd_bench)
     ex = sub.add_parser("export-c", help="write a controller as a self-contained C99 library")
     ex.add_argument("--controller", default="proposed", help="the controller to export (proposed)")
