@@ -341,7 +341,7 @@ def test_no_recursion_reachable_from_the_api_but_daqps_own(built, tmp_path):
         if f not in reach:
             reach.add(f)
             todo.extend(edges.get(f, ()))
-    assert "qm_plan" in edges and "daqp_solve" in reach, "no call graph read"
+    assert "qm_plan" in edges and "daqp_ldp" in reach, "no call graph read"
     # a function on a cycle reaches itself
     on_cycle = set()
     for f in reach:
