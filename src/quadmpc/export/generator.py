@@ -4,9 +4,11 @@
 plan, flatness, Eq. (27), Eq. (43), the motor lead) for one vehicle into a folder: the
 header ``quadmpc_proposed.h`` (the API), ``quadmpc_proposed.c`` (the law, transcribed from
 the numba kernels), ``qm_tables.c``/``qm_tables.h`` (every number: the vehicle, the MPC's
-matrices, the gains, generated here from the controller object), ``qm_config.h`` (``real_t``)
-and DAQP's C sources (vendored, docs/design.md "C export"). Nothing in the templates is a
-number of the vehicle or the controller.
+matrices, the gains, generated here from the controller object, and DAQP's factors of the
+axis QP from its own setup run on the host), ``qm_config.h`` (``real_t``), in float32
+``qm_mathf.c`` (the law's sine, cosine, arc cosine and tanh in IEEE single arithmetic) and
+DAQP's C sources (vendored, docs/design.md "C export", docs/design/c-export.md). Nothing in
+the templates is a number of the vehicle or the controller.
 """
 from __future__ import annotations
 

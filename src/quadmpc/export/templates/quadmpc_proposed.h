@@ -18,9 +18,10 @@
  * Times s, positions m, velocities m/s, accelerations m/s^2, rates rad/s, angular
  * accelerations rad/s^2, thrust N, torque N m, motor speeds RPM.
  *
- * Memory: static only, no heap. DAQP's workspaces are laid out at qm_init in static
- * arenas of this library (DAQP's allocator calls are routed to them). No recursion in the
- * law; DAQP's working-set pivoting is recursive (daqp_pivot_last).
+ * Memory: static only, no heap. DAQP's setup of the axis QP ran at export: its factors are
+ * const tables (qm_tables.c), and one DAQP workspace on static arrays serves the three axes
+ * (per axis only its constraint states are kept, the warm start). No recursion in the law;
+ * DAQP's working-set pivoting is recursive (daqp_pivot_last).
  * libm: @LIBM@ only.
  *
  * Rates: call qm_plan every QM_PLAN_PERIOD seconds (before qm_update at the same t) and
