@@ -26,7 +26,7 @@ __all__ = ["find_cc", "build_shared", "CLibrary", "CController", "C_FLAGS", "und
 _ERRORS = {1: "attitude law produced a non-finite torque or thrust",
            2: "active-set allocation did not terminate; please report this",
            3: "C controller input: a NaN or inf", 4: "C controller: qm_update before the first qm_plan",
-           5: "C controller: a QP workspace could not be laid out"}
+           5: "C controller: called before qm_init"}
 
 
 

@@ -47,7 +47,7 @@ extern const real_t QM_DT;
 #define QM_ERR_ALLOCATION 2     /* the allocation's active set did not terminate (a bug) */
 #define QM_ERR_INPUT 3          /* a NaN or inf among the inputs (nothing was changed) */
 #define QM_ERR_NO_PLAN 4        /* qm_update before the first qm_plan */
-#define QM_ERR_SETUP 5          /* a QP workspace could not be laid out (arena too small) */
+#define QM_ERR_SETUP 5          /* called before qm_init */
 
 /* One measurement (Table 6's channels). */
 typedef struct {
