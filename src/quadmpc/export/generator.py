@@ -4,14 +4,17 @@
 plan, flatness, Eq. (27), Eq. (43), the motor lead) for one vehicle into a folder: the
 header ``quadmpc_proposed.h`` (the API), ``quadmpc_proposed.c`` (the law, transcribed from
 the numba kernels), ``qm_tables.c``/``qm_tables.h`` (every number: the vehicle, the MPC's
-matrices, the gains, generated here from the controller object), ``qm_config.h`` (``real_t``)
-and DAQP's C sources (vendored, docs/design.md "C export"). Nothing in the templates is a
-number of the vehicle or the controller.
+matrices, the gains, generated here from the controller object, and DAQP's factors of the
+axis QP from its own setup run on the host), ``qm_config.h`` (``real_t``), in float32
+``qm_mathf.c`` (the law's sine, cosine, arc cosine and tanh in IEEE single arithmetic) and
+DAQP's C sources (vendored, docs/design.md "C export", docs/design/c-export.md). Nothing in
+the templates is a number of the vehicle or the controller.
 """
 from __future__ import annotations
 
 import math
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +22,7 @@ import numpy as np
 from ..control.mpc.fallback import relaxed_stages
 from ..control.mpc.model import cached_model
 from ..vehicle import G
+from .toolchain import C_FLAGS, find_cc
 
 __all__ = ["export_c", "ExportError", "DAQP_VERSION", "EXPORTABLE", "LIBM_DOUBLE", "LIBM_FLOAT", "c_sources"]
 
@@ -29,8 +33,12 @@ EXPORTABLE = ("proposed",)
 """Controllers :func:`export_c` can export."""
 
 LIBM_DOUBLE = ("sqrt", "sin", "cos", "acos", "tanh", "floor", "fabs", "fmax")
-LIBM_FLOAT = ("sqrtf", "sinf", "cosf", "acosf", "tanhf", "floorf", "fabsf", "fmaxf")
-"""The libm functions the exported library calls (DAQP: sqrt, fabs, fmax; the law: the rest)."""
+LIBM_FLOAT = ("sqrtf", "floorf", "fabsf", "fmaxf", "fmax")
+"""The libm functions the exported library calls (DAQP: sqrt, fabs, fmax, and in float32 also
+fmax on doubles; the law: the rest). All of them are exact or correctly rounded (IEEE).
+In float32 the sine, cosine, arc cosine and hyperbolic tangent are the export's own
+(qm_mathf.c: IEEE single arithmetic only), since glibc's and newlib's differ in the last bit."""
+MATHF = ("qm_sinf", "qm_cosf", "qm_acosf", "qm_tanhf")
 
 _HERE = Path(__file__).resolve().parent
 _TEMPLATES = _HERE / "templates"
@@ -92,17 +100,6 @@ def _scalar(name, value, comment, kind="real_t"):
     return decl, f"/* {comment} */\n{decl} = {val};\n"
 
 
-def _arena_words(n, m):
-    """Words (doubles) of the static arena one axis's DAQP workspace takes: what DAQP's
-    allocate_daqp_workspace and allocate_daqp_ldp ask for (api.c) for n variables, m general
-    constraints and no simple bounds, each request rounded up to a word. qm_init checks that
-    nothing more was asked (tests/test_export_c.py)."""
-    reals = [n + 1, n + 1, n + 1, n + 1, n + 1, (n + 1) * (n + 2) // 2, n, n,        # workspace
-             m, n * m, m, m, m, (n + 1) * n // 2, n]                                   # LDP
-    ints = [n + 1, n, m]
-    return reals, ints
-
-
 def _tables(ctrl):
     """(declarations, definitions) of every table of the exported controller."""
     v, mpc, st = ctrl.vehicle, ctrl.mpc, ctrl.mpc.settings
@@ -111,20 +108,17 @@ def _tables(ctrl):
     flat = flat_params(v.mass)
     A_model, B_model = cached_model(st.Ts)
     N = st.N
+    if np.any(np.tril(A_model, -1) != 0):
+        raise ExportError("export-c: the model's A (Eq. 10) is not upper triangular, as the C's recursions take it")
     lo, hi = mpc._accel_lo, mpc._accel_hi
     if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
         raise ExportError("export-c: the acceleration box is not the same at every stage")
     rows = [
-        _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row"),
-        _array("QM_CONSTRAINT_MATRIX", mpc.constraint_matrix, "rows a(k+1..k+N) (Eq. 17) then U (Eq. 19), (2N, N)"),
-        _array("QM_K_REF", mpc._K_ref, "unconstrained minimiser U* = K_ref Gamma + K_x x(k) + K_u u(k-1)"),
-        _array("QM_K_X", mpc._K_x, "(N, 4)"),
-        _array("QM_K_U", mpc._K_u, "(N,)"),
-        _array("QM_Q_REF", mpc._q_ref, "q = q_ref Gamma + q_x x(k) + q_u u(k-1), Eq. (21)"),
-        _array("QM_Q_X", mpc._q_x, "(N, 4)"),
-        _array("QM_Q_U", mpc._q_u, "(N,)"),
-        _array("QM_PA", mpc._Pa, "a(k+1..k+N) = Pa U + Ma x(k), Eq. (12)"),
-        _array("QM_MA", mpc._Ma, "(N, 4)"),
+        _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row (read by "
+               "DAQP's setup on the host at export, not by the target)"),
+        _array("QM_PA", mpc._Pa, "a(k+1..k+N) = Pa U + a_free, Eq. (12): the general rows of the axis QP"),
+        _array("QM_G1", mpc._g1, "Table 2's position weights g1 per stage, Eq. (15)"),
+        _array("QM_Q_U", mpc._q_u, "q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1), Eq. (21)"),
         _array("QM_MODEL_A", A_model, "A of Eq. (10)"),
         _array("QM_MODEL_B", B_model, "B of Eq. (10)"),
         _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design.md reads them), m/s^2"),
@@ -209,29 +203,35 @@ def export_c(controller, out_dir, float32=False):
         for k, val in subst.items():
             text = text.replace(k, val)
         put(name, text)
-    reals, ints = _arena_words(N, 2 * N)
-    real_bytes, word = (4 if float32 else 8), 8
-    words = sum(-(-r * real_bytes // word) for r in reals) + sum(-(-i * 4 // word) for i in ints)
-    names = ("SQRT", "SIN", "COS", "ACOS", "TANH", "FLOOR")
-    fns = dict(zip(names, libm))
+    fns = {"SQRT": "sqrtf" if float32 else "sqrt", "FLOOR": "floorf" if float32 else "floor"}
+    if float32:
+        fns.update(zip(("SIN", "COS", "ACOS", "TANH"), MATHF))
+        for name in ("qm_mathf.c", "qm_mathf.h"):
+            put(name, (_TEMPLATES / name).read_text())
+    else:
+        fns.update(zip(("SIN", "COS", "ACOS", "TANH"), LIBM_DOUBLE[1:5]))
+        for name in ("qm_mathf.c", "qm_mathf.h"):
+            (out / name).unlink(missing_ok=True)
     config = ["/* qm_config.h -- the exported library's number type. Generated by `quadmpc export-c`. */",
               "#ifndef QM_CONFIG_H", "#define QM_CONFIG_H", "#include <math.h>"]
     if float32:
         config += ["#define QM_FLOAT32 1", "#ifndef DAQP_SINGLE_PRECISION", "#define DAQP_SINGLE_PRECISION",
-                   "#endif", "typedef float real_t;"]
+                   "#endif", "typedef float real_t;", "#include \"qm_mathf.h\""]
     else:
         config += ["typedef double real_t;"]
     config += [f"#define QM_{k} {f}" for k, f in fns.items()]
     config += ["/* the smallest positive number the near-pi branch of log(R) divides by (so3.angle_log_nb) */",
-               f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})",
-               f"#define QM_DAQP_ARENA_WORDS {words}", "#endif", ""]
+               f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})", "#endif", ""]
     put("qm_config.h", "\n".join(config))
-    decls = "\n".join(f"extern {d};" for d, _ in rows)
-    put("qm_tables.h", "/* qm_tables.h -- generated by `quadmpc export-c` from the Python objects; do not edit. */\n"
-        "#ifndef QM_TABLES_H\n#define QM_TABLES_H\n#include \"qm_config.h\"\n" + decls + "\n#endif\n")
-    put("qm_tables.c", f"/* qm_tables.c -- {controller.name} for {controller.vehicle.name}, generated by "
-        "`quadmpc export-c` from the Python objects; do not edit. */\n#include \"qm_tables.h\"\n\n"
-        + "\n".join(d for _, d in rows))
+
+    def put_tables(rows):
+        decls = "\n".join(f"extern {d};" for d, _ in rows)
+        put("qm_tables.h", "/* qm_tables.h -- generated by `quadmpc export-c` from the Python objects; do not edit. */\n"
+            "#ifndef QM_TABLES_H\n#define QM_TABLES_H\n#include \"qm_config.h\"\n" + decls + "\n#endif\n")
+        put("qm_tables.c", f"/* qm_tables.c -- {controller.name} for {controller.vehicle.name}, generated by "
+            "`quadmpc export-c` from the Python objects; do not edit. */\n#include \"qm_tables.h\"\n\n"
+            + "\n".join(d for _, d in rows))
+
     daqp = out / "daqp"
     for sub in ("src", "include"):
         (daqp / sub).mkdir(parents=True, exist_ok=True)
@@ -242,12 +242,58 @@ def export_c(controller, out_dir, float32=False):
     for f in ("LICENSE", "VENDORED.md"):
         shutil.copyfile(_DAQP / f, daqp / f)
         written.append(daqp / f)
+    put_tables(rows)
+    rows += _daqp_tables(out, N)
+    written = list(dict.fromkeys(written))
+    put_tables(rows)
     return written
+
+
+def _daqp_tables(out, N):
+    """DAQP's setup of the axis QP run on the host in the export's number type
+    (qm_daqp_snapshot.c): the const rows of its LDP (M, R^-1, the scaling), the constraint
+    states and the workspace state after setup, as table rows."""
+    cc = find_cc()
+    if cc is None:
+        raise ExportError("export-c: no host C compiler found to run DAQP's setup at export (set CC or install gcc)")
+    build = out / "build-snapshot"
+    build.mkdir(exist_ok=True)
+    shutil.copyfile(_TEMPLATES / "qm_daqp_snapshot.c", build / "qm_daqp_snapshot.c")
+    srcs = [build / "qm_daqp_snapshot.c", out / "qm_tables.c", *sorted((out / "daqp" / "src").glob("*.c"))]
+    exe = build / "qm_daqp_snapshot"
+    done = subprocess.run([cc, *C_FLAGS, "-include", "qm_config.h", f"-I{out}", f"-I{out / 'daqp' / 'include'}",
+                           *map(str, srcs), "-o", str(exe), "-lm"], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise ExportError(f"export-c: building DAQP's setup on the host failed: {done.stderr.strip()}")
+    text = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout
+    got = {line.split()[0]: line.split()[1:] for line in text.splitlines() if line.strip()}
+    if (int(got["FLAG"][0]) != 1 or int(got["N_PROX"][0]) != 0 or int(got["N_ACTIVE"][0]) != 0
+            or got["NULLS"] != ["1"] * 6):
+        raise ExportError(f"export-c: DAQP's setup of the axis QP is not the plain LDP the export keeps: {text[:200]}")
+
+    def values(key, n):
+        v = got[key]
+        if int(v[0]) != n:
+            raise ExportError(f"export-c: DAQP's setup wrote {v[0]} entries of {key}, expected {n}")
+        return np.array([float.fromhex(x) for x in v[1:]])
+
+    sense = [int(x) for x in got["SENSE"][1:]]
+    return [
+        _array("QM_DAQP_M", values("M", N * N), "DAQP's M = A R^-1 of the acceleration rows, normalised, (N, N)"),
+        _array("QM_DAQP_RINV", values("RINV", N * (N + 1) // 2),
+               "DAQP's R^-1 (packed upper triangle, simple-bound rows normalised)"),
+        _array("QM_DAQP_SCALING", values("SCALING", 2 * N), "DAQP's row scaling: N simple bounds, N general rows"),
+        (f"const int QM_DAQP_SENSE0[{2 * N}]", "/* DAQP's constraint states after setup */\n"
+         f"const int QM_DAQP_SENSE0[{2 * N}] = {{{', '.join(map(str, sense))}}};\n"),
+        _scalar("QM_DAQP_STATE", int(got["STATE"][0]), "DAQP's workspace state after setup", "int"),
+    ]
 
 
 def c_sources(out_dir):
     """(our sources, DAQP's sources, include folders) of an exported library, for a build."""
     out = Path(out_dir)
     ours = [out / "quadmpc_proposed.c", out / "qm_tables.c", out / "qm_daqp_alloc.c"]
+    if (out / "qm_mathf.c").exists():
+        ours.append(out / "qm_mathf.c")
     daqp = sorted((out / "daqp" / "src").glob("*.c"))
     return ours, daqp, [out, out / "daqp" / "include"]

@@ -10,7 +10,6 @@
 #include <string.h>
 #include "quadmpc_proposed.h"
 #include "qm_tables.h"
-#include "qm_daqp_arena.h"
 #include "types.h"
 #include "constants.h"
 #include "api.h"
@@ -29,7 +28,8 @@ static struct {
     real_t rpm_rate[4];         /* MotorLead.rate, RPM/s */
     int have_plan;
     real_t plan_t0, plan_Ts;
-    real_t plan_states[N + 1][3][4];   /* Plan.states(): [p, v, a, j] per sample and axis */
+    real_t plan_x0[3][4];       /* the plan's x(k) per axis: [p, v, a, j] (Plan.states()[0]) */
+    real_t plan_accel[N + 1][3];   /* the plan's accelerations at its samples (Plan.states()[:, :, 2]) */
     real_t plan_snaps[N][3];
     real_t u_prev[3];           /* LinearMPC._u_prev */
     int have_prev_snaps;        /* LinearMPC._prev_snaps is not None (and _prev_states) */
@@ -39,25 +39,28 @@ static struct {
     int ready;
 } S;
 
-/* DAQP: one persistent workspace per axis (quadmpc's DAQPSolver holds one daqp.Model each). */
-static DAQPWorkspace qp_work[3];
-static DAQPSettings qp_settings[3];
-static DAQPProblem qp_prob[3];
-static c_float qp_f[3][N];
-static c_float qp_bu[3][NROWS];
-static c_float qp_bl[3][NROWS];
-static int qp_sense[3][NROWS];
-static c_float qp_x[N];
-static c_float qp_lam[NROWS];
-static QM_ARENA_WORD qp_arena[3][QM_DAQP_ARENA_WORDS];
+/* DAQP: one workspace for the three axis QPs, solved one after the other. Its constant part
+ * (M, R^-1, the scaling: DAQP's setup of the axis QP, run on the host at export) is in flash;
+ * per axis only the constraint states are kept, from which the next solve of that axis starts
+ * (the warm start of quadmpc's DAQPSolver, one daqp.Model per axis). Row order of the axis
+ * QP in DAQP: the N simple bounds on U (Eq. 19) first, then the N acceleration rows (Eq. 17). */
+static DAQPWorkspace qp_work;
+static DAQPSettings qp_settings;
+static DAQPProblem qp_prob;
+static c_float qp_f[N], qp_bu[NROWS], qp_bl[NROWS];
+static c_float wk_lam[N + 1], wk_lam_star[N + 1], wk_D[N + 1], wk_xldl[N + 1], wk_zldl[N + 1];
+static c_float wk_L[(N + 1) * (N + 2) / 2];
+static c_float wk_u[N], wk_xold[N], wk_v[N], wk_Mu[N], wk_dupper[NROWS], wk_dlower[NROWS];
+static int wk_WS[N + 1], wk_prox_mask[N], wk_sense[NROWS];
+static unsigned short qp_axis_sense[3][NROWS];   /* DAQP's constraint states per axis */
+static c_float qp_x_out[N];
 
 /* Scratch of qm_plan. */
-static real_t w_snaps[N][3];
-static real_t w_lim[N][3];       /* snap half-widths per stage and axis */
-static real_t w_c[N][3];         /* predicted |c| per stage and axis */
-static c_float w_q[N], w_l[NROWS], w_u[NROWS], w_lr[NROWS], w_ur[NROWS];
-
-static void qp_daqp_arena_open(int i);
+static real_t w_lim[N][3];       /* predicted |c|, then the snap half-widths, per stage and axis */
+static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the axis in hand */
+static c_float w_l[NROWS], w_u[NROWS];
+static c_float w_ustar[N];       /* the unconstrained minimiser U* of the axis in hand */
+static real_t w_apred[N];        /* the accelerations a(k+1..k+N) of U*'s states */
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -69,125 +72,299 @@ static real_t rclip(real_t x, real_t lo, real_t hi)               /* np.clip of 
 }
 static int finite(real_t x) { return x == x && x - x == 0; }
 
+#if defined(__GNUC__)
+#define QM_NOINLINE __attribute__((noinline))   /* a hot loop keeps its registers */
+#else
+#define QM_NOINLINE
+#endif
+
 /* ------------------------------------------------------------------------------------ */
-/* The QP backend: backends.DAQPSolver.                                                  */
+/* The QP backend: backends.DAQPSolver on DAQP's LDP, without its setup on the target.    */
 /* ------------------------------------------------------------------------------------ */
-static int qp_setup(int i)      /* DAQPSolver._new_model */
+/* The workspace DAQP's allocate_daqp_workspace, allocate_daqp_ldp and setup_daqp_ldp leave
+ * (api.c), on static arrays and the const tables of its setup. */
+static void qp_workspace_init(void)
 {
-    int k, flag;
-    unsigned long before = qm_daqp_alloc_failures();
-    memset(&qp_work[i], 0, sizeof(qp_work[i]));
-    daqp_default_settings(&qp_settings[i]);
-    qp_work[i].settings = &qp_settings[i];
-    for (k = 0; k < N; k++) qp_f[i][k] = 0;
-    for (k = 0; k < NROWS; k++) {
-        qp_bu[i][k] = (c_float)DAQP_INF;
-        qp_bl[i][k] = -(c_float)DAQP_INF;
-        qp_sense[i][k] = 0;
-    }
-    memset(&qp_prob[i], 0, sizeof(qp_prob[i]));
-    qp_prob[i].n = N;
-    qp_prob[i].m = NROWS;
-    qp_prob[i].ms = 0;
-    /* DAQP only reads the problem's H and A (it forms its own factors from them) */
-    qp_prob[i].H = (c_float *)QM_HESSIAN;
-    qp_prob[i].A = (c_float *)QM_CONSTRAINT_MATRIX;
-    qp_prob[i].f = qp_f[i];
-    qp_prob[i].bupper = qp_bu[i];
-    qp_prob[i].blower = qp_bl[i];
-    qp_prob[i].sense = qp_sense[i];
-    qp_daqp_arena_open(i);
-    flag = setup_daqp_main(&qp_prob[i], &qp_work[i], NULL, 0);
-    qm_daqp_arena(NULL, 0);
-    qp_settings[i].iter_limit = QM_QP_MAX_ITER;
-    if (flag < 0 || qm_daqp_alloc_failures() != before) return QM_ERR_SETUP;
-    return QM_OK;
+    DAQPWorkspace *w = &qp_work;
+    int k;
+    memset(w, 0, sizeof(*w));
+    daqp_default_settings(&qp_settings);
+    qp_settings.iter_limit = QM_QP_MAX_ITER;
+    w->settings = &qp_settings;
+    memset(&qp_prob, 0, sizeof(qp_prob));
+    qp_prob.n = N;
+    qp_prob.m = NROWS;
+    qp_prob.ms = N;
+    qp_prob.H = NULL;                              /* factorised at export: R^-1 is in QM_DAQP_RINV */
+    qp_prob.A = (c_float *)QM_PA;                  /* read by DAQP's refinement of x */
+    qp_prob.f = qp_f;
+    qp_prob.bupper = qp_bu;
+    qp_prob.blower = qp_bl;
+    qp_prob.sense = NULL;
+    w->qp = &qp_prob;
+    w->n = N;
+    w->m = NROWS;
+    w->ms = N;
+    w->lam = wk_lam;
+    w->lam_star = wk_lam_star;
+    w->WS = wk_WS;
+    w->D = wk_D;
+    w->xldl = wk_xldl;
+    w->zldl = wk_zldl;
+    w->L = wk_L;
+    for (k = 0; k < N; k++) wk_u[k] = 0;
+    w->u = wk_u;
+    w->x = wk_u;
+    w->xold = wk_xold;
+    for (k = 0; k < N; k++) wk_prox_mask[k] = 0;
+    w->prox_mask = wk_prox_mask;
+    w->n_prox = 0;
+    w->outer_iter = 1;
+    w->scaling = (c_float *)QM_DAQP_SCALING;       /* DAQP reads M, R^-1 and the scaling only */
+    w->M = (c_float *)QM_DAQP_M;
+    w->Rinv = (c_float *)QM_DAQP_RINV;
+    w->RinvD = NULL;
+    w->Mu = wk_Mu;
+    w->dupper = wk_dupper;
+    w->dlower = wk_dlower;
+    w->sense = wk_sense;
+    w->v = wk_v;
+    w->state = QM_DAQP_STATE;
+    reset_daqp_workspace(w);
 }
 
-static void qp_daqp_arena_open(int i) { qm_daqp_arena(qp_arena[i], sizeof(qp_arena[i])); }
-
-static int qp_update_solve(int i, const c_float *q, const c_float *l, const c_float *u, DAQPResult *res)
+static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint states after setup */
 {
-    int k, flag;
-    for (k = 0; k < N; k++) qp_f[i][k] = q[k];
-    for (k = 0; k < NROWS; k++) {   /* DAQP wants finite bounds; DAQP_INF is its "no bound" */
-        qp_bl[i][k] = rmax(l[k], -(c_float)DAQP_INF);   /* np.maximum: a NaN stays (checked before) */
-        qp_bu[i][k] = rmin(u[k], (c_float)DAQP_INF);
+    int k;
+    for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
+}
+
+/* DAQP's d = S (b + A R^-1 v) of its LDP (daqp_update_d), from A R^-1 v = -A U*: U* on the
+ * simple bounds, Pa U* = a(U*) - a_free on the acceleration rows (the states of U*, Eq. 9),
+ * instead of DAQP's (2N x N) product with M. */
+static void ldp_d(DAQPWorkspace *w)
+{
+    int k;
+    w->reuse_ind = 0;
+    for (k = 0; k < N; k++) {
+        const c_float s = QM_DAQP_SCALING[k], sg = QM_DAQP_SCALING[N + k];
+        const c_float au = w_apred[k] - w_afree[k];
+        wk_dupper[k] = (qp_bu[k] - w_ustar[k]) * s;
+        wk_dlower[k] = (qp_bl[k] - w_ustar[k]) * s;
+        wk_dupper[N + k] = (qp_bu[N + k] - au) * sg;
+        wk_dlower[N + k] = (qp_bl[N + k] - au) * sg;
     }
-    flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &qp_work[i], &qp_prob[i]);
-    if (flag < 0) return flag;
+}
+
+/* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
+ * elimination, branch and bound, hierarchy, AVI or proximal term: the setup at export found
+ * none), starting from axis i's constraint states. q is in qp_f and v = R^-T q in the
+ * workspace (linear_term); l, u in quadmpc's row order (Eq. 17, then Eq. 19). */
+static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult *res)
+{
+    DAQPWorkspace *w = &qp_work;
+    int k, flag;
+    for (k = 0; k < N; k++) {   /* DAQP wants finite bounds; DAQP_INF is its "no bound" */
+        qp_bl[k] = rmax(l[N + k], -(c_float)DAQP_INF);   /* np.maximum: a NaN stays (checked before) */
+        qp_bu[k] = rmin(u[N + k], (c_float)DAQP_INF);
+        qp_bl[N + k] = rmax(l[k], -(c_float)DAQP_INF);
+        qp_bu[N + k] = rmin(u[k], (c_float)DAQP_INF);
+    }
+    for (k = 0; k < NROWS; k++) wk_sense[k] = qp_axis_sense[i][k];
+    reset_daqp_workspace(w);
+    w->state &= ~(DAQP_STATE_UNCONSTRAINED | DAQP_STATE_NOISE_FLOOR);
     memset(res, 0, sizeof(*res));
-    res->x = qp_x;
-    res->lam = qp_lam;
-    daqp_solve(res, &qp_work[i]);
+    res->x = qp_x_out;
+    res->lam = NULL;                               /* the multipliers are not used */
+    flag = daqp_check_bounds(w, qp_bu, qp_bl);
+    if (flag < 0) {
+        reset_daqp_workspace(w);
+        return flag;
+    }
+    ldp_d(w);
+    flag = daqp_reactivate_constraints(w);
+    if (flag < 0) return flag;
+    w->outer_iter = 1;
+    res->exitflag = daqp_ldp(w);
+    if (res->exitflag > 0) {
+        ldp2qp_solution(w);
+        daqp_refine_primal(w);
+        if ((w->state & DAQP_STATE_NOISE_FLOOR) && daqp_violates_hard(w)) res->exitflag = DAQP_EXIT_OPTIMAL_INEXACT;
+    }
+    daqp_extract_result(res, w);
+    for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)wk_sense[k];
     return 0;
 }
 
 /* DAQPSolver.solve: returns 1 if solved, writes U. */
-static int qp_solve(int i, const c_float *q, const c_float *l, const c_float *u, real_t *U)
+static int qp_solve(int i, const c_float *l, const c_float *u, c_float *U)
 {
     DAQPResult res;
-    int k, flag = qp_update_solve(i, q, l, u, &res);
+    int k, flag = qp_update_solve(i, l, u, &res);
     if (flag < 0) {
         S.exitflag[i] = flag;
         return 0;
     }
     if (res.exitflag != 1 && res.exitflag != -1) {   /* not infeasible: retry once from scratch */
-        if (qp_setup(i) != QM_OK) return 0;
-        qp_update_solve(i, q, l, u, &res);
+        qp_reset_axis(i);
+        qp_update_solve(i, l, u, &res);
     }
     S.exitflag[i] = res.exitflag;
     S.iterations[i] = res.iter;
-    for (k = 0; k < N; k++) U[k] = qp_x[k];
+    for (k = 0; k < N; k++) U[k] = qp_x_out[k];
     return res.exitflag == 1;
 }
 
 /* ------------------------------------------------------------------------------------ */
 /* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
-/* _kernel._affine_row */
-static real_t affine_row(int r, int i, const real_t *M_ref, const real_t *M_x, const real_t *m_u,
-                         const real_t (*ref)[3], const real_t (*x)[4], const real_t *u_prev)
+/* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate in its order;
+ * A of Eq. (10) is upper triangular (the generator refuses another), so its zero terms are
+ * left out. y may be x. */
+static void model_step(const real_t *x, real_t u, real_t *y)
 {
-    int c;
-    real_t acc = m_u[r] * u_prev[i];
-    for (c = 0; c < 4; c++) acc += M_x[4 * r + c] * x[i][c];
-    for (c = 0; c < N; c++) acc += M_ref[N * r + c] * ref[c][i];
-    return acc;
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    real_t x0 = x[0], x1 = x[1], x2 = x[2], x3 = x[3];
+    y[0] = B[0] * u + A[0] * x0 + A[1] * x1 + A[2] * x2 + A[3] * x3;
+    y[1] = B[1] * u + A[5] * x1 + A[6] * x2 + A[7] * x3;
+    y[2] = B[2] * u + A[10] * x2 + A[11] * x3;
+    y[3] = B[3] * u + A[15] * x3;
 }
 
-static real_t free_accel(int r, int i, const real_t (*x)[4])   /* Ma x(k), row r */
+/* N steps of Eq. (9) from x0 with the snaps U (NULL: zero), model_step's sums with A and B
+ * held in registers: the positions into p_out, the accelerations into a_out[k * a_stride]
+ * (either may be NULL); with check, 0 as soon as an acceleration leaves [lo, hi] (Eq. 17). */
+static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *a_out, int a_stride, int check,
+                     real_t lo, real_t hi)
 {
-    const real_t *Ma = QM_MA + 4 * r;
-    return Ma[0] * x[i][0] + Ma[1] * x[i][1] + Ma[2] * x[i][2] + Ma[3] * x[i][3];
-}
-
-/* _kernel.unconstrained (no jerk box): U* per axis and whether it meets every bound */
-static void unconstrained(const real_t (*ref)[3], const real_t (*x)[4], int free_axis[3])
-{
-    int i, r, c;
-    for (i = 0; i < 3; i++) {
-        int ok = 1;
-        for (r = 0; r < N; r++) w_snaps[r][i] = affine_row(r, i, QM_K_REF, QM_K_X, QM_K_U, ref, x, S.u_prev);
-        for (r = 0; r < N; r++) {
-            real_t U = w_snaps[r][i];
-            if ((U < 0 ? -U : U) > w_lim[r][i]) {
-                ok = 0;
-                break;
-            }
-        }
-        if (ok) {
-            for (r = 0; r < N; r++) {
-                real_t a = free_accel(r, i, x);
-                for (c = 0; c <= r; c++) a += QM_PA[N * r + c] * w_snaps[c][i];   /* Pa lower triangular */
-                if (a < QM_ACCEL_LO[i] || a > QM_ACCEL_HI[i]) {
-                    ok = 0;
-                    break;
-                }
-            }
-        }
-        free_axis[i] = ok;
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
+    const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
+    real_t s0 = x0[0], s1 = x0[1], s2 = x0[2], s3 = x0[3];
+    int k;
+    for (k = 0; k < N; k++) {
+        real_t u = U != NULL ? U[k] : 0;
+        real_t y0 = b0 * u + a00 * s0 + a01 * s1 + a02 * s2 + a03 * s3;
+        real_t y1 = b1 * u + a11 * s1 + a12 * s2 + a13 * s3;
+        real_t y2 = b2 * u + a22 * s2 + a23 * s3;
+        s3 = b3 * u + a33 * s3;
+        s0 = y0;
+        s1 = y1;
+        s2 = y2;
+        if (p_out != NULL) p_out[k] = s0;
+        if (a_out != NULL) a_out[k * a_stride] = s2;
+        if (check && (s2 < lo || s2 > hi)) return 0;
     }
+    return 1;
+}
+
+/* The state of the stored plan at sample k of axis i: x0 propagated by its snaps (Plan.states) */
+static void plan_state(int k, int i, real_t *s)
+{
+    int c, j;
+    for (c = 0; c < 4; c++) s[c] = S.plan_x0[i][c];
+    for (j = 0; j < k; j++) model_step(s, S.plan_snaps[j][i], s);
+}
+
+/* U of axis i becomes the plan's: its snaps, and with states the accelerations a(k..k+N) of
+ * its states (unconstrained_axis has them already) */
+static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states)
+{
+    int r;
+    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, 0, 0);
+    S.plan_accel[0][i] = x[i][2];
+    for (r = 0; r < N; r++) S.plan_snaps[r][i] = U[r];
+    S.u_prev[i] = U[0];
+}
+
+/* v = R^-T q into DAQP's workspace (daqp_update_v's v for its normalised R^-1 of the N simple
+ * bounds: R^-1 row j is scaled by scaling[j]), four rows of the packed R^-1 per sweep */
+static QM_NOINLINE void rinv_t_apply(const c_float *q, c_float *v)
+{
+    const c_float *R = QM_DAQP_RINV, *sc = QM_DAQP_SCALING;   /* row j at R: its N - j entries */
+    int i, j;
+    for (i = 0; i < N; i++) v[i] = 0;
+    for (j = 0; j + 3 < N; j += 4) {
+        const c_float f0 = q[j] / sc[j], f1 = q[j + 1] / sc[j + 1], f2 = q[j + 2] / sc[j + 2];
+        const c_float f3 = q[j + 3] / sc[j + 3];
+        const c_float *r0 = R, *r1 = r0 + (N - j), *r2 = r1 + (N - j - 1), *r3 = r2 + (N - j - 2);
+        v[j] += r0[0] * f0;
+        v[j + 1] += r0[1] * f0 + r1[0] * f1;
+        v[j + 2] += r0[2] * f0 + r1[1] * f1 + r2[0] * f2;
+        r0 += 3;
+        r1 += 2;
+        r2 += 1;
+        for (i = j + 3; i < N; i++) v[i] += *r0++ * f0 + *r1++ * f1 + *r2++ * f2 + *r3++ * f3;
+        R = r3;
+    }
+    for (; j < N; j++) {
+        const c_float f = q[j] / sc[j];
+        for (i = j; i < N; i++) v[i] += *R++ * f;
+    }
+}
+
+/* y = -R^-1 v (daqp_apply_Rinv of -v, the normalisation undone), four partial sums per row */
+static QM_NOINLINE void rinv_apply_neg(const c_float *v, c_float *y)
+{
+    const c_float *R = QM_DAQP_RINV;
+    int i, n;
+    for (i = 0; i < N; i++) {
+        c_float s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+        const c_float *vj = v + i;
+        for (n = N - i; n >= 4; n -= 4) {
+            s0 += R[0] * vj[0];
+            s1 += R[1] * vj[1];
+            s2 += R[2] * vj[2];
+            s3 += R[3] * vj[3];
+            R += 4;
+            vj += 4;
+        }
+        for (; n > 0; n--) s0 += *R++ * *vj++;
+        y[i] = -(((s0 + s1) + (s2 + s3)) / QM_DAQP_SCALING[i]);
+    }
+}
+
+/* Eq. (21)'s linear term of axis i into qp_f, q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1),
+ * with Pp' y = B' mu by the adjoint of Eq. (9): mu(N) = 0, mu(j-1) = A' mu(j) + e_p y(j) (the
+ * j-th position row of Pp is e_p' A^(j-1-l) B, Eq. 12); and the free response of Eq. (12),
+ * x(k+1) = A x(k) with U = 0, its accelerations Ma x(k) into w_afree. Then DAQP's v = R^-T q
+ * and the unconstrained minimiser U* into w_ustar. */
+static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
+{
+    const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
+    const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
+    const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
+    const real_t up = S.u_prev[i];
+    real_t p_free[N], m0 = 0, m1 = 0, m2 = 0, m3 = 0;
+    int k;
+    model_run(x[i], NULL, p_free, w_afree, 1, 0, 0, 0);
+    for (k = N - 1; k >= 0; k--) {                 /* mu = A' mu + e_p y, A upper triangular */
+        real_t n3 = a03 * m0 + a13 * m1 + a23 * m2 + a33 * m3;
+        real_t n2 = a02 * m0 + a12 * m1 + a22 * m2;
+        real_t n1 = a01 * m0 + a11 * m1;
+        m0 = a00 * m0 + QM_G1[k] * (ref[k][i] - p_free[k]);
+        m1 = n1;
+        m2 = n2;
+        m3 = n3;
+        qp_f[k] = -2 * (b0 * m0 + b1 * m1 + b2 * m2 + b3 * m3) + QM_Q_U[k] * up;
+    }
+    rinv_t_apply(qp_f, wk_v);
+    rinv_apply_neg(wk_v, w_ustar);                 /* U* = -H^-1 q = -R^-1 v */
+}
+
+/* _kernel.unconstrained (no jerk box) for axis i: whether U* (linear_term) meets
+ * every bound of Eq. (19), then of Eq. (17) (the accelerations of its states); if it does, it
+ * is the axis's plan. */
+static int unconstrained_axis(int i, const real_t (*x)[4])
+{
+    int r;
+    for (r = 0; r < N; r++) {
+        real_t U = w_ustar[r];
+        if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
+    }
+    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
+    store_axis(i, x, w_ustar, 0);
+    return 1;
 }
 
 /* _kernel.predicted_thrust_accel (use_ref=True) */
@@ -204,23 +381,25 @@ static void predicted_thrust_accel(const real_t (*ref)[3])
             if (i == 2) c += QM_G;
             c = c < 0 ? -c : c;
             if (S.have_prev_snaps) {
-                real_t cp = S.plan_states[kp][i][2] + (i == 2 ? QM_G : 0);
+                real_t cp = S.plan_accel[kp][i] + (i == 2 ? QM_G : 0);
                 c = rmax(c, cp < 0 ? -cp : cp);
             }
-            w_c[r][i] = c;
+            w_lim[r][i] = c;
         }
     }
 }
 
-/* _kernel.thrust_aligned_limits */
+/* _kernel.thrust_aligned_limits: the snap half-widths from the |c| of each stage, in place */
 static void thrust_aligned_limits(real_t Sb, real_t rot)
 {
     int r, i;
     for (r = 0; r < N; r++) {
-        real_t n = QM_SQRT(w_c[r][0] * w_c[r][0] + w_c[r][1] * w_c[r][1] + w_c[r][2] * w_c[r][2]);
+        real_t c[3];
+        real_t n = QM_SQRT(w_lim[r][0] * w_lim[r][0] + w_lim[r][1] * w_lim[r][1] + w_lim[r][2] * w_lim[r][2]);
         real_t m = rmax(n, QM_NORM_FLOOR);
+        for (i = 0; i < 3; i++) c[i] = w_lim[r][i];
         for (i = 0; i < 3; i++) {
-            real_t d = w_c[r][i] / m;
+            real_t d = c[i] / m;
             w_lim[r][i] = Sb * d + n * rot * QM_SQRT(rmin(rmax(1 - d * d, 0), 1));
         }
     }
@@ -242,13 +421,13 @@ static real_t snap_bound(const real_t *w, const real_t *wd)
     return rmax(rmax(hi, -lo), 0);
 }
 
-/* _kernel.qp_axis (no jerk box) */
-static void qp_axis(int i, const real_t (*ref)[3], const real_t (*x)[4])
+/* _kernel.qp_axis (no jerk box): the bounds of axis i, quadmpc's row order (Eq. 17, Eq. 19);
+ * q in qp_f and the free response in w_afree (linear_term) */
+static void qp_axis(int i)
 {
     int r;
     for (r = 0; r < N; r++) {
-        real_t a_free = free_accel(r, i, x);
-        w_q[r] = affine_row(r, i, QM_Q_REF, QM_Q_X, QM_Q_U, ref, x, S.u_prev);
+        real_t a_free = w_afree[r];
         w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
         w_u[r] = QM_ACCEL_HI[i] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
@@ -260,14 +439,15 @@ static int valid_qp(void)       /* fallback.invalid_qp_data == "" */
 {
     int r;
     for (r = 0; r < N; r++)
-        if (!finite(w_q[r])) return 0;
+        if (!finite(qp_f[r])) return 0;
     for (r = 0; r < NROWS; r++)
         if (w_l[r] != w_l[r] || w_u[r] != w_u[r] || w_l[r] > w_u[r]) return 0;
     return 1;
 }
 
-/* fallback.recover_axis with relax_acceleration_box */
-static void recover_axis(int i, int relax, real_t *U)
+/* fallback.recover_axis with relax_acceleration_box: the acceleration box dropped on the
+ * leading stages, in place (QM_RELAXED_STAGES grows, so each retry keeps the previous one's) */
+static void recover_axis(int i, int relax, c_float *U)
 {
     int r, j, any_finite = 0;
     if (relax) {
@@ -278,13 +458,11 @@ static void recover_axis(int i, int relax, real_t *U)
         for (j = 0; j < QM_N_RELAXED; j++) {
             int m = QM_RELAXED_STAGES[j];
             int ok;
-            memcpy(w_lr, w_l, sizeof(w_lr));
-            memcpy(w_ur, w_u, sizeof(w_ur));
             for (r = 0; r < m; r++) {
-                w_lr[r] = -(c_float)INFINITY;
-                w_ur[r] = (c_float)INFINITY;
+                w_l[r] = -(c_float)INFINITY;
+                w_u[r] = (c_float)INFINITY;
             }
-            ok = qp_solve(i, w_q, w_lr, w_ur, U);
+            ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
             if (ok) return;
@@ -296,23 +474,6 @@ static void recover_axis(int i, int relax, real_t *U)
     } else {
         for (r = 0; r < N; r++) U[r] = 0;
     }
-}
-
-/* _kernel.propagate: x(k+1) = A x(k) + B u(k), Eq. (9) */
-static void propagate(const real_t (*x0)[4])
-{
-    int k, i, r, c;
-    for (i = 0; i < 3; i++)
-        for (c = 0; c < 4; c++) S.plan_states[0][i][c] = x0[i][c];
-    for (k = 0; k < N; k++)
-        for (i = 0; i < 3; i++) {
-            real_t u = S.plan_snaps[k][i];
-            for (r = 0; r < 4; r++) {
-                real_t acc = QM_MODEL_B[r] * u;
-                for (c = 0; c < 4; c++) acc += QM_MODEL_A[4 * r + c] * S.plan_states[k][i][c];
-                S.plan_states[k + 1][i][r] = acc;
-            }
-        }
 }
 
 /* plan.plan_core: (p, v, a, j, s) of the stored plan at t, each per axis */
@@ -327,9 +488,13 @@ static void plan_core(real_t t, real_t p[3], real_t v[3], real_t a[3], real_t j[
     tau = t - (S.plan_t0 + k * S.plan_Ts);
     ks = k < N - 1 ? k : N - 1;
     for (i = 0; i < 3; i++) {   /* plan_axis_nb: exactly its Horner forms */
-        real_t p0 = S.plan_states[k][i][0], v0 = S.plan_states[k][i][1];
-        real_t a0 = S.plan_states[k][i][2], j0 = S.plan_states[k][i][3];
-        real_t sn = S.plan_snaps[ks][i];
+        real_t st[4], p0, v0, a0, j0, sn;
+        plan_state(k, i, st);
+        p0 = st[0];
+        v0 = st[1];
+        a0 = st[2];
+        j0 = st[3];
+        sn = S.plan_snaps[ks][i];
         p[i] = p0 + tau * (v0 + tau * (a0 / 2 + tau * (j0 / 6 + tau * sn / 24)));
         v[i] = v0 + tau * (a0 + tau * (j0 / 2 + tau * sn / 6));
         a[i] = a0 + tau * (j0 + tau * sn / 2);
@@ -352,7 +517,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
 {
     real_t x[3][4];
     real_t pp[3], vv[3], aa[3], jj[3], ss[3];
-    int i, r, free_axis[3] = {0, 0, 0}, failed = 0;
+    int i, r, c, failed = 0;
     real_t Sb;
     if (!S.ready) return QM_ERR_SETUP;
     /* MPCController._initial_accel_jerk: the previous plan's a and j at t, the measured a
@@ -384,24 +549,26 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
     Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
     predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
     thrust_aligned_limits(Sb, QM_ROTATION_LIMIT);
+    /* Each axis in turn (the axes' QPs are independent): the unconstrained minimiser when it
+     * meets every bound (exact without an active constraint), else DAQP, else the fallback.
+     * The previous plan of an axis is kept until its own new plan is stored. */
     for (i = 0; i < 3; i++) {
+        c_float U[N];
+        int ok, bad;
         S.shortcut[i] = 0;
         S.exitflag[i] = 0;
         S.iterations[i] = 0;
-    }
-    if (QM_SHORTCUT) {   /* without an active constraint the unconstrained minimiser is exact */
-        unconstrained(ref_positions, (const real_t (*)[4])x, free_axis);
-        for (i = 0; i < 3; i++) S.shortcut[i] = free_axis[i];
-    }
-    for (i = 0; i < 3; i++) {
-        real_t U[N];
-        int ok, bad;
-        if (free_axis[i]) continue;
-        qp_axis(i, ref_positions, (const real_t (*)[4])x);
+        linear_term(i, ref_positions, (const real_t (*)[4])x);
+        if (QM_SHORTCUT && unconstrained_axis(i, (const real_t (*)[4])x)) {
+            S.shortcut[i] = 1;
+            continue;
+        }
+        qp_axis(i);
+        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, 0, 0);
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
-            ok = qp_solve(i, w_q, w_l, w_u, U);
+            ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
         }
@@ -409,14 +576,12 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             recover_axis(i, !bad, U);
             failed++;
         }
-        for (r = 0; r < N; r++) w_snaps[r][i] = U[r];
+        store_axis(i, (const real_t (*)[4])x, U, 1);
     }
     S.n_failures += failed;
     S.solver_ok = failed == 0;
-    for (r = 0; r < N; r++)
-        for (i = 0; i < 3; i++) S.plan_snaps[r][i] = w_snaps[r][i];
-    for (i = 0; i < 3; i++) S.u_prev[i] = w_snaps[0][i];
-    propagate((const real_t (*)[4])x);
+    for (i = 0; i < 3; i++)
+        for (c = 0; c < 4; c++) S.plan_x0[i][c] = x[i][c];
     S.plan_t0 = t;
     S.plan_Ts = QM_TS;
     S.have_plan = 1;
@@ -850,8 +1015,8 @@ int qm_init(void)
 {
     int i;
     S.ready = 0;
-    for (i = 0; i < 3; i++)
-        if (qp_setup(i) != QM_OK) return QM_ERR_SETUP;
+    qp_workspace_init();
+    for (i = 0; i < 3; i++) qp_reset_axis(i);
     qm_reset();
     S.ready = 1;
     return QM_OK;
