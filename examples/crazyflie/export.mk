@@ -12,7 +12,7 @@ EXPORT ?= src/export
 export:
 	$(QUADMPC) export-c --controller proposed --vehicle $(VEHICLE) --float32 --out $(EXPORT)
 	printf '%s\n' 'ccflags-y += -std=c99 -ffp-contract=off' \
-	  'obj-y += quadmpc_proposed.o qm_tables.o qm_daqp_alloc.o' 'obj-y += daqp/' > $(EXPORT)/Kbuild
+	  "obj-y += $$(cd $(EXPORT) && ls *.c | sed 's/\.c$$/.o/' | tr '\n' ' ')" 'obj-y += daqp/' > $(EXPORT)/Kbuild
 	printf '%s\n' 'obj-y += src/' > $(EXPORT)/daqp/Kbuild
 	printf '%s\n' 'ccflags-y += -std=c99 -ffp-contract=off -Wno-error -include qm_daqp_alloc.h' \
 	  "obj-y += $$(cd $(EXPORT)/daqp/src && ls *.c | sed 's/\.c$$/.o/' | tr '\n' ' ')" > $(EXPORT)/daqp/src/Kbuild
