@@ -3,7 +3,7 @@
 A :class:`Fault` names what fails (a measured channel of Table 6, or one motor), how, and
 when; the loops (:mod:`quadmpc.sim`) inject it, identically in the Python and the compiled
 loop, and the controllers meet it with the behaviour they declare
-(:data:`quadmpc.interfaces.FAULT_RESPONSES`, docs/design.md "Faults").
+(``fault_responses`` over :data:`quadmpc.interfaces.FAULT_KINDS`, docs/design.md "Faults").
 
 Sensor units are the channels of :data:`quadmpc.interfaces.CHANNELS`:
 

@@ -73,7 +73,7 @@ class TrackingMetrics:
 
 
 def tracking_metrics(t, p, p_ref, windows):
-    """MSE over each window, RMSE and max |error| over all samples, per axis [x, y, z]."""
+    """MSE over each window, RMSE and max ``|error|`` over all samples, per axis [x, y, z]."""
     err = np.asarray(p, dtype=float) - np.asarray(p_ref, dtype=float)
     mse = {format_window(w): window_mse(t, err, *w) for w in windows}
     if len(err) == 0:           # lost at t = 0: no sample

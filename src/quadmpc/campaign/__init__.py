@@ -2,13 +2,13 @@
 
 A campaign flies ``runs`` flights (seeds ``0 ... runs-1``) of each controller on one
 scenario. Each seed draws, independently of the controller, a perturbed world around the
-scenario (:func:`draw_flight`, :mod:`.draws`); :func:`fly` flies it and returns one plain
-row; the engine (:func:`run_campaign`, :mod:`.engine`) sends the flights to a Dask cluster
+scenario (:func:`draw_flight`, ``draws``); :func:`fly` flies it and returns one plain
+row; the engine (:func:`run_campaign`, ``engine``) sends the flights to a Dask cluster
 (a local cluster of processes, or a running one given by its address) and writes every row
-into a SQLite store (:class:`CampaignStore`, :mod:`.store`) as soon as it arrives, so an
-interrupted campaign resumes where it stopped. :mod:`.plots` draws the campaign's figures
-and :mod:`.progress` its progress bar; the command line is ``quadmpc campaign``
-(:mod:`quadmpc.cli`); :mod:`.scheduler` reaches a running scheduler (plain or TLS) and
+into a SQLite store (:class:`CampaignStore`, ``store``) as soon as it arrives, so an
+interrupted campaign resumes where it stopped. ``plots`` draws the campaign's figures
+and ``progress`` its progress bar; the command line is ``quadmpc campaign``
+(:mod:`quadmpc.cli`); ``scheduler`` reaches a running scheduler (plain or TLS) and
 says in one line why it cannot. docs/design.md "Campaigns" gives the distributions, the store's
 schema and the semantics of resume and worker loss.
 """

@@ -92,7 +92,7 @@ class FlightDraw:
 
     @property
     def force_magnitude(self):
-        """|f|, N (0 without a force)."""
+        """``|f|``, N (0 without a force)."""
         return 0.0 if self.force_W is None else float(np.linalg.norm(self.force_W))
 
     def vehicle(self, nominal):

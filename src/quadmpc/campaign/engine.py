@@ -1,8 +1,8 @@
 """The campaign engine: fly every (controller, seed) of a campaign on a Dask cluster.
 
-:func:`fly` flies one seed's perturbed world (:mod:`.draws`) and returns one plain row;
+:func:`fly` flies one seed's perturbed world (``draws``) and returns one plain row;
 :func:`run_campaign` sends the flights to a Dask cluster (a local cluster of processes, or
-a running one given by its address) and writes every row into the store (:mod:`.store`) as
+a running one given by its address) and writes every row into the store (``store``) as
 soon as it arrives. It streams: the flights still to fly are drawn from the store in
 chunks, grouped into batches of a few tenths of a second and sent in a bounded window of
 :data:`WINDOW_PER_WORKER` batches per worker, so the client's memory does not grow with the
@@ -288,7 +288,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
         Address of a running Dask scheduler (``tcp://HOST:PORT``, ``tls://HOST:PORT``); its
         workers need quadmpc. The address picks the scheduler and the protocol only: the
         certificates of a ``tls://`` scheduler come from Dask's configuration
-        (``distributed.comm.tls.*``, :mod:`.scheduler`).
+        (``distributed.comm.tls.*``, ``scheduler``).
     out : path
         Folder of the store (``campaign.sqlite``) and the plots; created if needed.
     progress : callable ``(done, total, failed)``, optional (e.g. :class:`ProgressBar`)
@@ -430,7 +430,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
 
 
 def _save_plots(rows, labels, controllers, out, title, units):
-    """The campaign's two figures (:mod:`.plots`) as PNGs in ``out``: name -> path."""
+    """The campaign's two figures (``plots``) as PNGs in ``out``: name -> path."""
     from .plots import mse_distribution_figure, success_vs_force_figure
     paths = {"mse_distribution": out / "mse_distribution.png", "success_vs_force": out / "success_vs_force.png"}
     mse_distribution_figure(rows, labels, controllers, title, units).savefig(paths["mse_distribution"], dpi=110)

@@ -166,9 +166,9 @@ def campaign_config(scenario, settings=DEFAULT_DRAW, vehicle=None, faults=(), en
 class CampaignStore:
     """The results of a campaign: ``DIR/campaign.sqlite``, one row per flight.
 
-    Tables
-    ------
-    ``flights``: the columns of :func:`row_columns`, primary key (scenario, controller, seed).
+    Notes
+    -----
+    Two tables. ``flights``: the columns of :func:`row_columns`, primary key (scenario, controller, seed).
     ``campaign_config``: (key, JSON value) pairs of :func:`campaign_config`; opening a store
     whose configuration differs raises ValueError naming the differing keys.
 

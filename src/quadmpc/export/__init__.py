@@ -1,6 +1,6 @@
 """Export a controller as a self-contained C library (docs/design.md "C export").
 
-:func:`export_c` writes the C99 sources (:mod:`.generator`); :mod:`.build` compiles them
+:func:`export_c` writes the C99 sources (``generator``); ``build`` compiles them
 with the host's C compiler into a shared library and flies it behind the
 :class:`~quadmpc.interfaces.Controller` interface (:class:`~.build.CController`).
 """

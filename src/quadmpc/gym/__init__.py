@@ -12,8 +12,8 @@ Importing this package registers two ids::
   otherwise (a scenario, a waypoint file, a reference object).
 * ``quadmpc/Hover-v0``: hold (0, 0, 1) m for 5 s from a random start (:data:`tasks.HOVER_SPREAD`).
 
-:mod:`.env` documents the observation, the actions, the episode's end and the reward;
-:mod:`.expert` the expert; docs/design.md "Gymnasium environment" the decisions.
+``env`` documents the observation, the actions, the episode's end and the reward;
+``expert`` the expert; docs/design.md "Gymnasium environment" the decisions.
 """
 from __future__ import annotations
 

@@ -4,18 +4,18 @@ A position reference gives the flat outputs of Eq. (34), ``sigma = [p, psi]``, a
 their derivatives: position up to snap (the MPC of Sec. 3.1 plans snap, and Eqs.
 (35)-(42) map ``a, j, s`` to ``R^d, w^d, dw^d``) and yaw up to its second derivative.
 
-* :mod:`.base`: the samples, the :class:`Reference` interface, :class:`TabulatedReference`
+* ``base``: the samples, the :class:`Reference` interface, :class:`TabulatedReference`
   and :class:`InvalidReferenceError`.
-* :mod:`.closed_form`: Eq. (45), Eq. (46) and a yawing helix, exact through the jet
-  arithmetic of :mod:`.jets`, defined for all ``t``; :class:`AttitudeReference`, the
+* ``closed_form``: Eq. (45), Eq. (46) and a yawing helix, exact through the jet
+  arithmetic of ``jets``, defined for all ``t``; :class:`AttitudeReference`, the
   attitude-only test of Sec. 4.1 (Eq. 44).
-* :mod:`.splines`: the acrobatic loop of Eq. (47) and user waypoints, a degree-7 (C^6)
+* ``splines``: the acrobatic loop of Eq. (47) and user waypoints, a degree-7 (C^6)
   interpolating B-spline, so snap is continuous; outside the waypoint times they hold the
   first / last waypoint with zero derivatives.
-* :mod:`.paths`: points without times flown at a mean speed, a minimum-snap trajectory
+* ``paths``: points without times flown at a mean speed, a minimum-snap trajectory
   (C^6) at rest at both ends (:class:`PathReference`, :func:`path_reference`).
-* :mod:`.files`: waypoints or a path from a CSV file.
-* :mod:`.feasibility`: whether a vehicle can fly a reference (the thrust it needs).
+* ``files``: waypoints or a path from a CSV file.
+* ``feasibility``: whether a vehicle can fly a reference (the thrust it needs).
 
 Units: s, m, rad throughout; world frame with z up.
 """

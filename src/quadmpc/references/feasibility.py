@@ -15,7 +15,7 @@ __all__ = ["required_thrust_acceleration", "reference_warning"]
 
 
 def required_thrust_acceleration(reference, t_final, dt=0.01):
-    """(times, |a + g z_w|) of ``reference`` on ``[0, t_final]`` every ``dt`` s, m/s^2."""
+    """(times, ``|a + g z_w|``) of ``reference`` on ``[0, t_final]`` every ``dt`` s, m/s^2."""
     ts = np.arange(0.0, float(t_final) + 0.5 * dt, dt)
     D, _ = reference.sample_many(ts)
     c = D[2] + np.array([0.0, 0.0, G])

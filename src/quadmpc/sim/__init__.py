@@ -1,9 +1,9 @@
 """The closed loop: plant at the physics rate, controllers at their own rates, a flight log.
 
-* :mod:`.loop`: :func:`simulate` and :class:`SimConfig`, the loop in Python;
-* :mod:`.compiled`: the same loop with the attitude level compiled, for any controller
+* ``loop``: :func:`simulate` and :class:`SimConfig`, the loop in Python;
+* ``compiled``: the same loop with the attitude level compiled, for any controller
   that offers a :class:`~quadmpc.interfaces.CompiledStep`;
-* :mod:`.log`: the flight log's columns, :class:`FlightLog` and :class:`FlightResult`.
+* ``log``: the flight log's columns, :class:`FlightLog` and :class:`FlightResult`.
 """
 from ..interfaces import Command, Controller
 from .log import COL, LOG_COLUMNS, FlightLog, FlightResult, read_log_csv

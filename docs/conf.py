@@ -1,0 +1,130 @@
+"""Sphinx configuration of quadmpc's documentation site (docs/design/documentation.md says why Sphinx).
+
+Build (warnings are errors, internal links checked)::
+
+    pip install -e '.[docs]'
+    sphinx-build -W --keep-going -b html docs docs/_build/html
+
+The examples gallery runs every example with ``--quick`` (short flights); set
+``QUADMPC_DOCS_EXAMPLES=none`` to show the scripts without running them.
+"""
+import os
+import re
+import sys
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+REPO = Path(os.environ.get("QUADMPC_DOCS_REPO", DOCS.parent)).resolve()
+sys.path.insert(0, str(REPO / "src"))
+
+import quadmpc  # noqa: E402
+
+project = "quadmpc"
+author = "quadmpc contributors"
+copyright = "quadmpc contributors, MIT licence"
+release = version = quadmpc.__version__
+
+extensions = [
+    "myst_parser",
+    "sphinx.ext.autodoc",
+    "numpydoc",
+    "sphinx.ext.mathjax",
+    "sphinx_gallery.gen_gallery",
+]
+
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+root_doc = "index"
+exclude_patterns = ["_build", "_gallery_src", "**/README.md", "Thumbs.db", ".DS_Store"]
+templates_path = []
+
+# Links inside the site are checked: a Markdown link to a missing page or heading anchor is a
+# warning (myst.xref_missing), and so is a reference role to a missing target (nitpicky).
+nitpicky = True
+# Type names in signatures and numpydoc's parameter lists come from numpy, numba and the standard
+# library; no inventories are downloaded (the build needs no network), so those are not checked.
+nitpick_ignore_regex = [(r"py:(class|obj|data|exc|func|meth|attr)", r"(?!quadmpc\.).*")]
+# quadmpc's internal modules that docstrings name but the API reference does not document.
+nitpick_ignore_regex += [(r"py:(mod|class|func|data|obj)", r"quadmpc\.(cli|sim\.compiled|control\.(mpc|estimation|controllers)"
+                          r"|gym\.tasks)(\..*)?")]
+nitpick_ignore = [("py:data", "quadmpc.control.registry.CONTROLLER_NAMES"), ("py:data", "quadmpc.scenarios.SCENARIOS"),
+                  ("py:data", "quadmpc.references.DEFAULT_PATH_SPEED")]
+myst_heading_anchors = 4
+myst_enable_extensions = ["dollarmath", "colon_fence"]
+suppress_warnings = []
+
+autodoc_default_options = {"members": True, "member-order": "bysource"}
+autodoc_typehints = "none"
+autodoc_mock_imports = []
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+
+html_theme = "furo"
+html_title = f"quadmpc {release}"
+html_static_path = []
+
+
+# ---- the examples gallery (docs/_ext/quadmpc_gallery.py) ----
+sys.path.insert(0, str(DOCS / "_ext"))
+import quadmpc_gallery  # noqa: E402
+
+RUN = os.environ.get("QUADMPC_DOCS_EXAMPLES", "quick")     # "quick": run each with --quick; "none": show only
+os.environ.setdefault("QUADMPC_EXAMPLES_QUICK", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+sphinx_gallery_conf = {
+    "examples_dirs": str(quadmpc_gallery.stage(REPO / "examples")),
+    "gallery_dirs": "examples",
+    "filename_pattern": r"." if RUN == "quick" else r"^$",
+    "ignore_pattern": r"(__init__|_common)\.py$",
+    "plot_gallery": "True" if RUN == "quick" else "False",
+    "reset_argv": "quadmpc_gallery.reset_argv",
+    "image_scrapers": ("matplotlib", "quadmpc_gallery.written_files"),
+    "download_all_examples": False,
+    "abort_on_example_error": True,
+    "show_memory": False,
+    "backreferences_dir": None,
+    "within_subsection_order": "FileNameSortKey",
+}
+
+
+# ---- pages that other pages list: generated at build time, so new pages need no edit here ----
+GUIDE_ORDER = ("index", "getting-started", "choosing-a-controller", "your-vehicle", "your-path",
+               "comparing-controllers", "campaigns", "faults", "gymnasium", "rotorpy", "arena",
+               "flight-controller")
+"""The guide's reading order; a page not named here follows, alphabetically."""
+
+
+def _title(path):
+    for line in path.read_text().splitlines():
+        if line.startswith("# "):
+            return line[2:].strip()
+    return path.stem
+
+
+def _guide_toctree():
+    pages = sorted((DOCS / "guide").glob("*.md"), key=lambda p: (
+        GUIDE_ORDER.index(p.stem) if p.stem in GUIDE_ORDER else len(GUIDE_ORDER), p.stem))
+    if not pages:
+        return "The guide's pages are not written yet.\n"
+    return "```{toctree}\n:maxdepth: 1\n\n" + "".join(f"guide/{p.stem}\n" for p in pages) + "```\n"
+
+
+def _unlisted_design_pages(text):
+    listed = set(re.findall(r"\(design/([\w.-]+)\.md\)", text))
+    return [p for p in sorted((DOCS / "design").glob("*.md")) if p.stem not in listed]
+
+
+def _generated_lists(app, docname, source):
+    """The guide's toctree, and the design pages that docs/design.md does not list yet (added to its
+    list and, in place of its toctree's last line ``design/*``, to its toctree)."""
+    if docname == "guide":
+        source[0] = source[0].replace("<!-- guide-pages", _guide_toctree() + "\n<!-- guide-pages", 1)
+    elif docname == "design":
+        extra = _unlisted_design_pages(source[0])
+        items = "".join(f"- [{_title(p)}](design/{p.stem}.md)\n" for p in extra)
+        source[0] = source[0].replace("<!-- design-pages", items + "\n<!-- design-pages", 1)
+        source[0] = source[0].replace("\ndesign/*\n", "\n" + "".join(f"design/{p.stem}\n" for p in extra), 1)
+
+
+def setup(app):
+    app.connect("source-read", _generated_lists)
