@@ -1,5 +1,6 @@
 """The examples gallery's staging, arguments and image scraper (named by string in conf.py, so that
 Sphinx can cache its configuration)."""
+import ast
 import os
 import re
 import shutil
@@ -18,6 +19,10 @@ with ``--quick``.
 """
 
 
+_ORIGINALS = {}
+"""The examples' own sources, by file name."""
+
+
 def stage(examples):
     """Copy ``examples/*.py`` into :data:`STAGE`, each example's first docstring line made its title."""
     if STAGE.exists():
@@ -25,7 +30,7 @@ def stage(examples):
     STAGE.mkdir()
     (STAGE / "GALLERY_HEADER.rst").write_text(HEADER)
     for f in sorted(Path(examples).glob("*.py")):
-        text = f.read_text()
+        text = _ORIGINALS[f.name] = f.read_text()
         if not f.name.startswith("_"):
             m = re.match(r'((?:#[^\n]*\n|\s)*)("""|\'\'\')([^\n]*)\n', text)
             if m:
@@ -44,6 +49,11 @@ def reset_argv(gallery_conf, script_vars):
     scripts that take them (``examples/_common.example_args``)."""
     src = Path(script_vars["src_file"])
     text = src.read_text()
+    # sphinx-gallery runs a script with ``__doc__ = ""`` (it shows the docstring as the page's text);
+    # the examples read their docstring (argparse's description), so they get the original one.
+    original = _ORIGINALS.get(src.name)
+    if original is not None:
+        script_vars["example_globals"]["__doc__"] = ast.get_docstring(ast.parse(original), clean=False)
     argv = []
     if "example_args" in text:
         out = _out(src)
