@@ -26,6 +26,10 @@ def _build(tmp_path):
     (running them is tests/test_examples.py's, and .ci/run builds the site with them run)."""
     src = tmp_path / "docs"
     shutil.copytree(DOCS, src, ignore=shutil.ignore_patterns(*GENERATED))
+    # pages that other work adds without editing an index: the site must pick them up by itself
+    (src / "design" / "zz-added-note.md").write_text("# An added note\n\nSee [Linear MPC](mpc.md).\n")
+    (src / "guide").mkdir(exist_ok=True)
+    (src / "guide" / "zz-added-page.md").write_text("# An added page\n\nText.\n")
     env = dict(os.environ, QUADMPC_DOCS_REPO=str(REPO), QUADMPC_DOCS_EXAMPLES="none",
                PYTHONPATH=os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
     cmd = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html", str(src),
@@ -39,11 +43,14 @@ def _build(tmp_path):
 def test_the_site_builds_with_warnings_as_errors_and_holds_every_part(tmp_path):
     proc, html = _build(tmp_path)
     assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stdout}\n{proc.stderr}"
-    for page in sorted((DOCS / "design").glob("*.md")):            # every design note, listed or not
+    design = (html / "design.html").read_text()
+    for page in [*sorted((DOCS / "design").glob("*.md")), Path("zz-added-note.md")]:   # every note, listed or not
         assert (html / "design" / f"{page.stem}.html").exists(), page.name
-        assert f'href="design/{page.stem}.html"' in (html / "design.html").read_text(), page.name
-    for page in sorted((DOCS / "guide").glob("*.md")):              # every guide page
+        assert design.count(f'href="design/{page.stem}.html"') >= 1, page.name
+    guide = (html / "guide.html").read_text()
+    for page in [*sorted((DOCS / "guide").glob("*.md")), Path("zz-added-page.md")]:    # every guide page
         assert (html / "guide" / f"{page.stem}.html").exists(), page.name
+        assert f'href="guide/{page.stem}.html"' in guide, page.name
     for example in sorted((REPO / "examples").glob("[!_]*.py")):    # every example in the gallery
         assert (html / "examples" / f"{example.stem}.html").exists(), example.name
     sim = (html / "api" / "quadmpc.sim.html").read_text()           # the reference comes from docstrings
