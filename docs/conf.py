@@ -114,9 +114,40 @@ def _unlisted_design_pages(text):
     return [p for p in sorted((DOCS / "design").glob("*.md")) if p.stem not in listed]
 
 
+REPO_PAGES = {"readme": REPO / "README.md", "changelog": REPO / "CHANGELOG.md"}
+"""Pages of the site that are files of the repository outside docs/ (docs/readme.md, docs/changelog.md)."""
+_LINK = re.compile(r"(?<!!)(\[[^\]]*\]\()([^)\s]+)(\))")
+
+
+def _site_links(text, source_dir, page_dir):
+    """Markdown links of a page whose text lives in ``source_dir`` and whose site page lives in
+    ``page_dir``: a link to README.md or CHANGELOG.md goes to their site pages; any other relative
+    link is made relative to ``page_dir`` (a file that is not a page becomes a download)."""
+    pages = {path.resolve(): DOCS / f"{name}.md" for name, path in REPO_PAGES.items()}
+
+    def fix(m):
+        target = m.group(2)
+        if re.match(r"[a-z][a-z0-9+.-]*:|#", target):
+            return m.group(0)
+        file, hash_, anchor = target.partition("#")
+        dest = (source_dir / file).resolve()
+        if dest.is_relative_to(DOCS.parent) and not dest.is_relative_to(DOCS):
+            dest = REPO / dest.relative_to(DOCS.parent)     # docs/ copied elsewhere (tests): the repository's file
+        dest = pages.get(dest, dest)
+        return m.group(1) + os.path.relpath(dest, page_dir).replace(os.sep, "/") + hash_ + anchor + m.group(3)
+    return _LINK.sub(fix, text)
+
+
 def _generated_lists(app, docname, source):
-    """The guide's toctree, and the design pages that docs/design.md does not list yet (added to its
-    list and, in place of its toctree's last line ``design/*``, to its toctree)."""
+    """The repository's README and CHANGELOG as pages; links to them from any page; the guide's
+    toctree; the design pages that docs/design.md does not list yet (added to its list and, in place
+    of its toctree's last line ``design/*``, to its toctree)."""
+    page = Path(app.env.doc2path(docname))
+    if docname in REPO_PAGES:
+        source[0] = _site_links(REPO_PAGES[docname].read_text(), REPO, DOCS)
+        return
+    if page.suffix == ".md":
+        source[0] = _site_links(source[0], page.parent, page.parent)
     if docname == "guide":
         source[0] = source[0].replace("<!-- guide-pages", _guide_toctree() + "\n<!-- guide-pages", 1)
     elif docname == "design":
@@ -127,4 +158,6 @@ def _generated_lists(app, docname, source):
 
 
 def setup(app):
+    from pygments.lexers.special import TextLexer
+    app.add_lexer("csv", TextLexer)         # waypoint files in the guide: shown as text
     app.connect("source-read", _generated_lists)
