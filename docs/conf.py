@@ -133,6 +133,8 @@ def _site_links(text, source_dir, page_dir):
         dest = (source_dir / file).resolve()
         if dest.is_relative_to(DOCS.parent) and not dest.is_relative_to(DOCS):
             dest = REPO / dest.relative_to(DOCS.parent)     # docs/ copied elsewhere (tests): the repository's file
+        elif dest.is_relative_to(REPO / "docs"):
+            dest = DOCS / dest.relative_to(REPO / "docs")   # the README's links into docs/, wherever docs/ is
         dest = pages.get(dest, dest)
         return m.group(1) + os.path.relpath(dest, page_dir).replace(os.sep, "/") + hash_ + anchor + m.group(3)
     return _LINK.sub(fix, text)
