@@ -21,6 +21,8 @@ with ``--quick``.
 
 _ORIGINALS = {}
 """The examples' own sources, by file name."""
+_SOURCES = {}
+"""The examples' own paths, by file name."""
 
 
 def stage(examples):
@@ -30,6 +32,7 @@ def stage(examples):
     STAGE.mkdir()
     (STAGE / "GALLERY_HEADER.rst").write_text(HEADER)
     for f in sorted(Path(examples).glob("*.py")):
+        _SOURCES[f.name] = f.resolve()
         text = _ORIGINALS[f.name] = f.read_text()
         if not f.name.startswith("_"):
             m = re.match(r'((?:#[^\n]*\n|\s)*)("""|\'\'\')([^\n]*)\n', text)
@@ -51,9 +54,11 @@ def reset_argv(gallery_conf, script_vars):
     text = src.read_text()
     # sphinx-gallery runs a script with ``__doc__ = ""`` (it shows the docstring as the page's text);
     # the examples read their docstring (argparse's description), so they get the original one.
+    # It also runs them without ``__file__``; the examples find their data files beside themselves.
     original = _ORIGINALS.get(src.name)
     if original is not None:
         script_vars["example_globals"]["__doc__"] = ast.get_docstring(ast.parse(original), clean=False)
+        script_vars["example_globals"]["__file__"] = os.fspath(_SOURCES[src.name])
     argv = []
     if "example_args" in text:
         out = _out(src)
