@@ -1,4 +1,4 @@
-"""Sphinx configuration of quadmpc's documentation site (docs/design/documentation.md says why Sphinx).
+"""Sphinx configuration of quadmpc's documentation site (docs/design/documentation-site.md says why Sphinx).
 
 Build (warnings are errors, internal links checked)::
 
@@ -44,7 +44,7 @@ nitpicky = True
 # library; no inventories are downloaded (the build needs no network), so those are not checked.
 nitpick_ignore_regex = [(r"py:(class|obj|data|exc|func|meth|attr)", r"(?!quadmpc\.).*")]
 # quadmpc's internal modules that docstrings name but the API reference does not document.
-nitpick_ignore_regex += [(r"py:(mod|class|func|data|obj)", r"quadmpc\.(cli|sim\.compiled|control\.(mpc|estimation|controllers)"
+nitpick_ignore_regex += [(r"py:(mod|class|func|data|obj)", r"quadmpc\.(cli|sim\.compiled|control\.(mpc|estimation|controllers|names)"
                           r"|gym\.tasks)(\..*)?")]
 nitpick_ignore = [("py:data", "quadmpc.control.registry.CONTROLLER_NAMES"), ("py:data", "quadmpc.scenarios.SCENARIOS"),
                   ("py:data", "quadmpc.references.DEFAULT_PATH_SPEED")]

@@ -1,5 +1,5 @@
 """The documentation site builds from docs/ with warnings as errors, and the design notes read as
-documentation, not as a notebook (docs/design/documentation.md)."""
+documentation, not as a notebook (docs/design/documentation-site.md)."""
 import importlib.util
 import os
 import re

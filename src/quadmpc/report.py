@@ -78,11 +78,13 @@ def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
     r = ours[ctrl]
     if r.status != "ok":
         return f"the flight did not finish: {r.status}"
+    if r.mse.get(w) is None:
+        return "the flight did not fly this window (a shortened run)"
     o = r.mse[w][axis]
     if o < paper_value:
         return "ours is lower"
     floor = floors.get(FLOOR_OF.get(ctrl))
-    if floor is not None:
+    if floor is not None and floor.mse.get(w) is not None:
         f = floor.mse[w][axis]
         if f > 2.0 * paper_value:
             return (f"the MPC's own plan-only floor is already {_g(f)}: its weights smooth this reference "
@@ -175,18 +177,23 @@ def _ranking(sc, ours, floors):
     return lines
 
 
-def reproduce(out, progress=None, seed=0):
+def reproduce(out, progress=None, seed=0, t_final=None):
     """Fly every scenario (Sec. 4) and write ``out/report.md`` with figures and logs.
 
     ``progress(total)`` returns a callable taking a line of text per flight (the CLI's
-    progress display); None runs silently.
+    progress display); None runs silently. ``t_final`` (s) cuts every flight short (a check
+    of the pipeline, said so at the top of the report; the windows it does not reach have
+    no MSE); None flies each scenario as the paper does.
     """
+    from dataclasses import replace
     import matplotlib.pyplot as plt
 
     from .plots import FIGURE_DPI, attitude_figure, trajectory_figure
     out = Path(out)
-    jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc)]
-    jobs += [(sc, c, True) for sc in SCENARIOS.values() if not sc.attitude_only
+    scenarios = {name: sc if t_final is None else replace(sc, t_final=min(sc.t_final, float(t_final)))
+                 for name, sc in SCENARIOS.items()}
+    jobs = [(sc, c, False) for sc in scenarios.values() for c in report_controllers(sc)]
+    jobs += [(sc, c, True) for sc in scenarios.values() if not sc.attitude_only
              for c in ("proposed", "proposed-tuned")]
     tick = progress(len(jobs)) if progress else (lambda text: None)
     t0 = time.perf_counter()
@@ -205,8 +212,11 @@ def reproduce(out, progress=None, seed=0):
              "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
              "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
              "`SCENARIO_CONTROLLER.csv` beside this file.", ""]
+    if t_final is not None:
+        lines[1:1] = ["", f"**Quick run: every flight cut to its first {float(t_final):g} s. This checks the "
+                      "pipeline and reproduces nothing; run without `--quick` for the paper's tables.**"]
     differ = []
-    for sc in SCENARIOS.values():
+    for sc in scenarios.values():
         ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
         floors = {c: results[(sc.name, c, True)] for c in ("proposed", "proposed-tuned")
                   if (sc.name, c, True) in results}
@@ -229,7 +239,8 @@ def reproduce(out, progress=None, seed=0):
         if "proposed-tuned" in ours and "proposed-tuned" in floors and sc.noise.is_zero and sc.force is None:
             t_, f_ = ours["proposed-tuned"], floors["proposed-tuned"]
             w2 = labels[1]
-            if t_.status != "ok" or np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5):
+            flown = t_.mse.get(w2) is not None and f_.mse.get(w2) is not None
+            if t_.status != "ok" or (flown and np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5)):
                 lines.append(f"- `proposed-tuned` meets its plan-only floor but the loops below the MPC do not "
                              f"realise its plans ({w2} s: {_fmt(t_.mse.get(w2))} against the floor "
                              f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design.md Status).")
