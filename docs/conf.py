@@ -49,7 +49,7 @@ nitpick_ignore_regex += [(r"py:(mod|class|func|data|obj)", r"quadmpc\.(cli|sim\.
 nitpick_ignore = [("py:data", "quadmpc.control.registry.CONTROLLER_NAMES"), ("py:data", "quadmpc.scenarios.SCENARIOS"),
                   ("py:data", "quadmpc.references.DEFAULT_PATH_SPEED")]
 myst_heading_anchors = 4
-myst_enable_extensions = ["dollarmath", "colon_fence"]
+myst_enable_extensions = ["colon_fence"]
 suppress_warnings = []
 
 autodoc_default_options = {"members": True, "member-order": "bysource"}
