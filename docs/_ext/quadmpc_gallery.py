@@ -63,7 +63,7 @@ def reset_argv(gallery_conf, script_vars):
     if "example_args" in text:
         out = _out(src)
         out.mkdir(parents=True, exist_ok=True)
-        argv = ["--quick", "--out", str(out)]
+        argv = ["--quick", "--out", os.path.relpath(out, src.parent)]   # it runs in its folder: printed paths stay short
     elif "--quick" in text:
         argv = ["--quick"]
     return argv
