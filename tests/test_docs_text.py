@@ -11,13 +11,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = sorted([ROOT / "README.md", ROOT / "CHANGELOG.md", *(ROOT / "docs").rglob("*.md")])
-BEING_REWRITTEN = {ROOT / "docs" / "design.md"}
-"""Pages another change rewrites by topic; their check is expected to fail until then."""
 
 FORBIDDEN = {
     "a ticket": re.compile(r"\b(?:issue|ticket|pull request|PR)\s*#?\s*\d+\b|\bthe (?:brief|issue|ticket)\b", re.I),
     "'this machine' as where a figure holds": re.compile(r"\bthis(?:\s+[\w-]+){0,2}\s+machine\b", re.I),
-    "a commit hash": re.compile(r"\b(?=[0-9a-f]*[0-9])(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}\b"),
+    # a hex word with a digit and a letter, not a float's mantissa (8.913563e-05)
+    "a commit hash": re.compile(r"(?<![.\w])(?=[0-9a-f]*[0-9])(?=[0-9a-f]*[a-f])[0-9a-f]{7,40}\b(?![-+]\d)"),
     "a path outside the repository": re.compile(r"\.\./shared\b|(?<![\w.])/(?:work|tmp)/"),
 }
 
@@ -35,14 +34,7 @@ def _page_id(path):
     return str(path.relative_to(ROOT))
 
 
-def _params():
-    for page in PAGES:
-        marks = [pytest.mark.xfail(strict=True, reason="design notes being rewritten by topic")] \
-            if page in BEING_REWRITTEN else []
-        yield pytest.param(page, marks=marks, id=_page_id(page))
-
-
-@pytest.mark.parametrize("page", list(_params()))
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
 def test_page_names_no_ticket_machine_hash_or_outside_path(page):
     found = offences(page.read_text())
     assert not found, "\n".join(f"{_page_id(page)}:{line}: {kind}: {text!r}" for kind, line, text in found)
@@ -65,7 +57,7 @@ def test_the_check_finds_each_kind(text, kind):
 @pytest.mark.parametrize("text", [
     "DAQP 0.11.0, 2026-12-20, 1.5e-12 of omega_max", "a 2-core machine shared with other jobs",
     "doi:10.3390/drones7090557", "the decade", "facade", "src/quadmpc/data/rotorpy_crazyflie.toml",
-    "Eq. (45), Table 5", "a known problem of RotorPy 3.0.0",
+    "Eq. (45), Table 5", "a known problem of RotorPy 3.0.0", "[8.913563e-05, 1.153592e-10]", "2.215386439413696e-05",
 ])
 def test_the_check_passes_plain_text(text):
     assert offences(text) == []
@@ -84,7 +76,7 @@ def _anchors(path):
     return {_slug(m.group(1)) for m in re.finditer(r"^#{1,6}\s+(.+?)\s*$", path.read_text(), re.M)}
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if p not in BEING_REWRITTEN], ids=_page_id)
+@pytest.mark.parametrize("page", PAGES, ids=_page_id)
 def test_relative_links_resolve_inside_the_repository(page):
     text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
     for target in LINK.findall(text):
