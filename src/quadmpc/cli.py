@@ -541,7 +541,44 @@ def build_parser():
     si.add_argument("--quiet", action="store_true")
     si.set_defaults(func=cmd_sil)
     add_campaign_parser(sub)
+    add_arena_parser(sub)
     return p
+
+
+def add_arena_parser(subparsers):
+    """Register ``quadmpc arena`` on the CLI's subparsers."""
+    a = subparsers.add_parser("arena", help="the controllers against each other on an experiment matrix, "
+                                            "with failure and delay-margin searches (docs/guide/arena.md)")
+    a.add_argument("--out", required=True, help="folder of the stores, arena.json and arena.md")
+    a.add_argument("--quick", action="store_true", help="the small matrix (minutes)")
+    a.add_argument("--controllers", nargs="+", metavar="NAME", help="registered controllers (default: "
+                   "robust, proposed, proposed-dob, pid-ff, mpc-pid and the peers the registry holds)")
+    a.add_argument("--experiments", nargs="+", metavar="KIND", help="experiment kinds (default: all)")
+    a.add_argument("--vehicles", nargs="+", metavar="NAME", help="paper, crazyflie, hummingbird")
+    a.add_argument("--trajectories", nargs="+", metavar="NAME", help="aggressive, lemniscate, acrobatic, "
+                   "aggressive-disturbed, random, hover")
+    a.add_argument("--trials", type=int, help="seeded trials per cell")
+    a.add_argument("--world", default="quadmpc", help="quadmpc (default) or rotorpy (the small RotorPy matrix)")
+    a.add_argument("--no-search", action="store_true", help="skip the failure and delay-margin searches")
+    g = a.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="processes of the local cluster (default: the machine's cores)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://HOST:8786")
+    a.add_argument("--quiet", action="store_true", help="no progress lines")
+    a.set_defaults(func=cmd_arena)
+
+
+def cmd_arena(args):
+    """``quadmpc arena``: fly (or resume) the arena and print where its report is."""
+    from .arena import run_arena
+    _use_agg()
+    note = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    result = run_arena(args.out, quick=args.quick, controllers=args.controllers, experiments=args.experiments,
+                       vehicles=args.vehicles, trajectories=args.trajectories, trials=args.trials,
+                       workers=args.workers, scheduler=args.scheduler, world=args.world,
+                       search=not args.no_search, log=note)
+    print(f"arena: {len(result['cells'])} cells, {result['flights_flown']} flights flown, "
+          f"{result['flights_already_stored']} already stored; {Path(args.out) / 'arena.md'}")
+    return 0
 
 
 def main(argv=None):

@@ -194,10 +194,11 @@ def scenario_controller(sc, controller, vehicle):
 
 
 def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
-                 plan_only=False, controller_vehicle=None, config=None, faults=(), wind=None):
+                 plan_only=False, controller_vehicle=None, config=None, faults=(), wind=None, disturbance=None):
     """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
     (``faults``: injected faults; ``wind``: the wind, :mod:`quadmpc.wind`; both as
-    :func:`quadmpc.sim.simulate` takes them). ``controller`` is a registered
+    :func:`quadmpc.sim.simulate` takes them; ``disturbance``: a
+    :class:`~quadmpc.plant.Disturbance` that replaces the scenario's force and torque). ``controller`` is a registered
     name, or a controller :func:`scenario_controller` made for this scenario (simulate resets
     it: a campaign worker flies one flight after flight)."""
     sc = get_scenario(sc) if isinstance(sc, str) else sc
@@ -212,7 +213,8 @@ def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
         ctrl, controller = controller, controller.name
     cfg = config or SimConfig(t_final=sc.t_final)
     res = simulate(vehicle, ctrl, reference, _initial_state(sc, vehicle, reference), cfg,
-                   noise=sc.noise, disturbance=_disturbance(sc, vehicle, reference, seed), seed=seed, faults=faults,
+                   noise=sc.noise, seed=seed, faults=faults,
+                   disturbance=_disturbance(sc, vehicle, reference, seed) if disturbance is None else disturbance,
                    wind=wind)
     log = res.log
     if sc.attitude_only:
