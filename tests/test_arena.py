@@ -92,7 +92,7 @@ def test_bisection_on_real_hovers_cannot_place_the_thrust_threshold_beyond_what_
     bound = i_star + (0.6 / (9.0 * 9.81)) * (1.0 - i_star)
     with _Runner(tmp_path, inprocess=True, envelope=0.3) as runner:
         def rate(x):
-            rs = runner.rows(Cell("thrust-coefficient", float(x), "hover", "paper", t_final=3.0), ("pid-ff",), 1)
+            rs = runner.rows(Cell("thrust-coefficient", float(x), "hover", "paper", t_final=3.0), ("robust",), 1)
             return sum(r["success"] for r in rs) / len(rs)
         r = bisect_threshold(rate, 0.0, 0.95, 6)
     assert r["threshold"] is not None
