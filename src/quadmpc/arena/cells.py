@@ -198,7 +198,9 @@ def skip_reason(cell):
 
 def _ref_factory(cell):
     import functools
-    if cell.trajectory == "hover":
+    if cell.trajectory in ("hover", ROTORPY_TRAJECTORY):
+        # a RotorPy cell flies RotorPy's own trajectory (_fly_rotorpy); its stored scenario's
+        # reference only serves the engine's warm-up flight in quadmpc's loop
         return functools.partial(HoverReference, HOVER_POINT, duration(cell))
     if cell.trajectory == "random":
         return functools.partial(random_path, 0)
