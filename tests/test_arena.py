@@ -139,6 +139,8 @@ def test_arena_through_the_campaign_engine_resumes(tmp_path):
     (["--experiments", "hail"], "hail"),
     (["--vehicles", "blimp"], "blimp"),
     (["--trajectories", "zigzag"], "zigzag"),
+    (["--world", "mars"], "mars"),
+    (["--trials", "0"], "--trials"),
 ])
 def test_bad_names_exit_2_with_one_line(tmp_path, capsys, argv, word):
     assert main(["arena", "--out", str(tmp_path / "a"), *argv]) == 2

@@ -88,6 +88,10 @@ def plan_matrix(quick=False, controllers=None, experiments=None, vehicles=None, 
     cfg = QUICK if quick else FULL
     cells, skipped = [], []
     if world == "rotorpy":
+        import importlib.util
+        if importlib.util.find_spec("rotorpy") is None:
+            from ..extras import MissingExtraError
+            raise MissingExtraError("the RotorPy arena", "rotorpy", "rotorpy")
         vs = tuple(vehicles) if vehicles else ROTORPY["vehicles"]
         for v in vs:
             if v == "paper":
