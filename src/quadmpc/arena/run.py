@@ -265,10 +265,11 @@ def summarize_rows(rows, cell, controllers):
     """Per controller: trials, successes, success rate, p50/p99 of the steady-part RMS over
     the successful trials, compute per plan (median over trials of each trial's median plan
     time; p99: the largest of the trials' 99th percentiles), compute per step (each trial's
-    wall time over its attitude steps; median and p99 over trials), solver failures (the
+    wall time over its steps, at 200 Hz, in RotorPy at 100 Hz; median and p99 over trials), solver failures (the
     sum of the log's ``mpc_failures``), and the failures by status kind."""
     from ..interfaces import status_kind
-    dt = 0.005
+    rotorpy = cell.world == "rotorpy"
+    dt = 0.01 if rotorpy else 0.005     # RotorPy's loop steps at its 100 Hz, ours at the attitude rate
     out = {}
     for c in controllers:
         rs = [r for r in rows if r["controller"] == c]
@@ -292,7 +293,8 @@ def summarize_rows(rows, cell, controllers):
         if s["rms_steady_m"]["p50"] is None:
             reasons["rms_steady_m"] = "no successful trial"
         if s["plan_ms"]["p50"] is None:
-            reasons["plan_ms"] = "the controller reports no plan times (no MPC)" if rs else "no trial"
+            reasons["plan_ms"] = ("not measured in the RotorPy world" if rotorpy else
+                                  "the controller reports no plan times (no MPC)") if rs else "no trial"
         if reasons:
             s["null_reasons"] = reasons
         out[c] = s
