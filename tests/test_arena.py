@@ -67,6 +67,14 @@ def test_each_experiment_sets_its_intensity_in_the_world():
     assert skip_reason(Cell("wind", 4.0, "hover", "crazyflie")) is None
 
 
+def test_the_paper_trajectories_that_start_off_their_reference_get_the_campaign_tube():
+    from quadmpc.arena.cells import PAPER_ENVELOPE, cell_envelope
+    for tr in ("aggressive", "aggressive-disturbed", "acrobatic"):
+        assert cell_envelope(Cell("nominal", 0, tr, "paper"), 2.0) == PAPER_ENVELOPE
+    for tr in ("lemniscate", "hover", "random"):
+        assert cell_envelope(Cell("nominal", 0, tr, "paper"), 2.0) == 2.0
+
+
 @pytest.mark.parametrize("x_star", [0.0137, 0.37, 0.9])
 def test_bisection_brackets_a_known_threshold_within_range_over_two_to_the_steps(x_star):
     steps = 7

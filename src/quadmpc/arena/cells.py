@@ -182,6 +182,21 @@ def steady_window(cell):
     return (T / 2.0, T)
 
 
+OFF_START = ("aggressive", "aggressive-disturbed", "acrobatic")
+PAPER_ENVELOPE = 10.0
+"""m: the tube of the paper's trajectories that start off their reference (Eq. 45 3.6 m away,
+Eq. 47 at 10.7 m/s from rest), so a tighter tube would fail every controller at the start: the
+campaigns' tube."""
+
+
+def cell_envelope(cell, envelope):
+    """The tube a cell's flights must stay in (m): ``envelope``, or on the trajectories of
+    :data:`OFF_START` the larger of it and :data:`PAPER_ENVELOPE`."""
+    if cell.world == "quadmpc" and cell.trajectory in OFF_START and envelope is not None:
+        return max(float(envelope), PAPER_ENVELOPE)
+    return envelope
+
+
 def nominal_vehicle(name):
     from ..vehicle import get_vehicle
     return get_vehicle(name)
@@ -325,8 +340,10 @@ def _fly_quadmpc(cell, sc, controller, seed, true, ctrl_vehicle, wind, dist, fau
     if noise_scale is not None:
         flown = replace(flown, noise=ObservationNoise(**{f.name: getattr(TABLE6, f.name) * noise_scale
                                                          for f in fields(ObservationNoise)}))
-    ref0 = flown.make_reference().sample(0.0).p
-    flown = replace(flown, p0=tuple(float(x) for x in np.asarray(ref0) + _start_offset(seed)))
+    # the paper's scenarios keep their own start (Eq. 45 starts 3.6 m off its reference), the others
+    # start on the reference's first point
+    start = flown.p0 if cell.trajectory in PAPER_TRAJECTORIES else flown.make_reference().sample(0.0).p
+    flown = replace(flown, p0=tuple(float(x) for x in np.asarray(start, float) + _start_offset(seed)))
     if wind == "dryden":
         from ..wind import DrydenWind
         wind = DrydenWind((0.0, 0.0, 0.0), 10.0, float(cell.intensity), airspeed=1.0, seed=int(seed))

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cells import (EXPERIMENTS, PAPER_TRAJECTORIES, ROTORPY_TRAJECTORY, TRAJECTORIES, VEHICLES, Cell,
-                    cell_scenario, duration, fly_cell, nominal_vehicle, skip_reason, steady_window)
+from .cells import (EXPERIMENTS, ROTORPY_TRAJECTORY, TRAJECTORIES, VEHICLES, Cell, cell_envelope, cell_scenario,
+                    fly_cell, nominal_vehicle, skip_reason, steady_window)
 
 __all__ = ["ArenaPlan", "plan_matrix", "bisect_threshold", "run_arena", "summarize_rows", "DEFAULT_CONTROLLERS",
            "QUICK_CONTROLLERS", "PEERS", "SUCCESS_LEVEL", "DEFAULT_ENVELOPE"]
@@ -212,18 +212,19 @@ class _Runner:
         sc = cell_scenario(cell)
         vehicle = nominal_vehicle(cell.vehicle)
         flight = functools.partial(fly_cell, cell=cell)
+        envelope = cell_envelope(cell, self.envelope)
         if self.inprocess:
             from ..campaign.store import CampaignStore, campaign_config
-            with CampaignStore(self.folder(cell), campaign_config(sc, vehicle=vehicle, envelope=self.envelope)) as st:
+            with CampaignStore(self.folder(cell), campaign_config(sc, vehicle=vehicle, envelope=envelope)) as st:
                 todo = list(st.pending(sc.name, controllers, trials))
                 for c, s in todo:
-                    st.insert(flight(sc, c, s, faults=(), envelope=self.envelope, vehicle=vehicle))
+                    st.insert(flight(sc, c, s, faults=(), envelope=envelope, vehicle=vehicle))
                 self.flown += len(todo)
                 self.stored += len(controllers) * trials - len(todo)
         else:
             from ..campaign import run_campaign
             res = run_campaign(sc, trials, controllers, scheduler=self._address(), out=self.folder(cell),
-                               flight=flight, plots=False, vehicle=vehicle, envelope=self.envelope, quiet=self.quiet,
+                               flight=flight, plots=False, vehicle=vehicle, envelope=envelope, quiet=self.quiet,
                                warn=lambda s: None)
             self.flown += res.computed
             self.stored += len(controllers) * trials - res.computed
@@ -384,6 +385,7 @@ def run_arena(out, quick=False, controllers=None, experiments=None, vehicles=Non
         for i, cell in enumerate(plan.cells):
             rows = runner.rows(cell, plan.controllers, plan.trials)
             cells.append({**cell.as_json(), "steady_window_s": list(steady_window(cell)),
+                          "envelope_m": cell_envelope(cell, envelope),
                           "controllers": summarize_rows(rows, cell, plan.controllers)})
             say(f"[{i + 1}/{len(plan.cells)}] {cell.id}: " + ", ".join(
                 f"{c} {s['ok']}/{s['trials']}" for c, s in cells[-1]["controllers"].items()))
