@@ -369,8 +369,34 @@ def run_arena(out, quick=False, controllers=None, experiments=None, vehicles=Non
               log=None, figures=True, quiet=True):
     """Fly the arena (:func:`plan_matrix`) and write ``out/arena.json`` and ``out/arena.md``.
 
-    Returns the JSON-ready dict written to arena.json. Re-running with the same ``out``
-    flies only the flights its stores lack.
+    Parameters
+    ----------
+    out : path, the folder of the stores (``out/cells/CELL/``), arena.json, arena.md and figures
+    quick : bool, the quick matrix (:data:`QUICK`) instead of the full one (:data:`FULL`)
+    controllers, experiments, vehicles, trajectories : sequences of names, optional
+        Default: every experiment, the matrix's vehicles and trajectories, and the
+        controllers of :data:`DEFAULT_CONTROLLERS` (quick: :data:`QUICK_CONTROLLERS`) that
+        the registry holds. Controllers are checked against the registry now.
+    trials : int >= 1, optional, seeded trials per cell
+    workers : int >= 1, optional, processes of one local Dask cluster for every cell
+    scheduler : str, optional, address of a running Dask scheduler (exclusive with ``workers``)
+    world : "quadmpc" or "rotorpy"
+    search : bool, run the failure-intensity and delay-margin searches
+    envelope : float, m, the tube of :data:`DEFAULT_ENVELOPE` (see :func:`~.cells.cell_envelope`)
+    inprocess : bool, fly in this process without Dask (tests)
+    log : callable ``(text)``, optional, one line per cell and per search
+    figures : bool, draw the PNG figures of arena.md
+
+    Returns
+    -------
+    dict
+        What arena.json holds. Re-running with the same ``out`` flies only the flights its
+        stores lack (``flights_flown``; ``flights_already_stored`` counts the others).
+
+    Raises
+    ------
+    ValueError
+        Unknown names, bad counts, an ``out`` that cannot be written (one line each).
     """
     say = log or (lambda s: None)
     if workers is not None and scheduler:
