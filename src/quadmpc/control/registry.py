@@ -37,7 +37,8 @@ class ControllerSpec:
     summary : str
         One line for ``--help`` and the README.
     origin : str
-        "paper" (Sec. 3), "baseline" (Sec. 4.2) or "ours" (beyond the paper).
+        "paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state
+        of the art the paper does not measure against).
     has_mpc : bool
         Plans with the LMPC of Sec. 3.1 (has a plan-only floor).
     compiled : bool
@@ -87,6 +88,11 @@ def _dob(vehicle, mpc_overrides=None, **kw):
     return DOBController(vehicle, replace(MPCSettings(), **dict(mpc_overrides or {})), **kw)
 
 
+def _indi(vehicle, mpc_overrides=None, **kw):
+    from .indi import make_indi
+    return make_indi(vehicle, mpc_overrides=mpc_overrides, **kw)
+
+
 def _robust(vehicle, mpc_overrides=None, **kw):
     from .robust import RobustController
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
@@ -110,6 +116,9 @@ REGISTRY = {s.name: s for s in (
     ControllerSpec("robust", _robust, "the cascade made offset-free (disturbance-augmented Kalman filters of the "
                    "kinematics), reference feed-forward MPC, vehicle-aware settings", "ours", has_mpc=True,
                    wants_preview=True),
+    ControllerSpec("indi", _indi, "a peer: flatness with jerk and snap feed-forward and incremental nonlinear "
+                   "dynamic inversion of the filtered accelerometer and gyro (Tal and Karaman 2021)", "peer",
+                   has_mpc=False),
 )}
 """Every controller by name, in the order the CLI lists them."""
 
