@@ -17,7 +17,7 @@ import numpy as np
 from .metrics import EMPTY_WINDOW_REASON
 from .scenarios import SCENARIOS, run_scenario
 
-__all__ = ["reproduce", "report_controllers", "FLOOR_OF"]
+__all__ = ["reproduce", "report_controllers", "FLOOR_OF", "PEER_CONTROLLERS"]
 
 FLOOR_OF = {"proposed": "proposed", "mpc-pid": "proposed", "paper-literal": "proposed",
             "proposed-tuned": "proposed-tuned"}
@@ -26,6 +26,10 @@ FLOOR_OF = {"proposed": "proposed", "mpc-pid": "proposed", "paper-literal": "pro
 EXTRA_CONTROLLERS = {"aggressive": ("robust",), "lemniscate": ("robust",), "acrobatic": ("robust",),
                      "aggressive-disturbed": ("proposed-dob", "robust")}
 """Scenario name -> extra controllers of ours (not the paper's) shown under its table."""
+
+PEER_CONTROLLERS = ("indi",)
+"""Controllers of the state of the art the paper does not measure against, flown on every
+position scenario and shown last under its table (docs/design/indi.md)."""
 
 
 def cells_above_paper(sc, result):
@@ -46,7 +50,7 @@ def report_controllers(sc):
     """The controllers ``reproduce`` flies on scenario ``sc``."""
     if sc.attitude_only:
         return ("proposed", "paper-literal")
-    names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ()))
+    names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ())) + list(PEER_CONTROLLERS)
     return tuple(dict.fromkeys(names))
 
 
@@ -204,7 +208,9 @@ def reproduce(out, progress=None, seed=0):
              "and weights of `proposed`, so the same floor). `proposed` keeps Table 2's weights; "
              "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
              "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
-             "`SCENARIO_CONTROLLER.csv` beside this file.", ""]
+             "`SCENARIO_CONTROLLER.csv` beside this file.",
+             "`indi` is a peer from the state of the art, not in the paper: flatness with incremental nonlinear "
+             "dynamic inversion after Tal and Karaman, TCST 2021 (docs/design/indi.md).", ""]
     differ = []
     for sc in SCENARIOS.values():
         ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
@@ -218,7 +224,8 @@ def reproduce(out, progress=None, seed=0):
         for ctrl, rows in sc.paper.items():
             lines.append(f"| {ctrl} | paper | " + " | ".join(_fmt(rows.get(w)) for w in labels) + " |")
         for ctrl, r in ours.items():
-            src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else "")
+            src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else
+                               " (peer, not in the paper)" if ctrl in PEER_CONTROLLERS else "")
             status = "" if r.status == "ok" else f" ({r.status})"
             lines.append(f"| {ctrl} | {src}{status} | " + " | ".join(_fmt(r.mse.get(w)) for w in labels) + " |")
         for ctrl, f in floors.items():
@@ -240,6 +247,12 @@ def reproduce(out, progress=None, seed=0):
             lines.append(f"- `robust` (ours) against the paper's `proposed`: {n - len(above)} of {n} cells at or below "
                          f"(the paper's 0 counted as <= 1e-6)"
                          + (f"; above: {', '.join(above)} (docs/design.md \"Robust controller\")." if above else "."))
+        for ctrl in PEER_CONTROLLERS:
+            if ctrl in ours and sc.paper.get("proposed"):
+                above = cells_above_paper(sc, ours[ctrl])
+                n = sum(len(v) for v in sc.paper["proposed"].values())
+                lines.append(f"- `{ctrl}` (peer) against the paper's `proposed`: {n - len(above)} of {n} cells at or "
+                             f"below (the paper's 0 counted as <= 1e-6)" + (f"; above: {', '.join(above)}." if above else "."))
         lines.append("")
         flown = {c: r for c, r in ours.items() if r.log is not None and len(r.log)}
         fig = attitude_figure(sc, flown) if sc.attitude_only else trajectory_figure(sc, flown)

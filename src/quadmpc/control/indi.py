@@ -16,8 +16,9 @@ paper and every decision below. All of it runs at the attitude rate (200 Hz), no
 
 ``f_f`` (N, world) and ``tau_f`` (N m, body) are the thrust vector and the torque of the
 rotor speeds, ``a_f`` the measured acceleration, ``alpha_f`` the derivative of the measured
-body rate: all four through the same second-order low-pass filter (:class:`IndiFilter`), so
-that the increments compare signals of the same age (Tal and Karaman's synchronisation).
+body rate: all four through the same second-order low-pass filter (:class:`IndiFilter`), each
+taken as its mean over the last step, so that the increments compare signals of the same age
+(Tal and Karaman's synchronisation).
 The rotor speeds are the motor model's (the first-order lag of Table 1 driven by the
 controller's own commands, :class:`~quadmpc.control.controllers.MotorLead`): the world shows
 no rotor-speed measurement, and an error of that model (a weak motor, a wrong k_f) enters
@@ -50,7 +51,7 @@ from .pid import PositionPIDParams, _number, _vec3, clamp_nb
 
 __all__ = ["IndiGains", "IndiController", "IndiFilter", "IndiParams", "IndiState", "IndiConstants",
            "indi_step", "outer_accel_nb", "thrust_increment_nb", "attitude_accel_nb", "torque_increment_nb",
-           "filter_update_nb", "make_indi", "INDI_GAINS"]
+           "filter_update_nb", "filtered_mean_nb", "filtered_rate_nb", "make_indi", "INDI_GAINS"]
 
 W_ROWS, TAU_ROWS, F_ROWS, A_ROWS = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 """Rows of :attr:`IndiState.filt`: body rate (rad/s), rotor torque (N m, body), thrust vector
@@ -108,9 +109,9 @@ class IndiFilter(NamedTuple):
     """The second-order low-pass y'' = w_n^2 (u - y) - 2 zeta w_n y', exactly discretised for
     an input held over the step (zero-order hold): [y, y']_{k+1} = Ad [y, y']_k + Bd u_k.
 
-    Its state holds the filtered signal and its derivative, so the filtered gyro derivative
-    alpha_f is the rate filter's y': the derivative of the filtered rate, the same filter and
-    the same delay as every other filtered signal."""
+    The filtered gyro derivative alpha_f is the derivative of the filtered rate (its mean over
+    the last step, :func:`filtered_rate_nb`): the same filter and the same delay as every other
+    filtered signal (:func:`filtered_mean_nb`)."""
 
     Ad: np.ndarray
     Bd: np.ndarray
@@ -142,8 +143,9 @@ class IndiParams(NamedTuple):
 
 
 class IndiState(NamedTuple):
-    """The filters' state: ``filt`` (12, 2), per filtered signal (rows :data:`W_ROWS` ...)
-    its value and derivative; ``flags[0]`` 1 once the filters hold a value."""
+    """The filters' state: ``filt`` (12, 3), per filtered signal (rows :data:`W_ROWS` ...)
+    its value, its derivative and its value a step before; ``flags[0]`` 1 once the filters
+    hold a value."""
 
     filt: np.ndarray
     flags: np.ndarray
@@ -155,6 +157,7 @@ class IndiConstants(NamedTuple):
     pos: PositionPIDParams
     alloc: AllocatorArrays
     lead: LeadParams
+    continuous_branch: bool
     guard: GuardParams
 
 
@@ -175,6 +178,9 @@ class IndiController(_CascadeBase):
     name : str
     compiled : bool
         Fly in the compiled loop (True) or call the same kernel from a Python loop.
+    continuous_branch : bool
+        Inverted flight: flatness's continuous branch (the heading transported, as ``pid-ff``'s)
+        and only |c| clamped.
     """
 
     name = "indi"
@@ -183,15 +189,17 @@ class IndiController(_CascadeBase):
     acceleration too; the increments take a weak motor's missing torque and thrust as a
     disturbance, so no motor share is a reason to stop."""
 
-    def __init__(self, vehicle, gains=INDI_GAINS, dt_attitude=5e-3, name="indi", compiled=True, **kw):
+    def __init__(self, vehicle, gains=INDI_GAINS, dt_attitude=5e-3, name="indi", compiled=True,
+                 continuous_branch=False, **kw):
         super().__init__(vehicle, None, dt_attitude=dt_attitude, **kw)
         self.gains, self.name, self.compiled = gains, name, bool(compiled)
+        self.continuous_branch = bool(continuous_branch)
         self.c_max = gains.thrust_fraction * vehicle.thrust_max / vehicle.mass
         if self.c_max <= G:
             raise ValueError(f"thrust_fraction: {gains.thrust_fraction:g} of {vehicle.name}'s thrust gives at most "
                              f"{self.c_max:.3g} m/s^2, below g: indi could not hold the vehicle up")
         self.filter = IndiFilter.design(gains.f_cut, gains.zeta, self.dt)
-        self.indi_state = IndiState(np.zeros((N_FILTERED, 2)), np.zeros(1))
+        self.indi_state = IndiState(np.zeros((N_FILTERED, 3)), np.zeros(1))
         g = gains
         self.params = IndiParams(np.array(g.k_p), np.array(g.k_v), np.array(g.k_a), np.array(g.k_R),
                                  np.array(g.k_w), np.array(vehicle.inertia), np.array(vehicle.mixer),
@@ -214,7 +222,7 @@ class IndiController(_CascadeBase):
             pos = PositionPIDParams(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), float(self.c_max),
                                     float(g.c_z_min), float(math.tan(math.radians(g.max_tilt_deg))), float(self.dt))
             consts = IndiConstants(flat_params(self.vehicle.mass), self.params, pos, self.allocator.arrays,
-                                   self.motors.params, self.guard.params)
+                                   self.motors.params, self.continuous_branch, self.guard.params)
             self._step = CompiledStep(indi_step, consts, IndiStepState(self.state, self.indi_state), None, None,
                                       self.dt)
         return self._step
@@ -222,10 +230,11 @@ class IndiController(_CascadeBase):
 
 def make_indi(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw):
     """``indi`` with the registered gains (or ``gains``). ``mpc_overrides`` has no MPC to act
-    on; a scenario that plans inverted flight is refused (the upright clamp of c)."""
-    if bool((mpc_overrides or {}).get("inverted", False)):
-        raise ValueError("indi flies upright only: its thrust clamp keeps c_z >= c_z_min")
-    return IndiController(vehicle, gains if gains is not None else INDI_GAINS, dt_attitude=dt_attitude, **kw)
+    on and is ignored, except ``inverted``: a scenario that plans inverted flight gets the
+    continuous flatness branch."""
+    inverted = bool((mpc_overrides or {}).get("inverted", False))
+    return IndiController(vehicle, gains if gains is not None else INDI_GAINS, dt_attitude=dt_attitude,
+                          continuous_branch=inverted, **kw)
 
 
 # ---------------------------------------------------------------------------------------
@@ -233,10 +242,27 @@ def make_indi(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw):
 # ---------------------------------------------------------------------------------------
 @njit(**NB)
 def filter_update_nb(filt, row, u, Ad, Bd):
-    """One step of the low-pass of row ``row`` of ``filt`` with the input ``u`` held."""
+    """One step of the low-pass of row ``row`` of ``filt`` with the input ``u`` held; the
+    value before the step goes to column 2."""
     y, dy = filt[row, 0], filt[row, 1]
+    filt[row, 2] = y
     filt[row, 0] = Ad[0, 0] * y + Ad[0, 1] * dy + Bd[0] * u
     filt[row, 1] = Ad[1, 0] * y + Ad[1, 1] * dy + Bd[1] * u
+
+
+@njit(**NB)
+def filtered_mean_nb(filt, row):
+    """The filtered signal's mean over the last step (trapezoid of its two ends)."""
+    return 0.5 * (filt[row, 0] + filt[row, 2])
+
+
+@njit(**NB)
+def filtered_rate_nb(filt, row, dt):
+    """The filtered signal's derivative's mean over the last step, exactly (y_k - y_k-1) / dt:
+    the same instant as :func:`filtered_mean_nb` (the middle of the step). The filter's own
+    derivative state at the sample is not used: with the input held over the step it lags a
+    ramp's slope (by 5 % at 25 Hz and 5 ms, docs/design/indi.md "Filters")."""
+    return (filt[row, 0] - filt[row, 2]) / dt
 
 
 @njit(**NB)
@@ -306,6 +332,7 @@ def indi_step(t, meas, ref, k, s, out):
             fs.filt[9 + i, 0] = m.a_W[i]
         for r in range(N_FILTERED):
             fs.filt[r, 1] = 0.0
+            fs.filt[r, 2] = fs.filt[r, 0]
         fs.flags[0] = 1.0
     for i in range(3):
         filter_update_nb(fs.filt, i, m.w_B[i], p.Ad, p.Bd)
@@ -313,20 +340,21 @@ def indi_step(t, meas, ref, k, s, out):
         filter_update_nb(fs.filt, 6 + i, thrust * R[i, 2], p.Ad, p.Bd)
         filter_update_nb(fs.filt, 9 + i, m.a_W[i], p.Ad, p.Bd)
     F = fs.filt
-    a_f = (F[9, 0], F[10, 0], F[11, 0])
-    f_f = (F[6, 0], F[7, 0], F[8, 0])
-    tau_f = (F[3, 0], F[4, 0], F[5, 0])
-    alpha_f = (F[0, 1], F[1, 1], F[2, 1])
+    a_f = (filtered_mean_nb(F, 9), filtered_mean_nb(F, 10), filtered_mean_nb(F, 11))
+    f_f = (filtered_mean_nb(F, 6), filtered_mean_nb(F, 7), filtered_mean_nb(F, 8))
+    tau_f = (filtered_mean_nb(F, 3), filtered_mean_nb(F, 4), filtered_mean_nb(F, 5))
+    dt = k.lead.dt
+    alpha_f = (filtered_rate_nb(F, 0, dt), filtered_rate_nb(F, 1, dt), filtered_rate_nb(F, 2, dt))
     D = ref.D
     a_c = outer_accel_nb(m.p_W, m.v_W, a_f, D, p)
     f = k.flat
     c = thrust_increment_nb(a_c, a_f, f_f, f.mass)
-    a_thr = clamp_nb((c[0], c[1], c[2] - f.g), k.pos, False, f.g)
+    a_thr = clamp_nb((c[0], c[1], c[2] - f.g), k.pos, k.continuous_branch, f.g)
     j_ref = (D[3, 0], D[3, 1], D[3, 2])
     s_ref = (D[4, 0], D[4, 1], D[4, 2])
     T, _, _, x_b, y_b, z_b, w_d, dw_d, _ = flat_core(
-        a_thr, j_ref, s_ref, ref.Y[0], ref.Y[1], ref.Y[2], f.mass, f.g, vec3(cs.y_prev), False,
-        f.eps_axis, f.eps_cos, f.c_min, True)
+        a_thr, j_ref, s_ref, ref.Y[0], ref.Y[1], ref.Y[2], f.mass, f.g, vec3(cs.y_prev),
+        k.continuous_branch and cs.flags[HAVE_PREV] != 0.0, f.eps_axis, f.eps_cos, f.c_min, True)
     write_cols(out.R_WB_des, x_b, y_b, z_b)
     write3(out.w_B_des, w_d)
     write3(out.dw_B_des, dw_d)
