@@ -184,6 +184,10 @@ class IndiController(_CascadeBase):
     """
 
     name = "indi"
+    reads_acceleration = True
+    """Its thrust increment needs the vehicle's true acceleration (every force in it): a loop
+    that has no accelerometer gives it the velocity's difference, not a thrust model's value
+    (:func:`quadmpc.integrations.rotorpy.measurement_from_rotorpy`)."""
     guard_settings = GuardSettings(uses=(True, True, True, True, True), motor_stop_share=math.inf)
     """The measurement guard (docs/design.md "Faults"): it reads every channel, the
     acceleration too; the increments take a weak motor's missing torque and thrust as a

@@ -249,14 +249,15 @@ def rotorpy_estimator():
     return _replace(EstimatorSettings(), noise=ObservationNoise(*amp), use_acceleration=False)
 
 
-def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None):
+def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None, kinematic=False):
     """Our :class:`~quadmpc.interfaces.Measurement` from a RotorPy state dict.
 
     ``q`` is RotorPy's scalar-last ``[i, j, k, w]``, turned into our ``[w, x, y, z]``.
     RotorPy passes no acceleration: with ``rotor_speeds`` in the state it is the thrust
     model's, ``a = k_f sum(omega_i^2) R z_b / m - g z_w`` (RotorPy's aerodynamic forces
-    left out); without them, the difference of the velocity over the last step (zero at
-    the first call).
+    left out); without them, or with ``kinematic`` once a previous velocity is known, the
+    difference of the velocity over the last step (the mean acceleration over it, every force
+    in it, as an accelerometer would see; zero at the first call without rotor speeds).
     """
     x = np.asarray(state["x"], dtype=float).reshape(3)
     v = np.asarray(state["v"], dtype=float).reshape(3)
@@ -264,7 +265,9 @@ def measurement_from_rotorpy(t, state, vehicle, v_prev=None, dt=None):
     q = np.array([qw, qi, qj, qk])
     R = quat_to_rot(q / np.linalg.norm(q))
     w = np.asarray(state["w"], dtype=float).reshape(3)
-    if "rotor_speeds" in state:
+    if kinematic and v_prev is not None and dt:
+        a = (v - v_prev) / dt
+    elif "rotor_speeds" in state:
         rpm = np.asarray(state["rotor_speeds"], dtype=float).reshape(4) * RAD_S_TO_RPM
         thrust = float(vehicle.mixer[3] @ (rpm * rpm))
         a = thrust / vehicle.mass * R[:, 2] - G * _E3
@@ -415,7 +418,8 @@ class RotorPyController:
             if "rotor_speeds" in state:
                 self.controller.motors.reset(
                     np.asarray(state["rotor_speeds"], dtype=float).reshape(4) * RAD_S_TO_RPM)
-        meas = measurement_from_rotorpy(t, state, self.vehicle, self._v_prev, self.dt)
+        meas = measurement_from_rotorpy(t, state, self.vehicle, self._v_prev, self.dt,
+                                        kinematic=bool(getattr(self.controller, "reads_acceleration", False)))
         if self._extrapolation is not None:
             self._extrapolation.set(_flat_sample(t, flat_output))
         if self.plan_period is not None:
