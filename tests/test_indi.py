@@ -197,3 +197,19 @@ def test_indi_rejects_a_constant_force_without_a_model_of_it():
     assert np.abs(e[t >= 1.5]).max() < 0.01
     assert 2.0 / (PAPER.mass * ctrl.gains.k_p[0]) > 0.1
 
+
+
+def test_rotorpy_gives_a_controller_that_reads_the_acceleration_the_velocitys_difference():
+    """RotorPy's state has no acceleration: a controller with ``reads_acceleration`` gets the
+    mean acceleration over the last step, (v - v_prev) / dt, which holds every force; the others
+    keep the thrust model's value, which holds none but the rotors'."""
+    from quadmpc.integrations.rotorpy import measurement_from_rotorpy
+    state = {"x": np.zeros(3), "v": np.array([1.0, -2.0, 0.5]), "q": np.array([0.0, 0.0, 0.0, 1.0]),
+             "w": np.zeros(3), "rotor_speeds": np.full(4, 1500.0)}
+    v_prev, dt = np.array([0.9, -2.0, 0.6]), 0.01
+    kin = measurement_from_rotorpy(0.5, state, PAPER, v_prev, dt, kinematic=True)
+    np.testing.assert_allclose(kin.a_W, (state["v"] - v_prev) / dt, rtol=1e-12)
+    model = measurement_from_rotorpy(0.5, state, PAPER, v_prev, dt)
+    rpm = 1500.0 * 60.0 / (2.0 * math.pi)
+    np.testing.assert_allclose(model.a_W, [0.0, 0.0, 4 * PAPER.k_f * rpm ** 2 / PAPER.mass - G], rtol=1e-9)
+    assert IndiController.reads_acceleration
