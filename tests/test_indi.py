@@ -213,3 +213,17 @@ def test_rotorpy_gives_a_controller_that_reads_the_acceleration_the_velocitys_di
     rpm = 1500.0 * 60.0 / (2.0 * math.pi)
     np.testing.assert_allclose(model.a_W, [0.0, 0.0, 4 * PAPER.k_f * rpm ** 2 / PAPER.mass - G], rtol=1e-9)
     assert IndiController.reads_acceleration
+
+
+def test_indi_flies_the_attitude_only_test_with_its_own_attitude_level():
+    """Sec. 4.1 (Eq. 44) flown by indi's attitude law and torque increment: over 1-2 s the
+    attitude error stays below 0.02 rad rms per axis (measured 2026-12-20 over the whole 2-10 s
+    window: 2.6e-4 rad rms; Eq. (27) with the paper's gains 5.5e-4)."""
+    from quadmpc.scenarios import SCENARIOS, run_scenario, scenario_controller
+    from quadmpc.control.indi import IndiAttitudeOnly
+    from quadmpc.sim import SimConfig
+    sc = SCENARIOS["attitude"]
+    assert isinstance(scenario_controller(sc, "indi", PAPER), IndiAttitudeOnly)
+    r = run_scenario(sc, "indi", windows=((1.0, 2.0),), config=SimConfig(t_final=2.0))
+    assert r.status == "ok"
+    assert np.all(np.sqrt(r.mse["1-2"]) < 0.02), r.mse

@@ -29,7 +29,8 @@ EXTRA_CONTROLLERS = {"aggressive": ("robust",), "lemniscate": ("robust",), "acro
 
 PEER_CONTROLLERS = ("indi",)
 """Controllers of the state of the art the paper does not measure against, flown on every
-position scenario and shown last under its table (docs/design/indi.md)."""
+position scenario (and on the attitude scenarios when they have an attitude-only form) and shown
+last under its table (docs/design/indi.md)."""
 
 
 def cells_above_paper(sc, result):
@@ -49,7 +50,9 @@ def cells_above_paper(sc, result):
 def report_controllers(sc):
     """The controllers ``reproduce`` flies on scenario ``sc``."""
     if sc.attitude_only:
-        return ("proposed", "paper-literal")
+        from .control.registry import controller_spec
+        return ("proposed", "paper-literal") + tuple(c for c in PEER_CONTROLLERS
+                                                     if controller_spec(c).attitude_only is not None)
     names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ())) + list(PEER_CONTROLLERS)
     return tuple(dict.fromkeys(names))
 

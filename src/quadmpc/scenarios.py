@@ -184,9 +184,11 @@ def scenario_controller(sc, controller, vehicle):
     ``controller`` built for ``vehicle`` (the nominal one) with the scenario's MPC settings; on
     an attitude scenario, the attitude law alone with that controller's gains."""
     from .control.controllers import AttitudeOnlyController
-    from .control.registry import make_controller
+    from .control.registry import controller_spec, make_controller
     from .control.attitude import PAPER_LITERAL_GAINS, PROPOSED_GAINS
     sc = get_scenario(sc) if isinstance(sc, str) else sc
+    if sc.attitude_only and controller_spec(controller).attitude_only is not None:
+        return controller_spec(controller).attitude_only(vehicle)
     if sc.attitude_only:
         gains = PAPER_LITERAL_GAINS if controller == "paper-literal" else PROPOSED_GAINS
         return AttitudeOnlyController(vehicle, gains, name=controller)

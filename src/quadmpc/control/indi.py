@@ -43,7 +43,7 @@ from .._nbvec import NB, NB_LOOP, mat_vec, vec3, write3, write_cols
 from ..interfaces import KERNEL_OK, CompiledStep
 from ..so3 import angle_log_nb, rotation_error_nb
 from ..vehicle import G
-from .controllers import HAVE_PREV, CascadeState, LeadParams, _CascadeBase, finish_nb
+from .controllers import HAVE_PREV, AttitudeOnlyController, CascadeState, LeadParams, _CascadeBase, finish_nb
 from .allocation import AllocatorArrays
 from .flatness import FlatParams, flat_core, flat_params
 from .guard import GuardParams, GuardSettings, guard_nb
@@ -51,7 +51,7 @@ from .pid import PositionPIDParams, _number, _vec3, clamp_nb
 
 __all__ = ["IndiGains", "IndiController", "IndiFilter", "IndiParams", "IndiState", "IndiConstants",
            "indi_step", "outer_accel_nb", "thrust_increment_nb", "attitude_accel_nb", "torque_increment_nb",
-           "filter_update_nb", "filtered_mean_nb", "filtered_rate_nb", "make_indi", "INDI_GAINS"]
+           "filter_update_nb", "filtered_mean_nb", "filtered_rate_nb", "make_indi", "IndiAttitudeLaw", "IndiAttitudeOnly", "make_indi_attitude_only", "INDI_GAINS"]
 
 W_ROWS, TAU_ROWS, F_ROWS, A_ROWS = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 """Rows of :attr:`IndiState.filt`: body rate (rad/s), rotor torque (N m, body), thrust vector
@@ -230,6 +230,61 @@ class IndiController(_CascadeBase):
             self._step = CompiledStep(indi_step, consts, IndiStepState(self.state, self.indi_state), None, None,
                                       self.dt)
         return self._step
+
+
+class IndiAttitudeLaw:
+    """``indi``'s attitude law and torque increment with the
+    :class:`~quadmpc.control.attitude.AttitudeLaw` call ``torque(R, w, R_des, w_des, dw_des)``,
+    for the attitude-only test of Sec. 4.1 (:class:`IndiAttitudeOnly`): the rate and rotor-torque
+    filters and increments of :func:`indi_step`, through the same compiled functions. ``rpm``
+    is the motor model's prediction it reads (the cascade's ``MotorLead.rpm``)."""
+
+    def __init__(self, params, rpm, dt):
+        self.params, self.rpm, self.dt = params, rpm, float(dt)
+        self.filt, self.started = np.zeros((6, 3)), False
+
+    def reset(self):
+        self.filt[:] = 0.0
+        self.started = False
+
+    def torque(self, R, w, R_des, w_des, dw_des):
+        p = self.params
+        tau_rotors = (p.D @ (self.rpm * self.rpm))[:3]
+        u = np.concatenate([w, tau_rotors])
+        if not self.started:
+            self.filt[:, 0] = self.filt[:, 2] = u
+            self.started = True
+        for r in range(6):
+            filter_update_nb(self.filt, r, float(u[r]), p.Ad, p.Bd)
+        alpha_f = tuple(filtered_rate_nb(self.filt, r, self.dt) for r in range(3))
+        tau_f = tuple(filtered_mean_nb(self.filt, r) for r in range(3, 6))
+        R_des = np.asarray(R_des, dtype=float)
+        alpha_c = attitude_accel_nb(np.ascontiguousarray(R, dtype=float), tuple(w), tuple(R_des[:, 0]),
+                                    tuple(R_des[:, 1]), tuple(R_des[:, 2]), tuple(w_des), tuple(dw_des), p)
+        return np.array(torque_increment_nb(tau_f, alpha_f, alpha_c, p.J))
+
+
+class IndiAttitudeOnly(AttitudeOnlyController):
+    """Sec. 4.1's attitude-only test (Eq. 44) flown by ``indi``'s attitude level: hover thrust
+    as :class:`~quadmpc.control.controllers.AttitudeOnlyController`'s, :class:`IndiAttitudeLaw`
+    for the torque. Python only, as that test is."""
+
+    guard_settings = IndiController.guard_settings
+
+    def __init__(self, vehicle, gains=INDI_GAINS, name="indi", dt_attitude=5e-3, **kw):
+        ctrl = IndiController(vehicle, gains, dt_attitude=dt_attitude)
+        _CascadeBase.__init__(self, vehicle, None, dt_attitude=dt_attitude, **kw)
+        self.attitude = IndiAttitudeLaw(ctrl.params, self.motors.rpm, dt_attitude)
+        self.name = name
+
+    def reset(self):
+        super().reset()
+        self.attitude.reset()
+
+
+def make_indi_attitude_only(vehicle, **kw):
+    """``indi`` on an attitude scenario (:class:`IndiAttitudeOnly`)."""
+    return IndiAttitudeOnly(vehicle, **kw)
 
 
 def make_indi(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw):

@@ -45,6 +45,10 @@ class ControllerSpec:
         Offers a compiled step, so it flies in the compiled loop.
     wants_preview : bool
         Reads reference positions over a horizon (RotorPy: pass the trajectory object).
+    attitude_only : callable or None
+        ``attitude_only(vehicle) -> Controller`` for the attitude-only test of Sec. 4.1 (an
+        attitude reference), when the controller has its own attitude level for it; None: the
+        scenario flies Eq. (27) with the controller's gains (:func:`quadmpc.scenarios.scenario_controller`).
     """
 
     name: str
@@ -54,6 +58,7 @@ class ControllerSpec:
     has_mpc: bool
     compiled: bool = True
     wants_preview: bool = False
+    attitude_only: Callable | None = None
 
 
 def _mpc_controller(settings, **defaults):
@@ -93,6 +98,11 @@ def _indi(vehicle, mpc_overrides=None, **kw):
     return make_indi(vehicle, mpc_overrides=mpc_overrides, **kw)
 
 
+def _indi_attitude_only(vehicle, **kw):
+    from .indi import make_indi_attitude_only
+    return make_indi_attitude_only(vehicle, **kw)
+
+
 def _robust(vehicle, mpc_overrides=None, **kw):
     from .robust import RobustController
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
@@ -118,7 +128,7 @@ REGISTRY = {s.name: s for s in (
                    wants_preview=True),
     ControllerSpec("indi", _indi, "a peer: flatness with jerk and snap feed-forward and incremental nonlinear "
                    "dynamic inversion of the filtered accelerometer and gyro (Tal and Karaman 2021)", "peer",
-                   has_mpc=False),
+                   has_mpc=False, attitude_only=_indi_attitude_only),
 )}
 """Every controller by name, in the order the CLI lists them."""
 
