@@ -216,9 +216,10 @@ def test_rotorpy_gives_a_controller_that_reads_the_acceleration_the_velocitys_di
 
 
 def test_indi_flies_the_attitude_only_test_with_its_own_attitude_level():
-    """Sec. 4.1 (Eq. 44) flown by indi's attitude law and torque increment: over 1-2 s the
-    attitude error stays below 0.02 rad rms per axis (measured 2026-12-20 over the whole 2-10 s
-    window: 2.6e-4 rad rms; Eq. (27) with the paper's gains 5.5e-4)."""
+    """Sec. 4.1 (Eq. 44) flown by indi's attitude level: over 1-2 s the attitude error stays
+    below 1e-3 rad rms per axis (measured 2026-12-20: 2.1e-4 to 2.6e-4 rad; the increment
+    without the rotor torque tau_f, i.e. half the gains, 8e-3 to 1.6e-2 rad; without alpha_f,
+    1.5e-2 to 6.9e-2 rad)."""
     from quadmpc.scenarios import SCENARIOS, run_scenario, scenario_controller
     from quadmpc.control.indi import IndiAttitudeOnly
     from quadmpc.sim import SimConfig
@@ -226,4 +227,4 @@ def test_indi_flies_the_attitude_only_test_with_its_own_attitude_level():
     assert isinstance(scenario_controller(sc, "indi", PAPER), IndiAttitudeOnly)
     r = run_scenario(sc, "indi", windows=((1.0, 2.0),), config=SimConfig(t_final=2.0))
     assert r.status == "ok"
-    assert np.all(np.sqrt(r.mse["1-2"]) < 0.02), r.mse
+    assert np.all(np.sqrt(r.mse["1-2"]) < 1e-3), r.mse
