@@ -12,6 +12,10 @@ Searched: horizontal and vertical k_p and k_v, roll/pitch k_R and k_w, the filte
 Fixed: yaw gains (yaw does not move the thrust axis, so the position objective cannot see
 them), k_a = 0, the filter's damping, the thrust and tilt limits. Start: :data:`START`.
 
+Its best point is not the registered gains (:data:`quadmpc.control.indi.INDI_GAINS` = :data:`START`):
+it sits next to two divergence cliffs and loses the acrobatic loop and Sec. 4.2.4's force
+(docs/design/indi.md "Tuning").
+
 Run: ``python benchmarks/tune_indi.py [--budget 80] [--seed 0]`` (a few seconds a flight after
 the first compile). Prints one line per flight and the best gains as an IndiGains literal.
 """

@@ -102,7 +102,8 @@ class IndiGains:
 
 
 INDI_GAINS = IndiGains()
-"""The registered gains (benchmarks/tune_indi.py, docs/design/indi.md "Tuning")."""
+"""The registered gains: the start of benchmarks/tune_indi.py (poles placed at Tal and Karaman's
+bandwidths); the search's best point is not adopted (docs/design/indi.md "Tuning")."""
 
 
 class IndiFilter(NamedTuple):
