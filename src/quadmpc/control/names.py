@@ -21,9 +21,13 @@ CONTROLLERS = (
     ("robust", "ours",
      "for your own airframe: offset-free MPC (disturbance-augmented Kalman filters), reference "
      "feed-forward, the reference shaped to the vehicle's limits, settings from the vehicle"),
+    ("indi", "peer",
+     "a peer: flatness with jerk and snap feed-forward and incremental nonlinear dynamic inversion "
+     "of the filtered accelerometer and gyro (Tal and Karaman 2021)"),
 )
 """(name, origin, summary) of every controller, in the order the CLI lists them; origin is
-"paper" (Sec. 3), "baseline" (Sec. 4.2) or "ours" (beyond the paper)."""
+"paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state of
+the art the paper does not measure against)."""
 
 CONTROLLER_NAMES = tuple(name for name, _, _ in CONTROLLERS)
 SUMMARIES = {name: summary for name, _, summary in CONTROLLERS}

@@ -38,13 +38,18 @@ class ControllerSpec:
     summary : str
         One line for ``--help`` and the guide (from :mod:`quadmpc.control.names`).
     origin : str
-        "paper" (Sec. 3), "baseline" (Sec. 4.2) or "ours" (beyond the paper).
+        "paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state
+        of the art the paper does not measure against).
     has_mpc : bool
         Plans with the LMPC of Sec. 3.1 (has a plan-only floor).
     compiled : bool
         Offers a compiled step, so it flies in the compiled loop.
     wants_preview : bool
         Reads reference positions over a horizon (RotorPy: pass the trajectory object).
+    attitude_only : callable or None
+        ``attitude_only(vehicle) -> Controller`` for the attitude-only test of Sec. 4.1 (an
+        attitude reference), when the controller has its own attitude level for it; None: the
+        scenario flies Eq. (27) with the controller's gains (:func:`quadmpc.scenarios.scenario_controller`).
     """
 
     name: str
@@ -54,6 +59,7 @@ class ControllerSpec:
     has_mpc: bool
     compiled: bool = True
     wants_preview: bool = False
+    attitude_only: Callable | None = None
 
 
 def _mpc_controller(settings, **defaults):
@@ -88,6 +94,16 @@ def _dob(vehicle, mpc_overrides=None, **kw):
     return DOBController(vehicle, replace(MPCSettings(), **dict(mpc_overrides or {})), **kw)
 
 
+def _indi(vehicle, mpc_overrides=None, **kw):
+    from .indi import make_indi
+    return make_indi(vehicle, mpc_overrides=mpc_overrides, **kw)
+
+
+def _indi_attitude_only(vehicle, **kw):
+    from .indi import make_indi_attitude_only
+    return make_indi_attitude_only(vehicle, **kw)
+
+
 def _robust(vehicle, mpc_overrides=None, **kw):
     from .robust import RobustController
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
@@ -102,6 +118,7 @@ _FACTORIES = {
     "pid-ff": (_pid_ff, dict(has_mpc=False)),
     "proposed-dob": (_dob, dict(has_mpc=True, wants_preview=True)),
     "robust": (_robust, dict(has_mpc=True, wants_preview=True)),
+    "indi": (_indi, dict(has_mpc=False, attitude_only=_indi_attitude_only)),
 }
 """Name -> (factory, capabilities); names, summaries and origins live in
 :mod:`quadmpc.control.names`, which the CLI reads without importing this module."""
