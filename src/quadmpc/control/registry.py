@@ -49,7 +49,7 @@ class ControllerSpec:
     attitude_only : callable or None
         ``attitude_only(vehicle) -> Controller`` for the attitude-only test of Sec. 4.1 (an
         attitude reference), when the controller has its own attitude level for it; None: the
-        scenario flies Eq. (27) with the controller's gains (:func:`quadmpc.scenarios.scenario_controller`).
+        scenario flies Eq. (27) with the controller's gains (``quadmpc.scenarios.scenario_controller``).
     """
 
     name: str
