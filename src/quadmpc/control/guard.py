@@ -101,6 +101,16 @@ class GuardSettings:
         ``motor_fit`` of the residual's square (cosine^2), with the motor predicted at
         ``motor_min_share`` of its hover thrust or more, for ``motor_confirm`` seconds; the
         status calls the motor "off" from ``motor_off_share`` missing, "weak" below.
+    motor_thrust_agree : float
+        A motor is also judged by its thrust: the thrust residual (measured acceleration against
+        the thrust model, filtered like the torque residual, less its ``motor_thrust_baseline``
+        mean) must say the same share of that motor missing as the torque residual, within this
+        fraction of it (``inf``: the torque alone decides). A weak motor loses thrust and torque
+        together; the air's rotor drag gives a torque residual (mostly a damping of the body
+        rates) with a thrust residual several motors' shares large, or none (docs/design/air.md).
+    motor_thrust_baseline : float, s
+        Time constant of the thrust residual's baseline: an error of the thrust model that
+        lasts (a mass or ``k_f`` off by some per cent) is not a motor's.
     weak_share : float
         The share of its thrust the motor faults this controller is described against keep
         (:attr:`fault_responses`: a motor that keeps it is "weak"); by default the fault
@@ -125,6 +135,8 @@ class GuardSettings:
     motor_fit: float = 0.8
     motor_min_share: float = 0.25
     motor_confirm: float = 0.1
+    motor_thrust_agree: float = 0.5
+    motor_thrust_baseline: float = 1.0
     weak_share: float = DEFAULT_WEAK
     saturation_lost: float = 1.0
     saturation_gap: float = 0.1
@@ -141,7 +153,8 @@ class GuardSettings:
                     raise ValueError(f"guard {name}: must be {'> 0' if lo == 0 else '>= 0'}, got {getattr(self, name)!r}")
         if not 0.0 < self.weak_share < 1.0:
             raise ValueError(f"guard weak_share: must be a share of thrust between 0 and 1, got {self.weak_share!r}")
-        for name in ("saturation_lost", "saturation_gap", "saturation_share"):
+        for name in ("saturation_lost", "saturation_gap", "saturation_share", "motor_thrust_agree",
+                     "motor_thrust_baseline"):
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not x > 0:
                 raise ValueError(f"guard {name}: must be a positive number, got {x!r}")
@@ -151,7 +164,8 @@ class GuardParams(NamedTuple):
     """Constants of :func:`guard_nb`: the step ``dt`` (s), mass (kg), g, J and its inverse,
     the nominal mixer D (4, 4), :class:`GuardSettings` as arrays (``uses`` as 0/1), and the
     motor check's settings (``motor_min_u`` the squared speed, RPM^2, below which a motor is
-    not judged), and the saturation check's: the speeds ``omega_lo`` and ``omega_hi`` (RPM) beyond
+    not judged; ``motor_thrust_alpha`` and ``motor_baseline_alpha`` the per-step gains of the thrust
+    residual's filter and of its baseline, ``motor_thrust_agree``), and the saturation check's: the speeds ``omega_lo`` and ``omega_hi`` (RPM) beyond
     which a motor is saturated, ``saturation_lost`` and ``saturation_gap`` (s)."""
 
     dt: float
@@ -171,6 +185,9 @@ class GuardParams(NamedTuple):
     motor_fit: float
     motor_min_u: float
     motor_confirm: float
+    motor_thrust_alpha: float
+    motor_baseline_alpha: float
+    motor_thrust_agree: float
     omega_lo: float
     omega_hi: float
     saturation_lost: float
@@ -200,6 +217,8 @@ class GuardState(NamedTuple):
         The previous step's predicted torque; ``a_model`` (3,) its thrust acceleration.
     residual, L0, integral, drive : (3,)
         The momentum observer of the torque residual (N m; N m s; N m s; N m).
+    thrust_residual : (2,) N
+        The thrust residual along the body z axis, filtered, and its baseline.
     motor_since : (4,) s
         Per motor, since when the residual points at it (NaN: it does not).
     t_last : (1,) s
@@ -228,6 +247,7 @@ class GuardState(NamedTuple):
     L0: np.ndarray
     integral: np.ndarray
     drive: np.ndarray
+    thrust_residual: np.ndarray
     motor_since: np.ndarray
     t_last: np.ndarray
     code: np.ndarray
@@ -241,7 +261,7 @@ class GuardState(NamedTuple):
 def _state():
     return GuardState(measurement_buffers(), measurement_buffers(), measurement_buffers(), np.full(5, np.nan),
                       np.zeros(5), np.zeros(5), np.zeros(5), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
-                      np.zeros(3), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
+                      np.zeros(3), np.zeros(2), np.full(4, np.nan), np.full(1, np.nan), np.zeros(2), np.zeros(12),
                       np.zeros((3, 3)), np.zeros((3, 3)), np.full(2, np.nan), np.full(5, np.nan))
 
 
@@ -308,6 +328,9 @@ class MeasurementGuard:
                                   float(settings.motor_off_share),
                                   float(settings.motor_fit), float(settings.motor_min_share * vehicle.hover_rpm ** 2),
                                   float(settings.motor_confirm),
+                                  float(1.0 - math.exp(-settings.motor_gain * dt)),
+                                  float(min(1.0, dt / settings.motor_thrust_baseline)),
+                                  float(settings.motor_thrust_agree),
                                   float(vehicle.omega_min + settings.saturation_share * speed_range),
                                   float(vehicle.omega_max - settings.saturation_share * speed_range),
                                   float(settings.saturation_lost), float(settings.saturation_gap))
@@ -337,7 +360,8 @@ class MeasurementGuard:
         st.reason[:] = 0.0
         st.good[:] = 0.0
         st.t_ok[:] = 0.0
-        for a in (st.tau_prev, st.a_model, st.residual, st.L0, st.integral, st.drive, st.code, st.work):
+        for a in (st.tau_prev, st.a_model, st.residual, st.L0, st.integral, st.drive, st.thrust_residual, st.code,
+                  st.work):
             a[:] = 0.0
         st.motor_since[:] = np.nan
         st.t_last[:] = np.nan
@@ -528,9 +552,10 @@ def _saturation(t, rpm_pred, k, s):
 
 
 @njit(inline="always", **NB)
-def _motors(t, first, u, tau, k, s, scalars):
-    """The momentum observer of the torque residual (Eq. 22 with the rate in use) and the
-    motor it points at: returns a motor-off stop code, or OK."""
+def _motors(t, first, u, tau, thrust, k, s, scalars):
+    """The momentum observer of the torque residual (Eq. 22 with the rate in use), the thrust
+    residual (Eq. 5 with the acceleration and attitude in use) and the motor both point at:
+    returns a motor-fault stop code, or OK."""
     m = s.meas
     w = m.w_B
     J = k.J
@@ -549,6 +574,15 @@ def _motors(t, first, u, tau, k, s, scalars):
         s.drive[i] = drive[i]
         r[i] = k.motor_gain * (L[i] - s.L0[i] - s.integral[i])
     rr = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    # thrust residual along z_b: m (a + g z_w) . z_b - T, filtered as the torque residual is
+    # (first order at motor_gain), less its slow baseline (a lasting error of the thrust model)
+    tr = s.thrust_residual
+    if not first:
+        Rm, a = m.R_WB, m.a_W
+        seen = k.mass * (a[0] * Rm[0, 2] + a[1] * Rm[1, 2] + (a[2] + k.g) * Rm[2, 2]) - thrust
+        tr[0] += k.motor_thrust_alpha * (seen - tr[0])
+        tr[1] += k.motor_baseline_alpha * (tr[0] - tr[1])
+    thrust_change = tr[0] - tr[1]
     D = k.D
     for j in range(4):
         d0, d1, d2 = u[j] * D[0, j], u[j] * D[1, j], u[j] * D[2, j]   # motor j's torque
@@ -556,6 +590,9 @@ def _motors(t, first, u, tau, k, s, scalars):
         rd = r[0] * d0 + r[1] * d1 + r[2] * d2
         lost = -rd / dd if dd > 0.0 else 0.0           # the share of motor j the residual says is missing
         fits = rr > 0.0 and rd * rd >= k.motor_fit * dd * rr
+        if fits and k.motor_thrust_agree < _INF:    # the thrust says the same share missing
+            tj = D[3, j] * u[j]
+            fits = tj > 0.0 and abs(-thrust_change / tj - lost) <= k.motor_thrust_agree * lost
         if u[j] >= k.motor_min_u and lost >= k.motor_stop_share and fits:
             if math.isnan(s.motor_since[j]):
                 s.motor_since[j] = t
@@ -647,7 +684,7 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
         _saturation(t, rpm_pred, k, s)
         code = _sensor_stop(t, k, s, scalars)
     if code == KERNEL_OK and k.motor_gain > 0.0:
-        code = _motors(t, first, u, tau, k, s, scalars)
+        code = _motors(t, first, u, tau, thrust, k, s, scalars)
     _copy(m, p)
     _copy(raw, q)
     for i in range(3):
