@@ -399,8 +399,60 @@ def add_campaign_parser(subparsers):
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no cluster warnings")
     _add_fault_options(p)
+    _add_campaign_wind_options(p)
     p.set_defaults(func=cmd_campaign)
     return p
+
+
+def _range(text, what):
+    """``LOW:HIGH`` (or one number) as (low, high) floats; UsageError naming ``what``."""
+    parts = str(text).split(":")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2:
+        raise UsageError(f"{what} '{text}': expected LOW:HIGH, e.g. 0:6")
+    return tuple(vals)
+
+
+def _add_campaign_wind_options(p):
+    """``--wind``, ``--aero`` and the wind draws of ``quadmpc campaign``."""
+    p.add_argument("--wind", metavar="SPEC",
+                   help="wind of every flight, as 'quadmpc run --wind' (its Dryden seeded by each flight's seed)")
+    p.add_argument("--aero", choices=("on", "off"), default="on",
+                   help="the vehicle's aerodynamic terms (default on; the paper's vehicle has none)")
+    p.add_argument("--wind-speed", metavar="LOW:HIGH",
+                   help="draw a horizontal mean wind per flight, speed U(LOW, HIGH) m/s (added to --wind)")
+    p.add_argument("--wind-direction", metavar="LOW:HIGH", default="0:360",
+                   help="direction the drawn wind blows towards, U(LOW, HIGH) degrees from x towards y "
+                        "(default 0:360)")
+    p.add_argument("--wind-turbulence", action="store_true",
+                   help="Dryden turbulence over the drawn mean wind (MIL-F-8785C low altitude at 20 ft, "
+                        "W20 the drawn speed)")
+
+
+def _campaign_wind(args):
+    """(the --wind text or None, a WindDraw or None) of ``quadmpc campaign``."""
+    from .campaign.draws import WindDraw
+    from .wind import wind_from_spec
+    if args.wind is not None:
+        try:
+            wind_from_spec(args.wind)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+    if args.wind_speed is None:
+        if args.wind_turbulence or args.wind_direction != "0:360":
+            raise UsageError("--wind-direction and --wind-turbulence need --wind-speed LOW:HIGH")
+        return args.wind, None
+    try:
+        draw = WindDraw(_range(args.wind_speed, "--wind-speed"), _range(args.wind_direction, "--wind-direction"),
+                        bool(args.wind_turbulence))
+    except ValueError as e:
+        raise UsageError(f"--{e}") from None
+    return args.wind, draw
 
 
 def cmd_campaign(args):
@@ -417,7 +469,9 @@ def cmd_campaign(args):
     from .faults import parse_faults
     faults = parse_faults(args.fault, sc.t_final)     # FaultError: one line, exit 2
     envelope = None if args.envelope == float("inf") else args.envelope
+    wind, wind_draw = _campaign_wind(args)
     result = run_campaign(sc, args.runs, tuple(args.controller or ("proposed",)), workers=args.workers,
+                          wind=wind, wind_draw=wind_draw, aero=args.aero == "on",
                           scheduler=args.scheduler, out=out, progress=None if quiet else ProgressBar(),
                           log=note, quiet=quiet, vehicle=vehicle, faults=faults, envelope=envelope,
                           warn=lambda text: print(f"quadmpc: {text}", file=sys.stderr, flush=True))

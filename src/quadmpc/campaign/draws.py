@@ -16,6 +16,11 @@ The draw for one seed (:class:`DrawSettings` holds the numbers):
 The draws come from ``numpy.random.default_rng(SeedSequence([seed, DRAW_SALT]))`` in a
 fixed order, every value drawn even when the scenario does not use it, so a seed gives
 the same world on every machine, in every process, whatever the number of workers.
+
+A campaign may add wind (:class:`WindDraw`, :func:`flight_wind`): a mean wind drawn per flight
+(speed and direction uniform in given ranges, optionally with Dryden turbulence over it) on a
+stream of its own, so a campaign with wind has the same noise, force and vehicle draws as one
+without.
 """
 from __future__ import annotations
 
@@ -23,7 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["DRAW_SALT", "DRAW_VERSION", "DrawSettings", "DEFAULT_DRAW", "FlightDraw", "draw_flight"]
+__all__ = ["DRAW_SALT", "DRAW_VERSION", "DrawSettings", "DEFAULT_DRAW", "FlightDraw", "draw_flight", "WindDraw",
+           "flight_wind", "wind_row", "WIND_COLUMNS"]
 
 DRAW_SALT = 0x71756164  # b"quad": keeps campaign draws apart from the flights' own seed streams
 DRAW_VERSION = 1
@@ -178,3 +184,82 @@ def draw_flight(scenario, seed, settings=DEFAULT_DRAW):
         t_on = T * (s.onset_share[0] + (s.onset_share[1] - s.onset_share[0]) * float(u_on))
         t_off = t_on + T * (s.duration_share[0] + (s.duration_share[1] - s.duration_share[0]) * float(u_dur))
     return FlightDraw(seed, noise, force_W, t_on, t_off, mass_e, inertia_e, k_f_e)
+
+
+# ---------------------------------------------------------------------------------------
+# Wind: a campaign's own draws, on a stream of their own (the draws above never shift)
+# ---------------------------------------------------------------------------------------
+WIND_SALT = 0x77696E64  # b"wind"
+WIND_COLUMNS = ("wind_mean_x", "wind_mean_y", "wind_mean_z", "wind_rms")
+"""Row columns of a campaign with wind: the flight's wind averaged over the flight (world frame,
+m/s) and the RMS of its deviation from that mean (norm, m/s), sampled at 100 Hz."""
+TWENTY_FEET = 6.096
+"""m: the altitude at which MIL-F-8785C's low-altitude model takes its wind speed W20."""
+
+
+def _pair(value, what, lo_ok):
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected (low, high), got {value!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo_ok(lo) and hi >= lo):
+        raise ValueError(f"{what}: expected finite low <= high{' with low >= 0' if what.endswith('speed') else ''}, "
+                         f"got {value!r}")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class WindDraw:
+    """A mean wind drawn per campaign flight: horizontal, speed ``U(*speed)`` m/s, blowing
+    towards the direction ``U(*direction)`` degrees from world x towards world y; with
+    ``turbulence``, Dryden turbulence over it (MIL-F-8785C low altitude at ``altitude`` m, W20 the
+    drawn speed, seeded by the flight's seed: ``--wind dryden:...`` at the drawn mean)."""
+
+    speed: tuple = (0.0, 0.0)
+    direction: tuple = (0.0, 360.0)
+    turbulence: bool = False
+    altitude: float = TWENTY_FEET
+
+    def __post_init__(self):
+        object.__setattr__(self, "speed", _pair(self.speed, "wind speed", lambda x: x >= 0.0))
+        object.__setattr__(self, "direction", _pair(self.direction, "wind direction", lambda x: True))
+        if not (isinstance(self.altitude, (int, float)) and np.isfinite(self.altitude) and self.altitude > 0):
+            raise ValueError(f"wind altitude: must be a positive height in metres, got {self.altitude!r}")
+
+    def mean(self, seed):
+        """The mean wind (3,) m/s, world frame, of flight ``seed``."""
+        rng = np.random.default_rng(np.random.SeedSequence([_check_seed(seed), DRAW_SALT, WIND_SALT]))
+        u_speed, u_dir = rng.uniform(size=2)
+        speed = self.speed[0] + (self.speed[1] - self.speed[0]) * float(u_speed)
+        d = np.deg2rad(self.direction[0] + (self.direction[1] - self.direction[0]) * float(u_dir))
+        return np.array([speed * np.cos(d), speed * np.sin(d), 0.0])
+
+
+def flight_wind(seed, spec=None, draw=None):
+    """The wind of campaign flight ``seed``: the ``--wind`` text ``spec`` (:func:`quadmpc.wind.
+    wind_from_spec`, its Dryden seeded by ``seed``) plus the :class:`WindDraw` ``draw``'s mean
+    wind (and turbulence); None when neither is given."""
+    from ..wind import ConstantWind, DrydenWind, wind_from_spec
+    seed = _check_seed(seed)
+    total = wind_from_spec(spec, seed=seed) if spec else None
+    if draw is not None:
+        mean = draw.mean(seed)
+        speed = float(np.linalg.norm(mean))
+        if draw.turbulence and speed > 0.0:
+            turb_seed = int(np.random.SeedSequence([seed, WIND_SALT]).generate_state(1)[0])
+            w = DrydenWind(mean, altitude=draw.altitude, w20=speed, seed=turb_seed)
+        else:
+            w = ConstantWind(mean)
+        total = w if total is None else total + w
+    return total
+
+
+def wind_row(wind, t_final):
+    """The :data:`WIND_COLUMNS` of a flight's wind (None: still air) over ``[0, t_final]`` s."""
+    if wind is None:
+        return dict(zip(WIND_COLUMNS, (0.0, 0.0, 0.0, 0.0)))
+    ts = np.linspace(0.0, float(t_final), max(2, int(round(100 * float(t_final))) + 1))
+    w = np.asarray(wind.many(ts), dtype=float)
+    m = w.mean(axis=0)
+    rms = float(np.sqrt(np.mean(np.sum((w - m) ** 2, axis=1))))
+    return {"wind_mean_x": float(m[0]), "wind_mean_y": float(m[1]), "wind_mean_z": float(m[2]), "wind_rms": rms}

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .draws import AXES, as_scenario, draw_flight
+from .draws import AXES, as_scenario, draw_flight, flight_wind, wind_row
 from .progress import format_duration
 from .scheduler import lost as scheduler_lost, lost_connection_unlogged
 from .store import CampaignStore, campaign_config, finite_or_none, mse_column, result_fields, row_columns, window_labels
@@ -34,7 +34,7 @@ __all__ = ["fly", "fly_batch", "null_flight", "run_campaign", "CampaignResult", 
            "WINDOW_PER_WORKER", "MIN_WINDOW", "TASK_SECONDS"]
 
 
-def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0):
+def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0, wind=None, wind_draw=None):
     """Fly campaign flight ``seed`` of ``controller`` on ``scenario`` and return its row.
 
     Parameters
@@ -49,6 +49,11 @@ def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0):
         Injected faults (:mod:`quadmpc.faults`), the same in every flight.
     envelope : float or None, m
         The tube around the reference (:class:`~quadmpc.sim.SimConfig`).
+    wind : str, optional
+        A ``--wind`` text (:func:`quadmpc.wind.wind_from_spec`), its Dryden seeded by ``seed``.
+    wind_draw : WindDraw, optional
+        A mean wind drawn for this seed (:class:`~.draws.WindDraw`), added to ``wind``. With
+        either, the row has the wind columns (:data:`~.draws.WIND_COLUMNS`).
 
     Returns
     -------
@@ -66,16 +71,21 @@ def fly(scenario, controller, seed, vehicle=None, faults=(), envelope=10.0):
     row = None
     try:
         sc = as_scenario(scenario)
-        row = dict.fromkeys(name for name, _ in row_columns(window_labels(sc)))
+        windy = bool(wind) or wind_draw is not None
+        row = dict.fromkeys(name for name, _ in row_columns(window_labels(sc), wind=windy))
         row.update(scenario=sc.name, controller=str(controller), seed=int(seed), status="error: not flown",
                    success=0)
         draw = draw_flight(sc, seed)
         row.update(draw.as_row())
+        air = flight_wind(int(seed), wind, wind_draw) if windy else None
+        if windy:
+            row.update(wind_row(air, sc.t_final))
         cfg = SimConfig(t_final=sc.t_final, envelope=envelope)
         nominal = PAPER if vehicle is None else vehicle
         flown = draw.apply(sc)
         r = run_scenario(flown, _worker_controller(flown, str(controller), nominal), seed=int(seed),
-                         vehicle=draw.vehicle(nominal), controller_vehicle=nominal, config=cfg, faults=faults)
+                         vehicle=draw.vehicle(nominal), controller_vehicle=nominal, config=cfg, faults=faults,
+                         **({"wind": air} if windy else {}))
         row.update(result_fields(r, cfg.dt_attitude))
     except Exception as e:  # a flight never takes the campaign down: its row says what happened
         _CONTROLLERS.clear()    # nor leaves a controller behind in a state no flight has tested
@@ -108,14 +118,17 @@ def _worker_controller(sc, name, vehicle):
     return ctrl
 
 
-def null_flight(scenario, controller, seed, faults=(), envelope=10.0):
+def null_flight(scenario, controller, seed, faults=(), envelope=10.0, wind=None, wind_draw=None):
     """A flight that flies nothing: :func:`fly`'s row of the seed's draw with status "ok", zero
     errors and no MSE, in microseconds. ``quadmpc bench`` measures the engine's own rate with it
     (what the Dask cluster and the store cost per flight), and tests use it for campaigns of
     many flights."""
     sc = as_scenario(scenario)
-    row = dict.fromkeys(name for name, _ in row_columns(window_labels(sc)))
+    windy = bool(wind) or wind_draw is not None
+    row = dict.fromkeys(name for name, _ in row_columns(window_labels(sc), wind=windy))
     row.update(draw_flight(sc, seed).as_row())
+    if windy:
+        row.update(wind_row(flight_wind(int(seed), wind, wind_draw), sc.t_final))
     row.update(scenario=sc.name, controller=str(controller), seed=int(seed), status="ok", success=1, t_end=0.0,
                saturation_s=0.0, mpc_failures=0, wall_s=0.0, finished_at=time.time(),
                worker=f"{socket.gethostname()}:{os.getpid()}")
@@ -187,6 +200,9 @@ class CampaignResult:
     warnings: list = field(default_factory=list)
     faults: tuple = ()
     envelope: float | None = 10.0
+    wind: str | None = None
+    wind_draw: dict | None = None
+    aero: bool = True
 
     @property
     def throughput_flights_per_min(self):
@@ -207,7 +223,8 @@ class CampaignResult:
                "throughput_flights_per_min": self.throughput_flights_per_min,
                "workers": self.workers, "computed": self.computed, "mse_units": self.units,
                "compute_s": self.compute_s, "warmup_s": self.warmup_s, "wall_s": self.wall_s,
-               "faults": list(self.faults), "envelope": self.envelope, "warnings": list(self.warnings),
+               "faults": list(self.faults), "envelope": self.envelope, "wind": self.wind,
+               "wind_draw": self.wind_draw, "aero": self.aero, "warnings": list(self.warnings),
                "n_lost": self.n_lost,
                "lost": [{"controller": c, "seed": s, "reason": why} for c, s, why in self.lost],
                "store": str(self.store), "plots": {k: str(v) for k, v in self.plots.items()}}
@@ -273,7 +290,7 @@ def _connect(workers, scheduler, n_flights, allowed_failures, scheduler_timeout,
 def run_campaign(scenario, runs, controllers=("proposed",), workers=None, scheduler=None, out="campaign",
                  progress=None, *, log=None, t_final=None, mpc_overrides=None, flight=None,
                  allowed_failures=3, scheduler_timeout=5.0, quiet=False, plots=True, vehicle=None, faults=(),
-                 envelope=10.0, warn=None, batch=None, window=None):
+                 envelope=10.0, warn=None, batch=None, window=None, wind=None, wind_draw=None, aero=True):
     """Fly ``runs`` flights (seeds 0 ... runs-1) of each controller on ``scenario``.
 
     Parameters
@@ -371,6 +388,21 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     for name, value in (("batch", batch), ("window", window)):
         if value is not None:
             _check_count(name, value)
+    from dataclasses import asdict
+    from ..vehicle import AERO_FIELDS
+    if wind is not None:
+        from ..wind import wind_from_spec
+        wind = str(wind)
+        wind_from_spec(wind)                      # a bad text raises here, before any flight
+    if wind_draw is not None:
+        from .draws import WindDraw
+        if not isinstance(wind_draw, WindDraw):
+            raise ValueError(f"wind_draw: expected a WindDraw, got {wind_draw!r}")
+    if not aero:
+        from ..vehicle import PAPER
+        base = PAPER if vehicle is None else vehicle
+        if base.has_aero:
+            vehicle = base.with_(**{f: 0.0 for f in AERO_FIELDS})
     flight = flight or fly
     if vehicle is not None:
         flight = functools.partial(flight, vehicle=vehicle)
@@ -378,13 +410,18 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     warn = warn or say
     labels = window_labels(sc)
     options = {"faults": tuple(str(f) for f in faults), "envelope": envelope}
+    if wind or wind_draw is not None:   # only then: flight functions without wind keep working
+        options.update(wind=wind, wind_draw=wind_draw)
 
-    with CampaignStore(out, campaign_config(sc, vehicle=vehicle, faults=faults, envelope=envelope)) as store:
+    with CampaignStore(out, campaign_config(sc, vehicle=vehicle, faults=faults, envelope=envelope, wind=wind,
+                                            wind_draw=wind_draw)) as store:
         total = runs * len(controllers)
         n_missing = total - store.count_flown(sc.name, controllers, runs)
         result = CampaignResult(sc.name, runs, controllers, store.path, labels, {},
                                 units="rad^2" if sc.attitude_only else "m^2", faults=options["faults"],
-                                envelope=envelope)
+                                envelope=envelope, wind=wind,
+                                wind_draw=None if wind_draw is None else asdict(wind_draw),
+                                aero=bool(aero))
         if not sc.attitude_only:
             from ..references import reference_warning
             from ..vehicle import PAPER
@@ -392,6 +429,13 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
             if line:
                 result.warnings.append(line)
                 warn(line)
+        from ..vehicle import PAPER
+        nominal_air = (PAPER if vehicle is None else vehicle).has_aero
+        if (wind or wind_draw is not None) and not nominal_air:
+            line = (f"the wind has no effect on vehicle '{(PAPER if vehicle is None else vehicle).name}': "
+                    + ("its aerodynamics are off" if not aero else "it has no aerodynamic coefficients"))
+            result.warnings.append(line)
+            warn(line)
         if n_missing < total:
             say(f"{total - n_missing} of {total} flights already in {store.path}; {n_missing} to fly")
         if n_missing:
@@ -680,6 +724,13 @@ def format_summary(result):
              f"store {result.store}"]
     if result.faults:
         lines.append(f"faults: {', '.join(result.faults)}")
+    if result.wind or result.wind_draw:
+        d = result.wind_draw
+        drawn = (f"mean {d['speed'][0]:g}-{d['speed'][1]:g} m/s towards {d['direction'][0]:g}-{d['direction'][1]:g} deg"
+                 + (" with Dryden turbulence" if d["turbulence"] else "")) if d else None
+        lines.append("wind: " + " + ".join(x for x in (result.wind, drawn) if x))
+    if not result.aero:
+        lines.append("aerodynamics: off")
     lines.extend(result.warnings)
     for c, s in result.summary.items():
         rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"

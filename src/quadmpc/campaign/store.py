@@ -18,7 +18,7 @@ import numpy as np
 
 from ..interfaces import status_kind
 from ..jsonout import dumps, plain
-from .draws import AXES, DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, NOISE_FIELDS, as_scenario
+from .draws import AXES, DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, NOISE_FIELDS, WIND_COLUMNS, as_scenario
 
 __all__ = ["CampaignStore", "campaign_config", "row_columns", "mse_column", "WALL_CLOCK_FIELDS"]
 
@@ -39,10 +39,11 @@ def window_labels(scenario):
     return tuple(format_window(w) for w in scenario.windows)
 
 
-def row_columns(labels):
+def row_columns(labels, wind=False):
     """The columns of a results row, in store order: (name, SQL type) pairs.
 
-    ``labels`` are the scenario's MSE window labels ("0-8", ...), one column per axis each.
+    ``labels`` are the scenario's MSE window labels ("0-8", ...), one column per axis each;
+    ``wind``: a campaign with wind, whose rows also hold :data:`~.draws.WIND_COLUMNS`.
     """
     cols = [("scenario", "TEXT"), ("controller", "TEXT"), ("seed", "INTEGER")]
     cols += [(f"noise_{k}", "REAL") for k in NOISE_FIELDS]
@@ -50,7 +51,9 @@ def row_columns(labels):
     cols += [("force_magnitude", "REAL"), ("force_t_on", "REAL"), ("force_t_off", "REAL"),
              ("mass_error", "REAL")]
     cols += [(f"inertia_error_{a}", "REAL") for a in AXES]
-    cols += [("k_f_error", "REAL"), ("status", "TEXT"), ("success", "INTEGER"), ("t_end", "REAL")]
+    cols += [("k_f_error", "REAL")]
+    cols += [(c, "REAL") for c in WIND_COLUMNS] if wind else []
+    cols += [("status", "TEXT"), ("success", "INTEGER"), ("t_end", "REAL")]
     cols += [(mse_column(lab, a), "REAL") for lab in labels for a in AXES]
     cols += [(f"max_error_{a}", "REAL") for a in AXES]
     cols += [(f"rmse_{a}", "REAL") for a in AXES]
@@ -131,17 +134,30 @@ def _nominal_vehicle(vehicle):
     return _jsonable({f.name: getattr(vehicle, f.name) for f in fields(vehicle) if not f.name.startswith("_")})
 
 
-def campaign_config(scenario, settings=DEFAULT_DRAW, vehicle=None, faults=(), envelope=10.0):
+def has_wind(config):
+    """Whether a :func:`campaign_config` is a campaign with wind (its rows hold the wind columns)."""
+    return "wind" in config or "wind_draw" in config
+
+
+def campaign_config(scenario, settings=DEFAULT_DRAW, vehicle=None, faults=(), envelope=10.0, wind=None,
+                    wind_draw=None):
     """What determines a row's content, as stored in (and compared with) a campaign store.
 
     The number of runs and the controllers are not part of it: a store can be extended
     with more seeds or more controllers. ``vehicle`` is the nominal vehicle (default: the
     paper's Table 1). The injected faults (canonical strings, :mod:`quadmpc.faults`) and
-    the envelope (m, None: none) are part of it: they change the flights.
+    the envelope (m, None: none) are part of it: they change the flights. So are the wind
+    (``wind`` the ``--wind`` text, ``wind_draw`` a :class:`~.draws.WindDraw`), recorded only
+    when given: a campaign without wind has the configuration of stores written before.
     """
     sc = as_scenario(scenario)
     from ..faults import parse_faults
-    return {
+    extra = {}
+    if wind:
+        extra["wind"] = str(wind)
+    if wind_draw is not None:
+        extra["wind_draw"] = _jsonable(asdict(wind_draw))
+    return {**extra,
         "schema": 2,
         "faults": [str(f) for f in parse_faults(faults)],
         "envelope": None if envelope is None else finite_or_none(envelope),   # inf: no tube, as None
@@ -209,7 +225,7 @@ class CampaignStore:
         self._db.execute("PRAGMA temp_store=FILE")   # sorts of the summary spill to disk, not to memory
         self._db.create_function("status_kind", 1, status_kind, deterministic=True)
         from ..metrics import format_window
-        spec = row_columns([format_window(w) for w in config["windows"]])
+        spec = row_columns([format_window(w) for w in config["windows"]], wind=has_wind(config))
         self.columns = [c for c, _ in spec]
         cols = ", ".join(f"{c} {t}" for c, t in spec)
         with self._db:
