@@ -338,20 +338,3 @@ def test_both_loops_fly_the_aerodynamics_in_a_wind_alike():
     np.testing.assert_allclose(log[["f_aero_x", "f_aero_y", "f_aero_z"]], f, rtol=1e-12, atol=1e-12 * np.abs(f).max())
     assert np.abs(f).max() > 0.05                      # N: the wind is felt
     assert np.all(calm.log[["wind_x", "wind_y", "wind_z"]] == 0)
-
-
-@pytest.mark.skipif(importlib.util.find_spec("gymnasium") is None, reason="the gym extra: pip install 'quadmpc[gym]'")
-def test_the_gym_environment_says_it_leaves_the_aerodynamics_out():
-    """The gym environment flies the rigid body: a vehicle with aerodynamic coefficients gets a
-    warning that names it; the paper's vehicle none."""
-    import warnings
-
-    import gymnasium
-
-    import quadmpc.gym  # noqa: F401 - registers the environments
-    env = gymnasium.make("quadmpc/Hover-v0")
-    with pytest.warns(UserWarning, match="'hummingbird'.*aerodynamic"):
-        env.reset(options={"vehicle": get_vehicle("hummingbird")})
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        env.reset(options={"vehicle": PAPER})

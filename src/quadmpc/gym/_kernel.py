@@ -6,7 +6,8 @@
    ``ctbr``, the collective thrust and body rates through the inner rate loop
    (:func:`rate_loop_torque`), the allocation of Eq. (43) (``allocate_core``) and the motor
    lead (``lead_core``, from the motors' speeds);
-2. the plant's RK4 substeps (``rk4_steps``, the one compiled plant);
+2. the plant's RK4 substeps (``rk4_steps``, the one compiled plant, its aerodynamics in the
+   episode's wind when the vehicle has them);
 3. at the new time: the state checks (the order and limits of
    :func:`quadmpc.sim.loop.check_state`, then the envelope), the acceleration of Eq. (5)
    (``acceleration_nb``), the measurement (``measure_nb``, the one compiled sensor, with the
@@ -29,7 +30,7 @@ from ..control.allocation import AllocatorArrays
 from ..control.controllers import LeadParams, finish_nb
 from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
 from ..faults import FaultTables, FaultWork, plant_mixer_nb
-from ..plant import PlantConstants, acceleration_nb, rk4_steps
+from ..plant import AeroConstants, PlantConstants, acceleration_nb, rk4_steps
 from ..sensors import measure_nb, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
@@ -106,6 +107,9 @@ class EnvConstants(NamedTuple):
     weights : ndarray, shape (4,)
         Reward weights: position (1/m^2), velocity (s^2/m^2), yaw (1/rad^2), action change
         (per normalised unit squared).
+    aero : AeroConstants or None
+        The vehicle's aerodynamic coefficients (:func:`quadmpc.plant.aero_constants`); None: the
+        rigid body alone (numba compiles the plant without the aerodynamic arithmetic).
     """
 
     plant: PlantConstants
@@ -125,6 +129,7 @@ class EnvConstants(NamedTuple):
     n_preview: int
     preview_stride: int
     weights: np.ndarray
+    aero: AeroConstants | None
 
 
 class EnvState(NamedTuple):
@@ -153,6 +158,8 @@ class EnvState(NamedTuple):
         The info numbers (:data:`INFO_LAYOUT`).
     value : ndarray, shape (1,)
         The speed, rate or position error a failed check reports.
+    fm : ndarray, shape (6,)
+        Scratch: the aerodynamic force (world) and moment (body) of the acceleration.
     """
 
     x: np.ndarray
@@ -165,6 +172,7 @@ class EnvState(NamedTuple):
     obs: np.ndarray
     info: np.ndarray
     value: np.ndarray
+    fm: np.ndarray
 
 
 class EnvTables(NamedTuple):
@@ -184,6 +192,9 @@ class EnvTables(NamedTuple):
         The episode's injected faults (:mod:`quadmpc.faults`), as in the compiled loop.
     fault_work : FaultWork
         Their buffers (the faulty mixer, the sensor's held and past values, garbage uniforms).
+    WND : ndarray, shape (n_steps + 1, 2 n_sub + 1, 3)
+        The wind (m/s, world) at the RK4 stage times of each step (zeros in still air; read only
+        with :attr:`EnvConstants.aero`).
     """
 
     D: np.ndarray
@@ -193,6 +204,7 @@ class EnvTables(NamedTuple):
     TAU: np.ndarray
     faults: FaultTables
     fault_work: FaultWork
+    WND: np.ndarray
 
 
 @njit(**NB)
@@ -302,7 +314,7 @@ def env_observe(k, c, s, tab):
     a_true, R, euler = s.work[8:11], s.R, s.work[11:14]
     ft, fw = tab.faults, tab.fault_work
     plant_mixer_nb(k, ft, pc.D, fw)
-    acceleration_nb(x, tab.F[k, 0], pc.mass, fw.D, pc.g, a_true)
+    acceleration_nb(x, tab.F[k, 0], pc.mass, fw.D, pc.g, a_true, tab.WND[k, 0], c.aero, s.fm)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
     if len(ft.s_unit):
@@ -364,7 +376,7 @@ def env_step(action, k, c, s, tab):
     fw = tab.fault_work
     plant_mixer_nb(k, tab.faults, pc.D, fw)
     s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
-                       pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max)
+                       pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max, tab.WND[k], c.aero)
     return env_observe(k + 1, c, s, tab)
 
 

@@ -38,7 +38,7 @@ from ..control.allocation import Allocator
 from ..control.controllers import LeadParams
 from ..interfaces import (KERNEL_ALLOCATION, KERNEL_ERRORS, STATUS_OK, Measurement, command_buffers,
                           controller_stopped, lost_status, measurement_buffers)
-from ..plant import P, RPM, Plant, plant_constants
+from ..plant import P, RPM, Plant, aero_constants, plant_constants
 from ..references import TabulatedReference
 from ..faults import fault_tables, fault_work
 from ..sensors import garbage_stream, rng_streams
@@ -164,6 +164,7 @@ class _Built(NamedTuple):
     n_steps: int
     F: np.ndarray
     TAU: np.ndarray
+    WND: np.ndarray
 
 
 class _VehicleParts(NamedTuple):
@@ -172,6 +173,7 @@ class _VehicleParts(NamedTuple):
 
     plant: object
     alloc: object
+    aero: object
     lead: LeadParams
     action_lo: np.ndarray
     action_hi: np.ndarray
@@ -285,16 +287,18 @@ class QuadrotorEnv(gymnasium.Env):
             F, TAU = np.empty((n_steps + 1, stages, 3)), np.empty((n_steps + 1, stages, 3))
             for k in range(n_steps + 1):
                 F[k], TAU[k] = plant.disturbance_samples(k * self.dt, self._n_sub)
-        self._built = _Built(dict(options), task, reference, n_steps, F, TAU)
+        if task.wind is None or not task.vehicle.has_aero:
+            WND = np.zeros((n_steps + 1, stages, 3))
+        else:   # Plant.wind_samples' RK4 stage times of every step, as the compiled loop samples them
+            offsets = np.arange(stages) * (0.5 * self.dt_physics)
+            WND = Plant(task.vehicle, self.dt_physics, wind=task.wind).winds(
+                (np.arange(n_steps + 1) * self.dt)[:, None] + offsets[None, :])
+        self._built = _Built(dict(options), task, reference, n_steps, F, TAU, np.ascontiguousarray(WND))
         return self._built
 
     def _vehicle_parts(self, vehicle):
         parts = self._per_vehicle.get(vehicle)
         if parts is None:
-            if vehicle.has_aero:
-                import warnings
-                warnings.warn(f"vehicle {vehicle.name!r}: the gym environment flies the rigid body; its aerodynamic "
-                              "coefficients are left out", stacklevel=3)
             pc = plant_constants(vehicle)
             alloc = Allocator(vehicle).arrays
             lead = LeadParams(math.exp(-vehicle.k_m * self.dt), True, float(vehicle.omega_min),
@@ -304,7 +308,7 @@ class QuadrotorEnv(gymnasium.Env):
             else:
                 lo = np.array([vehicle.thrust_min, *(-self.rate_limits)])
                 hi = np.array([vehicle.thrust_max, *self.rate_limits])
-            parts = self._per_vehicle[vehicle] = _VehicleParts(pc, alloc, lead, lo, hi)
+            parts = self._per_vehicle[vehicle] = _VehicleParts(pc, alloc, aero_constants(vehicle), lead, lo, hi)
         return parts
 
     def _use_task(self, built):
@@ -315,8 +319,8 @@ class QuadrotorEnv(gymnasium.Env):
         self._consts = K.EnvConstants(v.plant, v.alloc, v.lead, self._mode, self._n_sub, self.dt_physics, self.dt,
                                       built.n_steps, v.action_lo, v.action_hi, self.rate_gain, self._limits,
                                       not task.noise.is_zero, task.noise.amplitudes(), self.preview_points,
-                                      self._stride, self.reward_weights.array())
-        self._F, self._TAU = built.F, built.TAU
+                                      self._stride, self.reward_weights.array(), v.aero)
+        self._F, self._TAU, self._WND = built.F, built.TAU, built.WND
 
     # ------------------------------------------------------------------------------
     # The gymnasium API
@@ -347,12 +351,13 @@ class QuadrotorEnv(gymnasium.Env):
         ft = fault_tables(task.faults, self.dt)
         garbage = garbage_stream(task.sensor_seed) if task.sensor_seed is not None else self.np_random
         fw = fault_work(ft, c.plant.D, self.n_steps, garbage)     # draws only with a garbage fault
-        self._tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU, ft, fw)
+        self._tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU, ft, fw, self._WND)
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
         self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3),
-                                 command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1))
+                                 command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1),
+                                 np.zeros(6))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
         info[K.I_TORQUE:K.I_TORQUE + 3], info[K.I_THRUST] = wrench[:3], wrench[3]

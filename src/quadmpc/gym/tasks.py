@@ -2,7 +2,8 @@
 
 The option names are the command line's where it has one (``scenario``, ``waypoints``,
 ``start``, ``vehicle``); the others name the :func:`quadmpc.sim.simulate` argument they set
-(``reference``, ``x0``, ``t_final``, ``noise``, ``disturbance``). :func:`build_task` checks
+(``reference``, ``x0``, ``t_final``, ``noise``, ``disturbance``, ``wind``), and ``aero`` is
+``quadmpc run --aero`` as a bool (True by default: the vehicle's aerodynamics, if it has them). :func:`build_task` checks
 them and says in one line what is wrong (ValueError).
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ __all__ = ["Task", "StartSpread", "HoverReference", "TASK_OPTIONS", "build_task"
            "HOVER_DURATION", "HOVER_SPREAD"]
 
 TASK_OPTIONS = ("scenario", "waypoints", "start", "reference", "vehicle", "x0", "t_final", "noise",
-                "disturbance", "faults", "sensor_seed")
+                "disturbance", "faults", "sensor_seed", "wind", "aero")
 """The keys ``reset(options=...)`` accepts; any other is an error that names it."""
 
 HOVER_POINT = (0.0, 0.0, 1.0)
@@ -138,6 +139,9 @@ class Task:
     faults : tuple of Fault
         Injected faults (:mod:`quadmpc.faults`, times from the episode's start), as
         ``simulate(faults=...)``: the same sensor and motor faults, in the kernel's tables.
+    wind : Wind or None
+        The wind (:mod:`quadmpc.wind`), as ``simulate(wind=...)``: it acts through the vehicle's
+        aerodynamic terms only.
     """
 
     name: str
@@ -150,6 +154,7 @@ class Task:
     mpc_overrides: dict = field(default_factory=dict)
     sensor_seed: int | None = None
     faults: tuple = ()
+    wind: object = None
 
 
 def _start(text, what):
@@ -257,5 +262,24 @@ def build_task(options):
     seed = options.get("sensor_seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
         raise ValueError(f"options['sensor_seed']: expected an integer >= 0 (simulate's seed), got {seed!r}")
+    aero = options.get("aero", True)
+    if not isinstance(aero, (bool, np.bool_)):
+        raise ValueError(f"options['aero']: expected True or False (the vehicle's aerodynamic terms), got {aero!r}")
+    if not aero and vehicle.has_aero:
+        from ..vehicle import AERO_FIELDS
+        vehicle = vehicle.with_(**{f: 0.0 for f in AERO_FIELDS})
+    wind = options.get("wind")
+    if isinstance(wind, str):     # quadmpc run --wind's text, its Dryden seeded by sensor_seed (else 0)
+        from ..wind import wind_from_spec
+        wind = wind_from_spec(wind, seed=0 if seed is None else int(seed))   # ValueError names the text
+    elif wind is not None and not callable(getattr(wind, "many", None)) and not callable(wind):
+        raise ValueError(f"options['wind']: expected a quadmpc.wind wind, a --wind text or None, "
+                         f"got {type(wind).__name__}")
+    if wind is not None and not vehicle.has_aero:
+        import warnings
+        warnings.warn(f"options['wind']: no effect on vehicle {vehicle.name!r}: "
+                      + ("its aerodynamics are off" if not aero else "it has no aerodynamic coefficients"),
+                      stacklevel=3)
+        wind = None
     return Task(name, reference, vehicle, x0, t_final, noise, disturbance, overrides,
-                None if seed is None else int(seed), tuple(faults))
+                None if seed is None else int(seed), tuple(faults), wind)
