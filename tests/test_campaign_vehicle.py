@@ -44,12 +44,10 @@ def test_store_records_the_nominal_vehicle_and_refuses_another(tmp_path):
 def test_campaign_flies_the_given_vehicle(tmp_path):
     """The vehicle reaches the worker processes: the same seeds give other errors than with
     the paper's vehicle (a vehicle dropped on the way would give the same rows). The
-    Hummingbird's rigid body: with its aerodynamics the guard of ``proposed`` reads the rotor
-    drag as a weak motor and stops a flight (docs/design.md "Aerodynamics and wind")."""
-    from quadmpc.vehicle import AERO_FIELDS
+    Hummingbird with its aerodynamics: its rotor drag is not a weak motor to the guard of
+    ``proposed`` (docs/design/air.md), so both flights succeed."""
     kw = dict(workers=1, t_final=2.0, plots=False, quiet=True)
-    rigid = HUMMINGBIRD.with_(**{f: 0.0 for f in AERO_FIELDS})
-    res = run_campaign("lemniscate", 2, out=tmp_path / "hb", vehicle=rigid, **kw)
+    res = run_campaign("lemniscate", 2, out=tmp_path / "hb", vehicle=HUMMINGBIRD, **kw)
     ref = run_campaign("lemniscate", 2, out=tmp_path / "paper", **kw)
     s, p = res.summary["proposed"], ref.summary["proposed"]
     assert s["flights"] == 2 and s["success_rate"] == 1.0
