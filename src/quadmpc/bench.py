@@ -29,7 +29,12 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
    single-flight time); and the machine's own scaling: the same flights on every worker at once,
    without the engine (how much slower a flight is when all the cores fly), with the engine's
    efficiency against that;
-   also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`).
+   also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`);
+9. the cost of the air: the compiled loop on the Hummingbird (RotorPy's coefficients) with its
+   aerodynamics on against the same vehicle's rigid body (``--aero off``), per controller of
+   :data:`AERO_CONTROLLERS`, in still air and in Dryden turbulence (the filter's work included),
+   flights interleaved, each side its fastest of ``REPEATS``: the ratio on / off
+   (``quadmpc bench --aero`` runs only this part).
 
 Speed claims live here, never in unit tests.
 """
@@ -51,7 +56,8 @@ from .scenarios import SCENARIOS, _initial_state
 from .sim import SimConfig, simulate
 from .vehicle import PAPER
 
-__all__ = ["run_bench", "format_bench", "run_campaign_bench", "campaign_efficiency", "engine_rate"]
+__all__ = ["run_bench", "format_bench", "run_campaign_bench", "campaign_efficiency", "engine_rate", "aero_cost",
+           "run_aero_bench", "AERO_CONTROLLERS"]
 
 REFERENCE_MPC = MPCSettings(solver="osqp-fresh", shortcut=False)
 """The paper's setup: OSQP defaults, the QP built and solved cold at every step."""
@@ -350,6 +356,59 @@ def _rotorpy_realtime_factor(t_final):
     return t_final / (time.perf_counter() - t0)
 
 
+AERO_CONTROLLERS = ("robust", "proposed", "proposed-dob", "pid-ff")
+"""The controllers of the air's cost (item 9)."""
+AERO_WIND = "dryden:3,0,0,6.096,3"
+"""Dryden turbulence of the air's cost: 3 m/s mean wind at 20 ft (MIL-F-8785C low altitude)."""
+
+
+def aero_cost(t_final=20.0, controllers=AERO_CONTROLLERS, repeats=REPEATS, scenario="aggressive"):
+    """Item 9: per controller, the wall time (s) of a ``t_final`` s compiled flight of the
+    Hummingbird on ``scenario`` with its aerodynamics off, on in still air and on in Dryden
+    turbulence (:data:`AERO_WIND`), each the fastest of ``repeats`` interleaved flights, and the
+    ratios on / off."""
+    from .vehicle import AERO_FIELDS, HUMMINGBIRD
+    from .wind import wind_from_spec
+    sc = SCENARIOS[scenario]
+    ref = sc.make_reference()
+    rigid = HUMMINGBIRD.with_(**{f: 0.0 for f in AERO_FIELDS})
+    out = {}
+    for name in controllers:
+        sides = {"off": (rigid, None), "on": (HUMMINGBIRD, None), "dryden": (HUMMINGBIRD, AERO_WIND)}
+        walls = {k: [] for k in sides}
+        status = {}
+        for k, (v, w) in sides.items():   # warm-up: compiles each side's kernels
+            simulate(v, make_controller(name, HUMMINGBIRD), ref, _initial_state(sc, v, ref), _config(0.5, "numba", True),
+                     wind=None if w is None else wind_from_spec(w))
+        ctrls = {k: make_controller(name, HUMMINGBIRD) for k in sides}
+        for _ in range(repeats):
+            for k, (v, w) in sides.items():
+                res = simulate(v, ctrls[k], ref, _initial_state(sc, v, ref), _config(t_final, "numba", True),
+                               wind=None if w is None else wind_from_spec(w))
+                walls[k].append(res.wall_time)
+                status[k] = res.status
+        best = {k: min(x) for k, x in walls.items()}
+        out[name] = {"wall_s": best, "status": status, "ratio_on": best["on"] / best["off"],
+                     "ratio_dryden": best["dryden"] / best["off"]}
+    return {"scenario": scenario, "vehicle": "hummingbird", "t_final": t_final, "wind": AERO_WIND,
+            "controllers": out}
+
+
+def _aero_lines(a):
+    if not a:
+        return []
+    return [f"the air's cost (compiled loop, {a['vehicle']} on {a['scenario']}, {a['t_final']:g} s; on / off): "
+            + "; ".join(f"{n} {c['ratio_on']:.2f}x still, {c['ratio_dryden']:.2f}x Dryden "
+                        f"({1e3 * c['wall_s']['off']:.0f} ms off)" for n, c in a["controllers"].items())]
+
+
+def run_aero_bench(quick=False, progress=None):
+    """Only item 9 of the benchmark (``quadmpc bench --aero``)."""
+    say = progress or (lambda s: None)
+    say("the air's cost: aerodynamics on and off, every controller of the pair ...")
+    return {"aero": aero_cost(5.0 if quick else 20.0), "quick": bool(quick)}
+
+
 def run_campaign_bench(quick=False, progress=None):
     """Only item 8 of the benchmark (``quadmpc bench --campaign``): the same keys."""
     say = progress or (lambda s: None)
@@ -390,6 +449,8 @@ def run_bench(quick=False, progress=None, campaigns=True):
     rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
     say("gymnasium environment (if installed) ...")
     gym_env = _gym_env_bench(quick)
+    say("the air's cost: aerodynamics on and off ...")
+    aero = aero_cost(5.0 if quick else 20.0)
     engine = []
     if campaigns:
         for c, sc in CAMPAIGNS:
@@ -400,13 +461,14 @@ def run_bench(quick=False, progress=None, campaigns=True):
     return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling, "controllers": controllers,
             "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
             "rotorpy_realtime_factor": rotorpy, "campaigns": engine,
-            "campaign_engine_null": engine_null if campaigns else None, "quick": bool(quick), "gym_env": gym_env}
+            "campaign_engine_null": engine_null if campaigns else None, "quick": bool(quick), "gym_env": gym_env,
+            "aero": aero}
 
 
 def format_bench(b):
     """The benchmark as a short table."""
-    if "reference" not in b:      # the campaign part only
-        return "\n".join(_campaign_lines(b))
+    if "reference" not in b:      # the campaign part or the air's cost only
+        return "\n".join(_campaign_lines(b) + _aero_lines(b.get("aero")))
     r, s = b["reference"], b["speedup"]
     lines = [f"{'':28} {'quadmpc':>12} {'reference':>12} {'ratio':>8}",
              f"{'MPC step median (ms)':28} {b['mpc_step_ms']['median']:12.4f} {r['mpc_step_ms']['median']:12.4f} "
@@ -429,6 +491,7 @@ def format_bench(b):
              "RotorPy SE3Control real-time factor at 1 ms: " +
              ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]
     lines += _gym_env_lines(b.get("gym_env"))
+    lines += _aero_lines(b.get("aero"))
     return "\n".join(lines + _campaign_lines(b))
 
 

@@ -373,9 +373,12 @@ def cmd_reproduce(args):
 
 
 def cmd_bench(args):
-    from .bench import format_bench, run_bench, run_campaign_bench
+    from .bench import format_bench, run_aero_bench, run_bench, run_campaign_bench
     say = lambda s: _progress(args.quiet or args.json, s)  # noqa: E731
+    if args.campaign and args.aero:
+        raise UsageError("--campaign and --aero each run one part of the benchmark; give one")
     result = (run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
+              run_aero_bench(quick=args.quick, progress=say) if args.aero else
               run_bench(quick=args.quick, progress=say))
     print(dumps(result) if args.json else format_bench(result))
     return 0
@@ -575,6 +578,8 @@ def build_parser():
     b.add_argument("--json", action="store_true", help="one JSON object on stdout")
     b.add_argument("--quick", action="store_true", help="shorter flights (about 15 s in all)")
     b.add_argument("--quiet", action="store_true")
+    b.add_argument("--aero", action="store_true",
+                   help="only the air's cost: the compiled loop with the aerodynamics on against off, per controller")
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
     b.set_defaults(func=cmd_bench)

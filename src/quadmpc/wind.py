@@ -15,6 +15,7 @@ and driven by a seeded numpy generator.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -164,6 +165,16 @@ def dryden_correlation(xi, L, axis):
     return np.exp(-x) if axis == "u" else np.exp(-x) * (1.0 - 0.5 * x)
 
 
+@functools.lru_cache(maxsize=64)
+def _forming_filter_discrete(L, sigma, V, axis, dt):
+    """(Ad, Lq, C, P) of :func:`_forming_filter` discretised by :func:`_discretise`, kept for the
+    flights that ask for the same turbulence (a campaign's): scipy's expm is most of a DrydenWind's
+    construction."""
+    A, B, C, P = _forming_filter(L, sigma, V, axis)
+    Ad, Lq = _discretise(A, B, dt)
+    return Ad, Lq, C, P       # shared between winds: read, never written
+
+
 def _forming_filter(L, sigma, V, axis):
     """(A, B, C) of a state-space forming filter whose output, driven by unit white noise, has
     the Dryden spectrum: ``u`` first order ``1 / (1 + T s)``, ``v``, ``w`` second order
@@ -253,8 +264,7 @@ class DrydenWind(Wind):
         self._filters = []
         rng = np.random.default_rng(self.seed)
         for L, s, ax in zip(self.L, self.sigma, "uvw"):
-            A, B, C, P = _forming_filter(L, s, V, ax)
-            Ad, Lq = _discretise(A, B, self.dt)
+            Ad, Lq, C, P = _forming_filter_discrete(float(L), float(s), V, ax, self.dt)
             x0 = np.linalg.cholesky(P) @ rng.standard_normal(len(P))   # a stationary start
             self._filters.append((Ad, Lq, C, x0))
         self._rng = rng
@@ -285,7 +295,8 @@ class DrydenWind(Wind):
         i = np.floor(k).astype(np.int64)
         f = (k - i)[..., None]
         uvw = self._uvw[i] * (1.0 - f) + self._uvw[i + 1] * f
-        return self.mean_W + uvw @ self.axes_W
+        # one (n, 3) @ (3, 3) product: numpy's matmul over a stack of rows is a loop of tiny products
+        return self.mean_W + (uvw.reshape(-1, 3) @ self.axes_W).reshape(uvw.shape)
 
     def __repr__(self):
         return (f"DrydenWind(mean_W={self.mean_W.tolist()}, L={[round(x, 3) for x in self.L]} m, "
