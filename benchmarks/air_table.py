@@ -94,6 +94,7 @@ def main(argv=None):
     p.add_argument("--runs", type=int, default=100, help="campaign flights per cell (0: none)")
     p.add_argument("--vehicle", nargs="+", default=["crazyflie", "hummingbird"])
     p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS))
+    p.add_argument("--paths", nargs="+", default=["circle", "lemniscate", "aggressive-disturbed"])
     p.add_argument("--campaign-controllers", nargs="+", default=None, help="default: --controllers")
     p.add_argument("--campaign-air", nargs="+", default=list(AIR), choices=list(AIR))
     p.add_argument("--out", help="JSON file of every number")
@@ -104,6 +105,8 @@ def main(argv=None):
     for vname in args.vehicle:
         preset = get_vehicle(vname)
         for path, sc in scenarios(preset).items():
+            if path not in args.paths:
+                continue
             for name in args.controllers:
                 for air in AIR:
                     cell = {"vehicle": vname, "path": path, "controller": name, "air": air,
