@@ -362,7 +362,7 @@ AERO_WIND = "dryden:3,0,0,6.096,3"
 """Dryden turbulence of the air's cost: 3 m/s mean wind at 20 ft (MIL-F-8785C low altitude)."""
 
 
-def aero_cost(t_final=20.0, controllers=AERO_CONTROLLERS, repeats=REPEATS, scenario="aggressive"):
+def aero_cost(t_final=20.0, controllers=AERO_CONTROLLERS, repeats=2 * REPEATS, scenario="aggressive"):
     """Item 9: per controller, the wall time (s) of a ``t_final`` s compiled flight of the
     Hummingbird on ``scenario`` with its aerodynamics off, on in still air and on in Dryden
     turbulence (:data:`AERO_WIND`), each the fastest of ``repeats`` interleaved flights, and the

@@ -437,41 +437,71 @@ def aero_constants(vehicle):
                          float(v.k_h), float(v.k_flap), np.array(v.rotor_positions, dtype=float))
 
 
-@njit(**NB)
-def _aero_nb(x, wind, ac, fm):
-    """:func:`aero_wrench_B` in scalars, at state ``x`` in the wind ``wind`` (3,) m/s, world:
-    ``fm[0:3]`` the force, world frame (R F_aero_B), N; ``fm[3:6]`` the moment, body frame, N m."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+@njit(inline="always", **NB)
+def _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac):
+    """:func:`aero_wrench_B` in scalars at state ``x`` (its rotation ``R = [r_ij]`` given, the
+    caller's) in the wind ``wind`` (3,) m/s, world: the force, world frame (R F_aero_B), N, and
+    the moment, body frame, N m, as a 6-tuple.
+
+    The four rotors' terms are summed before the coefficients multiply them: with the hub
+    airspeed ``u_i = v_a + w x r_i`` and ``S = sum_i omega_i u_i``, the rotor drag is
+    ``-diag(k_d, k_d, k_z) S``, the flapping moment ``-k_flap (S_y, -S_x, 0)``, and only the
+    hub forces' moments ``r_i x f_i`` and the lift need each rotor (one pass, no array written)."""
     wx, wy, wz = x[10], x[11], x[12]
-    r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
-    r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
-    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
     ex, ey, ez = x[3] - wind[0], x[4] - wind[1], x[5] - wind[2]
     vx = r00 * ex + r10 * ey + r20 * ez       # R^T (v - wind)
     vy = r01 * ex + r11 * ey + r21 * ez
     vz = r02 * ex + r12 * ey + r22 * ez
     sp = math.sqrt(vx * vx + vy * vy + vz * vz)
-    Fx, Fy, Fz = -sp * ac.c_Dx * vx, -sp * ac.c_Dy * vy, -sp * ac.c_Dz * vz
-    Mx = My = Mz = 0.0
+    kd, kz, kh = ac.k_d, ac.k_z, ac.k_h
+    Sx = Sy = Sz = 0.0                  # sum omega_i u_i
+    Lz = 0.0                            # the lift, sum k_h (u_x^2 + u_y^2)
+    Ax = Ay = 0.0                       # sum r_i,y f_i,z and sum r_i,x f_i,z
+    Bx = By = 0.0                       # sum r_i,z omega_i u_i,y and sum r_i,z omega_i u_i,x
+    C = 0.0                             # sum omega_i (r_i,x u_i,y - r_i,y u_i,x)
+    r = ac.r
     for i in range(4):
-        rx, ry, rz = ac.r[i, 0], ac.r[i, 1], ac.r[i, 2]
+        rx, ry, rz = r[i, 0], r[i, 1], r[i, 2]
         ux = vx + (wy * rz - wz * ry)
         uy = vy + (wz * rx - wx * rz)
         uz = vz + (wx * ry - wy * rx)
         om = x[13 + i]
-        hx = -om * ac.k_d * ux
-        hy = -om * ac.k_d * uy
-        hz = -om * ac.k_z * uz + ac.k_h * (ux * ux + uy * uy)
-        Fx += hx
-        Fy += hy
-        Fz += hz
-        Mx += (ry * hz - rz * hy) - ac.k_flap * om * uy
-        My += (rz * hx - rx * hz) + ac.k_flap * om * ux
-        Mz += rx * hy - ry * hx
-    fm[0] = r00 * Fx + r01 * Fy + r02 * Fz
-    fm[1] = r10 * Fx + r11 * Fy + r12 * Fz
-    fm[2] = r20 * Fx + r21 * Fy + r22 * Fz
-    fm[3], fm[4], fm[5] = Mx, My, Mz
+        oux, ouy, ouz = om * ux, om * uy, om * uz
+        lift = kh * (ux * ux + uy * uy)
+        fz = lift - kz * ouz
+        Sx += oux
+        Sy += ouy
+        Sz += ouz
+        Lz += lift
+        Ax += ry * fz
+        Ay += rx * fz
+        Bx += rz * ouy
+        By += rz * oux
+        C += rx * ouy - ry * oux
+    Fx = -sp * ac.c_Dx * vx - kd * Sx
+    Fy = -sp * ac.c_Dy * vy - kd * Sy
+    Fz = -sp * ac.c_Dz * vz - kz * Sz + Lz
+    Mx = Ax + kd * Bx - ac.k_flap * Sy     # r x f: ry fz - rz fy, fy = -k_d omega u_y
+    My = -kd * By - Ay + ac.k_flap * Sx    # rz fx - rx fz
+    Mz = -kd * C                           # rx fy - ry fx
+    return (r00 * Fx + r01 * Fy + r02 * Fz, r10 * Fx + r11 * Fy + r12 * Fz, r20 * Fx + r21 * Fy + r22 * Fz,
+            Mx, My, Mz)
+
+
+@njit(inline="always", **NB)
+def _rotation(qw, qx, qy, qz):
+    """R(q), row-major as a 9-tuple."""
+    return (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
+@njit(**NB)
+def _aero_nb(x, wind, ac, fm):
+    """:func:`aero_wrench_B` in scalars, at state ``x`` in the wind ``wind`` (3,) m/s, world:
+    ``fm[0:3]`` the force, world frame (R F_aero_B), N; ``fm[3:6]`` the moment, body frame, N m."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(x[6], x[7], x[8], x[9])
+    fm[0], fm[1], fm[2], fm[3], fm[4], fm[5] = _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac)
 
 
 @njit(**NB)
@@ -500,14 +530,15 @@ def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm
         out[3] = (T * zx + f[0]) / mass
         out[4] = (T * zy + f[1]) / mass
         out[5] = (T * zz + f[2]) / mass - g
-    else:
-        _aero_nb(x, wind, ac, fm)
-        out[3] = (T * zx + fm[0] + f[0]) / mass
-        out[4] = (T * zy + fm[1] + f[1]) / mass
-        out[5] = (T * zz + fm[2] + f[2]) / mass - g
-        tx += fm[3]
-        ty += fm[4]
-        tz += fm[5]
+    else:   # the rotation once, shared with the aerodynamics (its third column is z_b above)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)
+        ax_, ay_, az_, mx_, my_, mz_ = _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac)
+        out[3] = (T * zx + ax_ + f[0]) / mass
+        out[4] = (T * zy + ay_ + f[1]) / mass
+        out[5] = (T * zz + az_ + f[2]) / mass - g
+        tx += mx_
+        ty += my_
+        tz += mz_
     out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
     out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
     out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
