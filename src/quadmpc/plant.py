@@ -504,7 +504,7 @@ def _aero_nb(x, wind, ac, fm):
     fm[0], fm[1], fm[2], fm[3], fm[4], fm[5] = _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac)
 
 
-@njit(**NB)
+@njit(inline="always", **NB)   # inlined in the RK4 stages: a call passes AeroConstants' array by reference count
 def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm=None):
     """The state derivative into ``out``; with ``ac`` (:class:`AeroConstants`), ``wind`` (3,)
     and ``fm`` (6,) scratch, the aerodynamic wrench is added (without, numba compiles the
