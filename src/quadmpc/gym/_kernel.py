@@ -7,8 +7,8 @@
    (:func:`rate_loop_torque`), the allocation of Eq. (43) (``allocate_core``) and the motor
    lead (``lead_core``, from the motors' speeds);
 2. the plant's RK4 substeps (``rk4_steps``, the one compiled plant);
-3. at the new time: the state checks (the order and limits of
-   :func:`quadmpc.sim.loop.check_state`, then the envelope), the acceleration of Eq. (5)
+3. at the new time: the state check every loop makes (:func:`quadmpc.sim.check.check_state_nb`,
+   its order and limits), the acceleration of Eq. (5)
    (``acceleration_nb``), the measurement (``measure_nb``, the one compiled sensor, with the
    step's pre-drawn uniforms), the observation, the info numbers and the reward terms.
 
@@ -31,6 +31,8 @@ from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers
 from ..faults import FaultTables, FaultWork, plant_mixer_nb
 from ..plant import PlantConstants, acceleration_nb, rk4_steps
 from ..sensors import measure_nb, sensor_faults_nb
+from ..sim import check as C
+from ..sim.check import check_state_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
@@ -41,9 +43,12 @@ __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", 
 MOTORS, CTBR = 0, 1
 """Action modes (:data:`quadmpc.gym.ACTION_MODES` in this order)."""
 
-OK, NONFINITE, POSITION, SPEED, RATE, BAD_COMMAND, ENVELOPE, ALLOCATION = range(8)
-"""Return codes: the reasons of quadmpc.sim.loop.check_state (1-4), a non-finite action (5),
-the envelope (6), an allocation that did not terminate (7, never expected)."""
+OK, NONFINITE, POSITION, SPEED, RATE, BAD_COMMAND = C.OK, C.NONFINITE, C.POSITION, C.SPEED, C.RATE, C.BAD_COMMAND
+ENVELOPE, ALLOCATION = C.LOST, C.KERNEL
+"""Return codes, those of :mod:`quadmpc.sim.check` (whose :func:`~quadmpc.sim.check.flight_status`
+gives their status strings): its state check's (``ENVELOPE`` is its ``LOST``), a non-finite
+action (``BAD_COMMAND``), an allocation that did not terminate (``ALLOCATION``, its ``KERNEL``
+with the kernel's code in ``value[0]``; never expected)."""
 
 INFO_LAYOUT = (
     ("t", 1), ("step", 1), ("state", 17),                                     # the true state
@@ -152,7 +157,8 @@ class EnvState(NamedTuple):
     info : ndarray, shape (INFO_SIZE,)
         The info numbers (:data:`INFO_LAYOUT`).
     value : ndarray, shape (1,)
-        The speed, rate or position error a failed check reports.
+        The speed, rate or position error a failed check reports; on :data:`ALLOCATION` the
+        kernel's code.
     """
 
     x: np.ndarray
@@ -244,6 +250,7 @@ def _command(action, c, s, rpm_cmd):
             rpm_now[i] = s.x[13 + i]
         code = finish_nb(tq, T, c.alloc, c.lead, rpm_now, rate, s.cmd)
         if code == KERNEL_ALLOCATION:
+            s.value[0] = KERNEL_ALLOCATION
             return ALLOCATION
         if code != KERNEL_OK:
             return BAD_COMMAND
@@ -262,31 +269,6 @@ def _command(action, c, s, rpm_cmd):
 
 
 @njit(**NB)
-def _check(x, p_ref, lim, value):
-    """quadmpc.sim.loop.check_state as a code (its order and limits), then the envelope
-    (``|p - p_ref| > lim[3]``); ``value[0]`` gets the speed, rate or position error."""
-    for i in range(17):
-        if not math.isfinite(x[i]):
-            return NONFINITE
-    if max(abs(x[0]), abs(x[1]), abs(x[2])) > lim[0]:
-        return POSITION
-    speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
-    if speed > lim[1]:
-        value[0] = speed
-        return SPEED
-    rate = math.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12])
-    if rate > lim[2]:
-        value[0] = rate
-        return RATE
-    e0, e1, e2 = x[0] - p_ref[0], x[1] - p_ref[1], x[2] - p_ref[2]
-    err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-    if err > lim[3]:
-        value[0] = err
-        return ENVELOPE
-    return OK
-
-
-@njit(**NB)
 def _wrap(angle):
     """``angle`` wrapped into [-pi, pi)."""
     return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
@@ -298,7 +280,7 @@ def env_observe(k, c, s, tab):
     check's code. The info's command slots are left as they are."""
     x, mb, info, obs, pc = s.x, s.mb, s.info, s.obs, c.plant
     D, Y = tab.D, tab.Y
-    code = _check(x, D[0, k], c.limits, s.value)
+    code = check_state_nb(x, D[0, k], c.limits, s.value)
     a_true, R, euler = s.work[8:11], s.R, s.work[11:14]
     ft, fw = tab.faults, tab.fault_work
     plant_mixer_nb(k, ft, pc.D, fw)

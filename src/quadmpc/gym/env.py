@@ -36,12 +36,12 @@ from gymnasium import spaces
 
 from ..control.allocation import Allocator
 from ..control.controllers import LeadParams
-from ..interfaces import (KERNEL_ALLOCATION, KERNEL_ERRORS, STATUS_OK, Measurement, command_buffers,
-                          controller_stopped, lost_status, measurement_buffers)
+from ..interfaces import Measurement, command_buffers, lost_status, measurement_buffers
 from ..plant import P, RPM, Plant, plant_constants
 from ..references import TabulatedReference
 from ..faults import fault_tables, fault_work
 from ..sensors import garbage_stream, rng_streams
+from ..sim.check import flight_status
 from . import _kernel as K
 from .tasks import StartSpread, Task, build_task
 
@@ -129,26 +129,6 @@ def observation_layout(n_preview):
     return ObservationLayout(slice(K.O_PERR, K.O_PERR + 3), slice(K.O_VERR, K.O_VERR + 3),
                              slice(K.O_QUAT, K.O_QUAT + 4), slice(K.O_RATE, K.O_RATE + 3),
                              slice(K.O_MOTOR, K.O_MOTOR + 4), slice(K.O_PREVIEW, p), slice(p, p + 1), n_preview)
-
-
-def _status(code, t, value, limits):
-    """The status string of a kernel code: quadmpc.sim.loop.check_state's (the same strings),
-    the envelope's, or the loops' for a command that cannot be flown."""
-    if code == K.OK:
-        return STATUS_OK
-    if code == K.NONFINITE:
-        return f"non-finite state at t={t:.3f} s"
-    if code == K.POSITION:
-        return f"diverged at t={t:.3f} s: position beyond {limits[0]:g} m"
-    if code == K.SPEED:
-        return f"diverged at t={t:.3f} s: speed {value:.3g} m/s above {limits[1]:g}"
-    if code == K.RATE:
-        return f"diverged at t={t:.3f} s: body rate {value:.3g} rad/s above {limits[2]:g}"
-    if code == K.ENVELOPE:
-        return lost_status(t, value)
-    if code == K.ALLOCATION:
-        return controller_stopped(t, KERNEL_ERRORS[KERNEL_ALLOCATION][1])
-    return controller_stopped(t, "non-finite motor command")
 
 
 _SCALARS = {"t", "step", "yaw_ref", "thrust_cmd", "saturated", "reward_position", "reward_velocity", "reward_yaw",
@@ -363,7 +343,7 @@ class QuadrotorEnv(gymnasium.Env):
         code = K.observe_handle(0, self._handle)
         if code != K.OK:
             raise ValueError(f"options: the initial state cannot be flown "
-                             f"({_status(code, 0.0, self._state.value[0], self._limits)})")
+                             f"({flight_status(code, 0.0, self._state.value, self._limits)})")
         self._k, self._done = 0, False
         self.episode += 1
         self._obs = self._state.obs.copy()
@@ -402,7 +382,7 @@ class QuadrotorEnv(gymnasium.Env):
         info["p"], info["rpm"] = state[P], state[RPM]
         info["step"] = int(values[K.I_STEP])
         info["saturated"] = bool(values[K.I_SAT])
-        info["termination_reason"] = _status(code, info["t"], self._state.value[0], self._limits)
+        info["termination_reason"] = flight_status(code, info["t"], self._state.value, self._limits)
         return info
 
     # ------------------------------------------------------------------------------

@@ -58,44 +58,20 @@ from .._nbvec import NB, NB_LOOP, all_finite
 from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
-                          controller_stopped, kernel_status, lost_status, measurement_buffers)
+                          controller_stopped, measurement_buffers)
 from ..plant import Plant, acceleration_nb, rk4_inplace
 from ..references import TabulatedReference
 from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
 from . import log as L
+from .check import BAD_COMMAND, KERNEL, OK, check_state_nb, flight_status
 from .log import LOG_COLUMNS, FlightLog, FlightResult
 from .schedule import plan_every
 
 __all__ = ["simulate_compiled"]
 
-# Return codes of _segment: the reasons of loop.check_state, the motor check, a kernel error
-_OK, _NONFINITE, _POSITION, _SPEED, _RATE, _BAD_RPM, _KERNEL, _LOST, _HOOK = 0, 1, 2, 3, 4, 5, 6, 7, 8
-
-
-@njit(**NB)
-def _check(x, lim, p_ref, value):
-    """loop.check_state as a code; ``value[0]`` gets the error, speed or rate it reports.
-    ``lim`` = (max position, max speed, max rate, envelope), ``p_ref`` the reference position."""
-    for i in range(17):
-        if not math.isfinite(x[i]):
-            return _NONFINITE
-    e0, e1, e2 = x[0] - p_ref[0], x[1] - p_ref[1], x[2] - p_ref[2]
-    err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-    if err > lim[3]:       # False for a NaN reference
-        value[0] = err
-        return _LOST
-    if max(abs(x[0]), abs(x[1]), abs(x[2])) > lim[0]:
-        return _POSITION
-    speed = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5])
-    if speed > lim[1]:
-        value[0] = speed
-        return _SPEED
-    rate = math.sqrt(x[10] * x[10] + x[11] * x[11] + x[12] * x[12])
-    if rate > lim[2]:
-        value[0] = rate
-        return _RATE
-    return _OK
+# Return codes of _segment: the state check's and the loops' (quadmpc.sim.check), then the plan hook's
+_HOOK = KERNEL + 1
 
 
 @njit(**NB)
@@ -106,13 +82,13 @@ def _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, val
     (Scalars and arrays only: a named tuple handed to a function costs a reference count per
     array it holds; ``ac`` is None on a vehicle without aerodynamics.)"""
     p_ref = (D[0, k, 0], D[0, k, 1], D[0, k, 2])
-    code = _check(x, lim, p_ref, value)
-    if code != _OK:
+    code = check_state_nb(x, p_ref, lim, value)
+    if code != OK:
         return code
     acceleration_nb(x, F[s, 0], mass, mixer, g, a_true, wind, ac, fm)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
     measure_nb(x, a_true, R, E[k if noisy else 0], noisy, amp, mb)
-    return _OK
+    return OK
 
 
 _HOOKS = {}
@@ -146,7 +122,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if motor_faults:
             plant_mixer_nb(k, ft, pc.D, fw)      # fw.D: the mixer with the motors' shares at k
         code = _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, value, WND[sw, 0], ac, fm)
-        if code != _OK:
+        if code != OK:
             return code
         if sensor_faults:
             sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals)
@@ -165,10 +141,10 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if code != KERNEL_OK:
             value[0] = code
             value[1] = out.scalars[FAULT_SINCE]
-            return _KERNEL
+            return KERNEL
         for i in range(4):
             if not math.isfinite(out.rpm[i]):
-                return _BAD_RPM
+                return BAD_COMMAND
         r = log[k]
         r[L.T_] = t
         for i in range(13):
@@ -199,10 +175,10 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         r[L.SOLVER_OK], r[L.SOLVE_MS] = sc[SOLVER_OK], sc[SOLVE_MS]
         r[L.SATURATED], r[L.MPC_FAILURES] = sc[SATURATED], sc[MPC_FAILURES]
         if k == n_steps:
-            return _OK
+            return OK
         rk4_inplace(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
                     mixer, pc.k_m, pc.omega_min, pc.omega_max, work, WND[sw], ac, fm)
-    return _OK
+    return OK
 
 
 class _KernelPointer:
@@ -257,24 +233,6 @@ def _segment_for(args):
         found = _ENTRY[key] = (_segment.overloads[sig.args].entry_point, _KernelPointer(kernel, ksig))
     _BY_LAYOUT[layout] = found
     return found
-
-
-def _reason(code, t, value, cfg):
-    """The status string of loop.check_state (codes 1-4, 7), of the motor check (5), of a
-    kernel's code (6)."""
-    if code == _LOST:
-        return lost_status(t, value[0])
-    if code == _NONFINITE:
-        return f"non-finite state at t={t:.3f} s"
-    if code == _POSITION:
-        return f"diverged at t={t:.3f} s: position beyond {cfg.max_position:g} m"
-    if code == _SPEED:
-        return f"diverged at t={t:.3f} s: speed {value[0]:.3g} m/s above {cfg.max_speed:g}"
-    if code == _RATE:
-        return f"diverged at t={t:.3f} s: body rate {value[0]:.3g} rad/s above {cfg.max_rate:g}"
-    if code == _KERNEL:
-        return kernel_status(value[0], t, value[1])
-    return controller_stopped(t, "non-finite motor command")
 
 
 def _lead_yaws(reference, lead_time, dt, n):
@@ -370,7 +328,7 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     log = np.empty((n_steps + 1, len(LOG_COLUMNS)))
     prog = np.zeros(1, dtype=np.int64)
     value = np.zeros(2)
-    lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate), cfg.envelope_m)
+    lim = (float(cfg.max_position), float(cfg.max_speed), float(cfg.max_rate), cfg.envelope_m)   # state_limits' order
     failure = []
 
     def hook(k):
@@ -404,9 +362,9 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     if code == _HOOK:
         k = int(prog[0])
         status, n_rows = failure[0], k
-    elif code != _OK:
+    elif code != OK:
         k = int(prog[0])
-        status, n_rows = _reason(code, k * dt, value, cfg), k
+        status, n_rows = flight_status(code, k * dt, value, lim), k
     wall = time.perf_counter() - wall0
     data = log[:n_rows] if n_rows == len(log) else log[:n_rows].copy()
     return FlightResult(FlightLog(data), status, getattr(controller, "name", ""), wall)

@@ -18,12 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..faults import fault_tables, motor_scale_nb, parse_faults
-from ..interfaces import STATUS_OK, AllocationError, ControllerStop, controller_stopped, lost_status
-from ..plant import NO_DISTURBANCE, P, Q, RPM, V, W, Plant, make_state
+from ..interfaces import STATUS_OK, AllocationError, ControllerStop, controller_stopped
+from ..plant import NO_DISTURBANCE, Q, RPM, Plant, make_state
 from ..references import TabulatedReference
 from ..sensors import NO_NOISE, Sensor, garbage_stream, rng_streams
 from ..so3 import quat_to_rot, rot_to_euler_zxy
 from . import log as L
+from .check import BAD_COMMAND, OK, check_state_nb, flight_status, state_limits
 from .log import LOG_COLUMNS, FlightLog, FlightResult
 from .schedule import plan_every
 
@@ -104,22 +105,13 @@ def start_state(vehicle, reference):
 def check_state(t, x, cfg, p_ref=None):
     """The reason a flight has diverged or is lost at ``(t, x)``, or None: a non-finite state,
     the true position farther than ``cfg.envelope`` from the reference position ``p_ref`` (m;
-    NaN or None: no reference position), then the limits on position, speed and rate."""
-    if not np.all(np.isfinite(x)):
-        return f"non-finite state at t={t:.3f} s"
-    if p_ref is not None and cfg.envelope is not None:
-        err = float(np.linalg.norm(x[P] - p_ref))
-        if err > cfg.envelope:     # False for a NaN reference
-            return lost_status(t, err)
-    if np.max(np.abs(x[P])) > cfg.max_position:
-        return f"diverged at t={t:.3f} s: position beyond {cfg.max_position:g} m"
-    speed = float(np.linalg.norm(x[V]))
-    if speed > cfg.max_speed:
-        return f"diverged at t={t:.3f} s: speed {speed:.3g} m/s above {cfg.max_speed:g}"
-    rate = float(np.linalg.norm(x[W]))
-    if rate > cfg.max_rate:
-        return f"diverged at t={t:.3f} s: body rate {rate:.3g} rad/s above {cfg.max_rate:g}"
-    return None
+    NaN or None: no reference position), then the limits on position, speed and rate (the
+    order and the strings of :mod:`quadmpc.sim.check`, which every loop shares)."""
+    lim = state_limits(cfg.max_position, cfg.max_speed, cfg.max_rate, cfg.envelope)
+    p = np.full(3, np.nan) if p_ref is None else np.ascontiguousarray(p_ref, dtype=float)
+    value = np.zeros(1)
+    code = check_state_nb(np.ascontiguousarray(x, dtype=float), p, lim, value)
+    return None if code == OK else flight_status(code, t, value, lim)
 
 
 def _row(t, x, a_true, meas, ref_sample, cmd, f_ext, tau_ext, wind, f_aero):
@@ -248,7 +240,7 @@ def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOIS
             status = controller_stopped(t, e)
             break
         if not np.all(np.isfinite(cmd.rpm)):
-            status = controller_stopped(t, "non-finite motor command")
+            status = flight_status(BAD_COMMAND, t, (), ())
             break
         rows.append(_row(t, x, a_true, meas, pose, cmd, disturbance.force(t), disturbance.torque(t),
                          plant.wind_at(t), plant.aero_force(t, x)))
