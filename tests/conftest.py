@@ -1,10 +1,10 @@
 """How the suite spreads over the cores (pytest-xdist, ``-n auto --dist loadgroup`` in
 pyproject.toml).
 
-A test module that builds a set-up shared by several of its tests (a fixture of module, class
-or package scope: a Dask cluster, a compiled C library, a flown campaign) keeps all its tests
-on one worker, so the set-up is built once, as in a serial run; the tests of every other module
-go to whichever worker is free. A module can name its own group with
+The tests that use a set-up their module shares (a fixture of module, class or package scope
+defined in the module: a Dask cluster, a compiled C library, a flown campaign) stay together on
+one worker, so the set-up is built once, as in a serial run; every other test goes to whichever
+worker is free. A module can name its own group with
 ``pytestmark = pytest.mark.xdist_group("name")``.
 
 Numba's on-disk cache needs no coordination between workers: numba writes each cache file to a
@@ -24,21 +24,24 @@ SHARED_SCOPES = ("module", "class", "package")
 
 
 @lru_cache(maxsize=None)
-def shares_a_setup(path):
-    """Whether the test module at ``path`` defines a fixture of a :data:`SHARED_SCOPES` scope
-    (read from its source: ``@pytest.fixture(scope="module")`` and the like)."""
+def shared_setups(path):
+    """The names of the fixtures of a :data:`SHARED_SCOPES` scope the test module at ``path``
+    defines (read from its source: ``@pytest.fixture(scope="module")`` and the like, under the
+    function's name or the decorator's ``name=``)."""
     tree = ast.parse(open(path, encoding="utf-8").read(), path)
+    names = set()
     for node in ast.walk(tree):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             for dec in node.decorator_list:
-                if isinstance(dec, ast.Call) and any(
-                        k.arg == "scope" and isinstance(k.value, ast.Constant) and k.value.value in SHARED_SCOPES
-                        for k in dec.keywords):
-                    return True
-    return False
+                if not isinstance(dec, ast.Call):
+                    continue
+                kw = {k.arg: k.value.value for k in dec.keywords if isinstance(k.value, ast.Constant)}
+                if kw.get("scope") in SHARED_SCOPES:
+                    names.add(kw.get("name", node.name))
+    return frozenset(names)
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.get_closest_marker("xdist_group") is None and shares_a_setup(str(item.path)):
+        if item.get_closest_marker("xdist_group") is None and shared_setups(str(item.path)) & set(item.fixturenames):
             item.add_marker(pytest.mark.xdist_group(item.path.name))
