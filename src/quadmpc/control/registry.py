@@ -37,9 +37,11 @@ class ControllerSpec:
     summary : str
         One line for ``--help`` and the README.
     origin : str
-        "paper" (Sec. 3), "baseline" (Sec. 4.2) or "ours" (beyond the paper).
+        "paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state
+        of the art the paper argues against, Sec. 1).
     has_mpc : bool
-        Plans with the LMPC of Sec. 3.1 (has a plan-only floor).
+        Has a slow-rate planner (``mpc``, ``plan_period``): the LMPC of Sec. 3.1 (with a plan-only
+        floor) or a peer's NMPC.
     compiled : bool
         Offers a compiled step, so it flies in the compiled loop.
     wants_preview : bool
@@ -92,6 +94,14 @@ def _robust(vehicle, mpc_overrides=None, **kw):
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
 
 
+def _nmpc(offset):
+    def factory(vehicle, mpc_overrides=None, settings=None, **kw):
+        from .nmpc import NMPCController, NMPCSettings
+        base = settings if settings is not None else NMPCSettings()
+        return NMPCController(vehicle, mpc_overrides, settings=base.replace(offset=offset), **kw)
+    return factory
+
+
 REGISTRY = {s.name: s for s in (
     ControllerSpec("proposed", _mpc_controller(MPCSettings(), name="proposed"),
                    "the paper's controller, Table 2 weights; Eq. (27) with a gain K_R on log(R_e)", "paper",
@@ -109,6 +119,12 @@ REGISTRY = {s.name: s for s in (
                    "ours", has_mpc=True, wants_preview=True),
     ControllerSpec("robust", _robust, "the cascade made offset-free (disturbance-augmented Kalman filters of the "
                    "kinematics), reference feed-forward MPC, vehicle-aware settings", "ours", has_mpc=True,
+                   wants_preview=True),
+    ControllerSpec("nmpc", _nmpc(False), "the field's NMPC (Sun et al. 2022): full model with rotor speeds, rotor "
+                   "commands, N = 20 over 1 s, Gauss-Newton SQP-RTI with HPIPM (the nmpc extra)", "peer",
+                   has_mpc=True, compiled=False, wants_preview=True),
+    ControllerSpec("nmpc-offset", _nmpc(True), "nmpc planning with robust's disturbance estimate (force, thrust "
+                   "scale, torque) in its model (the nmpc extra)", "peer", has_mpc=True, compiled=False,
                    wants_preview=True),
 )}
 """Every controller by name, in the order the CLI lists them."""
