@@ -68,15 +68,17 @@ QP_INF = 1e4
 interior point at its iteration limit on the first QPs tried; with 1e4 it converged in 4
 iterations; the steps are m, m/s, rad/s and scaled rotor speeds, far below it)."""
 
-CASADI_MISSING = "the NMPC controllers need CasADi, the nmpc extra: pip install 'quadmpc[nmpc]'"
+CASADI_MISSING = "the NMPC rows need CasADi, the nmpc extra: pip install 'quadmpc[nmpc]'"
+"""The one line that stands for what needs CasADi where it is not installed (the report's rows)."""
 
 
 def require_casadi():
-    """CasADi, imported; a missing one raises ImportError naming the extra."""
+    """CasADi, imported; a missing one raises :class:`~quadmpc.extras.MissingExtraError` naming the extra."""
     try:
         import casadi
     except ImportError:
-        raise ImportError(CASADI_MISSING) from None
+        from ..extras import MissingExtraError
+        raise MissingExtraError("the nmpc controllers", "casadi", "nmpc") from None
     return casadi
 
 
