@@ -44,6 +44,9 @@ def test_every_controller_flies_the_same_flight_in_both_loops(name, monkeypatch)
     real = compiled.simulate_compiled
     monkeypatch.setattr(compiled, "simulate_compiled", lambda *a: calls.append(1) or real(*a))
     fast, ctrl = _flight(name, True)
+    if not REGISTRY[name].compiled:   # a Python controller: both configurations fly the Python loop
+        assert not calls, f"{name} has no compiled step but took the compiled loop"
+        calls.append(1)
     assert calls, f"{name} did not take the compiled loop"
     slow, slow_ctrl = _flight(name, False)
     assert len(calls) == 1, f"{name}'s Python path took the compiled loop"
@@ -83,7 +86,7 @@ def test_a_reset_controller_flies_as_a_fresh_one(name, fast):
 def test_the_registry_describes_every_controller():
     for name, spec in REGISTRY.items():
         ctrl = make_controller(name, PAPER)
-        assert spec.name == name and spec.summary and spec.origin in ("paper", "baseline", "ours")
+        assert spec.name == name and spec.summary and spec.origin in ("paper", "baseline", "ours", "peer")
         assert spec.has_mpc == hasattr(ctrl, "mpc"), name
         assert spec.compiled == (ctrl.compiled_step() is not None), name
         assert (ctrl.plan_period is not None) == spec.has_mpc, name

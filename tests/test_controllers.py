@@ -39,8 +39,11 @@ def test_compiled_and_python_paths_fly_the_same_flight(name, t_final, overrides)
 
 
 def test_every_registered_controller_takes_the_compiled_path():
-    from quadmpc.control.registry import CONTROLLER_NAMES
+    from quadmpc.control.registry import CONTROLLER_NAMES, REGISTRY
     for name in CONTROLLER_NAMES:
+        if not REGISTRY[name].compiled:   # a Python controller (the NMPC peers): test_contract.py flies it
+            assert make_controller(name, PAPER).compiled_step() is None, name
+            continue
         ctrl = make_controller(name, PAPER)
         assert ctrl.compiled and ctrl.compiled_step().kernel is not None, name
         assert not make_controller(name, PAPER, compiled=False).compiled, name

@@ -329,7 +329,7 @@ def test_the_compiled_loop_integrates_the_disturbance_function_at_every_step(nam
 _ALLOCATIONS = r"""
 import gc, json, sys
 from numba.core.runtime import rtsys
-from quadmpc.control.registry import make_controller, CONTROLLER_NAMES
+from quadmpc.control.registry import make_controller, CONTROLLER_NAMES, REGISTRY
 from quadmpc.faults import parse_faults
 from quadmpc.scenarios import SCENARIOS, _initial_state
 from quadmpc.sim import SimConfig, simulate
@@ -337,7 +337,7 @@ from quadmpc.vehicle import PAPER
 sc = SCENARIOS["aggressive"]; ref = sc.make_reference(); x0 = _initial_state(sc, PAPER, ref)
 faults = parse_faults(["attitude:garbage@0.5-0.6", "position:stuck@0.7-0.8", "motor2:weak@0.9"])
 out = {}
-for name in CONTROLLER_NAMES:
+for name in (n for n in CONTROLLER_NAMES if REGISTRY[n].compiled):
     c = make_controller(name, PAPER)
     simulate(PAPER, c, ref, x0, SimConfig(t_final=1.0), faults=faults)
     counts = []

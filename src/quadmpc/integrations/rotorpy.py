@@ -335,7 +335,7 @@ class RotorPyController:
         """The inner controller and the horizon reference for the step ``dt``."""
         self.dt = float(dt)
         options = dict(self._options)
-        if self._controller_name == "robust":
+        if self._controller_name in ("robust", "nmpc-offset"):
             # RotorPy's state is exact and has no acceleration (the measurement's is our thrust
             # model's): robust's filters get that sensor model (docs/design.md "Robust controller")
             options.setdefault("estimator", rotorpy_estimator())
