@@ -9,6 +9,7 @@ the paper's by more than a factor of 2 with the likely reason.
 """
 from __future__ import annotations
 
+import importlib.util
 import time
 from pathlib import Path
 
@@ -27,6 +28,19 @@ EXTRA_CONTROLLERS = {"aggressive": ("robust",), "lemniscate": ("robust",), "acro
                      "aggressive-disturbed": ("proposed-dob", "robust")}
 """Scenario name -> extra controllers of ours (not the paper's) shown under its table."""
 
+PEER_CONTROLLERS = ("nmpc", "nmpc-offset")
+"""The field's controllers the paper argues against (Sec. 1), flown on every position scenario when
+their extra is installed (docs/design/nmpc.md)."""
+
+
+def peer_controllers(sc):
+    """The peers ``reproduce`` flies on scenario ``sc``: none on the attitude tests (Eq. 27 alone)
+    or without CasADi (the ``nmpc`` extra)."""
+    import importlib.util
+    if sc.attitude_only or importlib.util.find_spec("casadi") is None:
+        return ()
+    return PEER_CONTROLLERS
+
 
 def cells_above_paper(sc, result):
     """The cells of ``result`` above the paper's ``proposed`` in ``sc``'s table (the paper's 0:
@@ -42,11 +56,12 @@ def cells_above_paper(sc, result):
     return out
 
 
-def report_controllers(sc):
-    """The controllers ``reproduce`` flies on scenario ``sc``."""
+def report_controllers(sc, peers=False):
+    """The controllers ``reproduce`` flies on scenario ``sc``; ``peers`` adds :func:`peer_controllers`."""
     if sc.attitude_only:
         return ("proposed", "paper-literal")
     names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ()))
+    names += list(peer_controllers(sc)) if peers else []
     return tuple(dict.fromkeys(names))
 
 
@@ -185,7 +200,7 @@ def reproduce(out, progress=None, seed=0):
 
     from .plots import FIGURE_DPI, attitude_figure, trajectory_figure
     out = Path(out)
-    jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc)]
+    jobs = [(sc, c, False) for sc in SCENARIOS.values() for c in report_controllers(sc, peers=True)]
     jobs += [(sc, c, True) for sc in SCENARIOS.values() if not sc.attitude_only
              for c in ("proposed", "proposed-tuned")]
     tick = progress(len(jobs)) if progress else (lambda text: None)
@@ -205,9 +220,12 @@ def reproduce(out, progress=None, seed=0):
              "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
              "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
              "`SCENARIO_CONTROLLER.csv` beside this file.", ""]
+    if importlib.util.find_spec("casadi") is None:
+        from .control.nmpc import CASADI_MISSING
+        lines += [f"Not flown: `nmpc` and `nmpc-offset`; {CASADI_MISSING}.", ""]
     differ = []
     for sc in SCENARIOS.values():
-        ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
+        ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc, peers=True)}
         floors = {c: results[(sc.name, c, True)] for c in ("proposed", "proposed-tuned")
                   if (sc.name, c, True) in results}
         labels = [f"{a:g}-{b:g}" for a, b in sc.windows]
@@ -219,6 +237,8 @@ def reproduce(out, progress=None, seed=0):
             lines.append(f"| {ctrl} | paper | " + " | ".join(_fmt(rows.get(w)) for w in labels) + " |")
         for ctrl, r in ours.items():
             src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else "")
+            if ctrl in PEER_CONTROLLERS:
+                src = "quadmpc (peer, not in the paper: docs/design/nmpc.md)"
             status = "" if r.status == "ok" else f" ({r.status})"
             lines.append(f"| {ctrl} | {src}{status} | " + " | ".join(_fmt(r.mse.get(w)) for w in labels) + " |")
         for ctrl, f in floors.items():
