@@ -113,8 +113,8 @@ def test_run_baseline_json_shape(capsys):
     assert main(["run", "lemniscate", "--controller", "pid-ff", "--json", "--quiet"]) == 0
     obj = json.loads(capsys.readouterr().out)
     c = obj["controllers"]["pid-ff"]
-    assert c["status"] == "ok" and set(c) == {"status", "mse", "rmse", "max_error", "mpc_solve_ms"}
-    assert c["mpc_solve_ms"] is None   # no MPC in pid-ff
+    assert c["status"] == "ok" and set(c) == {"status", "mse", "rmse", "max_error", "mpc_solve_ms", "mpc_failures"}
+    assert c["mpc_solve_ms"] is None and c["mpc_failures"] == 0   # no MPC in pid-ff
 
 
 def _subcommands():

@@ -93,7 +93,8 @@ def test_reproduce_report_shows_windows_without_samples_as_dashes(tmp_path, monk
     text = report.reproduce(tmp_path).read_text()
     rows = [line for line in text.splitlines()
             if line.startswith("| ") and ("| quadmpc" in line or "| plan-only" in line)]
-    assert len(rows) == 7, rows          # proposed, pid-ff, mpc-pid, proposed-tuned, robust; 2 floors
+    peers = len(report.peer_controllers(sc))   # nmpc, nmpc-offset where CasADi is installed
+    assert len(rows) == 7 + peers, rows  # proposed, pid-ff, mpc-pid, proposed-tuned, robust; 2 floors
     assert all(line.split(" | ")[-3:] == ["-", "-", "- |"] for line in rows), rows
     assert text.count(EMPTY_WINDOW_REASON) == 1
     assert "nan" not in text.lower()

@@ -137,7 +137,7 @@ def _result_json(r):
     from .metrics import EMPTY_WINDOW_REASON, NO_SAMPLE_REASON
     out = {"status": r.status, "mse": dict(r.mse), "rmse": r.rmse, "max_error": r.max_error,
            "mpc_solve_ms": None if r.mpc_solve_ms is None else
-           {"median": r.mpc_solve_ms[0], "p99": r.mpc_solve_ms[1]}}
+           {"median": r.mpc_solve_ms[0], "p99": r.mpc_solve_ms[1]}, "mpc_failures": r.mpc_failures}
     reasons = {}
     if any(v is None for v in r.mse.values()):
         reasons["mse"] = EMPTY_WINDOW_REASON
@@ -271,6 +271,10 @@ def cmd_run(args):
         print(dumps({"scenario": sc.name, "seed": args.seed,
                      "controllers": {r.controller: _result_json(r) for r in results}}))
     else:
+        for r in results:   # the position level's failures and compute, where it plans
+            if r.mpc_solve_ms is not None:
+                print(f"solves of {r.controller}: {r.mpc_failures or 0} failed, compute per plan "
+                      f"{r.mpc_solve_ms[0]:.3g} ms (median), {r.mpc_solve_ms[1]:.3g} ms (p99)")
         print(f"{sc.title}: MSE per axis [x, y, z]" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels))
     return 0

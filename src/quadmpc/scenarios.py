@@ -136,6 +136,9 @@ class RunResult:
     mse : dict window label -> (3,) m^2 (attitude scenarios: roll/pitch/yaw error, rad^2)
     rmse, max_error : (3,)
     mpc_solve_ms : (median, p99) or None
+    mpc_failures : int or None
+        Failed position-level solves of the flight (the log's last ``mpc_failures``); None
+        without a flight log.
     log : FlightLog or None (plan-only runs have a small log of their own)
     """
 
@@ -148,6 +151,7 @@ class RunResult:
     mpc_solve_ms: tuple | None
     log: object = None
     wall_time: float = 0.0
+    mpc_failures: int | None = None
 
 
 def _initial_state(sc, vehicle, reference):
@@ -225,7 +229,10 @@ def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
     k = np.arange(len(log))
     solve = solve[(k % 10 == 0) & np.isfinite(solve)]
     times = (float(np.median(solve)), float(np.percentile(solve, 99))) if len(solve) else None
-    return RunResult(sc.name, controller, res.status, m.mse, m.rmse, m.max_error, times, log, res.wall_time)
+    fails = log["mpc_failures"]
+    failures = int(fails[-1]) if len(fails) and np.isfinite(fails[-1]) else None
+    return RunResult(sc.name, controller, res.status, m.mse, m.rmse, m.max_error, times, log, res.wall_time,
+                     failures)
 
 
 def _run_plan_only(sc, controller, reference, vehicle, windows):
