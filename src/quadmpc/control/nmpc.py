@@ -393,6 +393,8 @@ class NMPCController:
     settings : NMPCSettings
     estimator : EstimatorSettings, optional
         ``nmpc-offset``'s noise model (RotorPy: its exact state).
+    guard : GuardSettings, optional
+        The measurement guard's settings (default :attr:`guard_settings`).
     name : str
     dt_attitude : float
         The attitude step, s.
@@ -401,8 +403,8 @@ class NMPCController:
     compiled = False
     guard_settings = GuardSettings(uses=(True, True, False, True, True), motor_stop_share=0.1)
 
-    def __init__(self, vehicle, mpc_overrides=None, settings=None, estimator=None, name=None, dt_attitude=5e-3,
-                 compiled=False, **kw):
+    def __init__(self, vehicle, mpc_overrides=None, settings=None, estimator=None, guard=None, name=None,
+                 dt_attitude=5e-3, compiled=False, **kw):
         if kw:
             raise TypeError(f"NMPCController: unknown option '{next(iter(kw))}'")
         settings = settings if settings is not None else NMPCSettings()
@@ -418,7 +420,7 @@ class NMPCController:
         self.continuous_branch = bool(dict(mpc_overrides or {}).get("inverted", False))
         self.mpc = NMPCPlanner(vehicle, settings)
         self.motors = MotorLead(vehicle, dt_attitude, enabled=False)
-        self.guard = MeasurementGuard(vehicle, dt_attitude, self.guard_settings)
+        self.guard = MeasurementGuard(vehicle, dt_attitude, guard or self.guard_settings)
         self.estimator = (StateEstimator(vehicle, dt_attitude, estimator or EstimatorSettings())
                           if settings.offset else None)
         J = np.asarray(vehicle.inertia, float)
@@ -566,8 +568,12 @@ class NMPCController:
         if not np.all(np.isfinite(rpm_des)):
             raise ControllerError("nmpc: non-finite rotor command")
         rpm = self.motors.command(rpm_des)
-        wrench = np.asarray(self.vehicle.mixer, float) @ (rpm * rpm)
         x = (1.0 - a) * mpc.X[k] + a * mpc.X[k + 1]
+        # the desired wrench: the planned rotor speeds at the end of the step, where the command
+        # has acted (a loop that sets the motors itself, gymnasium's ctbr, takes this thrust)
+        b = min(a + self.dt / mpc.h, 1.0)
+        s_end = ((1.0 - b) * mpc.X[k] + b * mpc.X[k + 1])[13:17] * mpc.w_max
+        wrench = np.asarray(self.vehicle.mixer, float) @ (s_end * s_end)
         q = x[6:10] / np.linalg.norm(x[6:10])
         dw = (mpc.X[k + 1, 10:13] - mpc.X[k, 10:13]) / mpc.h
         acc = (mpc.X[k + 1, 3:6] - mpc.X[k, 3:6]) / mpc.h

@@ -1,0 +1,73 @@
+"""The NMPC peers' figures in docs/design/nmpc.md: the reproduce rows, the replanning rates, RTI against IPOPT.
+
+* ``rows``: ``nmpc`` and ``nmpc-offset`` (and ``robust`` beside them) on every position scenario of
+  ``quadmpc reproduce`` (seed 0): status, the tables' MSE windows, compute per plan (median, p99
+  of the log's ``solve_ms``) and failed solves;
+* ``rates``: ``nmpc`` with the plan period 5, 10, 25 and 50 ms on Eq. (45) and Sec. 4.2.4
+  (``aggressive``, ``aggressive-disturbed``);
+* ``converged``: ``nmpc`` with every plan solved to convergence by IPOPT against one RTI step a
+  plan, on Eq. (46) (``lemniscate``, its first 6 s) and Eq. (45)'s first 5 s.
+
+Run: ``python benchmarks/nmpc_measure.py rows|rates|converged``.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from quadmpc.control.nmpc import NMPCSettings
+from quadmpc.control.registry import make_controller
+from quadmpc.scenarios import SCENARIOS, run_scenario
+from quadmpc.sim import SimConfig
+from quadmpc.vehicle import PAPER
+
+POSITION = ("aggressive", "lemniscate", "acrobatic", "aggressive-disturbed")
+
+
+def _line(label, r):
+    plans = "-" if r.mpc_solve_ms is None else f"{r.mpc_solve_ms[0]:.3g} / {r.mpc_solve_ms[1]:.3g} ms"
+    cells = "; ".join(f"{w} [{', '.join(f'{x:.3g}' for x in v)}]" if v is not None else f"{w} -"
+                      for w, v in r.mse.items())
+    print(f"{label}: {r.status}; {cells}; per plan {plans}; failed {r.mpc_failures}; wall {r.wall_time:.0f} s",
+          flush=True)
+
+
+def rows(names=("nmpc", "nmpc-offset", "robust")):
+    for sc in POSITION:
+        for name in names:
+            _line(f"{sc} {name}", run_scenario(SCENARIOS[sc], name))
+
+
+def _fly(sc_name, settings, t_final=None, windows=None, name="nmpc"):
+    sc = SCENARIOS[sc_name]
+    ctrl = make_controller(name, PAPER, mpc_overrides=sc.mpc_overrides, settings=settings)
+    cfg = SimConfig(t_final=t_final or sc.t_final)
+    return run_scenario(sc, ctrl, windows=windows, config=cfg)
+
+
+def rates():
+    for sc in ("aggressive", "aggressive-disturbed"):
+        for period in (0.005, 0.01, 0.025, 0.05):
+            _line(f"{sc} plan period {1e3 * period:g} ms", _fly(sc, NMPCSettings(plan_period=period)))
+
+
+def converged():
+    for sc, t_final, windows in (("lemniscate", 6.0, ((0.0, 2.0), (2.0, 6.0))),
+                                 ("aggressive", 5.0, ((0.0, 2.0), (2.0, 5.0)))):
+        for label, st in (("RTI", NMPCSettings()), ("IPOPT", NMPCSettings(converged=True))):
+            t0 = time.perf_counter()
+            r = _fly(sc, st, t_final, windows)
+            _line(f"{sc} {label} ({time.perf_counter() - t0:.0f} s)", r)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("rows", "rates", "converged"))
+    args = ap.parse_args(argv)
+    {"rows": rows, "rates": rates, "converged": converged}[args.what]()
+
+
+if __name__ == "__main__":
+    main()
