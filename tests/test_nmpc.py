@@ -46,7 +46,21 @@ class Hover(Reference):
 
 def _planner(**kw):
     from quadmpc.control.nmpc import NMPCPlanner, NMPCSettings
+    kw.setdefault("codegen", False)
     return NMPCPlanner(PAPER, NMPCSettings(**kw))
+
+
+def test_the_generated_code_computes_the_virtual_machines_qp(tmp_path, monkeypatch):
+    """The QP's data from the compiled C code and from CasADi's virtual machine: the same
+    expression graph in the same order of operations, so equal to a few ulp (1e-12 relative)."""
+    monkeypatch.setenv("QUADMPC_CACHE", str(tmp_path))
+    gen, vm = _planner(N=2, horizon=0.1, codegen=True), _planner(N=2, horizon=0.1)
+    assert list((tmp_path / "nmpc").glob("*.so")), "no library was built"
+    rng = np.random.default_rng(0)
+    w, p = rng.uniform(0.2, 1.0, gen.nz), rng.uniform(0.2, 1.0, gen.qp.size1_in(1))
+    for a, b in zip(gen.qp(w, p), vm.qp(w, p)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
 
 
 def _scaled(x, w_max):
