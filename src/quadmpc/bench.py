@@ -22,7 +22,9 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
 5. MPC step time against the horizon N (plan-only runs) and wall time against flight length;
 6. every registered controller (:data:`~quadmpc.control.registry.CONTROLLER_NAMES`) on the
    same flight in the compiled loop: real-time factor and compiled step time;
-7. RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed;
+7. the compute per plan of ``robust`` and of the NMPC peers (Python loop, when CasADi is
+   installed) on the same flight, and each peer's ratio to ``robust``'s (:func:`_planners`);
+   then RotorPy's ``SE3Control`` in its own simulator at 1 ms, when RotorPy is installed;
 8. the campaign engine's efficiency: the time of one campaign flight (:func:`~quadmpc.campaign.fly`,
    warmed up, on one worker of a local cluster of ``CAMPAIGN_WORKERS`` workers) and a short
    campaign of the same flights on that cluster, in the same run: throughput / (workers /
@@ -45,7 +47,7 @@ from numba import njit, types, typeof
 from ._nbvec import NB
 from .control.controllers import MPCController
 from .control.mpc import LinearMPC, MPCSettings, simulate_plan_only
-from .control.registry import CONTROLLER_NAMES, make_controller
+from .control.registry import CONTROLLER_NAMES, controller_spec, make_controller
 from .interfaces import ReferenceRow, command_buffers, measurement_buffers
 from .scenarios import SCENARIOS, _initial_state
 from .sim import SimConfig, simulate
@@ -176,6 +178,8 @@ def _controllers(t_final):
     ref = sc.make_reference()
     out = {}
     for name in CONTROLLER_NAMES:
+        if not controller_spec(name).compiled:   # Python controllers: _planners
+            continue
         ctrl = make_controller(name, PAPER)
         simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(0.5, "numba", True))  # warm-up
         walls, status = [], "ok"
@@ -186,6 +190,33 @@ def _controllers(t_final):
         step = _kernel_step_times(name, n_calls=1000, blocks=10)
         out[name] = {"realtime_factor": t_final / min(walls), "update_us": {"median": 1e6 * float(np.median(step))},
                      "status": status}
+    return out
+
+
+def _planners(t_final, names=("robust", "nmpc", "nmpc-offset")):
+    """Compute per plan (wall time of ``plan``: the log's ``solve_ms``, one sample per plan) of
+    ``names`` on the benchmark flight, in one process, and each against the first's: the
+    compute-per-plan ratio of the peers to ``robust`` (NMPC peers skipped without CasADi)."""
+    import importlib.util
+    sc = SCENARIOS["aggressive"]
+    ref = sc.make_reference()
+    out = {}
+    for name in names:
+        if name.startswith("nmpc") and importlib.util.find_spec("casadi") is None:
+            continue
+        ctrl = make_controller(name, PAPER)
+        simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(0.5, "numba", True))  # warm-up
+        res = simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), _config(t_final, "numba", True))
+        n_plan = int(round(ctrl.plan_period / ctrl.dt))
+        ms = res.log["solve_ms"][::n_plan]
+        ms = ms[np.isfinite(ms)]
+        out[name] = {"plan_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))},
+                     "plan_period_ms": 1e3 * ctrl.plan_period, "failures": int(res.log["mpc_failures"][-1]),
+                     "status": res.status}
+    if out:
+        base = out[names[0]]["plan_ms"]["median"]
+        for v in out.values():
+            v["over_first"] = v["plan_ms"]["median"] / base
     return out
 
 
@@ -386,6 +417,8 @@ def run_bench(quick=False, progress=None, campaigns=True):
         lengths[f"{T:g}"] = wall
     say("every registered controller ...")
     controllers = _controllers(t_final)
+    say("planners: compute per plan of robust and the NMPC peers ...")
+    planners = _planners(1.0 if quick else 5.0)
     say("RotorPy SE3Control (if installed) ...")
     rotorpy = _rotorpy_realtime_factor(1.0 if quick else 5.0)
     say("gymnasium environment (if installed) ...")
@@ -398,7 +431,7 @@ def run_bench(quick=False, progress=None, campaigns=True):
         say("campaign engine with flights that fly nothing ...")
         engine_null = engine_rate(flights=2000 if quick else 20000)
     return {**ours, "reference": ref, "speedup": speedup, "horizon_scaling": scaling, "controllers": controllers,
-            "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
+            "planners": planners, "wall_time_s_by_flight_length": lengths, "compile_s": compile_s,
             "rotorpy_realtime_factor": rotorpy, "campaigns": engine,
             "campaign_engine_null": engine_null if campaigns else None, "quick": bool(quick), "gym_env": gym_env}
 
@@ -425,6 +458,9 @@ def format_bench(b):
              "controllers (compiled loop): " + "; ".join(
                  f"{n} {c['realtime_factor']:.0f}x real time, step {c['update_us']['median']:.1f} us"
                  for n, c in b["controllers"].items()),
+             "compute per plan (ms, median / p99; x the first's median): " + "; ".join(
+                 f"{n} {c['plan_ms']['median']:.3g} / {c['plan_ms']['p99']:.3g} ({c['over_first']:.3g}x), "
+                 f"{c['failures']} failed" for n, c in b.get("planners", {}).items()),
              f"compilation (first flight): {b['compile_s']:.1f} s",
              "RotorPy SE3Control real-time factor at 1 ms: " +
              ("not installed" if b["rotorpy_realtime_factor"] is None else f"{b['rotorpy_realtime_factor']:.2f}")]
