@@ -547,6 +547,12 @@ class NMPCController:
         mpc = self.mpc
         refs = self._reference_nodes(t)
         x0, theta = self._initial_state(t, guarded)
+        if mpc.X is not None:
+            # the rotor speeds from the last plan's own model: its first command held since that plan
+            # (the motor lead's prediction where the loop applies the commands, and consistent with the
+            # plan where a loop realises the plan's thrust itself, gymnasium's ctbr)
+            u0, s0 = mpc.U[0], mpc.X[0, 13:17]
+            x0[13:17] = u0 + (s0 - u0) * math.exp(-self.vehicle.k_m * (t - self._t_plan))
         if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(theta)):
             raise ControllerError("nmpc: non-finite initial state")
         solve = mpc.converged_solve if self.settings.converged else mpc.rti_step
