@@ -34,7 +34,7 @@ def _line(label, r):
           flush=True)
 
 
-def rows(names=("nmpc", "nmpc-offset", "robust")):
+def rows(names=("nmpc", "nmpc-offset")):
     for sc in POSITION:
         for name in names:
             _line(f"{sc} {name}", run_scenario(SCENARIOS[sc], name))

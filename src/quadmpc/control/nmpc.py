@@ -20,9 +20,11 @@ measurement):
 * **Optimal control problem**: multiple shooting, N = 20 steps of h = 50 ms (1 s), one RK4 step
   per interval; the cost is the least-squares tracking cost of the papers,
   ``sum_k ||p - p_r||^2_Qp + ||v - v_r||^2_Qv + ||vec(q_r^* (x) q)||^2_Qq + ||w - w_r||^2_Qw
-  + ||f(u) - f_r||^2_R`` with ``f`` the four rotor thrusts (N), and the same state terms at the
-  end; the reference states and rotor thrusts come from the reference's flat outputs
-  (Sec. 3.3's flatness and Eq. 3 inverted). The rotor commands are boxed by the motor limits.
+  + ||f(u) - f_r||^2_R`` with ``f`` the four rotor thrusts (N) of the commands, and the same state
+  terms at the end; the reference states come from the reference's flat outputs (Sec. 3.3's
+  flatness, its rotor speeds from Eq. 3 inverted) and the reference commands from those speeds
+  through the motor model (the command that takes one node's speed to the next's). The rotor
+  commands are boxed by the motor limits.
 * **Solver**: Gauss-Newton SQP with the real-time iteration (Diehl et al. 2005): one QP per plan,
   linearised at the previous solution shifted by the plan period, solved by HPIPM through
   CasADi's ``conic`` interface on the OCP-structured QP. The QP's data (the GN Hessian, gradient,
@@ -489,7 +491,7 @@ class NMPCController:
                 tau = self._J @ dw + np.cross(w, self._J @ w)
                 om2 = np.clip(self._Dinv @ np.array([tau[0], tau[1], tau[2], T]), v.omega_min ** 2, v.omega_max ** 2)
                 row[0:3], row[3:6], row[6:10], row[10:13] = d[0], d[1], rot_to_quat(R), w
-                row[13:17] = self.mpc.D[3] * om2
+                row[13:17] = np.sqrt(om2)                     # the rotor speeds (RPM), for now
                 hit = (row, np.array(y_b))
                 self._ref_cache[key] = hit
             row, y_b = hit
@@ -500,6 +502,14 @@ class NMPCController:
             y_prev = y_b
             if i == 0:
                 self._y_prev = y_b
+        # the reference's rotor commands: the held command that takes the first-order motor from
+        # node k's speed to node k+1's over h (the motor lead's formula), within the motor limits;
+        # the cost weighs their thrusts (at the end, where no command is weighed: the speed's)
+        om = out[:, 13:17].copy()
+        decay = math.exp(-v.k_m * h)
+        cmd = om.copy()
+        cmd[:-1] = np.clip((om[1:] - decay * om[:-1]) / (1.0 - decay), v.omega_min, v.omega_max)
+        out[:, 13:17] = self.mpc.D[3] * cmd * cmd
         self._q_prev = out[0, 6:10].copy()
         if len(self._ref_cache) > 8 * (N + 1):   # keep the nodes still ahead
             self._ref_cache = {k: val for k, val in self._ref_cache.items() if k >= keys[0]}
