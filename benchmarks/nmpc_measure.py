@@ -3,10 +3,10 @@
 * ``rows``: ``nmpc`` and ``nmpc-offset`` (and ``robust`` beside them) on every position scenario of
   ``quadmpc reproduce`` (seed 0): status, the tables' MSE windows, compute per plan (median, p99
   of the log's ``solve_ms``) and failed solves;
-* ``rates``: ``nmpc`` with the plan period 5, 10, 25 and 50 ms on Eq. (45) and Sec. 4.2.4
-  (``aggressive``, ``aggressive-disturbed``);
+* ``rates``: ``nmpc`` with the plan period 50, 25, 10 and 5 ms on Eq. (45)'s first 12 s
+  (windows 0-6 s and 6-12 s);
 * ``converged``: ``nmpc`` with every plan solved to convergence by IPOPT against one RTI step a
-  plan, on Eq. (46) (``lemniscate``, its first 6 s) and Eq. (45)'s first 5 s.
+  plan, on Eq. (46)'s first 6 s (``lemniscate``; windows 0-2 s and 2-6 s).
 
 Run: ``python benchmarks/nmpc_measure.py rows|rates|converged``.
 """
@@ -48,14 +48,13 @@ def _fly(sc_name, settings, t_final=None, windows=None, name="nmpc"):
 
 
 def rates():
-    for sc in ("aggressive", "aggressive-disturbed"):
-        for period in (0.005, 0.01, 0.025, 0.05):
-            _line(f"{sc} plan period {1e3 * period:g} ms", _fly(sc, NMPCSettings(plan_period=period)))
+    for period in (0.05, 0.025, 0.01, 0.005):
+        _line(f"aggressive 0-12 s, plan period {1e3 * period:g} ms",
+              _fly("aggressive", NMPCSettings(plan_period=period), 12.0, ((0.0, 6.0), (6.0, 12.0))))
 
 
 def converged():
-    for sc, t_final, windows in (("lemniscate", 6.0, ((0.0, 2.0), (2.0, 6.0))),
-                                 ("aggressive", 5.0, ((0.0, 2.0), (2.0, 5.0)))):
+    for sc, t_final, windows in (("lemniscate", 6.0, ((0.0, 2.0), (2.0, 6.0))),):
         for label, st in (("RTI", NMPCSettings()), ("IPOPT", NMPCSettings(converged=True))):
             t0 = time.perf_counter()
             r = _fly(sc, st, t_final, windows)
