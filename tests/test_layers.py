@@ -17,9 +17,10 @@ import quadmpc
 ROOT = Path(quadmpc.__file__).parent
 
 CONTROL_MAY_IMPORT = ("quadmpc.control", "quadmpc.interfaces", "quadmpc.vehicle", "quadmpc.so3", "quadmpc._nbvec",
-                      "quadmpc.references")
+                      "quadmpc.references", "quadmpc.extras")
 """What a controller is built from: itself, the shared interfaces, the vehicle's model, rotations,
-the compiled vector helpers and the references it is asked to track."""
+the compiled vector helpers, the references it is asked to track and the error that names an
+extra it needs (quadmpc.extras imports nothing)."""
 
 
 def _module_name(path):
