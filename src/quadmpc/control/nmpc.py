@@ -133,7 +133,7 @@ class NMPCSettings:
     Q_q: tuple = (5.0, 5.0, 200.0)
     Q_w: float = 1.0
     R: float = 6.0
-    plan_period: float = 0.01
+    plan_period: float = 0.05
     first_iterations: int = 10
     converged: bool = False
     ipopt_tol: float = 1e-8
