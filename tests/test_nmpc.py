@@ -264,14 +264,14 @@ def test_a_failed_qp_is_counted_and_the_flight_flies_the_previous_plan(monkeypat
 
     def failing(*a):
         calls.append(1)
-        if len(calls) in (15, 16, 17):   # three plans in a row
+        if len(calls) in (12, 13, 14):   # three plans in a row (the first plan's 10 iterations before)
             ctrl.mpc.n_solves += 1
             ctrl.mpc.n_failures += 1
             return False
         return real(*a)
     monkeypatch.setattr(ctrl.mpc, "rti_step", failing)
-    res = simulate(PAPER, ctrl, ref, x0, SimConfig(t_final=0.3))
-    assert res.status == "ok"
+    res = simulate(PAPER, ctrl, ref, x0, SimConfig(t_final=0.5))
+    assert res.status == "ok" and len(calls) > 14
     fails = res.log["mpc_failures"]
     assert fails[-1] == 3 and fails[0] == 0
     assert not np.all(res.log["solver_ok"])
