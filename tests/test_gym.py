@@ -224,15 +224,7 @@ def test_faults_in_the_environment_are_simulates_faults(faults):
     assert np.max(np.abs(clean.log.position() - res.log.position())) > 1e3 * max(err, 1e-12)
 
 
-ROTOR_LEVEL_PLANS = ("nmpc", "nmpc-offset")
-"""Controllers whose plan is the rotor speeds themselves (docs/design/nmpc.md "Gymnasium"): through
-ctbr's rate loop their planned rates at t are the measured ones (each plan starts there), so the
-loop gets no attitude command; measured lost at 3.6 s and 4.6 s. Strict: a fix turns it red."""
-
-
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
-    strict=True, reason="a rotor-level plan through ctbr's rate loop (ROTOR_LEVEL_PLANS)"))
-    if n in ROTOR_LEVEL_PLANS else n for n in CONTROLLER_NAMES])
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
 def test_every_registered_controller_flies_the_ctbr_mode_as_an_expert(name):
     """Collective thrust and w_des + k log(R^T R_des) through the rate loop: 10 s of Eq. (45) from
     its 3.6 m start error; the last second within 0.25 m (measured: 0.002 m proposed-tuned to

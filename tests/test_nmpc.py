@@ -311,3 +311,21 @@ def test_unknown_settings_are_refused_with_their_name():
     with pytest.raises(ValueError, match="plan_period"):
         from quadmpc.control.nmpc import NMPCController
         NMPCController(PAPER, settings=NMPCSettings(plan_period=0.007))
+
+
+def test_a_non_finite_warm_start_is_a_counted_failure_and_the_plan_restarts_from_the_reference():
+    from quadmpc.control.registry import make_controller
+    from quadmpc.interfaces import Measurement
+    ctrl = make_controller("nmpc", PAPER)
+    ctrl.reset()
+    ref = Hover()
+    m = Measurement(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))
+    ctrl.plan(0.0, m, ref)
+    ctrl.update(0.0, m, ref)
+    assert ctrl.mpc.n_failures == 0
+    ctrl.mpc.X[5, 2] = np.nan                      # a warm start gone non-finite
+    m2 = Measurement(ctrl.plan_period, m.p_W, m.v_W, m.a_W, m.R_WB, m.w_B)
+    ctrl.plan(m2.t, m2, ref)
+    assert ctrl.mpc.n_failures == 1 and ctrl.mpc.last_status == "non-finite linearisation"
+    assert np.all(np.isfinite(ctrl.mpc.X)) and np.all(np.isfinite(ctrl.mpc.U))
+    assert ctrl.update(m2.t, m2, ref).mpc_failures == 1

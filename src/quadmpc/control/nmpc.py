@@ -326,14 +326,23 @@ class NMPCPlanner:
         the QP succeeded with finite numbers (on failure X and U are kept)."""
         p = self.parameters(x0, refs, theta)
         w = self.pack(self.X, self.U)
+        self.n_solves += 1
         H, g, A, gaps = self.qp(w, p)
-        lb, ub = self.bounds(x0)
         gaps = np.asarray(gaps).ravel()
-        sol = self.conic(h=H, g=g, a=A, lba=-gaps, uba=-gaps, lbx=lb - w, ubx=ub - w)
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(gaps)) and np.all(np.isfinite(np.asarray(g)))):
+            self.last_status = "non-finite linearisation"
+            self.n_failures += 1
+            return False
+        lb, ub = self.bounds(x0)
+        try:
+            sol = self.conic(h=H, g=g, a=A, lba=-gaps, uba=-gaps, lbx=lb - w, ubx=ub - w)
+        except RuntimeError as e:   # CasADi's checks of the QP's data (NaN in H or A)
+            self.last_status = str(e).strip().splitlines()[-1][:200]
+            self.n_failures += 1
+            return False
         stats = self.conic.stats()
         self.last_status = str(stats.get("return_status", ""))
         dz = np.asarray(sol["x"]).ravel()
-        self.n_solves += 1
         if not stats.get("success", False) or not np.all(np.isfinite(dz)):
             self.n_failures += 1
             return False
@@ -576,6 +585,8 @@ class NMPCController:
             ok = solve(x0, refs, theta)
         if not ok:   # the previous plan, shifted, from the measured state
             mpc.X[0] = x0
+            if not (np.all(np.isfinite(mpc.X)) and np.all(np.isfinite(mpc.U))):   # nothing to fly: restart
+                mpc.initial_guess(x0, refs)     # from the reference (counted already)
         self._ok = ok
         self._t_plan = float(t)
         mpc.last_ms = 1e3 * (time.perf_counter() - wall)
