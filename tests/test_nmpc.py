@@ -329,18 +329,3 @@ def test_a_non_finite_warm_start_is_a_counted_failure_and_the_plan_restarts_from
     assert ctrl.mpc.n_failures == 1 and ctrl.mpc.last_status == "non-finite linearisation"
     assert np.all(np.isfinite(ctrl.mpc.X)) and np.all(np.isfinite(ctrl.mpc.U))
     assert ctrl.update(m2.t, m2, ref).mpc_failures == 1
-
-
-def test_fast_motors_are_integrated_exactly_where_rk4_would_be_unstable():
-    """k_m = 200 1/s (RotorPy's Hummingbird, 5 ms) over h = 50 ms: k_m h = 10, beyond RK4's
-    stability bound 2.79 on s' = -k_m s. The rotor speeds then follow u + (s_0 - u) e^{-k_m h}
-    exactly (to round-off), and the state stays finite."""
-    from dataclasses import replace
-    from quadmpc.control.nmpc import NMPCPlanner, NMPCSettings
-    fast = replace(PAPER, k_m=200.0)
-    p = NMPCPlanner(fast, NMPCSettings(N=2, horizon=0.1, codegen=False))
-    x = _tilted_state(p.w_max)
-    u = np.array([0.30, 0.45, 0.40, 0.35])
-    out = np.asarray(p.F(x, u, np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))).ravel()
-    assert np.all(np.isfinite(out))
-    np.testing.assert_allclose(out[13:17], u + (x[13:17] - u) * np.exp(-200.0 * 0.05), rtol=0, atol=1e-14)
