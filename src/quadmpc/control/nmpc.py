@@ -65,10 +65,6 @@ NR, NR_END = 16, 12
 NREF = 17
 """Per node reference: p (3), v (3), q (4), w (3), rotor thrusts f (4)."""
 
-MOTOR_RK4_LIMIT = 1.0
-"""k_m dt above which the rotor speeds are integrated exactly instead of by RK4 (:meth:`NMPCPlanner._rk4`);
-Table 1's motors (k_m h = 0.5) stay RK4 states."""
-
 QP_INF = 1e4
 """The bound HPIPM takes for an unbounded step of the QP (CasADi's default 1e8 stalled its
 interior point at its iteration limit on the first QPs tried; with 1e4 it converged in 4
@@ -276,31 +272,15 @@ class NMPCPlanner:
         return ca.vertcat(x[3:6], vdot, qdot, wdot, sdot)
 
     def _rk4(self, ca, x, u, th):
-        """RK4 over the interval. Where the motors are fast against the step (k_m dt > MOTOR_RK4_LIMIT,
-        RK4's stability bound on s' = -k_m s is 2.79) the rotor speeds are not RK4 states: their
-        linear ODE is solved exactly for the held command, s(tau) = u + (s_0 - u) e^{-k_m tau},
-        and the rigid body's RK4 stages take it at their times (RotorPy's Hummingbird: k_m h = 10)."""
         M = self.settings.rk4_steps
         dt = self.h / M
-        k_m = float(self.vehicle.k_m)
-        exact = k_m * dt > MOTOR_RK4_LIMIT
         xk = x
         for _ in range(M):
-            if not exact:
-                k1 = self.f(xk, u, th)
-                k2 = self.f(xk + 0.5 * dt * k1, u, th)
-                k3 = self.f(xk + 0.5 * dt * k2, u, th)
-                k4 = self.f(xk + dt * k3, u, th)
-                xk = xk + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-                continue
-            s0 = xk[13:17]
-            s_half, s_end = u + (s0 - u) * math.exp(-0.5 * k_m * dt), u + (s0 - u) * math.exp(-k_m * dt)
-            body = lambda y, s: ca.vertcat(y[0:13], s)   # noqa: E731
-            k1 = self.f(xk, u, th)[0:13]
-            k2 = self.f(body(xk[0:13] + 0.5 * dt * k1, s_half), u, th)[0:13]
-            k3 = self.f(body(xk[0:13] + 0.5 * dt * k2, s_half), u, th)[0:13]
-            k4 = self.f(body(xk[0:13] + dt * k3, s_end), u, th)[0:13]
-            xk = body(xk[0:13] + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4), s_end)
+            k1 = self.f(xk, u, th)
+            k2 = self.f(xk + 0.5 * dt * k1, u, th)
+            k3 = self.f(xk + 0.5 * dt * k2, u, th)
+            k4 = self.f(xk + dt * k3, u, th)
+            xk = xk + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return ca.Function("F", [x, u, th], [xk], ["x", "u", "theta"], ["x_next"])
 
     def _build_ipopt(self, wsym, psym, rvec, gvec):
