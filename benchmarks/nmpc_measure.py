@@ -4,7 +4,8 @@
   ``quadmpc reproduce`` (seed 0): status, the tables' MSE windows, compute per plan (median, p99
   of the log's ``solve_ms``) and failed solves;
 * ``rates``: ``nmpc`` with the plan period 50, 25, 10 and 5 ms on Eq. (45)'s first 12 s
-  (windows 0-6 s and 6-12 s);
+  (windows 0-6 s and 6-12 s); ``rates-disturbed``: the same on Sec. 4.2.4's flight (Table 6's
+  errors, the force from 9 s; windows 4-9 s and 9-12 s);
 * ``converged``: ``nmpc`` with every plan solved to convergence by IPOPT against one RTI step a
   plan, on Eq. (46)'s first 6 s (``lemniscate``; windows 0-2 s and 2-6 s).
 
@@ -47,10 +48,11 @@ def _fly(sc_name, settings, t_final=None, windows=None, name="nmpc"):
     return run_scenario(sc, ctrl, windows=windows, config=cfg)
 
 
-def rates():
+def rates(scenario="aggressive"):
+    windows = ((0.0, 6.0), (6.0, 12.0)) if scenario == "aggressive" else ((4.0, 9.0), (9.0, 12.0))
     for period in (0.05, 0.025, 0.01, 0.005):
-        _line(f"aggressive 0-12 s, plan period {1e3 * period:g} ms",
-              _fly("aggressive", NMPCSettings(plan_period=period), 12.0, ((0.0, 6.0), (6.0, 12.0))))
+        _line(f"{scenario} 0-12 s, plan period {1e3 * period:g} ms",
+              _fly(scenario, NMPCSettings(plan_period=period), 12.0, windows))
 
 
 def converged():
@@ -63,9 +65,10 @@ def converged():
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("rows", "rates", "converged"))
+    ap.add_argument("what", choices=("rows", "rates", "rates-disturbed", "converged"))
     args = ap.parse_args(argv)
-    {"rows": rows, "rates": rates, "converged": converged}[args.what]()
+    {"rows": rows, "rates": rates, "rates-disturbed": lambda: rates("aggressive-disturbed"),
+     "converged": converged}[args.what]()
 
 
 if __name__ == "__main__":
