@@ -1,6 +1,6 @@
 """The NMPC peers' figures in docs/design/nmpc.md: the reproduce rows, the replanning rates, RTI against IPOPT.
 
-* ``rows``: ``nmpc`` and ``nmpc-offset`` (and ``robust`` beside them) on every position scenario of
+* ``rows``: ``nmpc`` and ``nmpc-offset`` on every position scenario of
   ``quadmpc reproduce`` (seed 0): status, the tables' MSE windows, compute per plan (median, p99
   of the log's ``solve_ms``) and failed solves;
 * ``rates``: ``nmpc`` with the plan period 50, 25, 10 and 5 ms on Eq. (45)'s first 12 s

@@ -329,3 +329,11 @@ def test_a_non_finite_warm_start_is_a_counted_failure_and_the_plan_restarts_from
     assert ctrl.mpc.n_failures == 1 and ctrl.mpc.last_status == "non-finite linearisation"
     assert np.all(np.isfinite(ctrl.mpc.X)) and np.all(np.isfinite(ctrl.mpc.U))
     assert ctrl.update(m2.t, m2, ref).mpc_failures == 1
+
+
+def test_without_casadi_the_cli_says_which_extra_in_one_line_and_exits_2():
+    code = ("import sys\nsys.modules['casadi'] = None\nfrom quadmpc.cli import main\n"
+            "sys.exit(main(['run', 'lemniscate', '--controller', 'nmpc', '--quiet']))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "pip install 'quadmpc[nmpc]'" in done.stderr, done.stderr
