@@ -65,6 +65,10 @@ NR, NR_END = 16, 12
 NREF = 17
 """Per node reference: p (3), v (3), q (4), w (3), rotor thrusts f (4)."""
 
+FAST_MOTORS = 2.5
+"""k_m h above which the rotor speeds are taken equal to their commands (RK4 on s' = -k_m s is
+unstable beyond k_m h = 2.79; RotorPy's Hummingbird: 10). Table 1's motors (0.5) are states."""
+
 QP_INF = 1e4
 """The bound HPIPM takes for an unbounded step of the QP (CasADi's default 1e8 stalled its
 interior point at its iteration limit on the first QPs tried; with 1e4 it converged in 4
@@ -259,7 +263,10 @@ class NMPCPlanner:
     def _rhs(self, ca, x, u, th):
         v = self.vehicle
         q, w, s = x[6:10], x[10:13], x[13:17]
-        om = self.w_max * s
+        # motors fast against the step (k_m h > FAST_MOTORS): the rotor speeds are the commands
+        # (the papers' model, the lag small); the state's speeds then hold the last command
+        fast = v.k_m * self.h > FAST_MOTORS
+        om = self.w_max * (u if fast else s)
         wrench = ca.mtimes(ca.DM(self.D), om * om)                       # Eq. (3)
         qw, qx, qy, qz = q[0], q[1], q[2], q[3]
         z_b = ca.vertcat(2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
@@ -268,7 +275,7 @@ class NMPCPlanner:
                                 qw * w[1] - qx * w[2] + qz * w[0], qw * w[2] + qx * w[1] - qy * w[0])
         J, Jinv = ca.DM(np.asarray(v.inertia, float)), ca.DM(np.asarray(v.inertia_inv, float))
         wdot = ca.mtimes(Jinv, wrench[0:3] - ca.cross(w, ca.mtimes(J, w))) + th[4:7]   # Eq. (22)
-        sdot = v.k_m * (u - s)                                            # Eq. (1), first order
+        sdot = 0.0 * s if fast else v.k_m * (u - s)                       # Eq. (1), first order
         return ca.vertcat(x[3:6], vdot, qdot, wdot, sdot)
 
     def _rk4(self, ca, x, u, th):
@@ -281,6 +288,8 @@ class NMPCPlanner:
             k3 = self.f(xk + 0.5 * dt * k2, u, th)
             k4 = self.f(xk + dt * k3, u, th)
             xk = xk + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        if self.vehicle.k_m * self.h > FAST_MOTORS:
+            xk = ca.vertcat(xk[0:13], u)
         return ca.Function("F", [x, u, th], [xk], ["x", "u", "theta"], ["x_next"])
 
     def _build_ipopt(self, wsym, psym, rvec, gvec):
@@ -621,14 +630,16 @@ class NMPCController:
 
 
 def _problem_key(ca, vehicle, settings):
-    """A key of everything the QP's data depend on: the vehicle's model, the settings, CasADi's version."""
+    """A key of everything the QP's data depend on: the vehicle's model, the settings, CasADi's
+    version and this module's source (a changed model never loads a library built from the old)."""
     import hashlib
     from dataclasses import asdict
     fields_ = {k: v for k, v in asdict(settings).items() if k not in ("plan_period", "first_iterations", "converged",
                                                                      "ipopt_tol", "offset", "codegen")}
     nums = [vehicle.mass, vehicle.k_m, vehicle.omega_min, vehicle.omega_max, *np.ravel(vehicle.inertia),
             *np.ravel(vehicle.inertia_inv), *np.ravel(vehicle.mixer)]
-    text = repr((sorted(fields_.items()), [float(x).hex() for x in nums], ca.__version__, G))
+    source = hashlib.sha256(open(__file__, "rb").read()).hexdigest()   # the model's code itself
+    text = repr((sorted(fields_.items()), [float(x).hex() for x in nums], ca.__version__, G, source))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
