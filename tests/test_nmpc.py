@@ -337,3 +337,24 @@ def test_without_casadi_the_cli_says_which_extra_in_one_line_and_exits_2():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and "pip install 'quadmpc[nmpc]'" in done.stderr, done.stderr
+
+
+def test_fast_motors_are_taken_at_their_commands():
+    """k_m = 200 1/s (RotorPy's Hummingbird) over h = 50 ms: k_m h = 10, where RK4 on the motor
+    lag is unstable (bound 2.79). The model then takes the rotor speeds equal to the commands: the
+    derivative is the plant's with the speeds set to u, and the next state holds u."""
+    from dataclasses import replace
+
+    from quadmpc.control.nmpc import NMPCPlanner, NMPCSettings
+    fast = replace(PAPER, k_m=200.0)
+    p = NMPCPlanner(fast, NMPCSettings(N=2, horizon=0.1, codegen=False))
+    x = _tilted_state(p.w_max)
+    u = np.array([0.30, 0.45, 0.40, 0.35])
+    theta = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    xu = x.copy()
+    xu[13:17] = u
+    d = np.asarray(p.f(x, u, theta)).ravel()
+    ref = _plant_derivative_scaled(xu, u, p.w_max)
+    np.testing.assert_allclose(d[:13], ref[:13], rtol=1e-12, atol=1e-12)
+    assert np.all(d[13:17] == 0.0)
+    np.testing.assert_array_equal(np.asarray(p.F(x, u, theta)).ravel()[13:17], u)
