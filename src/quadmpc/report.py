@@ -9,6 +9,7 @@ the paper's by more than a factor of 2 with the likely reason.
 """
 from __future__ import annotations
 
+import importlib.util
 import time
 from pathlib import Path
 
@@ -27,10 +28,24 @@ EXTRA_CONTROLLERS = {"aggressive": ("robust",), "lemniscate": ("robust",), "acro
                      "aggressive-disturbed": ("proposed-dob", "robust")}
 """Scenario name -> extra controllers of ours (not the paper's) shown under its table."""
 
-PEER_CONTROLLERS = ("indi",)
-"""Controllers of the state of the art the paper does not measure against, flown on every
-position scenario (and on the attitude scenarios when they have an attitude-only form) and shown
-last under its table (docs/design/indi.md)."""
+PEER_CONTROLLERS = ("indi", "nmpc", "nmpc-offset")
+"""Controllers of the state of the art the paper does not measure against (Sec. 1 argues against
+NMPC), flown on every position scenario (and on the attitude scenarios when they have an
+attitude-only form) and shown last under its table (docs/design/indi.md, docs/design/nmpc.md)."""
+
+NMPC_PEERS = ("nmpc", "nmpc-offset")
+"""The peers that need the ``nmpc`` extra (CasADi), flown only when it is installed."""
+
+
+def peer_controllers(sc, nmpc=True):
+    """The peers ``reproduce`` flies on scenario ``sc``: on the attitude tests (Eq. 27 alone) those
+    with an attitude-only form; the NMPC peers only with ``nmpc`` and CasADi installed."""
+    from .control.registry import controller_spec
+    with_nmpc = nmpc and importlib.util.find_spec("casadi") is not None
+    names = [c for c in PEER_CONTROLLERS if c not in NMPC_PEERS or with_nmpc]
+    if sc.attitude_only:
+        names = [c for c in names if controller_spec(c).attitude_only is not None]
+    return tuple(names)
 
 
 def cells_above_paper(sc, result):
@@ -47,13 +62,12 @@ def cells_above_paper(sc, result):
     return out
 
 
-def report_controllers(sc):
-    """The controllers ``reproduce`` flies on scenario ``sc``."""
+def report_controllers(sc, peers=False):
+    """The controllers ``reproduce`` flies on scenario ``sc``; ``peers`` adds :func:`peer_controllers`."""
     if sc.attitude_only:
-        from .control.registry import controller_spec
-        return ("proposed", "paper-literal") + tuple(c for c in PEER_CONTROLLERS
-                                                     if controller_spec(c).attitude_only is not None)
-    names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ())) + list(PEER_CONTROLLERS)
+        return ("proposed", "paper-literal") + peer_controllers(sc, nmpc=peers)
+    names = list(sc.controllers) + ["proposed-tuned"] + list(EXTRA_CONTROLLERS.get(sc.name, ()))
+    names += list(peer_controllers(sc, nmpc=peers))
     return tuple(dict.fromkeys(names))
 
 
@@ -199,7 +213,7 @@ def reproduce(out, progress=None, seed=0, t_final=None):
     out = Path(out)
     scenarios = {name: sc if t_final is None else replace(sc, t_final=min(sc.t_final, float(t_final)))
                  for name, sc in SCENARIOS.items()}
-    jobs = [(sc, c, False) for sc in scenarios.values() for c in report_controllers(sc)]
+    jobs = [(sc, c, False) for sc in scenarios.values() for c in report_controllers(sc, peers=True)]
     jobs += [(sc, c, True) for sc in scenarios.values() if not sc.attitude_only
              for c in ("proposed", "proposed-tuned")]
     tick = progress(len(jobs)) if progress else (lambda text: None)
@@ -221,12 +235,15 @@ def reproduce(out, progress=None, seed=0, t_final=None):
              "`SCENARIO_CONTROLLER.csv` beside this file.",
              "`indi` is a peer from the state of the art, not in the paper: flatness with incremental nonlinear "
              "dynamic inversion after Tal and Karaman, TCST 2021 (docs/design/indi.md).", ""]
+    if importlib.util.find_spec("casadi") is None:
+        from .control.nmpc import CASADI_MISSING
+        lines += [f"Not flown: `nmpc` and `nmpc-offset`; {CASADI_MISSING}.", ""]
     if t_final is not None:
         lines[1:1] = ["", f"**Quick run: every flight cut to its first {float(t_final):g} s. This checks the "
                       "pipeline and reproduces nothing; run without `--quick` for the paper's tables.**"]
     differ = []
     for sc in scenarios.values():
-        ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc)}
+        ours = {c: results[(sc.name, c, False)] for c in report_controllers(sc, peers=True)}
         floors = {c: results[(sc.name, c, True)] for c in ("proposed", "proposed-tuned")
                   if (sc.name, c, True) in results}
         labels = [f"{a:g}-{b:g}" for a, b in sc.windows]
@@ -237,8 +254,10 @@ def reproduce(out, progress=None, seed=0, t_final=None):
         for ctrl, rows in sc.paper.items():
             lines.append(f"| {ctrl} | paper | " + " | ".join(_fmt(rows.get(w)) for w in labels) + " |")
         for ctrl, r in ours.items():
-            src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else
-                               " (peer, not in the paper)" if ctrl in PEER_CONTROLLERS else "")
+            src = "quadmpc" + (" (ours, not in the paper)" if ctrl in EXTRA_CONTROLLERS.get(sc.name, ()) else "")
+            if ctrl in PEER_CONTROLLERS:
+                note = "nmpc" if ctrl in NMPC_PEERS else ctrl
+                src = f"quadmpc (peer, not in the paper: docs/design/{note}.md)"
             status = "" if r.status == "ok" else f" ({r.status})"
             lines.append(f"| {ctrl} | {src}{status} | " + " | ".join(_fmt(r.mse.get(w)) for w in labels) + " |")
         for ctrl, f in floors.items():

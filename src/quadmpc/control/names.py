@@ -24,6 +24,12 @@ CONTROLLERS = (
     ("indi", "peer",
      "a peer: flatness with jerk and snap feed-forward and incremental nonlinear dynamic inversion "
      "of the filtered accelerometer and gyro (Tal and Karaman 2021)"),
+    ("nmpc", "peer",
+     "the field's NMPC (Sun et al. 2022): full model with rotor speeds, rotor commands, N = 20 over 1 s, "
+     "Gauss-Newton SQP-RTI with HPIPM (the nmpc extra)"),
+    ("nmpc-offset", "peer",
+     "nmpc planning with robust's disturbance estimate (force, thrust scale, torque) in its model "
+     "(the nmpc extra)"),
 )
 """(name, origin, summary) of every controller, in the order the CLI lists them; origin is
 "paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state of

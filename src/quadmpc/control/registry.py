@@ -39,9 +39,10 @@ class ControllerSpec:
         One line for ``--help`` and the guide (from :mod:`quadmpc.control.names`).
     origin : str
         "paper" (Sec. 3), "baseline" (Sec. 4.2), "ours" (beyond the paper) or "peer" (the state
-        of the art the paper does not measure against).
+        of the art the paper does not measure against; Sec. 1 argues against NMPC).
     has_mpc : bool
-        Plans with the LMPC of Sec. 3.1 (has a plan-only floor).
+        Has a slow-rate planner (``mpc``, ``plan_period``): the LMPC of Sec. 3.1 (with a plan-only
+        floor) or a peer's NMPC.
     compiled : bool
         Offers a compiled step, so it flies in the compiled loop.
     wants_preview : bool
@@ -109,6 +110,14 @@ def _robust(vehicle, mpc_overrides=None, **kw):
     return RobustController(vehicle, mpc_overrides=mpc_overrides, **kw)
 
 
+def _nmpc(offset):
+    def factory(vehicle, mpc_overrides=None, settings=None, **kw):
+        from .nmpc import NMPCController, NMPCSettings
+        base = settings if settings is not None else NMPCSettings()
+        return NMPCController(vehicle, mpc_overrides, settings=base.replace(offset=offset), **kw)
+    return factory
+
+
 _FACTORIES = {
     "proposed": (_mpc_controller(MPCSettings(), name="proposed"), dict(has_mpc=True, wants_preview=True)),
     "proposed-tuned": (_mpc_controller(TUNED_MPC, name="proposed-tuned", reachable_allocation=True),
@@ -119,6 +128,8 @@ _FACTORIES = {
     "proposed-dob": (_dob, dict(has_mpc=True, wants_preview=True)),
     "robust": (_robust, dict(has_mpc=True, wants_preview=True)),
     "indi": (_indi, dict(has_mpc=False, attitude_only=_indi_attitude_only)),
+    "nmpc": (_nmpc(False), dict(has_mpc=True, compiled=False, wants_preview=True)),
+    "nmpc-offset": (_nmpc(True), dict(has_mpc=True, compiled=False, wants_preview=True)),
 }
 """Name -> (factory, capabilities); names, summaries and origins live in
 :mod:`quadmpc.control.names`, which the CLI reads without importing this module."""
