@@ -342,14 +342,15 @@ def cmd_run(args):
         print(dumps({"scenario": sc.name, "seed": args.seed,
                      "controllers": {r.controller: _result_json(r) for r in results}}))
     else:
-        for r in results:   # the position level's failures and compute, where it plans
-            if r.mpc_solve_ms is not None:
-                print(f"solves of {r.controller}: {r.mpc_failures or 0} failed, compute per plan "
-                      f"{r.mpc_solve_ms[0]:.3g} ms (median), {r.mpc_solve_ms[1]:.3g} ms (p99)")
         quantity = "attitude error in rad^2" if sc.attitude_only else "position error in m^2"
         print(f"{sc.title}: MSE per axis [x, y, z] of the {quantity}, windows in s of flight time; "
               "lower is better" + (" (plan only)" if args.plan_only else ""))
         print(_table(results, labels, paper=None if args.plan_only else sc.paper))
+        from .control.registry import controller_spec
+        for r in results:   # the planner's failed solves and compute: the Python planners, and any failure
+            if r.mpc_solve_ms is not None and (r.mpc_failures or not controller_spec(r.controller).compiled):
+                print(f"solves of {r.controller}: {r.mpc_failures or 0} failed, compute per plan "
+                      f"{r.mpc_solve_ms[0]:.3g} ms (median), {r.mpc_solve_ms[1]:.3g} ms (p99)")
     return 0
 
 

@@ -1,6 +1,6 @@
 """When a flight ends, and the words that say why: the one state check and the one status
 function of every loop (the Python loop :func:`quadmpc.sim.simulate`, the compiled loop of
-:mod:`quadmpc.sim.compiled`, the gymnasium environment's kernel :mod:`quadmpc.gym._kernel`).
+``quadmpc.sim.compiled``, the gymnasium environment's kernel ``quadmpc.gym._kernel``).
 
 :func:`check_state_nb` returns a code, :func:`flight_status` turns a code into the status
 string a :class:`~quadmpc.sim.FlightResult` or an episode's ``termination_reason`` carries.
