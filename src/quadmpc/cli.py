@@ -94,21 +94,34 @@ def _progress(quiet, text):
 
 
 class Progress:
-    """A one-line progress display on stderr: ``[k/n] what ... elapsed, ETA``."""
+    """A one-line progress display on stderr: ``[k/n] what ... elapsed, ETA``.
 
-    def __init__(self, total, quiet=False):
+    The ETA comes only from flights during which numba compiled nothing; while flights compile
+    (a first run), the line says so instead (:mod:`quadmpc.compilewatch`). ``clock`` (s) and
+    ``compiles`` (a count of compilations so far) default to the wall clock and numba's events.
+    """
+
+    def __init__(self, total, quiet=False, clock=None, compiles=None, stream=None):
         import time
-        self.total, self.quiet, self.done, self._clock = max(int(total), 1), quiet, 0, time.perf_counter
-        self.t0 = self._clock()
+
+        from .compilewatch import CompileCounter, FlightEta
+        self.total, self.quiet, self.done = max(int(total), 1), quiet, 0
+        self._clock = clock if clock is not None else time.perf_counter
+        self._compiles = compiles if compiles is not None else (CompileCounter() if not quiet else (lambda: 0))
+        self._stream = stream
+        self._eta = FlightEta(self.total)
+        self.t0 = self._last = self._clock()
+        self._last_compiles = self._compiles()
 
     def __call__(self, text):
         if self.quiet:
             return
-        elapsed = self._clock() - self.t0
-        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
-        eta_txt = f", ETA {eta:.0f} s" if self.done else ""
-        print(f"[{self.done + 1}/{self.total}] {text} ({elapsed:.0f} s elapsed{eta_txt})",
-              file=sys.stderr, flush=True)
+        now, compiles = self._clock(), self._compiles()
+        if self.done:
+            self._eta.record(now - self._last, compiles > self._last_compiles)
+        self._last, self._last_compiles = now, compiles
+        print(f"[{self.done + 1}/{self.total}] {text} ({now - self.t0:.0f} s elapsed{self._eta.text()})",
+              file=self._stream if self._stream is not None else sys.stderr, flush=True)
         self.done += 1
 
 
