@@ -201,9 +201,10 @@ def exp_so3_tuple(p0, p1, p2):
         theta = math.sqrt(theta2)
         a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
     K = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
-    return (_rodrigues(K, a, b, 0, 0), _rodrigues(K, a, b, 0, 1), _rodrigues(K, a, b, 0, 2),
-            _rodrigues(K, a, b, 1, 0), _rodrigues(K, a, b, 1, 1), _rodrigues(K, a, b, 1, 2),
-            _rodrigues(K, a, b, 2, 0), _rodrigues(K, a, b, 2, 1), _rodrigues(K, a, b, 2, 2))
+    i0, i1, i2 = np.int64(0), np.int64(1), np.int64(2)   # int64: one compiled _rodrigues (not one per literal index)
+    return (_rodrigues(K, a, b, i0, i0), _rodrigues(K, a, b, i0, i1), _rodrigues(K, a, b, i0, i2),
+            _rodrigues(K, a, b, i1, i0), _rodrigues(K, a, b, i1, i1), _rodrigues(K, a, b, i1, i2),
+            _rodrigues(K, a, b, i2, i0), _rodrigues(K, a, b, i2, i1), _rodrigues(K, a, b, i2, i2))
 
 
 @njit(**NB)

@@ -408,14 +408,16 @@ def active_set_nb(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
 
     # feasible start: the unconstrained minimiser clipped to the box
     x = mat4_vec(A_inv, c)
-    state = (0, 0, 0, 0)
+    # int64 bound flags, not literals: numba compiles set4 once per literal argument
+    free, lower, upper = np.int64(0), np.int64(-1), np.int64(1)
+    state = (free, free, free, free)
     for i in range(4):
         if x[i] <= lo[i]:
             x = set4(x, i, lo[i])
-            state = set4(state, i, -1)
+            state = set4(state, i, lower)
         elif x[i] >= hi[i]:
             x = set4(x, i, hi[i])
-            state = set4(state, i, 1)
+            state = set4(state, i, upper)
 
     for _ in range(max_iter):
         mask = 0
@@ -433,7 +435,7 @@ def active_set_nb(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
                            + M[k, 4] * x[0] + M[k, 5] * x[1] + M[k, 6] * x[2] + M[k, 7] * x[3])
                     x_new = set4(x_new, i, val)
                     k += 1
-            alpha, block, side = 1.0, -1, 0
+            alpha, block, side = 1.0, lower, free
             for i in range(4):                 # ratio test against the bounds
                 if state[i] != 0:
                     continue
@@ -459,7 +461,7 @@ def active_set_nb(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
         # at the minimiser of the face: the bounds' multipliers (KKT)
         Ax = mat4_vec(A, x)
         r = (Ax[0] - c[0], Ax[1] - c[1], Ax[2] - c[2], Ax[3] - c[3])
-        jj, worst = -1, -tol
+        jj, worst = lower, -tol
         for i in range(4):
             grad_i = A[0, i] * r[0] + A[1, i] * r[1] + A[2, i] * r[2] + A[3, i] * r[3]
             lam = float(state[i]) * -grad_i    # lower: grad_i >= 0, upper: grad_i <= 0
@@ -467,7 +469,7 @@ def active_set_nb(c, A, A_inv, faces, lo, hi, norm_A, mult_rtol, max_iter):
                 jj, worst = i, lam
         if jj < 0:
             return x, state, True
-        state = set4(state, jj, 0)            # release the most violated bound
+        state = set4(state, jj, free)         # release the most violated bound
     return x, state, False                     # did not terminate (a bug to report)
 
 

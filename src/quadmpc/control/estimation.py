@@ -547,10 +547,10 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
              R_pred[0, 2] * R_m[0, 1] + R_pred[1, 2] * R_m[1, 1] + R_pred[2, 2] * R_m[2, 1],
              R_pred[0, 2] * R_m[0, 2] + R_pred[1, 2] * R_m[1, 2] + R_pred[2, 2] * R_m[2, 2])
         _, r = angle_log_nb(e)
-        _scalar_update_nb(P, delta, 0, r, k.var[3])
+        _scalar_update_nb(P, delta, np.int64(0), r, k.var[3])
     if ok[4]:
         r = (w_m[0] - w_pred[0] - delta[0, 1], w_m[1] - w_pred[1] - delta[1, 1], w_m[2] - w_pred[2] - delta[2, 1])
-        _scalar_update_nb(P, delta, 1, r, k.var[4])
+        _scalar_update_nb(P, delta, np.int64(1), r, k.var[4])
     for i in range(3):
         for j in range(3):
             s.P_r[i, j] = P[i, j]
@@ -570,15 +570,15 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
     fill(delta, 0.0)
     if ok[0]:
         r = (p_m[0] - p_pred[0], p_m[1] - p_pred[1], p_m[2] - p_pred[2])
-        _scalar_update_nb(P, delta, 0, r, k.var[0])
+        _scalar_update_nb(P, delta, np.int64(0), r, k.var[0])
     if ok[1]:
         r = (v_m[0] - (v_pred[0] + delta[0, 1]), v_m[1] - (v_pred[1] + delta[1, 1]),
              v_m[2] - (v_pred[2] + delta[2, 1]))
-        _scalar_update_nb(P, delta, 1, r, k.var[1])
+        _scalar_update_nb(P, delta, np.int64(1), r, k.var[1])
     if ok[2] and k.use_accel:
         r = (a_m[0] - u[0] - (s.d[0] + delta[0, 2]), a_m[1] - u[1] - (s.d[1] + delta[1, 2]),
              a_m[2] - u[2] - (s.d[2] + delta[2, 2]))
-        _scalar_update_nb(P, delta, 2, r, k.var[2])
+        _scalar_update_nb(P, delta, np.int64(2), r, k.var[2])
     for i in range(3):
         for j in range(3):
             s.P_t[i, j] = P[i, j]

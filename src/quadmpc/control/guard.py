@@ -616,7 +616,8 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
               0.5 * (s.tau_prev[2] + tau[2]) - (w[0] * L[1] - w[1] * L[0]))
         for i in range(3):
             pred[i] = w[i] + dt * (Ji[i, 0] * dr[0] + Ji[i, 1] * dr[1] + Ji[i, 2] * dr[2])
-        _decide(RATE, t, raw.w_B, q.w_B, pred[:3], p.w_B, raw.valid[RATE], gt[RATE] + gr[RATE] * (t - tk[RATE]),
+        # int64 channels, not literals: numba compiles a callee once per literal argument
+        _decide(np.int64(RATE), t, raw.w_B, q.w_B, pred[:3], p.w_B, raw.valid[RATE], gt[RATE] + gr[RATE] * (t - tk[RATE]),
                 rs, si, go, tk, rn, m.w_B)
         # attitude: the rate integrated over the step
         E, Rp = s.E, s.R_pred
@@ -625,7 +626,7 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
         for i in range(3):
             for j in range(3):
                 Rp[i, j] = R0[i, 0] * E[0, j] + R0[i, 1] * E[1, j] + R0[i, 2] * E[2, j]
-        _decide(ATTITUDE, t, raw.R_WB.reshape(9), q.R_WB.reshape(9), Rp.reshape(9), R0.reshape(9),
+        _decide(np.int64(ATTITUDE), t, raw.R_WB.reshape(9), q.R_WB.reshape(9), Rp.reshape(9), R0.reshape(9),
                 raw.valid[ATTITUDE], gt[ATTITUDE] + gr[ATTITUDE] * (t - tk[ATTITUDE]), rs, si, go, tk, rn,
                 m.R_WB.reshape(9))
         # acceleration: the thrust model, the last residual held
@@ -633,15 +634,15 @@ def guard_nb(t, raw, k, s, rpm_pred, scalars):
             a_model = thrust * m.R_WB[i, 2] / k.mass - (k.g if i == 2 else 0.0)
             pred[3 + i] = p.a_W[i] + (a_model - s.a_model[i])
             s.a_model[i] = a_model
-        _decide(ACCELERATION, t, raw.a_W, q.a_W, pred[3:6], p.a_W, raw.valid[ACCELERATION],
+        _decide(np.int64(ACCELERATION), t, raw.a_W, q.a_W, pred[3:6], p.a_W, raw.valid[ACCELERATION],
                 gt[ACCELERATION] + gr[ACCELERATION] * (t - tk[ACCELERATION]), rs, si, go, tk, rn, m.a_W)
         for i in range(3):
             pred[6 + i] = p.v_W[i] + h * (p.a_W[i] + m.a_W[i])
-        _decide(VELOCITY, t, raw.v_W, q.v_W, pred[6:9], p.v_W, raw.valid[VELOCITY],
+        _decide(np.int64(VELOCITY), t, raw.v_W, q.v_W, pred[6:9], p.v_W, raw.valid[VELOCITY],
                 gt[VELOCITY] + gr[VELOCITY] * (t - tk[VELOCITY]), rs, si, go, tk, rn, m.v_W)
         for i in range(3):
             pred[9 + i] = p.p_W[i] + h * (p.v_W[i] + m.v_W[i])
-        _decide(POSITION, t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION],
+        _decide(np.int64(POSITION), t, raw.p_W, q.p_W, pred[9:12], p.p_W, raw.valid[POSITION],
                 gt[POSITION] + gr[POSITION] * (t - tk[POSITION]), rs, si, go, tk, rn, m.p_W)
         _set(m.valid, raw.valid)
         _saturation(t, rpm_pred, k, s)

@@ -400,11 +400,12 @@ def indi_step(t, meas, ref, k, s, out):
         filter_update_nb(fs.filt, 6 + i, thrust * R[i, 2], p.Ad, p.Bd)
         filter_update_nb(fs.filt, 9 + i, m.a_W[i], p.Ad, p.Bd)
     F = fs.filt
-    a_f = (filtered_mean_nb(F, 9), filtered_mean_nb(F, 10), filtered_mean_nb(F, 11))
-    f_f = (filtered_mean_nb(F, 6), filtered_mean_nb(F, 7), filtered_mean_nb(F, 8))
-    tau_f = (filtered_mean_nb(F, 3), filtered_mean_nb(F, 4), filtered_mean_nb(F, 5))
+    r0 = np.int64(0)   # int64 rows: one compiled form of each (not one per literal)
+    a_f = (filtered_mean_nb(F, r0 + 9), filtered_mean_nb(F, r0 + 10), filtered_mean_nb(F, r0 + 11))
+    f_f = (filtered_mean_nb(F, r0 + 6), filtered_mean_nb(F, r0 + 7), filtered_mean_nb(F, r0 + 8))
+    tau_f = (filtered_mean_nb(F, r0 + 3), filtered_mean_nb(F, r0 + 4), filtered_mean_nb(F, r0 + 5))
     dt = k.lead.dt
-    alpha_f = (filtered_rate_nb(F, 0, dt), filtered_rate_nb(F, 1, dt), filtered_rate_nb(F, 2, dt))
+    alpha_f = (filtered_rate_nb(F, r0, dt), filtered_rate_nb(F, r0 + 1, dt), filtered_rate_nb(F, r0 + 2, dt))
     D = ref.D
     a_c = outer_accel_nb(m.p_W, m.v_W, a_f, D, p)
     f = k.flat

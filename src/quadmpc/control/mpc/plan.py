@@ -163,9 +163,10 @@ def plan_core(t, t0, Ts, states, snaps):
     k = int(kf)
     tau = t - (t0 + k * Ts)
     ks = min(k, N - 1)
-    px, vx, ax, jx, sx = plan_axis_nb(states, snaps, k, ks, 0, tau)
-    py, vy, ay, jy, sy = plan_axis_nb(states, snaps, k, ks, 1, tau)
-    pz, vz, az, jz, sz = plan_axis_nb(states, snaps, k, ks, 2, tau)
+    x_ = np.int64(0)   # int64 axes: one compiled plan_axis_nb (not one per literal)
+    px, vx, ax, jx, sx = plan_axis_nb(states, snaps, k, ks, x_, tau)
+    py, vy, ay, jy, sy = plan_axis_nb(states, snaps, k, ks, x_ + 1, tau)
+    pz, vz, az, jz, sz = plan_axis_nb(states, snaps, k, ks, x_ + 2, tau)
     return (px, py, pz), (vx, vy, vz), (ax, ay, az), (jx, jy, jz), (sx, sy, sz)
 
 
