@@ -32,6 +32,22 @@ def test_eta_comes_only_from_flights_that_compiled_nothing():
     assert eta.eta() == 4.0 * 5
 
 
+def test_eta_adds_a_compile_for_each_kind_still_to_fly():
+    eta = FlightEta(6, kinds=["a", "a", "a", "b", "b", "a"])
+    eta.record(50.0, compiled=True)     # a compiles: 48 s more than a cached flight
+    eta.record(2.0, compiled=False)
+    # 4 flights left at 2 s, and b (not flown yet) will compile: 4 x 2 + 48
+    assert eta.eta() == 4 * 2.0 + 48.0
+    eta.record(2.0, compiled=False)
+    eta.record(30.0, compiled=True)     # b compiles: its mean extra with a's is (48 + 28) / 2
+    assert COMPILING_TEXT in eta.text()
+    eta.record(2.0, compiled=False)
+    assert eta.new_kinds_left() == 0 and eta.eta() == 1 * 2.0
+    warm = FlightEta(3, kinds=["a", "b", "c"])
+    warm.record(2.0, compiled=False)    # a warm cache: nothing compiles, nothing is added
+    assert warm.eta() == 2 * 2.0
+
+
 def test_progress_line_says_compiling_then_gives_an_honest_eta():
     run, out = FakeRun(), io.StringIO()
     bar = Progress(6, clock=lambda: run.t, compiles=lambda: run.n, stream=out)

@@ -96,12 +96,13 @@ def _progress(quiet, text):
 class Progress:
     """A one-line progress display on stderr: ``[k/n] what ... elapsed, ETA``.
 
-    The ETA comes only from flights during which numba compiled nothing; while flights compile
-    (a first run), the line says so instead (:mod:`quadmpc.compilewatch`). ``clock`` (s) and
-    ``compiles`` (a count of compilations so far) default to the wall clock and numba's events.
+    The ETA comes from flights during which numba compiled nothing, plus a compile's extra time
+    for each kind of flight still to come (``kinds``, one per flight) that has not flown yet; while
+    flights compile (a first run), the line says so instead (:mod:`quadmpc.compilewatch`). ``clock``
+    (s) and ``compiles`` (a count of compilations so far) default to the wall clock and numba's events.
     """
 
-    def __init__(self, total, quiet=False, clock=None, compiles=None, stream=None):
+    def __init__(self, total, quiet=False, clock=None, compiles=None, stream=None, kinds=None):
         import time
 
         from .compilewatch import CompileCounter, FlightEta
@@ -109,7 +110,7 @@ class Progress:
         self._clock = clock if clock is not None else time.perf_counter
         self._compiles = compiles if compiles is not None else (CompileCounter() if not quiet else (lambda: 0))
         self._stream = stream
-        self._eta = FlightEta(self.total)
+        self._eta = FlightEta(self.total, kinds)
         self.t0 = self._last = self._clock()
         self._last_compiles = self._compiles()
 
@@ -453,7 +454,7 @@ def cmd_reproduce(args):
     from .report import reproduce
     out = _out_dir(args.out)
     _use_agg()
-    path = reproduce(out, progress=lambda total: Progress(total, args.quiet),
+    path = reproduce(out, progress=lambda total, kinds=None: Progress(total, args.quiet, kinds=kinds),
                      t_final=QUICK_REPRODUCE_S if args.quick else None)
     print(f"report written to {path}")
     return 0

@@ -55,33 +55,48 @@ class CompileCounter:
 class FlightEta:
     """Remaining time of ``total`` flights from the flights done so far, honest about compiling.
 
-    ``record(seconds, compiled)`` adds a finished flight: its wall time and whether numba compiled
-    anything during it. :meth:`eta` is the mean time of the flights that compiled nothing times
-    the flights left, or None while every finished flight compiled (or none has finished).
-    :meth:`compiling` is True when the last finished flight compiled: the next ones may too.
+    ``record(seconds, compiled, kind)`` adds a finished flight: its wall time, whether numba
+    compiled anything during it, and its kind (what decides the compiled code it needs, e.g. the
+    controller; None if unknown). ``kinds`` (optional, one per flight in flying order) tells which
+    kinds are still to come. :meth:`eta` is the mean time of the flights that compiled nothing
+    times the flights left, plus, once this run has compiled, the mean extra time of a compiling
+    flight for each kind still to come that has not flown yet; None while no flight has run from
+    the cache.
     """
 
-    def __init__(self, total):
+    def __init__(self, total, kinds=None):
         self.total = max(int(total), 1)
+        self.kinds = list(kinds) if kinds is not None else None
         self.done = 0
         self._cached_seconds = 0.0
         self._cached_flights = 0
+        self._compiled_seconds = []
+        self._seen = set()
         self._last_compiled = False
 
-    def record(self, seconds, compiled):
+    def record(self, seconds, compiled, kind=None):
         self.done += 1
         self._last_compiled = bool(compiled)
-        if not compiled:
+        self._seen.add(kind if kind is not None or self.kinds is None else self.kinds[self.done - 1])
+        if compiled:
+            self._compiled_seconds.append(float(seconds))
+        else:
             self._cached_seconds += float(seconds)
             self._cached_flights += 1
 
-    def compiling(self):
-        return self._last_compiled
+    def new_kinds_left(self):
+        """The kinds of the flights still to come that have not flown yet (0 without ``kinds``)."""
+        if self.kinds is None:
+            return 0
+        return len(set(self.kinds[self.done:]) - self._seen)
 
     def eta(self):
         if not self._cached_flights:
             return None
-        return self._cached_seconds / self._cached_flights * (self.total - self.done)
+        mean = self._cached_seconds / self._cached_flights
+        extra = (sum(max(s - mean, 0.0) for s in self._compiled_seconds) / len(self._compiled_seconds)
+                 if self._compiled_seconds else 0.0)
+        return mean * (self.total - self.done) + extra * self.new_kinds_left()
 
     def text(self):
         """``", ETA 12 s"``, ``", compiling the kernels ..."`` or ``""`` (nothing finished yet)."""

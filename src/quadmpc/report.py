@@ -187,8 +187,10 @@ def _ranking(sc, ours, floors):
 def reproduce(out, progress=None, seed=0, t_final=None):
     """Fly every scenario (Sec. 4) and write ``out/report.md`` with figures and logs.
 
-    ``progress(total)`` returns a callable taking a line of text per flight (the CLI's
-    progress display); None runs silently. ``t_final`` (s) cuts every flight short (a check
+    ``progress(total, kinds)`` returns a callable taking a line of text per flight (the CLI's
+    progress display); ``kinds`` names, per flight in flying order, what decides the compiled code
+    it needs (controller, attitude-only, plan-only), so a display can tell which flights may still
+    compile. None runs silently. ``t_final`` (s) cuts every flight short (a check
     of the pipeline, said so at the top of the report; the windows it does not reach have
     no MSE); None flies each scenario as the paper does.
     """
@@ -202,7 +204,8 @@ def reproduce(out, progress=None, seed=0, t_final=None):
     jobs = [(sc, c, False) for sc in scenarios.values() for c in report_controllers(sc)]
     jobs += [(sc, c, True) for sc in scenarios.values() if not sc.attitude_only
              for c in ("proposed", "proposed-tuned")]
-    tick = progress(len(jobs)) if progress else (lambda text: None)
+    kinds = [f"{c}{' attitude' if sc.attitude_only else ''}{' plan-only' if p else ''}" for sc, c, p in jobs]
+    tick = progress(len(jobs), kinds) if progress else (lambda text: None)
     t0 = time.perf_counter()
     results = {}
     for sc, ctrl, plan_only in jobs:
