@@ -97,6 +97,13 @@ class EstimatorSettings:
     scale_limit : float
         Bound on |eta| (a thrust 30 % off the model is a wrong vehicle, not an error); the
         estimate is projected onto it (:meth:`StateEstimator._split`).
+    sensing_delay : float
+        The delay of the measured acceleration the caller knows of, s (0: none), rounded to
+        whole steps. A measured acceleration is that of ``sensing_delay`` ago, so its
+        innovation is taken against the thrust acceleration the model predicted then
+        (``a_meas - u(t - sensing_delay) - d``), not now: against the current one a thrust
+        change looks like an opposite disturbance, d cancels it and the thrust chases itself
+        (docs/design/robust-delay.md). Like ``noise``, a nominal value the caller gives.
     """
 
     noise: ObservationNoise = TABLE6
@@ -111,6 +118,7 @@ class EstimatorSettings:
     force_process: float = 0.1
     split_noise: float = 0.05
     scale_limit: float = 0.3
+    sensing_delay: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.noise, ObservationNoise):
@@ -121,6 +129,9 @@ class EstimatorSettings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"estimator {name}: must be a positive number, got {v!r}")
+        v = self.sensing_delay
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"estimator sensing_delay: must be a number of seconds >= 0, got {v!r}")
         if not isinstance(self.use_acceleration, (bool, np.bool_)):
             raise ValueError(f"estimator use_acceleration: expected True or False, got {self.use_acceleration!r}")
 
@@ -180,6 +191,7 @@ class EstimatorParams(NamedTuple):
     split_r: float
     split_p0: np.ndarray
     scale_limit: float
+    accel_lag: int
 
 
 class EstimatorState(NamedTuple):
@@ -197,6 +209,8 @@ class EstimatorState(NamedTuple):
     eta : (1,) the thrust-scale error: the thrust is (1 + eta) times the model's (-)
     b : (3,) the external acceleration, d less the thrust-scale part eta u_T, m/s^2 (world)
     P_s : (4, 4) covariance of (eta, b)
+    u_hist : (L, 3) the predicted thrust accelerations of the last L = accel_lag + 1 updates,
+        a ring (m/s^2, world); ``u_head`` (1,) the row of the latest
     t_last : (1,) time of the last update, s
     initialised : (1,) 1 once initialised
     work, work_v : (6, 3, 3), (5, 4) scratch of the compiled update (it allocates nothing)
@@ -215,6 +229,8 @@ class EstimatorState(NamedTuple):
     eta: np.ndarray
     b: np.ndarray
     P_s: np.ndarray
+    u_hist: np.ndarray
+    u_head: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
     work: np.ndarray
@@ -225,10 +241,10 @@ SCRATCH = ("work", "work_v")
 """The fields of :class:`EstimatorState` that are the compiled update's scratch, not state."""
 
 
-def _fresh_state():
+def _fresh_state(lag=0):
     return EstimatorState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros((3, 3)), np.eye(3), np.zeros(3),
                           np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros(1), np.zeros(3),
-                          np.zeros((4, 4)), np.full(1, -np.inf), np.zeros(1), np.zeros((6, 3, 3)), np.zeros((5, 4)))
+                          np.zeros((4, 4)), np.zeros((int(lag) + 1, 3)), np.zeros(1), np.full(1, -np.inf), np.zeros(1), np.zeros((6, 3, 3)), np.zeros((5, 4)))
 
 
 class StateEstimator:
@@ -252,7 +268,8 @@ class StateEstimator:
         if not (math.isfinite(float(dt)) and float(dt) > 0):
             raise ValueError(f"estimator dt: must be a positive number of seconds, got {dt}")
         self.dt = dt = float(dt)
-        self.state = _fresh_state()
+        lag = int(round(float(settings.sensing_delay) / dt))
+        self.state = _fresh_state(lag)
         v, st = vehicle, settings
         self.params = EstimatorParams(
             dt, float(v.mass), float(G), np.array(v.inertia, dtype=float), np.array(v.inertia_inv, dtype=float),
@@ -262,13 +279,13 @@ class StateEstimator:
             st.variances(), float(st.initial_disturbance) ** 2, bool(st.use_acceleration),
             np.array([st.scale_process, st.force_process, st.force_process, st.force_process]) * dt,
             float(st.split_noise) ** 2,
-            np.array([st.scale_prior ** 2] + [float(st.initial_disturbance) ** 2] * 3), float(st.scale_limit))
+            np.array([st.scale_prior ** 2] + [float(st.initial_disturbance) ** 2] * 3), float(st.scale_limit), lag)
         self.reset()
 
     def reset(self):
         s = self.state
         for a in (s.p, s.v, s.d, s.P_t, s.w, s.alpha_d, s.P_r, s.u_prev, s.tau_prev, s.eta, s.b, s.P_s,
-                  s.initialised):
+                  s.u_hist, s.u_head, s.initialised):
             a[...] = 0.0
         s.R[...] = np.eye(3)
         s.t_last[0] = -np.inf
@@ -302,6 +319,8 @@ class StateEstimator:
         s.b[:] = 0.0
         s.P_s[:] = np.diag(k.split_p0)
         s.u_prev[:] = T / k.mass * s.R[:, 2] - k.g * np.array([0.0, 0.0, 1.0])
+        s.u_hist[:] = s.u_prev
+        s.u_head[0] = 0.0
         s.tau_prev[:] = tau
         s.t_last[0] = t
         s.initialised[0] = 1.0
@@ -343,8 +362,13 @@ class StateEstimator:
             P = _scalar_update(P, delta, 0, meas.p_W - p_pred, k.var[0])
         if valid[1]:
             P = _scalar_update(P, delta, 1, meas.v_W - (v_pred + delta[:, 1]), k.var[1])
+        # the measured acceleration is that of accel_lag steps ago: the ring's oldest row
+        head = (int(s.u_head[0]) + 1) % s.u_hist.shape[0]
+        s.u_hist[head] = u
+        s.u_head[0] = head
+        u_seen = s.u_hist[(head + 1) % s.u_hist.shape[0]]
         if valid[2] and k.use_accel:
-            P = _scalar_update(P, delta, 2, meas.a_W - u - (s.d + delta[:, 2]), k.var[2])
+            P = _scalar_update(P, delta, 2, meas.a_W - u_seen - (s.d + delta[:, 2]), k.var[2])
         s.P_t[:] = P
         s.p[:] = p_pred + delta[:, 0]
         s.v[:] = v_pred + delta[:, 1]
@@ -515,6 +539,9 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
             s.b[i] = 0.0
             s.u_prev[i] = T / k.mass * s.R[i, 2] - (k.g if i == 2 else 0.0)
             s.tau_prev[i] = wr[i]
+            for j in range(s.u_hist.shape[0]):
+                s.u_hist[j, i] = s.u_prev[i]
+        s.u_head[0] = 0.0
         s.t_last[0] = t
         s.initialised[0] = 1.0
         return
@@ -575,9 +602,16 @@ def estimator_update_nb(t, p_m, v_m, a_m, R_m, w_m, valid, rpm, k, s):
         r = (v_m[0] - (v_pred[0] + delta[0, 1]), v_m[1] - (v_pred[1] + delta[1, 1]),
              v_m[2] - (v_pred[2] + delta[2, 1]))
         _scalar_update_nb(P, delta, 1, r, k.var[1])
+    # the measured acceleration is that of accel_lag steps ago: the ring's oldest row
+    L = s.u_hist.shape[0]
+    head = (int(s.u_head[0]) + 1) % L
+    for i in range(3):
+        s.u_hist[head, i] = u[i]
+    s.u_head[0] = head
+    old = (head + 1) % L
     if ok[2] and k.use_accel:
-        r = (a_m[0] - u[0] - (s.d[0] + delta[0, 2]), a_m[1] - u[1] - (s.d[1] + delta[1, 2]),
-             a_m[2] - u[2] - (s.d[2] + delta[2, 2]))
+        r = (a_m[0] - s.u_hist[old, 0] - (s.d[0] + delta[0, 2]), a_m[1] - s.u_hist[old, 1] - (s.d[1] + delta[1, 2]),
+             a_m[2] - s.u_hist[old, 2] - (s.d[2] + delta[2, 2]))
         _scalar_update_nb(P, delta, 2, r, k.var[2])
     for i in range(3):
         for j in range(3):

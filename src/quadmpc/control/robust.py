@@ -605,6 +605,8 @@ class RobustState(NamedTuple):
     eta: np.ndarray
     b: np.ndarray
     P_s: np.ndarray
+    u_hist: np.ndarray
+    u_head: np.ndarray
     t_last: np.ndarray
     initialised: np.ndarray
     work: np.ndarray
