@@ -297,12 +297,13 @@ def guard_responses(settings):
     else:
         out[("motor", "weak")] = FaultResponse("degrade", _INF, "the attitude loop's integral action or torque "
                                                "estimate takes the missing torque")
-    if settings.motor_gain > 0:
+    if settings.motor_gain > 0 and settings.motor_stop_share <= 1.0:   # an off motor misses all of its share
         out[("motor", "off")] = FaultResponse("stop", 0.25, "the torque residual points at the motor: stops with "
                                               "'motor fault: motorN off since T s' (no controller here flies on three "
                                               "motors)")
     else:
-        out[("motor", "off")] = FaultResponse("degrade", _INF, "no motor check: flies on until lost")
+        out[("motor", "off")] = FaultResponse("degrade", _INF, "no motor check (or no share of a motor stops the "
+                                              "flight): flies on until lost")
     return out
 
 

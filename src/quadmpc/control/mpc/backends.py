@@ -157,8 +157,11 @@ class DAQPSolver:
         self._model.settings = {"iter_limit": self.settings.max_iter}
 
     def reset(self):
-        """Nothing to forget: DAQP is exact from any starting working set, and rebuilding the
-        model costs about 1.4 ms. A failed solve is retried once on a fresh model instead."""
+        """Forget the working set: a fresh model, so a reset controller's solves equal a fresh
+        one's bit for bit (DAQP is exact from any starting working set, but its round-off is
+        not). A failed solve is also retried once on a fresh model."""
+        if self._model is not None:
+            self._new_model()
 
     def warm_start(self, x):
         """DAQP warm-starts from its previous active set; a primal guess is not used."""
