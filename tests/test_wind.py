@@ -133,10 +133,23 @@ def test_wind_specs_parse_and_refuse_with_one_line():
     w = wind_from_spec("constant:1,2,3+gust:2,1,0,0,1,2")
     np.testing.assert_allclose(w(2.0), [3.0, 2.0, 3.0])
     assert isinstance(wind_from_spec("dryden:5,0,0,20"), DrydenWind)
-    for bad in ("breeze:1", "constant:1,2", "constant:a,b,c", "dryden:0,0,0"):
+    for bad in ("breeze:1", "constant:1,2", "constant:a,b,c", "dryden:0,0,0", "1,2", "breeze=3", "dryden=0",
+                "dryden=-2", "dryden=x", "gust=5", "gust=5@8", "gust=5@9-8", "gust=a@1-2"):
         with pytest.raises(ValueError) as e:
             wind_from_spec(bad)
         assert "\n" not in str(e.value)
+
+
+def test_short_wind_specs_mean_what_their_long_forms_say():
+    """``WX,WY,WZ`` is a constant wind; ``gust=A@T0-T1`` the 1-cosine gust along +x from T0 to
+    T1; ``dryden=V`` Dryden turbulence over a mean wind V along +x at 20 ft with W20 = V."""
+    ts = np.linspace(0.0, 12.0, 241)
+    np.testing.assert_array_equal(wind_from_spec("2,1,0").many(ts), ConstantWind((2.0, 1.0, 0.0)).many(ts))
+    np.testing.assert_array_equal(wind_from_spec("gust=5@8-9").many(ts),
+                                  DiscreteGust(5.0, (1.0, 0.0, 0.0), 8.0, 1.0).many(ts))
+    short, long_ = wind_from_spec("dryden=6", seed=3), wind_from_spec("dryden:6,0,0,6.096,6", seed=3)
+    np.testing.assert_array_equal(short.many(ts), long_.many(ts))
+    assert short.L == long_.L and short.sigma == long_.sigma
 
 
 def test_a_vehicle_moving_with_the_air_feels_no_aerodynamic_force():

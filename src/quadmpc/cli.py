@@ -723,8 +723,10 @@ def build_parser():
                    help="MSE windows in seconds, e.g. 0-10,10-20 (default: the paper's table's)")
     r.add_argument("--plan-only", action="store_true", help="the MPC's own model instead of the vehicle")
     r.add_argument("--wind", metavar="SPEC",
-                   help="wind (m/s, s, m; several joined by '+'): constant:WX,WY,WZ, "
-                        "gust:AMPLITUDE,DX,DY,DZ,START,LENGTH or dryden:WX,WY,WZ[,ALTITUDE[,W20]] "
+                   help="wind (m/s, s, m; several joined by '+'): WX,WY,WZ (constant), "
+                        "gust=AMPLITUDE@START-END (1-cosine along +x), dryden=SPEED (turbulence over a mean "
+                        "wind of SPEED along +x at 20 ft), or the long forms constant:WX,WY,WZ, "
+                        "gust:AMPLITUDE,DX,DY,DZ,START,LENGTH, dryden:WX,WY,WZ[,ALTITUDE[,W20]] "
                         "(seeded by --seed); it acts through the vehicle's aerodynamic terms only")
     r.add_argument("--aero", choices=("on", "off"), default="on",
                    help="the vehicle's aerodynamic terms (default on; the paper's vehicle has none)")

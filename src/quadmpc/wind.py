@@ -309,28 +309,62 @@ WIND_KINDS = ("constant", "gust", "dryden")
 def wind_from_spec(spec, seed=0):
     """A wind from a one-line text, what ``quadmpc run --wind`` accepts (m/s, s, m):
 
-    * ``constant:WX,WY,WZ``
-    * ``gust:AMPLITUDE,DX,DY,DZ,START,LENGTH``
+    * ``constant:WX,WY,WZ``, or just ``WX,WY,WZ``
+    * ``gust:AMPLITUDE,DX,DY,DZ,START,LENGTH``, or ``gust=AMPLITUDE@START-END`` (along +x)
     * ``dryden:WX,WY,WZ[,ALTITUDE[,W20]]`` (mean wind, altitude 10 m, W20 15 kt by default;
-      seeded by ``seed``)
+      seeded by ``seed``), or ``dryden=SPEED``: a mean wind of SPEED along +x at 20 ft
+      (6.096 m, MIL-F-8785C's reference height) with W20 = SPEED
 
     Several, joined by ``+``, add. Raises ValueError with one line naming what is wrong.
     """
     total = None
     for part in str(spec).split("+"):
-        kind, _, args = part.strip().partition(":")
-        try:
-            vals = [float(a) for a in args.split(",")] if args.strip() else []
-        except ValueError:
-            raise ValueError(f"--wind {part.strip()!r}: expected numbers after '{kind}:'") from None
-        if kind == "constant" and len(vals) == 3:
-            w = ConstantWind(vals)
-        elif kind == "gust" and len(vals) == 6:
-            w = DiscreteGust(vals[0], vals[1:4], vals[4], vals[5])
-        elif kind == "dryden" and 3 <= len(vals) <= 5:
-            w = DrydenWind(vals[:3], *vals[3:], seed=seed)
-        else:
-            raise ValueError(f"--wind {part.strip()!r}: expected constant:WX,WY,WZ, gust:A,DX,DY,DZ,START,LENGTH "
-                             "or dryden:WX,WY,WZ[,ALTITUDE[,W20]]")
+        w = _wind_part(part.strip(), seed)
         total = w if total is None else total + w
     return total
+
+
+_SPEC_HELP = ("expected WX,WY,WZ, constant:WX,WY,WZ, gust:A,DX,DY,DZ,START,LENGTH, gust=A@START-END, "
+              "dryden:WX,WY,WZ[,ALTITUDE[,W20]] or dryden=SPEED")
+
+
+def _numbers(part, text, what):
+    try:
+        return [float(a) for a in text.split(",")] if text.strip() else []
+    except ValueError:
+        raise ValueError(f"--wind {part!r}: expected numbers {what}") from None
+
+
+def _wind_part(part, seed):
+    """One ``+``-separated term of :func:`wind_from_spec`."""
+    if "=" in part and ":" not in part:
+        kind, _, arg = part.partition("=")
+        if kind == "dryden":
+            (speed,) = _numbers(part, arg, "after 'dryden='") or [float("nan")]
+            if not (math.isfinite(speed) and speed > 0.0):
+                raise ValueError(f"--wind {part!r}: dryden=SPEED needs a positive mean wind speed in m/s")
+            return DrydenWind((speed, 0.0, 0.0), 20.0 * FT, speed, seed=seed)
+        if kind == "gust":
+            amp, at, span = arg.partition("@")
+            start, dash, end = span.partition("-")
+            vals = _numbers(part, ",".join((amp, start, end)), "in gust=A@START-END")
+            if not at or not dash or len(vals) != 3:
+                raise ValueError(f"--wind {part!r}: expected gust=AMPLITUDE@START-END (m/s, s)")
+            if not vals[2] > vals[1]:
+                raise ValueError(f"--wind {part!r}: the gust must end after it starts (START-END in s)")
+            return DiscreteGust(vals[0], (1.0, 0.0, 0.0), vals[1], vals[2] - vals[1])
+        raise ValueError(f"--wind {part!r}: {_SPEC_HELP}")
+    kind, colon, args = part.partition(":")
+    if not colon:                                 # three bare numbers: a constant wind
+        vals = _numbers(part, part, "WX,WY,WZ") if "," in part else []
+        if len(vals) == 3:
+            return ConstantWind(vals)
+        raise ValueError(f"--wind {part!r}: {_SPEC_HELP}")
+    vals = _numbers(part, args, f"after '{kind}:'")
+    if kind == "constant" and len(vals) == 3:
+        return ConstantWind(vals)
+    if kind == "gust" and len(vals) == 6:
+        return DiscreteGust(vals[0], vals[1:4], vals[4], vals[5])
+    if kind == "dryden" and 3 <= len(vals) <= 5:
+        return DrydenWind(vals[:3], *vals[3:], seed=seed)
+    raise ValueError(f"--wind {part!r}: {_SPEC_HELP}")
