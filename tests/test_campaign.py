@@ -317,7 +317,7 @@ def _strict_json(text):
 def test_cli_summary_of_flights_lost_at_5_ms_is_strict_json_with_the_reason_of_its_nulls(cluster, tmp_path, capsys):
     """Eq. (46) with a 1 mm envelope: every flight is lost at 0.005 s (one sample), no window
     has an MSE; --json gives null and the reason, the text summary '-' and the reason once."""
-    from quadmpc.campaign.engine import NO_MSE_REASON, NOTHING_FLOWN
+    from quadmpc.campaign.summary import NO_MSE_REASON, NOTHING_FLOWN
     cluster.wait_for_workers(2, timeout=120)
     argv = ["campaign", "lemniscate", "--runs", "2", "--scheduler", cluster.scheduler_address,
             "--out", str(tmp_path), "--envelope", "1e-3", "--quiet"]
@@ -427,7 +427,7 @@ def test_a_campaign_much_larger_than_its_window_streams_and_stores_each_seed_onc
     3.7 GB per 10 million flights of an engine that submits everything up front; with Dask's
     developer logs kept short (the ``cluster`` fixture) the rest of Dask adds about 0.3 MB here),
     and every seed is stored exactly once."""
-    from quadmpc.campaign.engine import null_flight
+    from quadmpc.campaign.flight import null_flight
     n, batch, window = 20000, 50, 4
     tasks = []
 

@@ -28,7 +28,7 @@ import dask  # noqa: E402
 
 import quadmpc  # noqa: E402
 from quadmpc.campaign import run_campaign  # noqa: E402
-from quadmpc.campaign.engine import null_flight  # noqa: E402
+from quadmpc.campaign.flight import null_flight  # noqa: E402
 from quadmpc.campaign.scheduler import SchedulerError  # noqa: E402
 from quadmpc.cli import main  # noqa: E402
 

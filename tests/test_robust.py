@@ -756,7 +756,7 @@ def test_robust_campaign_flights_are_ok_and_their_p99_is_bounded(scenario):
     """The campaign's own flight function (perturbed mass, inertia, k_f, noise and force per
     seed, as ``quadmpc campaign``) for seeds 0 ... n-1; the p99 is numpy's linear percentile,
     the store's (tests/test_campaign.py)."""
-    from quadmpc.campaign.engine import fly
+    from quadmpc.campaign import fly
     from quadmpc.campaign.store import mse_column
     runs, window, bound = CAMPAIGN_LIMITS[scenario]
     rows = [fly(scenario, "robust", seed) for seed in range(runs)]

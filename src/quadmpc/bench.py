@@ -31,7 +31,7 @@ Everything runs in one process, on the paper's vehicle and the ``aggressive`` sc
    single-flight time); and the machine's own scaling: the same flights on every worker at once,
    without the engine (how much slower a flight is when all the cores fly), with the engine's
    efficiency against that;
-   also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.engine.null_flight`);
+   also the engine's own rate with flights that fly nothing (:func:`~quadmpc.campaign.flight.null_flight`);
 9. the cost of the air: the compiled loop on the Hummingbird (RotorPy's coefficients) with its
    aerodynamics on against the same vehicle's rigid body (``--aero off``), per controller of
    :data:`AERO_CONTROLLERS`, in still air and in Dryden turbulence (the filter's work included),
@@ -320,11 +320,11 @@ def campaign_efficiency(controller="proposed", scenario="aggressive", workers=CA
 
 def engine_rate(workers=CAMPAIGN_WORKERS, flights=20000):
     """The engine's own rate (flights/min) with flights that fly nothing
-    (:func:`~quadmpc.campaign.engine.null_flight`): its ceiling, whatever the flights cost."""
+    (:func:`~quadmpc.campaign.flight.null_flight`): its ceiling, whatever the flights cost."""
     import tempfile
 
     from .campaign import run_campaign
-    from .campaign.engine import null_flight
+    from .campaign.flight import null_flight
     with tempfile.TemporaryDirectory() as out:
         res = run_campaign("aggressive", flights, ("proposed",), workers=workers, out=out, plots=False, quiet=True,
                            flight=null_flight)

@@ -195,8 +195,8 @@ class _Runner:
             import dask
             from dask.distributed import LocalCluster
 
-            from ..campaign.engine import _default_workers
-            k = self.workers or _default_workers()
+            from ..campaign.cluster import default_workers
+            k = self.workers or default_workers()
             with dask.config.set({"distributed.scheduler.allowed-failures": 3,
                                   "distributed.scheduler.worker-saturation": 1.0}):
                 self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,

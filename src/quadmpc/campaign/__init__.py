@@ -3,7 +3,8 @@
 A campaign flies ``runs`` flights (seeds ``0 ... runs-1``) of each controller on one
 scenario. Each seed draws, independently of the controller, a perturbed world around the
 scenario (:func:`draw_flight`, ``draws``); :func:`fly` flies it and returns one plain
-row; the engine (:func:`run_campaign`, ``engine``) sends the flights to a Dask cluster
+row; the engine (:func:`run_campaign`, ``engine``, with ``flight``, ``cluster``, ``batching``
+and ``summary``) sends the flights to a Dask cluster
 (a local cluster of processes, or a running one given by its address) and writes every row
 into a SQLite store (:class:`CampaignStore`, ``store``) as soon as it arrives, so an
 interrupted campaign resumes where it stopped. ``plots`` draws the campaign's figures
@@ -13,10 +14,12 @@ says in one line why it cannot. docs/design.md "Campaigns" gives the distributio
 schema and the semantics of resume and worker loss.
 """
 from .draws import DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, DrawSettings, FlightDraw, draw_flight
-from .engine import CampaignResult, fly, format_summary, run_campaign, summarize
+from .engine import CampaignResult, run_campaign
+from .flight import fly
 from .progress import ProgressBar
 from .scheduler import SchedulerError
 from .store import WALL_CLOCK_FIELDS, CampaignStore, campaign_config, mse_column, row_columns
+from .summary import format_summary, summarize
 
 __all__ = ["DRAW_SALT", "DRAW_VERSION", "DrawSettings", "DEFAULT_DRAW", "FlightDraw", "draw_flight",
            "fly", "row_columns", "mse_column", "WALL_CLOCK_FIELDS", "CampaignStore", "campaign_config",
