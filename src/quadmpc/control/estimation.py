@@ -75,10 +75,9 @@ class EstimatorSettings:
         Spectral density of the white error of the predicted angular acceleration, rad^2/s^3.
     torque_process : float
         Spectral density of the angular-acceleration disturbance's random walk, rad^2/s^5.
-        10 (was 1e4): a fast ``alpha_d`` takes a late rate (a 20 ms gyro delay) for a torque
-        and feeds it back, which loses ``robust`` on the aggressive trajectory (lost at 11.0 s);
-        at 10 it flies through (12-20 s MSE 1.8e-6 m^2), with campaign figures unchanged to
-        the third digit (docs/design.md "Faults").
+        Small enough (10) that a late rate (a 20 ms gyro delay) is not taken for a torque and
+        fed back: a fast ``alpha_d`` loses ``robust`` on the aggressive trajectory with that
+        delay (docs/design/guard-and-faults.md gives the measurements).
     initial_disturbance : float
         Standard deviation of the disturbance before the first update, m/s^2 (and rad/s^2
         for the rotation).

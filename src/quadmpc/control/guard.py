@@ -344,7 +344,8 @@ class MeasurementGuard:
     def _entry(self):
         """The compiled :func:`guard_handle_call` and this guard's handle, made at the first call
         (a handle is one pointer across the border: handing the named tuples to guard_nb from
-        Python unboxes each of their 50 arrays at every call, about 30 us here)."""
+        Python unboxes each of their 50 arrays at every call, which costs more than the guard's
+        own work; docs/design/guard-and-faults.md gives the figures)."""
         if self._handle is None:
             self._handle = make_guard_handle(self.params, self.state, self._raw, self._scalars)
             sig = (types.float64, typeof(self._handle), typeof(np.zeros(4)))
@@ -487,7 +488,7 @@ def _decide(c, t, raw, raw_prev, pred, prev, valid, gate, reaccept, since, good,
 @njit(**NB)
 def _set(dst, src):
     """``dst[:] = src`` for small 1-D arrays, as a loop: numba's slice assignment checks the
-    two for overlap and costs about 0.5 us here, which made the guard 30 us a step."""
+    two for overlap, which on vectors this short costs more than the copy itself."""
     for i in range(dst.size):
         dst[i] = src[i]
 
