@@ -199,7 +199,7 @@ def scenario_controller(sc, controller, vehicle):
     return make_controller(controller, vehicle, mpc_overrides=sc.mpc_overrides)
 
 
-def run_scenario(sc, controller="proposed", seed=0, vehicle=PAPER, windows=None,
+def run_scenario(sc, controller="proposed", seed=0, *, vehicle=PAPER, windows=None,
                  plan_only=False, controller_vehicle=None, config=None, faults=(), wind=None, disturbance=None):
     """Fly one controller on scenario ``sc`` and measure it as the paper's tables do
     (``faults``: injected faults; ``wind``: the wind, :mod:`quadmpc.wind`; both as

@@ -318,9 +318,9 @@ def fly_cell(scenario, controller, seed, *, cell, faults=(), envelope=2.0, vehic
         if cell.world == "rotorpy":
             row.update(_fly_rotorpy(cell, sc, controller, seed, true, ctrl_vehicle, wind, envelope))
         else:
-            row.update(_fly_quadmpc(cell, sc, controller, seed, true, ctrl_vehicle, wind, dist,
-                                    tuple(cell_faults) + tuple(str(f) for f in faults), noise_scale, envelope,
-                                    result_fields))
+            row.update(_fly_quadmpc(cell, sc, controller, seed, true=true, ctrl_vehicle=ctrl_vehicle, wind=wind,
+                                    dist=dist, faults=tuple(cell_faults) + tuple(str(f) for f in faults),
+                                    noise_scale=noise_scale, envelope=envelope, result_fields=result_fields))
     except Exception as e:  # noqa: BLE001 - a flight never takes the arena down: its row says what happened
         row.update(status=f"error: {type(e).__name__}: {e}", success=0)
     row.update(wall_s=time.perf_counter() - wall0, finished_at=time.time(),
@@ -328,7 +328,7 @@ def fly_cell(scenario, controller, seed, *, cell, faults=(), envelope=2.0, vehic
     return row
 
 
-def _fly_quadmpc(cell, sc, controller, seed, true, ctrl_vehicle, wind, dist, faults, noise_scale, envelope,
+def _fly_quadmpc(cell, sc, controller, seed, *, true, ctrl_vehicle, wind, dist, faults, noise_scale, envelope,
                  result_fields):
     from ..scenarios import run_scenario, scenario_controller
     from ..sim import SimConfig

@@ -364,7 +364,7 @@ def _check_out(out):
     return out
 
 
-def run_arena(out, quick=False, controllers=None, experiments=None, vehicles=None, trajectories=None, trials=None,
+def run_arena(out, *, quick=False, controllers=None, experiments=None, vehicles=None, trajectories=None, trials=None,
               workers=None, scheduler=None, world="quadmpc", search=True, envelope=DEFAULT_ENVELOPE, inprocess=False,
               log=None, figures=True, quiet=True):
     """Fly the arena (:func:`plan_matrix`) and write ``out/arena.json`` and ``out/arena.md``.

@@ -66,7 +66,7 @@ class Batcher:
         return out or None
 
 
-def fly_all(client, flight, sc, pending, total, store, progress, result, options, batch=None, window=None):
+def fly_all(client, flight, sc, pending, total, store, progress, result, options, *, batch=None, window=None):
     """Fly the pending pairs in a bounded window of batches; store each batch's rows as they
     arrive (one transaction). A batch whose worker died ``allowed_failures`` + 1 times is split
     and its flights retried one by one, so only a flight that kills its workers by itself is lost."""

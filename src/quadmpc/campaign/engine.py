@@ -280,7 +280,7 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
                 try:
                     warm_up(client, sc, controllers, result)
                     fly_all(client, flight, sc, store.pending(sc.name, controllers, runs), n_missing, store,
-                             progress, result, options, batch, window)
+                             progress, result, options, batch=batch, window=window)
                 except Exception as e:
                     if not scheduler_gone(client, e):
                         raise

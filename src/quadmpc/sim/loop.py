@@ -150,7 +150,7 @@ def _reference_pose(reference, t):
     return np.full(3, np.nan), s.euler[2]
 
 
-def simulate(vehicle, controller, reference, x0=None, config=None, noise=NO_NOISE,
+def simulate(vehicle, controller, reference, x0=None, config=None, *, noise=NO_NOISE,
              disturbance=NO_DISTURBANCE, seed=0, sensor=None, faults=(), wind=None):
     """Fly ``controller`` on ``vehicle`` along ``reference``.
 
