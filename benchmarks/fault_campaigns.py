@@ -15,7 +15,7 @@ one instead). Each campaign has its own store, so a run that is killed resumes w
 stopped (each store computes only its missing flights).
 
 Printed: one row per fault with the success rate of each controller (``success``: flown to the
-end, inside the 10 m envelope, without a stop; docs/design.md "Campaigns"), the failures by
+end, inside the 10 m envelope, without a stop; docs/design/guard-and-faults.md "Success rates: campaigns per fault"), the failures by
 status kind and the 99th percentile of the successful flights' MSE over ``--window`` (default
 10-20 s, the aggressive trajectory's second half; the worst axis, m^2), then the wall time. ``--json FILE`` also writes the rows. Not a test: it takes
 about 20 minutes with 50 flights on one worker of this machine.

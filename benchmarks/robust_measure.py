@@ -1,4 +1,4 @@
-"""The measurements of docs/design.md "Robust controller" that no CLI command gives.
+"""The measurements of docs/design/robust.md "The robust controller" that no CLI command gives.
 
 * ``bandwidths``: robust's vehicle-relative settings per vehicle (thrust-to-weight, angular jerk
   authority, omega_a, omega_p, the thrust ball's share, the snap weight);

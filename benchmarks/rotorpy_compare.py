@@ -1,4 +1,4 @@
-"""quadmpc's controllers against RotorPy's own ``SE3Control``, inside RotorPy (docs/design.md "Robust controller").
+"""quadmpc's controllers against RotorPy's own ``SE3Control``, inside RotorPy (docs/design/status-against-the-paper.md "`robust`: the paper's tables, campaigns, RotorPy").
 
 The runs: RotorPy's Crazyflie and Hummingbird (``Multirotor`` defaults, so its aerodynamics on:
 rotor drag, induced inflow, the Hummingbird's parasitic drag and translational lift), each on

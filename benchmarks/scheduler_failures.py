@@ -1,6 +1,5 @@
 """What distributed raises for each way of failing to reach a TLS-only scheduler, and the
-reason quadmpc gives for it (docs/design.md "Campaigns: secured schedulers and connection
-failures").
+reason quadmpc gives for it (docs/design/campaigns.md "Secured schedulers and connection failures").
 
 Usage::
 

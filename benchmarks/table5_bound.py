@@ -11,11 +11,11 @@ leaves it by less than 1e-7 relative. The result is then made exactly feasible a
 acceleration scaled into the disc, the positions integrated again from the solution's state at
 4 s (not OSQP's own, which hold the dynamics only to its tolerance), and the MSE taken of those.
 So the figure is an upper bound of the relaxation's optimum: a point mass can do this well under
-the thrust limit. Measured (docs/design.md "Robust controller"): MSE
+the thrust limit. Measured (docs/design/robust.md "The robust controller"): MSE
 [6.3e-7, 0, 2.1e-6] m^2 at 10 ms, far below the paper's [2.4e-4, 0, 3.26e-4]: the thrust limit
 does not keep a controller from the paper's cells. Nor does the motors' rate (k_m = 10 1/s),
 which this bound leaves out: with it a point mass still flies the window at [1.2e-5, 0, 5.0e-5]
-(docs/design.md "Reference shaping"), and robust, shaping the reference to both limits, at
+(docs/design/robust.md "Reference shaping"), and robust, shaping the reference to both limits, at
 [8.9e-5, 1.2e-10, 1.1e-4] closed loop."""
 import sys, numpy as np, scipy.sparse as sp, osqp
 from quadmpc.scenarios import SCENARIOS

@@ -1,7 +1,7 @@
 """How ``indi``'s gains were chosen (docs/design/indi.md "Tuning"): the baselines' procedure.
 
 The same flight, objective, search and budget as ``pid-ff`` and ``mpc-pid`` got
-(:mod:`quadmpc.tuning`, docs/design.md "Tuning"): the helix (not one of the paper's
+(:mod:`quadmpc.tuning`, docs/design/tuning-and-baselines.md "Tuning"): the helix (not one of the paper's
 trajectories), 10 s, Table 1's vehicle starting at rest 1 m off on every axis, Table 6's
 observation errors (seed 0); the objective is the total position MSE over 0-10 s (a flight
 that stops scores the divergence penalty); compass search in log-gain space (x2, /2, the step

@@ -1,6 +1,6 @@
 """How ``nmpc``'s weights were tuned (docs/design/nmpc.md "Tuning"): the baselines' procedure and budget.
 
-The same procedure ``quadmpc.tuning`` gives the paper's baselines (docs/design.md "Tuning"):
+The same procedure ``quadmpc.tuning`` gives the paper's baselines (docs/design/tuning-and-baselines.md "Tuning"):
 
 * **flight**: ``HelixReference()`` (not one of the paper's trajectories), 10 s, Table 1's vehicle
   from rest, level, 1 m off its start on every axis, with Table 6's observation errors (seed 0);

@@ -1,4 +1,4 @@
-"""The procedure that chose `proposed-tuned` (docs/design.md "Tuned weights").
+"""The procedure that chose `proposed-tuned` (docs/design/tuning-and-baselines.md "Tuned weights").
 
 One closed-loop grid over G2's scale (Table 2's G2 times 1e-3 ... 1e-4), the acceleration
 box's thrust fraction and the snap box's rotation share, each point flown on Eqs. (45), (46)

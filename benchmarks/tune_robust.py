@@ -1,4 +1,4 @@
-"""How ``robust``'s two vehicle-relative shares were chosen (docs/design.md "Robust controller").
+"""How ``robust``'s two vehicle-relative shares were chosen (docs/design/robust.md "Vehicle-aware bandwidths; refusing a box that cannot hold the vehicle up").
 
 ``robust`` takes its attitude bandwidth from the motors (omega_a^3 = jerk_share x the angular jerk
 the rotors give from hover, :func:`quadmpc.control.robust.attitude_bandwidth`) and its position

@@ -40,7 +40,7 @@ def test_run_a_path_on_a_preset(tmp_path, capsys):
     f = tmp_path / "square.csv"
     f.write_text(SQUARE)
     # the preset's rigid body (--aero off): the controllers model no drag, and RotorPy's rotor drag
-    # on the Hummingbird leaves 0.29 m of lag on this path (docs/design.md "Aerodynamics and wind")
+    # on the Hummingbird leaves 0.29 m of lag on this path (docs/design/aerodynamics-and-wind.md "Aerodynamics and wind")
     assert main(["run", "--waypoints", str(f), "--vehicle", "hummingbird", "--aero", "off", "--speed", "1.5",
                  "--json"]) == 0
     obj = json.loads(capsys.readouterr().out)

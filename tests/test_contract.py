@@ -135,7 +135,8 @@ def test_every_controller_flies_in_rotorpy(name):
                       sim_rate=100)
     out = env.run(t_final=3.0, terminate=False, plot=False, animate_bool=False, verbose=False)
     # the interface works for every name (RotorPy's command dict, a plan where there is an MPC);
-    # how well each tracks there is measured in test_rotorpy.py and docs/design.md
+    # how well each tracks there is measured in test_rotorpy.py and docs/design/rotorpy.md
+    # "Closed loop against SE3Control"
     assert np.all(np.isfinite(out["control"]["cmd_motor_speeds"])), name
     assert (ctrl.n_plans > 0) == REGISTRY[name].has_mpc, name
     assert ctrl.last_command is not None and ctrl.name == name

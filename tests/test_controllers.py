@@ -79,7 +79,7 @@ def test_reachable_allocation_is_never_clipped_and_reaches_the_allocated_speeds(
 
 
 def test_reachable_allocation_keeps_a_lighter_vehicle_flying_proposed_tuned():
-    """docs/design.md "Motor lag": with each motor's lead command clipped on its own, a 2 %
+    """docs/design/allocation-and-motors.md "Motor lag": with each motor's lead command clipped on its own, a 2 %
     lighter vehicle than the controller's model loses proposed-tuned on Eq. (46) (measured
     1.9 m^2 over 6-12 s: the clipped commands add torques nobody asked for and saturation
     feeds on itself); allocating within the reachable speeds keeps the flight (1.8e-4, the

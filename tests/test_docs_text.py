@@ -88,3 +88,70 @@ def test_relative_links_resolve_inside_the_repository(page):
         assert dest.exists(), f"{_page_id(page)}: {target} does not exist"
         if anchor and dest.suffix == ".md":
             assert anchor in _anchors(dest), f"{_page_id(page)}: {target}: no heading '{anchor}'"
+
+
+CODE = sorted(p for folder in ("src", "tests", "benchmarks", "examples") for p in (ROOT / folder).rglob("*")
+              if p.is_file() and p.suffix in {".py", ".md", ".toml", ".h", ".c", ".txt"}
+              and "__pycache__" not in p.parts and p != Path(__file__).resolve())
+"""Files that may point into the design notes (this one's examples of wrong pointers are not pointers)."""
+POINTER = re.compile(r"""docs/design/(?P<page>[\w-]+)\.md,?\s*(?P<q>\\?["'])(?P<name>[\w`][^"'\\]{0,160}?)(?P=q)""")
+
+
+def _plain(text):
+    """A heading or a pointer's name as compared: no link syntax, no backticks, one space between
+    words (a name may break across lines of a comment), no leading section number, lower case."""
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", text)
+    text = re.sub(r"\s*\n\s*#?\s*", " ", text)
+    text = re.sub(r"\s+", " ", text.replace("`", "")).strip().lower()
+    return re.sub(r"^\d+(?:\.\d+)*\.?\s+", "", text)
+
+
+def _design_headings(page):
+    """Every heading of docs/design/PAGE.md as compared, each also without its trailing parenthetical."""
+    text = re.sub(r"```.*?```", "", (ROOT / "docs" / "design" / f"{page}.md").read_text(), flags=re.S)
+    names = set()
+    for h in re.findall(r"^#{1,6}\s+(.+?)\s*$", text, re.M):
+        names |= {_plain(h), _plain(re.sub(r"\s*\((?:[^()]|\([^()]*\))*\)$", "", h))}
+    return names
+
+
+def pointer_errors(text):
+    """What is wrong with each pointer into the design notes in ``text``: a page that does not
+    exist, a heading that page does not have, or a section of the former single file."""
+    errors = [f"{m.group(0)!r}: docs/design.md is the index; point at the page"
+              for m in re.finditer(r"docs/design\.md\b[^\n]{0,40}", text)]
+    for m in POINTER.finditer(text):
+        page, name = m.group("page"), m.group("name")
+        if not (ROOT / "docs" / "design" / f"{page}.md").exists():
+            errors.append(f"{m.group(0)!r}: no page docs/design/{page}.md")
+        elif _plain(name) not in _design_headings(page):
+            errors.append(f"{m.group(0)!r}: docs/design/{page}.md has no heading {name!r}")
+    return errors
+
+
+@pytest.mark.parametrize("path", CODE, ids=_page_id)
+def test_code_pointers_name_a_design_page_and_one_of_its_headings(path):
+    errors = pointer_errors(path.read_text())
+    assert not errors, "\n".join(f"{_page_id(path)}: {e}" for e in errors)
+
+
+@pytest.mark.parametrize("text, found", [
+    ('see docs/design.md "Motor lag"', "the index"),
+    ('(docs/design/allocation-and-motors.md "Motor lead")', "has no heading"),
+    ('(docs/design/allocation.md "Motor lag")', "no page"),
+])
+def test_the_pointer_check_finds_each_kind(text, found):
+    errors = pointer_errors(text)
+    assert len(errors) == 1 and found in errors[0], errors
+
+
+@pytest.mark.parametrize("text", [
+    'docs/design/allocation-and-motors.md "Motor lag"',           # the heading without "(k_m = 10 1/s)"
+    'docs/design/allocation-and-motors.md "Motor lag (k_m = 10 1/s)"',
+    'docs/design/air.md "Measured in the new world"',             # "## 5. Measured in the new world"
+    'docs/design/simulation-loops.md "One controller\n    interface, one compiled path"',
+    'docs/design/status-against-the-paper.md "`robust`: the paper\'s tables, campaigns, RotorPy"',
+    "docs/design/indi.md gives the reading",
+])
+def test_the_pointer_check_passes_a_real_heading(text):
+    assert pointer_errors(text) == []

@@ -197,7 +197,7 @@ is a multiple of the unit round-off and the closed loop maps them linearly, so t
 build's difference from the exact flight is U32 / U times a double build's; two double
 evaluations (the C and Python's) differ by a sum of such terms of the same size whose signs
 need not line up with the float32 build's, which this factor covers as test_loop.py's
-SENSITIVITY_FACTOR does (measured ratio 2.7 on Eq. (45), docs/design.md "C export")."""
+SENSITIVITY_FACTOR does (measured ratio 2.7 on Eq. (45), docs/design/c-export.md "C export")."""
 
 
 @pytest.fixture(scope="module")
@@ -310,7 +310,7 @@ def test_sil_command_prints_both_tables_and_the_command_difference(sil64, monkey
 DAQP_RECURSION = {"daqp_pivot_last", "daqp_remove_constraint", "daqp_add_constraint_keep_slack", "daqp_solve_avi"}
 """DAQP's own recursive functions: its working-set pivoting (daqp_pivot_last calls
 daqp_remove_constraint and daqp_add_constraint_keep_slack, which may pivot again) and its AVI
-solver (not reached by this QP). docs/design.md "C export"."""
+solver (not reached by this QP). docs/design/c-export.md "C export"."""
 
 
 def _call_graph(src_dir, tmp):

@@ -376,7 +376,7 @@ THROUGH_FAULTS = ("motor1:weak@8", "rate:delayed@8", "position:stuck@14-14.5", "
 of a stuck position, garbage attitude and no velocity inside the 12-20 s window."""
 FAULT_TOLERANT = ("proposed-dob", "robust")
 """Controllers required to keep Eq. (45)'s 12-20 s MSE <= 1e-2 m^2 per axis through each of
-THROUGH_FAULTS (docs/design.md "Faults": measured for every registered controller)."""
+THROUGH_FAULTS (docs/design/guard-and-faults.md "Flying through faults: Eq. (45)'s 12-20 s MSE": measured for every registered controller)."""
 
 
 @pytest.mark.parametrize("name, spec", [(n, f) for n in FAULT_TOLERANT for f in THROUGH_FAULTS])

@@ -1,4 +1,4 @@
-"""The measurement guard names the first cause of a stop (control/guard.py, docs/design.md "A
+"""The measurement guard names the first cause of a stop (control/guard.py, docs/design/robust.md "A
 flight lost in its first second"): a channel rejected after the motors had long been saturated
 stops as ``lost tracking: motors saturated since T s``, a channel rejected otherwise as the
 sensor fault it looks like.

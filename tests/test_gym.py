@@ -228,7 +228,7 @@ def test_faults_in_the_environment_are_simulates_faults(faults):
 def test_every_registered_controller_flies_the_ctbr_mode_as_an_expert(name):
     """Collective thrust and w_des + k log(R^T R_des) through the rate loop: 10 s of Eq. (45) from
     its 3.6 m start error; the last second within 0.25 m (measured: 0.002 m proposed-tuned to
-    0.072 m pid-ff; docs/design.md "Gymnasium environment")."""
+    0.072 m pid-ff; docs/design/gymnasium.md "Expert")."""
     pos, status, infos = _expert_flight(name, {"scenario": "aggressive", "t_final": 10.0}, np.float32, mode="ctbr")
     assert status == "ok"
     err = np.linalg.norm(pos - np.array([i["p_ref"] for i in infos]), axis=1)

@@ -33,7 +33,7 @@ in an active set or a saturated flag moves nothing), so the difference stays wit
 per-step bound times the loop's gain from a disturbance of one step to the state: about
 1e3 for the loops flown here (settling in about 1 s at 200 Hz, once through saturated
 transients). 1e-14 x 1e3 = 1e-11 leaves three orders to 1e-8; measured worst on every
-OpenBLAS kernel and numba target tried: 4e-12 (docs/design.md "Portable tests")."""
+OpenBLAS kernel and numba target tried: 4e-12 (docs/design/simulation-loops.md "Portable tests")."""
 
 SENSITIVITY_FACTOR = 10.0
 """Where a closed loop amplifies round-off more than the 1e3 above (proposed-tuned's and
@@ -354,7 +354,7 @@ json.dump(out, sys.stdout)
 
 def test_the_compiled_loop_leaks_nothing_and_allocates_nothing_per_step():
     """The compiled loop and everything it calls are built without numba's reference counts
-    (docs/design.md "Speed"): it must neither leak numba's memory (what the kernels allocate is
+    (docs/design/simulation-loops.md "One controller interface, one compiled path"): it must neither leak numba's memory (what the kernels allocate is
     freed) nor allocate per step. ``pid-ff`` has no plan hook, so its whole flight, faults
     included, is compiled code: it allocates nothing at all, for one second as for two. The MPC
     controllers allocate in their Python plan only, and free all of it."""

@@ -1,5 +1,5 @@
 """``robust``: its estimator, its MPC (reference feed-forward, thrust ball), its attitude law, the
-paper's tables, other airframes and RotorPy (docs/design.md "Robust controller").
+paper's tables, other airframes and RotorPy (docs/design/robust.md "The robust controller").
 
 Independent numerics: the filters' covariance against scipy's discrete Riccati solution, the
 disturbance estimate against the closed form of the plant's true parameters, the feed-forward
@@ -748,7 +748,7 @@ def test_robust_is_offset_free_against_a_force_and_a_mass_error():
 
 CAMPAIGN_LIMITS = {"aggressive-disturbed": (100, "12-20", 5e-3), "acrobatic": (60, "4-8", 0.05)}
 """Scenario: (flights, window, bound on the p99 of its MSE per axis, m^2): every flight ok and
-the p99 under the bound (docs/design.md "Robust controller", "Campaigns")."""
+the p99 under the bound (docs/design/status-against-the-paper.md "`robust`: the paper's tables, campaigns, RotorPy")."""
 
 
 @pytest.mark.parametrize("scenario", sorted(CAMPAIGN_LIMITS))
@@ -773,7 +773,8 @@ def test_robust_campaign_flights_are_ok_and_their_p99_is_bounded(scenario):
 @pytest.mark.parametrize("vehicle", ["crazyflie", "paper-tw195", "x-frame-1.5kg"])
 def test_robust_holds_the_steady_window_on_other_airframes(vehicle):
     """From TOML files, the controller built for each: Eq. (46) and Eq. (45) stay ok and their
-    second window under 1e-3 m^2 per axis (measured in docs/design.md)."""
+    second window under 1e-3 m^2 per axis (measured in docs/design/robust.md "Vehicle-aware
+    bandwidths; refusing a box that cannot hold the vehicle up")."""
     v = load_vehicle(f"benchmarks/vehicles/{vehicle}.toml")
     for sc, w in (("lemniscate", "6-12"), ("aggressive", "10-20")):
         r = run_scenario(sc, "robust", vehicle=v)
@@ -800,7 +801,8 @@ def test_robust_halves_se3controls_error_in_rotorpy():
     """RotorPy's Crazyflie and Hummingbird (its Multirotor defaults: aerodynamics on), on
     ThreeDCircularTraj and TwoDLissajous (their defaults), 100 Hz, 10 s, started on the
     trajectory: the RMS position error of the second half is at most half SE3Control's on each
-    run (measured 0.45, 0.32, 0.09, 0.07; benchmarks/rotorpy_compare.py, docs/design.md)."""
+    run (measured 0.45, 0.32, 0.09, 0.07; benchmarks/rotorpy_compare.py, docs/design/status-against-the-paper.md
+    "`robust`: the paper's tables, campaigns, RotorPy")."""
     pytest.importorskip("rotorpy", reason="RotorPy is an extra: pip install 'quadmpc[rotorpy]'")
     import sys
     from pathlib import Path

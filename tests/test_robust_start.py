@@ -1,5 +1,5 @@
 """``robust`` starting at rest on a reference that already moves, with the vehicle's mass off its
-model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design.md "A flight lost in its
+model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design/robust.md "A flight lost in its
 first second").
 
 The claim is about start-up, so the flights are short (2.5 s in quadmpc, 2 s in RotorPy). Every
@@ -213,7 +213,7 @@ T_REACH = 4.0             # s
 m on circles of 4 m: no thrust is left to catch up the last of it), so the claim is only "ok, no
 MPC failure after the first plan". On circles of 4 m every flight lost without the catch-up (23 of
 72: these shares at 0.9, 0.95 and 1.0 and -15 %, Table 6's noise seeds 0, 1, 2) was lost by 2.51 s,
-so 4 s show it (docs/design.md "A flight lost in its first second")."""
+so 4 s show it (docs/design/robust.md "A flight lost in its first second")."""
 
 
 def _reach_speed(nominal, true, fraction, radius=REACH_RADIUS):

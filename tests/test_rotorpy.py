@@ -44,7 +44,7 @@ SIM_RATE = 100            # Hz, RotorPy's Environment default
 FLIGHT_T = 4.0            # s
 
 # RMS position error (m) over 4 s on RotorPy's Crazyflie with its aerodynamics on, thresholds
-# about 3x the values measured (docs/design.md "RotorPy adapter"):
+# about 3x the values measured (docs/design/rotorpy.md "Closed loop against SE3Control"):
 #   circle     ours 0.102, ours extrapolating 0.099, SE3Control 0.027
 #   lissajous  ours 0.096, ours extrapolating 0.162, SE3Control 0.085
 ERROR_LIMITS = {

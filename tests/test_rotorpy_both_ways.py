@@ -35,10 +35,10 @@ and acceleration swapped 11.9 (RotorPy stops it for over-speed)."""
 OURS_RMS_LIMIT = 0.8
 """m, RotorPyController('proposed') on the same run, horizon from the same trajectory:
 measured 0.541 (max 1.373: the first two seconds, 0.84 m RMS, start at hover, a = 0, on a
-reference accelerating at up to 5 m/s^2; docs/design.md "RotorPy both ways")."""
+reference accelerating at up to 5 m/s^2; docs/design/rotorpy.md "quadmpc's references in RotorPy")."""
 STEP_RMS_LIMIT = 0.3
 """m, RotorPyController without dt on RotorPy's circle (r 1 m, 0.2 Hz), 2 s, at 50, 100 and
-200 Hz; measured 0.112, 0.112, 0.114 (docs/design.md "RotorPy both ways")."""
+200 Hz; measured 0.112, 0.112, 0.114 (docs/design/rotorpy.md "quadmpc's references in RotorPy")."""
 
 
 def _hover(params):

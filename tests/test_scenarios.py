@@ -1,7 +1,7 @@
 """End to end: the paper's scenarios flown by the paper's controller.
 
 Thresholds are the required figures where we meet them; where we do not yet, the test
-asserts what we do meet and the note says the rest (docs/design.md, 'Status')."""
+asserts what we do meet and the note says the rest (docs/design/status-against-the-paper.md)."""
 import numpy as np
 import pytest
 
@@ -85,7 +85,7 @@ def test_acrobatic_loop_stays_in_its_plane_and_realises_the_plan(name):
 
 
 def test_jerk_box_keeps_proposed_in_the_plane_of_the_loop():
-    """docs/design.md "Jerk box": without it the loop's entry swings a 3.5 m/s^2 thrust
+    """docs/design/mpc.md "MPC constraints": without it the loop's entry swings a 3.5 m/s^2 thrust
     through 90 degrees in 0.1 s (desired rate 21 rad/s), saturates the motors and leaves y
     at 3.3e-5 m^2 over 4-8 s, above the required 2e-5; with rate_limit = 10 1/s the plan turns
     at most 14 rad/s and y stays under 1e-6."""

@@ -18,7 +18,7 @@ NB = dict(cache=True, fastmath=False)
 """Options of every quadmpc kernel: cached on disk, IEEE arithmetic."""
 NB_LOOP = dict(NB, _nrt=False)
 """Options of the compiled loop and the controllers' step kernels: ``NB`` without numba's
-runtime (no reference counts; nothing they call may allocate; docs/design.md "One controller
+runtime (no reference counts; nothing they call may allocate; docs/design/simulation-loops.md "One controller
 interface, one compiled path")."""
 
 
@@ -107,7 +107,7 @@ def write_cols(out, c0, c1, c2):
 def copy_into(dst, src):
     """``dst[...] = src`` for C-contiguous arrays of one size, as a loop: slice assignment
     needs numba's runtime (an overlap check, a temporary), which the loop's kernels are
-    compiled without (docs/design.md "One controller interface, one compiled path")."""
+    compiled without (docs/design/simulation-loops.md "One controller interface, one compiled path")."""
     d, s = dst.reshape(dst.size), src.reshape(src.size)
     for i in range(d.size):
         d[i] = s[i]

@@ -13,7 +13,7 @@ GIF stores frame delays in hundredths of a second and browsers slow down delays 
 than ``(MIN_FRAMES - 1) * 20 ms`` = 0.98 s plays slower than real time (the factor is
 shown and returned).
 
-No backend is chosen here (docs/design.md "Animations"); the CLI uses Agg. matplotlib is
+No backend is chosen here (docs/design/results-and-output.md "Animations"); the CLI uses Agg. matplotlib is
 imported on first use.
 """
 from __future__ import annotations

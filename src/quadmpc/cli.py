@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 # numpy and the library are imported by the commands that need them, so 'quadmpc --help'
-# imports neither (docs/design.md "Packaging and imports").
+# imports neither (docs/design/packaging-and-layers.md "Packaging and imports").
 
 from .extras import MissingExtraError
 from .jsonout import dumps

@@ -3,7 +3,7 @@
 A :class:`Fault` names what fails (a measured channel of Table 6, or one motor), how, and
 when; the loops (:mod:`quadmpc.sim`) inject it, identically in the Python and the compiled
 loop, and the controllers meet it with the behaviour they declare
-(``fault_responses`` over :data:`quadmpc.interfaces.FAULT_KINDS`, docs/design.md "Faults").
+(``fault_responses`` over :data:`quadmpc.interfaces.FAULT_KINDS`, docs/design/guard-and-faults.md "Declared responses").
 
 Sensor units are the channels of :data:`quadmpc.interfaces.CHANNELS`:
 
@@ -15,7 +15,7 @@ Sensor units are the channels of :data:`quadmpc.interfaces.CHANNELS`:
   whole attitude steps);
 * ``off``: no value: ``valid`` False and the values NaN.
 
-Motor units are ``motor1`` ... ``motor4`` (the mixer's columns, docs/design.md "Mixer"):
+Motor units are ``motor1`` ... ``motor4`` (the mixer's columns, docs/design/plant-and-vehicle.md "Mixer"):
 
 * ``weak``: the motor gives ``VALUE`` (default 0.8) of its thrust and of its drag torque
   (its columns of Eq. 3 scaled) at the same speed;
@@ -303,7 +303,7 @@ def plant_mixer_nb(k, tab, D, work):
     motor's column scaled by its share at ``k`` (``work.D`` starts as ``D``, so without a motor
     fault it is left as it is). The plant's kernels always read ``work.D`` (one array type; a
     kernel that returns an array it did not get as an argument cannot be compiled without
-    numba's reference counts, docs/design.md "One controller interface, one compiled path")."""
+    numba's reference counts, docs/design/simulation-loops.md "One controller interface, one compiled path")."""
     if len(tab.m_unit) == 0:
         return
     motor_scale_nb(k, tab, work.scale)

@@ -473,7 +473,7 @@ def status_kind(status):
 
 
 class FaultResponse(NamedTuple):
-    """What a controller does about one kind of fault (docs/design.md "Faults").
+    """What a controller does about one kind of fault (docs/design/guard-and-faults.md "Declared responses").
 
     Attributes
     ----------

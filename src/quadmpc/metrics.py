@@ -9,7 +9,7 @@ __all__ = ["window_mse", "parse_windows", "format_window", "TrackingMetrics", "t
            "MIN_WINDOW_SAMPLES", "EMPTY_WINDOW_REASON", "NO_SAMPLE_REASON", "EMPTY_WINDOW_NOTE"]
 
 MIN_WINDOW_SAMPLES = 2
-"""A window's MSE needs at least this many samples of the flight inside it (docs/design.md
+"""A window's MSE needs at least this many samples of the flight inside it (docs/design/results-and-output.md
 "Windows without data"): one sample is one instant, the start state or the edge a window
 shares with the previous one, not a mean over the window."""
 

@@ -24,9 +24,9 @@ translational lift, blade flapping) from the air-relative velocity ``v - wind``:
     m v' = ... + R F_aero_B,        J w' = ... + M_aero_B
 
 Without them the plant's arithmetic is the rigid-body one above, bit for bit, and the wind
-has no effect (docs/design.md "Aerodynamics and wind").
+has no effect (docs/design/aerodynamics-and-wind.md "Aerodynamics and wind").
 
-Eq. (1) writes a second derivative; see docs/design.md "Motor model" for why the
+Eq. (1) writes a second derivative; see docs/design/plant-and-vehicle.md "Motor model" for why the
 first-order reading is used. The plant is a pure function; time is the simulator's.
 
 A motor fault (:mod:`quadmpc.faults`: ``weak``, ``off``) scales that motor's thrust and drag
@@ -142,7 +142,7 @@ def make_state(p=(0, 0, 0), v=(0, 0, 0), R=None, q=None, w=(0, 0, 0), rpm=None, 
 
 def aero_wrench_B(vehicle, v_air_B, w_B, rpm):
     """The aerodynamic force and moment on the body, body frame, as RotorPy 3.0.0 models them
-    (``Multirotor.compute_body_wrench``; docs/design.md "Aerodynamics and wind").
+    (``Multirotor.compute_body_wrench``; docs/design/aerodynamics-and-wind.md "Aerodynamics and wind").
 
     Parameters
     ----------

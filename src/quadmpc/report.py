@@ -76,7 +76,7 @@ ROUNDOFF_MSE = 1e-20
 a constant height (Eq. 46's z) tracks it exactly in exact arithmetic, and in double its error is
 at most U x the position scale x the condensed QP's condition number, 1.1e-16 x 4 m x 6.5e5 =
 3e-10 m, i.e. 1e-19 m^2; measured 1e-31 to 1e-25 m^2, different on every BLAS kernel. Printed as
-"<1e-20", so the report's tables are the same on every machine (docs/design.md "Portable tests")."""
+"<1e-20", so the report's tables are the same on every machine (docs/design/simulation-loops.md "Portable tests")."""
 
 
 def _g(x, spec=".3g"):
@@ -109,7 +109,7 @@ def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
         f = floor.mse[w][axis]
         if f > 2.0 * paper_value:
             return (f"the MPC's own plan-only floor is already {_g(f)}: its weights smooth this reference "
-                    f"(Table 2 as printed cannot give the paper's number, docs/design.md)")
+                    f"(Table 2 as printed cannot give the paper's number, docs/design/status-against-the-paper.md)")
         if not sc.noise.is_zero:
             return (f"the observation errors (Table 6) enter the closed loop, not the noise-free plan-only floor "
                     f"({_g(f)}); the paper does not say how its random values were drawn")
@@ -120,7 +120,7 @@ def _reason(sc, ctrl, w, axis, ours, paper_value, floors):
     if w.startswith("0-"):
         return "start-up transient from rest: depends on the paper's unstated initial-state and motor handling"
     if ctrl == "pid-ff":
-        return "our pid-ff gains come from a fixed-budget search on a helix (docs/design.md Baselines); the paper's are unpublished"
+        return "our pid-ff gains come from a fixed-budget search on a helix (docs/design/tuning-and-baselines.md \"Baselines\"); the paper's are unpublished"
     return "not diagnosed"
 
 
@@ -233,8 +233,8 @@ def reproduce(out, progress=None, seed=0, t_final=None):
              "(body-frame rotation vector, rad^2). *plan-only floor*: the MSE when the vehicle follows the "
              "MPC's own model exactly, i.e. what the MPC and its weights alone give (`mpc-pid` has the MPC "
              "and weights of `proposed`, so the same floor). `proposed` keeps Table 2's weights; "
-             "`proposed-tuned` is ours (docs/design.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
-             "printed; `robust` is ours, beyond the paper (docs/design.md \"Robust controller\"). Flight logs: "
+             "`proposed-tuned` is ours (docs/design/tuning-and-baselines.md \"Tuned weights\"); `paper-literal` is Eq. (27) as "
+             "printed; `robust` is ours, beyond the paper (docs/design/robust.md \"The robust controller\"). Flight logs: "
              "`SCENARIO_CONTROLLER.csv` beside this file.",
              "`indi` is a peer from the state of the art, not in the paper: flatness with incremental nonlinear "
              "dynamic inversion after Tal and Karaman, TCST 2021 (docs/design/indi.md).", ""]
@@ -275,14 +275,14 @@ def reproduce(out, progress=None, seed=0, t_final=None):
             if t_.status != "ok" or (flown and np.any(t_.mse[w2] > 2.0 * f_.mse[w2] + 2e-5)):
                 lines.append(f"- `proposed-tuned` meets its plan-only floor but the loops below the MPC do not "
                              f"realise its plans ({w2} s: {_fmt(t_.mse.get(w2))} against the floor "
-                             f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design.md Status).")
+                             f"{_fmt(f_.mse.get(w2))}); an open problem (docs/design/status-against-the-paper.md \"Status against the paper\").")
         lines += _ranking(sc, ours, floors)
         if "robust" in ours and sc.paper.get("proposed"):
             above = cells_above_paper(sc, ours["robust"])
             n = sum(len(v) for v in sc.paper["proposed"].values())
             lines.append(f"- `robust` (ours) against the paper's `proposed`: {n - len(above)} of {n} cells at or below "
                          f"(the paper's 0 counted as <= 1e-6)"
-                         + (f"; above: {', '.join(above)} (docs/design.md \"Robust controller\")." if above else "."))
+                         + (f"; above: {', '.join(above)} (docs/design/status-against-the-paper.md \"`robust`: the paper's tables, campaigns, RotorPy\")." if above else "."))
         for ctrl in PEER_CONTROLLERS:
             if ctrl in ours and sc.paper.get("proposed"):
                 above = cells_above_paper(sc, ours[ctrl])

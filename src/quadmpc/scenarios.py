@@ -26,7 +26,7 @@ __all__ = ["Scenario", "SCENARIOS", "get_scenario", "RunResult", "run_scenario",
 
 def normal_operating_torque(vehicle, reference, t_final, dt=0.01):
     """Largest torque norm (N m) the attitude reference needs without disturbance:
-    max over t of ``|J dw^d + w^d x J w^d|`` (docs/design.md "Torque disturbance")."""
+    max over t of ``|J dw^d + w^d x J w^d|`` (docs/design/sensors-and-disturbances.md "Torque disturbance")."""
     J = vehicle.inertia
     best = 0.0
     for t in np.arange(0.0, t_final + 1e-9, dt):

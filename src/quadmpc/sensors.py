@@ -7,13 +7,13 @@
   controller's normal operating torque.
 
 Each error is drawn uniformly within +-amplitude, independently per axis and per
-sample (docs/design.md "Observation errors"). The attitude error is a rotation
+sample (docs/design/sensors-and-disturbances.md "Observation errors"). The attitude error is a rotation
 vector in the body frame: ``R_meas = R exp(hat(delta))``. The acceleration the
 controller sees is the world-frame kinematic acceleration plus its error.
 
 Sensor faults (:mod:`quadmpc.faults`: stuck, garbage, delayed, off) act on the measurement
 after its errors, in :meth:`Sensor.measure` (the readable form) and in
-:func:`sensor_faults_nb` (the compiled loop's); docs/design.md "Faults".
+:func:`sensor_faults_nb` (the compiled loop's); docs/design/guard-and-faults.md "What a fault does".
 """
 from __future__ import annotations
 
@@ -135,7 +135,7 @@ class SampledTorqueNoise:
     ----------
     amplitude : (3,) N m
         Per-axis amplitude (20 % of the normal operating torque, see
-        :func:`quadmpc.scenarios` and docs/design.md "Torque disturbance").
+        :func:`quadmpc.scenarios` and docs/design/sensors-and-disturbances.md "Torque disturbance").
     period : float, s
     t_final : float, s
         Samples are drawn up front for ``[0, t_final]`` so the disturbance is a pure

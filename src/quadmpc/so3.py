@@ -62,7 +62,7 @@ def log_so3(R):
     Eq. (28), ``theta / (2 sin theta) (R - R^T)^vee``, is 0/0 at both ends: near 0 the
     series ``theta/sin(theta) = 1 + theta^2/6`` is used; near pi, where ``R - R^T``
     vanishes, the axis is read from the symmetric part,
-    ``n n^T = ((R + R^T)/2 - cos(theta) I) / (1 - cos(theta))`` (docs/design.md, "Log map").
+    ``n n^T = ((R + R^T)/2 - cos(theta) I) / (1 - cos(theta))`` (docs/design/flatness-and-attitude.md "Attitude law").
     """
     theta = rotation_angle(R)
     w = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(theta) n

@@ -30,7 +30,7 @@ on biases the nominal tuning flight does not have), the D filter, the rate limit
 thrust and tilt limits.
 
 ``python -m quadmpc.tuning --write`` reruns the search and rewrites
-``quadmpc/data/baseline_gains.toml``; docs/design.md "Baselines" has the procedure's
+``quadmpc/data/baseline_gains.toml``; docs/design/tuning-and-baselines.md "Baselines" has the procedure's
 history, the gains and the figures.
 """
 from __future__ import annotations
@@ -263,7 +263,7 @@ def gains_toml(results, budget, seed, t_final, command):
     lines = [
         "# Gains of the Sec. 4.2 baselines (mpc-pid, pid-ff), read by quadmpc.control.pid.",
         "#",
-        "# Found by quadmpc.tuning (docs/design.md \"Baselines\"): compass search in log-gain",
+        "# Found by quadmpc.tuning (docs/design/tuning-and-baselines.md \"Baselines\"): compass search in log-gain",
         f"# space, {budget} closed-loop evaluations per baseline (start included), seed {seed},",
         f"# objective = total position MSE (m^2, sum over x, y, z) of a {t_final:g} s flight of",
         "# HelixReference() (r 2 m, 1 rad/s, climb 0.5 m/s, yaw 0.5 rad/s), from rest at its start",

@@ -79,7 +79,7 @@ class Vehicle:
         Drag-torque coefficient, N m/RPM^2: n_i = k_n omega_i^2 (Eq. 1).
     k_m : float
         Motor response rate, 1/s: omega_dot = k_m (omega_cmd - omega) (Eq. 1 read as
-        first order, docs/design.md "Motor model").
+        first order, docs/design/plant-and-vehicle.md "Motor model").
     arm : float
         l, distance from a rotor axis to the centre of mass, m (Eq. 4).
     omega_min, omega_max : float
@@ -93,7 +93,7 @@ class Vehicle:
     c_Dx, c_Dy, c_Dz : float
         Parasitic drag coefficients along the body axes, N/(m/s)^2: the frame's drag is
         ``-|v_a| diag(c_Dx, c_Dy, c_Dz) v_a`` at the centre of mass, ``v_a`` the body-frame
-        airspeed (docs/design.md "Aerodynamics and wind"). 0 by default, as every coefficient below.
+        airspeed (docs/design/aerodynamics-and-wind.md "Aerodynamics and wind"). 0 by default, as every coefficient below.
     k_d, k_z : float
         Rotor drag (H force) coefficients, N/(m/s)/RPM: rotor i feels
         ``-omega_i diag(k_d, k_d, k_z) u_i`` at its hub, ``u_i`` the hub's body-frame airspeed.
@@ -242,7 +242,7 @@ def mixer_matrix(vehicle):
 
 PAPER = Vehicle()
 """Table 1 of the paper. omega_min = 1200 RPM, from the simulator of reference [28]
-that Table 1 comes from (the paper gives none; docs/design.md "omega_min")."""
+that Table 1 comes from (the paper gives none; docs/design/plant-and-vehicle.md "omega_min")."""
 
 EGO_PLANNER = Vehicle(k_m=30.0, omega_min=1200.0, omega_max=35000.0, name="ego-planner")
 """The simulator of reference [28]: Table 1's body, motors with a 1/30 s lag, 1200-35000 RPM."""
@@ -312,7 +312,7 @@ _ROTORPY_KEYS = ("mass", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "num_rotors",
 def vehicle_from_rotorpy(quad_params, name="rotorpy"):
     """Our :class:`Vehicle` from a RotorPy vehicle parameter dictionary.
 
-    The same vehicle then flies in both simulators (docs/design.md "RotorPy adapter").
+    The same vehicle then flies in both simulators (docs/design/rotorpy.md "Plant cross-check").
 
     Parameters
     ----------

@@ -3,12 +3,12 @@
 A wind is a callable ``t -> (3,)``, world frame (z up), m/s, with :meth:`Wind.many` for an
 array of times; :func:`quadmpc.simulate` and :class:`~quadmpc.plant.Plant` take one as
 ``wind=``. It acts on the vehicle only through the aerodynamic terms of the plant (the air-
-relative velocity ``v - wind``, docs/design.md "Aerodynamics and wind"), so not at all on a
+relative velocity ``v - wind``, docs/design/aerodynamics-and-wind.md "Aerodynamics and wind"), so not at all on a
 vehicle without aerodynamic coefficients (the paper's). Winds add: ``ConstantWind(...) +
 DiscreteGust(...)``.
 
 Dryden turbulence follows MIL-F-8785C's low-altitude model (Sec. 3.7.2.3; the formulas are in
-docs/design.md): the length scales and intensities from the altitude and the wind speed at
+docs/design/aerodynamics-and-wind.md "Aerodynamics and wind"): the length scales and intensities from the altitude and the wind speed at
 20 ft, the forming filters' spectra at the airspeed ``V`` with which the frozen turbulence
 field passes the vehicle, each filter discretised exactly (zero-order-hold noise, Van Loan)
 and driven by a seeded numpy generator.

@@ -9,7 +9,7 @@ into a SQLite store (:class:`CampaignStore`, ``store``) as soon as it arrives, s
 interrupted campaign resumes where it stopped. ``plots`` draws the campaign's figures
 and ``progress`` its progress bar; the command line is ``quadmpc campaign``
 (:mod:`quadmpc.cli`); ``scheduler`` reaches a running scheduler (plain or TLS) and
-says in one line why it cannot. docs/design.md "Campaigns" gives the distributions, the store's
+says in one line why it cannot. docs/design/campaigns.md "Campaigns" gives the distributions, the store's
 schema and the semantics of resume and worker loss.
 """
 from .draws import DEFAULT_DRAW, DRAW_SALT, DRAW_VERSION, DrawSettings, FlightDraw, draw_flight

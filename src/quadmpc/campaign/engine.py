@@ -6,7 +6,7 @@ a running one given by its address) and writes every row into the store (``store
 soon as it arrives. It streams: the flights still to fly are drawn from the store in
 chunks, grouped into batches of a few tenths of a second and sent in a bounded window of
 :data:`WINDOW_PER_WORKER` batches per worker, so the client's memory does not grow with the
-number of flights (docs/design.md "Campaigns that stream"). ``dask`` is imported only when a
+number of flights (docs/design/campaigns.md "Campaigns that stream"). ``dask`` is imported only when a
 campaign has flights to fly. :func:`summarize_store` and :func:`format_summary` give the
 50/90/99th MSE percentiles per controller, computed in the store. The flight functions run
 in Dask worker processes: everything they need is importable at module level.

@@ -6,8 +6,8 @@ certificates come from Dask's configuration (``distributed.comm.tls.*``, read by
 address against that configuration, makes one connection to the scheduler (the handshake
 the client would make) and only then starts the :class:`distributed.Client`, so a refused
 connection leaves no half-started client behind. Every failure becomes a
-:class:`SchedulerError` whose message names the address and the reason; docs/design.md
-"Campaigns: secured schedulers and connection failures" lists which exception distributed
+:class:`SchedulerError` whose message names the address and the reason; docs/design/campaigns.md
+"Secured schedulers and connection failures" lists which exception distributed
 raises for each failure and the words it maps to.
 """
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 :func:`row_columns` names a row's columns, :func:`campaign_config` what determines a row's
 content, and :class:`CampaignStore` keeps the rows of a campaign as they arrive, so an
-interrupted campaign resumes where it stopped (docs/design.md "Campaigns").
+interrupted campaign resumes where it stopped (docs/design/campaigns.md "Resume and idempotency").
 """
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ Eq. (27)::
 with R_e = R^T R^d (Eq. 24), theta_e from Eq. (25), w_e = w^d - w (Eq. 26),
 zeta = J^-1 (-w x J w) (Eq. 23) and log(R_e) from Eq. (28).
 
-Departures from the printed law, each in docs/design.md "Attitude law":
+Departures from the printed law, each in docs/design/flatness-and-attitude.md "Attitude law":
 
 * ``K_R``: the printed law has a unit gain on log(R_e), which with K1 = 10 leaves a
   slow pole near -0.1 1/s. ``K_R`` keeps the Lyapunov argument of Eq. (33) with

@@ -12,7 +12,7 @@ arrays, :class:`~quadmpc.interfaces.CompiledStep`) that every loop drives the sa
 the tests compare the two. Both paths keep their state in the same arrays
 (:class:`CascadeState`), so either can continue the other.
 
-Motor response (docs/design.md "Motor lag"): the motors follow
+Motor response (docs/design/allocation-and-motors.md "Motor lag"): the motors follow
 omega' = k_m (omega_cmd - omega) with k_m = 10 1/s, a 0.1 s lag. No motor-speed sensor
 is assumed: :class:`MotorLead` predicts the speeds from its own commands with the same
 first-order model and commands the speed that brings the predicted speed to the
@@ -71,7 +71,7 @@ class MotorLead:
     With ``reachable_allocation`` (``proposed-tuned``) the allocation of Eq. (43) is solved over
     the speeds the motors can reach by ``t + dt`` (:meth:`reachable`), so the command is
     never clipped and a saturated demand keeps the wrench Eq. (43) chose; clipping each
-    motor's command on its own instead adds a torque nobody asked for (docs/design.md
+    motor's command on its own instead adds a torque nobody asked for (docs/design/allocation-and-motors.md
     "Motor lag").
 
     ``rpm`` (predicted speeds, RPM) and ``rate`` (their rates, RPM/s) are updated in place,
@@ -152,7 +152,7 @@ class _CascadeBase:
     plan_period = None
     compiled = False
     guard_settings = GuardSettings(uses=(True, True, False, True, True), motor_stop_share=0.1)
-    """The measurement guard's gates and limits (docs/design.md "Faults"): the cascades with an
+    """The measurement guard's gates and limits (docs/design/guard-and-faults.md "The guard"): the cascades with an
     MPC use the measured acceleration only at the first solve (``accel_source="plan"``); Eq. (27)
     has no integral action, so a motor missing 10 % or more of its thrust is a reason to stop."""
 
@@ -200,7 +200,7 @@ class _CascadeBase:
         return Command(rpm=rpm, thrust=flat.thrust, torque_B=torque, R_WB_des=logged.R, w_B_des=logged.w,
                        dw_B_des=logged.dw, saturated=bool(alloc.saturated), **diag)
 
-    continuous_branch = False  # True where inverted flight is planned (docs/design.md)
+    continuous_branch = False  # True where inverted flight is planned (docs/design/flatness-and-attitude.md "Flatness singularities")
 
     def _flat(self, a, j, s, yaw, yaw_rate, yaw_acc):
         y_prev = self.y_prev
@@ -261,7 +261,7 @@ class MPCController(_CascadeBase):
 
     The MPC's initial state is the measured p and v and, for a and j, the previous plan's
     values at the current time (``accel_source="measured"`` takes the measured a instead);
-    docs/design.md "Initial state of the MPC" gives the measurements behind this choice.
+    docs/design/mpc.md "Initial state of the MPC" gives the measurements behind this choice.
     Between MPC samples the plan is evaluated exactly from its polynomial.
 
     ``compiled`` (default) runs the attitude-rate chain as the compiled step of
@@ -299,7 +299,7 @@ class MPCController(_CascadeBase):
     # The position level (both paths) ------------------------------------------------
     def _initial_accel_jerk(self, t, meas):
         """a and j of the MPC's x(k): the previous plan's at ``t`` (or the measured a),
-        the measured a and zero jerk at the first solve (docs/design.md)."""
+        the measured a and zero jerk at the first solve (docs/design/mpc.md "Initial state of the MPC")."""
         if self.plan_ is None:
             return meas.a_W, np.zeros(3)
         if self.compiled:  # the same Horner forms as Plan.evaluate, compiled
@@ -342,7 +342,7 @@ class MPCController(_CascadeBase):
         """The attitude-rate chain in numpy; the offsets are subtracted from the plan's
         acceleration and jerk before flatness (``proposed-dob``: f_hat / m and its rate)."""
         # With lead=True the loops below the MPC aim at the plan one attitude step ahead, when
-        # the motor lead reaches the allocated speeds (docs/design.md "Motor lag": off by default).
+        # the motor lead reaches the allocated speeds (docs/design/allocation-and-motors.md "Motor lag": off by default).
         meas = self.guard(t, meas, self.motors.rpm)
         p, v, a, j, s = self.plan_.evaluate(t)
         ref = reference.sample(t)

@@ -22,7 +22,7 @@ attitude law meets the torque disturbance with a blind sliding-mode term, h_max 
   force changes. The torque estimate is subtracted from Eq. (27)'s torque
   (:class:`DOBAttitudeLaw`).
 
-The choice and its measured behaviour are in docs/design.md "Disturbance observer".
+The choice and its measured behaviour are in docs/design/disturbance-observer.md "Disturbance observer".
 """
 from __future__ import annotations
 
@@ -167,7 +167,7 @@ class DOBAttitudeLaw(AttitudeLaw):
     ``replace_sliding=True`` also drops the sliding-mode term h_max tanh(w_e / b) (the
     wording of the requirement, "in place of"); by default it stays: with the estimate it no longer has
     a disturbance to ride out, but it is also the law's rate gain h_max / b for small errors,
-    and dropping it cost 13-15 % on the undisturbed z steady states (docs/design.md).
+    and dropping it cost 13-15 % on the undisturbed z steady states (docs/design/disturbance-observer.md "Disturbance observer").
     """
 
     def __init__(self, J, gains=PROPOSED_GAINS, replace_sliding=False):
@@ -183,7 +183,7 @@ class DOBController(MPCController):
 
     guard_settings = GuardSettings()
     """The observer uses the measured acceleration at every step, so the guard's limit on its
-    prediction applies (docs/design.md "Faults")."""
+    prediction applies (docs/design/guard-and-faults.md "The guard")."""
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), name="proposed-dob", observer=ObserverSettings(),
                  dt_attitude=5e-3, **kw):

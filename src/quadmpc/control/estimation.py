@@ -1,4 +1,4 @@
-"""State and disturbance estimation for ``robust`` (beyond the paper; docs/design.md "Robust controller").
+"""State and disturbance estimation for ``robust`` (beyond the paper; docs/design/robust.md "The robust controller").
 
 The paper feeds the raw measurements of Table 6 to its controller. :class:`StateEstimator`
 filters them instead, with two Kalman filters of the kinematics that also estimate the
@@ -24,7 +24,7 @@ Pannocchia and Rawlings 2003; Maeder, Borrelli and Morari 2009):
 
 The three axes of each filter share one model and one noise model, so one 3x3 covariance
 serves all three (the gains are the same per axis). Noise: Table 6's amplitudes read as
-uniform half-widths A (docs/design.md "Observation errors"), variance A^2 / 3. Process noise:
+uniform half-widths A (docs/design/sensors-and-disturbances.md "Observation errors"), variance A^2 / 3. Process noise:
 white noise on v' (the thrust model's error) and on d' (the disturbance's random walk), and
 likewise for the rotation, discretised exactly (:func:`chain_process_noise`). Channels a
 measurement marks invalid (or that arrive non-finite) are skipped. The step of each filter is
@@ -78,7 +78,7 @@ class EstimatorSettings:
         10 (was 1e4): a fast ``alpha_d`` takes a late rate (a 20 ms gyro delay) for a torque
         and feeds it back, which loses ``robust`` on the aggressive trajectory (lost at 11.0 s);
         at 10 it flies through (12-20 s MSE 1.8e-6 m^2), with campaign figures unchanged to
-        the third digit (docs/design.md "Faults").
+        the third digit (docs/design/guard-and-faults.md "Faults and the measurement guard").
     initial_disturbance : float
         Standard deviation of the disturbance before the first update, m/s^2 (and rad/s^2
         for the rotation).
@@ -390,7 +390,7 @@ class StateEstimator:
         of constrained Kalman filtering, Simon 2010), x -> x + P[:, 0] (eta_c - eta) / P[0, 0], so
         b moves with eta along their correlation and eta u_T + b, which d measures, is kept.
         Clipping eta alone would leave b where the unconstrained eta put it; the next update
-        moves both again and b runs away (docs/design.md "A flight lost in its first second").
+        moves both again and b runs away (docs/design/robust.md "A flight lost in its first second").
         The controller plans with the thrust limits scaled by (1 + eta) and the external
         acceleration b."""
         k, s = self.params, self.state

@@ -4,7 +4,7 @@ From the flat outputs' derivatives (a, j, s and yaw, yaw rate, yaw acceleration)
 the thrust and its first two derivatives and to the desired attitude R^d, body rates
 w^d and body angular acceleration dw^d that feed the attitude law of Eq. (27).
 
-Singular places and how they are handled (docs/design.md "Flatness singularities"):
+Singular places and how they are handled (docs/design/flatness-and-attitude.md "Flatness singularities"):
 
 * Eq. (35) divides by |z_b x x_c|, which vanishes when the thrust is horizontal along
   x_c (the acrobatic loop of Eq. 47 at pitch 90 degrees), and the sign of
@@ -24,7 +24,8 @@ Singular places and how they are handled (docs/design.md "Flatness singularities
 * In acrobatic (inverted) flight the yaw constraint itself is dropped and the heading is
   transported with the thrust (:func:`flat_to_attitude_transported`): at pitch 90 degrees
   the regularised Eq. (38) still turned any out-of-plane component of the plan into a yaw
-  spike that took the vehicle out of the loop's plane (docs/design.md).
+  spike that took the vehicle out of the loop's plane (docs/design/flatness-and-attitude.md
+  "Flatness through the loop").
 """
 from __future__ import annotations
 
@@ -163,7 +164,8 @@ def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
     # Eq. (38) is the derivative of the yaw constraint of Eq. (35), x_c . y_b = 0, written
     # with Z-X-Y angles (y_c . y_b = cos(phi), x_c . z_b = sin(theta), x_c . x_b = cos(theta)).
     # We use those dot products directly: the same equation, without the spurious
-    # singularity of the Euler-angle form at roll 90 degrees (docs/design.md).
+    # singularity of the Euler-angle form at roll 90 degrees (docs/design/flatness-and-attitude.md
+    # "Flatness singularities").
     y_c = np.array([-sy, cy, 0.0])
     xc_xb, xc_zb, yc_yb = x_c @ x_b, x_c @ z_b, y_c @ y_b
 

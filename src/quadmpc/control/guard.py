@@ -5,7 +5,7 @@ off, :mod:`quadmpc.faults`) would feed them a wrong or missing value. The guard,
 controller at the attitude rate before anything else, decides per channel whether the value
 is usable and, if not, replaces it by a prediction; it stops the flight (a named status,
 :func:`~quadmpc.interfaces.sensor_fault_status`) once a channel the controller needs has been
-predicted too long. docs/design.md "Faults" gives the choices and their measurements.
+predicted too long. docs/design/guard-and-faults.md "The guard" gives the choices and their measurements.
 
 Per step and channel, in this order (each prediction uses the values already decided):
 

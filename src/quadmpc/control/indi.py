@@ -23,7 +23,7 @@ The rotor speeds are the motor model's (the first-order lag of Table 1 driven by
 controller's own commands, :class:`~quadmpc.control.controllers.MotorLead`): the world shows
 no rotor-speed measurement, and an error of that model (a weak motor, a wrong k_f) enters
 ``tau_f`` and ``a_f`` alike and is taken out by the increment like any other disturbance
-(docs/design/indi.md "Rotor speeds").
+(docs/design/indi.md "Rotor speeds: modelled, not measured").
 
 The controller reads only the :class:`~quadmpc.interfaces.Measurement` (position, velocity,
 acceleration, attitude, rate; through the measurement guard). Its compiled step
@@ -190,7 +190,7 @@ class IndiController(_CascadeBase):
     that has no accelerometer gives it the velocity's difference, not a thrust model's value
     (:func:`quadmpc.integrations.rotorpy.measurement_from_rotorpy`)."""
     guard_settings = GuardSettings(uses=(True, True, True, True, True), motor_stop_share=math.inf)
-    """The measurement guard (docs/design.md "Faults"): it reads every channel, the
+    """The measurement guard (docs/design/guard-and-faults.md "The guard"): it reads every channel, the
     acceleration too; the increments take a weak motor's missing torque and thrust as a
     disturbance, so no motor share is a reason to stop."""
 
@@ -321,7 +321,7 @@ def filtered_rate_nb(filt, row, dt):
     """The filtered signal's derivative's mean over the last step, exactly (y_k - y_k-1) / dt:
     the same instant as :func:`filtered_mean_nb` (the middle of the step). The filter's own
     derivative state at the sample is not used: with the input held over the step it lags a
-    ramp's slope (by 5 % at 25 Hz and 5 ms, docs/design/indi.md "Filters")."""
+    ramp's slope (by 5 % at 25 Hz and 5 ms, docs/design/indi.md "Filters and synchronisation")."""
     return (filt[row, 0] - filt[row, 2]) / dt
 
 

@@ -125,7 +125,7 @@ class NMPCSettings:
         Evaluate the QP's data through C code CasADi generates from it, compiled once with the
         system's C compiler and kept in the cache folder (``QUADMPC_CACHE``, default
         ``~/.cache/quadmpc``) under a key of the problem (the first build of a problem takes about
-        a minute; the QP's data then cost 0.6 ms instead of 2.6 ms, docs/design/nmpc.md "Compute");
+        a minute; the QP's data then cost 0.6 ms instead of 2.6 ms, docs/design/nmpc.md "Compute per plan");
         without a C compiler, and with False, CasADi's virtual machine evaluates them.
     """
 

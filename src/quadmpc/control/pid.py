@@ -9,7 +9,7 @@
 * ``mpc-pid`` -- "MPC for position control with PID for attitude control": the
   ``proposed`` controller (same LMPC, Table 2 weights, same flatness incl. w^d) with
   Eq. (27) replaced by :class:`CascadedPIDAttitude`, which takes w^d as a rate
-  feed-forward but not dw^d (docs/design.md "Baselines").
+  feed-forward but not dw^d (docs/design/tuning-and-baselines.md "Feed-forward").
 
 Both end in the same allocation (Eq. 43) and motor lead as ``proposed``. Their gains are
 data, ``quadmpc/data/baseline_gains.toml``, written by :mod:`quadmpc.tuning`.
@@ -277,7 +277,7 @@ class PIDFFController(_CascadeBase):
 
     name = "pid-ff"
     guard_settings = GuardSettings(uses=(True, True, False, True, True))
-    """The measurement guard (docs/design.md "Faults"): it never reads the measured acceleration;
+    """The measurement guard (docs/design/guard-and-faults.md "The guard"): it never reads the measured acceleration;
     the rate loop's integral takes a weak motor's missing torque, so only an off motor stops it."""
 
     def __init__(self, vehicle, position_gains=PositionPIDGains(), attitude_gains=PIDGains(),
@@ -354,7 +354,7 @@ class MPCPIDController(MPCController):
 
     guard_settings = GuardSettings(uses=(True, True, False, True, True))
     """As ``proposed``'s, but the rate loop's integral takes a weak motor's missing torque, so
-    only an off motor stops it (docs/design.md "Faults")."""
+    only an off motor stops it (docs/design/guard-and-faults.md "The guard")."""
 
     def _kernel(self):
         return mpc_pid_step
@@ -469,7 +469,7 @@ def make_pid_ff(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw)
 
 def make_mpc_pid(vehicle, mpc_overrides=None, gains=None, dt_attitude=5e-3, **kw):
     """``mpc-pid``: ``proposed`` (Table 2 MPC, flatness with w^d) with the attitude PID,
-    which takes w^d as a rate feed-forward and ignores dw^d (docs/design.md "Baselines")."""
+    which takes w^d as a rate feed-forward and ignores dw^d (docs/design/tuning-and-baselines.md "Feed-forward")."""
     g = gains if gains is not None else load_baseline_gains()["mpc-pid"]
     law = CascadedPIDAttitude(vehicle.inertia, g["attitude"], dt_attitude, rate_feedforward=True,
                               accel_feedforward=False)

@@ -15,7 +15,7 @@ from .names import CONTROLLERS
 __all__ = ["ControllerSpec", "REGISTRY", "CONTROLLER_NAMES", "make_controller", "controller_spec", "TUNED_MPC"]
 
 TUNED_MPC = MPCSettings(g2_first=5e-6, g2=2.5e-6, thrust_fraction=0.45, rotation_share=0.25)
-"""Settings of ``proposed-tuned`` (docs/design.md "Tuned weights"), which also allocates within
+"""Settings of ``proposed-tuned`` (docs/design/tuning-and-baselines.md "Tuned weights"), which also allocates within
 the motor speeds reachable by the next step (``reachable_allocation``): Table 2 with G2 scaled by
 5e-4 and the acceleration box at 0.45 of the thrust, chosen by benchmarks/tune_proposed.py: of
 a closed-loop grid (G2 scale x thrust fraction x rotation share) the points that keep Eq. (45)

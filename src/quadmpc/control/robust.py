@@ -4,7 +4,7 @@ The cascade of Fig. 2 stays: the LMPC of Sec. 3.1 at 20 Hz plans snap with Sec. 
 constraints, flatness (Sec. 3.3) turns the plan into a desired attitude, rates and angular
 acceleration, Eq. (27) with K_R (Sec. 3.2) gives the torque, Eq. (43) the motor speeds, within
 the speeds reachable by the next step, and the motor lead compensates the motor lag. What
-``robust`` adds (docs/design.md "Robust controller" gives each choice and its measurement):
+``robust`` adds (docs/design/robust.md "The robust controller" gives each choice and its measurement):
 
 * **State estimation** (:mod:`.estimation`): Kalman filters of the translational and rotational
   kinematics with Table 6's noise; the MPC, flatness and Eq. (27) see the estimates, not the raw
@@ -230,7 +230,7 @@ def attitude_bandwidth(vehicle, dt, settings=RobustSettings()):
     changes at about omega_a^3 rad/s^3; beyond what the motors can give
     (:func:`angular_jerk_authority`) the allocation saturates and the loop, which has then
     lost its gain, overshoots: omega_a^3 = ATTITUDE_JERK_SHARE x that authority, at most
-    ATTITUDE_STEP_SHARE / dt. Measured (docs/design.md "Robust controller"): Table 1's vehicle
+    ATTITUDE_STEP_SHARE / dt. Measured (docs/design/robust.md "Vehicle-aware bandwidths; refusing a box that cannot hold the vehicle up"): Table 1's vehicle
     20.5 rad/s (it diverged at 30), RotorPy's Crazyflie 18.6 (ours diverged at 20 on Eq. 45's
     start), a Table 1 body with thrust-to-weight 1.95 15.4, a 1.5 kg X frame 17.9 (diverged
     at 47), RotorPy's Hummingbird 30 (capped).
@@ -252,7 +252,8 @@ def position_bandwidth(vehicle, dt, Ts=0.05, settings=RobustSettings()):
 ALLOCATION_Q = (5.0, 5.0, 0.05, 100.0)
 """Eq. (43)'s weights on (tau_x, tau_y, tau_z, T) for ``robust``: when the motors cannot give the
 whole wrench, the thrust goes first, then roll and pitch, the yaw torque last (the paper's
-(5, 5, 5, 10) gave up roll and pitch for yaw in the lemniscate's start, docs/design.md)."""
+(5, 5, 5, 10) gave up roll and pitch for yaw in the lemniscate's start, docs/design/robust.md "Vehicle-aware bandwidths; refusing a box that cannot
+hold the vehicle up")."""
 
 OWN_CONSTRAINTS = ("box", "snap_box", "rate_limit", "rotation_share")
 """MPCSettings fields ``robust`` sets itself: a scenario's overrides of them (tuned for the paper's
@@ -264,7 +265,8 @@ def planned_thrust_fraction(vehicle, settings=RobustSettings()):
     the plan's largest thrust stays ``headroom`` x the weight below thrust_max:
     min(thrust_fraction, 1 - headroom / (thrust-to-weight)). Table 1's vehicle (6.6) keeps 0.9,
     RotorPy's Crazyflie (1.95) 0.80: at 0.9 its plan took the motors to 95 % of their speed in
-    Eq. (45)'s start, the attitude lost its torque and it tumbled (docs/design.md)."""
+    Eq. (45)'s start, the attitude lost its torque and it tumbled (docs/design/robust.md "Thrust ball and the
+staged Eq. (19) box")."""
     tw = vehicle.thrust_max / (vehicle.mass * G)
     return float(min(settings.thrust_fraction, 1.0 - settings.headroom / tw))
 
@@ -486,7 +488,7 @@ class RobustController(MPCController):
         flat = self._flat(a - d, j, sn, ref.yaw, ref.yaw_rate, ref.yaw_acc)     # R^d, w^d at t
         y_prev = self.state.y_prev.copy()
         # the feed-forward (thrust, angular acceleration) one attitude step ahead: the motor lead
-        # reaches the allocated speeds at the end of the step (docs/design.md "Robust controller")
+        # reaches the allocated speeds at the end of the step (docs/design/robust.md "The robust controller")
         h = self.feedforward_lead
         _, _, a_e, j_e, s_e = self.plan_.evaluate(t + h)
         ahead = self._flat(a_e - d, j_e, s_e, ref.yaw + h * (ref.yaw_rate + 0.5 * h * ref.yaw_acc),

@@ -1,4 +1,4 @@
-"""Export a controller as a self-contained C library (docs/design.md "C export").
+"""Export a controller as a self-contained C library (docs/design/c-export.md "C export").
 
 :func:`export_c` writes the C99 sources (``generator``); ``build`` compiles them
 with the host's C compiler into a shared library and flies it behind the

@@ -7,7 +7,7 @@ the numba kernels), ``qm_tables.c``/``qm_tables.h`` (every number: the vehicle, 
 matrices, the gains, generated here from the controller object, and DAQP's factors of the
 axis QP from its own setup run on the host), ``qm_config.h`` (``real_t``), in float32
 ``qm_mathf.c`` (the law's sine, cosine, arc cosine and tanh in IEEE single arithmetic) and
-DAQP's C sources (vendored, docs/design.md "C export", docs/design/c-export.md). Nothing in
+DAQP's C sources (vendored, docs/design/c-export.md "C export"). Nothing in
 the templates is a number of the vehicle or the controller.
 """
 from __future__ import annotations
@@ -121,7 +121,7 @@ def _tables(ctrl):
         _array("QM_Q_U", mpc._q_u, "q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1), Eq. (21)"),
         _array("QM_MODEL_A", A_model, "A of Eq. (10)"),
         _array("QM_MODEL_B", B_model, "B of Eq. (10)"),
-        _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design.md reads them), m/s^2"),
+        _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design/mpc.md \"MPC constraints\" reads them), m/s^2"),
         _array("QM_ACCEL_HI", hi[0], "m/s^2"),
         _scalar("QM_TS", st.Ts, "the MPC's sample time, s"),
         _scalar("QM_PLAN_PERIOD", ctrl.plan_period, "period of qm_plan, s"),

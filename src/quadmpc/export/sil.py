@@ -1,5 +1,5 @@
 """Software in the loop: the exported C controller flown in quadmpc's closed loop beside the
-Python controller it transcribes (docs/design.md "C export").
+Python controller it transcribes (docs/design/c-export.md "C export").
 
 Both fly the same scenario, vehicle, seed, observation errors and disturbances; the C one
 through :class:`~.build.CController` (the :class:`~quadmpc.interfaces.Controller` protocol

@@ -13,7 +13,7 @@ Importing this package registers two ids::
 * ``quadmpc/Hover-v0``: hold (0, 0, 1) m for 5 s from a random start (:data:`tasks.HOVER_SPREAD`).
 
 ``env`` documents the observation, the actions, the episode's end and the reward;
-``expert`` the expert; docs/design.md "Gymnasium environment" the decisions.
+``expert`` the expert; docs/design/gymnasium.md "Gymnasium environment" the decisions.
 """
 from __future__ import annotations
 

@@ -377,7 +377,7 @@ class EnvHandle(structref.StructRefProxy):
     """The episode's :class:`EnvConstants`, :class:`EnvState` and :class:`EnvTables` behind one
     reference. A compiled function unboxes each array it is handed (about 0.3 us each here, 31
     arrays: twice the step's own arithmetic); a handle is one pointer. The arrays are the same
-    objects Python holds, so what the kernel writes Python reads (docs/design.md)."""
+    objects Python holds, so what the kernel writes Python reads (docs/design/gymnasium.md "A step is one attitude step, in one compiled call")."""
 
 
 structref.define_proxy(EnvHandle, EnvHandleType, ["consts", "state", "tables"])

@@ -94,7 +94,7 @@ def env_steps_per_second(quick=False, controllers=("pid-ff", "proposed")):
     sig = tuple(typeof(v) for v in (a, 0, consts, state, tables))
     entry = K.env_step.overloads[sig].entry_point
 
-    def tuples_dispatched():       # the alternatives the handle replaces (docs/design.md)
+    def tuples_dispatched():       # the alternatives the handle replaces (docs/design/gymnasium.md "A step is one attitude step, in one compiled call")
         for i in range(steps):
             K.env_step(a, i, consts, state, tables)
 

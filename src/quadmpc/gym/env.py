@@ -4,7 +4,7 @@ One ``step`` is one attitude step of the closed loop of :func:`quadmpc.sim.simul
 200 Hz, Sec. 4.2) with the plant's RK4 substeps (1 ms) inside, in one compiled call
 (:mod:`quadmpc.gym._kernel`): the plant, the sensor and the state checks are the simulator's
 own kernels, so an episode flown with a controller's commands is that controller's flight
-(:class:`~quadmpc.gym.ExpertPolicy`, docs/design.md "Gymnasium environment").
+(:class:`~quadmpc.gym.ExpertPolicy`, docs/design/gymnasium.md "Gymnasium environment").
 
 Observation (float32, :class:`ObservationLayout`; ``n`` preview points, 10 by default)::
 
@@ -57,7 +57,7 @@ paper's flights ask for at most 14.2 rad/s (pitch, Eq. 47's loop) and 6.6 rad/s 
 
 DEFAULT_RATE_GAIN = (40.0, 40.0, 20.0)
 """1/s: the ``ctbr`` rate loop's gain (a 25 ms time constant on roll and pitch, 50 ms on yaw;
-docs/design.md "Gymnasium environment" gives the measurements behind it)."""
+docs/design/gymnasium.md "Actions" gives the measurements behind it)."""
 
 ENVELOPE = 10.0
 """m: an episode whose true position is farther than this from the reference is lost."""

@@ -22,8 +22,7 @@ from ..so3 import log_so3
 __all__ = ["ExpertPolicy", "CTBR_ATTITUDE_GAIN"]
 
 CTBR_ATTITUDE_GAIN = 10.0
-"""1/s: in ``ctbr`` mode the expert commands w_des + k log(R^T R_des) (docs/design.md "Gymnasium
-environment": the body rates alone leave the attitude error uncorrected)."""
+"""1/s: in ``ctbr`` mode the expert commands w_des + k log(R^T R_des) (docs/design/gymnasium.md "Expert": the body rates alone leave the attitude error uncorrected)."""
 
 
 class ExpertPolicy:

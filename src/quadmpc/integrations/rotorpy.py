@@ -14,7 +14,7 @@ RotorPy's ``update`` gives the flat outputs at ``t`` only, while the MPC tracks 
 over its whole horizon (2.5 s with Table 2's N = 50, Ts = 0.05 s). Pass RotorPy's
 trajectory object (``trajectory=traj``) and the horizon is sampled from it; without one
 the horizon is extrapolated from the current flat outputs, which costs tracking accuracy
-(docs/design.md "RotorPy adapter" gives the measured cost).
+(docs/design/rotorpy.md "Horizon: the trajectory object, or extrapolation" gives the measured cost).
 
 This module does not import RotorPy: it reads RotorPy's dictionaries and calls the
 trajectory's ``update(t)``. Install the extra (``pip install 'quadmpc[rotorpy]'``) to
@@ -169,7 +169,7 @@ class FlatOutputExtrapolation(Reference):
     and yaw likewise up to second order (at most ``order``). The hold can stop the
     polynomial from running away over a long horizon; on RotorPy's circle and Lissajous
     curves holding cost more than it saved, so :class:`RotorPyController` follows the
-    cubic over the whole MPC horizon (docs/design.md "RotorPy adapter" has the measurements).
+    cubic over the whole MPC horizon (docs/design/rotorpy.md "Horizon: the trajectory object, or extrapolation" has the measurements).
 
     Parameters
     ----------
@@ -340,7 +340,7 @@ class RotorPyController:
         options = dict(self._options)
         if self._controller_name in ("robust", "nmpc-offset"):
             # RotorPy's state is exact and has no acceleration (the measurement's is our thrust
-            # model's): robust's filters get that sensor model (docs/design.md "Robust controller")
+            # model's): robust's filters get that sensor model (docs/design/robust.md "State estimation and its noise")
             options.setdefault("estimator", rotorpy_estimator())
         self.controller = make_controller(self._controller_name, self.vehicle, dt_attitude=self.dt, **options)
         self.name = self.controller.name

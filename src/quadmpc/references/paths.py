@@ -18,7 +18,7 @@ degree 7 with knots at the waypoints and clamped ends, which
 conditioned than the per-segment polynomial QP for unequal segments). ``tests/test_paths.py``
 checks the identity against an independent piecewise-polynomial QP and by perturbation.
 Yaw (optional) likewise: minimum jerk (degree 5, yaw rate and acceleration zero at the
-ends) through the unwrapped yaws. docs/design.md "Paths" has the decisions.
+ends) through the unwrapped yaws. docs/design/references-and-paths.md "Paths" has the decisions.
 
 Units: s, m, m/s, rad; world frame, z up.
 """
@@ -42,7 +42,7 @@ _GAUSS_PIECES = 16       # ... and pieces per knot interval (|v| may nearly vani
 
 TIME_SPLITS = ("sqrt-length", "length")
 """How the duration is split among the segments: in proportion to the square root of each
-segment's length (default), or to its length (docs/design.md "Paths" compares the two)."""
+segment's length (default), or to its length (docs/design/references-and-paths.md "Paths" compares the two)."""
 
 assert SPLINE_DEGREE == 7  # minimum snap is degree 2 * 4 - 1
 

@@ -106,7 +106,7 @@ class AcrobaticLoopReference(_SplineReference):
     ``p_k = [R sin beta_k, 0, R (1 - cos beta_k) + 1]``. The loop repeats until
     ``duration`` (the flight) and on for ``preview`` seconds more: the recursion defines
     the loop for every k, and an MPC that previews the reference beyond the flight's end
-    must see the loop go on, not an abrupt stop (docs/design.md "References"). Velocity up to snap come from a degree-7 (C^6) interpolating B-spline
+    must see the loop go on, not an abrupt stop (docs/design/references-and-paths.md "References"). Velocity up to snap come from a degree-7 (C^6) interpolating B-spline
     through ``(t_k, p_k)`` (``scipy.interpolate.make_interp_spline``, not-a-knot ends),
     chosen so that snap, the MPC input, is continuous.
 

@@ -6,7 +6,7 @@ The per-axis boxes of :mod:`.constraints` are inscribed in it and leave its rim 
 acrobatic loop of Eq. (47), whose bottom needs |c| = 67.1 m/s^2 against T_max / m = 64.7, the
 adaptive box gave at most 0.98 of the thrust along the predicted direction and 0.115 of it
 across, and the plan-only floor of the feed-forward cost over 4-8 s was [0.0095, 0, 0.044] m^2
-(docs/design.md "Robust controller").
+(docs/design/robust.md "Thrust ball and the staged Eq. (19) box").
 
 Here the ball is linearised per stage about the thrust direction the previous plan predicts
 there (the reference's at the first solve): ``n_s . c_s <= Tm`` (the tangent half-space at

@@ -1,6 +1,6 @@
 """Constraints of the linear MPC: Eqs. (16)-(20), read where the paper is ambiguous.
 
-Decisions (docs/design.md "MPC constraints"):
+Decisions (docs/design/mpc.md "MPC constraints"):
 
 * **Acceleration box (Eqs. 16-17).** Eq. (17) as printed freezes ``z_b`` at hover
   and would forbid any lateral acceleration. Here the thrust acceleration
@@ -58,7 +58,7 @@ def accel_box(vehicle, settings):
 
 def adaptive_accel_box(vehicle, settings, c_pred):
     """Per-stage bounds on a (m/s^2), shapes (N, 3), fitted around predicted thrust
-    accelerations ``c_pred`` (N, 3) (docs/design.md "Adaptive acceleration box").
+    accelerations ``c_pred`` (N, 3) (docs/design/mpc.md "MPC constraints").
 
     With ``Tm`` as in :func:`accel_box` and ``d = |c_pred| / Tm`` (scaled to norm
     ``ADAPTIVE_MAX_SHARE`` when larger), the shares are ``s_i = sqrt(d_i^2 + (1 - |d|^2) / 3)``:
@@ -119,7 +119,7 @@ def staged_snap_bounds(vehicle, c_norm, thrust_rate):
     S = max(S_hi, -S_lo, 0) of :func:`snap_bound` at those speeds and rates. The frozen S of the
     current motors applies one motor state to the whole horizon: on the acrobatic loop a plan
     made near its top (S from slow motors) throttled the snap of the loop's bottom 1.5 s later
-    (docs/design.md "Robust controller").
+    (docs/design/robust.md "Thrust ball and the staged Eq. (19) box").
     """
     v = vehicle
     w = np.clip(np.sqrt(v.mass * np.asarray(c_norm, dtype=float) / (4.0 * v.k_f)), max(v.omega_min, 1e-9),

@@ -292,7 +292,7 @@ class LinearMPC:
             A known external acceleration f / m (m/s^2, world frame) that the thrust does not
             have to produce: the planned kinematic acceleration is a = c - g z_w + offset,
             so the acceleration bounds, which bound the thrust acceleration c, shift by it
-            (``proposed-dob``; docs/design.md "Disturbance observer").
+            (``proposed-dob``; docs/design/disturbance-observer.md "Disturbance observer").
         ref_derivatives : array_like, shape (5, N+1, 3), optional
             The reference's position ... snap at t, t + Ts, ..., t + N Ts (world frame;
             ``reference.sample_many``): needed by the feed-forward cost (``cost="reference"``),

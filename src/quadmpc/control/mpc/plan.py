@@ -1,5 +1,5 @@
 """The MPC's plan (Sec. 3.1): per-axis quadruple-integrator trajectories, Eq. (9), with
-piecewise-constant snap, evaluated exactly between samples (docs/design.md "Plan evaluation between MPC
+piecewise-constant snap, evaluated exactly between samples (docs/design/mpc.md "Plan evaluation between MPC
 samples")."""
 from __future__ import annotations
 

@@ -49,8 +49,7 @@ class MPCSettings:
         "isotropic": every axis's snap within +-S of Eq. (19); "thrust-aligned": per stage
         and axis ``S |d_i| + S_rot sqrt(1 - d_i^2)`` with ``d`` the predicted thrust
         direction -- Eq. (19) bounds the snap along the thrust, the rest is the thrust
-        turning, bounded by ``S_rot = |c| rotation_share * alpha_max`` (docs/design.md
-        "Snap box"). "staged": "thrust-aligned" with Eq. (19)'s S evaluated per stage at the
+        turning, bounded by ``S_rot = |c| rotation_share * alpha_max`` (docs/design/mpc.md "MPC constraints"). "staged": "thrust-aligned" with Eq. (19)'s S evaluated per stage at the
         motor speeds and rates of the predicted thrust (:func:`staged_snap_bounds`) instead of
         the current ones for the whole horizon.
     rotation_share : float
@@ -61,7 +60,7 @@ class MPCSettings:
         its size: a per-stage jerk box ``|j_i| <= rate_limit |c|`` with c predicted from the
         previous plan, which bounds both the thrust direction's turning rate (rad/s) and the
         thrust's relative rate; 0 (default) for none. It keeps plans from swinging a small
-        thrust through large angles near free fall (docs/design.md "Jerk box").
+        thrust through large angles near free fall (docs/design/mpc.md "MPC constraints").
     solver : str
         QP backend, a key of :data:`SOLVERS`: "daqp" (default, exact dual active set),
         "osqp" (the paper's solver, persistent workspace and warm start) or
@@ -87,7 +86,7 @@ class MPCSettings:
     cost : str
         "increment" (default): Eq. (15) as printed, G1 on the position error and G2 on the
         snap increments ``u(k+i) - u(k+i-1)``. "reference": the reference feed-forward cost
-        (docs/design.md "Robust controller"): with the reference's own states
+        (docs/design/robust.md "Reference feed-forward cost, against Eq. (15); the plan-only floors"): with the reference's own states
         ``r = [p, v, a, j]`` at the stage times and its mean snap per interval ``u_ref``
         (exact, from the reference's jerk), the cost is the deviation of the whole predicted
         state from ``r`` (weights ``g1, w_vel, w_acc, w_jerk``; the last stage's per

@@ -15,7 +15,7 @@ trajectory, which meets every constraint, to the tracking MPC as the reference. 
 reference is feasible the shaper reproduces it (its unconstrained plan is the exact LQR
 tracker of a trajectory it starts on), so nothing changes there; where it is not, the shaper
 bends it ahead of the limit the way that costs the least position error. Having no feedback,
-its bandwidth is not limited by the inner loops (docs/design.md "Reference shaping").
+its bandwidth is not limited by the inner loops (docs/design/robust.md "Reference shaping").
 
 The shaper starts on the reference, at the first plan at which the reference's own thrust
 acceleration is inside the plan's thrust ball (a state the shaper's model can hold); until
@@ -26,7 +26,7 @@ ball's acceleration: at rest on a reference that already moves fast), a second M
 bandwidth (``catchup_settings``) starts from the vehicle's position and velocity (at rest:
 zero acceleration and jerk) and plans the way onto the reference within the vehicle's limits;
 once its state is within ``joined`` (m, m/s) of the reference's, the shaper starts on the
-reference as above (docs/design.md "A flight lost in its first second").
+reference as above (docs/design/robust.md "A flight lost in its first second").
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@
  * Xu et al., Drones 2023, 7, 557, Fig. 2: the linear MPC on snap (Sec. 3.1) at the plan
  * rate, and at the attitude rate differential flatness (Sec. 3.3), the attitude law of
  * Eq. (27) (Sec. 3.2), the allocation of Eq. (43) (Sec. 3.4) and the motor lead
- * (quadmpc's docs/design.md "Motor lag"). The same arithmetic as quadmpc's
+ * (quadmpc's docs/design/allocation-and-motors.md "Motor lag"). The same arithmetic as quadmpc's
  * MPCController (compiled step), its QP solved by the vendored DAQP @DAQP_VERSION@ on
  * the same QP as quadmpc's Python backend.
  *
