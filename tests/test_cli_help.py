@@ -43,9 +43,24 @@ def test_every_option_has_a_help_line_and_shows_its_default(name):
         if isinstance(action, argparse._HelpAction):
             continue
         assert action.help and action.help.strip(), f"{name} {action.option_strings or action.dest}: no help"
-        if action.option_strings and action.default not in (None, False, [], argparse.SUPPRESS):
+        unset = action.default is None or action.default is False or action.default == [] \
+            or action.default == argparse.SUPPRESS           # 0 is a default to show, not an unset one
+        if action.option_strings and not unset:
             line = " ".join(sub.format_help().split())
             assert "default" in action.help or f"(default: {action.default})" in line, (name, action.dest)
+
+
+def test_version_prints_the_package_version():
+    from quadmpc import __version__
+    done = subprocess.run([sys.executable, "-m", "quadmpc.cli", "--version"], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"quadmpc {__version__}"
+
+
+def test_arena_help_says_why_its_controllers_option_differs_from_runs():
+    arena = next(a for a in _subparsers()["arena"]._actions if "--controllers" in a.option_strings)
+    assert arena.nargs == "+" and "one or several" in arena.help and "own set" in arena.help
 
 
 def test_run_help_covers_waypoints_paths_and_what_out_writes():

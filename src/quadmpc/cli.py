@@ -716,7 +716,8 @@ def build_parser():
     r.add_argument("--start", metavar="X,Y,Z",
                    help="start position (m) of a --waypoints flight (default: the first waypoint)")
     r.add_argument("--controller", nargs="+", action="extend", metavar="NAME", help=_controller_help("fly"))
-    r.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances")
+    r.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances "
+                   "(default: 0)")
     r.add_argument("--vehicle", metavar="NAME|FILE.toml",
                    help="a preset of 'quadmpc vehicles' or a vehicle TOML file (default: paper)")
     r.add_argument("--windows", metavar="T0-T1,...",
@@ -774,7 +775,8 @@ def build_parser():
     si.add_argument("--controller", default="proposed", metavar="NAME",
                     help="the controller to export and fly; only proposed is exportable")
     si.add_argument("--vehicle", metavar="NAME|FILE.toml", help="a preset or a vehicle TOML file (default: paper)")
-    si.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances")
+    si.add_argument("--seed", type=int, default=0, help="seed of the observation noise and random disturbances "
+                    "(default: 0)")
     si.add_argument("--float32", action="store_true", help="build the C library with real_t float")
     si.add_argument("--json", action="store_true", help="one JSON object on stdout")
     si.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -799,13 +801,16 @@ def add_arena_parser(subparsers):
                                             "with failure and delay-margin searches (docs/guide/arena.md)")
     a.add_argument("--out", required=True, help="folder of the stores, arena.json and arena.md")
     a.add_argument("--quick", action="store_true", help="the small matrix (minutes)")
-    a.add_argument("--controllers", nargs="+", metavar="NAME", help="registered controllers (default: "
-                   "robust, proposed, proposed-dob, pid-ff, mpc-pid and the peers the registry holds)")
+    a.add_argument("--controllers", nargs="+", metavar="NAME", help="registered controllers, one or several "
+                   "as run's --controller but without 'all': the arena's default is its own set (default: "
+                   "robust, proposed, proposed-dob, pid-ff, mpc-pid and the peers the registry holds; --quick: "
+                   "robust, proposed, pid-ff and the peers)")
     a.add_argument("--experiments", nargs="+", metavar="KIND", help="experiment kinds (default: all)")
-    a.add_argument("--vehicles", nargs="+", metavar="NAME", help="paper, crazyflie, hummingbird")
+    a.add_argument("--vehicles", nargs="+", metavar="NAME", help="paper, crazyflie, hummingbird (default: all "
+                   "three; --quick: paper, crazyflie; --world rotorpy: crazyflie, hummingbird)")
     a.add_argument("--trajectories", nargs="+", metavar="NAME", help="aggressive, lemniscate, acrobatic, "
-                   "aggressive-disturbed, random, hover")
-    a.add_argument("--trials", type=int, help="seeded trials per cell")
+                   "aggressive-disturbed, random, hover (default: all; --quick: hover, random)")
+    a.add_argument("--trials", type=int, help="seeded trials per cell (default: 10; --quick: 2; --world rotorpy: 1)")
     a.add_argument("--world", default="quadmpc", help="quadmpc (default) or rotorpy (the small RotorPy matrix)")
     a.add_argument("--no-search", action="store_true", help="skip the failure and delay-margin searches")
     g = a.add_mutually_exclusive_group()
