@@ -1,7 +1,7 @@
 """Streaming a campaign's flights through the cluster: the flights still to fly are drawn from
 the store in chunks, grouped into batches of a few tenths of a second (:class:`Batcher`) and sent
 in a bounded window of :data:`WINDOW_PER_WORKER` batches per worker (:func:`fly_all`), so the
-client's memory does not grow with the number of flights (docs/design.md "Campaigns that stream").
+client's memory does not grow with the number of flights (docs/design/campaigns.md "Campaigns that stream").
 """
 from __future__ import annotations
 
