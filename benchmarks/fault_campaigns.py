@@ -18,7 +18,7 @@ Printed: one row per fault with the success rate of each controller (``success``
 end, inside the 10 m envelope, without a stop; docs/design/guard-and-faults.md "Success rates: campaigns per fault"), the failures by
 status kind and the 99th percentile of the successful flights' MSE over ``--window`` (default
 10-20 s, the aggressive trajectory's second half; the worst axis, m^2), then the wall time. ``--json FILE`` also writes the rows. Not a test: it takes
-about 20 minutes with 50 flights on one worker of this machine.
+about 20 minutes with 50 flights on one worker of a 2-core machine (2026-12-19).
 """
 from __future__ import annotations
 
