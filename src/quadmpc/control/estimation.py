@@ -95,8 +95,12 @@ class EstimatorSettings:
     split_noise : float
         Standard deviation of the fast estimate d as the split's measurement, m/s^2.
     scale_limit : float
-        Bound on |eta| (a thrust 30 % off the model is a wrong vehicle, not an error); the
-        estimate is projected onto it (:meth:`StateEstimator._split`).
+        Bound on |eta|; the estimate is projected onto it (:meth:`StateEstimator._split`).
+        It must represent every mass error the controller is meant to fly: a vehicle 30 %
+        lighter than its model has eta = 1/0.7 - 1 = 0.43, one 30 % heavier 1/1.3 - 1 = -0.23;
+        0.5 holds both with margin (a thrust half or 1.5 times the model's is a wrong vehicle,
+        not an error). Below 0.43 a -30 % vehicle's estimate sits on the bound and the plan keeps
+        a thrust ball too small for it (docs/design/robust.md "A flight lost in its first second").
     sensing_delay : float
         The delay of the measured acceleration the caller knows of, s (0: none), rounded to
         whole steps. A measured acceleration is that of ``sensing_delay`` ago, so its
@@ -117,7 +121,7 @@ class EstimatorSettings:
     scale_process: float = 1e-4
     force_process: float = 0.1
     split_noise: float = 0.05
-    scale_limit: float = 0.3
+    scale_limit: float = 0.5
     sensing_delay: float = 0.0
 
     def __post_init__(self):
