@@ -13,6 +13,9 @@ second"): how fast a vehicle can turn its thrust, and the start-from-rest grid.
         MPC failures after the first plan, largest error / largest error over the last 0.5 s.
     python benchmarks/robust_start_measure.py rotorpy
         the test's RotorPy grid.
+    python benchmarks/robust_start_measure.py long VEHICLE FACTOR T
+        from rest at FACTOR x the capability speed (the test's ``capability_speed`` of the true
+        vehicle), T s, masses -30, 0, +30 %, Table 6's noise seeds 0, 1, 2.
 """
 import math
 import os
@@ -59,24 +62,46 @@ def turnrate(args):
 def grid(args):
     import test_robust_start as T
     name = args[0]
-    for share in T.MASS_SHARES_GRID:
+    for share in T.MASS_SHARES:
         cells = []
-        for speed in T._speeds(name, share):
+        for label, speed in T._speeds(name, share):
             status, after, worst, late = T._fly_world(name, speed, share)
-            cells.append(f"{speed:.2f}: {status}, {after}, {worst:.3f} / {late:.3f}")
+            cells.append(f"{label} {speed:.2f}: {status}, {after}, {worst:.3f} / {late:.3f}")
         print(f"{name} {share:+.0%} | " + " | ".join(cells), flush=True)
 
 
 def rotorpy(args):
     import test_robust_start as T
-    for speed, share in T.ROTORPY_POINTS:
+    for p in T.ROTORPY_POINTS:
+        speed, share = p.values
         v, after, worst, late = T._fly_rotorpy(speed, share)
         print(f"rotorpy {share:+.0%} {v:.2f} m/s: {after}, {worst:.3f} / {late:.3f}", flush=True)
 
 
+def long(args):
+    import test_robust_start as T
+    from quadmpc.sim import SimConfig, simulate
+    name, factor, t_final = args[0], float(args[1]), float(args[2])
+    nominal = quadmpc.get_vehicle(name)
+    for share in (-0.30, 0.0, 0.30):
+        true = nominal.with_(mass=nominal.mass * (1.0 + share))
+        speed = factor * T.capability_speed(true)
+        for seed in (0, 1, 2):
+            res = simulate(true, make_controller("robust", nominal), T._circle(speed),
+                           make_state(p=(T.RADIUS, 0.0, 1.0), vehicle=true), SimConfig(t_final=t_final),
+                           noise=TABLE6, seed=seed)
+            log = res.log
+            fails = log["mpc_failures"]
+            after = int(fails.max() - fails[log.t < T.TS].max())
+            err = np.linalg.norm(log.position() - log.reference_position(), axis=1)
+            late = float(err[log.t >= log.t[-1] - 0.5].max())
+            print(f"{name} {share:+.0%} {speed:.2f} m/s seed {seed}: {res.status}, {after}, {err.max():.3f} / {late:.3f}",
+                  flush=True)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("turnrate", "grid", "rotorpy"):
+    if not argv or argv[0] not in ("turnrate", "grid", "rotorpy", "long"):
         print(__doc__)
         return 2
     globals()[argv[0]](argv[1:])
