@@ -120,6 +120,38 @@ def test_robust_starts_at_rest_on_a_moving_reference_with_a_mass_error(vehicle_n
         assert late <= JOINED, late
 
 
+# --- the thrust-scale estimate's range -------------------------------------------------------
+
+@pytest.mark.parametrize("share", MASS_SHARES, ids=[f"mass{s:+.0%}" for s in MASS_SHARES])
+def test_the_thrust_scale_estimate_represents_every_mass_error_of_the_grid(share):
+    """A vehicle ``share`` off its model's mass scales its thrust acceleration by 1 / (1 + share):
+    eta = 1 / (1 + share) - 1, 0.43 at -30 %. Fed d = eta u_T (b = 0) with a thrust that varies,
+    the split's estimate is the unconstrained Kalman filter's at every step (recomputed here as
+    one batch update of the three rows per step, by linear solves: the bound on |eta| never
+    binds), and after 2 s that filter is within its own standard deviation sqrt(P_eta) of eta:
+    the data are exact, so its error is what is left of the prior's (measured 1.3e-3 at -30 %
+    against sqrt(P_eta) = 1.0e-2, and shrinking: 4e-6 after 8 s)."""
+    from quadmpc.control.estimation import StateEstimator
+    from quadmpc.interfaces import Measurement
+    eta_true = 1.0 / (1.0 + share) - 1.0
+    est = StateEstimator(PAPER, 5e-3)
+    z = np.zeros(3)
+    est.update(0.0, Measurement(0.0, z, z, z, np.eye(3), z), np.full(4, PAPER.hover_rpm))
+    s, k = est.state, est.params
+    x = np.concatenate([s.eta, s.b])
+    for n in range(400):   # 2 s of attitude steps
+        ph = 2.0 * math.pi * n / 100.0
+        u_T = np.array([2.0 * math.sin(ph), 1.0 * math.cos(ph), G * (1.0 + 0.3 * math.sin(ph))])
+        P0 = s.P_s + np.diag(k.split_q)
+        s.d[:] = eta_true * u_T
+        est._split(u_T)
+        H = np.hstack([u_T[:, None], np.eye(3)])
+        K = np.linalg.solve(H @ P0 @ H.T + k.split_r * np.eye(3), H @ P0).T
+        x = x + K @ (s.d - H @ x)
+        np.testing.assert_allclose(np.concatenate([s.eta, s.b]), x, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(x).max()))
+    assert abs(x[0] - eta_true) < math.sqrt(s.P_s[0, 0]), (x[0], eta_true, math.sqrt(s.P_s[0, 0]))
+
+
 # --- RotorPy ---------------------------------------------------------------------------------
 
 ROTORPY_POINTS = [pytest.param(speed, share, id=f"mass{share:+.0%}-{label}") for share in MASS_SHARES
