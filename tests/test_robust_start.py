@@ -156,8 +156,10 @@ def test_the_thrust_scale_estimate_represents_every_mass_error_of_the_grid(share
 
 ROTORPY_POINTS = [pytest.param(speed, share, id=f"mass{share:+.0%}-{label}") for share in MASS_SHARES
                   for label, speed in (("1.26", ROTORPY_CIRCLE_SPEED), ("capability", None))]
+ROTORPY_POINTS.insert(0, pytest.param(ROTORPY_CIRCLE_SPEED, 0.20, id="mass+20%-1.26"))
 """(speed m/s, mass share) of the RotorPy flights; None: :func:`capability_speed` of the true
-vehicle (RotorPy's Hummingbird: its joining speed, its motors' k_m = 200 1/s do not bind)."""
+vehicle (RotorPy's Hummingbird: its joining speed, its motors' k_m = 200 1/s do not bind). The
+first is the flight that was lost (aerodynamics on, 20 % heavier, the circle of 1.26 m/s)."""
 
 
 def _fly_rotorpy(speed, share):
