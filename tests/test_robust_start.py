@@ -1,6 +1,6 @@
 """``robust`` starting at rest on a reference that already moves, with the vehicle's mass off its
-model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design.md "A flight lost in its
-first second").
+model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design/robust.md "A flight lost in
+its first second").
 
 The claim is about start-up, so the flights are short (2.5 s in quadmpc, 2 s in RotorPy). Every
 flight must end ``ok`` and no MPC solve after the first plan may fail (the log's ``mpc_failures``
@@ -13,9 +13,11 @@ speeds 0.5 and 1 m/s, RotorPy's ``ThreeDCircularTraj(radius=[1, 1, 0], freq=[0.2
 vehicle's thrust ball gives, so that the other half is there to catch up from rest, and
 :func:`capability_speed`, the vehicle's capability for a start from rest: the joining speed, or
 less where the circle turns the thrust faster than the motors' lag lets the attitude follow
-(:func:`turn_rate_limit`). Beyond it, the shaper's catch-up (a start from the vehicle when the
-first plan finds it far from the reference) is tested on its own and on circles of 4 m at the
-thrust ball's whole reach.
+(:func:`turn_rate_limit`). At the last two the flights are ok but still catching up at the end
+(0.1-0.9 m over the last 0.5 s), so there the claim is only "ok, no MPC failure after the first
+plan"; on the circles of at most 1.26 m/s they must also have joined. Beyond the capability,
+the shaper's catch-up (a start from the vehicle when the first plan finds it far from the
+reference) is tested on its own and on circles of 4 m at the thrust ball's whole reach.
 """
 import importlib.util
 import math
@@ -41,7 +43,8 @@ T_WORLD, T_ROTORPY = 2.5, 2.0                    # s
 TS = 0.05                                        # s, the MPC's step: failures of the first plan are allowed
 JOINED = 0.05
 """m: the largest position error over the last 0.5 s on the circles of at most 1.26 m/s (they
-need a tenth of the ball or less); measured 0.017 m at most, quadmpc's world, Table 6's noise."""
+need a tenth of the ball or less); measured 0.017 m at most in quadmpc's world with Table 6's
+noise, 0.026 m in RotorPy."""
 ENVELOPE = SimConfig().envelope
 """m: a RotorPy flight is ok while its position error stays inside quadmpc's envelope (RotorPy
 has no status of its own; a controller stop raises)."""
