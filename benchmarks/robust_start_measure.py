@@ -23,6 +23,7 @@ import sys
 
 import numpy as np
 
+# the grid's flights are the test file's own (tests/test_robust_start.py), not a second copy
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 import quadmpc  # noqa: E402
@@ -32,7 +33,6 @@ from quadmpc.plant import make_state  # noqa: E402
 from quadmpc.references import HelixReference  # noqa: E402
 from quadmpc.sensors import TABLE6  # noqa: E402
 from quadmpc.sim import SimConfig, simulate  # noqa: E402
-from quadmpc.vehicle import G  # noqa: E402
 
 
 def on_circle(vehicle_name, omega, t_final=4.0, seed=0, yaw_rate=0.0):
@@ -80,7 +80,6 @@ def rotorpy(args):
 
 def long(args):
     import test_robust_start as T
-    from quadmpc.sim import SimConfig, simulate
     name, factor, t_final = args[0], float(args[1]), float(args[2])
     nominal = quadmpc.get_vehicle(name)
     for share in (-0.30, 0.0, 0.30):
