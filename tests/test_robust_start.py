@@ -1,6 +1,6 @@
 """``robust`` starting at rest on a reference that already moves, with the vehicle's mass off its
-model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design/robust.md "A flight lost in its
-first second").
+model by -30 % ... +30 %, in quadmpc's world and in RotorPy (docs/design/robust.md "A flight lost in
+its first second").
 
 The claim is about start-up, so the flights are short (2.5 s in quadmpc, 2 s in RotorPy). Every
 flight must end ``ok`` and no MPC solve after the first plan may fail (the log's ``mpc_failures``
@@ -9,10 +9,15 @@ it starts from the measured acceleration, which a wrong model can put outside th
 
 The references are circles of radius 1 m at z = 1 m, the vehicle at rest on their first point:
 speeds 0.5 and 1 m/s, RotorPy's ``ThreeDCircularTraj(radius=[1, 1, 0], freq=[0.2, 0.2, 0])``'s
-1.26 m/s, and :func:`joining_speed`, the circle that needs half the lateral acceleration the true
-vehicle's thrust ball gives, so that the other half is there to catch up from rest. Beyond it, the
-shaper's catch-up (a start from the vehicle when the first plan finds it far from the reference)
-is tested on its own and on circles of 4 m at the thrust ball's whole reach.
+1.26 m/s, :func:`joining_speed`, the circle that needs half the lateral acceleration the true
+vehicle's thrust ball gives, so that the other half is there to catch up from rest, and
+:func:`capability_speed`, the vehicle's capability for a start from rest: the joining speed, or
+less where the circle turns the thrust faster than the motors' lag lets the attitude follow
+(:func:`turn_rate_limit`). At the last two the flights are ok but still catching up at the end
+(0.1-0.9 m over the last 0.5 s), so there the claim is only "ok, no MPC failure after the first
+plan"; on the circles of at most 1.26 m/s they must also have joined. Beyond the capability,
+the shaper's catch-up (a start from the vehicle when the first plan finds it far from the
+reference) is tested on its own and on circles of 4 m at the thrust ball's whole reach.
 """
 import importlib.util
 import math
@@ -32,13 +37,14 @@ from quadmpc.sim import SimConfig, simulate
 from quadmpc.vehicle import G
 
 RADIUS = 1.0                                     # m
-MASS_SHARES = (-0.30, -0.15, 0.0, 0.15, 0.20, 0.30)
+MASS_SHARES = (-0.30, -0.15, 0.0, 0.15, 0.30)
 ROTORPY_CIRCLE_SPEED = 2.0 * math.pi * 0.2 * RADIUS   # 1.2566 m/s
 T_WORLD, T_ROTORPY = 2.5, 2.0                    # s
 TS = 0.05                                        # s, the MPC's step: failures of the first plan are allowed
 JOINED = 0.05
 """m: the largest position error over the last 0.5 s on the circles of at most 1.26 m/s (they
-need a tenth of the ball or less); measured 0.017 m at most, quadmpc's world, Table 6's noise."""
+need a tenth of the ball or less); measured 0.017 m at most in quadmpc's world with Table 6's
+noise, 0.026 m in RotorPy."""
 ENVELOPE = SimConfig().envelope
 """m: a RotorPy flight is ok while its position error stays inside quadmpc's envelope (RotorPy
 has no status of its own; a controller stop raises)."""
@@ -67,28 +73,96 @@ def _fly_world(vehicle_name, speed, share):
     return res.status, after_first, float(err.max()), float(err[log.t >= log.t[-1] - 0.5].max())
 
 
-def _speeds(vehicle_name, share):
+def turn_rate_limit(vehicle):
+    """rad/s: the fastest the thrust direction may turn in a start from rest, k_m / 2.
+
+    On a circle of radius r at speed v the thrust turns at v / r; the roll and pitch the attitude
+    loop must follow are sinusoids of that rate, made by the rotors through their first-order
+    lag of bandwidth k_m. The motor lead cancels the lag only while the commands it asks
+    (|1 + j w / k_m| times the torque's amplitude, phase atan(w / k_m) ahead) stay inside the
+    motors' speeds; at k_m / 2 that is 1.12 times and 27 deg. Measured on Table 1's vehicle
+    (k_m 10 1/s) started on 1 m circles with the reference's state and heading turning with
+    the circle: tracked at 5 rad/s (0.008 m over the last 1 s of 4), not at 6 (0.64 m), lost at
+    7 (docs/design/robust.md "A flight lost in its first second")."""
+    return 0.5 * vehicle.k_m
+
+
+def capability_speed(vehicle, radius=RADIUS):
+    """m/s: the circle speed ``vehicle`` can join from rest with margin on both of its limits: the
+    thrust ball (:func:`joining_speed`) and the rate at which it can turn its thrust
+    (:func:`turn_rate_limit`, the circle turns it at v / r)."""
+    return min(joining_speed(vehicle, radius), radius * turn_rate_limit(vehicle))
+
+
+def _true_vehicle(vehicle_name, share):
     nominal = quadmpc.get_vehicle(vehicle_name)
-    return (0.5, 1.0, ROTORPY_CIRCLE_SPEED, joining_speed(nominal.with_(mass=nominal.mass * (1.0 + share))))
+    return nominal.with_(mass=nominal.mass * (1.0 + share))
 
 
-@pytest.mark.parametrize("vehicle_name", ["paper", "hummingbird"])
-def test_robust_starts_at_rest_on_a_moving_reference_with_a_mass_error(vehicle_name):
-    bad = []
-    for share in MASS_SHARES:
-        for speed in _speeds(vehicle_name, share):
-            status, after_first, _, late = _fly_world(vehicle_name, speed, share)
-            if status != "ok" or after_first or (speed <= ROTORPY_CIRCLE_SPEED + 1e-9 and late > JOINED):
-                bad.append((speed, share, status, after_first, late))
-    assert not bad, bad
+def _speeds(vehicle_name, share):
+    """(name, m/s) of the grid's circles for ``vehicle_name`` ``share`` off its mass; the
+    capability only where it differs from the joining speed."""
+    true = _true_vehicle(vehicle_name, share)
+    out = [("0.5", 0.5), ("1", 1.0), ("1.26", ROTORPY_CIRCLE_SPEED), ("join", joining_speed(true))]
+    if capability_speed(true) < joining_speed(true) - 1e-9:
+        out.append(("capability", capability_speed(true)))
+    return out
+
+
+WORLD_CELLS = [pytest.param(name, share, speed, id=f"{name}-mass{share:+.0%}-{label}")
+               for name in ("paper", "hummingbird", "crazyflie") for share in MASS_SHARES
+               for label, speed in _speeds(name, share)]
+
+
+@pytest.mark.parametrize("vehicle_name, share, speed", WORLD_CELLS)
+def test_robust_starts_at_rest_on_a_moving_reference_with_a_mass_error(vehicle_name, share, speed):
+    status, after_first, worst, late = _fly_world(vehicle_name, speed, share)
+    assert status == "ok", (status, worst)
+    assert after_first == 0
+    if speed <= ROTORPY_CIRCLE_SPEED + 1e-9:
+        assert late <= JOINED, late
+
+
+# --- the thrust-scale estimate's range -------------------------------------------------------
+
+@pytest.mark.parametrize("share", MASS_SHARES, ids=[f"mass{s:+.0%}" for s in MASS_SHARES])
+def test_the_thrust_scale_estimate_represents_every_mass_error_of_the_grid(share):
+    """A vehicle ``share`` off its model's mass scales its thrust acceleration by 1 / (1 + share):
+    eta = 1 / (1 + share) - 1, 0.43 at -30 %. Fed d = eta u_T (b = 0) with a thrust that varies,
+    the split's estimate is the unconstrained Kalman filter's at every step (recomputed here as
+    one batch update of the three rows per step, by linear solves: the bound on |eta| never
+    binds), and after 2 s that filter is within its own standard deviation sqrt(P_eta) of eta:
+    the data are exact, so its error is what is left of the prior's (measured 1.3e-3 at -30 %
+    against sqrt(P_eta) = 1.0e-2, and shrinking: 4e-6 after 8 s)."""
+    from quadmpc.control.estimation import StateEstimator
+    from quadmpc.interfaces import Measurement
+    eta_true = 1.0 / (1.0 + share) - 1.0
+    est = StateEstimator(PAPER, 5e-3)
+    z = np.zeros(3)
+    est.update(0.0, Measurement(0.0, z, z, z, np.eye(3), z), np.full(4, PAPER.hover_rpm))
+    s, k = est.state, est.params
+    x = np.concatenate([s.eta, s.b])
+    for n in range(400):   # 2 s of attitude steps
+        ph = 2.0 * math.pi * n / 100.0
+        u_T = np.array([2.0 * math.sin(ph), 1.0 * math.cos(ph), G * (1.0 + 0.3 * math.sin(ph))])
+        P0 = s.P_s + np.diag(k.split_q)
+        s.d[:] = eta_true * u_T
+        est._split(u_T)
+        H = np.hstack([u_T[:, None], np.eye(3)])
+        K = np.linalg.solve(H @ P0 @ H.T + k.split_r * np.eye(3), H @ P0).T
+        x = x + K @ (s.d - H @ x)
+        np.testing.assert_allclose(np.concatenate([s.eta, s.b]), x, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(x).max()))
+    assert abs(x[0] - eta_true) < math.sqrt(s.P_s[0, 0]), (x[0], eta_true, math.sqrt(s.P_s[0, 0]))
 
 
 # --- RotorPy ---------------------------------------------------------------------------------
 
-ROTORPY_POINTS = ((ROTORPY_CIRCLE_SPEED, 0.20), (ROTORPY_CIRCLE_SPEED, -0.30), (ROTORPY_CIRCLE_SPEED, 0.30),
-                  (None, 0.20))
-"""(speed m/s, mass share) of the RotorPy flights; None: :func:`joining_speed`. The first is the
-flight that was lost (aerodynamics on, 20 % heavier, the circle of 1.26 m/s)."""
+ROTORPY_POINTS = [pytest.param(speed, share, id=f"mass{share:+.0%}-{label}") for share in MASS_SHARES
+                  for label, speed in (("1.26", ROTORPY_CIRCLE_SPEED), ("capability", None))]
+ROTORPY_POINTS.insert(0, pytest.param(ROTORPY_CIRCLE_SPEED, 0.20, id="mass+20%-1.26"))
+"""(speed m/s, mass share) of the RotorPy flights; None: :func:`capability_speed` of the true
+vehicle (RotorPy's Hummingbird: its joining speed, its motors' k_m = 200 1/s do not bind). The
+first is the flight that was lost (aerodynamics on, 20 % heavier, the circle of 1.26 m/s)."""
 
 
 def _fly_rotorpy(speed, share):
@@ -102,7 +176,7 @@ def _fly_rotorpy(speed, share):
     plant = dict(quad_params)
     plant["mass"] = quad_params["mass"] * (1.0 + share)
     if speed is None:
-        speed = joining_speed(vehicle_from_rotorpy(plant))
+        speed = capability_speed(vehicle_from_rotorpy(plant))
     f = speed / (2.0 * math.pi * RADIUS)
     traj = ThreeDCircularTraj(center=np.array([0.0, 0.0, 1.0]), radius=np.array([RADIUS, RADIUS, 0.0]),
                               freq=np.array([f, f, 0.0]))
@@ -128,14 +202,13 @@ def _fly_rotorpy(speed, share):
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rotorpy") is None, reason="RotorPy is an extra: pip install 'quadmpc[rotorpy]'")
-def test_robust_starts_at_rest_on_a_moving_circle_in_rotorpy_with_a_mass_error():
-    bad = []
-    for speed, share in ROTORPY_POINTS:
-        v, after_first, worst, late = _fly_rotorpy(speed, share)
-        lost = not worst < ENVELOPE
-        if lost or after_first or (v <= ROTORPY_CIRCLE_SPEED + 1e-9 and late > JOINED):
-            bad.append((v, share, after_first, worst, late))
-    assert not bad, bad
+@pytest.mark.parametrize("speed, share", ROTORPY_POINTS)
+def test_robust_starts_at_rest_on_a_moving_circle_in_rotorpy_with_a_mass_error(speed, share):
+    v, after_first, worst, late = _fly_rotorpy(speed, share)
+    assert worst < ENVELOPE, worst
+    assert after_first == 0
+    if v <= ROTORPY_CIRCLE_SPEED + 1e-9:
+        assert late <= JOINED, late
 
 
 # --- the shaper's catch-up ---------------------------------------------------------------------
