@@ -367,3 +367,67 @@ def test_the_app_flies_quadmpcs_plant_to_a_step_setpoint(app):
     assert np.max(xs[:, 0]) < 0.5 + 0.1                       # overshoot below 10 cm
     assert np.linalg.norm(xs[-1] - [0.5, 0.0, 1.0]) < 0.05     # within 5 cm at 3 s
     assert np.max(np.abs(xs[:, 2] - 1.0)) < 0.01 and np.max(np.abs(xs[:, 1])) < 1e-3
+
+
+def _kbuild_objects(top):
+    """(C source, ccflags-y of its folder) of every object a Kbuild tree under ``top`` lists:
+    ``obj-y += x.o`` builds x.c, ``obj-y += sub/`` descends (the firmware's kbuild rules; a
+    folder's ccflags-y apply to its own objects)."""
+    text = (top / "Kbuild").read_text().splitlines()
+    flags = [w for line in text if line.startswith("ccflags-y") for w in line.split("+=", 1)[1].split()]
+    out = []
+    for line in text:
+        if line.startswith("obj-y"):
+            for o in line.split("+=", 1)[1].split():
+                out += _kbuild_objects(top / o) if o.endswith("/") else [(top / o[:-2]).with_suffix(".c")]
+    return [(src, f) for src, f in ((s if isinstance(s, tuple) else (s, flags)) for s in out)]
+
+
+def test_the_app_as_its_kbuild_lists_it_links_and_hovers_on_a_cortex_m4(tmp_path):
+    """The app with today's float32 export, cross-compiled with arm-none-eabi-gcc and the
+    firmware's flags exactly as its Kbuild files list the objects (a source missing from the
+    lists is an undefined symbol at the link), linked with --gc-sections and run on qemu's
+    STM32F405: the self-test passes and at rest at a hover setpoint the output is the weight,
+    to float32 rounding (F32_TOL), with no torque beyond float32 round-off of the wrench."""
+    from quadmpc.export.build import M4_FLAGS
+    from quadmpc.export.generator import _TEMPLATES
+    missing = [t for t in ("arm-none-eabi-gcc", "make") if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"needs {', '.join(missing)}")
+    src = tmp_path / "src"
+    shutil.copytree(APP / "src", src)
+    quadmpc = f"{sys.executable} -m quadmpc.cli"
+    done = subprocess.run(["make", "-s", "-f", str(APP / "export.mk"), f"QUADMPC={quadmpc}", f"EXPORT={src / 'export'}"],
+                          capture_output=True, text=True, cwd=APP, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert done.returncode == 0, done.stderr
+    inc = [f"-I{p}" for p in (src, src / "export", src / "export" / "daqp" / "include", STUBS)]
+    # the firmware's -Werror and warnings (Makefile, tools/kbuild) on the app's own sources
+    warn = ["-Wall", "-Wextra", "-Wdouble-promotion", "-Wmissing-braces", "-Werror"]
+    objs = []
+    listed = _kbuild_objects(src)
+    assert {s.name for s, _ in listed} >= {"app_main.c", "quadmpc_controller.c", "qm_mathf.c", "daqp.c"}
+    for s, flags in listed + [(STUBS / "cf_harness.c", []), (STUBS / "cf_m4_main.c", []),
+                              (_TEMPLATES / "qm_m4_start.c", [])]:
+        obj = tmp_path / "obj" / (s.stem + ".o")
+        obj.parent.mkdir(exist_ok=True)
+        mine = warn if s.parent == src else []
+        cmd = ["arm-none-eabi-gcc", *M4_FLAGS, *mine, "-DCF_QM_HOST_TEST", *inc, *flags, "-c", str(s), "-o", str(obj)]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        assert done.returncode == 0, f"{s.name}: {done.stderr}"
+        objs.append(str(obj))
+    elf = tmp_path / "cfapp.elf"
+    done = subprocess.run(["arm-none-eabi-gcc", *M4_FLAGS, "--specs=rdimon.specs", "--specs=nano.specs",
+                           f"-T{_TEMPLATES / 'qm_m4.ld'}", "-Wl,--gc-sections", "-o", str(elf), *objs, "-lm"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    if shutil.which("qemu-system-arm") is None:
+        pytest.skip("linked; qemu-system-arm is not installed to run it")
+    from quadmpc.export.build import run_qemu
+    line = [x for x in run_qemu(elf, timeout=120).splitlines() if x.startswith("init=")]
+    assert len(line) == 1, line
+    got = dict(w.split("=") for w in line[0].split())
+    assert got["init"] == "1" and got["mode"] == "1" and got["errors"] == "0"
+    veh = get_vehicle("crazyflie")
+    thrust, torque = (float(np.frombuffer(bytes.fromhex(got[k])[::-1], dtype=np.float32)[0]) for k in ("thrust", "torque"))
+    assert thrust == pytest.approx(veh.mass * 9.81, rel=F32_TOL)
+    assert torque < F32_TOL * veh.mass * 9.81 * veh.arm
