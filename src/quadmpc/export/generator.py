@@ -100,6 +100,16 @@ def _scalar(name, value, comment, kind="real_t"):
     return decl, f"/* {comment} */\n{decl} = {val};\n"
 
 
+def _ws_shift(plan_period, Ts, N):
+    """The stages one plan period moves the horizon by (the warm start's shift); a period that is
+    not a whole number of samples is refused."""
+    k = round(plan_period / Ts)
+    if k < 1 or abs(k * Ts - plan_period) > 1e-9 * plan_period or k >= N:
+        raise ExportError(f"export-c: the plan period {plan_period} s is not a whole number of MPC samples "
+                          f"({Ts} s) below the horizon")
+    return k
+
+
 def _tables(ctrl):
     """(declarations, definitions) of every table of the exported controller."""
     v, mpc, st = ctrl.vehicle, ctrl.mpc, ctrl.mpc.settings
@@ -136,6 +146,8 @@ def _tables(ctrl):
                 "rotation_share times the largest roll/pitch angular acceleration, rad/s^2"),
         _scalar("QM_SHORTCUT", st.shortcut, "try the unconstrained minimiser first", "int"),
         _scalar("QM_QP_MAX_ITER", st.max_iter, "DAQP iteration limit", "int"),
+        _scalar("QM_WS_SHIFT", _ws_shift(ctrl.plan_period, st.Ts, N),
+                "the plan period in MPC samples: the stages the warm start moves the working set by", "int"),
         _array("QM_RELAXED_STAGES_R", relaxed_stages(N), "unused"),  # replaced below by ints
         _scalar("QM_FLAT_MASS", flat.mass, "flatness: mass, kg"),
         _scalar("QM_FLAT_G", flat.g, "flatness: g, m/s^2"),

@@ -6,6 +6,7 @@
  * Each function names the quadmpc function it transcribes (same formulas, same order of
  * operations, same branches), so that the two agree to round-off (tests/test_export_c.py).
  */
+#include <float.h>
 #include <math.h>
 #include <string.h>
 #include "quadmpc_proposed.h"
@@ -36,6 +37,7 @@ static struct {
     int solver_ok;
     int n_failures;
     int shortcut[3], exitflag[3], iterations[3];
+    int qp_prev[3];             /* the axis's previous plan was a DAQP solve (its working set is kept) */
     int ready;
 } S;
 
@@ -139,6 +141,26 @@ static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint st
     for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
 }
 
+/* The warm start of axis i's solve: the working set of its previous plan's solve moved
+ * QM_WS_SHIFT stages earlier (the plan period in samples: stage k + shift of the previous plan
+ * is stage k of this one), in each block of DAQP's rows (the N snap bounds, then the N
+ * acceleration rows); the last stages keep the previous plan's last stage's state. Without a
+ * previous DAQP solve (the shortcut or the fallback settled the axis) the solve starts from
+ * setup's states. DAQP's dual active-set method reaches the same minimiser from any working set
+ * (it drops a constraint whose multiplier is negative), so only the iterations depend on it. */
+static void qp_warm_start(int i)
+{
+    int b, k;
+    if (!S.qp_prev[i]) {
+        qp_reset_axis(i);
+        return;
+    }
+    for (b = 0; b < NROWS; b += N) {
+        unsigned short *s = qp_axis_sense[i] + b;
+        for (k = 0; k < N; k++) s[k] = k + QM_WS_SHIFT < N ? s[k + QM_WS_SHIFT] : s[N - 1];
+    }
+}
+
 /* DAQP's d = S (b + A R^-1 v) of its LDP (daqp_update_d), from A R^-1 v = -A U*: U* on the
  * simple bounds, Pa U* = a(U*) - a_free on the acceleration rows (the states of U*, Eq. 9),
  * instead of DAQP's (2N x N) product with M. */
@@ -154,6 +176,52 @@ static void ldp_d(DAQPWorkspace *w)
         wk_dupper[N + k] = (qp_bu[N + k] - au) * sg;
         wk_dlower[N + k] = (qp_bl[N + k] - au) * sg;
     }
+}
+
+/* ldp2qp_solution: x = R^-1 (u - v) (in place: DAQP's x is its u), with rinv_apply_neg's
+ * four partial sums instead of daqp_apply_Rinv's one; the multipliers scaled back. */
+static void rinv_apply_neg(const c_float *v, c_float *y);
+static void qp_solution(DAQPWorkspace *w)
+{
+    int k;
+    for (k = 0; k < N; k++) w->x[k] = w->v[k] - w->u[k];
+    rinv_apply_neg(w->x, w->x);   /* row i reads entries i.. and writes entry i: in place is exact */
+    for (k = 0; k < w->n_active; k++) w->lam_star[k] *= w->scaling[w->WS[k]];
+}
+
+/* Whether x meets every active row of the working set to the round-off of evaluating it:
+ * |a_i' x - b_i| <= gamma(N + 1) (|a_i|' |x| + |b_i|), with gamma(n) = n u / (1 - n u) and u
+ * the unit round-off of c_float (the forward error bound of the residual's own evaluation).
+ * DAQP's refinement of x (daqp_refine_primal) is a Newton step on exactly these residuals: a
+ * residual below that bound is indistinguishable from zero, so the step it would take is
+ * round-off too, and it is skipped. The KKT conditions' other parts hold on exit of daqp_ldp
+ * (stationarity by x = R^-1 (u - v), dual feasibility and the inactive rows by its last
+ * iteration). Row order: DAQP's (N snap bounds, then the N acceleration rows of QM_PA). */
+static int active_rows_hold(const DAQPWorkspace *w)
+{
+    const c_float u = (c_float)(sizeof(c_float) == sizeof(float) ? FLT_EPSILON : DBL_EPSILON) / 2;
+    const c_float g = (N + 1) * u / (1 - (N + 1) * u);
+    int i, j;
+    for (i = 0; i < w->n_active; i++) {
+        const int id = w->WS[i];
+        const c_float b = (wk_sense[id] & DAQP_LOWER) ? qp_bl[id] : qp_bu[id];
+        c_float ax, mag;
+        if (id < N) {
+            ax = w->x[id];
+            mag = ax < 0 ? -ax : ax;
+        } else {
+            const c_float *row = QM_PA + (id - N) * N;
+            ax = 0;
+            mag = 0;
+            for (j = 0; j < N; j++) {
+                const c_float t = row[j] * w->x[j];
+                ax += t;
+                mag += t < 0 ? -t : t;
+            }
+        }
+        if ((ax - b < 0 ? b - ax : ax - b) > g * (mag + (b < 0 ? -b : b))) return 0;
+    }
+    return 1;
 }
 
 /* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
@@ -187,8 +255,8 @@ static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult
     w->outer_iter = 1;
     res->exitflag = daqp_ldp(w);
     if (res->exitflag > 0) {
-        ldp2qp_solution(w);
-        daqp_refine_primal(w);
+        qp_solution(w);
+        if (!active_rows_hold(w)) daqp_refine_primal(w);
         if ((w->state & DAQP_STATE_NOISE_FLOOR) && daqp_violates_hard(w)) res->exitflag = DAQP_EXIT_OPTIMAL_INEXACT;
     }
     daqp_extract_result(res, w);
@@ -561,6 +629,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
         linear_term(i, ref_positions, (const real_t (*)[4])x);
         if (QM_SHORTCUT && unconstrained_axis(i, (const real_t (*)[4])x)) {
             S.shortcut[i] = 1;
+            S.qp_prev[i] = 0;
             continue;
         }
         qp_axis(i);
@@ -568,10 +637,12 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
+            qp_warm_start(i);
             ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
         }
+        S.qp_prev[i] = ok;
         if (!ok) {
             recover_axis(i, !bad, U);
             failed++;
@@ -1006,7 +1077,10 @@ void qm_reset(void)
     }
     S.have_plan = 0;
     S.have_prev_snaps = 0;
-    for (i = 0; i < 3; i++) S.u_prev[i] = 0;
+    for (i = 0; i < 3; i++) {
+        S.u_prev[i] = 0;
+        S.qp_prev[i] = 0;
+    }
     S.solver_ok = 1;
     S.n_failures = 0;
 }
