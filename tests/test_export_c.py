@@ -109,6 +109,27 @@ def test_plans_and_commands_agree_with_the_python_controller_step_by_step(built,
     assert lib.alloc_failures() == 0
 
 
+def test_the_c_warm_start_solves_every_qp_in_fewer_iterations_than_the_unshifted_one(built, recorded):
+    """The C starts each axis QP from its previous plan's working set moved one plan period on
+    (the Python backend from the unshifted one): every QP the Python controller solved, the C
+    solves too (exit flag 1; the solutions agree: the step-by-step test), in fewer DAQP
+    iterations over the replayed second and never more than the Python backend's most."""
+    _, _, path = built
+    events, inner = recorded
+    lib = CLibrary(path, inner.mpc.settings.N)
+    py, c = [], []
+    for ev, _ in _replay(lib, events):
+        if ev[0] == "plan" and any(ev[4].iterations):
+            _, flags, iters = lib.plan_info()
+            for i, n_py in enumerate(ev[4].iterations):
+                if n_py:
+                    assert flags[i] == 1, (ev[1], i, flags)
+                    py.append(n_py)
+                    c.append(iters[i])
+    assert len(py) >= 10, "too few QPs in the replayed second to compare warm starts"
+    assert sum(c) < sum(py) and max(c) <= max(py), (c, py)
+
+
 def test_the_library_takes_only_the_named_libm_functions_and_no_heap(built):
     _, _, path = built
     taken = set(undefined_symbols(path)) - TOOLCHAIN - LIBC
@@ -143,8 +164,13 @@ def test_the_tables_are_the_python_objects(tmp_path):
 def test_settings_the_export_does_not_transcribe_are_refused_by_name(tmp_path):
     with pytest.raises(ExportError, match="mpc-pid"):
         export_c(make_controller("mpc-pid", PAPER), tmp_path)
-    with pytest.raises(ExportError, match="box=.adaptive. is not exported"):
+    # Table 5's controller: the adaptive box is exported, its inverted flight and jerk box are not
+    with pytest.raises(ExportError, match="inverted=True is not exported"):
         export_c(scenario_controller(SCENARIOS["acrobatic"], "proposed", PAPER), tmp_path)
+    with pytest.raises(ExportError, match="rate_limit=10.0 is not exported"):
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive", "rate_limit": 10.0}), tmp_path)
+    with pytest.raises(ExportError, match="box='ball' is not exported"):
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "ball"}), tmp_path)
 
 
 def test_export_c_command_writes_the_library_and_refuses_a_bad_controller(tmp_path):
@@ -464,3 +490,90 @@ def test_mcu_measurement_counts_every_call_and_says_counts_are_not_timings(tmp_p
     assert m["qp_axes"] >= 1 and m["plan_qp"]["median"] > m["plan_shortcut"]["max"] > m["update"]["max"]
     assert m["flash"] <= FLASH_BUDGET and m["ram"] <= RAM_BUDGET
     assert "lower bound on cycles, not a timing" in format_mcu(m)
+
+
+@pytest.fixture(scope="module")
+def adaptive_recorded():
+    """T_STEP s of Eq. (45) with Table 6's errors flown by ``proposed`` with the adaptive
+    acceleration box (upright; docs/design/mpc.md "Adaptive acceleration box")."""
+    sc = SCENARIOS["aggressive-disturbed"]
+    ref = sc.make_reference()
+    inner = make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"})
+    rec = InputRecorder(inner, inner.mpc.settings.Ts * np.arange(1, inner.mpc.settings.N + 1))
+    res = simulate(PAPER, rec, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=T_STEP, fast_loop=False),
+                   noise=sc.noise, seed=3)
+    assert res.status == "ok"
+    return rec.events, rec.inner
+
+
+def _box_differences(lib, events):
+    """Per plan: the largest |C - Python| of the adaptive box's bounds; the largest of the plans'
+    snaps (of their largest snap) and of the commanded speeds (of omega_max); the QP plans."""
+    box, plan, rpm, qp = [], 0.0, 0.0, 0
+    for ev, out in _replay(lib, events):
+        if ev[0] == "plan":
+            lo, hi = lib.plan_box()
+            box.append(max(float(np.max(np.abs(lo - ev[4].accel_lo))), float(np.max(np.abs(hi - ev[4].accel_hi)))))
+            qp += any(ev[4].iterations)
+            plan = max(plan, float(np.max(np.abs(out[0] - ev[4].snaps))) / max(1.0, float(np.max(np.abs(ev[4].snaps)))))
+        else:
+            rpm = max(rpm, float(np.max(np.abs(np.array(out.rpm[:]) - ev[4].rpm))) / PAPER.omega_max)
+    return np.array(box), plan, rpm, qp
+
+
+def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded, tmp_path):
+    """The adaptive box of every replayed plan, C against Python. Bound, double: the box is a
+    function of the predicted |c| (the reference's, exact in both, and the previous plan's,
+    which carries the plans' bound rtol = n kappa(H) gamma(N) of the step-by-step test) with
+    Lipschitz constant at most 1/s_min = 1/sqrt(0.04 / 3) = 8.7 in units of Tm (d s_i / d d_j,
+    the shares s_i >= sqrt((1 - 0.98^2) / 3)), plus the round-off of its own 12 operations:
+    |dbox| <= 8.7 rtol max|c| + gamma(16) Tm. Float32: the first-order bound of the closed loop
+    (docs/design/c-export.md), 10 (2^-24 / 2^-53) times the double build's largest difference
+    (at least one ulp of Tm in double), on the box and on the commands."""
+    events, inner = adaptive_recorded
+    st, v = inner.mpc.settings, PAPER
+    Tm = st.thrust_fraction * v.thrust_max / v.mass
+    n_plans = sum(ev[0] == "plan" for ev in events)
+    rtol = n_plans * np.linalg.cond(inner.mpc.hessian) * gamma(st.N)
+    c_max = max(float(np.max(np.abs(ev[4].accel_hi))) for ev in events if ev[0] == "plan") + 9.81
+    got = {}
+    for f32 in (False, True):
+        out = tmp_path / ("f32" if f32 else "f64")
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}), out, float32=f32)
+        got[f32] = _box_differences(CLibrary(build_shared(out), st.N, float32=f32), events)
+    box64, plan64, rpm64, qp = got[False]
+    assert qp >= 1, "no plan needed the QP"
+    assert np.max(box64) <= 8.7 * rtol * c_max + gamma(16) * Tm, (np.max(box64), rtol)
+    assert plan64 <= rtol and rpm64 <= rtol, (plan64, rpm64, rtol)
+    box32, _, rpm32, _ = got[True]
+    first_order = 10 * 2.0 ** (53 - 24)
+    assert np.max(box32) <= first_order * max(np.max(box64), 2.0 ** -52 * Tm), (np.max(box32), np.max(box64))
+    assert rpm32 <= first_order * max(rpm64, 2.0 ** -52), (rpm32, rpm64)
+
+
+def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(tmp_path):
+    """The adaptive box of a first plan (the reference's |c| alone) against
+    constraints.adaptive_accel_box on a reference whose acceleration swings past 0.98 Tm, so
+    that the cap of the predicted share (ADAPTIVE_MAX_SHARE) acts on some stages and not on
+    others. Same inputs on both sides: the difference is the law's own round-off, at most
+    gamma(16) Tm (16 operations on any path, O(1) condition: the shares are >= 0.115)."""
+    from quadmpc.control.mpc import adaptive_accel_box
+    ctrl = make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"})
+    st = ctrl.mpc.settings
+    export_c(ctrl, tmp_path)
+    lib = CLibrary(build_shared(tmp_path), st.N)
+    t = st.Ts * np.arange(1, st.N + 1)
+    ref = np.stack([2.0 * np.sin(6.0 * t), 0.5 * np.cos(3.0 * t), 1.0 + 0.2 * t ** 2], axis=1)
+    meas = Measurement(t=0.0, p_W=np.array([0.0, 0.0, 1.0]), v_W=np.zeros(3), a_W=np.zeros(3), R_WB=np.eye(3),
+                       w_B=np.zeros(3))
+    lib.reset()
+    assert lib.plan(0.0, meas, ref) == 0
+    got_lo, got_hi = lib.plan_box()
+    ctrl.mpc.reset()
+    c = ctrl.mpc.predicted_thrust_accel(ref)
+    lo, hi = adaptive_accel_box(PAPER, st, c)
+    Tm = st.thrust_fraction * PAPER.thrust_max / PAPER.mass
+    share = np.sqrt(np.sum((np.abs(c) / Tm) ** 2, axis=1))
+    assert np.any(share > 0.98) and np.any(share < 0.98), share
+    np.testing.assert_allclose(got_lo, lo, rtol=0, atol=gamma(16) * Tm)
+    np.testing.assert_allclose(got_hi, hi, rtol=0, atol=gamma(16) * Tm)

@@ -143,6 +143,12 @@ class CLibrary:
         """Requests DAQP made beyond an open arena (0: every workspace fitted, none after qm_init)."""
         return int(self.lib.qm_daqp_alloc_failures())
 
+    def plan_box(self):
+        """The acceleration box (lo, hi), (N, 3) each, m/s^2, of the last plan's stages."""
+        lo, hi = np.zeros((self.N, 3), dtype=self.dtype), np.zeros((self.N, 3), dtype=self.dtype)
+        self.lib.qm_plan_box(ctypes.c_void_p(lo.ctypes.data), ctypes.c_void_p(hi.ctypes.data))
+        return lo.astype(float), hi.astype(float)
+
     def plan_info(self):
         """Per axis: settled by the shortcut, DAQP exit flag, iterations (of the last qm_plan)."""
         a, b, c = (ctypes.c_int * 3)(), (ctypes.c_int * 3)(), (ctypes.c_int * 3)()

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.mpc.constraints import ADAPTIVE_MAX_SHARE
 from ..control.mpc.fallback import relaxed_stages
 from ..control.mpc.model import cached_model
 from ..vehicle import G
@@ -65,7 +66,9 @@ def _check_exportable(ctrl):
         raise ExportError(f"export-c: controller {getattr(ctrl, 'name', ctrl)!r} is not exportable "
                           f"(exportable: {', '.join(EXPORTABLE)})")
     st = ctrl.mpc.settings
-    need = {"box": "fixed", "snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
+    if st.box not in ("fixed", "adaptive"):
+        raise ExportError(f"export-c: MPC setting box={st.box!r} is not exported (only 'fixed' or 'adaptive')")
+    need = {"snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
             "rate_limit": 0.0}
     for name, want in need.items():
         if getattr(st, name) != want:
@@ -121,7 +124,7 @@ def _tables(ctrl):
     if np.any(np.tril(A_model, -1) != 0):
         raise ExportError("export-c: the model's A (Eq. 10) is not upper triangular, as the C's recursions take it")
     lo, hi = mpc._accel_lo, mpc._accel_hi
-    if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
+    if st.box == "fixed" and not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
         raise ExportError("export-c: the acceleration box is not the same at every stage")
     rows = [
         _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row (read by "
@@ -133,6 +136,10 @@ def _tables(ctrl):
         _array("QM_MODEL_B", B_model, "B of Eq. (10)"),
         _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design.md reads them), m/s^2"),
         _array("QM_ACCEL_HI", hi[0], "m/s^2"),
+        _scalar("QM_ADAPTIVE_TM", st.thrust_fraction * v.thrust_max / v.mass,
+                "adaptive box: Tm = thrust_fraction thrust_max / m, m/s^2"),
+        _scalar("QM_ADAPTIVE_MAX_SHARE", ADAPTIVE_MAX_SHARE, "adaptive box: largest share of Tm along the predicted c"),
+        _scalar("QM_ADAPTIVE_CZ_MIN", v.thrust_min / v.mass, "adaptive box: the floor of c_z upright, m/s^2"),
         _scalar("QM_TS", st.Ts, "the MPC's sample time, s"),
         _scalar("QM_PLAN_PERIOD", ctrl.plan_period, "period of qm_plan, s"),
         _scalar("QM_DT", ctrl.dt, "period of qm_update, s"),
@@ -232,6 +239,8 @@ def export_c(controller, out_dir, float32=False):
     else:
         config += ["typedef double real_t;"]
     config += [f"#define QM_{k} {f}" for k, f in fns.items()]
+    config += ["/* the acceleration box: 0 fixed (QM_ACCEL_LO, QM_ACCEL_HI), 1 adaptive (per plan and stage) */",
+               f"#define QM_BOX_ADAPTIVE {int(controller.mpc.settings.box == 'adaptive')}"]
     config += ["/* the smallest positive number the near-pi branch of log(R) divides by (so3.angle_log_nb) */",
                f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})", "#endif", ""]
     put("qm_config.h", "\n".join(config))

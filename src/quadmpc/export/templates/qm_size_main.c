@@ -18,6 +18,7 @@ int main(void)
     qm_size_sink += qm_plan(0, &m, (const real_t (*)[3])ref);
     qm_size_sink += qm_update(0, &m, &y, &cmd);
     qm_plan_info(a, b, c);
+    qm_plan_box(snaps, ref);
     qm_size_sink += (int)qm_plan_snaps(snaps) + a[0] + b[0] + c[0];
     qm_reset();
     return 0;

@@ -63,6 +63,17 @@ static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the a
 static c_float w_l[NROWS], w_u[NROWS];
 static c_float w_ustar[N];       /* the unconstrained minimiser U* of the axis in hand */
 static real_t w_apred[N];        /* the accelerations a(k+1..k+N) of U*'s states */
+#if QM_BOX_ADAPTIVE
+/* constraints.adaptive_accel_box: the acceleration box per stage and axis, m/s^2 */
+static real_t w_alo[N][3], w_ahi[N][3];
+#define QM_BOX_STRIDE 3
+#define QM_BOX_LO(i) (&w_alo[0][i])
+#define QM_BOX_HI(i) (&w_ahi[0][i])
+#else
+#define QM_BOX_STRIDE 0   /* the fixed box: the same bounds at every stage */
+#define QM_BOX_LO(i) (&QM_ACCEL_LO[i])
+#define QM_BOX_HI(i) (&QM_ACCEL_HI[i])
+#endif
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -284,7 +295,7 @@ static int qp_solve(int i, const c_float *l, const c_float *u, c_float *U)
 }
 
 /* ------------------------------------------------------------------------------------ */
-/* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
+/* The MPC: LinearMPC.solve for box="fixed" or "adaptive", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
 /* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate in its order;
  * A of Eq. (10) is upper triangular (the generator refuses another), so its zero terms are
@@ -301,9 +312,10 @@ static void model_step(const real_t *x, real_t u, real_t *y)
 
 /* N steps of Eq. (9) from x0 with the snaps U (NULL: zero), model_step's sums with A and B
  * held in registers: the positions into p_out, the accelerations into a_out[k * a_stride]
- * (either may be NULL); with check, 0 as soon as an acceleration leaves [lo, hi] (Eq. 17). */
+ * (either may be NULL); with check, 0 as soon as an acceleration leaves the box of Eq. (17),
+ * [lo[k * box_stride], hi[k * box_stride]] at stage k + 1. */
 static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *a_out, int a_stride, int check,
-                     real_t lo, real_t hi)
+                     const real_t *lo, const real_t *hi, int box_stride)
 {
     const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
     const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
@@ -321,7 +333,7 @@ static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *
         s2 = y2;
         if (p_out != NULL) p_out[k] = s0;
         if (a_out != NULL) a_out[k * a_stride] = s2;
-        if (check && (s2 < lo || s2 > hi)) return 0;
+        if (check && (s2 < lo[k * box_stride] || s2 > hi[k * box_stride])) return 0;
     }
     return 1;
 }
@@ -339,7 +351,7 @@ static void plan_state(int k, int i, real_t *s)
 static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states)
 {
     int r;
-    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, 0, 0);
+    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, NULL, NULL, 0);
     S.plan_accel[0][i] = x[i][2];
     for (r = 0; r < N; r++) S.plan_snaps[r][i] = U[r];
     S.u_prev[i] = U[0];
@@ -405,7 +417,7 @@ static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
     const real_t up = S.u_prev[i];
     real_t p_free[N], m0 = 0, m1 = 0, m2 = 0, m3 = 0;
     int k;
-    model_run(x[i], NULL, p_free, w_afree, 1, 0, 0, 0);
+    model_run(x[i], NULL, p_free, w_afree, 1, 0, NULL, NULL, 0);
     for (k = N - 1; k >= 0; k--) {                 /* mu = A' mu + e_p y, A upper triangular */
         real_t n3 = a03 * m0 + a13 * m1 + a23 * m2 + a33 * m3;
         real_t n2 = a02 * m0 + a12 * m1 + a22 * m2;
@@ -430,7 +442,8 @@ static int unconstrained_axis(int i, const real_t (*x)[4])
         real_t U = w_ustar[r];
         if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
-    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
+    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_BOX_LO(i), QM_BOX_HI(i), QM_BOX_STRIDE))
+        return 0;
     store_axis(i, x, w_ustar, 0);
     return 1;
 }
@@ -456,6 +469,34 @@ static void predicted_thrust_accel(const real_t (*ref)[3])
         }
     }
 }
+
+#if QM_BOX_ADAPTIVE
+/* constraints.adaptive_accel_box (upright) from the predicted |c| per stage (w_lim, before
+ * thrust_aligned_limits overwrites it), in numpy's order of operations: d = |c| / Tm, scaled to
+ * norm QM_ADAPTIVE_MAX_SHARE when larger; shares s_i = sqrt(d_i^2 + (1 - |d|^2) / 3); the box
+ * [-s Tm, s Tm], its z bounds on c_z = a_z + g with c_z >= thrust_min / m. */
+static void adaptive_box(void)
+{
+    int r, i;
+    for (r = 0; r < N; r++) {
+        real_t d[3], norm, slack;
+        for (i = 0; i < 3; i++) d[i] = w_lim[r][i] / QM_ADAPTIVE_TM;
+        norm = QM_SQRT(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        if (norm > QM_ADAPTIVE_MAX_SHARE) {
+            real_t f = QM_ADAPTIVE_MAX_SHARE / rmax(norm, QM_TINY);
+            for (i = 0; i < 3; i++) d[i] = d[i] * f;
+        }
+        slack = 1 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        for (i = 0; i < 3; i++) {
+            w_ahi[r][i] = QM_SQRT(d[i] * d[i] + slack / 3) * QM_ADAPTIVE_TM;
+            w_alo[r][i] = -w_ahi[r][i];
+        }
+        w_alo[r][2] = QM_ADAPTIVE_CZ_MIN;
+        w_ahi[r][2] -= QM_G;
+        w_alo[r][2] -= QM_G;
+    }
+}
+#endif
 
 /* _kernel.thrust_aligned_limits: the snap half-widths from the |c| of each stage, in place */
 static void thrust_aligned_limits(real_t Sb, real_t rot)
@@ -496,8 +537,8 @@ static void qp_axis(int i)
     int r;
     for (r = 0; r < N; r++) {
         real_t a_free = w_afree[r];
-        w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
-        w_u[r] = QM_ACCEL_HI[i] - a_free;
+        w_l[r] = QM_BOX_LO(i)[r * QM_BOX_STRIDE] - a_free;   /* Eq. (17) */
+        w_u[r] = QM_BOX_HI(i)[r * QM_BOX_STRIDE] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
         w_u[N + r] = w_lim[r][i];
     }
@@ -616,6 +657,9 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
 
     Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
     predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
+#if QM_BOX_ADAPTIVE
+    adaptive_box();
+#endif
     thrust_aligned_limits(Sb, QM_ROTATION_LIMIT);
     /* Each axis in turn (the axes' QPs are independent): the unconstrained minimiser when it
      * meets every bound (exact without an active constraint), else DAQP, else the fallback.
@@ -633,7 +677,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             continue;
         }
         qp_axis(i);
-        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, 0, 0);
+        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, NULL, NULL, 0);
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
@@ -666,6 +710,16 @@ real_t qm_plan_snaps(real_t snaps[][3])
     for (r = 0; r < N; r++)
         for (i = 0; i < 3; i++) snaps[r][i] = S.plan_snaps[r][i];
     return S.plan_t0;
+}
+
+void qm_plan_box(real_t lo[][3], real_t hi[][3])
+{
+    int r, i;
+    for (r = 0; r < N; r++)
+        for (i = 0; i < 3; i++) {
+            lo[r][i] = QM_BOX_LO(i)[r * QM_BOX_STRIDE];
+            hi[r][i] = QM_BOX_HI(i)[r * QM_BOX_STRIDE];
+        }
 }
 
 void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])

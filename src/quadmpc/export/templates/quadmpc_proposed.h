@@ -103,6 +103,10 @@ void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3]);
  * [t0 + k QM_PLAN_PERIOD, t0 + (k + 1) QM_PLAN_PERIOD), k = 0 ... QM_N - 1, per axis. */
 real_t qm_plan_snaps(real_t snaps[][3]);
 
+/* The acceleration box (Eqs. 16-17, m/s^2, world) of the last plan's stages k + 1 ... k + QM_N
+ * per axis: the fixed box at every stage, or the adaptive box of that plan. */
+void qm_plan_box(real_t lo[][3], real_t hi[][3]);
+
 #ifdef __cplusplus
 }
 #endif
