@@ -577,3 +577,45 @@ def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(tmp_p
     assert np.any(share > 0.98) and np.any(share < 0.98), share
     np.testing.assert_allclose(got_lo, lo, rtol=0, atol=gamma(16) * Tm)
     np.testing.assert_allclose(got_hi, hi, rtol=0, atol=gamma(16) * Tm)
+
+
+def test_the_float32_log_of_an_attitude_error_near_pi_is_accurate(tmp_path):
+    """Eq. (27)'s log(R_e) for attitude errors from 1.6 rad to pi about x, the float32 build
+    against the double build (which equals so3.angle_log_nb to round-off), read from the torque
+    at rest at a hover plan (w = w_d = 0: torque = J K_R xi). Bound: theta = acos(ct) with the
+    trace's float32 round-off dct <= 24 u (three dot products of unit vectors, 15 u each, halved,
+    and the -1) moves theta by at most min(dct / sin(theta), sqrt(2 dct)); the axis from sym(R)
+    is within 80 u (its entries are within 15 u, divided by 1 - cos >= 1 and by the root of the
+    largest diagonal >= 1/3, then normalised); J K_R xi adds 10 u |xi|. Without the float32
+    build's own switch to the sym(R) branch above pi/2 (generator.LOG_NEAR_PI_FLOAT32), theta /
+    sin(theta) sin(theta) n is off by up to pi dct / sin^2(theta) just below 1e-3 from pi."""
+    ctrl = make_controller("proposed", PAPER)
+    st = ctrl.mpc.settings
+    t = st.Ts * np.arange(1, st.N + 1)
+    ref = np.tile([0.0, 0.0, 1.0], (st.N, 1))
+    u = 2.0 ** -24
+    dct = 24 * u
+    xi = {}
+    thetas = np.pi - np.array([np.pi / 2 - 0.03, 0.6, 0.1, 1e-2, 3e-3, 1.5e-3, 1.01e-3, 9.9e-4, 1e-4, 0.0])
+    for f32 in (False, True):
+        out = tmp_path / ("f32" if f32 else "f64")
+        export_c(ctrl, out, float32=f32)
+        lib = CLibrary(build_shared(out), st.N, float32=f32)
+        lib.reset()
+        hover = Measurement(t=0.0, p_W=np.array([0.0, 0.0, 1.0]), v_W=np.zeros(3), a_W=np.zeros(3),
+                            R_WB=np.eye(3), w_B=np.zeros(3))
+        assert lib.plan(0.0, hover, ref) == 0
+        rows = []
+        for th in thetas:
+            c, s = np.cos(th), np.sin(th)
+            R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+            code, cmd = lib.update(0.0, Measurement(t=0.0, p_W=hover.p_W, v_W=hover.v_W, a_W=hover.a_W, R_WB=R,
+                                                    w_B=np.zeros(3)), 0.0, 0.0, 0.0)
+            assert code == 0, code
+            rows.append(np.linalg.solve(ctrl.attitude.params.J, np.array(cmd.torque_B[:])) / ctrl.attitude.params.K_R)
+        xi[f32] = np.array(rows)
+    # the double build: log(Rx(theta)^T) = -theta e_x (theta = pi: either sign)
+    np.testing.assert_allclose(np.abs(xi[False][:, 0]), thetas, rtol=1e-9)
+    bound = np.minimum(dct / np.maximum(np.sin(thetas), 1e-300), np.sqrt(2 * dct)) + 80 * u * np.pi + 10 * u * thetas
+    err = np.linalg.norm(np.abs(xi[True]) - np.abs(xi[False]), axis=1)
+    assert np.all(err <= bound), np.stack([thetas, err, bound], axis=1)

@@ -55,6 +55,17 @@ _LAW_LITERALS = {
 }
 
 
+LOG_NEAR_PI_FLOAT32 = math.pi / 2
+LOG_NEAR_PI_FLOAT32_WHY = (
+    "float32 only: log(R) takes its axis from sym(R) for every angle above pi/2, not only within "
+    "so3.angle_log_nb's 1e-3 of pi. theta/sin(theta) sin(theta) n loses sin(theta) near pi: theta = "
+    "acos(ct) carries dct/sin(theta) of the trace's round-off dct (about 24 u), so |xi| is off by "
+    "about pi dct/sin^2(theta), 2 rad at 1.5e-3 from pi in float32 (1e-9 in double); the sym(R) "
+    "branch is Rodrigues' n n' = (sym(R) - cos I)/(1 - cos), exact at any angle and conditioned by "
+    "1/(1 - cos) <= 1 above pi/2 (docs/design/c-export.md)")
+"""The float32 build's switch to the near-pi branch of log(R) (the double build keeps Python's)."""
+
+
 class ExportError(ValueError):
     """A controller, vehicle or setting that the C export does not cover (the message names it)."""
 
@@ -205,6 +216,9 @@ def export_c(controller, out_dir, float32=False):
     """
     _check_exportable(controller)
     rows, N = _tables(controller)
+    if float32:
+        rows = [_scalar("QM_LOG_NEAR_PI", LOG_NEAR_PI_FLOAT32, LOG_NEAR_PI_FLOAT32_WHY)
+                if d.startswith("const real_t QM_LOG_NEAR_PI") else (d, t) for d, t in rows]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     from .. import __version__
