@@ -379,8 +379,8 @@ def _kbuild_objects(top):
     for line in text:
         if line.startswith("obj-y"):
             for o in line.split("+=", 1)[1].split():
-                out += _kbuild_objects(top / o) if o.endswith("/") else [(top / o[:-2]).with_suffix(".c")]
-    return [(src, f) for src, f in ((s if isinstance(s, tuple) else (s, flags)) for s in out)]
+                out += _kbuild_objects(top / o) if o.endswith("/") else [((top / o).with_suffix(".c"), flags)]
+    return out
 
 
 def test_the_app_as_its_kbuild_lists_it_links_and_hovers_on_a_cortex_m4(tmp_path):

@@ -322,6 +322,10 @@ static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *
     const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
     real_t s0 = x0[0], s1 = x0[1], s2 = x0[2], s3 = x0[3];
     int k;
+#if !QM_BOX_ADAPTIVE
+    const real_t lo0 = check ? lo[0] : 0, hi0 = check ? hi[0] : 0;
+    (void)box_stride;
+#endif
     for (k = 0; k < N; k++) {
         real_t u = U != NULL ? U[k] : 0;
         real_t y0 = b0 * u + a00 * s0 + a01 * s1 + a02 * s2 + a03 * s3;
@@ -333,7 +337,13 @@ static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *
         s2 = y2;
         if (p_out != NULL) p_out[k] = s0;
         if (a_out != NULL) a_out[k * a_stride] = s2;
-        if (check && (s2 < lo[k * box_stride] || s2 > hi[k * box_stride])) return 0;
+        if (check) {
+#if QM_BOX_ADAPTIVE
+            if (s2 < lo[k * box_stride] || s2 > hi[k * box_stride]) return 0;
+#else
+            if (s2 < lo0 || s2 > hi0) return 0;   /* the fixed box, held in registers */
+#endif
+        }
     }
     return 1;
 }
