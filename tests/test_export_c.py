@@ -506,6 +506,17 @@ def adaptive_recorded():
     return rec.events, rec.inner
 
 
+@pytest.fixture(scope="module")
+def adaptive_built(tmp_path_factory):
+    """The double and the float32 export of ``proposed`` with the adaptive box: {float32: library path}."""
+    out = {}
+    for f32 in (False, True):
+        d = tmp_path_factory.mktemp("adaptive32" if f32 else "adaptive64")
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}), d, float32=f32)
+        out[f32] = build_shared(d)
+    return out
+
+
 def _box_differences(lib, events):
     """Per plan: the largest |C - Python| of the adaptive box's bounds; the largest of the plans'
     snaps (of their largest snap) and of the commanded speeds (of omega_max); the QP plans."""
@@ -521,7 +532,7 @@ def _box_differences(lib, events):
     return np.array(box), plan, rpm, qp
 
 
-def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded, tmp_path):
+def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded, adaptive_built):
     """The adaptive box of every replayed plan, C against Python. Bound, double: the box is a
     function of the predicted |c| (the reference's, exact in both, and the previous plan's,
     which carries the plans' bound rtol = n kappa(H) gamma(N) of the step-by-step test) with
@@ -538,9 +549,7 @@ def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded,
     c_max = max(float(np.max(np.abs(ev[4].accel_hi))) for ev in events if ev[0] == "plan") + 9.81
     got = {}
     for f32 in (False, True):
-        out = tmp_path / ("f32" if f32 else "f64")
-        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}), out, float32=f32)
-        got[f32] = _box_differences(CLibrary(build_shared(out), st.N, float32=f32), events)
+        got[f32] = _box_differences(CLibrary(adaptive_built[f32], st.N, float32=f32), events)
     box64, plan64, rpm64, qp = got[False]
     assert qp >= 1, "no plan needed the QP"
     assert np.max(box64) <= 8.7 * rtol * c_max + gamma(16) * Tm, (np.max(box64), rtol)
@@ -551,7 +560,7 @@ def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded,
     assert rpm32 <= first_order * max(rpm64, 2.0 ** -52), (rpm32, rpm64)
 
 
-def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(tmp_path):
+def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(adaptive_built):
     """The adaptive box of a first plan (the reference's |c| alone) against
     constraints.adaptive_accel_box on a reference whose acceleration swings past 0.98 Tm, so
     that the cap of the predicted share (ADAPTIVE_MAX_SHARE) acts on some stages and not on
@@ -560,8 +569,7 @@ def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(tmp_p
     from quadmpc.control.mpc import adaptive_accel_box
     ctrl = make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"})
     st = ctrl.mpc.settings
-    export_c(ctrl, tmp_path)
-    lib = CLibrary(build_shared(tmp_path), st.N)
+    lib = CLibrary(adaptive_built[False], st.N)
     t = st.Ts * np.arange(1, st.N + 1)
     ref = np.stack([2.0 * np.sin(6.0 * t), 0.5 * np.cos(3.0 * t), 1.0 + 0.2 * t ** 2], axis=1)
     meas = Measurement(t=0.0, p_W=np.array([0.0, 0.0, 1.0]), v_W=np.zeros(3), a_W=np.zeros(3), R_WB=np.eye(3),
@@ -579,7 +587,7 @@ def test_the_adaptive_box_in_c_is_the_python_law_where_the_share_is_capped(tmp_p
     np.testing.assert_allclose(got_hi, hi, rtol=0, atol=gamma(16) * Tm)
 
 
-def test_the_float32_log_of_an_attitude_error_near_pi_is_accurate(tmp_path):
+def test_the_float32_log_of_an_attitude_error_near_pi_is_accurate(built, tmp_path):
     """Eq. (27)'s log(R_e) for attitude errors from 1.6 rad to pi about x, the float32 build
     against the double build (which equals so3.angle_log_nb to round-off), read from the torque
     at rest at a hover plan (w = w_d = 0: torque = J K_R xi). Bound: theta = acos(ct) with the
@@ -591,16 +599,14 @@ def test_the_float32_log_of_an_attitude_error_near_pi_is_accurate(tmp_path):
     sin(theta) sin(theta) n is off by up to pi dct / sin^2(theta) just below 1e-3 from pi."""
     ctrl = make_controller("proposed", PAPER)
     st = ctrl.mpc.settings
-    t = st.Ts * np.arange(1, st.N + 1)
     ref = np.tile([0.0, 0.0, 1.0], (st.N, 1))
     u = 2.0 ** -24
     dct = 24 * u
     xi = {}
     thetas = np.pi - np.array([np.pi / 2 - 0.03, 0.6, 0.1, 1e-2, 3e-3, 1.5e-3, 1.01e-3, 9.9e-4, 1e-4, 0.0])
-    for f32 in (False, True):
-        out = tmp_path / ("f32" if f32 else "f64")
-        export_c(ctrl, out, float32=f32)
-        lib = CLibrary(build_shared(out), st.N, float32=f32)
+    export_c(ctrl, tmp_path, float32=True)
+    for f32, path in ((False, built[2]), (True, build_shared(tmp_path))):
+        lib = CLibrary(path, st.N, float32=f32)
         lib.reset()
         hover = Measurement(t=0.0, p_W=np.array([0.0, 0.0, 1.0]), v_W=np.zeros(3), a_W=np.zeros(3),
                             R_WB=np.eye(3), w_B=np.zeros(3))
