@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.mpc.constraints import ADAPTIVE_MAX_SHARE
 from ..control.mpc.fallback import relaxed_stages
 from ..control.mpc.model import cached_model
 from ..vehicle import G
@@ -54,6 +55,17 @@ _LAW_LITERALS = {
 }
 
 
+LOG_NEAR_PI_FLOAT32 = math.pi / 2
+LOG_NEAR_PI_FLOAT32_WHY = (
+    "float32 only: log(R) takes its axis from sym(R) for every angle above pi/2, not only within "
+    "so3.angle_log_nb's 1e-3 of pi. theta/sin(theta) sin(theta) n loses sin(theta) near pi: theta = "
+    "acos(ct) carries dct/sin(theta) of the trace's round-off dct (about 24 u), so |xi| is off by "
+    "about pi dct/sin^2(theta), 2 rad at 1.5e-3 from pi in float32 (1e-9 in double); the sym(R) "
+    "branch is Rodrigues' n n' = (sym(R) - cos I)/(1 - cos), exact at any angle and conditioned by "
+    "1/(1 - cos) <= 1 above pi/2 (docs/design/c-export.md)")
+"""The float32 build's switch to the near-pi branch of log(R) (the double build keeps Python's)."""
+
+
 class ExportError(ValueError):
     """A controller, vehicle or setting that the C export does not cover (the message names it)."""
 
@@ -65,7 +77,9 @@ def _check_exportable(ctrl):
         raise ExportError(f"export-c: controller {getattr(ctrl, 'name', ctrl)!r} is not exportable "
                           f"(exportable: {', '.join(EXPORTABLE)})")
     st = ctrl.mpc.settings
-    need = {"box": "fixed", "snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
+    if st.box not in ("fixed", "adaptive"):
+        raise ExportError(f"export-c: MPC setting box={st.box!r} is not exported (only 'fixed' or 'adaptive')")
+    need = {"snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
             "rate_limit": 0.0}
     for name, want in need.items():
         if getattr(st, name) != want:
@@ -100,6 +114,16 @@ def _scalar(name, value, comment, kind="real_t"):
     return decl, f"/* {comment} */\n{decl} = {val};\n"
 
 
+def _ws_shift(plan_period, Ts, N):
+    """The stages one plan period moves the horizon by (the warm start's shift); a period that is
+    not a whole number of samples is refused."""
+    k = round(plan_period / Ts)
+    if k < 1 or abs(k * Ts - plan_period) > 1e-9 * plan_period or k >= N:
+        raise ExportError(f"export-c: the plan period {plan_period} s is not a whole number of MPC samples "
+                          f"({Ts} s) below the horizon")
+    return k
+
+
 def _tables(ctrl):
     """(declarations, definitions) of every table of the exported controller."""
     v, mpc, st = ctrl.vehicle, ctrl.mpc, ctrl.mpc.settings
@@ -111,7 +135,7 @@ def _tables(ctrl):
     if np.any(np.tril(A_model, -1) != 0):
         raise ExportError("export-c: the model's A (Eq. 10) is not upper triangular, as the C's recursions take it")
     lo, hi = mpc._accel_lo, mpc._accel_hi
-    if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
+    if st.box == "fixed" and not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
         raise ExportError("export-c: the acceleration box is not the same at every stage")
     rows = [
         _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row (read by "
@@ -123,6 +147,10 @@ def _tables(ctrl):
         _array("QM_MODEL_B", B_model, "B of Eq. (10)"),
         _array("QM_ACCEL_LO", lo[0], "the acceleration box (Eqs. 16-17 as docs/design/mpc.md \"MPC constraints\" reads them), m/s^2"),
         _array("QM_ACCEL_HI", hi[0], "m/s^2"),
+        _scalar("QM_ADAPTIVE_TM", st.thrust_fraction * v.thrust_max / v.mass,
+                "adaptive box: Tm = thrust_fraction thrust_max / m, m/s^2"),
+        _scalar("QM_ADAPTIVE_MAX_SHARE", ADAPTIVE_MAX_SHARE, "adaptive box: largest share of Tm along the predicted c"),
+        _scalar("QM_ADAPTIVE_CZ_MIN", v.thrust_min / v.mass, "adaptive box: the floor of c_z upright, m/s^2"),
         _scalar("QM_TS", st.Ts, "the MPC's sample time, s"),
         _scalar("QM_PLAN_PERIOD", ctrl.plan_period, "period of qm_plan, s"),
         _scalar("QM_DT", ctrl.dt, "period of qm_update, s"),
@@ -136,6 +164,8 @@ def _tables(ctrl):
                 "rotation_share times the largest roll/pitch angular acceleration, rad/s^2"),
         _scalar("QM_SHORTCUT", st.shortcut, "try the unconstrained minimiser first", "int"),
         _scalar("QM_QP_MAX_ITER", st.max_iter, "DAQP iteration limit", "int"),
+        _scalar("QM_WS_SHIFT", _ws_shift(ctrl.plan_period, st.Ts, N),
+                "the plan period in MPC samples: the stages the warm start moves the working set by", "int"),
         _array("QM_RELAXED_STAGES_R", relaxed_stages(N), "unused"),  # replaced below by ints
         _scalar("QM_FLAT_MASS", flat.mass, "flatness: mass, kg"),
         _scalar("QM_FLAT_G", flat.g, "flatness: g, m/s^2"),
@@ -186,6 +216,9 @@ def export_c(controller, out_dir, float32=False):
     """
     _check_exportable(controller)
     rows, N = _tables(controller)
+    if float32:
+        rows = [_scalar("QM_LOG_NEAR_PI", LOG_NEAR_PI_FLOAT32, LOG_NEAR_PI_FLOAT32_WHY)
+                if d.startswith("const real_t QM_LOG_NEAR_PI") else (d, t) for d, t in rows]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     from .. import __version__
@@ -220,6 +253,8 @@ def export_c(controller, out_dir, float32=False):
     else:
         config += ["typedef double real_t;"]
     config += [f"#define QM_{k} {f}" for k, f in fns.items()]
+    config += ["/* the acceleration box: 0 fixed (QM_ACCEL_LO, QM_ACCEL_HI), 1 adaptive (per plan and stage) */",
+               f"#define QM_BOX_ADAPTIVE {int(controller.mpc.settings.box == 'adaptive')}"]
     config += ["/* the smallest positive number the near-pi branch of log(R) divides by (so3.angle_log_nb) */",
                f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})", "#endif", ""]
     put("qm_config.h", "\n".join(config))

@@ -6,6 +6,7 @@
  * Each function names the quadmpc function it transcribes (same formulas, same order of
  * operations, same branches), so that the two agree to round-off (tests/test_export_c.py).
  */
+#include <float.h>
 #include <math.h>
 #include <string.h>
 #include "quadmpc_proposed.h"
@@ -36,6 +37,7 @@ static struct {
     int solver_ok;
     int n_failures;
     int shortcut[3], exitflag[3], iterations[3];
+    int qp_prev[3];             /* the axis's previous plan was a DAQP solve (its working set is kept) */
     int ready;
 } S;
 
@@ -61,6 +63,17 @@ static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the a
 static c_float w_l[NROWS], w_u[NROWS];
 static c_float w_ustar[N];       /* the unconstrained minimiser U* of the axis in hand */
 static real_t w_apred[N];        /* the accelerations a(k+1..k+N) of U*'s states */
+#if QM_BOX_ADAPTIVE
+/* constraints.adaptive_accel_box: the acceleration box per stage and axis, m/s^2 */
+static real_t w_alo[N][3], w_ahi[N][3];
+#define QM_BOX_STRIDE 3
+#define QM_BOX_LO(i) (&w_alo[0][i])
+#define QM_BOX_HI(i) (&w_ahi[0][i])
+#else
+#define QM_BOX_STRIDE 0   /* the fixed box: the same bounds at every stage */
+#define QM_BOX_LO(i) (&QM_ACCEL_LO[i])
+#define QM_BOX_HI(i) (&QM_ACCEL_HI[i])
+#endif
 
 static real_t rmax(real_t a, real_t b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static real_t rmin(real_t a, real_t b) { return b < a ? b : a; }   /* Python's min(a, b) */
@@ -139,6 +152,26 @@ static void qp_reset_axis(int i)     /* DAQPSolver._new_model: the constraint st
     for (k = 0; k < NROWS; k++) qp_axis_sense[i][k] = (unsigned short)QM_DAQP_SENSE0[k];
 }
 
+/* The warm start of axis i's solve: the working set of its previous plan's solve moved
+ * QM_WS_SHIFT stages earlier (the plan period in samples: stage k + shift of the previous plan
+ * is stage k of this one), in each block of DAQP's rows (the N snap bounds, then the N
+ * acceleration rows); the last stages keep the previous plan's last stage's state. Without a
+ * previous DAQP solve (the shortcut or the fallback settled the axis) the solve starts from
+ * setup's states. DAQP's dual active-set method reaches the same minimiser from any working set
+ * (it drops a constraint whose multiplier is negative), so only the iterations depend on it. */
+static void qp_warm_start(int i)
+{
+    int b, k;
+    if (!S.qp_prev[i]) {
+        qp_reset_axis(i);
+        return;
+    }
+    for (b = 0; b < NROWS; b += N) {
+        unsigned short *s = qp_axis_sense[i] + b;
+        for (k = 0; k < N; k++) s[k] = k + QM_WS_SHIFT < N ? s[k + QM_WS_SHIFT] : s[N - 1];
+    }
+}
+
 /* DAQP's d = S (b + A R^-1 v) of its LDP (daqp_update_d), from A R^-1 v = -A U*: U* on the
  * simple bounds, Pa U* = a(U*) - a_free on the acceleration rows (the states of U*, Eq. 9),
  * instead of DAQP's (2N x N) product with M. */
@@ -154,6 +187,52 @@ static void ldp_d(DAQPWorkspace *w)
         wk_dupper[N + k] = (qp_bu[N + k] - au) * sg;
         wk_dlower[N + k] = (qp_bl[N + k] - au) * sg;
     }
+}
+
+/* ldp2qp_solution: x = R^-1 (u - v) (in place: DAQP's x is its u), with rinv_apply_neg's
+ * four partial sums instead of daqp_apply_Rinv's one; the multipliers scaled back. */
+static void rinv_apply_neg(const c_float *v, c_float *y);
+static void qp_solution(DAQPWorkspace *w)
+{
+    int k;
+    for (k = 0; k < N; k++) w->x[k] = w->v[k] - w->u[k];
+    rinv_apply_neg(w->x, w->x);   /* row i reads entries i.. and writes entry i: in place is exact */
+    for (k = 0; k < w->n_active; k++) w->lam_star[k] *= w->scaling[w->WS[k]];
+}
+
+/* Whether x meets every active row of the working set to the round-off of evaluating it:
+ * |a_i' x - b_i| <= gamma(N + 1) (|a_i|' |x| + |b_i|), with gamma(n) = n u / (1 - n u) and u
+ * the unit round-off of c_float (the forward error bound of the residual's own evaluation).
+ * DAQP's refinement of x (daqp_refine_primal) is a Newton step on exactly these residuals: a
+ * residual below that bound is indistinguishable from zero, so the step it would take is
+ * round-off too, and it is skipped. The KKT conditions' other parts hold on exit of daqp_ldp
+ * (stationarity by x = R^-1 (u - v), dual feasibility and the inactive rows by its last
+ * iteration). Row order: DAQP's (N snap bounds, then the N acceleration rows of QM_PA). */
+static int active_rows_hold(const DAQPWorkspace *w)
+{
+    const c_float u = (c_float)(sizeof(c_float) == sizeof(float) ? FLT_EPSILON : DBL_EPSILON) / 2;
+    const c_float g = (N + 1) * u / (1 - (N + 1) * u);
+    int i, j;
+    for (i = 0; i < w->n_active; i++) {
+        const int id = w->WS[i];
+        const c_float b = (wk_sense[id] & DAQP_LOWER) ? qp_bl[id] : qp_bu[id];
+        c_float ax, mag;
+        if (id < N) {
+            ax = w->x[id];
+            mag = ax < 0 ? -ax : ax;
+        } else {
+            const c_float *row = QM_PA + (id - N) * N;
+            ax = 0;
+            mag = 0;
+            for (j = 0; j < N; j++) {
+                const c_float t = row[j] * w->x[j];
+                ax += t;
+                mag += t < 0 ? -t : t;
+            }
+        }
+        if ((ax - b < 0 ? b - ax : ax - b) > g * (mag + (b < 0 ? -b : b))) return 0;
+    }
+    return 1;
 }
 
 /* daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d) and daqp_solve for this LDP (no equality
@@ -187,8 +266,8 @@ static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult
     w->outer_iter = 1;
     res->exitflag = daqp_ldp(w);
     if (res->exitflag > 0) {
-        ldp2qp_solution(w);
-        daqp_refine_primal(w);
+        qp_solution(w);
+        if (!active_rows_hold(w)) daqp_refine_primal(w);
         if ((w->state & DAQP_STATE_NOISE_FLOOR) && daqp_violates_hard(w)) res->exitflag = DAQP_EXIT_OPTIMAL_INEXACT;
     }
     daqp_extract_result(res, w);
@@ -216,7 +295,7 @@ static int qp_solve(int i, const c_float *l, const c_float *u, c_float *U)
 }
 
 /* ------------------------------------------------------------------------------------ */
-/* The MPC: LinearMPC.solve for box="fixed", snap_box="thrust-aligned", cost="increment". */
+/* The MPC: LinearMPC.solve for box="fixed" or "adaptive", snap_box="thrust-aligned", cost="increment". */
 /* ------------------------------------------------------------------------------------ */
 /* x(k+1) = A x(k) + B u(k) for one axis (Eq. 9), the sums of _kernel.propagate in its order;
  * A of Eq. (10) is upper triangular (the generator refuses another), so its zero terms are
@@ -233,15 +312,20 @@ static void model_step(const real_t *x, real_t u, real_t *y)
 
 /* N steps of Eq. (9) from x0 with the snaps U (NULL: zero), model_step's sums with A and B
  * held in registers: the positions into p_out, the accelerations into a_out[k * a_stride]
- * (either may be NULL); with check, 0 as soon as an acceleration leaves [lo, hi] (Eq. 17). */
+ * (either may be NULL); with check, 0 as soon as an acceleration leaves the box of Eq. (17),
+ * [lo[k * box_stride], hi[k * box_stride]] at stage k + 1. */
 static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *a_out, int a_stride, int check,
-                     real_t lo, real_t hi)
+                     const real_t *lo, const real_t *hi, int box_stride)
 {
     const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
     const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
     const real_t a22 = A[10], a23 = A[11], a33 = A[15], b0 = B[0], b1 = B[1], b2 = B[2], b3 = B[3];
     real_t s0 = x0[0], s1 = x0[1], s2 = x0[2], s3 = x0[3];
     int k;
+#if !QM_BOX_ADAPTIVE
+    const real_t lo0 = check ? lo[0] : 0, hi0 = check ? hi[0] : 0;
+    (void)box_stride;
+#endif
     for (k = 0; k < N; k++) {
         real_t u = U != NULL ? U[k] : 0;
         real_t y0 = b0 * u + a00 * s0 + a01 * s1 + a02 * s2 + a03 * s3;
@@ -253,7 +337,13 @@ static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *
         s2 = y2;
         if (p_out != NULL) p_out[k] = s0;
         if (a_out != NULL) a_out[k * a_stride] = s2;
-        if (check && (s2 < lo || s2 > hi)) return 0;
+        if (check) {
+#if QM_BOX_ADAPTIVE
+            if (s2 < lo[k * box_stride] || s2 > hi[k * box_stride]) return 0;
+#else
+            if (s2 < lo0 || s2 > hi0) return 0;   /* the fixed box, held in registers */
+#endif
+        }
     }
     return 1;
 }
@@ -271,7 +361,7 @@ static void plan_state(int k, int i, real_t *s)
 static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states)
 {
     int r;
-    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, 0, 0);
+    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, NULL, NULL, 0);
     S.plan_accel[0][i] = x[i][2];
     for (r = 0; r < N; r++) S.plan_snaps[r][i] = U[r];
     S.u_prev[i] = U[0];
@@ -337,7 +427,7 @@ static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
     const real_t up = S.u_prev[i];
     real_t p_free[N], m0 = 0, m1 = 0, m2 = 0, m3 = 0;
     int k;
-    model_run(x[i], NULL, p_free, w_afree, 1, 0, 0, 0);
+    model_run(x[i], NULL, p_free, w_afree, 1, 0, NULL, NULL, 0);
     for (k = N - 1; k >= 0; k--) {                 /* mu = A' mu + e_p y, A upper triangular */
         real_t n3 = a03 * m0 + a13 * m1 + a23 * m2 + a33 * m3;
         real_t n2 = a02 * m0 + a12 * m1 + a22 * m2;
@@ -362,7 +452,8 @@ static int unconstrained_axis(int i, const real_t (*x)[4])
         real_t U = w_ustar[r];
         if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
-    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_ACCEL_LO[i], QM_ACCEL_HI[i])) return 0;
+    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_BOX_LO(i), QM_BOX_HI(i), QM_BOX_STRIDE))
+        return 0;
     store_axis(i, x, w_ustar, 0);
     return 1;
 }
@@ -388,6 +479,34 @@ static void predicted_thrust_accel(const real_t (*ref)[3])
         }
     }
 }
+
+#if QM_BOX_ADAPTIVE
+/* constraints.adaptive_accel_box (upright) from the predicted |c| per stage (w_lim, before
+ * thrust_aligned_limits overwrites it), in numpy's order of operations: d = |c| / Tm, scaled to
+ * norm QM_ADAPTIVE_MAX_SHARE when larger; shares s_i = sqrt(d_i^2 + (1 - |d|^2) / 3); the box
+ * [-s Tm, s Tm], its z bounds on c_z = a_z + g with c_z >= thrust_min / m. */
+static void adaptive_box(void)
+{
+    int r, i;
+    for (r = 0; r < N; r++) {
+        real_t d[3], norm, slack;
+        for (i = 0; i < 3; i++) d[i] = w_lim[r][i] / QM_ADAPTIVE_TM;
+        norm = QM_SQRT(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        if (norm > QM_ADAPTIVE_MAX_SHARE) {
+            real_t f = QM_ADAPTIVE_MAX_SHARE / rmax(norm, QM_TINY);
+            for (i = 0; i < 3; i++) d[i] = d[i] * f;
+        }
+        slack = 1 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        for (i = 0; i < 3; i++) {
+            w_ahi[r][i] = QM_SQRT(d[i] * d[i] + slack / 3) * QM_ADAPTIVE_TM;
+            w_alo[r][i] = -w_ahi[r][i];
+        }
+        w_alo[r][2] = QM_ADAPTIVE_CZ_MIN;
+        w_ahi[r][2] -= QM_G;
+        w_alo[r][2] -= QM_G;
+    }
+}
+#endif
 
 /* _kernel.thrust_aligned_limits: the snap half-widths from the |c| of each stage, in place */
 static void thrust_aligned_limits(real_t Sb, real_t rot)
@@ -428,8 +547,8 @@ static void qp_axis(int i)
     int r;
     for (r = 0; r < N; r++) {
         real_t a_free = w_afree[r];
-        w_l[r] = QM_ACCEL_LO[i] - a_free;          /* Eq. (17) */
-        w_u[r] = QM_ACCEL_HI[i] - a_free;
+        w_l[r] = QM_BOX_LO(i)[r * QM_BOX_STRIDE] - a_free;   /* Eq. (17) */
+        w_u[r] = QM_BOX_HI(i)[r * QM_BOX_STRIDE] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
         w_u[N + r] = w_lim[r][i];
     }
@@ -548,6 +667,9 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
 
     Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
     predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
+#if QM_BOX_ADAPTIVE
+    adaptive_box();
+#endif
     thrust_aligned_limits(Sb, QM_ROTATION_LIMIT);
     /* Each axis in turn (the axes' QPs are independent): the unconstrained minimiser when it
      * meets every bound (exact without an active constraint), else DAQP, else the fallback.
@@ -561,17 +683,20 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
         linear_term(i, ref_positions, (const real_t (*)[4])x);
         if (QM_SHORTCUT && unconstrained_axis(i, (const real_t (*)[4])x)) {
             S.shortcut[i] = 1;
+            S.qp_prev[i] = 0;
             continue;
         }
         qp_axis(i);
-        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, 0, 0);
+        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, NULL, NULL, 0);
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
+            qp_warm_start(i);
             ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
                 if (!finite(U[r])) ok = 0;
         }
+        S.qp_prev[i] = ok;
         if (!ok) {
             recover_axis(i, !bad, U);
             failed++;
@@ -595,6 +720,16 @@ real_t qm_plan_snaps(real_t snaps[][3])
     for (r = 0; r < N; r++)
         for (i = 0; i < 3; i++) snaps[r][i] = S.plan_snaps[r][i];
     return S.plan_t0;
+}
+
+void qm_plan_box(real_t lo[][3], real_t hi[][3])
+{
+    int r, i;
+    for (r = 0; r < N; r++)
+        for (i = 0; i < 3; i++) {
+            lo[r][i] = QM_BOX_LO(i)[r * QM_BOX_STRIDE];
+            hi[r][i] = QM_BOX_HI(i)[r * QM_BOX_STRIDE];
+        }
 }
 
 void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])
@@ -1006,7 +1141,10 @@ void qm_reset(void)
     }
     S.have_plan = 0;
     S.have_prev_snaps = 0;
-    for (i = 0; i < 3; i++) S.u_prev[i] = 0;
+    for (i = 0; i < 3; i++) {
+        S.u_prev[i] = 0;
+        S.qp_prev[i] = 0;
+    }
     S.solver_ok = 1;
     S.n_failures = 0;
 }
