@@ -12,6 +12,9 @@ Importing this package registers two ids::
   otherwise (a scenario, a waypoint file, a reference object).
 * ``quadmpc/Hover-v0``: hold (0, 0, 1) m for 5 s from a random start (:data:`tasks.HOVER_SPREAD`).
 
+``gymnasium.make_vec(ID, num_envs=N, vectorization_mode="vector_entry_point")`` gives
+:class:`~quadmpc.gym.vector.QuadrotorVectorEnv`: N worlds stepped in one compiled call.
+
 ``env`` documents the observation, the actions, the episode's end and the reward;
 ``expert`` the expert; docs/design.md "Gymnasium environment" the decisions.
 """
@@ -31,7 +34,10 @@ ENV_IDS = ("quadmpc/Track-v0", "quadmpc/Hover-v0")
 """The ids this package registers."""
 
 _ENTRY = "quadmpc.gym.env:QuadrotorEnv"
+_VECTOR_ENTRY = "quadmpc.gym.vector:QuadrotorVectorEnv"
 if ENV_IDS[0] not in gymnasium.registry:
-    gymnasium.register(ENV_IDS[0], entry_point=_ENTRY, kwargs={"options": {"scenario": "aggressive"}})
+    gymnasium.register(ENV_IDS[0], entry_point=_ENTRY, vector_entry_point=_VECTOR_ENTRY,
+                       kwargs={"options": {"scenario": "aggressive"}})
 if ENV_IDS[1] not in gymnasium.registry:
-    gymnasium.register(ENV_IDS[1], entry_point=_ENTRY, kwargs={"options": {}, "start_spread": HOVER_SPREAD})
+    gymnasium.register(ENV_IDS[1], entry_point=_ENTRY, vector_entry_point=_VECTOR_ENTRY,
+                       kwargs={"options": {}, "start_spread": HOVER_SPREAD})

@@ -22,7 +22,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, types
+from numba import njit, prange, types
 from numba.experimental import structref
 
 from .._nbvec import NB, cross, mat_vec, npclip, vec3
@@ -38,7 +38,7 @@ from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
            "env_step", "env_observe",
-           "rate_loop_torque", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
+           "rate_loop_torque", "step_worlds", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
            "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
 
 MOTORS, CTBR = 0, 1
@@ -391,11 +391,47 @@ def make_handle(consts, state, tables):
 
 @njit(**NB)
 def step_handle(action, k, h):
-    """:func:`env_step` through a handle."""
-    return env_step(action, k, h.consts, h.state, h.tables)
+    """:func:`env_step` through a handle; on :data:`NONFINITE` the observation's non-finite
+    entries become 0 (a non-finite state's observation carries no information, and a NaN in a
+    replay buffer or a running normaliser poisons what learns from it)."""
+    code = env_step(action, k, h.consts, h.state, h.tables)
+    if code == NONFINITE:
+        obs = h.state.obs
+        for i in range(obs.size):
+            if not math.isfinite(obs[i]):
+                obs[i] = 0.0
+    return code
 
 
 @njit(**NB)
 def observe_handle(k, h):
     """:func:`env_observe` through a handle."""
     return env_observe(k, h.consts, h.state, h.tables)
+
+
+# ---------------------------------------------------------------------------------------
+# Many worlds in one call
+# ---------------------------------------------------------------------------------------
+@njit(parallel=True, **NB)
+def step_worlds(actions, ks, handles, active, codes, OBS, INFO, VALUE):
+    """:func:`step_handle` for every world ``i`` with ``active[i]``, in parallel over the cores
+    (numba ``prange``): world ``i`` flies ``actions[i]`` from its step ``ks[i]`` through
+    ``handles[i]`` (a typed list of :class:`EnvHandle`), then its code goes to ``codes[i]``, its
+    observation, info numbers and check value to row ``i`` of ``OBS``, ``INFO``, ``VALUE``, and
+    ``ks[i]`` advances unless nothing moved. Worlds share no buffer and nothing is summed across
+    them, so each world's numbers do not depend on the number of threads."""
+    for j in prange(len(handles)):
+        i = np.int64(j)           # prange's index is unsigned; the typed list takes a signed one
+        if not active[i]:
+            continue
+        h = handles[i]
+        code = step_handle(actions[i], ks[i], h)
+        codes[i] = code
+        if code != BAD_COMMAND and code != ALLOCATION:
+            ks[i] += 1
+        s = h.state
+        for j in range(s.obs.size):
+            OBS[i, j] = s.obs[j]
+        for j in range(s.info.size):
+            INFO[i, j] = s.info[j]
+        VALUE[i] = s.value[0]

@@ -26,6 +26,7 @@ rate loop, the allocation of Eq. (43) and the motor lead.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
@@ -312,6 +313,11 @@ class QuadrotorEnv(gymnasium.Env):
         the sensor's uniforms ((n_steps + 1) x 15, if the task has observation errors and no
         ``sensor_seed``), then a garbage fault's ((n_steps + 1) x 20, if the task has one and no
         ``sensor_seed``)."""
+        self._start(seed, options)
+        return self._obs.copy(), self._info(K.OK)
+
+    def _start(self, seed, options):
+        """:meth:`reset` without its ``info`` (a vector environment's worlds start this way)."""
         self._done = True            # until this reset has succeeded
         super().reset(seed=seed)
         merged = _merge(self._default_options, options)
@@ -352,7 +358,6 @@ class QuadrotorEnv(gymnasium.Env):
         self._k, self._done = 0, False
         self.episode += 1
         self._obs = self._state.obs.copy()
-        return self._obs.copy(), self._info(K.OK)
 
     def step(self, action):
         """One attitude step under ``action`` (4 numbers in [-1, 1], clipped; float64 actions are
@@ -365,9 +370,7 @@ class QuadrotorEnv(gymnasium.Env):
         code = self._step_kernel(a, self._k, self._handle)
         if code not in (K.BAD_COMMAND, K.ALLOCATION):
             self._k += 1
-        obs = self._state.obs
-        if code == K.NONFINITE:   # a non-finite state's observation carries no information: zeros
-            obs[~np.isfinite(obs)] = 0.0
+        obs = self._state.obs        # a non-finite state's: zeros where non-finite (step_handle)
         terminated = code != K.OK
         truncated = not terminated and self._k == self.n_steps
         self._done = terminated or truncated
@@ -389,6 +392,14 @@ class QuadrotorEnv(gymnasium.Env):
         info["saturated"] = bool(values[K.I_SAT])
         info["termination_reason"] = flight_status(code, info["t"], self._state.value, self._limits)
         return info
+
+    def _twin(self):
+        """A new environment with this one's settings, sharing its task tables (read only) until a
+        reset's options differ, not yet reset: a vector environment's next world."""
+        twin = copy.copy(self)
+        twin._np_random, twin._np_random_seed = None, None
+        twin.episode, twin._done = 0, True
+        return twin
 
     # ------------------------------------------------------------------------------
     # Actions, state, measurement

@@ -1,0 +1,219 @@
+"""N quadrotor worlds stepped in one compiled call: a ``gymnasium.vector.VectorEnv``.
+
+``gymnasium.make_vec("quadmpc/Track-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+(or ``"quadmpc/Hover-v0"``) gives a :class:`QuadrotorVectorEnv`: world ``i`` is a
+:class:`~quadmpc.gym.QuadrotorEnv` with the same arguments, reset with ``seed + i``, and one
+``step`` flies every world's attitude step in one call of :func:`quadmpc.gym._kernel.step_worlds`,
+the single environment's compiled step (:func:`~quadmpc.gym._kernel.step_handle`) in a
+``prange`` over the worlds. So world ``i``'s observations, rewards and infos are those of a single
+environment seeded ``seed + i`` flown with the same actions, bit for bit.
+
+Autoreset: gymnasium's ``AutoresetMode.NEXT_STEP`` (``metadata["autoreset_mode"]``), as its
+own vector environments by default: the ``step`` after a world's episode ends resets that
+world (its action is ignored; reward 0, not terminated, not truncated, the reset's observation
+and info). The reset is the single environment's, in Python, per world that ended (its own
+generator, no new seed: the draws continue its stream).
+
+``info`` is a dict of arrays with a leading world axis and a ``_key`` mask per key, the keys and
+dtypes gymnasium's ``SyncVectorEnv`` builds from the single environment's infos.
+"""
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numba import typed, typeof
+
+from ..sim.check import flight_status
+from . import _kernel as K
+from .env import QuadrotorEnv
+
+__all__ = ["QuadrotorVectorEnv"]
+
+
+class QuadrotorVectorEnv(VectorEnv):
+    """``num_envs`` :class:`~quadmpc.gym.QuadrotorEnv` worlds, stepped together in compiled code.
+
+    Parameters
+    ----------
+    num_envs : int
+        Worlds (>= 1).
+    **kwargs
+        :class:`~quadmpc.gym.QuadrotorEnv`'s arguments, the same for every world.
+
+    Every world flies the same task (``reset(options=...)`` sets it for every world reset); the
+    task's tables (the reference, disturbance and wind at the RK4 stage times) are computed once
+    and shared. Each world keeps its own state, its sensor uniforms and its generator.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs=1, **kwargs):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs: expected an integer >= 1, got {num_envs!r}")
+        kwargs.pop("max_episode_steps", None)     # the episode's length is the task's (t_final)
+        first = QuadrotorEnv(**kwargs)
+        self.num_envs = int(num_envs)
+        self._worlds = [first] + [first._twin() for _ in range(self.num_envs - 1)]
+        self.render_mode = None
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.action_mode, self.dt, self.dt_physics = first.action_mode, first.dt, first.dt_physics
+        self.layout, self.reward_weights, self.reward_fn = first.layout, first.reward_weights, first.reward_fn
+        n, size = self.num_envs, first.layout.size
+        self._obs = np.zeros((n, size), np.float32)
+        self._info = np.zeros((n, K.INFO_SIZE))
+        self._value = np.zeros(n)
+        self._codes = np.zeros(n, np.int64)
+        self._ks = np.zeros(n, np.int64)
+        self._n_steps = np.zeros(n, np.int64)
+        self._ended = np.zeros(n, bool)           # episodes that ended at the last step (NEXT_STEP)
+        self._started = False
+        self._handles = None
+        self._entry = None
+        self._keys = first._info_keys
+
+    # ------------------------------------------------------------------------------
+    # The VectorEnv API
+    # ------------------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        """Reset every world (or those of ``options["reset_mask"]``, a bool array (num_envs,)):
+        world ``i`` as ``QuadrotorEnv.reset(seed=seed + i, options=options)`` (``seed`` an int; a
+        list gives each world's seed; None continues each world's generator)."""
+        n = self.num_envs
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, bool)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask']: expected a bool array of shape ({n},) with a True, got {mask!r}")
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed: expected an int, None or {n} seeds (one per world), got {len(seeds)}")
+        shared = None
+        for i in np.flatnonzero(mask):
+            w = self._worlds[i]
+            if shared is not None:
+                w._built = shared                  # the task's tables, computed once
+            self._start_world(i, seeds[i], options or None)
+            shared = w._built
+        self._codes[mask] = K.OK
+        self._ended[mask] = False
+        self._started = True
+        return self._obs.copy(), self._infos(mask)
+
+    def step(self, actions):
+        """One attitude step of every world (``actions`` (num_envs, 4) in [-1, 1], clipped; float64
+        flown as given); the worlds whose episode ended at the previous step are reset instead."""
+        if not self._started:
+            raise RuntimeError("step: call reset() first")
+        a = np.ascontiguousarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 4):
+            raise ValueError(f"actions: expected shape ({self.num_envs}, 4), got {a.shape}")
+        restart = self._ended.copy()
+        active = ~restart
+        self._entry(a, self._ks, self._handles, active, self._codes, self._obs, self._info, self._value)
+        for i in np.flatnonzero(restart):
+            self._start_world(i, None, None)
+            self._codes[i] = K.OK
+        terminated = active & (self._codes != K.OK)
+        truncated = active & ~terminated & (self._ks == self._n_steps)
+        if self.reward_fn is None:
+            rewards = np.where(terminated, -self.reward_weights.termination_penalty, self._info[:, K.I_REWARD])
+        else:
+            rewards = np.zeros(self.num_envs)
+            for i in np.flatnonzero(active):
+                w = self._worlds[i]
+                rewards[i] = float(self.reward_fn(w._info(int(self._codes[i])), bool(terminated[i])))
+        rewards[restart] = 0.0
+        self._ended = terminated | truncated
+        return self._obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, bool))
+
+    def close_extras(self, **kwargs):
+        for w in self._worlds:
+            w.close()
+
+    # ------------------------------------------------------------------------------
+    # Worlds
+    # ------------------------------------------------------------------------------
+    def _start_world(self, i, seed, options):
+        """World ``i``'s reset (the single environment's), its handle into the list the kernel
+        reads and its first observation and info numbers into row ``i``."""
+        w = self._worlds[i]
+        w._start(seed, options)
+        h = w._handle
+        if self._handles is None:
+            self._handle_type = typeof(h)
+            self._handles = typed.List.empty_list(self._handle_type)
+            for _ in range(self.num_envs):
+                self._handles.append(h)          # placeholders until each world starts
+            self._entry = K.step_worlds
+        elif typeof(h) != self._handle_type:
+            raise ValueError("options: every world of a vector environment flies one kind of task "
+                             "(the same vehicle model, aerodynamics and faults); reset them all together")
+        self._handles[i] = h
+        st = w._state
+        self._obs[i] = st.obs
+        self._info[i] = st.info
+        self._value[i] = st.value[0]
+        self._ks[i] = 0
+        self._n_steps[i] = w.n_steps
+
+    def _infos(self, mask):
+        """The info dict of the rows in ``mask`` (bool (num_envs,)): SyncVectorEnv's keys, dtypes
+        and ``_key`` masks for the single environment's infos."""
+        buf, rows = self._info, mask
+        out = {}
+        for k, s, scalar in self._keys:
+            col = buf[:, s]
+            if k == "step":
+                col = col.astype(int)
+            elif k == "saturated":
+                col = col != 0.0
+            else:
+                col = col.copy()
+            if not rows.all():
+                col[~rows] = 0
+            out[k], out["_" + k] = col, rows.copy()
+        state = out["state"]
+        out["p"], out["_p"] = state[:, 0:3].copy(), rows.copy()
+        out["rpm"], out["_rpm"] = state[:, 13:17].copy(), rows.copy()
+        reasons = np.full(self.num_envs, None, dtype=object)
+        reasons[rows] = "ok"
+        for i in np.flatnonzero(rows & (self._codes != K.OK)):
+            reasons[i] = flight_status(int(self._codes[i]), float(buf[i, K.I_T]), self._value[i:i + 1],
+                                       self._worlds[i]._limits)
+        out["termination_reason"], out["_termination_reason"] = reasons, rows.copy()
+        return out
+
+    # ------------------------------------------------------------------------------
+    # What an expert and a benchmark read
+    # ------------------------------------------------------------------------------
+    @property
+    def worlds(self):
+        """The worlds' :class:`~quadmpc.gym.QuadrotorEnv` objects (their tasks, references,
+        ``normalize_action``); their step index is :attr:`step_indices`, not theirs."""
+        return tuple(self._worlds)
+
+    @property
+    def step_indices(self):
+        """Attitude steps flown in each world's episode (a copy)."""
+        return self._ks.copy()
+
+    @property
+    def handles(self):
+        """The typed list of the worlds' :class:`~quadmpc.gym._kernel.EnvHandle` the kernel steps."""
+        return self._handles
+
+    @property
+    def observations(self):
+        """The latest observations (a copy)."""
+        return self._obs.copy()
