@@ -420,8 +420,8 @@ def step_worlds(actions, ks, handles, active, codes, OBS, INFO, VALUE):
     observation, info numbers and check value to row ``i`` of ``OBS``, ``INFO``, ``VALUE``, and
     ``ks[i]`` advances unless nothing moved. Worlds share no buffer and nothing is summed across
     them, so each world's numbers do not depend on the number of threads."""
-    for j in prange(len(handles)):
-        i = np.int64(j)           # prange's index is unsigned; the typed list takes a signed one
+    for w in prange(len(handles)):
+        i = np.int64(w)           # prange's index is unsigned; the typed list takes a signed one
         if not active[i]:
             continue
         h = handles[i]

@@ -1,0 +1,168 @@
+"""The vector environment: N worlds stepped in one compiled call, each world a single environment.
+
+Skipped only when gymnasium is not installed. What must hold: world i of
+``make_vec(..., vectorization_mode="vector_entry_point")`` is, bit for bit, world i of gymnasium's
+own ``SyncVectorEnv`` over single environments (seeded ``seed + i``, NEXT_STEP autoreset, its info
+dict of arrays and ``_key`` masks), through terminations and autoresets, whatever the number of
+threads; the VectorEnv contract (spaces, shapes, dtypes, metadata, errors) holds.
+"""
+import importlib.util
+
+import numpy as np
+import pytest
+
+if importlib.util.find_spec("gymnasium") is None:  # any other import problem is a failure
+    pytest.skip("gymnasium is not installed: pip install 'quadmpc[gym]'", allow_module_level=True)
+
+import gymnasium  # noqa: E402
+from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
+from gymnasium.vector.utils import batch_space  # noqa: E402
+
+import quadmpc.gym as qg  # noqa: E402
+from quadmpc.sensors import TABLE6  # noqa: E402
+
+TRACK, HOVER = qg.ENV_IDS
+N = 4
+KW = dict(max_rate=100.0, start_spread=qg.StartSpread(0.1, 0.1, 0.1, 0.1), options={"t_final": 0.2, "noise": TABLE6})
+"""Short episodes (40 steps) from a random start (12 draws per reset) with Table 6's observation
+errors (the pre-drawn sensor uniforms come from each world's generator too), and a rate limit the
+rolling action of world 0 exceeds within them."""
+STEPS = 90
+
+
+def _actions(vec, k):
+    """World 0 rolling (in ``motors`` two motors full, two off: it spins up past the rate limit and
+    terminates), world 1 a non-finite action at steps 15 and 55 (it terminates at once), the others
+    near hover with a per-world, per-step wobble (they truncate at t_final); float32 like the
+    action space."""
+    a = np.full((vec.num_envs, 4), -0.257, np.float32)
+    a[1:] += (0.01 * np.sin(k + np.arange(1, vec.num_envs)))[:, None].astype(np.float32)
+    a[0] = (1.0, 1.0, -1.0, -1.0)
+    if k in (15, 55):
+        a[1, 2] = np.nan
+    return a
+
+
+def _same(x, y):
+    """Bit for bit: same dtype and shape, equal entries (NaN equal to NaN)."""
+    x, y = np.asarray(x), np.asarray(y)
+    assert x.dtype == y.dtype and x.shape == y.shape, (x.dtype, y.dtype, x.shape, y.shape)
+    if x.dtype == object:
+        return all(a == b for a, b in zip(x.tolist(), y.tolist()))
+    return np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+
+
+def _same_infos(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert _same(a[k], b[k]), k
+
+
+def _run(vec, steps, seed=7):
+    """[(obs, reward, terminated, truncated, info)] of a reset and ``steps`` steps."""
+    obs, info = vec.reset(seed=seed)
+    out = [(obs, None, None, None, info)]
+    for k in range(steps):
+        out.append(vec.step(_actions(vec, k)))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["motors", "ctbr"])
+def test_each_world_is_a_single_environment_seeded_seed_plus_i_through_termination_and_autoreset(mode):
+    vec = gymnasium.make_vec(HOVER, num_envs=N, vectorization_mode="vector_entry_point", action_mode=mode, **KW)
+    ref = gymnasium.make_vec(HOVER, num_envs=N, vectorization_mode="sync", action_mode=mode, **KW)
+    assert isinstance(vec.unwrapped, qg.QuadrotorVectorEnv) and isinstance(ref, SyncVectorEnv)
+    ours, theirs = _run(vec, STEPS), _run(ref, STEPS)
+    for (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) in zip(ours, theirs):
+        assert _same(o1, o2)
+        if r1 is not None:
+            assert _same(r1, r2) and _same(te1, te2) and _same(tr1, tr2)
+        _same_infos(i1, i2)
+    # the episode had what it must cover: world 0 terminated, the others truncated, both autoreset
+    terminated = np.array([s[2] for s in ours[1:]])
+    truncated = np.array([s[3] for s in ours[1:]])
+    assert terminated[:, 1].sum() == 2 and truncated[:, 2:].sum() >= 2 * (N - 2)
+    assert not terminated[:, 2:].any()
+    reasons = [s[4]["termination_reason"] for s in ours[1:]]
+    assert any(r[1].endswith("non-finite motor command") for r in reasons)
+    if mode == "motors":
+        assert terminated[:, 0].sum() >= 2 and any(r[0].startswith("diverged at") for r in reasons)
+    # and world 2 is literally gymnasium.make's single environment reset with seed 7 + 2
+    single = gymnasium.make(HOVER, action_mode=mode, **KW)
+    obs, info = single.reset(seed=9)
+    assert _same(obs, ours[0][0][2])
+    for k in range(STEPS):
+        if k and (ours[k][2][2] or ours[k][3][2]):
+            obs, info = single.reset()
+            reward = 0.0
+        else:
+            obs, reward, _, _, info = single.step(_actions(vec, k)[2])
+        assert _same(obs, ours[k + 1][0][2]) and reward == ours[k + 1][1][2]
+        assert _same(info["state"], ours[k + 1][4]["state"][2])
+    vec.close()
+    ref.close()
+    single.close()
+
+
+def test_worlds_do_not_depend_on_the_number_of_threads():
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one thread only: nothing to compare")
+    before = numba.get_num_threads()
+    runs = []
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            vec = gymnasium.make_vec(HOVER, num_envs=8, vectorization_mode="vector_entry_point", **KW)
+            runs.append(_run(vec, 16))
+    finally:
+        numba.set_num_threads(before)
+    for a, b in zip(*runs):
+        assert _same(a[0], b[0])
+        _same_infos(a[4], b[4])
+
+
+def test_the_vector_env_keeps_gymnasiums_vector_contract():
+    vec = gymnasium.make_vec(TRACK, num_envs=3, vectorization_mode="vector_entry_point", options={"t_final": 0.05})
+    raw = vec.unwrapped
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert vec.num_envs == 3
+    assert vec.observation_space == batch_space(vec.single_observation_space, 3)
+    assert vec.action_space == batch_space(vec.single_action_space, 3)
+    single = gymnasium.make(TRACK)
+    assert vec.single_observation_space == single.observation_space
+    assert vec.single_action_space == single.action_space
+    with pytest.raises(RuntimeError, match="reset"):
+        vec.step(np.zeros((3, 4), np.float32))
+    obs, info = vec.reset(seed=0)
+    assert obs in vec.observation_space and obs.dtype == np.float32
+    for k, v in info.items():
+        if not k.startswith("_"):
+            assert len(v) == 3 and info["_" + k].dtype == np.bool_ and info["_" + k].all(), k
+    obs2, reward, terminated, truncated, info = vec.step(vec.action_space.sample())
+    assert obs2.shape == (3, vec.single_observation_space.shape[0]) and obs2.dtype == np.float32
+    assert reward.shape == (3,) and reward.dtype == np.float64
+    assert terminated.dtype == np.bool_ and truncated.dtype == np.bool_ and terminated.shape == (3,)
+    assert not np.shares_memory(obs, obs2)
+    with pytest.raises(ValueError, match=r"actions: expected shape \(3, 4\)"):
+        vec.step(np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="seed"):
+        vec.reset(seed=[1, 2])
+    # a partial reset: only the masked world starts again, as SyncVectorEnv does
+    ref = gymnasium.make_vec(TRACK, num_envs=3, vectorization_mode="sync", options={"t_final": 0.05})
+    mask = np.array([False, True, False])
+    for v in (raw, ref):
+        v.reset(seed=4)
+        a = np.full((3, 4), -0.25, np.float32)
+        v.step(a)
+        v.step(a)
+    o1, i1 = raw.reset(seed=[None, 11, None], options={"reset_mask": mask})
+    o2, i2 = ref.reset(seed=[None, 11, None], options={"reset_mask": mask})
+    assert _same(o1, o2)
+    _same_infos(i1, i2)
+    s1, s2 = raw.step(a), ref.step(a)
+    for x, y in zip(s1[:4], s2[:4]):
+        assert _same(x, y)
+    _same_infos(s1[4], s2[4])
+    vec.close()
+    ref.close()
