@@ -166,3 +166,45 @@ def test_the_vector_env_keeps_gymnasiums_vector_contract():
     _same_infos(s1[4], s2[4])
     vec.close()
     ref.close()
+
+
+@pytest.mark.parametrize("controller", ["pid-ff", "proposed"])
+def test_the_batched_expert_gives_each_world_the_single_experts_actions(controller):
+    """World i's batched expert actions are those of ExpertPolicy on a single environment seeded
+    seed + i, bit for bit, through an autoreset (pid-ff: compiled alone; proposed: its MPC plan in
+    Python per world at the plan period)."""
+    kw = dict(start_spread=qg.StartSpread(0.1, 0.1, 0.1, 0.1), options={"t_final": 0.1, "noise": TABLE6})
+    vec = gymnasium.make_vec(HOVER, num_envs=3, vectorization_mode="vector_entry_point", **kw)
+    expert = qg.ExpertPolicy(vec, controller=controller)
+    assert isinstance(expert, qg.VectorExpertPolicy)
+    data = qg.collect(vec, expert, 30, seed=5)
+    assert data["truncated"].sum() == 3 and data["valid"].sum() == 3 * 29
+    for i in (0, 2):
+        single = gymnasium.make(HOVER, **kw)
+        one = qg.ExpertPolicy(single, controller=controller)
+        obs, info = single.reset(seed=5 + i)
+        for k in range(30):
+            assert _same(obs, data["obs"][k, i])
+            if not data["valid"][k, i]:
+                obs, info = single.reset()
+                continue
+            a = one(obs, info)
+            assert _same(a, data["action"][k, i]), (k, i)
+            obs, reward, terminated, truncated, info = single.step(a)
+            assert reward == data["reward"][k, i]
+        single.close()
+    vec.close()
+
+
+def test_the_batched_expert_checks_what_it_is_given():
+    vec = gymnasium.make_vec(HOVER, num_envs=2, vectorization_mode="vector_entry_point", action_mode="ctbr")
+    with pytest.raises(ValueError, match="'motors' only"):
+        qg.ExpertPolicy(vec, controller="pid-ff")
+    vec = gymnasium.make_vec(HOVER, num_envs=2, vectorization_mode="vector_entry_point")
+    expert = qg.ExpertPolicy(vec, controller="pid-ff")
+    obs, info = vec.reset(seed=0)
+    vec.step(expert(obs, info))
+    with pytest.raises(ValueError, match="latest"):
+        expert(obs, info)                  # the reset's info, one step behind
+    with pytest.raises(ValueError, match="unknown|known"):
+        qg.ExpertPolicy(vec, controller="no-such-controller")

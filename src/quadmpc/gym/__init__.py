@@ -23,11 +23,11 @@ from __future__ import annotations
 import gymnasium
 
 from .env import ACTION_MODES, ENVELOPE, ObservationLayout, QuadrotorEnv, RewardWeights, lost_status, observation_layout
-from .expert import ExpertPolicy
+from .expert import ExpertPolicy, VectorExpertPolicy, collect
 from .tasks import HOVER_SPREAD, TASK_OPTIONS, HoverReference, StartSpread, Task, build_task
 from .vector import QuadrotorVectorEnv
 
-__all__ = ["QuadrotorEnv", "QuadrotorVectorEnv", "ExpertPolicy", "ACTION_MODES", "ENVELOPE", "RewardWeights", "ObservationLayout",
+__all__ = ["QuadrotorEnv", "QuadrotorVectorEnv", "ExpertPolicy", "VectorExpertPolicy", "collect", "ACTION_MODES", "ENVELOPE", "RewardWeights", "ObservationLayout",
            "observation_layout", "lost_status", "StartSpread", "HoverReference", "Task",
            "TASK_OPTIONS", "build_task", "HOVER_SPREAD", "ENV_IDS"]
 

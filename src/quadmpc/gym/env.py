@@ -241,6 +241,8 @@ class QuadrotorEnv(gymnasium.Env):
         self._info_keys = [(k, s, k in _SCALARS) for k, s in _info_slices()
                            if k != "reward" and not (k == "w_cmd" and self._mode == K.MOTORS)]
         self._built = None          # the last _Built
+        self._in_use = None         # the _Built of the constants and tables in use
+        self._handle = None
         self._per_vehicle = {}
         self.episode = 0
         self._done = True
@@ -293,7 +295,9 @@ class QuadrotorEnv(gymnasium.Env):
         return parts
 
     def _use_task(self, built):
+        self._in_use = built
         task = built.task
+        self._faults = fault_tables(task.faults, self.dt)
         self.task, self.reference, self.n_steps = task, built.reference, built.n_steps
         v = self._vehicle_parts(task.vehicle)
         self._action_lo, self._action_hi = v.action_lo, v.action_hi
@@ -321,7 +325,10 @@ class QuadrotorEnv(gymnasium.Env):
         self._done = True            # until this reset has succeeded
         super().reset(seed=seed)
         merged = _merge(self._default_options, options)
-        self._use_task(self._task_for(merged))
+        built = self._task_for(merged)
+        same_task = built is self._in_use
+        if not same_task:
+            self._use_task(built)
         task, c = self.task, self._consts
         x = np.array(task.x0, dtype=float)
         if not self.start_spread.is_zero:
@@ -334,24 +341,29 @@ class QuadrotorEnv(gymnasium.Env):
         else:
             E = self.np_random.uniform(-1.0, 1.0, size=(n_rows, 15))
         ref = self.reference
-        ft = fault_tables(task.faults, self.dt)
+        ft = self._faults
         garbage = garbage_stream(task.sensor_seed) if task.sensor_seed is not None else self.np_random
         fw = fault_work(ft, c.plant.D, self.n_steps, garbage)     # draws only with a garbage fault
-        self._tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU, ft, fw, self._WND)
+        tables = K.EnvTables(ref.D, ref.Y, E, self._F, self._TAU, ft, fw, self._WND)
         info = np.zeros(K.INFO_SIZE)
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
-        self._state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3),
-                                 command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1),
-                                 np.zeros(6))
+        state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3),
+                           command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1), np.zeros(6))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
         info[K.I_TORQUE:K.I_TORQUE + 3], info[K.I_THRUST] = wrench[:3], wrench[3]
         if self._mode == K.CTBR:
             info[K.I_WCMD:K.I_WCMD + 3] = x[10:13]
-        self._handle = K.make_handle(c, self._state, self._tables)
-        self._step_kernel = _entry_point(K.step_handle, (np.zeros(4), 0, self._handle))
-        code = K.observe_handle(0, self._handle)
+        # the same task and layout: the new episode's numbers go into the handle's arrays (a new
+        # handle and its entry point cost a millisecond, more than the rest of a reset)
+        if not (same_task and self._handle is not None and _refill((self._state, self._tables), (state, tables),
+                                                                   skip=() if c.noisy else (self._tables.E,))):
+            self._state, self._tables = state, tables
+            self._handle = K.make_handle(c, state, tables)
+            self._step_kernel = _entry_point(K.step_handle, (np.zeros(4), 0, self._handle))
+            self._observe_kernel = _entry_point(K.observe_handle, (0, self._handle))
+        code = self._observe_kernel(0, self._handle)
         if code != K.OK:
             raise ValueError(f"options: the initial state cannot be flown "
                              f"({flight_status(code, 0.0, self._state.value, self._limits)})")
@@ -398,7 +410,7 @@ class QuadrotorEnv(gymnasium.Env):
         reset's options differ, not yet reset: a vector environment's next world."""
         twin = copy.copy(self)
         twin._np_random, twin._np_random_seed = None, None
-        twin.episode, twin._done = 0, True
+        twin.episode, twin._done, twin._handle = 0, True, None
         return twin
 
     # ------------------------------------------------------------------------------
@@ -422,6 +434,11 @@ class QuadrotorEnv(gymnasium.Env):
             return x[13:17]
         rpm2 = x[13:17] ** 2
         return np.array([float(self.task.vehicle.mixer[3] @ rpm2), *x[10:13]])
+
+    @property
+    def action_bounds(self):
+        """``(lo, hi)``: the commands actions -1 and +1 give (copies; RPM, or [N, rad/s x 3])."""
+        return self._action_lo.copy(), self._action_hi.copy()
 
     @property
     def state(self):
@@ -485,6 +502,31 @@ def _entry_point(kernel, example):
         kernel.compile(sig)
         entry = _ENTRIES[sig] = kernel.overloads[sig].entry_point
     return entry
+
+
+def _refill(old, new, skip=()):
+    """Copies every array of ``new`` into the same place of ``old`` (named tuples of arrays, nested)
+    and returns True, or returns False and copies nothing when their layouts differ (a shape, a
+    dtype, a non-array field). Arrays of ``old`` in ``skip`` (by identity) are left as they are."""
+    pairs = []
+
+    def walk(a, b):
+        if isinstance(a, np.ndarray):
+            if not (isinstance(b, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype):
+                return False
+            if not any(a is x for x in skip):
+                pairs.append((a, b))
+            return True
+        if isinstance(a, tuple):
+            return type(a) is type(b) and len(a) == len(b) and all(walk(x, y) for x, y in zip(a, b))
+        return type(a) is type(b) and a == b
+
+    if not walk(old, new):
+        return False
+    for a, b in pairs:
+        if a is not b:
+            a[...] = b
+    return True
 
 
 def _info_slices():

@@ -13,13 +13,16 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from numba import njit, prange, typed, typeof
 
+from .._nbvec import NB, npclip
 from ..control.registry import controller_spec, make_controller
+from ..interfaces import FAULT_SINCE, KERNEL_OK, ReferenceRow, command_buffers, kernel_status
 from ..sim.loop import SimConfig
 from ..sim.schedule import plan_every
 from ..so3 import log_so3
 
-__all__ = ["ExpertPolicy", "CTBR_ATTITUDE_GAIN"]
+__all__ = ["ExpertPolicy", "VectorExpertPolicy", "CTBR_ATTITUDE_GAIN", "collect"]
 
 CTBR_ATTITUDE_GAIN = 10.0
 """1/s: in ``ctbr`` mode the expert commands w_des + k log(R^T R_des) (docs/design.md "Gymnasium
@@ -61,22 +64,16 @@ class ExpertPolicy:
         self.controller, self.last_command = None, None
         self._key, self._episode, self._next = None, None, 0
 
+    def __new__(cls, env, *args, **kwargs):
+        if cls is ExpertPolicy and _is_vector(env):
+            cls = VectorExpertPolicy          # the batched expert of a vector environment
+        return super().__new__(cls)
+
     def _start_episode(self):
         """The controller for this episode's vehicle and overrides (rebuilt only when they change), reset."""
-        task = self.base.task
-        key = (task.vehicle, tuple(sorted(task.mpc_overrides.items())))
+        key = _task_key(self.base)
         if key != self._key:
-            self.controller = make_controller(self.name, task.vehicle, mpc_overrides=task.mpc_overrides,
-                                              dt_attitude=self.base.dt, **self.options)
-            guard = self.controller.guard.settings
-            if self.base.action_mode != "motors" and guard.motor_gain > 0.0 and "guard" not in self.options:
-                # in ctbr the environment's rate loop, not the controller, sets the motor speeds: the
-                # torque residual of the controller's motor model would name a healthy motor as failed
-                self.controller = make_controller(self.name, task.vehicle, mpc_overrides=task.mpc_overrides,
-                                                  dt_attitude=self.base.dt, guard=replace(guard, motor_gain=0.0),
-                                                  **self.options)
-            self._n_plan = plan_every(self.controller, SimConfig(t_final=None, dt_attitude=self.base.dt,
-                                                                 dt_physics=self.base.dt_physics))
+            self.controller, self._n_plan = _build_controller(self.name, self.base, self.options)
             self._key = key
         self.controller.reset()
         self._episode, self._next = self.base.episode, 0
@@ -113,3 +110,177 @@ class ExpertPolicy:
             raise ValueError("ExpertPolicy: obs is not the environment's latest "
                              "(the expert acts on the environment's latest measurement)")
         return self.act(self.base.measurement, self.base.step_index), None
+
+
+def _is_vector(env):
+    from gymnasium.vector import VectorEnv
+    return isinstance(env, VectorEnv)
+
+
+def _task_key(env):
+    """What an expert's controller is built for: the task's vehicle and MPC overrides."""
+    task = env.task
+    return (task.vehicle, tuple(sorted(task.mpc_overrides.items())))
+
+
+def _build_controller(name, env, options):
+    """(controller, attitude steps between two plans) of ``name`` for ``env``'s task (one world)."""
+    task = env.task
+    controller = make_controller(name, task.vehicle, mpc_overrides=task.mpc_overrides, dt_attitude=env.dt,
+                                 **options)
+    guard = controller.guard.settings
+    if env.action_mode != "motors" and guard.motor_gain > 0.0 and "guard" not in options:
+        # in ctbr the environment's rate loop, not the controller, sets the motor speeds: the
+        # torque residual of the controller's motor model would name a healthy motor as failed
+        controller = make_controller(name, task.vehicle, mpc_overrides=task.mpc_overrides, dt_attitude=env.dt,
+                                     guard=replace(guard, motor_gain=0.0), **options)
+    n_plan = plan_every(controller, SimConfig(t_final=None, dt_attitude=env.dt, dt_physics=env.dt_physics))
+    return controller, n_plan
+
+
+@njit(parallel=True, **NB)
+def expert_worlds(kernel, consts_list, states, outs, refs, handles, ks, active, dt, lo, hi, ACT, codes):
+    """Each active world's controller step (``kernel``, the controller's compiled step) on its
+    environment's latest measurement and its reference row at step ``ks[i]``, in parallel over the
+    worlds; the motor command's action into ``ACT[i]`` (``normalize_action``'s map), the kernel's
+    code into ``codes[i]``. The reference row is the environment's table at step k, the floats
+    the single expert's ``TabulatedReference.sample`` returns. ``consts_list`` holds the
+    controller's constants as its one item (a parallel loop takes no named tuple of arrays)."""
+    consts = consts_list[0]
+    for w in prange(len(handles)):
+        i = np.int64(w)
+        if not active[i]:
+            continue
+        h, k, ref, out = handles[i], ks[i], refs[i], outs[i]
+        D, Y = h.tables.D, h.tables.Y
+        for a in range(5):
+            for j in range(3):
+                ref.D[a, j] = D[a, k, j]
+        for j in range(3):
+            ref.Y[j] = Y[j, k]
+            ref.Y_lead[j] = Y[j, k]
+        code = kernel(k * dt, h.state.mb, ref, consts, states[i], out)
+        codes[i] = code
+        for j in range(4):
+            ACT[i, j] = npclip(2.0 * (out.rpm[j] - lo[j]) / (hi[j] - lo[j]) - 1.0, -1.0, 1.0)
+
+
+class VectorExpertPolicy(ExpertPolicy):
+    """A registered controller per world of a :class:`~quadmpc.gym.QuadrotorVectorEnv`, stepped in
+    one compiled call (``ExpertPolicy(vector_env, controller=NAME)`` builds one).
+
+    World ``i``'s actions are those :class:`ExpertPolicy` gives on a single environment seeded
+    ``seed + i``, bit for bit: the same controller, reset at each of the world's episodes, its
+    compiled step on the same measurement and reference row. A controller with a slow-rate
+    ``plan`` (the MPC) has it called in Python, per world, at its plan period; those without one
+    (``pid-ff``, ``indi``) run in compiled code alone. ``motors`` mode only (``ctbr``'s attitude
+    correction is Python).
+
+    A world whose controller stops (a kernel error code: a fault it will not fly through) gets a
+    NaN action, which ends its episode as the loops end a flight with a non-finite command;
+    :attr:`stops` holds the controller's status per world until the world's next episode.
+    Worlds whose episode ended at the last step (they reset at the next ``step``, which ignores
+    their action) get zeros, and their controller does not step.
+    """
+
+    def __init__(self, env, controller="pid-ff", dtype=np.float32, attitude_gain=CTBR_ATTITUDE_GAIN, **options):
+        controller_spec(controller)
+        self.env, self.base = env, env.unwrapped
+        if self.base.action_mode != "motors":
+            raise ValueError(f"ExpertPolicy over a vector environment: action_mode 'motors' only, "
+                             f"got {self.base.action_mode!r} (use one ExpertPolicy per single environment)")
+        self.name, self.dtype, self.options = controller, np.dtype(dtype), options
+        self.attitude_gain = float(attitude_gain)
+        n = self.base.num_envs
+        self._episodes = np.full(n, -1)
+        self._keys = [None] * n
+        self.controllers = [None] * n
+        self._states = self._outs = self._refs = None
+        self._codes = np.zeros(n, np.int64)
+        self.stops = [None] * n
+
+    def _start_world(self, i, world):
+        key = _task_key(world)
+        if key != self._keys[i]:
+            c, n_plan = _build_controller(self.name, world, self.options)
+            step = c.compiled_step()
+            if step.lead_time:
+                raise ValueError(f"ExpertPolicy over a vector environment: controller {self.name!r} reads the "
+                                 f"reference's yaw {step.lead_time:g} s ahead, which the batched step does not tabulate")
+            if self._states is None:
+                self._kernel, self._consts, self._n_plan = step.kernel, step.consts, n_plan
+                self._consts_list = typed.List([step.consts])
+                self._states = typed.List.empty_list(typeof(step.state))
+                self._outs = typed.List.empty_list(typeof(command_buffers()))
+                self._refs = typed.List.empty_list(typeof(_ref_row()))
+                for _ in range(self.base.num_envs):
+                    self._states.append(step.state)
+                    self._outs.append(command_buffers())
+                    self._refs.append(_ref_row())
+            elif step.kernel is not self._kernel or typeof(step.consts) != typeof(self._consts):
+                raise ValueError("ExpertPolicy over a vector environment: every world's controller must be "
+                                 "the same kind (one vehicle model for all worlds)")
+            self._states[i] = step.state
+            self.controllers[i], self._keys[i] = c, key
+        self.controllers[i].reset()
+        self._episodes[i] = world.episode
+        self.stops[i] = None
+
+    def act_all(self, ks):
+        """The actions (num_envs, 4) at each world's step ``ks``."""
+        base = self.base
+        worlds = base.worlds
+        for i, w in enumerate(worlds):
+            if w.episode != self._episodes[i]:
+                self._start_world(i, w)
+        active = ~base.episodes_over
+        if self._n_plan:
+            for i in np.flatnonzero(active & (ks % self._n_plan == 0)):
+                meas = base.measurement(i)
+                self.controllers[i].plan(meas.t, meas, worlds[i].reference)
+        w0 = worlds[0]
+        lo, hi = w0.action_bounds
+        act = np.zeros((base.num_envs, 4), np.float64)
+        expert_worlds(self._kernel, self._consts_list, self._states, self._outs, self._refs, base.handles,
+                      ks, active, w0.dt, lo, hi, act, self._codes)
+        for i in np.flatnonzero(active & (self._codes != KERNEL_OK)):
+            self.stops[i] = kernel_status(int(self._codes[i]), ks[i] * w0.dt, self._outs[i].scalars[FAULT_SINCE])
+            act[i] = np.nan
+        return act.astype(self.dtype)
+
+    def __call__(self, obs, info):
+        """The actions for the vector step whose ``obs`` and ``info`` the environment just returned."""
+        ks = self.base.step_indices
+        if not np.array_equal(np.asarray(info.get("step")), ks):
+            raise ValueError("ExpertPolicy: info is not the environment's latest "
+                             "(the expert acts on the environment's latest measurements)")
+        return self.act_all(ks)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        """stable-baselines3's ``predict`` over the vector environment: ``(actions, None)``."""
+        if not np.array_equal(np.asarray(obs), self.base.observations):
+            raise ValueError("ExpertPolicy: obs is not the environment's latest "
+                             "(the expert acts on the environment's latest measurements)")
+        return self.act_all(self.base.step_indices), None
+
+
+def _ref_row():
+    return ReferenceRow(np.zeros((5, 3)), np.zeros(3), np.zeros(3))
+
+
+def collect(vec_env, expert, steps, seed=None, options=None):
+    """An imitation data set: ``steps`` vector steps of ``vec_env`` flown by ``expert`` (reset
+    first with ``seed`` and ``options``). Returns a dict of arrays with shape (steps, num_envs, ...):
+    ``obs`` (the observation the action was chosen on), ``action``, ``reward``, ``terminated``,
+    ``truncated``, and ``valid`` (False where the step was an autoreset, whose action is ignored)."""
+    n = vec_env.num_envs
+    obs, info = vec_env.reset(seed=seed, options=options)
+    base = vec_env.unwrapped
+    out = {"obs": np.empty((steps, n, obs.shape[1]), np.float32), "action": np.empty((steps, n, 4), expert.dtype),
+           "reward": np.empty((steps, n)), "terminated": np.empty((steps, n), bool),
+           "truncated": np.empty((steps, n), bool), "valid": np.empty((steps, n), bool)}
+    for k in range(steps):
+        a = expert(obs, info)
+        out["obs"][k], out["action"][k], out["valid"][k] = obs, a, ~base.episodes_over
+        obs, out["reward"][k], out["terminated"][k], out["truncated"][k], info = vec_env.step(a)
+    return out

@@ -25,6 +25,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numba import typed, typeof
 
+from ..interfaces import Measurement
 from ..sim.check import flight_status
 from . import _kernel as K
 from .env import QuadrotorEnv
@@ -212,6 +213,18 @@ class QuadrotorVectorEnv(VectorEnv):
     def handles(self):
         """The typed list of the worlds' :class:`~quadmpc.gym._kernel.EnvHandle` the kernel steps."""
         return self._handles
+
+    def measurement(self, i):
+        """World ``i``'s latest :class:`~quadmpc.interfaces.Measurement` (what a controller sees)."""
+        w, k = self._worlds[i], int(self._ks[i])
+        mb = w._state.mb
+        return Measurement(k * w.dt, mb.p_W.copy(), mb.v_W.copy(), mb.a_W.copy(), mb.R_WB.copy(), mb.w_B.copy(),
+                           mb.valid.astype(bool))
+
+    @property
+    def episodes_over(self):
+        """Worlds whose episode ended at the last step: the next ``step`` resets them (a copy)."""
+        return self._ended.copy()
 
     @property
     def observations(self):
