@@ -138,6 +138,24 @@ def _build_controller(name, env, options):
     return controller, n_plan
 
 
+@njit(**NB)
+def _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes):
+    """World ``i`` of :func:`expert_worlds` (the named tuples stay out of the parallel loop, which
+    cannot hand them to its threads)."""
+    h, k, ref, out = handles[i], ks[i], refs[i], outs[i]
+    D, Y = h.tables.D, h.tables.Y
+    for a in range(5):
+        for j in range(3):
+            ref.D[a, j] = D[a, k, j]
+    for j in range(3):
+        ref.Y[j] = Y[j, k]
+        ref.Y_lead[j] = Y[j, k]
+    code = kernel(k * dt, h.state.mb, ref, consts_list[0], states[i], out)
+    codes[i] = code
+    for j in range(4):
+        ACT[i, j] = npclip(2.0 * (out.rpm[j] - lo[j]) / (hi[j] - lo[j]) - 1.0, -1.0, 1.0)
+
+
 @njit(parallel=True, **NB)
 def expert_worlds(kernel, consts_list, states, outs, refs, handles, ks, active, dt, lo, hi, ACT, codes):
     """Each active world's controller step (``kernel``, the controller's compiled step) on its
@@ -146,23 +164,10 @@ def expert_worlds(kernel, consts_list, states, outs, refs, handles, ks, active, 
     code into ``codes[i]``. The reference row is the environment's table at step k, the floats
     the single expert's ``TabulatedReference.sample`` returns. ``consts_list`` holds the
     controller's constants as its one item (a parallel loop takes no named tuple of arrays)."""
-    consts = consts_list[0]
     for w in prange(len(handles)):
         i = np.int64(w)
-        if not active[i]:
-            continue
-        h, k, ref, out = handles[i], ks[i], refs[i], outs[i]
-        D, Y = h.tables.D, h.tables.Y
-        for a in range(5):
-            for j in range(3):
-                ref.D[a, j] = D[a, k, j]
-        for j in range(3):
-            ref.Y[j] = Y[j, k]
-            ref.Y_lead[j] = Y[j, k]
-        code = kernel(k * dt, h.state.mb, ref, consts, states[i], out)
-        codes[i] = code
-        for j in range(4):
-            ACT[i, j] = npclip(2.0 * (out.rpm[j] - lo[j]) / (hi[j] - lo[j]) - 1.0, -1.0, 1.0)
+        if active[i]:
+            _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes)
 
 
 class VectorExpertPolicy(ExpertPolicy):
