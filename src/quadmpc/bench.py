@@ -452,6 +452,20 @@ def run_campaign_bench(quick=False, progress=None):
             "quick": bool(quick)}
 
 
+def run_gym_bench(quick=False, progress=None):
+    """Only the gymnasium part of the benchmark (``quadmpc bench --gym``): the single environment's
+    breakdown and the vector environment's (:func:`quadmpc.gym.bench.vector_steps_per_second`)."""
+    say = progress or (lambda s: None)
+    say("gymnasium environment (if installed) ...")
+    gym_env = _gym_env_bench(quick)
+    vector = None
+    if gym_env is not None:
+        say("vector environment at 1, 64 and 1024 envs, the batched expert, crazyflow (if installed) ...")
+        from .gym.bench import vector_steps_per_second
+        vector = vector_steps_per_second(quick)
+    return {"gym_env": gym_env, "gym_vector": vector, "quick": bool(quick)}
+
+
 def run_bench(quick=False, progress=None, campaigns=True):
     """Run the benchmark; returns the JSON-ready dict of ``quadmpc bench --json``."""
     say = progress or (lambda s: None)
@@ -500,6 +514,9 @@ def run_bench(quick=False, progress=None, campaigns=True):
 
 def format_bench(b):
     """The benchmark as a short table."""
+    if "gym_vector" in b:         # the gymnasium part only
+        from .gym.bench import format_vector_bench
+        return "\n".join(_gym_env_lines(b.get("gym_env")) + format_vector_bench(b["gym_vector"]))
     if "reference" not in b:      # the campaign part or the air's cost only
         return "\n".join(_campaign_lines(b) + _aero_lines(b.get("aero")))
     r, s = b["reference"], b["speedup"]

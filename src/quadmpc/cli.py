@@ -466,15 +466,16 @@ def cmd_reproduce(args):
 
 
 def cmd_bench(args):
-    if args.mcu and (args.aero or args.campaign):
-        raise UsageError("--mcu, --campaign and --aero each run one part of the benchmark; give one")
+    if args.mcu and (args.aero or args.campaign or args.gym):
+        raise UsageError("--mcu, --campaign, --aero and --gym each run one part of the benchmark; give one")
     if args.mcu:
         return _bench_mcu(args)
-    from .bench import format_bench, run_aero_bench, run_bench, run_campaign_bench
+    from .bench import format_bench, run_aero_bench, run_bench, run_campaign_bench, run_gym_bench
     say = lambda s: _progress(args.quiet or args.json, s)  # noqa: E731
-    if args.campaign and args.aero:
-        raise UsageError("--campaign and --aero each run one part of the benchmark; give one")
-    result = (run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
+    if sum((args.campaign, args.aero, args.gym)) > 1:
+        raise UsageError("--campaign, --aero and --gym each run one part of the benchmark; give one")
+    result = (run_gym_bench(quick=args.quick, progress=say) if args.gym else
+              run_campaign_bench(quick=args.quick, progress=say) if args.campaign else
               run_aero_bench(quick=args.quick, progress=say) if args.aero else
               run_bench(quick=args.quick, progress=say))
     print(dumps(result) if args.json else format_bench(result))
@@ -755,6 +756,9 @@ def build_parser():
                    help="only the air's cost: the compiled loop with the aerodynamics on against off, per controller")
     b.add_argument("--campaign", action="store_true",
                    help="only the campaign engine: one flight against a 2-worker campaign of the same flights")
+    b.add_argument("--gym", action="store_true",
+                   help="only the gymnasium environments: the single env's step breakdown, the vector env's "
+                        "env-steps/s at 1, 64 and 1024 envs, the batched expert, crazyflow if installed")
     b.add_argument("--mcu", action="store_true",
                    help="instructions per attitude step and per plan of the C export on a Cortex-M4F (qemu), "
                         "20 s of aggressive (2 s with --quick); needs gcc-arm-none-eabi and qemu-system-arm")

@@ -153,3 +153,168 @@ def format_env_bench(g):
             f"wrappers {checks:.1f}",
             f"  compiled loop per attitude step (us), and the compiled step's share of it: {loop}; "
             f"make_vec(2) step {g['vector_step_us']:.1f} us", border]
+
+
+# ---------------------------------------------------------------------------------------
+# Many worlds: the vector environment, the batched expert, crazyflow
+# ---------------------------------------------------------------------------------------
+VECTOR_SIZES = (1, 64, 1024)
+"""``num_envs`` of the vector environment's benchmark."""
+
+
+def vector_steps_per_second(quick=False, sizes=VECTOR_SIZES, expert_envs=1024, controller="pid-ff"):
+    """Env-steps per second of :class:`~quadmpc.gym.QuadrotorVectorEnv` at each of ``sizes``
+    (``quadmpc/Track-v0``, ``motors``, 200 Hz with RK4 at 1 kHz inside, hover actions), beside the
+    single environment (``QuadrotorEnv.step``, unwrapped) in the same process, timings interleaved,
+    the fastest of the repeats; the reset's cost per world; the batched expert's data set
+    (:func:`quadmpc.gym.collect` of ``quadmpc/Hover-v0`` with ``expert_envs`` worlds, the initial
+    reset excluded, autoresets included) in steps per second; and, when crazyflow is installed, its
+    simulator on the same rates (:func:`crazyflow_steps_per_second`). A JSON-ready dict."""
+    import os
+
+    import gymnasium
+    import numba
+
+    from . import ENV_IDS, ExpertPolicy
+
+    repeats = 3 if quick else 5
+    vector_steps = 4 if quick else 20       # per repeat at the largest size; more for smaller ones
+    single = gymnasium.make(ENV_IDS[0]).unwrapped
+    single.reset(seed=0)
+    hover = single.normalize_action(single.state[13:17])
+    n_single = 2000 if quick else 4000
+    runs, envs = {}, {}
+
+    def single_run():
+        single.reset(seed=0)
+        for _ in range(n_single):
+            single.step(hover)
+
+    runs["single"] = (single_run, n_single)
+    for n in sizes:
+        vec = gymnasium.make_vec(ENV_IDS[0], num_envs=n, vectorization_mode="vector_entry_point")
+        actions = np.tile(hover, (n, 1))
+        steps = max(vector_steps, (vector_steps * max(sizes)) // n)
+        vec.reset(seed=0)
+        vec.step(actions)                    # compiles
+
+        def run(vec=vec, actions=actions, steps=steps):
+            for _ in range(steps):     # autoresets included (Track-v0 truncates after 4000 steps)
+                vec.step(actions)
+
+        runs[f"vector {n}"] = (run, n * steps)
+        envs[n] = vec
+    best = _fastest(runs, repeats)
+    out = {"single_env_steps_per_s": 1.0 / best["single"],
+           "vector_env_steps_per_s": {str(n): 1.0 / best[f"vector {n}"] for n in sizes}}
+    out["vector_over_single"] = {k: v / out["single_env_steps_per_s"] for k, v in out["vector_env_steps_per_s"].items()}
+    big = envs[max(sizes)]
+    t0 = time.perf_counter()
+    big.reset(seed=1)
+    out["reset_us_per_world"] = 1e6 * (time.perf_counter() - t0) / max(sizes)
+    for vec in envs.values():
+        vec.close()
+    # the batched expert's data set
+    vec = gymnasium.make_vec(ENV_IDS[1], num_envs=expert_envs, vectorization_mode="vector_entry_point")
+    expert = ExpertPolicy(vec, controller=controller)
+    from .expert import collect
+    collect(vec, expert, 2, seed=0)          # compiles, builds the controllers
+    steps = 10 if quick else 50
+    best_rate = 0.0
+    for r in range(repeats):
+        obs, info = vec.reset(seed=r)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            obs, _, _, _, info = vec.step(expert(obs, info))
+        best_rate = max(best_rate, expert_envs * steps / (time.perf_counter() - t0))
+    vec.close()
+    out["expert"] = {"controller": controller, "num_envs": expert_envs, "steps_per_s": best_rate}
+    out["crazyflow"] = crazyflow_steps_per_second(max(sizes), quick)
+    if out["crazyflow"] is not None and "error" not in out["crazyflow"]:
+        ours = out["vector_env_steps_per_s"][str(max(sizes))]
+        out["crazyflow"]["ours_over_crazyflow"] = ours / out["crazyflow"]["steps_per_s"]
+    out["threads"], out["threading_layer"] = numba.get_num_threads(), numba.threading_layer()
+    out["load_average"] = list(os.getloadavg())
+    return out
+
+
+_CRAZYFLOW = r"""
+import json, sys, time, warnings
+import numpy as np
+import jax, jax.numpy as jnp
+from crazyflow.sim import Sim
+n_worlds, steps, repeats = (int(v) for v in sys.argv[1:4])
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")            # MuJoCo's scene-spec warning
+    sim = Sim(n_worlds=n_worlds, freq=1000, integrator="rk4", control="rotor_vel")
+p = sim.data.params
+c0, c1, c2 = (float(v) for v in np.asarray(p.rpm2thrust).reshape(-1)[:3])
+weight = float(np.asarray(p.mass).reshape(-1)[0]) * 9.81 / 4.0
+hover = (-c1 + np.sqrt(c1 * c1 - 4.0 * c2 * (c0 - weight))) / (2.0 * c2)   # c0 + c1 w + c2 w^2 = m g / 4
+cmd = jnp.asarray(np.full((n_worlds, 1, 4), hover), dtype=jnp.float32)
+sim.rotor_vel_control(cmd)
+sim.step(5)
+jax.block_until_ready(sim.data.states.pos)
+best = 0.0
+for _ in range(repeats):
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.rotor_vel_control(cmd)
+        sim.step(5)
+    jax.block_until_ready(sim.data.states.pos)
+    best = max(best, n_worlds * steps / (time.perf_counter() - t0))
+from importlib.metadata import version
+print(json.dumps({"version": version("crazyflow"), "jax": jax.__version__, "device": str(jax.devices()[0]),
+                  "n_worlds": n_worlds, "steps_per_s": best, "hover_rpm": float(hover)}))
+"""
+
+
+def crazyflow_steps_per_second(n_worlds, quick=False):
+    """crazyflow's simulator (JAX, on the CPU) on the rates of the vector benchmark: ``n_worlds``
+    worlds, rotor-speed commands held for one 200 Hz step of 5 RK4 steps at 1 kHz
+    (``Sim(freq=1000, integrator="rk4", control="rotor_vel")``, ``step(5)`` per command, at its
+    drone's hover speed), in env-steps (200 Hz steps) per second, the fastest of the repeats after
+    compilation; None when crazyflow is not installed. Its step integrates the dynamics alone: no
+    sensor, no checks, no observation or reward, so the ratio flatters it. It runs in a child
+    process on this machine right after the quadmpc figures: crazyflow needs ``SCIPY_ARRAY_API=1``
+    before scipy is first imported, and quadmpc has imported it."""
+    import importlib.util
+    import json
+    import os
+    import subprocess
+    import sys
+    if importlib.util.find_spec("crazyflow") is None:
+        return None
+    steps, repeats = (10, 3) if quick else (50, 5)
+    env = dict(os.environ, SCIPY_ARRAY_API="1", JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, "-c", _CRAZYFLOW, str(n_worlds), str(steps), str(repeats)], env=env,
+                          capture_output=True, text=True, timeout=1800)
+    if done.returncode != 0:
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"error": tail}
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _version(dist):
+    from importlib.metadata import version
+    return version(dist)
+
+
+def format_vector_bench(v):
+    """Lines for ``quadmpc bench --gym``'s vector part."""
+    if v is None:
+        return []
+    sizes = ", ".join(f"{n}: {r:,.0f} ({v['vector_over_single'][n]:.1f} x)"
+                      for n, r in v["vector_env_steps_per_s"].items())
+    e = v["expert"]
+    lines = [f"vector env (make_vec vector_entry_point, motors, 200 Hz, RK4 1 kHz), env-steps/s by num_envs: {sizes}; "
+             f"single env {v['single_env_steps_per_s']:,.0f} steps/s",
+             f"  reset {v['reset_us_per_world']:.0f} us per world; {v['threads']} threads ({v['threading_layer']}); "
+             f"load average {v['load_average'][0]:.1f}",
+             f"  batched expert ({e['controller']}, Hover-v0, {e['num_envs']} envs): {e['steps_per_s']:,.0f} steps/s"]
+    c = v["crazyflow"]
+    lines.append("  crazyflow: not installed (pip install crazyflow)" if c is None else
+                 f"  crazyflow: failed ({c['error']})" if "error" in c else
+                 f"  crazyflow {c['version']} (jax {c['jax']}, {c['device']}, {c['n_worlds']} worlds, rotor_vel, "
+                 f"RK4 1 kHz): {c['steps_per_s']:,.0f} env-steps/s; quadmpc / crazyflow {c['ours_over_crazyflow']:.2f}")
+    return lines
