@@ -69,7 +69,8 @@ def _run(vec, steps, seed=7):
 
 @pytest.mark.parametrize("mode", ["motors", "ctbr"])
 def test_each_world_is_a_single_environment_seeded_seed_plus_i_through_termination_and_autoreset(mode):
-    vec = gymnasium.make_vec(HOVER, num_envs=N, vectorization_mode="vector_entry_point", action_mode=mode, **KW)
+    vec = gymnasium.make_vec(HOVER, num_envs=N, vectorization_mode="vector_entry_point", action_mode=mode,
+                             parallel=mode == "motors", **KW)    # the parallel and the one-thread loop
     ref = gymnasium.make_vec(HOVER, num_envs=N, vectorization_mode="sync", action_mode=mode, **KW)
     assert isinstance(vec.unwrapped, qg.QuadrotorVectorEnv) and isinstance(ref, SyncVectorEnv)
     ours, theirs = _run(vec, STEPS), _run(ref, STEPS)
@@ -113,7 +114,7 @@ def test_worlds_do_not_depend_on_the_number_of_threads():
     try:
         for threads in (1, 2):
             numba.set_num_threads(threads)
-            vec = gymnasium.make_vec(HOVER, num_envs=8, vectorization_mode="vector_entry_point", **KW)
+            vec = gymnasium.make_vec(HOVER, num_envs=8, vectorization_mode="vector_entry_point", parallel=True, **KW)
             runs.append(_run(vec, 16))
     finally:
         numba.set_num_threads(before)
@@ -174,7 +175,7 @@ def test_the_batched_expert_gives_each_world_the_single_experts_actions(controll
     seed + i, bit for bit, through an autoreset (pid-ff: compiled alone; proposed: its MPC plan in
     Python per world at the plan period)."""
     kw = dict(start_spread=qg.StartSpread(0.1, 0.1, 0.1, 0.1), options={"t_final": 0.1, "noise": TABLE6})
-    vec = gymnasium.make_vec(HOVER, num_envs=3, vectorization_mode="vector_entry_point", **kw)
+    vec = gymnasium.make_vec(HOVER, num_envs=3, vectorization_mode="vector_entry_point", parallel=True, **kw)
     expert = qg.ExpertPolicy(vec, controller=controller)
     assert isinstance(expert, qg.VectorExpertPolicy)
     data = qg.collect(vec, expert, 30, seed=5)

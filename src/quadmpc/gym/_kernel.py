@@ -38,7 +38,7 @@ from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
            "env_step", "env_observe",
-           "rate_loop_torque", "step_worlds", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
+           "rate_loop_torque", "step_worlds", "step_worlds_serial", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
            "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
 
 MOTORS, CTBR = 0, 1
@@ -412,26 +412,39 @@ def observe_handle(k, h):
 # ---------------------------------------------------------------------------------------
 # Many worlds in one call
 # ---------------------------------------------------------------------------------------
+@njit(**NB)
+def _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE):
+    """World ``i`` of :func:`step_worlds`."""
+    h = handles[i]
+    code = step_handle(actions[i], ks[i], h)
+    codes[i] = code
+    if code != BAD_COMMAND and code != ALLOCATION:
+        ks[i] += 1
+    s = h.state
+    for j in range(s.obs.size):
+        OBS[i, j] = s.obs[j]
+    for j in range(s.info.size):
+        INFO[i, j] = s.info[j]
+    VALUE[i] = s.value[0]
+
+
 @njit(parallel=True, **NB)
 def step_worlds(actions, ks, handles, active, codes, OBS, INFO, VALUE):
     """:func:`step_handle` for every world ``i`` with ``active[i]``, in parallel over the cores
     (numba ``prange``): world ``i`` flies ``actions[i]`` from its step ``ks[i]`` through
     ``handles[i]`` (a typed list of :class:`EnvHandle`), then its code goes to ``codes[i]``, its
     observation, info numbers and check value to row ``i`` of ``OBS``, ``INFO``, ``VALUE``, and
-    ``ks[i]`` advances unless nothing moved. Worlds share no buffer and nothing is summed across
-    them, so each world's numbers do not depend on the number of threads."""
+    ``ks[i]`` advances unless nothing moved. Worlds share no buffer they write and nothing is
+    summed across them, so each world's numbers do not depend on the number of threads."""
     for w in prange(len(handles)):
         i = np.int64(w)           # prange's index is unsigned; the typed list takes a signed one
-        if not active[i]:
-            continue
-        h = handles[i]
-        code = step_handle(actions[i], ks[i], h)
-        codes[i] = code
-        if code != BAD_COMMAND and code != ALLOCATION:
-            ks[i] += 1
-        s = h.state
-        for j in range(s.obs.size):
-            OBS[i, j] = s.obs[j]
-        for j in range(s.info.size):
-            INFO[i, j] = s.info[j]
-        VALUE[i] = s.value[0]
+        if active[i]:
+            _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE)
+
+
+@njit(**NB)
+def step_worlds_serial(actions, ks, handles, active, codes, OBS, INFO, VALUE):
+    """:func:`step_worlds` on one thread (a parallel region's start costs more than a few worlds)."""
+    for i in range(len(handles)):
+        if active[i]:
+            _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE)

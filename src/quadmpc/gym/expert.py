@@ -170,6 +170,14 @@ def expert_worlds(kernel, consts_list, states, outs, refs, handles, ks, active, 
             _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes)
 
 
+@njit(**NB)
+def expert_worlds_serial(kernel, consts_list, states, outs, refs, handles, ks, active, dt, lo, hi, ACT, codes):
+    """:func:`expert_worlds` on one thread (for a vector environment that steps on one)."""
+    for i in range(len(handles)):
+        if active[i]:
+            _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes)
+
+
 class VectorExpertPolicy(ExpertPolicy):
     """A registered controller per world of a :class:`~quadmpc.gym.QuadrotorVectorEnv`, stepped in
     one compiled call (``ExpertPolicy(vector_env, controller=NAME)`` builds one).
@@ -246,7 +254,8 @@ class VectorExpertPolicy(ExpertPolicy):
         w0 = worlds[0]
         lo, hi = w0.action_bounds
         act = np.zeros((base.num_envs, 4), np.float64)
-        expert_worlds(self._kernel, self._consts_list, self._states, self._outs, self._refs, base.handles,
+        run = expert_worlds if base.parallel else expert_worlds_serial
+        run(self._kernel, self._consts_list, self._states, self._outs, self._refs, base.handles,
                       ks, active, w0.dt, lo, hi, act, self._codes)
         for i in np.flatnonzero(active & (self._codes != KERNEL_OK)):
             self.stops[i] = kernel_status(int(self._codes[i]), ks[i] * w0.dt, self._outs[i].scalars[FAULT_SINCE])

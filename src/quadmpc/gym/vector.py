@@ -30,7 +30,11 @@ from ..sim.check import flight_status
 from . import _kernel as K
 from .env import QuadrotorEnv
 
-__all__ = ["QuadrotorVectorEnv"]
+__all__ = ["QuadrotorVectorEnv", "PARALLEL_FROM"]
+
+PARALLEL_FROM = 256
+"""Worlds from which :class:`QuadrotorVectorEnv` steps them in parallel by default
+(docs/design/gymnasium.md "Vector environment")."""
 
 
 class QuadrotorVectorEnv(VectorEnv):
@@ -40,6 +44,9 @@ class QuadrotorVectorEnv(VectorEnv):
     ----------
     num_envs : int
         Worlds (>= 1).
+    parallel : bool or None
+        Step the worlds in parallel over numba's threads; None: when there are at least
+        :data:`PARALLEL_FROM` worlds (a parallel region's start costs more than a few worlds).
     **kwargs
         :class:`~quadmpc.gym.QuadrotorEnv`'s arguments, the same for every world.
 
@@ -50,7 +57,7 @@ class QuadrotorVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs=1, **kwargs):
+    def __init__(self, num_envs=1, parallel=None, **kwargs):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs: expected an integer >= 1, got {num_envs!r}")
         kwargs.pop("max_episode_steps", None)     # the episode's length is the task's (t_final)
@@ -76,6 +83,9 @@ class QuadrotorVectorEnv(VectorEnv):
         self._handles = None
         self._entry = None
         self._keys = first._info_keys
+        if parallel not in (None, True, False):
+            raise ValueError(f"parallel: expected True, False or None, got {parallel!r}")
+        self.parallel = self.num_envs >= PARALLEL_FROM if parallel is None else bool(parallel)
 
     # ------------------------------------------------------------------------------
     # The VectorEnv API
@@ -156,7 +166,7 @@ class QuadrotorVectorEnv(VectorEnv):
             self._handles = typed.List.empty_list(self._handle_type)
             for _ in range(self.num_envs):
                 self._handles.append(h)          # placeholders until each world starts
-            self._entry = K.step_worlds
+            self._entry = K.step_worlds if self.parallel else K.step_worlds_serial
         elif typeof(h) != self._handle_type:
             raise ValueError("options: every world of a vector environment flies one kind of task "
                              "(the same vehicle model, aerodynamics and faults); reset them all together")
