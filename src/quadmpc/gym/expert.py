@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from numba import njit, prange, typed, typeof
+from numba import njit, prange, typed, typeof, types
 
 from .._nbvec import NB, npclip
 from ..control.registry import controller_spec, make_controller
@@ -254,13 +254,34 @@ class VectorExpertPolicy(ExpertPolicy):
         w0 = worlds[0]
         lo, hi = w0.action_bounds
         act = np.zeros((base.num_envs, 4), np.float64)
-        run = expert_worlds if base.parallel else expert_worlds_serial
-        run(self._kernel, self._consts_list, self._states, self._outs, self._refs, base.handles,
+        run, pointer = self._compiled(base.parallel)
+        run(pointer, self._consts_list, self._states, self._outs, self._refs, base.handles,
                       ks, active, w0.dt, lo, hi, act, self._codes)
         for i in np.flatnonzero(active & (self._codes != KERNEL_OK)):
             self.stops[i] = kernel_status(int(self._codes[i]), ks[i] * w0.dt, self._outs[i].scalars[FAULT_SINCE])
             act[i] = np.nan
         return act.astype(self.dtype)
+
+    def _compiled(self, parallel):
+        """(entry point of the batched step for these argument types, the controller kernel's pointer):
+        the kernel goes in as a function pointer of its signature, so the batched step is compiled
+        once per signature and cached on disk whatever the controller (as the compiled loop's)."""
+        base = self.base
+        args = (self._consts_list, self._states, self._outs, self._refs, base.handles, base.step_indices,
+                np.ones(base.num_envs, bool), 0.0, np.zeros(4), np.zeros(4), np.zeros((base.num_envs, 4)),
+                self._codes)
+        key = (self._kernel, bool(parallel))
+        found = _POINTERS.get(key)
+        if found is None:
+            arg_types = [typeof(a) for a in args]
+            mb = _mb_type(base)
+            ksig = types.int64(types.float64, mb, typeof(self._refs[0]), typeof(self._consts),
+                               typeof(self._states[0]), typeof(self._outs[0]))
+            fn = expert_worlds if parallel else expert_worlds_serial
+            sig = (types.FunctionType(ksig), *arg_types)
+            fn.compile(sig)
+            found = _POINTERS[key] = (fn.overloads[sig].entry_point, _KernelPointer(self._kernel, ksig))
+        return found
 
     def __call__(self, obs, info):
         """The actions for the vector step whose ``obs`` and ``info`` the environment just returned."""
@@ -276,6 +297,25 @@ class VectorExpertPolicy(ExpertPolicy):
             raise ValueError("ExpertPolicy: obs is not the environment's latest "
                              "(the expert acts on the environment's latest measurements)")
         return self.act_all(self.base.step_indices), None
+
+
+_POINTERS = {}
+
+
+def _mb_type(vec):
+    """numba's type of a world's MeasurementBuffers."""
+    return typeof(vec.worlds[0]._state.mb)
+
+
+class _KernelPointer:
+    """A controller kernel's compiled address for one signature (numba's wrapper-address protocol)."""
+
+    def __init__(self, kernel, sig):
+        from numba.experimental.function_type import _get_wrapper_address
+        self.kernel, self.address = kernel, _get_wrapper_address(kernel, sig)
+
+    def __wrapper_address__(self):
+        return self.address
 
 
 def _ref_row():
