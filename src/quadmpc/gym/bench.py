@@ -204,11 +204,31 @@ def vector_steps_per_second(quick=False, sizes=VECTOR_SIZES, expert_envs=1024, c
 
         runs[f"vector {n}"] = (run, n * steps)
         envs[n] = vec
+    big = envs[max(sizes)].unwrapped
+    calls = 10
+
+    def kernel(parallel):
+        fn = K.step_worlds if parallel else K.step_worlds_serial
+        a = np.ascontiguousarray(np.tile(hover, (big.num_envs, 1)), dtype=np.float64)
+        on = np.ones(big.num_envs, bool)
+        fn(a, np.zeros(big.num_envs, np.int64), big.handles, on, *big.kernel_buffers)   # compiles
+
+        def run():
+            ks = np.zeros(big.num_envs, np.int64)     # from step 0: the episode's tables are not left
+            for _ in range(calls):
+                fn(a, ks, big.handles, on, *big.kernel_buffers)
+        return run
+
+    runs["kernel serial"] = (kernel(False), calls * big.num_envs)
+    runs["kernel parallel"] = (kernel(True), calls * big.num_envs)
     best = _fastest(runs, repeats)
     out = {"single_env_steps_per_s": 1.0 / best["single"],
+           "kernel_us_per_world": {"one_thread": 1e6 * best["kernel serial"],
+                                   "parallel": 1e6 * best["kernel parallel"], "num_envs": big.num_envs},
            "vector_env_steps_per_s": {str(n): 1.0 / best[f"vector {n}"] for n in sizes}}
     out["vector_over_single"] = {k: v / out["single_env_steps_per_s"] for k, v in out["vector_env_steps_per_s"].items()}
     big = envs[max(sizes)]
+    big.reset(seed=0)
     t0 = time.perf_counter()
     big.reset(seed=1)
     out["reset_us_per_world"] = 1e6 * (time.perf_counter() - t0) / max(sizes)
@@ -309,6 +329,9 @@ def format_vector_bench(v):
     e = v["expert"]
     lines = [f"vector env (make_vec vector_entry_point, motors, 200 Hz, RK4 1 kHz), env-steps/s by num_envs: {sizes}; "
              f"single env {v['single_env_steps_per_s']:,.0f} steps/s",
+             f"  step_worlds alone at {v['kernel_us_per_world']['num_envs']} worlds: "
+             f"{v['kernel_us_per_world']['one_thread']:.2f} us per world on one thread, "
+             f"{v['kernel_us_per_world']['parallel']:.2f} in parallel",
              f"  reset {v['reset_us_per_world']:.0f} us per world; {v['threads']} threads ({v['threading_layer']}); "
              f"load average {v['load_average'][0]:.1f}",
              f"  batched expert ({e['controller']}, Hover-v0, {e['num_envs']} envs): {e['steps_per_s']:,.0f} steps/s"]

@@ -237,6 +237,12 @@ class QuadrotorVectorEnv(VectorEnv):
         return self._ended.copy()
 
     @property
+    def kernel_buffers(self):
+        """``(codes, OBS, INFO, VALUE)``, the arrays :func:`~quadmpc.gym._kernel.step_worlds` writes
+        after its first four arguments (for benchmarks)."""
+        return self._codes, self._obs, self._info, self._value
+
+    @property
     def observations(self):
         """The latest observations (a copy)."""
         return self._obs.copy()
