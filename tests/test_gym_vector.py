@@ -209,3 +209,22 @@ def test_the_batched_expert_checks_what_it_is_given():
         expert(obs, info)                  # the reset's info, one step behind
     with pytest.raises(ValueError, match="unknown|known"):
         qg.ExpertPolicy(vec, controller="no-such-controller")
+
+
+def test_bad_arguments_name_what_is_wrong():
+    with pytest.raises(ValueError, match="num_envs"):
+        qg.QuadrotorVectorEnv(num_envs=0)
+    with pytest.raises(ValueError, match="parallel"):
+        qg.QuadrotorVectorEnv(num_envs=2, parallel="yes")
+    vec = qg.QuadrotorVectorEnv(num_envs=2)
+    with pytest.raises(ValueError, match="reset_mask"):
+        vec.reset(seed=0, options={"reset_mask": np.array([1, 0])})
+
+
+def test_bench_gym_is_one_part_of_the_benchmark():
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-m", "quadmpc.cli", "bench", "--gym", "--aero"], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "--gym" in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
