@@ -144,7 +144,8 @@ def test_the_vector_env_keeps_gymnasiums_vector_contract():
     assert obs2.shape == (3, vec.single_observation_space.shape[0]) and obs2.dtype == np.float32
     assert reward.shape == (3,) and reward.dtype == np.float64
     assert terminated.dtype == np.bool_ and truncated.dtype == np.bool_ and terminated.shape == (3,)
-    assert not np.shares_memory(obs, obs2)
+    obs3 = vec.step(vec.action_space.sample())[0]
+    assert not np.shares_memory(obs, obs2) and not np.shares_memory(obs2, obs3)   # returned data not reused
     with pytest.raises(ValueError, match=r"actions: expected shape \(3, 4\)"):
         vec.step(np.zeros((2, 4)))
     with pytest.raises(ValueError, match="seed"):
