@@ -13,7 +13,7 @@ Importing this package registers two ids::
 * ``quadmpc/Hover-v0``: hold (0, 0, 1) m for 5 s from a random start (:data:`tasks.HOVER_SPREAD`).
 
 ``gymnasium.make_vec(ID, num_envs=N, vectorization_mode="vector_entry_point")`` gives
-:class:`~quadmpc.gym.vector.QuadrotorVectorEnv`: N worlds stepped in one compiled call.
+:class:`~quadmpc.gym.QuadrotorVectorEnv`: N worlds stepped in one compiled call.
 
 ``env`` documents the observation, the actions, the episode's end and the reward;
 ``expert`` the expert; docs/design.md "Gymnasium environment" the decisions.

@@ -3,8 +3,8 @@
 ``gymnasium.make_vec("quadmpc/Track-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 (or ``"quadmpc/Hover-v0"``) gives a :class:`QuadrotorVectorEnv`: world ``i`` is a
 :class:`~quadmpc.gym.QuadrotorEnv` with the same arguments, reset with ``seed + i``, and one
-``step`` flies every world's attitude step in one call of :func:`quadmpc.gym._kernel.step_worlds`,
-the single environment's compiled step (:func:`~quadmpc.gym._kernel.step_handle`) in a
+``step`` flies every world's attitude step in one call of ``_kernel.step_worlds``,
+the single environment's compiled step (``_kernel.step_handle``) in a
 ``prange`` over the worlds. So world ``i``'s observations, rewards and infos are those of a single
 environment seeded ``seed + i`` flown with the same actions, bit for bit.
 
@@ -221,7 +221,7 @@ class QuadrotorVectorEnv(VectorEnv):
 
     @property
     def handles(self):
-        """The typed list of the worlds' :class:`~quadmpc.gym._kernel.EnvHandle` the kernel steps."""
+        """The typed list of the worlds' ``_kernel.EnvHandle`` the kernel steps."""
         return self._handles
 
     def measurement(self, i):
@@ -238,7 +238,7 @@ class QuadrotorVectorEnv(VectorEnv):
 
     @property
     def kernel_buffers(self):
-        """``(codes, OBS, INFO, VALUE)``, the arrays :func:`~quadmpc.gym._kernel.step_worlds` writes
+        """``(codes, OBS, INFO, VALUE)``, the arrays ``_kernel.step_worlds`` writes
         after its first four arguments (for benchmarks)."""
         return self._codes, self._obs, self._info, self._value
 
