@@ -355,8 +355,8 @@ class QuadrotorEnv(gymnasium.Env):
         info[K.I_TORQUE:K.I_TORQUE + 3], info[K.I_THRUST] = wrench[:3], wrench[3]
         if self._mode == K.CTBR:
             info[K.I_WCMD:K.I_WCMD + 3] = x[10:13]
-        # the same task and layout: the new episode's numbers go into the handle's arrays (a new
-        # handle and its entry point cost a millisecond, more than the rest of a reset)
+        # the same task and layout: the new episode's numbers go into the handle's arrays (typing a
+        # new handle's named tuples and looking up its entry point was most of a profiled reset)
         if not (same_task and self._handle is not None and _refill((self._state, self._tables), (state, tables),
                                                                    skip=() if c.noisy else (self._tables.E,))):
             self._state, self._tables = state, tables
