@@ -229,3 +229,22 @@ def test_bench_gym_is_one_part_of_the_benchmark():
                           text=True, timeout=120)
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert "--gym" in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def _reward_t_plus_step(info, terminated):
+    return info["t"] + info["step"] + (100.0 if terminated else 0.0)
+
+
+def test_a_reward_function_sees_each_worlds_own_info():
+    kw = dict(reward_fn=_reward_t_plus_step, options={"t_final": 0.02})
+    vec = gymnasium.make_vec(TRACK, num_envs=2, vectorization_mode="vector_entry_point", **kw)
+    ref = gymnasium.make_vec(TRACK, num_envs=2, vectorization_mode="sync", **kw)
+    a = np.full((2, 4), -0.25, np.float32)
+    a[1, 0] = np.nan                          # world 1 terminates at once
+    for v in (vec, ref):
+        v.reset(seed=3)
+    for k in range(6):
+        r1, r2 = vec.step(a)[1], ref.step(a)[1]
+        assert _same(r1, r2), k
+    vec.close()
+    ref.close()
