@@ -495,7 +495,7 @@ def test_mcu_measurement_counts_every_call_and_says_counts_are_not_timings(tmp_p
 @pytest.fixture(scope="module")
 def adaptive_recorded():
     """T_STEP s of Eq. (45) with Table 6's errors flown by ``proposed`` with the adaptive
-    acceleration box (upright; docs/design/mpc.md "Adaptive acceleration box")."""
+    acceleration box (upright; docs/design/mpc.md "MPC constraints", its adaptive acceleration box)."""
     sc = SCENARIOS["aggressive-disturbed"]
     ref = sc.make_reference()
     inner = make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"})
