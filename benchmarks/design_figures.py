@@ -1,0 +1,162 @@
+"""Reproduce the figures of the design notes (docs/design/*.md) that variants of the settings give.
+
+Each subcommand flies (or plans) the variants one paragraph of a design note compares and prints
+the figures it quotes, next to the default they are compared with::
+
+    python benchmarks/design_figures.py motor-lead         # allocation-and-motors.md, lead=True
+    python benchmarks/design_figures.py pid-feedforward    # tuning-and-baselines.md, w^d and dw^d
+    python benchmarks/design_figures.py dob-sliding        # disturbance-observer.md, replace_sliding
+    python benchmarks/design_figures.py reachable          # allocation-and-motors.md, status-against-the-paper.md
+    python benchmarks/design_figures.py acrobatic-floors   # mpc.md (box), status-against-the-paper.md (rate rows)
+    python benchmarks/design_figures.py segment-times      # references-and-paths.md, the split of a path's time
+
+MSE in m^2 per window, seed 0, the paper's vehicle (Table 1), as ``quadmpc run`` measures them.
+Run with the package importable (``pip install -e .`` or ``PYTHONPATH=src``).
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+
+
+def _fmt(v):
+    return "[" + ", ".join(f"{x:.3g}" for x in np.asarray(v, float)) + "]"
+
+
+def _fly(scenario, controller, window):
+    """MSE of ``controller`` (a name, or a controller object) on ``scenario`` in ``window``."""
+    from quadmpc.scenarios import run_scenario
+    r = run_scenario(scenario, controller)
+    return r.status, r.mse[window]
+
+
+def _print(label, scenario, controller, window):
+    status, mse = _fly(scenario, controller, window)
+    print(f"  {label:<38} {scenario:<21} {window:>6} s  {_fmt(mse)}  ({status})", flush=True)
+
+
+def motor_lead(_):
+    """Eq. (45) 10-20 s with the plan evaluated one attitude step ahead (``lead=True``) and without."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.scenarios import get_scenario, scenario_controller
+    from quadmpc.vehicle import PAPER
+    sc = get_scenario("aggressive")
+    print("proposed, plan one attitude step ahead (MPCController(lead=...)):")
+    _print("lead=True", "aggressive", make_controller("proposed", PAPER, mpc_overrides=sc.mpc_overrides, lead=True),
+           "10-20")
+    _print("lead=False (the default)", "aggressive", scenario_controller(sc, "proposed", PAPER), "10-20")
+
+
+def pid_feedforward(_):
+    """mpc-pid with the rate feed-forward w^d alone (the default), with w^d and dw^d, with neither."""
+    from quadmpc.control.pid import CascadedPIDAttitude, MPCPIDController, load_baseline_gains
+    from quadmpc.control.mpc import MPCSettings
+    from quadmpc.vehicle import PAPER
+    g = load_baseline_gains()["mpc-pid"]
+    print("mpc-pid, CascadedPIDAttitude(rate_feedforward=, accel_feedforward=):")
+    for rate, accel, label in ((True, False, "w^d (the default)"), (True, True, "w^d and dw^d"),
+                               (False, False, "neither")):
+        for scenario, window in (("aggressive", "10-20"), ("lemniscate", "6-12")):
+            law = CascadedPIDAttitude(PAPER.inertia, g["attitude"], 5e-3, rate_feedforward=rate,
+                                      accel_feedforward=accel)
+            ctrl = MPCPIDController(PAPER, MPCSettings(), attitude_law=law, name="mpc-pid", dt_attitude=5e-3)
+            _print(label, scenario, ctrl, window)
+
+
+def dob_sliding(_):
+    """proposed-dob with and without the sliding-mode term (``DOBAttitudeLaw(replace_sliding=True)``)."""
+    from quadmpc.control.dob import DOBAttitudeLaw, DOBController
+    from quadmpc.vehicle import PAPER
+    print("proposed-dob, the sliding-mode term kept (the default) and dropped (replace_sliding=True):")
+    for scenario, window in (("aggressive", "10-20"), ("lemniscate", "6-12"), ("aggressive-disturbed", "0-8")):
+        for drop in (False, True):
+            ctrl = DOBController(PAPER)
+            ctrl.attitude = DOBAttitudeLaw(PAPER.inertia, replace_sliding=drop)
+            _print("replace_sliding=True" if drop else "sliding term kept", scenario, ctrl, window)
+
+
+def reachable(_):
+    """``reachable_allocation`` on proposed (Eq. 47 4-8 s) and proposed-dob (Table 7 0-8 s)."""
+    from quadmpc.control.controllers import MPCController
+    from quadmpc.control.dob import DOBController
+    from quadmpc.control.mpc import MPCSettings
+    from quadmpc.scenarios import get_scenario
+    from quadmpc.vehicle import PAPER
+    ov = get_scenario("acrobatic").mpc_overrides
+    print("allocation within the reachable speeds (reachable_allocation=True) against [omega_min, omega_max]:")
+    for flag in (False, True):
+        ctrl = MPCController(PAPER, replace(MPCSettings(), **ov), reachable_allocation=flag)
+        _print(f"proposed, reachable_allocation={flag}", "acrobatic", ctrl, "4-8")
+    _print("proposed", "aggressive-disturbed", "proposed", "0-8")
+    for flag in (False, True):
+        ctrl = DOBController(PAPER, reachable_allocation=flag)
+        _print(f"proposed-dob, reachable_allocation={flag}", "aggressive-disturbed", ctrl, "0-8")
+
+
+def acrobatic_floors(_):
+    """Plan-only floors of Eq. (47) 4-8 s: the scenario's settings, the fixed box, no thrust-rate rows."""
+    from quadmpc.scenarios import get_scenario, run_scenario
+    sc = get_scenario("acrobatic")
+    print("plan-only floor of Eq. (47) (MSE, m^2), MPCSettings overrides on top of the scenario's:")
+    for label, ov in (("the scenario's (box adaptive, rate_limit 10)", {}),
+                      ("box='fixed'", {"box": "fixed"}),
+                      ("rate_limit=0 (no thrust-rate rows)", {"rate_limit": 0.0})):
+        s = replace(sc, mpc_overrides={**sc.mpc_overrides, **ov})
+        r = run_scenario(s, "proposed", plan_only=True)
+        print(f"  {label:<46} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}", flush=True)
+
+
+def _distance_to_polyline(q, pts):
+    """Distance (m) of each point of ``q`` (n, 3) from the polyline through ``pts``."""
+    best = np.full(len(q), np.inf)
+    for a, b in zip(pts[:-1], pts[1:]):
+        d = b - a
+        s = np.clip((q - a) @ d / (d @ d), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(q - (a + s[:, None] * d), axis=1))
+    return best
+
+
+def segment_times(_):
+    """Segment times in proportion to the lengths and to their square roots (mean speed 1 m/s)."""
+    from quadmpc.references.paths import path_reference
+    paths = {  # the two paths of tests/test_paths.py
+        "square 2 m, 5 points": [[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [2.0, 2.0, 1.5], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]],
+        "zigzag": [[0.0, 0.0, 1.0], [0.5, 0.3, 1.0], [3.0, 0.0, 2.0], [3.2, 1.5, 2.0], [1.0, 2.0, 0.5],
+                   [0.2, 0.1, 1.0]],
+    }
+    print("flown length / polyline length, largest distance from the polyline (m), peak |a| (m/s^2);"
+          " 20001 samples:")
+    for name, pts in paths.items():
+        pts = np.asarray(pts, float)
+        poly = np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()
+        for split in ("length", "sqrt-length"):
+            ref = path_reference(pts, speed=1.0, time_split=split)
+            ts = np.linspace(0.0, ref.duration, 20001)
+            samples = [ref.sample(t) for t in ts]
+            q = np.array([s.p for s in samples])
+            acc = max(float(np.linalg.norm(s.a)) for s in samples)
+            print(f"  {name:<22} T_i ~ {split:<12} {ref.length / poly:.2f}, "
+                  f"{_distance_to_polyline(q, pts).max():.2f} m, {acc:.2f}", flush=True)
+
+
+COMMANDS = {
+    "motor-lead": motor_lead,
+    "pid-feedforward": pid_feedforward,
+    "dob-sliding": dob_sliding,
+    "reachable": reachable,
+    "acrobatic-floors": acrobatic_floors,
+    "segment-times": segment_times,
+}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("figure", choices=sorted(COMMANDS))
+    args = ap.parse_args(argv)
+    COMMANDS[args.figure](args)
+
+
+if __name__ == "__main__":
+    main()
