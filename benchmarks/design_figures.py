@@ -9,6 +9,10 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py reachable          # allocation-and-motors.md, status-against-the-paper.md
     python benchmarks/design_figures.py acrobatic-floors   # mpc.md (box), status-against-the-paper.md (rate rows)
     python benchmarks/design_figures.py segment-times      # references-and-paths.md, the split of a path's time
+    python benchmarks/design_figures.py initial-accel      # status-against-the-paper.md, accel_source
+    python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
+    python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
+    python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
 
 MSE in m^2 per window, seed 0, the paper's vehicle (Table 1), as ``quadmpc run`` measures them.
 Run with the package importable (``pip install -e .`` or ``PYTHONPATH=src``).
@@ -66,15 +70,26 @@ def pid_feedforward(_):
 
 
 def dob_sliding(_):
-    """proposed-dob with and without the sliding-mode term (``DOBAttitudeLaw(replace_sliding=True)``)."""
+    """proposed-dob with the sliding-mode term (the default), without it (``replace_sliding=True``),
+    and without it but its slope h_max / b moved into K1 (K1 = 20); the rejection is Table 7's 8-12 s."""
+    from quadmpc.control.attitude import PROPOSED_GAINS
     from quadmpc.control.dob import DOBAttitudeLaw, DOBController
+    from quadmpc.scenarios import run_scenario
     from quadmpc.vehicle import PAPER
-    print("proposed-dob, the sliding-mode term kept (the default) and dropped (replace_sliding=True):")
-    for scenario, window in (("aggressive", "10-20"), ("lemniscate", "6-12"), ("aggressive-disturbed", "0-8")):
-        for drop in (False, True):
+    variants = (("sliding term kept", PROPOSED_GAINS, False),
+                ("replace_sliding=True", PROPOSED_GAINS, True),
+                ("replace_sliding=True, K1 = 20", replace(PROPOSED_GAINS, K1=20.0), True))
+    print("proposed-dob, DOBAttitudeLaw(gains, replace_sliding=):")
+    for scenario, windows in (("aggressive", ("10-20",)), ("lemniscate", ("6-12",)),
+                              ("aggressive-disturbed", ("0-8", "8-12"))):
+        for label, gains, drop in variants:
             ctrl = DOBController(PAPER)
-            ctrl.attitude = DOBAttitudeLaw(PAPER.inertia, replace_sliding=drop)
-            _print("replace_sliding=True" if drop else "sliding term kept", scenario, ctrl, window)
+            ctrl.attitude = DOBAttitudeLaw(PAPER.inertia, gains, replace_sliding=drop)
+            r = run_scenario(scenario, ctrl)
+            print(f"  {label:<30} {scenario:<21} " + "  ".join(f"{w} s {_fmt(r.mse[w])}" for w in windows)
+                  + f"  ({r.status})", flush=True)
+    r = run_scenario("aggressive-disturbed", "proposed")
+    print(f"  {'proposed':<30} {'aggressive-disturbed':<21} 8-12 s {_fmt(r.mse['8-12'])}  ({r.status})")
 
 
 def reachable(_):
@@ -103,9 +118,11 @@ def acrobatic_floors(_):
     for label, ov in (("the scenario's (box adaptive, rate_limit 10)", {}),
                       ("box='fixed'", {"box": "fixed"}),
                       ("rate_limit=0 (no thrust-rate rows)", {"rate_limit": 0.0})):
-        s = replace(sc, mpc_overrides={**sc.mpc_overrides, **ov})
-        r = run_scenario(s, "proposed", plan_only=True)
-        print(f"  {label:<46} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}", flush=True)
+        for name in ("proposed", "proposed-tuned"):
+            s = replace(sc, mpc_overrides={**sc.mpc_overrides, **ov})
+            r = run_scenario(s, name, plan_only=True)
+            print(f"  {name:<15} {label:<46} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}",
+                  flush=True)
 
 
 def _distance_to_polyline(q, pts):
@@ -141,6 +158,86 @@ def segment_times(_):
                   f"{_distance_to_polyline(q, pts).max():.2f} m, {acc:.2f}", flush=True)
 
 
+def pid_hover(_):
+    """pid-ff's hover recovery: the error 3-4 s and after 12 s into a 0.54 m offset at rest."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.plant import make_state
+    from quadmpc.references import ReferenceSample
+    from quadmpc.references.base import Reference
+    from quadmpc.sim import SimConfig, simulate
+    from quadmpc.vehicle import PAPER
+
+    class Point(Reference):
+        def __init__(self, p):
+            object.__setattr__(self, "duration", 16.0)
+            object.__setattr__(self, "p", np.asarray(p, float))
+
+        def sample(self, t):
+            z = np.zeros(3)
+            return ReferenceSample(t, self.p, z, z, z, z, 0.0, 0.0, 0.0)
+
+        def positions(self, ts):
+            return np.tile(self.p, (len(ts), 1))
+
+        def yaws(self, ts):
+            return np.zeros(len(ts))
+
+    target = np.array([0.5, -1.0, 2.0])  # tests/test_pid.py's hover recovery
+    x0 = make_state(p=target + [0.3, -0.2, -0.4], vehicle=PAPER)
+    res = simulate(PAPER, make_controller("pid-ff", PAPER), Point(target), x0, SimConfig(t_final=16.0))
+    err = np.linalg.norm(res.log.position() - target, axis=1)
+    t = res.log.t
+    print(f"pid-ff, hover recovery from {np.linalg.norm([0.3, -0.2, -0.4]):.2f} m ({res.status}):")
+    print(f"  largest error 3-4 s: {100 * err[(t >= 3.0) & (t <= 4.0)].max():.2f} cm;"
+          f" at 12 s: {100 * err[np.argmin(abs(t - 12.0))]:.2f} cm;"
+          f" largest after 12 s: {100 * err[t >= 12.0].max():.2f} cm")
+
+
+def pid_rate_limit(_):
+    """pid-ff's tuning objective with k_angle 28 (roll/pitch), with and without the 10 rad/s rate limit."""
+    from quadmpc.control.pid import load_baseline_gains
+    from quadmpc.tuning import tuning_objective
+    g = load_baseline_gains()["pid-ff"]
+    att = g["attitude"]
+    print("pid-ff, tuning flight (python -m quadmpc.tuning's objective, total MSE m^2):")
+    for label, k, rate in (("stored gains", att.k_angle, att.max_rate),
+                           ("k_angle 28, rate limit 10 rad/s", (28.0, 28.0, att.k_angle[2]), att.max_rate),
+                           ("k_angle 28, no rate limit (1e9 rad/s)", (28.0, 28.0, att.k_angle[2]), 1e9)):
+        gains = {**g, "attitude": replace(att, k_angle=tuple(k), max_rate=rate)}
+        print(f"  {label:<34} {tuning_objective('pid-ff', gains):.4g}", flush=True)
+
+
+def robust_weights(_):
+    """Plan-only floors of robust's MPC on Eq. (47) with faster weights (RobustSettings fields)."""
+    from quadmpc.control.mpc import LinearMPC, simulate_plan_only
+    from quadmpc.control.robust import RobustSettings, robust_mpc_settings
+    from quadmpc.metrics import tracking_metrics
+    from quadmpc.scenarios import get_scenario
+    from quadmpc.vehicle import PAPER
+    sc = get_scenario("acrobatic")
+    ref = sc.make_reference()
+    print("robust's MPC, plan-only on Eq. (47), 4-8 s (MSE, m^2):")
+    for fields in ({}, {"bandwidth": 12.5, "g2_share": 1e-5}, {"bandwidth": 20.0, "g2_share": 1e-6, "horizon": 50}):
+        st = robust_mpc_settings(PAPER, RobustSettings(**fields), sc.mpc_overrides)
+        out = simulate_plan_only(LinearMPC(PAPER, st), ref, sc.t_final, p0=np.array(sc.p0, float))
+        m = tracking_metrics(out[0], out[1], ref.positions(out[0]), sc.windows)
+        label = ", ".join(f"{k}={v:g}" for k, v in fields.items()) or "RobustSettings()"
+        print(f"  {label:<40} {_fmt(m.mse['4-8'])}", flush=True)
+
+
+def initial_accel(_):
+    """proposed with the MPC's initial acceleration planned (the default) or measured (``accel_source``)."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.scenarios import get_scenario
+    from quadmpc.vehicle import PAPER
+    print("proposed, MPCController(accel_source=):")
+    for scenario, window in (("acrobatic", "4-8"), ("aggressive", "10-20"), ("aggressive-disturbed", "12-20")):
+        for source in ("plan", "measured"):
+            ctrl = make_controller("proposed", PAPER, mpc_overrides=get_scenario(scenario).mpc_overrides,
+                                   accel_source=source)
+            _print(f"accel_source={source!r}", scenario, ctrl, window)
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -148,6 +245,10 @@ COMMANDS = {
     "reachable": reachable,
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
+    "pid-hover": pid_hover,
+    "initial-accel": initial_accel,
+    "robust-weights": robust_weights,
+    "pid-rate-limit": pid_rate_limit,
 }
 
 
