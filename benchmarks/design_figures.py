@@ -26,7 +26,8 @@ import numpy as np
 
 
 def _fmt(v):
-    return "[" + ", ".join(f"{x:.3g}" for x in np.asarray(v, float)) + "]"
+    v = np.atleast_1d(np.asarray(v if v is not None else np.nan, float))
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"
 
 
 def _fly(scenario, controller, window):
@@ -194,17 +195,25 @@ def pid_hover(_):
 
 
 def pid_rate_limit(_):
-    """pid-ff's tuning objective with k_angle 28 (roll/pitch), with and without the 10 rad/s rate limit."""
+    """pid-ff on the tuning flight with k_angle 28 (roll/pitch), with and without the 10 rad/s rate limit."""
     from quadmpc.control.pid import load_baseline_gains
-    from quadmpc.tuning import tuning_objective
+    from quadmpc.metrics import tracking_metrics
+    from quadmpc.tuning import TUNING_T_FINAL, flight_objective, tuning_flight
     g = load_baseline_gains()["pid-ff"]
     att = g["attitude"]
-    print("pid-ff, tuning flight (python -m quadmpc.tuning's objective, total MSE m^2):")
+    print("pid-ff, tuning flight (python -m quadmpc.tuning's): status, MSE summed over axes up to the stop"
+          " (m^2), objective:")
     for label, k, rate in (("stored gains", att.k_angle, att.max_rate),
                            ("k_angle 28, rate limit 10 rad/s", (28.0, 28.0, att.k_angle[2]), att.max_rate),
                            ("k_angle 28, no rate limit (1e9 rad/s)", (28.0, 28.0, att.k_angle[2]), 1e9)):
         gains = {**g, "attitude": replace(att, k_angle=tuple(k), max_rate=rate)}
-        print(f"  {label:<34} {tuning_objective('pid-ff', gains):.4g}", flush=True)
+        res = tuning_flight("pid-ff", gains)
+        log = res.log
+        t_end = float(log.t[-1])
+        m = tracking_metrics(log.t, log.position(), log.reference_position(), [(0.0, t_end)])
+        mse = float(np.sum(next(iter(m.mse.values()))))
+        print(f"  {label:<40} {res.status} (flown to {t_end:.2f} s), MSE {mse:.3g},"
+              f" objective {flight_objective(res, TUNING_T_FINAL):.4g}", flush=True)
 
 
 def robust_weights(_):
