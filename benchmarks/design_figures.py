@@ -13,6 +13,11 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
+    python benchmarks/design_figures.py robust-variants    # robust.md, the same weights in closed loop
+    python benchmarks/design_figures.py rotorpy-rates      # rotorpy.md, RotorPy's step rate (needs [rotorpy])
+    python benchmarks/design_figures.py rotorpy-horizon    # rotorpy.md, the horizon reference table
+    python benchmarks/design_figures.py rotorpy-se3        # rotorpy.md, against SE3Control, aerodynamics on/off
+    python benchmarks/design_figures.py rotorpy-lemniscate # rotorpy.md, Eq. (46) in RotorPy's Environment
 
 MSE in m^2 per window, seed 0, the paper's vehicle (Table 1), as ``quadmpc run`` measures them.
 Run with the package importable (``pip install -e .`` or ``PYTHONPATH=src``).
@@ -247,6 +252,135 @@ def initial_accel(_):
             _print(f"accel_source={source!r}", scenario, ctrl, window)
 
 
+# --- RotorPy (the [rotorpy] extra): docs/design/rotorpy.md -------------------------------------
+def _rotorpy_fly(params, traj, ctrl, t_final, sim_rate=100, aero=True, windows=None):
+    """RMS position error (m) of one flight in RotorPy's Environment, from the trajectory's start
+    point and velocity at hover, level; with ``windows``, also the RMS over each (t0, t1)."""
+    from rotorpy.environments import Environment
+    from rotorpy.vehicles.multirotor import Multirotor
+    f0 = traj.update(0.0)
+    hover = np.sqrt(params["mass"] * 9.81 / (4.0 * params["k_eta"]))
+    x0 = {"x": np.array(f0["x"], float), "v": np.array(f0["x_dot"], float), "q": np.array([0.0, 0.0, 0.0, 1.0]),
+          "w": np.zeros(3), "wind": np.zeros(3), "rotor_speeds": np.full(4, hover)}
+    env = Environment(vehicle=Multirotor(params, initial_state=x0, aero=aero), controller=ctrl, trajectory=traj,
+                      sim_rate=sim_rate)
+    res = env.run(t_final=t_final, terminate=False, plot=False, animate_bool=False, verbose=False)
+    err = np.linalg.norm(res["state"]["x"] - res["flat"]["x"], axis=1)
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    if windows is None:
+        return rms
+    t = res["time"]
+    return rms, [float(np.sqrt(np.mean(err[(t >= a) & (t < b)] ** 2))) for a, b in windows]
+
+
+def _rotorpy_trajectories():
+    from rotorpy.trajectories.circular_traj import ThreeDCircularTraj
+    from rotorpy.trajectories.lissajous_traj import TwoDLissajous
+    return {  # tests/test_rotorpy.py's circle and Lissajous curve, RotorPy's default 3D circle, a faster circle
+        "circle r 1 m 0.2 Hz": lambda: ThreeDCircularTraj(center=np.array([0.0, 0.0, 1.0]),
+                                                          radius=np.array([1.0, 1.0, 0.0]),
+                                                          freq=np.array([0.2, 0.2, 0.0])),
+        "Lissajous a=1 b=2": lambda: TwoDLissajous(A=1.0, B=1.0, a=1.0, b=2.0, height=1.0),
+        "3D circle": lambda: ThreeDCircularTraj(),
+        "circle 0.3 Hz": lambda: ThreeDCircularTraj(center=np.array([0.0, 0.0, 1.0]),
+                                                    radius=np.array([1.0, 1.0, 0.0]),
+                                                    freq=np.array([0.3, 0.3, 0.0])),
+    }
+
+
+def rotorpy_rates(_):
+    """proposed in RotorPy on the circle (5 s) at RotorPy step rates 50, 100, 200 Hz; and with
+    ``accel_source="measured"`` at 100 Hz."""
+    from rotorpy.vehicles.crazyflie_params import quad_params as cf
+    from quadmpc.integrations.rotorpy import RotorPyController
+    make = _rotorpy_trajectories()["circle r 1 m 0.2 Hz"]
+    print("RotorPyController proposed, Crazyflie, aerodynamics on, circle, 5 s, RMS position error (m):")
+    for rate in (50, 100, 200):
+        traj = make()
+        rms = _rotorpy_fly(cf, traj, RotorPyController(cf, trajectory=traj, dt=1.0 / rate), 5.0, sim_rate=rate)
+        print(f"  {rate:>3} Hz: {rms:.4f}", flush=True)
+    traj = make()
+    rms = _rotorpy_fly(cf, traj, RotorPyController(cf, trajectory=traj, dt=0.01, accel_source="measured"), 5.0)
+    print(f"  100 Hz, accel_source='measured': {rms:.4f}")
+
+
+def rotorpy_horizon(_):
+    """proposed in RotorPy (5 s): the horizon from the trajectory object or extrapolated."""
+    from rotorpy.vehicles.crazyflie_params import quad_params as cf
+    from quadmpc.integrations.rotorpy import RotorPyController
+    rows = (("trajectory object", None), ("order 3, whole horizon (default)", (3, None)),
+            ("order 2, whole horizon", (2, None)), ("order 4, whole horizon", (4, None)),
+            ("order 4, held after 1 s", (4, 1.0)), ("order 3, held after 1 s", (3, 1.0)),
+            ("order 2, held after 0.5 s", (2, 0.5)), ("order 0 (hold the position)", (0, None)))
+    trajs = _rotorpy_trajectories()
+    print("RotorPyController proposed, Crazyflie, aerodynamics on, 5 s, RMS position error (m):")
+    print("| horizon reference | " + " | ".join(trajs) + " |")
+    for label, ext in rows:
+        cells = []
+        for make in trajs.values():
+            traj = make()
+            if ext is None:
+                ctrl = RotorPyController(cf, trajectory=traj, dt=0.01)
+            else:
+                ctrl = RotorPyController(cf, dt=0.01, extrapolation_order=ext[0], extrapolation_horizon=ext[1])
+            cells.append(f"{_rotorpy_fly(cf, traj, ctrl, 5.0):.3f}")
+        print(f"| {label} | " + " | ".join(cells) + " |", flush=True)
+
+
+def rotorpy_se3(_):
+    """proposed and proposed-dob against RotorPy's SE3Control: aerodynamics on (4 s) and off (5 s)."""
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from rotorpy.vehicles.crazyflie_params import quad_params as cf
+    from quadmpc.integrations.rotorpy import RotorPyController
+    trajs = _rotorpy_trajectories()
+    print("Crazyflie in RotorPy's Environment, 100 Hz, RMS position error (m):")
+    for name in ("circle r 1 m 0.2 Hz", "Lissajous a=1 b=2"):
+        for aero, t_final in ((True, 4.0), (False, 5.0)):
+            cells = []
+            for label in ("proposed", "proposed-dob", "SE3Control"):
+                traj = trajs[name]()
+                ctrl = SE3Control(cf) if label == "SE3Control" else RotorPyController(cf, controller=label,
+                                                                                       trajectory=traj, dt=0.01)
+                cells.append(f"{label} {_rotorpy_fly(cf, traj, ctrl, t_final, aero=aero):.3f}")
+            print(f"  {name:<20} aerodynamics {'on ' if aero else 'off'} {t_final:g} s: " + ", ".join(cells),
+                  flush=True)
+
+
+def rotorpy_lemniscate(_):
+    """Eq. (46) for 12 s in RotorPy's Environment: SE3Control, proposed, proposed-tuned."""
+    from rotorpy.controllers.quadrotor_control import SE3Control
+    from rotorpy.vehicles.crazyflie_params import quad_params as cf
+    from rotorpy.vehicles.hummingbird_params import quad_params as hb
+    from quadmpc.integrations.rotorpy import RotorPyController, as_rotorpy_trajectory
+    from quadmpc.references import LemniscateReference
+    print("RMS position error (m) over 0-12 s (0-2 s, 2-6 s, 6-12 s), 100 Hz:")
+    for vname, params in (("Crazyflie", cf), ("Hummingbird", hb)):
+        for aero in (True, False):
+            cells = []
+            for label in ("SE3Control", "proposed", "proposed-tuned"):
+                traj = as_rotorpy_trajectory(LemniscateReference())
+                ctrl = SE3Control(params) if label == "SE3Control" else RotorPyController(
+                    params, controller=label, trajectory=traj, dt=0.01)
+                rms, w = _rotorpy_fly(params, traj, ctrl, 12.0, aero=aero, windows=((0, 2), (2, 6), (6, 12.001)))
+                cells.append(f"{label} {rms:.3g} ({', '.join(f'{x:.2f}' for x in w)})")
+            print(f"  {vname}, aerodynamics {'on' if aero else 'off'}: " + "; ".join(cells), flush=True)
+
+
+def robust_variants(_):
+    """robust closed loop on Eq. (47) with faster weights (RobustSettings fields), the shaper on."""
+    from quadmpc.control.robust import RobustController, RobustSettings
+    from quadmpc.scenarios import get_scenario, run_scenario
+    from quadmpc.vehicle import PAPER
+    sc = get_scenario("acrobatic")
+    print("robust, closed loop on Eq. (47) (MSE, m^2):")
+    for fields in ({}, {"bandwidth": 12.5, "g2_share": 1e-5}, {"bandwidth": 20.0, "g2_share": 1e-5},
+                   {"bandwidth": 20.0, "g2_share": 1e-6, "horizon": 50}):
+        ctrl = RobustController(PAPER, mpc_overrides=sc.mpc_overrides, settings=RobustSettings(**fields))
+        r = run_scenario(sc, ctrl)
+        label = ", ".join(f"{k}={v:g}" for k, v in fields.items()) or "RobustSettings()"
+        print(f"  {label:<40} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}  ({r.status})", flush=True)
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -255,8 +389,13 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "rotorpy-rates": rotorpy_rates,
+    "rotorpy-horizon": rotorpy_horizon,
+    "rotorpy-se3": rotorpy_se3,
+    "rotorpy-lemniscate": rotorpy_lemniscate,
     "initial-accel": initial_accel,
     "robust-weights": robust_weights,
+    "robust-variants": robust_variants,
     "pid-rate-limit": pid_rate_limit,
 }
 
