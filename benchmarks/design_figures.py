@@ -10,6 +10,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py acrobatic-floors   # mpc.md (box), status-against-the-paper.md (rate rows)
     python benchmarks/design_figures.py segment-times      # references-and-paths.md, the split of a path's time
     python benchmarks/design_figures.py initial-accel      # status-against-the-paper.md, accel_source
+    python benchmarks/design_figures.py saturation         # guard-and-faults.md, the longest saturation
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -381,6 +382,37 @@ def robust_variants(_):
         print(f"  {label:<40} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}  ({r.status})", flush=True)
 
 
+def saturation(_):
+    """The longest motor saturation in the fault-free flights of the paper's scenarios, seed 0: a
+    step is saturated when a true motor speed is within ``saturation_share`` of its range from a
+    limit, and gaps shorter than ``saturation_gap`` are joined (the guard's definitions)."""
+    from quadmpc.control.guard import GuardSettings
+    from quadmpc.scenarios import run_scenario
+    from quadmpc.vehicle import PAPER
+    gs = GuardSettings()
+    lo, hi = PAPER.omega_min, PAPER.omega_max
+    band = gs.saturation_share * (hi - lo)
+    print(f"longest saturation (s; speeds within {gs.saturation_share} of their range from a limit, gaps under"
+          f" {gs.saturation_gap} s joined):")
+    for name in ("robust", "proposed", "proposed-tuned", "proposed-dob", "mpc-pid", "pid-ff"):
+        cells = []
+        for scenario in ("aggressive", "aggressive-disturbed", "lemniscate", "acrobatic"):
+            r = run_scenario(scenario, name)
+            t = r.log.t
+            rpm = np.asarray(r.log[["motor1_rpm", "motor2_rpm", "motor3_rpm", "motor4_rpm"]])
+            sat = np.any((rpm >= hi - band) | (rpm <= lo + band), axis=1)
+            longest, start, last = 0.0, None, None
+            for tk, sk in zip(t, sat):
+                if not sk:
+                    continue
+                if start is None or tk - last > gs.saturation_gap:
+                    start = tk
+                last = tk
+                longest = max(longest, last - start)
+            cells.append(f"{scenario} {longest:.2f}" + ("" if r.status == "ok" else f" ({r.status})"))
+        print(f"  {name:<15} " + ", ".join(cells), flush=True)
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -389,6 +421,7 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "saturation": saturation,
     "rotorpy-rates": rotorpy_rates,
     "rotorpy-horizon": rotorpy_horizon,
     "rotorpy-se3": rotorpy_se3,
