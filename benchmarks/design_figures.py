@@ -11,6 +11,11 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py segment-times      # references-and-paths.md, the split of a path's time
     python benchmarks/design_figures.py initial-accel      # status-against-the-paper.md, accel_source
     python benchmarks/design_figures.py saturation         # guard-and-faults.md, the longest saturation
+    python benchmarks/design_figures.py arena-hovers       # arena.md, the thrust-coefficient brackets
+    python benchmarks/design_figures.py motor-agree        # air.md, the guard's motor_thrust_agree
+    python benchmarks/design_figures.py jerk-box-cost      # mpc.md, the jerk box's MPC step time
+    python benchmarks/design_figures.py shaper-cost        # robust.md, the reference shaper's CPU
+    python benchmarks/design_figures.py build-cost         # campaigns.md, building a controller
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -26,6 +31,7 @@ Run with the package importable (``pip install -e .`` or ``PYTHONPATH=src``).
 from __future__ import annotations
 
 import argparse
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -413,6 +419,106 @@ def saturation(_):
         print(f"  {name:<15} " + ", ".join(cells), flush=True)
 
 
+def arena_hovers(_):
+    """The thrust-coefficient threshold of each controller by bisection on real 3 s hovers in a 0.3 m
+    tube (tests/test_arena.py's search for robust, here for pid-ff and proposed too)."""
+    import tempfile
+    from quadmpc.arena import Cell, bisect_threshold
+    from quadmpc.arena.run import _Runner
+    print("thrust-coefficient error: bracket [lo, hi] of the 90 % success threshold (6 bisections of [0, 0.95]):")
+    for name in ("robust", "pid-ff", "proposed"):
+        with tempfile.TemporaryDirectory() as tmp, _Runner(tmp, inprocess=True, envelope=0.3) as runner:
+            def rate(x, name=name, runner=runner):
+                rs = runner.rows(Cell("thrust-coefficient", float(x), "hover", "paper", t_final=3.0), (name,), 1)
+                return sum(r["success"] for r in rs) / len(rs)
+            r = bisect_threshold(rate, 0.0, 0.95, 6)
+        print(f"  {name:<10} [{r['lo']:.3f}, {r['hi']:.3f}]", flush=True)
+
+
+def motor_agree(_):
+    """The guard's ``motor_thrust_agree`` on the Hummingbird with its aerodynamics: the flights'
+    statuses without a fault (a stop is a false one) and with ``motor2:weak@1.5`` on Eq. (46)."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.faults import parse_faults
+    from quadmpc.scenarios import get_scenario, run_scenario
+    from quadmpc.vehicle import get_vehicle
+    V = get_vehicle("hummingbird")
+    print("Hummingbird, GuardSettings(motor_thrust_agree=): status of each flight")
+    for agree in (0.5, 0.75, 0.9):
+        for name in ("proposed", "paper-literal", "proposed-tuned"):
+            cells = []
+            for scenario, faults in (("aggressive", ()), ("lemniscate", ()), ("lemniscate", ("motor2:weak@1.5",))):
+                sc = get_scenario(scenario)
+                base = make_controller(name, V, mpc_overrides=sc.mpc_overrides)
+                ctrl = make_controller(name, V, mpc_overrides=sc.mpc_overrides,
+                                       guard=replace(base.guard.settings, motor_thrust_agree=agree))
+                r = run_scenario(sc, ctrl, vehicle=V, faults=parse_faults(faults, sc.t_final))
+                cells.append(f"{scenario}{' ' + faults[0] if faults else ''}: {r.status}")
+            print(f"  {agree:<5} {name:<15} " + "; ".join(cells), flush=True)
+
+
+def _cpu(fn, repeats):
+    """Median CPU time (s) of ``fn()`` over ``repeats`` calls."""
+    out = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        out.append(time.process_time() - t0)
+    return float(np.median(out))
+
+
+def jerk_box_cost(_):
+    """The acrobatic flight's MPC step (median, p99 ms) with the jerk box (``rate_limit`` 10 1/s, the
+    scenario's) and without it, alternated in one process."""
+    from quadmpc.scenarios import get_scenario, run_scenario
+    sc = get_scenario("acrobatic")
+    variants = {"rate_limit 10 (the scenario's)": sc,
+                "rate_limit 0": replace(sc, mpc_overrides={**sc.mpc_overrides, "rate_limit": 0.0})}
+    run_scenario(sc, "proposed")  # compiled and warm
+    times = {k: [] for k in variants}
+    for _ in range(3):
+        for k, v in variants.items():
+            times[k].append(run_scenario(v, "proposed").mpc_solve_ms)
+    print("proposed on Eq. (47), MPC step (ms), the median over 3 alternated flights of each flight's median and p99:")
+    for k, v in times.items():
+        med, p99 = np.median([x[0] for x in v]), np.median([x[1] for x in v])
+        print(f"  {k:<32} median {med:.3f}  p99 {p99:.3f}")
+
+
+def shaper_cost(_):
+    """CPU of a robust flight with its reference shaper and without (``RobustSettings(shaping=False)``),
+    median of 7 alternated, on Eq. (45) (20 s) and Eq. (47) (8 s)."""
+    from quadmpc.control.robust import RobustController, RobustSettings
+    from quadmpc.scenarios import get_scenario, run_scenario
+    from quadmpc.vehicle import PAPER
+    print("robust, CPU of one flight (ms, median of 7, alternated):")
+    for scenario in ("aggressive", "acrobatic"):
+        sc = get_scenario(scenario)
+        ctrls = {shaping: RobustController(PAPER, mpc_overrides=sc.mpc_overrides,
+                                           settings=RobustSettings(shaping=shaping)) for shaping in (True, False)}
+        for c in ctrls.values():
+            run_scenario(sc, c)  # compiled and warm
+        cpu = {k: [] for k in ctrls}
+        for _ in range(7):
+            for k, c in ctrls.items():
+                cpu[k].append(_cpu(lambda c=c: run_scenario(sc, c), 1))
+        on, off = np.median(cpu[True]), np.median(cpu[False])
+        print(f"  {scenario:<11} shaping on {1e3 * on:.0f}, off {1e3 * off:.0f} (ratio {on / off:.2f})", flush=True)
+
+
+def build_cost(_):
+    """CPU of building a controller against flying it (proposed, Eq. 45, 20 s), median of 7."""
+    from quadmpc.scenarios import get_scenario, run_scenario, scenario_controller
+    from quadmpc.vehicle import PAPER
+    sc = get_scenario("aggressive")
+    run_scenario(sc, "proposed")  # compiled and warm
+    build = _cpu(lambda: scenario_controller(sc, "proposed", PAPER), 7)
+    ctrl = scenario_controller(sc, "proposed", PAPER)
+    fly = _cpu(lambda: run_scenario(sc, ctrl), 7)
+    print(f"proposed on Eq. (45): building the controller {1e3 * build:.1f} ms of CPU, flying it {1e3 * fly:.1f} ms;"
+          f" building is {100 * build / (build + fly):.1f} % of a flight that builds its controller")
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -421,6 +527,11 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "jerk-box-cost": jerk_box_cost,
+    "shaper-cost": shaper_cost,
+    "build-cost": build_cost,
+    "motor-agree": motor_agree,
+    "arena-hovers": arena_hovers,
     "saturation": saturation,
     "rotorpy-rates": rotorpy_rates,
     "rotorpy-horizon": rotorpy_horizon,
