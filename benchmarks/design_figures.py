@@ -16,6 +16,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py jerk-box-cost      # mpc.md, the jerk box's MPC step time
     python benchmarks/design_figures.py shaper-cost        # robust.md, the reference shaper's CPU
     python benchmarks/design_figures.py build-cost         # campaigns.md, building a controller
+    python benchmarks/design_figures.py gym-ctbr           # gymnasium.md, the ctbr expert's attitude gain
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -519,6 +520,38 @@ def build_cost(_):
           f" building is {100 * build / (build + fly):.1f} % of a flight that builds its controller")
 
 
+def gym_ctbr(_):
+    """The ``ctbr`` expert's attitude gain k: second-half RMS position error (m) of each scenario's
+    whole episode in ``quadmpc/Track-v0`` (needs the [gym] extra)."""
+    import gymnasium
+    import quadmpc.gym as qg
+    print("ctbr, rate gain K = (40, 40, 20); Eq. (45) / Eq. (46) / Eq. (47), second-half RMS (m) or the stop:")
+    print("| k (1/s) | proposed | pid-ff |")
+    for k in (0.0, 5.0, 10.0, 20.0):
+        cells = []
+        for controller in ("proposed", "pid-ff"):
+            parts = []
+            for scenario in ("aggressive", "lemniscate", "acrobatic"):
+                env = gymnasium.make(qg.ENV_IDS[0], action_mode="ctbr")
+                expert = qg.ExpertPolicy(env, controller, attitude_gain=k)
+                obs, info = env.reset(seed=0, options={"scenario": scenario})
+                infos = [info]
+                while True:
+                    obs, _, terminated, truncated, info = env.step(expert(obs, info))
+                    infos.append(info)
+                    if terminated or truncated:
+                        break
+                err = np.array([np.linalg.norm(np.asarray(i["p"]) - np.asarray(i["p_ref"])) for i in infos])
+                t = np.array([i["t"] for i in infos])
+                status = info["termination_reason"]
+                if status != "ok" and not truncated:
+                    parts.append(f"{status} at {t[-1]:.1f} s")
+                else:
+                    parts.append(f"{np.sqrt(np.mean(err[t >= t[-1] / 2] ** 2)):.3g}")
+            cells.append(" / ".join(parts))
+        print(f"| {k:g} | " + " | ".join(cells) + " |", flush=True)
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -527,6 +560,7 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "gym-ctbr": gym_ctbr,
     "jerk-box-cost": jerk_box_cost,
     "shaper-cost": shaper_cost,
     "build-cost": build_cost,
