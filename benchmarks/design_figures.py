@@ -416,7 +416,8 @@ def saturation(_):
                     start = tk
                 last = tk
                 longest = max(longest, last - start)
-            cells.append(f"{scenario} {longest:.2f}" + ("" if r.status == "ok" else f" ({r.status})"))
+            cells.append(f"{scenario} {longest:.2f}" if sat.any() else f"{scenario} none")
+            cells[-1] += "" if r.status == "ok" else f" ({r.status})"
         print(f"  {name:<15} " + ", ".join(cells), flush=True)
 
 
