@@ -20,7 +20,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
-    python benchmarks/design_figures.py robust-variants    # robust.md, the same weights in closed loop
+    python benchmarks/design_figures.py robust-variants    # robust.md, the shaper's weights in closed loop
     python benchmarks/design_figures.py rotorpy-rates      # rotorpy.md, RotorPy's step rate (needs [rotorpy])
     python benchmarks/design_figures.py rotorpy-horizon    # rotorpy.md, the horizon reference table
     python benchmarks/design_figures.py rotorpy-se3        # rotorpy.md, against SE3Control, aerodynamics on/off
@@ -375,18 +375,19 @@ def rotorpy_lemniscate(_):
 
 
 def robust_variants(_):
-    """robust closed loop on Eq. (47) with faster weights (RobustSettings fields), the shaper on."""
+    """robust closed loop on Eq. (47) with other weights of its reference shaper (RobustSettings fields)."""
     from quadmpc.control.robust import RobustController, RobustSettings
     from quadmpc.scenarios import get_scenario, run_scenario
     from quadmpc.vehicle import PAPER
     sc = get_scenario("acrobatic")
     print("robust, closed loop on Eq. (47) (MSE, m^2):")
-    for fields in ({}, {"bandwidth": 12.5, "g2_share": 1e-5}, {"bandwidth": 20.0, "g2_share": 1e-5},
-                   {"bandwidth": 20.0, "g2_share": 1e-6, "horizon": 50}):
+    for fields in ({}, {"shaping_bandwidth": 12.5, "shaping_g2_share": 1e-5},
+                   {"shaping_bandwidth": 20.0, "shaping_g2_share": 1e-5},
+                   {"shaping_bandwidth": 20.0, "shaping_g2_share": 1e-6, "horizon": 50}):
         ctrl = RobustController(PAPER, mpc_overrides=sc.mpc_overrides, settings=RobustSettings(**fields))
         r = run_scenario(sc, ctrl)
         label = ", ".join(f"{k}={v:g}" for k, v in fields.items()) or "RobustSettings()"
-        print(f"  {label:<40} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}  ({r.status})", flush=True)
+        print(f"  {label:<60} 0-4 s {_fmt(r.mse['0-4'])}  4-8 s {_fmt(r.mse['4-8'])}  ({r.status})", flush=True)
 
 
 def saturation(_):
