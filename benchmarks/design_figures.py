@@ -367,8 +367,12 @@ def rotorpy_lemniscate(_):
             cells = []
             for label in ("SE3Control", "proposed", "proposed-tuned"):
                 traj = as_rotorpy_trajectory(LemniscateReference())
-                ctrl = SE3Control(params) if label == "SE3Control" else RotorPyController(
-                    params, controller=label, trajectory=traj, dt=0.01)
+                try:
+                    ctrl = SE3Control(params) if label == "SE3Control" else RotorPyController(
+                        params, controller=label, trajectory=traj, dt=0.01)
+                except ValueError as e:
+                    cells.append(f"{label} refused ({str(e).split(':')[0]})")
+                    continue
                 rms, w = _rotorpy_fly(params, traj, ctrl, 12.0, aero=aero, windows=((0, 2), (2, 6), (6, 12.001)))
                 cells.append(f"{label} {rms:.3g} ({', '.join(f'{x:.2f}' for x in w)})")
             print(f"  {vname}, aerodynamics {'on' if aero else 'off'}: " + "; ".join(cells), flush=True)
