@@ -17,6 +17,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py shaper-cost        # robust.md, the reference shaper's CPU
     python benchmarks/design_figures.py build-cost         # campaigns.md, building a controller
     python benchmarks/design_figures.py gym-ctbr           # gymnasium.md, the ctbr expert's attitude gain
+    python benchmarks/design_figures.py dask-closure       # packaging-and-layers.md, the campaign extra's size
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -558,6 +559,64 @@ def gym_ctbr(_):
         print(f"| {k:g} | " + " | ".join(cells) + " |", flush=True)
 
 
+def _closure(reqs):
+    """Installed distributions (canonical names) that the requirement strings ``reqs`` pull in."""
+    from importlib import metadata
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+    seen, todo = set(), [(r, ()) for r in reqs]
+    while todo:
+        text, extras = todo.pop()
+        req = Requirement(text)
+        if req.marker is not None and not any(req.marker.evaluate({"extra": e}) for e in (extras or ("",))):
+            continue
+        name = canonicalize_name(req.name)
+        try:
+            dist = metadata.distribution(name)
+        except metadata.PackageNotFoundError:
+            continue
+        key = (name, tuple(sorted(req.extras)))
+        if key in seen:
+            continue
+        seen.add(key)
+        todo.extend((r, tuple(req.extras)) for r in (dist.requires or ()))
+    return {n for n, _ in seen}
+
+
+def _size_mb(name):
+    from importlib import metadata
+    files = metadata.distribution(name).files or ()
+    total = 0
+    for f in files:
+        try:
+            total += f.locate().stat().st_size
+        except OSError:
+            pass
+    return total / 1e6
+
+
+def dask_closure(_):
+    """The ``dask[distributed]`` closure in this environment against quadmpc's core dependencies
+    (pyproject.toml's ``dependencies``), and the time of ``import dask.distributed``."""
+    import subprocess
+    import sys
+    import tomllib
+    from pathlib import Path
+    core = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())["project"]
+    core_closure = _closure(core["dependencies"])
+    dask = _closure(["dask[distributed]"])
+    only = sorted(dask - core_closure, key=_size_mb, reverse=True)
+    print(f"dask[distributed]: {len(dask)} distributions, {len(only)} needed by nothing of the core,"
+          f" {sum(map(_size_mb, only)):.0f} MB: " + ", ".join(f"{n} {_size_mb(n):.2g}" for n in only))
+    print(f"the core's closure: {len(core_closure)} distributions, {sum(map(_size_mb, core_closure)):.0f} MB")
+    times = []
+    for _ in range(5):
+        out = subprocess.run([sys.executable, "-c", "import time; t = time.perf_counter(); import dask.distributed;"
+                              " print(time.perf_counter() - t)"], capture_output=True, text=True, check=True)
+        times.append(float(out.stdout))
+    print(f"import dask.distributed: {np.median(times):.2f} s (median of 5 fresh processes)")
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -566,6 +625,7 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "dask-closure": dask_closure,
     "gym-ctbr": gym_ctbr,
     "jerk-box-cost": jerk_box_cost,
     "shaper-cost": shaper_cost,
