@@ -18,6 +18,10 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py build-cost         # campaigns.md, building a controller
     python benchmarks/design_figures.py gym-ctbr           # gymnasium.md, the ctbr expert's attitude gain
     python benchmarks/design_figures.py dask-closure       # packaging-and-layers.md, the campaign extra's size
+    python benchmarks/design_figures.py clipped-transient  # allocation-and-motors.md, the clipped lead's torque
+    python benchmarks/design_figures.py side-by-side       # campaigns.md, two processes at once
+    python benchmarks/design_figures.py profile-flights    # campaigns.md, where a flight's time goes
+    python benchmarks/design_figures.py gym-info           # gymnasium.md, the vector env's info aggregation
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -617,6 +621,94 @@ def dask_closure(_):
     print(f"import dask.distributed: {np.median(times):.2f} s (median of 5 fresh processes)")
 
 
+def clipped_transient(_):
+    """proposed-tuned on Eq. (47) with the motor commands clipped to [omega_min, omega_max] (no
+    ``reachable_allocation``): the step whose commanded speeds give the yaw torque farthest from
+    the allocated one."""
+    from quadmpc.control.controllers import MPCController
+    from quadmpc.control.registry import TUNED_MPC
+    from quadmpc.scenarios import get_scenario, run_scenario
+    from quadmpc.vehicle import PAPER
+    sc = get_scenario("acrobatic")
+    for flag in (False, True):
+        ctrl = MPCController(PAPER, replace(TUNED_MPC, **sc.mpc_overrides), name="proposed-tuned",
+                             reachable_allocation=flag)
+        r = run_scenario(sc, ctrl)
+        log = r.log
+        tau = np.asarray(log[["tau_x_cmd", "tau_y_cmd", "tau_z_cmd"]])
+        rpm = np.asarray(log[["motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm"]])
+        given = rpm ** 2 @ PAPER.mixer[2]
+        k = int(np.nanargmax(np.abs(given - tau[:, 2])))
+        print(f"reachable_allocation={flag} ({r.status}): at t = {log.t[k]:.3f} s the yaw torque asked"
+              f" {tau[k, 2]:.3f} N m, the commanded speeds {np.round(rpm[k]).astype(int).tolist()} RPM give"
+              f" {given[k]:.3f} N m; Eq. (47) 4-8 s MSE {_fmt(r.mse['4-8'])}", flush=True)
+
+
+def side_by_side(_):
+    """Two processes at once against one alone: a numba loop of arithmetic, and proposed's flight of
+    Eq. (45) (CPU and wall per flight)."""
+    import subprocess
+    import sys
+    code = {
+        "arithmetic": ("import numba, time\n@numba.njit(cache=False)\ndef f(n):\n    x = 0.0\n"
+                       "    for i in range(n):\n        x = x * 0.999999 + i % 7\n    return x\nf(10)\n"
+                       "t = time.perf_counter(); f(300_000_000); print(time.perf_counter() - t, 0.0)"),
+        "proposed": ("import time, quadmpc\nquadmpc.run_scenario('aggressive', 'proposed')\n"
+                     "w, c = time.perf_counter(), time.process_time()\n"
+                     "for _ in range(5): quadmpc.run_scenario('aggressive', 'proposed')\n"
+                     "print((time.perf_counter() - w) / 5, (time.process_time() - c) / 5)"),
+    }
+    for name, src in code.items():
+        def run(n):
+            procs = [subprocess.Popen([sys.executable, "-c", src], stdout=subprocess.PIPE, text=True)
+                     for _ in range(n)]
+            return [tuple(map(float, p.communicate()[0].split())) for p in procs]
+        alone = run(1)[0]
+        two = run(2)
+        print(f"  {name:<10} alone: wall {alone[0]:.3f} s, CPU {alone[1]:.3f} s; two at once: " +
+              ", ".join(f"wall {w:.3f} s (speed {alone[0] / w:.2f} of alone), CPU {c:.3f} s" for w, c in two),
+              flush=True)
+
+
+def profile_flights(_):
+    """cProfile of 5 flights of proposed on Eq. (45) (compiled and warm): the functions with the
+    largest own time, and the share of the whole."""
+    import cProfile
+    import pstats
+    from quadmpc.scenarios import run_scenario
+    run_scenario("aggressive", "proposed")
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(5):
+        run_scenario("aggressive", "proposed")
+    prof.disable()
+    st = pstats.Stats(prof)
+    total = st.total_tt
+    print(f"5 flights: {total:.2f} s; own time (share) and cumulative time (share) of the largest:")
+    rows = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:15]
+    for (file, line, func), (cc, nc, tt, ct, _) in rows:
+        print(f"  {100 * tt / total:5.1f} %  cum {100 * ct / total:5.1f} %  {nc:>7} calls  {func} ({file.split('/')[-1]}:{line})")
+
+
+def gym_info(_):
+    """gymnasium's vector env aggregating the info dict (``SyncVectorEnv._add_info``), per key and env."""
+    import gymnasium
+    import quadmpc.gym as qg
+    envs = gymnasium.make_vec(qg.ENV_IDS[0], num_envs=2, vectorization_mode="sync")
+    envs.reset(seed=0)
+    env = gymnasium.make(qg.ENV_IDS[0])
+    _, info = env.reset(seed=0)
+    n = 2000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        infos = {}
+        for i in range(2):
+            infos = envs._add_info(infos, info, i)
+    dt = (time.perf_counter() - t0) / n
+    print(f"_add_info of {len(info)} keys for 2 envs: {1e6 * dt:.1f} us per vector step,"
+          f" {1e6 * dt / (2 * len(info)):.2f} us per key and env")
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -625,6 +717,10 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "clipped-transient": clipped_transient,
+    "side-by-side": side_by_side,
+    "profile-flights": profile_flights,
+    "gym-info": gym_info,
     "dask-closure": dask_closure,
     "gym-ctbr": gym_ctbr,
     "jerk-box-cost": jerk_box_cost,
