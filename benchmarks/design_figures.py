@@ -623,8 +623,8 @@ def dask_closure(_):
 
 def clipped_transient(_):
     """proposed-tuned on Eq. (47) with the motor commands clipped to [omega_min, omega_max] (no
-    ``reachable_allocation``): the step whose commanded speeds give the yaw torque farthest from
-    the allocated one."""
+    ``reachable_allocation``) and within the reachable speeds: the step after which the motors'
+    yaw torque is farthest from the one asked."""
     from quadmpc.control.controllers import MPCController
     from quadmpc.control.registry import TUNED_MPC
     from quadmpc.scenarios import get_scenario, run_scenario
@@ -637,11 +637,12 @@ def clipped_transient(_):
         log = r.log
         tau = np.asarray(log[["tau_x_cmd", "tau_y_cmd", "tau_z_cmd"]])
         rpm = np.asarray(log[["motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm"]])
-        given = rpm ** 2 @ PAPER.mixer[2]
-        k = int(np.nanargmax(np.abs(given - tau[:, 2])))
+        true = np.asarray(log[["motor1_rpm", "motor2_rpm", "motor3_rpm", "motor4_rpm"]])
+        given = true[1:] ** 2 @ PAPER.mixer[2]  # the yaw torque of the speeds the command led to
+        k = int(np.nanargmax(np.abs(given - tau[:-1, 2])))
         print(f"reachable_allocation={flag} ({r.status}): at t = {log.t[k]:.3f} s the yaw torque asked"
-              f" {tau[k, 2]:.3f} N m, the commanded speeds {np.round(rpm[k]).astype(int).tolist()} RPM give"
-              f" {given[k]:.3f} N m; Eq. (47) 4-8 s MSE {_fmt(r.mse['4-8'])}", flush=True)
+              f" {tau[k, 2]:.3f} N m, the commands {np.round(rpm[k]).astype(int).tolist()} RPM led to"
+              f" {given[k]:.3f} N m one step later; Eq. (47) 4-8 s MSE {_fmt(r.mse['4-8'])}", flush=True)
 
 
 def side_by_side(_):
