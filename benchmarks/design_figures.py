@@ -22,6 +22,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py side-by-side       # campaigns.md, two processes at once
     python benchmarks/design_figures.py profile-flights    # campaigns.md, where a flight's time goes
     python benchmarks/design_figures.py gym-info           # gymnasium.md, the vector env's info aggregation
+    python benchmarks/design_figures.py yaw-weight         # status-against-the-paper.md, the allocation's Q_yaw
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -710,6 +711,17 @@ def gym_info(_):
           f" {1e6 * dt / (2 * len(info)):.2f} us per key and env")
 
 
+def yaw_weight(_):
+    """proposed on Eq. (47) 4-8 s with the allocation's yaw weight Q_yaw 500 instead of Eq. (43)'s 5."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.scenarios import get_scenario
+    from quadmpc.vehicle import PAPER
+    ov = get_scenario("acrobatic").mpc_overrides
+    print("proposed, allocation weights Q (roll, pitch, yaw, thrust):")
+    for Q in ((5.0, 5.0, 5.0, 10.0), (5.0, 5.0, 500.0, 10.0)):
+        _print(f"Q = {Q}", "acrobatic", make_controller("proposed", PAPER, mpc_overrides=ov, Q=Q), "4-8")
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -718,6 +730,7 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "yaw-weight": yaw_weight,
     "clipped-transient": clipped_transient,
     "side-by-side": side_by_side,
     "profile-flights": profile_flights,
