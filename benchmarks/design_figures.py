@@ -23,6 +23,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py profile-flights    # campaigns.md, where a flight's time goes
     python benchmarks/design_figures.py gym-info           # gymnasium.md, the vector env's info aggregation
     python benchmarks/design_figures.py yaw-weight         # status-against-the-paper.md, the allocation's Q_yaw
+    python benchmarks/design_figures.py snap-box           # mpc.md, the isotropic and thrust-aligned snap boxes
     python benchmarks/design_figures.py pid-hover          # tuning-and-baselines.md, pid-ff's slow tail
     python benchmarks/design_figures.py pid-rate-limit     # tuning-and-baselines.md, the k_angle cliff
     python benchmarks/design_figures.py robust-weights     # robust.md, plan-only floors of faster weights
@@ -722,6 +723,21 @@ def yaw_weight(_):
         _print(f"Q = {Q}", "acrobatic", make_controller("proposed", PAPER, mpc_overrides=ov, Q=Q), "4-8")
 
 
+def snap_box(_):
+    """Plan-only floors with the isotropic and the thrust-aligned snap box, with Table 2's G2 and with
+    G2 x 1e-3 (the first tuned weights), each scenario's other settings."""
+    from quadmpc.scenarios import get_scenario, run_scenario
+    print("plan-only MSE (m^2), snap_box isotropic -> thrust-aligned:")
+    for g2_scale in (1.0, 1e-3):
+        for scenario, window in (("acrobatic", "4-8"), ("aggressive", "0-10"), ("lemniscate", "0-6")):
+            sc = get_scenario(scenario)
+            cells = []
+            for box in ("isotropic", "thrust-aligned"):
+                ov = {**sc.mpc_overrides, "snap_box": box, "g2_first": 0.01 * g2_scale, "g2": 0.005 * g2_scale}
+                cells.append(_fmt(run_scenario(replace(sc, mpc_overrides=ov), "proposed", plan_only=True).mse[window]))
+            print(f"  G2 x {g2_scale:g}  {scenario:<11} {window:>5} s  " + " -> ".join(cells), flush=True)
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -730,6 +746,7 @@ COMMANDS = {
     "acrobatic-floors": acrobatic_floors,
     "segment-times": segment_times,
     "pid-hover": pid_hover,
+    "snap-box": snap_box,
     "yaw-weight": yaw_weight,
     "clipped-transient": clipped_transient,
     "side-by-side": side_by_side,
