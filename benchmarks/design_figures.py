@@ -1,13 +1,13 @@
-"""Reproduce the figures of the design notes (docs/design/*.md) that variants of the settings give.
+"""Reproduce the measurements of the design notes (docs/design/*.md) that no CLI command gives.
 
-Each subcommand flies (or plans) the variants one paragraph of a design note compares and prints
-the figures it quotes, next to the default they are compared with::
+Each subcommand flies (or plans, or times) the variants one paragraph of a design note compares and
+prints the figures it quotes, next to the default they are compared with::
 
     python benchmarks/design_figures.py motor-lead         # allocation-and-motors.md, lead=True
     python benchmarks/design_figures.py pid-feedforward    # tuning-and-baselines.md, w^d and dw^d
     python benchmarks/design_figures.py dob-sliding        # disturbance-observer.md, replace_sliding
     python benchmarks/design_figures.py reachable          # allocation-and-motors.md, status-against-the-paper.md
-    python benchmarks/design_figures.py acrobatic-floors   # mpc.md (box), status-against-the-paper.md (rate rows)
+    python benchmarks/design_figures.py acrobatic-floors   # mpc.md, the adaptive box's floor
     python benchmarks/design_figures.py segment-times      # references-and-paths.md, the split of a path's time
     python benchmarks/design_figures.py initial-accel      # status-against-the-paper.md, accel_source
     python benchmarks/design_figures.py saturation         # guard-and-faults.md, the longest saturation
@@ -16,7 +16,7 @@ the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py jerk-box-cost      # mpc.md, the jerk box's MPC step time
     python benchmarks/design_figures.py shaper-cost        # robust.md, the reference shaper's CPU
     python benchmarks/design_figures.py build-cost         # campaigns.md, building a controller
-    python benchmarks/design_figures.py gym-ctbr           # gymnasium.md, the ctbr expert's attitude gain
+    python benchmarks/design_figures.py gym-ctbr           # gymnasium.md, the ctbr expert's gain (needs [gym])
     python benchmarks/design_figures.py dask-closure       # packaging-and-layers.md, the campaign extra's size
     python benchmarks/design_figures.py clipped-transient  # allocation-and-motors.md, the clipped lead's torque
     python benchmarks/design_figures.py side-by-side       # campaigns.md, two processes at once
