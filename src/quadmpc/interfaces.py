@@ -7,9 +7,9 @@ units are in the names, as in :mod:`quadmpc.plant`: ``_W`` world frame (z up), `
 body frame, ``R_WB`` the rotation from body to world.
 
 A controller may also hand a loop a :class:`CompiledStep`: its attitude-rate step as a
-numba kernel with its constants and state buffers, and a Python hook for its slow-rate
-part (the MPC's plan). Every compiled loop drives every controller through that one
-protocol; the kernel's calling convention is :data:`KERNEL_SIGNATURE`.
+numba kernel with its constants and state buffers, and its slow-rate part (the MPC's plan) as
+a compiled plan kernel reading :class:`PlanBuffers`, or as a Python hook. Every compiled loop
+drives every controller through that one protocol.
 
 Statuses and errors of a flight are here too, so that every loop reports the same strings.
 """
@@ -21,7 +21,7 @@ from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementBuffers",
-           "ReferenceRow", "CommandBuffers", "command_buffers", "measurement_buffers",
+           "ReferenceRow", "CommandBuffers", "PlanBuffers", "plan_buffers", "command_buffers", "measurement_buffers",
            "reference_row", "command_from_buffers", "run_compiled_step", "CHANNELS",
            "ControllerError", "AllocationError", "KERNEL_OK", "KERNEL_NONFINITE", "KERNEL_ALLOCATION",
            "KERNEL_ERRORS", "STATUS_OK", "controller_stopped", "THRUST", "SATURATED", "SOLVER_OK",
@@ -29,7 +29,7 @@ __all__ = ["Measurement", "Command", "Controller", "CompiledStep", "MeasurementB
            "motor_fault_code", "kernel_status", "sensor_fault_status", "motor_fault_status", "lost_status",
            "status_kind", "FaultResponse", "FAULT_KINDS", "fault_response", "format_since", "SENSOR_FAULT_BASE",
            "MOTOR_FAULT_BASE", "MOTOR_REASONS", "ObservationNoise", "NO_NOISE", "TABLE6", "SEC41",
-           "DEFAULT_WEAK", "LOST_TRACKING_BASE", "lost_tracking_status"]
+           "DEFAULT_WEAK", "LOST_TRACKING_BASE", "lost_tracking_status", "PLAN_NONFINITE_BASE", "PLAN_INPUTS"]
 
 CHANNELS = ("position", "velocity", "acceleration", "attitude", "rate")
 """The measured channels of Table 6, in the order of :attr:`Measurement.valid`."""
@@ -247,6 +247,29 @@ class CommandBuffers(NamedTuple):
     scalars: np.ndarray
 
 
+class PlanBuffers(NamedTuple):
+    """What a loop hands a compiled plan (:attr:`CompiledStep.plan_kernel`) besides the
+    measurement: the hand-off from the loop to the slow-rate step.
+
+    Attributes
+    ----------
+    ref_positions : ndarray, shape (n, 3)
+        The reference positions at ``t + CompiledStep.preview`` (m, world frame), written by
+        the loop before each call.
+    scalars : ndarray, shape (6,)
+        As :attr:`CommandBuffers.scalars`: at :data:`FAULT_SINCE` the time (s) since which the
+        fault a stop code names has lasted (read only with such a code).
+    """
+
+    ref_positions: np.ndarray
+    scalars: np.ndarray
+
+
+def plan_buffers(n_preview):
+    """Fresh :class:`PlanBuffers` for ``n_preview`` previewed positions."""
+    return PlanBuffers(np.zeros((int(n_preview), 3)), np.full(6, np.nan))
+
+
 def command_buffers():
     """Fresh :class:`CommandBuffers` (the plan fields NaN, as a Command without a plan)."""
     nan3 = lambda: np.full(3, np.nan)  # noqa: E731
@@ -317,6 +340,17 @@ class CompiledStep(NamedTuple):
     preview : ndarray or None
         Offsets (s) of the reference positions ``plan`` asks for at every call
         (``reference.positions(t + preview)``), so a loop can tabulate them up front.
+    plan_kernel : numba dispatcher or None
+        The slow-rate part compiled, ``plan_kernel(t, meas, buffers, plan_consts, plan_state)
+        -> code`` (``meas`` a :class:`MeasurementBuffers`, ``buffers`` :class:`PlanBuffers` with
+        the positions at ``t + preview``): what ``plan`` does, for a loop that calls no Python
+        between steps. ``code`` is :data:`KERNEL_OK` or a code of :func:`kernel_status`. Same
+        rules as ``kernel`` (``cache=True``, no exceptions). None: ``plan`` only.
+    plan_consts, plan_state : NamedTuple or None
+        Its constants and state; the state holds ``state``'s arrays where both write them.
+    after : callable or None
+        ``after()``, called by a loop once after a flight in which ``plan_kernel`` ran: the
+        Python object takes over what the compiled plan kept (its last plan, its counters).
     """
 
     kernel: Callable
@@ -327,6 +361,10 @@ class CompiledStep(NamedTuple):
     dt: float
     lead_time: float = 0.0
     preview: np.ndarray | None = None
+    plan_kernel: Callable | None = None
+    plan_consts: tuple | None = None
+    plan_state: tuple | None = None
+    after: Callable | None = None
 
 
 # ---------------------------------------------------------------------------------------
@@ -393,10 +431,13 @@ SENSOR_REASONS = ("off", "garbage", "stuck")
 that is not finite or not plausible, a value that does not change while the vehicle moves.
 The words are the fault types of :mod:`quadmpc.faults` a controller would name."""
 
-SENSOR_FAULT_BASE, MOTOR_FAULT_BASE, LOST_TRACKING_BASE = 16, 48, 64
+SENSOR_FAULT_BASE, MOTOR_FAULT_BASE, LOST_TRACKING_BASE, PLAN_NONFINITE_BASE = 16, 48, 64, 80
 """Kernel codes of fault stops: ``SENSOR_FAULT_BASE + 4 channel + reason``,
 ``MOTOR_FAULT_BASE + 2 motor + reason`` (:func:`sensor_fault_code`, :func:`motor_fault_code`),
-``LOST_TRACKING_BASE + channel`` (:func:`lost_tracking_status`)."""
+``LOST_TRACKING_BASE + channel`` (:func:`lost_tracking_status`), ``PLAN_NONFINITE_BASE + input``
+(a plan's non-finite input of :data:`PLAN_INPUTS`)."""
+PLAN_INPUTS = ("p", "v", "a", "j", "ref_positions", "motor_rpm", "motor_rate")
+"""The MPC's inputs, in the order a plan checks them and names the first non-finite one."""
 _SENSOR_BASE, _MOTOR_BASE = SENSOR_FAULT_BASE, MOTOR_FAULT_BASE
 MOTOR_REASONS = ("weak", "off")
 
@@ -455,6 +496,8 @@ def kernel_status(code, t, since):
         return motor_fault_status((code - _MOTOR_BASE) // 2, (code - _MOTOR_BASE) % 2, since)
     if LOST_TRACKING_BASE <= code < LOST_TRACKING_BASE + len(CHANNELS):
         return lost_tracking_status(code - LOST_TRACKING_BASE, since)
+    if PLAN_NONFINITE_BASE <= code < PLAN_NONFINITE_BASE + len(PLAN_INPUTS):
+        return controller_stopped(t, f"MPC input {PLAN_INPUTS[code - PLAN_NONFINITE_BASE]}: must be finite")
     return controller_stopped(t, f"unknown kernel code {code}")
 
 

@@ -27,19 +27,20 @@ import numpy as np
 from numba import njit
 
 from .._nbvec import NB, NB_LOOP, npclip, set4, vec3, write3, write_cols
-from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, THRUST,
-                          Command, CompiledStep, ControllerError, command_buffers, measurement_buffers,
-                          run_compiled_step)
+from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, PLAN_NONFINITE_BASE, SATURATED,
+                          SOLVE_MS, SOLVER_OK, THRUST, Command, CompiledStep, ControllerError, command_buffers,
+                          measurement_buffers, run_compiled_step)
 from ..vehicle import G
 from .allocation import Allocator, AllocatorArrays, allocate_core
 from .attitude import PROPOSED_GAINS, AttitudeLaw, torque_core
 from .flatness import FlatParams, FlatState, flat_core, flat_params, flat_to_attitude, flat_to_attitude_transported
 from .guard import GuardParams, GuardSettings, GuardState, MeasurementGuard, guard_nb, guard_responses
 from .mpc import LinearMPC, MPCSettings
+from .mpc.compiled_solve import SOLVE_OK, MPCConstants, MPCSolveState, reset_mpc_nb, solve_mpc_nb
 from .mpc.plan import plan_core, plan_eval
 
-__all__ = ["MotorLead", "LeadParams", "CascadeState", "MPCStepConstants", "AttitudeOnlyController",
-           "MPCController", "mpc_step", "finish_nb"]
+__all__ = ["MotorLead", "LeadParams", "CascadeState", "MPCStepConstants", "MPCPlanConstants", "MPCPlanState",
+           "AttitudeOnlyController", "MPCController", "mpc_step", "mpc_plan", "finish_nb"]
 
 _E3 = np.array([0.0, 0.0, 1.0])
 HAVE_PREV = 0
@@ -266,12 +267,14 @@ class MPCController(_CascadeBase):
 
     ``compiled`` (default) runs the attitude-rate chain as the compiled step of
     :meth:`compiled_step` also in a Python loop; ``compiled=False`` runs the readable numpy
-    chain. Subclasses change the attitude law (``mpc-pid``) or add an observer
+    chain. ``compiled_plan`` (default) hands compiled loops :meth:`plan` compiled too
+    (:func:`mpc_plan`, where the MPC's settings allow it: :meth:`LinearMPC.compiled_solver`);
+    ``compiled_plan=False`` has them call :meth:`plan`, the readable reference, back. Subclasses change the attitude law (``mpc-pid``) or add an observer
     (``proposed-dob``) and give their own kernel.
     """
 
     def __init__(self, vehicle, mpc_settings=MPCSettings(), attitude_law=None, name="proposed",
-                 dt_attitude=5e-3, lead=False, accel_source="plan", compiled=True, **kw):
+                 dt_attitude=5e-3, lead=False, accel_source="plan", compiled=True, compiled_plan=True, **kw):
         law = attitude_law if attitude_law is not None else AttitudeLaw(vehicle.inertia, PROPOSED_GAINS)
         super().__init__(vehicle, law, dt_attitude=dt_attitude, **kw)
         self.mpc = LinearMPC(vehicle, mpc_settings)
@@ -285,13 +288,18 @@ class MPCController(_CascadeBase):
         self.plan_ = None
         self.state = _cascade_state(self.motors, self.guard, mpc_settings.N)
         self.compiled = bool(compiled)
+        self.compiled_plan = bool(compiled_plan)
         self._step = None
+        self._plan_parts = None
         self._plan_out = tuple(np.empty(3) for _ in range(5))
         self._offsets = mpc_settings.Ts * np.arange(1, mpc_settings.N + 1)   # the horizon's sample times
 
     def reset(self):
         super().reset()
         self.mpc.reset()
+        if self._plan_parts is not None:
+            if reset_mpc_nb(self._plan_parts[0].mpc, self._plan_parts[1].mpc) < 0:
+                raise RuntimeError("DAQP setup failed for the compiled plan")
         self.plan_ = None
         if hasattr(self.attitude, "reset"):
             self.attitude.reset()
@@ -372,10 +380,58 @@ class MPCController(_CascadeBase):
         """The :class:`~quadmpc.interfaces.CompiledStep` of this controller (built once)."""
         if self._step is None:
             st = self.mpc.settings
+            parts = self._compiled_plan()
+            plan_kw = {} if parts is None else dict(plan_kernel=mpc_plan, plan_consts=parts[0], plan_state=parts[1],
+                                                    after=self._after_compiled_plans)
             self._step = CompiledStep(self._kernel(), self._constants(), self.state, self.plan,
                                       self.plan_period, self.dt, float(self.lead_time),
-                                      st.Ts * np.arange(1, st.N + 1))
+                                      st.Ts * np.arange(1, st.N + 1), **plan_kw)
         return self._step
+
+    def _compiled_plan(self):
+        """(MPCPlanConstants, MPCPlanState) of :func:`mpc_plan`, or None where :meth:`plan` is not
+        this class's (a subclass that changes the plan) or the MPC's settings are not covered."""
+        if not self.compiled_plan or not self.compiled:
+            return None
+        cls = type(self)
+        for name in ("plan", "_initial_accel_jerk", "_horizon", "_accel_offset", "_store_plan"):
+            if getattr(cls, name) is not getattr(MPCController, name):
+                return None
+        if self._plan_parts is None:
+            solver = self.mpc.compiled_solver()
+            if solver is None:
+                return None
+            k, s = solver
+            self._plan_parts = (MPCPlanConstants(self.guard.params, k, self.accel_source == "plan"),
+                                MPCPlanState(self.state, s, np.zeros(3), np.zeros(3)))
+        return self._plan_parts
+
+    def _after_compiled_plans(self):
+        """After a flight whose plans :func:`mpc_plan` made: the MPC takes over their memory and
+        ``plan_`` is the last one (its status "solved" or the number of failed axes)."""
+        s = self._plan_parts[1].mpc
+        failed = int(s.counts[2])
+        status = "solved" if failed == 0 else f"{failed} axis solve(s) failed (compiled plan)"
+        self.plan_ = self.mpc.adopt_compiled(s, float(self.state.plan_t[0]), status)
+
+
+class MPCPlanConstants(NamedTuple):
+    """Constants of :func:`mpc_plan`: the guard's, the MPC's (:class:`~.mpc.compiled_solve.MPCConstants`)
+    and whether the MPC starts from the plan's acceleration (``accel_source="plan"``)."""
+
+    guard: GuardParams
+    mpc: MPCConstants
+    accel_from_plan: bool
+
+
+class MPCPlanState(NamedTuple):
+    """State of :func:`mpc_plan`: the cascade's (the same arrays as the attitude step's), the
+    MPC's (:class:`~.mpc.compiled_solve.MPCSolveState`) and scratch (3,) for x(k)'s a and j."""
+
+    cascade: CascadeState
+    mpc: MPCSolveState
+    a0: np.ndarray
+    j0: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -485,3 +541,43 @@ def mpc_step(t, meas, ref, k, s, out):
     tq = torque_core(m.R_WB, vec3(m.w_B), x_b, y_b, z_b, w_d, dw_d, k.law)
     return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
 
+
+
+@njit(**NB_LOOP)
+def mpc_plan(t, meas, buffers, k, s):
+    """:meth:`MPCController.plan` compiled (the :attr:`~quadmpc.interfaces.CompiledStep.plan_kernel`
+    calling convention): the guard's measurement at ``t`` (the decision the attitude step of ``t``
+    sees too), x(k) with the previous plan's a and j at ``t`` (the measured a and zero jerk at the
+    first solve), :func:`~.mpc.compiled_solve.solve_mpc_nb` on ``buffers.ref_positions``, and the
+    plan into the cascade's state as ``_store_plan`` writes it."""
+    c = s.cascade
+    code = guard_nb(t, meas, k.guard, c.guard, c.rpm_pred, buffers.scalars)
+    if code != KERNEL_OK:
+        return code
+    m = c.guard.meas
+    ms = s.mpc
+    if ms.have_prev[0] != 0.0:    # _initial_accel_jerk: the plan's a and j at t
+        _, _, a, j, _ = plan_core(t, c.plan_t[0], c.plan_t[1], c.plan_states, c.plan_snaps)
+        for i in range(3):
+            s.a0[i] = a[i] if k.accel_from_plan else m.a_W[i]
+            s.j0[i] = j[i]
+    else:
+        for i in range(3):
+            s.a0[i] = m.a_W[i]
+            s.j0[i] = 0.0
+    bad = solve_mpc_nb(t, m.p_W, m.v_W, s.a0, s.j0, buffers.ref_positions, c.rpm_pred, c.rpm_rate, k.mpc, ms)
+    if bad != SOLVE_OK:
+        return PLAN_NONFINITE_BASE + bad
+    c.plan_t[0], c.plan_t[1] = t, k.mpc.Ts        # _store_plan
+    N = ms.snaps.shape[0]
+    for r in range(N + 1):
+        for i in range(3):
+            for j in range(4):
+                c.plan_states[r, i, j] = ms.states[r, i, j]
+    for r in range(N):
+        for i in range(3):
+            c.plan_snaps[r, i] = ms.snaps[r, i]
+    c.info[0] = 1.0 if ms.counts[2] == 0.0 else 0.0
+    c.info[1] = 1e3 * ms.solve_time[0]
+    c.info[2] = ms.counts[0]
+    return KERNEL_OK

@@ -58,7 +58,7 @@ from .._nbvec import NB, NB_LOOP, all_finite
 from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
-                          controller_stopped, measurement_buffers)
+                          controller_stopped, kernel_status, measurement_buffers, plan_buffers)
 from ..plant import Plant, acceleration_nb, rk4_inplace
 from ..references import TabulatedReference
 from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
@@ -72,6 +72,13 @@ __all__ = ["simulate_compiled"]
 
 # Return codes of _segment: the state check's and the loops' (quadmpc.sim.check), then the plan hook's
 _HOOK = KERNEL + 1
+_PLAN = KERNEL + 2
+
+
+@njit(**NB_LOOP)
+def _no_plan(t, mb, pbuf, plan_consts, plan_state):
+    """The plan kernel handed to _segment for a step without one (never called)."""
+    return KERNEL_OK
 
 
 @njit(**NB)
@@ -91,6 +98,9 @@ def _sense(k, s, x, E, noisy, amp, D, F, mass, mixer, g, lim, R, a_true, mb, val
     return OK
 
 
+_NO_PLAN = np.zeros(1)
+"""plan_consts and plan_state of a step without a compiled plan."""
+
 _HOOKS = {}
 """The plan hooks of the flights in progress, by id (the compiled loop passes the id)."""
 
@@ -102,8 +112,11 @@ def _run_hook(hook_id, k):
 
 @njit(**NB_LOOP)
 def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
-             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work, WND, still, ac, fm):
-    """The whole flight: steps 0 .. n_steps; the plan hook (Python) at every n_plan-th step.
+             F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work, WND, still, ac, fm,
+             plan_kernel, plan_consts, plan_state, pbuf, P, compiled_plan):
+    """The whole flight: steps 0 .. n_steps; the plan at every n_plan-th step: the compiled
+    ``plan_kernel`` with the previewed positions ``P[k // n_plan]`` in ``pbuf`` if
+    ``compiled_plan``, else the plan hook (Python).
 
     ``prog[0]`` is set to each step as it starts (the rows written are ``log[:prog[0]]``
     when it returns early); ``value[0]`` is the error, speed or rate a check reports, or the
@@ -127,10 +140,21 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         if sensor_faults:
             sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals)
         if n_plan > 0 and k % n_plan == 0:
-            with objmode(hc="int64"):
-                hc = _run_hook(hook_id, k)
-            if hc != 0:
-                return _HOOK
+            if compiled_plan:
+                ip = k // n_plan
+                for i in range(P.shape[1]):
+                    for j in range(3):
+                        pbuf.ref_positions[i, j] = P[ip, i, j]
+                code = plan_kernel(k * dt_att, mb, pbuf, plan_consts, plan_state)
+                if code != KERNEL_OK:
+                    value[0] = code
+                    value[1] = pbuf.scalars[FAULT_SINCE]
+                    return _PLAN
+            else:
+                with objmode(hc="int64"):
+                    hc = _run_hook(hook_id, k)
+                if hc != 0:
+                    return _HOOK
         t = k * dt_att
         for i in range(5):
             for j in range(3):
@@ -215,22 +239,31 @@ def _layout(a):
     return type(a)
 
 
+_PLAN_KERNEL = 36
+"""Index of ``plan_kernel`` in _segment's arguments."""
+
+
 def _segment_for(args):
-    """(entry point of :func:`_segment`, kernel pointer) for ``args`` (the kernel first)."""
+    """(entry point of :func:`_segment`, kernel pointer, plan kernel pointer) for ``args`` (the
+    kernel first, the plan kernel at ``_PLAN_KERNEL``)."""
     kernel = args[0]
-    layout = (kernel, _layout(args[1:]))
+    layout = (kernel, args[_PLAN_KERNEL], _layout(args[1:_PLAN_KERNEL]), _layout(args[_PLAN_KERNEL + 1:]))
     found = _BY_LAYOUT.get(layout)
     if found is not None:
         return found
-    arg_types = [typeof(a) for a in args[1:]]    # consts, state, mb, ref, out, k0, ...
+    plan_kernel = args[_PLAN_KERNEL]
+    arg_types = [typeof(a) for a in args[1:_PLAN_KERNEL]]    # consts, state, mb, ref, out, k0, ...
+    plan_types = [typeof(a) for a in args[_PLAN_KERNEL + 1:]]   # plan_consts, plan_state, pbuf, P, flag
     consts, state, mb, ref, out = arg_types[:5]
     ksig = types.int64(types.float64, mb, ref, consts, state, out)   # kernel(t, mb, ref, consts, state, out)
-    key = (kernel, ksig, tuple(arg_types))
+    psig = types.int64(types.float64, mb, plan_types[2], plan_types[0], plan_types[1])   # plan(t, mb, pbuf, pc, ps)
+    key = (kernel, ksig, plan_kernel, psig, tuple(arg_types), tuple(plan_types))
     found = _ENTRY.get(key)
     if found is None:
-        sig = types.int64(types.FunctionType(ksig), *arg_types)
+        sig = types.int64(types.FunctionType(ksig), *arg_types, types.FunctionType(psig), *plan_types)
         _segment.compile(sig)
-        found = _ENTRY[key] = (_segment.overloads[sig.args].entry_point, _KernelPointer(kernel, ksig))
+        found = _ENTRY[key] = (_segment.overloads[sig.args].entry_point, _KernelPointer(kernel, ksig),
+                               _KernelPointer(plan_kernel, psig))
     _BY_LAYOUT[layout] = found
     return found
 
@@ -302,7 +335,8 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
     amp = noise.amplitudes()
     plan_starts = np.arange(0, n_steps + 1, n_plan) if n_plan else np.array([0])
     plan_ref = None
-    if step.plan is not None:
+    compiled_plan = n_plan > 0 and step.plan_kernel is not None and step.preview is not None
+    if step.plan is not None and not compiled_plan:
         plan_ref = (_PreviewReference(reference, plan_starts * dt, step.preview) if step.preview is not None
                     else reference)
     D, Y = reference.D, reference.Y
@@ -347,19 +381,32 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
             return 1
         return 0
 
+    if compiled_plan:   # the positions every plan previews, for every plan time in one vectorised call
+        preview = np.asarray(step.preview, dtype=float)
+        ts = (plan_starts * dt)[:, None] + preview[None, :]    # as _PreviewReference: elementwise, the same floats
+        P = np.ascontiguousarray(reference.positions(ts.ravel()).reshape(ts.shape + (3,)))
+        plan_args = (step.plan_kernel, step.plan_consts, step.plan_state, plan_buffers(len(preview)), P, True)
+    else:
+        plan_args = (_no_plan, _NO_PLAN, _NO_PLAN, plan_buffers(1), np.zeros((1, 1, 3)), False)
     hook_id = id(hook)
     _HOOKS[hook_id] = hook
-    args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if step.plan else 0, n_steps,
+    has_plan = step.plan is not None or compiled_plan
+    args = (step.kernel, step.consts, step.state, mb, ref_row, out, hook_id, n_plan if has_plan else 0, n_steps,
             dt, x, E, noisy, amp, D, Y, YL, F, TAU, quiet, lim, n_sub, float(cfg.dt_physics), plant.constants,
             log, prog, value, ft, fw, np.empty((3, 3)), np.empty(3), np.empty((6, 17)), WND, still, plant.aero,
-            np.zeros(6))
-    seg, pointer = _segment_for(args)
+            np.zeros(6)) + plan_args
+    seg, pointer, plan_pointer = _segment_for(args)
     status, n_rows = STATUS_OK, n_steps + 1
     try:
-        code = seg(pointer, *args[1:])
+        code = seg(pointer, *args[1:_PLAN_KERNEL], plan_pointer, *args[_PLAN_KERNEL + 1:])
     finally:
         del _HOOKS[hook_id]
-    if code == _HOOK:
+        if compiled_plan and step.after is not None:
+            step.after()
+    if code == _PLAN:
+        k = int(prog[0])
+        status, n_rows = kernel_status(int(value[0]), k * dt, value[1]), k
+    elif code == _HOOK:
         k = int(prog[0])
         status, n_rows = failure[0], k
     elif code != OK:

@@ -19,10 +19,13 @@ from quadmpc.vehicle import G
 from ._kernel import (all_finite, predicted_thrust_accel, propagate, qp_axis, staged_limits, thrust_aligned_limits,
                       tracking_vector_nb, unconstrained)
 from .backends import SOLVERS
+from .compiled_solve import (SNAP_BOXES, MPCConstants, compiled_solve_unsupported, mpc_solve_state,
+                             reset_mpc_nb)
+from .daqp_c import daqp_functions, daqp_models
 from .ball import (BALL_TOL, coupled_violation_nb, half_space_rows, predicted_directions, solve_coupled,
                    thrust_rate_rows, tilt_rows)
 from .constraints import accel_box, adaptive_accel_box, snap_bound
-from .fallback import invalid_qp_data, recover_axis, shifted
+from .fallback import invalid_qp_data, recover_axis, relaxed_stages, shifted
 from .model import AXES, discretize, increment_matrices, prediction_matrices
 from .plan import Plan
 from .settings import MPCSettings
@@ -187,6 +190,46 @@ class LinearMPC:
         self.n_solves = 0
         for backend in self._solvers:
             backend.reset()
+
+    def compiled_solver(self):
+        """This MPC as the constants and state of the compiled solve
+        (:func:`~.compiled_solve.solve_mpc_nb`, the same solve step for step), reset; None with
+        settings it does not cover (:func:`~.compiled_solve.compiled_solve_unsupported`)."""
+        st = self.settings
+        if compiled_solve_unsupported(st):
+            return None
+        v, N = self.vehicle, st.N
+        fns = daqp_functions()
+        k = MPCConstants(self._K_ref, self._K_x, np.ascontiguousarray(self._K_u), self._Pa, self._Ma, self._Pj,
+                         self._Mj, self._q_ref, self._q_x, np.ascontiguousarray(self._q_u),
+                         np.ascontiguousarray(self._accel_lo), np.ascontiguousarray(self._accel_hi),
+                         np.full((N, 3), np.inf), np.ascontiguousarray(self.A), self._B_flat, float(st.Ts), float(G),
+                         float(v.k_f), float(v.mass), float(v.k_m), float(v.omega_min), float(v.omega_max),
+                         float(st.rotation_share * self._alpha_max), SNAP_BOXES[st.snap_box], bool(st.shortcut),
+                         np.array(relaxed_stages(N), dtype=np.int64), fns)
+        s = mpc_solve_state(daqp_models(self.hessian, self.constraint_matrix, st.max_iter), N)
+        if reset_mpc_nb(k, s) < 0:
+            raise RuntimeError("DAQP setup failed for the compiled solve")
+        return k, s
+
+    def adopt_compiled(self, s, t0, status):
+        """Take over the memory of the compiled solve's state ``s`` after plans made by it: the
+        previous snaps and states, u(k-1) and the counters (the DAQP working sets stay each
+        path's own); returns the last plan, made at ``t0`` (s), as a :class:`Plan` with
+        ``status``, or None if there is none."""
+        self.n_failures, self.n_solves = int(s.counts[0]), int(s.counts[1])
+        if not s.have_prev[0]:
+            self._prev_snaps = self._prev_states = None
+            self._u_prev = np.zeros(3)
+            return None
+        snaps = s.prev_snaps.copy()
+        self._prev_snaps, self._u_prev = snaps.copy(), s.u_prev.copy()
+        N = self.settings.N
+        plan = Plan._owned(float(t0), self.settings.Ts, np.ascontiguousarray(s.states[0]), snaps, status,
+                           int(s.counts[2]), ("",) * 3, (0,) * 3, float(s.solve_time[0]),
+                           self._accel_lo.copy(), self._accel_hi.copy(), float("nan"), np.full((N, 3), np.nan))
+        self._prev_states = plan._states
+        return plan
 
     def predicted_thrust_accel(self, ref_positions, use_ref=True):
         """|c| per stage and axis (N, 3) expected at a(k+1) ... a(k+N): the larger of the
