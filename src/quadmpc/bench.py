@@ -56,6 +56,7 @@ from .control.registry import CONTROLLER_NAMES, controller_spec, make_controller
 from .interfaces import ReferenceRow, command_buffers, measurement_buffers
 from .scenarios import SCENARIOS, _initial_state
 from .sim import SimConfig, simulate
+from .sim.log import LOG_COLUMNS
 from .vehicle import PAPER
 
 __all__ = ["run_bench", "format_bench", "run_campaign_bench", "campaign_efficiency", "engine_rate", "aero_cost",
@@ -86,11 +87,13 @@ class _TimedController:
         return cmd
 
 
-def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=False):
-    """One ``aggressive`` flight; returns (wall s, MPC solve times s, update times s)."""
+def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=False, compiled_plan=True):
+    """One ``aggressive`` flight; returns (wall s, MPC solve times s, update times s). A compiled
+    plan's solve times are the log's (``solve_ms`` at each plan's step); the Python plan's are
+    recorded around ``LinearMPC.solve``."""
     sc = SCENARIOS["aggressive"]
     ref = sc.make_reference()
-    ctrl = MPCController(PAPER, settings, compiled=compiled)
+    ctrl = MPCController(PAPER, settings, compiled=compiled, compiled_plan=compiled_plan)
     solves = []
     solve = ctrl.mpc.solve
 
@@ -107,6 +110,9 @@ def _flight(settings, compiled, plant_backend, t_final, fast_loop=True, timed=Fa
     wall = time.perf_counter() - t0
     if not res.ok:
         raise RuntimeError(f"benchmark flight failed: {res.status}")
+    if not solves:    # the plans were compiled: their times are in the log, one per plan
+        every = int(round(ctrl.plan_period / cfg.dt_attitude))
+        solves = list(1e-3 * res.log.data[::every, LOG_COLUMNS.index("solve_ms")])
     return wall, np.array(solves), np.array(getattr(runner, "update_times", []))
 
 
@@ -342,6 +348,10 @@ def _side(settings, compiled, plant_backend, t_final):
     extra = {} if floor is None else {
         "mpc_gain_floor_us": {"median": 1e6 * float(np.median(floor))},
         "mpc_step_over_gain_floor": float(np.median(solves) / np.median(floor))}
+    if compiled:   # the same flights with the plan called back in Python: the compiled plan's gain
+        py = min(_flight(settings, compiled, plant_backend, t_final, compiled_plan=False)[0] for _ in range(REPEATS))
+        extra["realtime_factor_python_plan"] = t_final / py
+        extra["compiled_plan_speedup"] = py / wall
     return {**extra,
             "mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},
             "attitude_step_us": {"median": 1e6 * float(np.median(step))},
@@ -515,6 +525,9 @@ def format_bench(b):
              "MPC step median (ms) by horizon N: " + ", ".join(f"N={k}: {v:.3f}" for k, v in b["horizon_scaling"].items()),
              "wall time (s) by flight length: " + ", ".join(f"{k} s: {v:.3f}"
                                                            for k, v in b["wall_time_s_by_flight_length"].items()),
+             f"real-time factor with the plan in compiled code {b['realtime_factor']:.0f}, called back in Python "
+             f"{b.get('realtime_factor_python_plan', float('nan')):.0f}: {b.get('compiled_plan_speedup', float('nan')):.2f}"
+             " x faster",
              f"MPC step's unconstrained-gain floor (us): {b['mpc_gain_floor_us']['median']:.2f}; the MPC step is "
              f"{b['mpc_step_over_gain_floor']:.1f} x its floor",
              "controllers (compiled loop): " + "; ".join(

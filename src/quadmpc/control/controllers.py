@@ -24,7 +24,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 
 from .._nbvec import NB, NB_LOOP, npclip, set4, vec3, write3, write_cols
 from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, PLAN_NONFINITE_BASE, SATURATED,
@@ -291,6 +291,7 @@ class MPCController(_CascadeBase):
         self.compiled_plan = bool(compiled_plan)
         self._step = None
         self._plan_parts = None
+        self._reset_entry = None
         self._plan_out = tuple(np.empty(3) for _ in range(5))
         self._offsets = mpc_settings.Ts * np.arange(1, mpc_settings.N + 1)   # the horizon's sample times
 
@@ -298,8 +299,7 @@ class MPCController(_CascadeBase):
         super().reset()
         self.mpc.reset()
         if self._plan_parts is not None:
-            if reset_mpc_nb(self._plan_parts[0].mpc, self._plan_parts[1].mpc) < 0:
-                raise RuntimeError("DAQP setup failed for the compiled plan")
+            self._reset_compiled_plan()
         self.plan_ = None
         if hasattr(self.attitude, "reset"):
             self.attitude.reset()
@@ -405,6 +405,18 @@ class MPCController(_CascadeBase):
             self._plan_parts = (MPCPlanConstants(self.guard.params, k, self.accel_source == "plan"),
                                 MPCPlanState(self.state, s, np.zeros(3), np.zeros(3)))
         return self._plan_parts
+
+    def _reset_compiled_plan(self):
+        """``LinearMPC.reset`` of the compiled plan's MPC (fresh DAQP workspaces), through
+        reset_mpc_nb's compiled entry point (resolving the nested tuples' types at every call
+        would take 3 ms)."""
+        k, s = self._plan_parts[0].mpc, self._plan_parts[1].mpc
+        if self._reset_entry is None:
+            sig = (typeof(k), typeof(s))
+            reset_mpc_nb.compile(sig)
+            self._reset_entry = reset_mpc_nb.overloads[sig].entry_point
+        if self._reset_entry(k, s) < 0:
+            raise RuntimeError("DAQP setup failed for the compiled plan")
 
     def _after_compiled_plans(self):
         """After a flight whose plans :func:`mpc_plan` made: the MPC takes over their memory and
