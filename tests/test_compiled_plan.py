@@ -1,0 +1,234 @@
+"""The plan in compiled code: DAQP's C library called from numba, and the MPC's plan as one kernel.
+
+* DAQP through its C entry points (:mod:`quadmpc.control.mpc.daqp_c`) gives what the Python
+  backend (``daqp.Model``) gives, bit for bit: the same C code on the same numbers, so any
+  difference is a wrong struct layout or a wrong call sequence. Its solutions are also checked
+  independently of DAQP, by their KKT conditions in numpy.
+* :func:`~quadmpc.control.controllers.mpc_plan` against :meth:`MPCController.plan`, the readable
+  reference, plan by plan on a recorded flight (two controllers in lockstep, every plan's snaps
+  and every command compared), and whole flights of the compiled loop with the plan compiled
+  and called back in Python: equal logs bit for bit (the solve's wall time aside), in the
+  relaxation and fallback paths too.
+"""
+import importlib.metadata
+
+import numpy as np
+import pytest
+
+from quadmpc.control.controllers import mpc_plan
+from quadmpc.control.mpc import DAQPSolver, MPCSettings
+from quadmpc.control.mpc.daqp_c import (DAQPProblem, DAQPResult, DAQPSettings, DAQPWorkspace, daqp_functions,
+                                        daqp_models, free_models_nb, new_model_nb, solve_nb)
+from quadmpc.control.registry import make_controller
+from quadmpc.export import DAQP_VERSION
+from quadmpc.interfaces import (KERNEL_OK, PLAN_NONFINITE_BASE, kernel_status, measurement_buffers, plan_buffers,
+                                run_compiled_step)
+from quadmpc.plant import make_state
+from quadmpc.references import AggressiveReference
+from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
+from quadmpc.vehicle import PAPER
+
+SOLVE_MS = LOG_COLUMNS.index("solve_ms")
+OTHERS = [i for i in range(len(LOG_COLUMNS)) if i != SOLVE_MS]
+"""Every log column but the solve's wall time, which no two runs share."""
+
+KKT_TOL = 1e-6
+"""DAQP stops when its primal and dual residuals are within its ``primal_tol`` and ``dual_tol``
+(1e-6 by default); the QPs below are scaled to O(1) data, so their KKT residuals, recomputed
+here in numpy (round-off ~1e-14), are within these."""
+
+
+def _qp(rng, n=12, m=30):
+    L = rng.normal(size=(n, n))
+    H = L @ L.T / n + np.eye(n)
+    A = np.vstack([rng.normal(size=(m - n, n)), np.eye(n)])
+    return H, A
+
+
+def test_the_wheel_is_the_daqp_whose_structs_the_binding_mirrors():
+    assert importlib.metadata.version("daqp") == DAQP_VERSION
+    # the field orders of the vendored types.h / api.h: the sizes on a 64-bit ABI
+    assert DAQPProblem.H.offset == 16 and DAQPProblem.problem_type.offset == 76
+    assert DAQPResult.exitflag.offset == 32 and DAQPResult.setup_time.offset == 56
+    assert DAQPSettings.iter_limit.offset == 44
+    fns = daqp_functions()
+    H, A = _qp(np.random.default_rng(0))
+    md = daqp_models(H, A, 123)
+    assert new_model_nb(fns, md, 0) == 1
+    # allocate_daqp_settings + setup wrote the settings pointer where DAQPWorkspace says, and the
+    # iteration limit where DAQPSettings says: read back through ctypes from DAQP's own memory
+    ws = DAQPWorkspace.from_buffer(md.work[0])
+    settings = DAQPSettings.from_address(ws.settings)
+    assert settings.iter_limit == 123 and settings.primal_tol == 1e-6
+    assert ws.n == H.shape[0] and ws.m == A.shape[0]
+    free_models_nb(fns, md)
+    assert md.has_model[0] == 0
+
+
+def test_daqp_from_compiled_code_is_the_python_backend_bit_for_bit():
+    rng = np.random.default_rng(1)
+    H, A = _qp(rng)
+    A[1] = A[0]              # two rows alike: bounds that exclude each other make an infeasible QP
+    n, m = H.shape[0], A.shape[0]
+    fns = daqp_functions()
+    md = daqp_models(H, A, 1000)
+    py = DAQPSolver(MPCSettings(max_iter=1000))
+    py.setup(H, A)
+    for i in range(3):
+        new_model_nb(fns, md, i)
+    U = np.empty(n)
+    exits = set()
+    for k in range(40):      # warm-started from each previous working set, as in a flight
+        q = rng.normal(size=n) * 3.0
+        l, u = -rng.uniform(0.05, 1.0, m), rng.uniform(0.05, 1.0, m)
+        if k % 7 == 3:        # infeasible: A[0] U in [0.5, 1] and in [-1, -0.5]
+            l[0], u[0], l[1], u[1] = 0.5, 1.0, -1.0, -0.5
+        if k % 11 == 5:       # bounds that cross: DAQP's update refuses them
+            l[5], u[5] = 1.0, -1.0
+        if k % 5 == 4:        # unbounded rows (DAQP's +-1e30)
+            l[2:4], u[2:4] = -np.inf, np.inf
+        ok, exitflag, iters, flag = solve_nb(fns, md, 0, q, l, u, U)
+        x, ok_py, text, iters_py = py.solve(q, l, u)
+        assert (ok, iters) == (ok_py, iters_py)
+        assert (flag < 0) == text.startswith("update failed")
+        exits.add(exitflag if flag >= 0 else "update failed")
+        if ok:
+            np.testing.assert_array_equal(U, x)
+            # independently of DAQP: the KKT conditions of min 0.5 U'HU + q'U, l <= AU <= u
+            lam = md.lam[0]
+            r = A @ U
+            assert np.all(r >= l - KKT_TOL) and np.all(r <= u + KKT_TOL)
+            np.testing.assert_allclose(H @ U + q + A.T @ lam, 0.0, atol=KKT_TOL)
+            assert np.all((lam >= -KKT_TOL) | (np.abs(r - l) < KKT_TOL))     # lam < 0 only on a lower bound
+            assert np.all((lam <= KKT_TOL) | (np.abs(r - u) < KKT_TOL))      # lam > 0 only on an upper bound
+    assert exits == {1, -1, "update failed"}
+    free_models_nb(fns, md)
+
+
+def test_a_solve_at_the_iteration_limit_is_retried_on_a_fresh_workspace_as_in_python():
+    rng = np.random.default_rng(2)
+    H, A = _qp(rng, n=20, m=60)
+    fns = daqp_functions()
+    md = daqp_models(H, A, 2)
+    py = DAQPSolver(MPCSettings(max_iter=2))
+    py.setup(H, A)
+    new_model_nb(fns, md, 1)
+    U = np.empty(20)
+    seen = []
+    for _ in range(10):
+        q = rng.normal(size=20) * 20.0
+        l, u = -rng.uniform(0.01, 0.1, 60), rng.uniform(0.01, 0.1, 60)
+        ok, exitflag, iters, _ = solve_nb(fns, md, 1, q, l, u, U)
+        x, ok_py, text, iters_py = py.solve(q, l, u)
+        seen.append(exitflag)
+        assert (ok, iters) == (ok_py, iters_py)
+        np.testing.assert_array_equal(U, x)
+    assert -4 in seen       # "maximum iterations reached", after the retry
+    free_models_nb(fns, md)
+
+
+def _pair(**kw):
+    """A controller with the compiled plan and one with the Python plan, reset."""
+    a = make_controller("proposed", PAPER, compiled_plan=True, **kw)
+    b = make_controller("proposed", PAPER, compiled_plan=False, **kw)
+    for c in (a, b):
+        c.reset()
+    return a, b
+
+
+class _Lockstep:
+    """Flies ``ref_ctrl`` (the Python plan) in the Python loop and drives ``ctrl``'s compiled
+    step and compiled plan with the same measurements, comparing every plan and every command."""
+
+    def __init__(self, ctrl, ref_ctrl):
+        self.c, self.r = ctrl, ref_ctrl
+        self.name, self.dt, self.plan_period = ref_ctrl.name, ref_ctrl.dt, ref_ctrl.plan_period
+        self.step = ctrl.compiled_step()
+        self.mb, self.pbuf = measurement_buffers(), plan_buffers(len(self.step.preview))
+        self.plans = 0
+
+    def reset(self):
+        self.c.reset()
+        self.r.reset()
+
+    def plan(self, t, meas, reference):
+        self.r.plan(t, meas, reference)
+        mb = self.mb
+        mb.p_W[:], mb.v_W[:], mb.a_W[:], mb.R_WB[:], mb.w_B[:] = meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B
+        mb.valid[:] = meas.valid
+        self.pbuf.ref_positions[:] = reference.positions(t + self.step.preview)
+        code = mpc_plan(t, mb, self.pbuf, self.step.plan_consts, self.step.plan_state)
+        assert code == KERNEL_OK
+        s = self.c.state
+        np.testing.assert_array_equal(s.plan_snaps, self.r.plan_.snaps)
+        np.testing.assert_array_equal(s.plan_states, self.r.plan_.states())
+        assert s.info[0] == (self.r.plan_.status == "solved") and s.info[2] == self.r.mpc.n_failures
+        self.plans += 1
+
+    def update(self, t, meas, reference):
+        cmd = self.r.update(t, meas, reference)
+        mine = run_compiled_step(self.step, t, meas, reference)
+        np.testing.assert_array_equal(mine.rpm, cmd.rpm)
+        return cmd
+
+
+@pytest.mark.parametrize("overrides", [{}, {"max_iter": 3}])
+def test_the_compiled_plan_is_the_python_plan_plan_by_plan(overrides):
+    a, b = _pair(mpc_overrides=overrides)
+    runner = _Lockstep(a, b)
+    ref = AggressiveReference()
+    res = simulate(PAPER, runner, ref, make_state(np.array([1.0, -0.5, 0.3]), vehicle=PAPER),
+                   SimConfig(t_final=1.5, fast_loop=False))
+    assert res.status == "ok" and runner.plans == 31
+    if overrides:     # the iteration limit: failed solves, relaxed boxes and fallbacks on both sides
+        assert b.mpc.n_failures > 0
+
+
+@pytest.mark.parametrize("overrides", [{}, {"max_iter": 1}, {"snap_box": "staged"},
+                                       {"snap_box": "isotropic", "shortcut": False}])
+def test_a_compiled_loop_flight_with_the_compiled_plan_equals_the_python_plans(overrides):
+    logs = []
+    for compiled_plan in (True, False):
+        ctrl = make_controller("proposed", PAPER, compiled_plan=compiled_plan, mpc_overrides=overrides)
+        res = simulate(PAPER, ctrl, AggressiveReference(), make_state(np.array([1.5, -1.0, 0.5]), vehicle=PAPER),
+                       SimConfig(t_final=2.0))
+        assert res.status == "ok"
+        logs.append((res.log.data, ctrl.mpc.n_solves, ctrl.mpc.n_failures, ctrl.plan_.t0))
+        if compiled_plan:
+            assert ctrl.compiled_step().plan_kernel is not None
+    (la, *ia), (lb, *ib) = logs
+    np.testing.assert_array_equal(la[:, OTHERS], lb[:, OTHERS])
+    assert ia == ib and ia[0] == 41
+    if "max_iter" in overrides:
+        assert ia[1] > 0
+
+
+def test_a_reset_controller_with_the_compiled_plan_flies_as_a_fresh_one():
+    ctrl = make_controller("proposed", PAPER)
+    runs = [simulate(PAPER, c, AggressiveReference(), make_state(np.array([1.0, 0.0, 0.0]), vehicle=PAPER),
+                     SimConfig(t_final=1.0), ) for c in (ctrl, ctrl, make_controller("proposed", PAPER))]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.log.data[:, OTHERS], runs[0].log.data[:, OTHERS])
+
+
+def test_a_non_finite_mpc_input_stops_the_compiled_plan_with_the_python_plans_status():
+    a, b = _pair()
+    step = a.compiled_step()
+    ref = AggressiveReference()
+    mb, pbuf = measurement_buffers(), plan_buffers(len(step.preview))
+    pbuf.ref_positions[:] = ref.positions(0.1 + step.preview)
+    pbuf.ref_positions[7, 1] = np.nan
+    code = mpc_plan(0.1, mb, pbuf, step.plan_consts, step.plan_state)
+    assert code == PLAN_NONFINITE_BASE + 4
+    with pytest.raises(FloatingPointError) as e:
+        b.mpc.solve(0.1, mb.p_W, mb.v_W, mb.a_W, np.zeros(3), pbuf.ref_positions, b.motors.rpm, b.motors.rate)
+    assert kernel_status(code, 0.1, np.nan) == f"controller stopped at t=0.100 s: {e.value}"
+
+
+def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
+    assert make_controller("proposed", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("proposed-tuned", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("proposed", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
+    osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
+    assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None
+    assert make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}).compiled_step().plan_kernel is None
