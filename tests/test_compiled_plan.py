@@ -162,6 +162,7 @@ class _Lockstep:
         s = self.c.state
         np.testing.assert_array_equal(s.plan_snaps, self.r.plan_.snaps)
         np.testing.assert_array_equal(s.plan_states, self.r.plan_.states())
+        np.testing.assert_array_equal(self.step.plan_state.mpc.limits, self.r.plan_.snap_limits)   # Eq. (19)'s box
         assert s.info[0] == (self.r.plan_.status == "solved") and s.info[2] == self.r.mpc.n_failures
         self.plans += 1
 
@@ -172,7 +173,7 @@ class _Lockstep:
         return cmd
 
 
-@pytest.mark.parametrize("overrides", [{}, {"max_iter": 3}])
+@pytest.mark.parametrize("overrides", [{}, {"max_iter": 3}, {"snap_box": "staged"}])
 def test_the_compiled_plan_is_the_python_plan_plan_by_plan(overrides):
     a, b = _pair(mpc_overrides=overrides)
     runner = _Lockstep(a, b)
@@ -180,7 +181,7 @@ def test_the_compiled_plan_is_the_python_plan_plan_by_plan(overrides):
     res = simulate(PAPER, runner, ref, make_state(np.array([1.0, -0.5, 0.3]), vehicle=PAPER),
                    SimConfig(t_final=1.5, fast_loop=False))
     assert res.status == "ok" and runner.plans == 31
-    if overrides:     # the iteration limit: failed solves, relaxed boxes and fallbacks on both sides
+    if "max_iter" in overrides:     # the iteration limit: failed solves, relaxed boxes and fallbacks on both sides
         assert b.mpc.n_failures > 0
 
 
@@ -228,6 +229,7 @@ def test_a_non_finite_mpc_input_stops_the_compiled_plan_with_the_python_plans_st
 def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     assert make_controller("proposed", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("proposed-tuned", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("mpc-pid", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("proposed", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None

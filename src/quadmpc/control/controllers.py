@@ -380,13 +380,18 @@ class MPCController(_CascadeBase):
         """The :class:`~quadmpc.interfaces.CompiledStep` of this controller (built once)."""
         if self._step is None:
             st = self.mpc.settings
-            parts = self._compiled_plan()
-            plan_kw = {} if parts is None else dict(plan_kernel=mpc_plan, plan_consts=parts[0], plan_state=parts[1],
-                                                    after=self._after_compiled_plans)
             self._step = CompiledStep(self._kernel(), self._constants(), self.state, self.plan,
                                       self.plan_period, self.dt, float(self.lead_time),
-                                      st.Ts * np.arange(1, st.N + 1), **plan_kw)
+                                      st.Ts * np.arange(1, st.N + 1), **self._plan_fields())
         return self._step
+
+    def _plan_fields(self):
+        """The compiled plan's fields of a :class:`~quadmpc.interfaces.CompiledStep` (none where
+        :meth:`_compiled_plan` gives none)."""
+        parts = self._compiled_plan()
+        if parts is None:
+            return {}
+        return dict(plan_kernel=mpc_plan, plan_consts=parts[0], plan_state=parts[1], after=self._after_compiled_plans)
 
     def _compiled_plan(self):
         """(MPCPlanConstants, MPCPlanState) of :func:`mpc_plan`, or None where :meth:`plan` is not

@@ -369,7 +369,8 @@ class MPCPIDController(MPCController):
             st = self.mpc.settings
             state = MPCPIDState(*self.state, *self.attitude.state)
             self._step = CompiledStep(self._kernel(), self._constants(), state, self.plan, self.plan_period,
-                                      self.dt, float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
+                                      self.dt, float(self.lead_time), st.Ts * np.arange(1, st.N + 1),
+                                      **self._plan_fields())
         return self._step
 
 
