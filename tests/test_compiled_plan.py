@@ -23,7 +23,7 @@ from quadmpc.control.registry import make_controller
 from quadmpc.export import DAQP_VERSION
 from quadmpc.interfaces import (KERNEL_OK, PLAN_NONFINITE_BASE, kernel_status, measurement_buffers, plan_buffers,
                                 run_compiled_step)
-from quadmpc.plant import make_state
+from quadmpc.plant import Disturbance, ForceWindow, make_state
 from quadmpc.references import AggressiveReference
 from quadmpc.sim import LOG_COLUMNS, SimConfig, simulate
 from quadmpc.vehicle import PAPER
@@ -185,14 +185,18 @@ def test_the_compiled_plan_is_the_python_plan_plan_by_plan(overrides):
         assert b.mpc.n_failures > 0
 
 
-@pytest.mark.parametrize("overrides", [{}, {"max_iter": 1}, {"snap_box": "staged"},
-                                       {"snap_box": "isotropic", "shortcut": False}])
-def test_a_compiled_loop_flight_with_the_compiled_plan_equals_the_python_plans(overrides):
+@pytest.mark.parametrize("name, overrides", [("proposed", {}), ("proposed", {"max_iter": 1}),
+                                             ("proposed", {"snap_box": "staged"}),
+                                             ("proposed", {"snap_box": "isotropic", "shortcut": False}),
+                                             ("mpc-pid", {}), ("proposed-dob", {})])
+def test_a_compiled_loop_flight_with_the_compiled_plan_equals_the_python_plans(name, overrides):
     logs = []
+    # proposed-dob: a force from 0.5 s on, so that its observer's offset moves the MPC's bounds
+    dist = Disturbance(force_W=ForceWindow((3.0, -2.0, 1.0), 0.5, 5.0)) if name == "proposed-dob" else None
     for compiled_plan in (True, False):
-        ctrl = make_controller("proposed", PAPER, compiled_plan=compiled_plan, mpc_overrides=overrides)
+        ctrl = make_controller(name, PAPER, compiled_plan=compiled_plan, mpc_overrides=overrides)
         res = simulate(PAPER, ctrl, AggressiveReference(), make_state(np.array([1.5, -1.0, 0.5]), vehicle=PAPER),
-                       SimConfig(t_final=2.0))
+                       SimConfig(t_final=2.0), **({} if dist is None else {"disturbance": dist}))
         assert res.status == "ok"
         logs.append((res.log.data, ctrl.mpc.n_solves, ctrl.mpc.n_failures, ctrl.plan_.t0))
         if compiled_plan:
@@ -230,6 +234,8 @@ def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     assert make_controller("proposed", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("proposed-tuned", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("mpc-pid", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("proposed-dob", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("robust", PAPER).compiled_step().plan_kernel is None     # its own plan
     assert make_controller("proposed", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None

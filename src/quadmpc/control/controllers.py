@@ -399,17 +399,28 @@ class MPCController(_CascadeBase):
         if not self.compiled_plan or not self.compiled:
             return None
         cls = type(self)
-        for name in ("plan", "_initial_accel_jerk", "_horizon", "_accel_offset", "_store_plan"):
+        for name in ("plan", "_initial_accel_jerk", "_horizon", "_store_plan"):
             if getattr(cls, name) is not getattr(MPCController, name):
                 return None
+        if (cls._accel_offset is not MPCController._accel_offset
+                and cls._compiled_offset is MPCController._compiled_offset):
+            return None    # an offset the compiled plan cannot read
         if self._plan_parts is None:
             solver = self.mpc.compiled_solver()
             if solver is None:
                 return None
             k, s = solver
-            self._plan_parts = (MPCPlanConstants(self.guard.params, k, self.accel_source == "plan"),
-                                MPCPlanState(self.state, s, np.zeros(3), np.zeros(3)))
+            offset = self._compiled_offset()
+            force, mass = (np.zeros(3), 0.0) if offset is None else offset
+            self._plan_parts = (MPCPlanConstants(self.guard.params, k, self.accel_source == "plan", float(mass)),
+                                MPCPlanState(self.state, s, np.zeros(3), np.zeros(3), force, np.zeros(3)))
         return self._plan_parts
+
+    def _compiled_offset(self):
+        """:meth:`_accel_offset` for the compiled plan: None (no offset), or (force, mass), the
+        array (3,) of a force (N, world frame) the controller's state keeps and the mass (kg) it
+        is divided by."""
+        return None
 
     def _reset_compiled_plan(self):
         """``LinearMPC.reset`` of the compiled plan's MPC (fresh DAQP workspaces), through
@@ -433,22 +444,28 @@ class MPCController(_CascadeBase):
 
 
 class MPCPlanConstants(NamedTuple):
-    """Constants of :func:`mpc_plan`: the guard's, the MPC's (:class:`~.mpc.compiled_solve.MPCConstants`)
-    and whether the MPC starts from the plan's acceleration (``accel_source="plan"``)."""
+    """Constants of :func:`mpc_plan`: the guard's, the MPC's (:class:`~.mpc.compiled_solve.MPCConstants`),
+    whether the MPC starts from the plan's acceleration (``accel_source="plan"``) and the mass
+    (kg) the state's ``force`` is divided by for the known acceleration offset (0: none)."""
 
     guard: GuardParams
     mpc: MPCConstants
     accel_from_plan: bool
+    offset_mass: float
 
 
 class MPCPlanState(NamedTuple):
     """State of :func:`mpc_plan`: the cascade's (the same arrays as the attitude step's), the
-    MPC's (:class:`~.mpc.compiled_solve.MPCSolveState`) and scratch (3,) for x(k)'s a and j."""
+    MPC's (:class:`~.mpc.compiled_solve.MPCSolveState`), scratch (3,) for x(k)'s a and j, the
+    force (3,) of the acceleration offset (the observer's, ``proposed-dob``; zeros) and the
+    offset's scratch (3,)."""
 
     cascade: CascadeState
     mpc: MPCSolveState
     a0: np.ndarray
     j0: np.ndarray
+    force: np.ndarray
+    offset: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -582,7 +599,12 @@ def mpc_plan(t, meas, buffers, k, s):
         for i in range(3):
             s.a0[i] = m.a_W[i]
             s.j0[i] = 0.0
-    bad = solve_mpc_nb(t, m.p_W, m.v_W, s.a0, s.j0, buffers.ref_positions, c.rpm_pred, c.rpm_rate, k.mpc, ms)
+    has_offset = k.offset_mass > 0.0
+    if has_offset:     # _accel_offset: a known external acceleration f / m
+        for i in range(3):
+            s.offset[i] = s.force[i] / k.offset_mass
+    bad = solve_mpc_nb(t, m.p_W, m.v_W, s.a0, s.j0, buffers.ref_positions, c.rpm_pred, c.rpm_rate, k.mpc, ms,
+                       has_offset, s.offset)
     if bad != SOLVE_OK:
         return PLAN_NONFINITE_BASE + bad
     c.plan_t[0], c.plan_t[1] = t, k.mpc.Ts        # _store_plan

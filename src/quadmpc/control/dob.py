@@ -199,6 +199,9 @@ class DOBController(MPCController):
     def _accel_offset(self):
         return self.observer.force / self.vehicle.mass
 
+    def _compiled_offset(self):
+        return self.observer.state.force, float(self.vehicle.mass)
+
     def _update_python(self, t, meas, reference):
         meas = self.guard(t, meas, self.motors.rpm)
         # the motors now run at the speeds predicted after the previous command
@@ -218,7 +221,7 @@ class DOBController(MPCController):
                                   float(self.observer.settings.rate_gain))
             state = DOBState(*self.state, *self.observer.state)
             self._step = CompiledStep(dob_step, consts, state, self.plan, self.plan_period, self.dt,
-                                      float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
+                                      float(self.lead_time), st.Ts * np.arange(1, st.N + 1), **self._plan_fields())
         return self._step
 
 

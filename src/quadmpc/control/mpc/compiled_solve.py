@@ -105,7 +105,7 @@ class MPCSolveState(NamedTuple):
         Failed axis solves and solves since the reset; failed axes of the last solve.
     solve_time : (1,) s
         Wall time of the last solve (NaN without a clock).
-    x, c, limits, snaps, free, q, l, u, l_r, u_r, U, ts : scratch
+    x, c, limits, lo, hi, snaps, free, q, l, u, l_r, u_r, U, ts : scratch
     """
 
     models: DAQPModels
@@ -119,6 +119,8 @@ class MPCSolveState(NamedTuple):
     x: np.ndarray
     c: np.ndarray
     limits: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
     snaps: np.ndarray
     free: np.ndarray
     q: np.ndarray
@@ -135,7 +137,8 @@ def mpc_solve_state(models, N):
     m = 2 * N
     return MPCSolveState(models, np.zeros(1), np.zeros((N, 3)), np.zeros(3), np.zeros((N + 1, 3, 4)),
                          np.zeros((N + 1, 3, 4)), np.zeros(3), np.full(1, np.nan), np.zeros((3, 4)),
-                         np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros(3, dtype=np.bool_),
+                         np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)),
+                         np.zeros(3, dtype=np.bool_),
                          np.zeros(N), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(N),
                          np.zeros(2, dtype=np.int64))
 
@@ -236,10 +239,11 @@ def _recover_axis(k, s, i, N, relax):
 
 
 @njit(**NB)
-def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s):
-    """``LinearMPC.solve(t, p, v, a, j, ref, rpm, rate)`` for the settings of ``k``: the plan's
-    snaps into ``s.snaps``, its states into ``s.states``, the counters into ``s.counts``.
-    Returns SOLVE_OK or the index of the first non-finite input (then nothing is changed)."""
+def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
+    """``LinearMPC.solve(t, p, v, a, j, ref, rpm, rate, accel_offset=offset if has_offset else
+    None)`` for the settings of ``k``: the plan's snaps into ``s.snaps``, its states into
+    ``s.states``, the counters into ``s.counts``. Returns SOLVE_OK or the index of the first
+    non-finite input (then nothing is changed)."""
     t_start = clock_nb(k.fns, s.ts)
     N = s.snaps.shape[0]
     bad = _check_inputs(p, v, a, j, ref, rpm, rate)
@@ -262,6 +266,12 @@ def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s):
         else:
             thrust_aligned_limits(s.c, S_half, k.rot, S_stage)
     lo, hi, J = k.accel_lo, k.accel_hi, k.no_jerk
+    if has_offset:      # the bounds on c = a + g z_w - offset shift by the offset
+        for r in range(N):
+            for i in range(3):
+                s.lo[r, i] = k.accel_lo[r, i] + offset[i]
+                s.hi[r, i] = k.accel_hi[r, i] + offset[i]
+        lo, hi = s.lo, s.hi
     snaps, free = s.snaps, s.free
     if k.shortcut:      # without an active constraint the unconstrained minimiser is the exact solution
         unconstrained(k.K_ref, k.K_x, k.K_u, k.Pa, k.Ma, lo, hi, S_stage, ref, x, s.u_prev, snaps, free, k.Pj,
