@@ -167,6 +167,14 @@ class DAQPModels(NamedTuple):
     has_model: np.ndarray
     iter_limit: int
 
+    def __deepcopy__(self, memo):
+        """A copy has workspaces of its own, not set up (a copied byte image of a workspace
+        would point at the original's C memory)."""
+        return daqp_models(self.H, self.A, self.iter_limit)
+
+    def __reduce__(self):
+        return daqp_models, (self.H, self.A, self.iter_limit)
+
 
 def daqp_models(H, A, iter_limit):
     """Fresh :class:`DAQPModels` for ``min 0.5 U' H U + f' U, blower <= A U <= bupper`` (no model
@@ -175,7 +183,8 @@ def daqp_models(H, A, iter_limit):
     H = np.array(H, dtype=np.float64, order="C")
     A = np.array(A, dtype=np.float64, order="C")
     m, n = A.shape
-    md = DAQPModels(np.zeros((3, _WORK_WORDS), np.int64), np.zeros((3, _QP_WORDS), np.int64), None, H, A,
+    memory = np.zeros((3, _WORK_WORDS), np.int64)    # the workspaces' bytes; the tuple holds a view of it
+    md = DAQPModels(memory[:], np.zeros((3, _QP_WORDS), np.int64), None, H, A,
                     np.zeros((3, n)), np.full((3, m), DAQP_INF), np.full((3, m), -DAQP_INF),
                     np.zeros((3, m), np.int32), np.zeros((3, _RES_WORDS), np.int64), None, np.zeros((3, n)),
                     np.zeros((3, m)), np.zeros(3), np.zeros(3, np.int64), int(iter_limit))
@@ -186,19 +195,16 @@ def daqp_models(H, A, iter_limit):
         qp.H, qp.f, qp.A = H.ctypes.data, md.f[i].ctypes.data, A.ctypes.data
         qp.bupper, qp.blower, qp.sense = md.bupper[i].ctypes.data, md.blower[i].ctypes.data, md.sense[i].ctypes.data
         qp.break_points, qp.nh, qp.problem_type = None, 0, 0
-    _FINALIZE[id(md.work)] = weakref.finalize(md.work, _free, md.work, md.has_model)
+    # when the last view of the bytes goes, free the C memory their structs point at (numpy calls
+    # the finaliser before it frees the bytes; the finaliser holds only their addresses)
+    weakref.finalize(memory, _free, tuple(int(memory[i].ctypes.data) for i in range(3)), md.has_model)
     return md
 
 
-_FINALIZE = {}
-
-
-def _free(work, has_model):
-    _FINALIZE.pop(id(work), None)
+def _free(addresses, has_model):
     fns = daqp_functions()
-    for i in range(3):
+    for i, w in enumerate(addresses):
         if has_model[i]:
-            w = work[i].ctypes.data
             ctypes.CFUNCTYPE(None, ctypes.c_void_p)(fns.free_workspace)(w)
             ctypes.CFUNCTYPE(None, ctypes.c_void_p)(fns.free_ldp)(w)
             has_model[i] = 0
