@@ -240,3 +240,23 @@ def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None
     assert make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}).compiled_step().plan_kernel is None
+
+
+
+def test_copied_workspaces_are_their_own_and_set_up_afresh():
+    import copy
+    rng = np.random.default_rng(3)
+    H, A = _qp(rng)
+    fns = daqp_functions()
+    md = daqp_models(H, A, 100)
+    new_model_nb(fns, md, 0)
+    twin = copy.deepcopy(md)
+    assert twin.has_model[0] == 0 and twin.work.ctypes.data != md.work.ctypes.data
+    new_model_nb(fns, twin, 0)
+    q, l, u = rng.normal(size=12), -np.ones(30), np.ones(30)
+    U, V = np.empty(12), np.empty(12)
+    assert solve_nb(fns, md, 0, q, l, u, U)[0] and solve_nb(fns, twin, 0, q, l, u, V)[0]
+    np.testing.assert_array_equal(U, V)
+    del md
+    assert solve_nb(fns, twin, 0, q, l, u, V)[0]
+    np.testing.assert_array_equal(U, V)
