@@ -14,6 +14,8 @@ Each world axis (x, y, z) has its own quadruple integrator, state ``[p, v, a, j]
 * :mod:`.shaping`: :class:`ReferenceShaper`, a reference shaped to the vehicle's limits by a
   plan-only MPC of its own.
 * :mod:`._kernel`: the compiled hot path (numba).
+* :mod:`.compiled_solve`: :meth:`LinearMPC.solve` as one compiled function (the compiled plan).
+* :mod:`.daqp_c`: DAQP's C library called from compiled code.
 """
 from .backends import SOLVERS, DAQPSolver, OSQPFreshSolver, OSQPSolver, QPSolver
 from .constraints import (ADAPTIVE_MAX_SHARE, accel_box, adaptive_accel_box, motor_inputs_for_thrust,
