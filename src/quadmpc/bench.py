@@ -339,7 +339,11 @@ def engine_rate(workers=CAMPAIGN_WORKERS, flights=20000):
 
 
 def _side(settings, compiled, plant_backend, t_final):
-    runs = [_flight(settings, compiled, plant_backend, t_final) for _ in range(REPEATS)]
+    runs, py = [], []
+    for _ in range(REPEATS):   # compiled: the same flight with the plan called back in Python, interleaved
+        runs.append(_flight(settings, compiled, plant_backend, t_final))
+        if compiled:
+            py.append(_flight(settings, compiled, plant_backend, t_final, compiled_plan=False)[0])
     wall = min(r[0] for r in runs)
     solves = np.min(np.stack([r[1] for r in runs]), axis=0)
     _, _, updates = _flight(settings, compiled, plant_backend, min(t_final, 5.0), fast_loop=False, timed=True)
@@ -348,10 +352,9 @@ def _side(settings, compiled, plant_backend, t_final):
     extra = {} if floor is None else {
         "mpc_gain_floor_us": {"median": 1e6 * float(np.median(floor))},
         "mpc_step_over_gain_floor": float(np.median(solves) / np.median(floor))}
-    if compiled:   # the same flights with the plan called back in Python: the compiled plan's gain
-        py = min(_flight(settings, compiled, plant_backend, t_final, compiled_plan=False)[0] for _ in range(REPEATS))
-        extra["realtime_factor_python_plan"] = t_final / py
-        extra["compiled_plan_speedup"] = py / wall
+    if compiled:   # the compiled plan's gain, best against best
+        extra["realtime_factor_python_plan"] = t_final / min(py)
+        extra["compiled_plan_speedup"] = min(py) / wall
     return {**extra,
             "mpc_step_ms": {"median": 1e3 * float(np.median(solves)), "p99": 1e3 * float(np.percentile(solves, 99))},
             "attitude_step_us": {"median": 1e6 * float(np.median(step))},

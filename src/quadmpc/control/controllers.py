@@ -428,9 +428,13 @@ class MPCController(_CascadeBase):
         would take 3 ms)."""
         k, s = self._plan_parts[0].mpc, self._plan_parts[1].mpc
         if self._reset_entry is None:
-            sig = (typeof(k), typeof(s))
-            reset_mpc_nb.compile(sig)
-            self._reset_entry = reset_mpc_nb.overloads[sig].entry_point
+            key = (_layout(k), _layout(s))
+            entry = _RESET_ENTRY.get(key)
+            if entry is None:
+                sig = (typeof(k), typeof(s))
+                reset_mpc_nb.compile(sig)
+                entry = _RESET_ENTRY[key] = reset_mpc_nb.overloads[sig].entry_point
+            self._reset_entry = entry
         if self._reset_entry(k, s) < 0:
             raise RuntimeError("DAQP setup failed for the compiled plan")
 
@@ -441,6 +445,22 @@ class MPCController(_CascadeBase):
         failed = int(s.counts[2])
         status = "solved" if failed == 0 else f"{failed} axis solve(s) failed (compiled plan)"
         self.plan_ = self.mpc.adopt_compiled(s, float(self.state.plan_t[0]), status)
+
+
+_RESET_ENTRY = {}
+"""reset_mpc_nb's compiled entry points by the layout of its arguments (a campaign builds a
+controller per flight; typing the nested tuples anew took 3 ms each)."""
+
+
+def _layout(a):
+    """What numba's type of ``a`` depends on: an array's dtype, dimensions, contiguity and
+    writability; a tuple's class and its items'; any other value's class."""
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(a, tuple):
+        return (type(a), tuple(_layout(x) for x in a))
+    return type(a)
 
 
 class MPCPlanConstants(NamedTuple):
