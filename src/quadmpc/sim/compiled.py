@@ -9,16 +9,18 @@ status strings, same ``wall_time`` meaning), for any controller that offers a
 It knows controllers only through that protocol (never a class, never a private field). The
 whole flight is one compiled call, :func:`_segment`: per attitude step the state check, the
 true acceleration of Eq. (5), the measurement, at the first step of every plan period the
-step's slow-rate hook (``plan``, the MPC at 20 Hz: Python, called back from the compiled loop
-through ``numba.objmode`` with that step's :class:`~quadmpc.interfaces.Measurement`, 2 us a
-call), the reference row, the controller's kernel, the motor-command check, the log row and
-the RK4 substeps; so ``plan`` and the kernel see the same measurement, as in the Python loop.
+step's slow-rate part (the MPC at 20 Hz: its compiled ``plan_kernel`` with the previewed
+positions in :class:`~quadmpc.interfaces.PlanBuffers`, so the flight calls no Python; or, for
+a step without one, the Python hook ``plan``, called back through ``numba.objmode`` with that
+step's :class:`~quadmpc.interfaces.Measurement`, 2 us a call), the reference row, the
+controller's kernel, the motor-command check, the log row and the RK4 substeps; so the plan and
+the kernel see the same measurement, as in the Python loop.
 Calling back costs less than entering the compiled loop once per period did (unboxing the
 constants and state: 35 us a period).
 
-The kernel is passed to :func:`_segment` as a first-class function (a typed function
-pointer, ``numba.types.FunctionType``), so the loop is compiled once per type of the
-controller's constants and state and cached on disk, whatever the kernel; a new controller
+The kernel and the plan kernel are passed to :func:`_segment` as first-class functions (typed
+function pointers, ``numba.types.FunctionType``), so the loop is compiled once per type of the
+controller's constants and state and cached on disk, whatever the kernels; a new controller
 needs no change here.
 
 What is done beforehand so that the numbers are the Python loop's:
