@@ -625,7 +625,9 @@ def test_first_snap_is_exact_on_every_closed_loop_step_of_every_scenario(scenari
     make = C.make_controller
 
     def making(name, vehicle, mpc_overrides=None, **kw):
-        ctrl = make(name, vehicle, mpc_overrides=mpc_overrides, **kw)
+        # the plan called back in Python, whose solves the recorder sees; the compiled plan makes the
+        # same plans bit for bit (tests/test_compiled_plan.py)
+        ctrl = make(name, vehicle, mpc_overrides=mpc_overrides, compiled_plan=False, **kw)
         recorded["calls"], recorded["settings"] = _recorder(ctrl.mpc), ctrl.mpc.settings
         return ctrl
 
