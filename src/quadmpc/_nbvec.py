@@ -11,7 +11,7 @@ import math
 
 from numba import njit
 
-__all__ = ["NB", "NB_LOOP", "pymax", "pymin", "npclip", "vec3", "dot", "norm", "cross", "mat_cols_vec", "mat_vec",
+__all__ = ["NB", "NB_LOOP", "argument_layout", "pymax", "pymin", "npclip", "vec3", "dot", "norm", "cross", "mat_cols_vec", "mat_vec",
            "set4", "write3", "write_cols", "copy_into", "fill", "all_finite"]
 
 NB = dict(cache=True, fastmath=False)
@@ -129,3 +129,17 @@ def all_finite(a):
         if not math.isfinite(d[i]):
             return False
     return True
+
+
+def argument_layout(a):
+    """What numba's type of the argument ``a`` depends on: an array's dtype, number of
+    dimensions, contiguity, writability and alignment; a tuple's class and its items' layouts;
+    any other value's class (int, float, bool). A key for compiled entry points chosen in
+    Python without numba's ``typeof`` of nested named tuples, which costs milliseconds."""
+    import numpy as np
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(a, tuple):
+        return (type(a), tuple(argument_layout(x) for x in a))
+    return type(a)

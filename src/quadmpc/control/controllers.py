@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, typeof
 
-from .._nbvec import NB, NB_LOOP, npclip, set4, vec3, write3, write_cols
+from .._nbvec import NB, NB_LOOP, argument_layout, npclip, set4, vec3, write3, write_cols
 from ..interfaces import (KERNEL_ALLOCATION, KERNEL_NONFINITE, KERNEL_OK, MPC_FAILURES, PLAN_NONFINITE_BASE, SATURATED,
                           SOLVE_MS, SOLVER_OK, THRUST, Command, CompiledStep, ControllerError, command_buffers,
                           measurement_buffers, run_compiled_step)
@@ -428,7 +428,7 @@ class MPCController(_CascadeBase):
         would take 3 ms)."""
         k, s = self._plan_parts[0].mpc, self._plan_parts[1].mpc
         if self._reset_entry is None:
-            key = (_layout(k), _layout(s))
+            key = (argument_layout(k), argument_layout(s))
             entry = _RESET_ENTRY.get(key)
             if entry is None:
                 sig = (typeof(k), typeof(s))
@@ -450,17 +450,6 @@ class MPCController(_CascadeBase):
 _RESET_ENTRY = {}
 """reset_mpc_nb's compiled entry points by the layout of its arguments (a campaign builds a
 controller per flight; typing the nested tuples anew took 3 ms each)."""
-
-
-def _layout(a):
-    """What numba's type of ``a`` depends on: an array's dtype, dimensions, contiguity and
-    writability; a tuple's class and its items'; any other value's class."""
-    if isinstance(a, np.ndarray):
-        f = a.flags
-        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
-    if isinstance(a, tuple):
-        return (type(a), tuple(_layout(x) for x in a))
-    return type(a)
 
 
 class MPCPlanConstants(NamedTuple):

@@ -56,7 +56,7 @@ import numpy as np
 from numba import njit, objmode, types, typeof
 from numba.experimental.function_type import _get_wrapper_address
 
-from .._nbvec import NB, NB_LOOP, all_finite
+from .._nbvec import NB, NB_LOOP, all_finite, argument_layout
 from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
@@ -225,20 +225,8 @@ _ENTRY = {}
 the kernel, so the loop's machine code is shared by every controller whose constants and
 state have these types, and cached on disk."""
 _BY_LAYOUT = {}
-"""The same, by :func:`_layout` of the arguments (numba's ``typeof`` of the nested named tuples
+"""The same, by :func:`~quadmpc._nbvec.argument_layout` of the arguments (numba's ``typeof`` of the nested named tuples
 took about 3 ms a flight, 4 % of a ``proposed`` flight; the layout takes a few hundred us)."""
-
-
-def _layout(a):
-    """What numba's type of ``a`` depends on, for the loop's arguments: an array's dtype, number
-    of dimensions, contiguity, writability and alignment; a tuple's class and its items'
-    layouts; any other value's class (int, float, bool)."""
-    if isinstance(a, np.ndarray):
-        f = a.flags
-        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
-    if isinstance(a, tuple):
-        return (type(a), tuple(_layout(x) for x in a))
-    return type(a)
 
 
 _PLAN_KERNEL = 36
@@ -249,7 +237,7 @@ def _segment_for(args):
     """(entry point of :func:`_segment`, kernel pointer, plan kernel pointer) for ``args`` (the
     kernel first, the plan kernel at ``_PLAN_KERNEL``)."""
     kernel = args[0]
-    layout = (kernel, args[_PLAN_KERNEL], _layout(args[1:_PLAN_KERNEL]), _layout(args[_PLAN_KERNEL + 1:]))
+    layout = (kernel, args[_PLAN_KERNEL], argument_layout(args[1:_PLAN_KERNEL]), argument_layout(args[_PLAN_KERNEL + 1:]))
     found = _BY_LAYOUT.get(layout)
     if found is not None:
         return found
