@@ -104,8 +104,9 @@ def acrobatic(args):
         registry.REGISTRY["robust"] = spec
     paper = SCENARIOS["acrobatic"].paper["proposed"]
     above = [f"{w} s {'xyz'[i]}" for w, p in paper.items() for i, pp in enumerate(p)
-             if r.mse[w][i] > max(pp, 1e-6 if pp == 0 else pp)]
-    cells = "  ".join(f"{w}: [" + ", ".join(f"{x:.3g}" for x in m) + "]" for w, m in r.mse.items())
+             if r.mse[w] is None or r.mse[w][i] > max(pp, 1e-6 if pp == 0 else pp)]
+    cells = "  ".join(f"{w}: " + ("-" if m is None else "[" + ", ".join(f"{x:.3g}" for x in m) + "]")
+                      for w, m in r.mse.items())   # None: a window the flight did not fly
     print(f"| {' '.join(args) or 'robust'} | {r.status} | {cells} | above the paper: {', '.join(above) or 'none'} |")
 
 
