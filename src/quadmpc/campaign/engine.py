@@ -49,7 +49,7 @@ class CampaignResult:
     wall_s : float, s, the whole call (cluster start and plots included)
     workers : int or None, workers of the cluster (None if nothing had to be flown)
     lost : list of (controller, seed, reason), flights the cluster could not run (not stored;
-        the first :data:`~quadmpc.campaign.batching.LOST_KEPT`), ``n_lost`` how many
+        the first ``batching.LOST_KEPT``), ``n_lost`` how many
     plots : dict name -> Path
     units : str, of the MSE: "m^2" (position), "rad^2" (attitude scenarios)
     warnings : list of str, e.g. that the vehicle cannot fly the reference somewhere
@@ -161,10 +161,10 @@ def run_campaign(scenario, runs, controllers=("proposed",), workers=None, schedu
     warn : callable ``(text)``, optional
         Receives warnings (the reference the nominal vehicle cannot fly); default ``log``.
     batch : int, optional
-        Flights per Dask task; default: adaptive, about :data:`~quadmpc.campaign.batching.TASK_SECONDS` per task.
+        Flights per Dask task; default: adaptive, about ``batching.TASK_SECONDS`` per task.
     window : int, optional
-        Tasks in flight; default :data:`~quadmpc.campaign.batching.WINDOW_PER_WORKER` per worker, at least
-        :data:`~quadmpc.campaign.batching.MIN_WINDOW`.
+        Tasks in flight; default ``batching.WINDOW_PER_WORKER`` per worker, at least
+        ``batching.MIN_WINDOW``.
 
     Returns
     -------

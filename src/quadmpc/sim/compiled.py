@@ -225,7 +225,7 @@ _ENTRY = {}
 the kernel, so the loop's machine code is shared by every controller whose constants and
 state have these types, and cached on disk."""
 _BY_LAYOUT = {}
-"""The same, by :func:`~quadmpc._nbvec.argument_layout` of the arguments (numba's ``typeof`` of the nested named tuples
+"""The same, by ``argument_layout`` of the arguments (numba's ``typeof`` of the nested named tuples
 took about 3 ms a flight, 4 % of a ``proposed`` flight; the layout takes a few hundred us)."""
 
 
