@@ -636,15 +636,22 @@ def cmd_export_c(args):
     return 0
 
 
-def cmd_sil(args):
-    from .export.sil import software_in_the_loop
+def _position_scenario(name, why):
+    """The scenario ``name`` for a command that flies positions; UsageError for an unknown name,
+    or for a scenario that tracks an attitude (the message ends with ``why``)."""
     from .scenarios import get_scenario
     try:
-        sc = get_scenario(args.scenario)
+        sc = get_scenario(name)
     except ValueError as e:
         raise UsageError(str(e)) from None
     if sc.attitude_only:
-        raise UsageError(f"scenario '{sc.name}' tracks an attitude; the exported controller flies positions")
+        raise UsageError(f"scenario '{sc.name}' tracks an attitude; {why}")
+    return sc
+
+
+def cmd_sil(args):
+    from .export.sil import software_in_the_loop
+    sc = _position_scenario(args.scenario, "the exported controller flies positions")
     ctrl, vehicle = _export_controller(args.controller, args.vehicle)
     _progress(args.quiet or args.json, f"building the C export and flying {args.controller} on {sc.name} twice")
     r = software_in_the_loop(sc, args.controller, vehicle, float32=args.float32, seed=args.seed)
@@ -666,15 +673,9 @@ def cmd_fly_crazyflie(args):
     import math
 
     from .integrations.crazyflie import ON_END, fly
-    from .scenarios import get_scenario
     if not args.uri.startswith(_CF_URI_SCHEMES):
         raise UsageError(f"--uri {args.uri!r}: expected a cflib URI ({', '.join(_CF_URI_SCHEMES)}...)")
-    try:
-        sc = get_scenario(args.scenario)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    if sc.attitude_only:
-        raise UsageError(f"scenario '{sc.name}' tracks an attitude; full-state setpoints fly positions")
+    sc = _position_scenario(args.scenario, "full-state setpoints fly positions")
     if args.t_final is not None and not (math.isfinite(args.t_final) and args.t_final >= 0.0):
         raise UsageError(f"--t-final {args.t_final}: expected a time >= 0 s")
     if args.on_end not in ON_END:
