@@ -52,6 +52,8 @@ _LAW_LITERALS = {
     "QM_LOG_SMALL": (1e-4, "so3.angle_log_nb: below this angle log(R) uses its series"),
     "QM_LOG_NEAR_PI": (1e-3, "so3.angle_log_nb: within this of pi the axis comes from sym(R)"),
     "QM_PI": (math.pi, "pi"),
+    "QM_TRANSPORT_FLOOR": (1e-9, "flatness.flat_transported_nb: |y_prev - (y_prev . z_b) z_b| below which "
+                           "y_b = z_b x e_x"),
 }
 
 
@@ -79,15 +81,15 @@ def _check_exportable(ctrl):
     st = ctrl.mpc.settings
     if st.box not in ("fixed", "adaptive"):
         raise ExportError(f"export-c: MPC setting box={st.box!r} is not exported (only 'fixed' or 'adaptive')")
-    need = {"snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp", "inverted": False,
-            "rate_limit": 0.0}
+    need = {"snap_box": "thrust-aligned", "cost": "increment", "solver": "daqp"}
     for name, want in need.items():
         if getattr(st, name) != want:
             raise ExportError(f"export-c: MPC setting {name}={getattr(st, name)!r} is not exported (only {want!r})")
     checks = [("lead", ctrl.lead_time == 0.0, "a lead time (lead=True)"),
               ("accel_source", ctrl.accel_source == "plan", "accel_source='measured'"),
               ("reachable_allocation", not ctrl.motors.reachable_allocation, "reachable_allocation"),
-              ("continuous_branch", not ctrl.continuous_branch, "inverted flight")]
+              ("continuous_branch", ctrl.continuous_branch == st.inverted,
+               "flatness's continuous branch without inverted=True (or inverted=True without it)")]
     for name, ok, what in checks:
         if not ok:
             raise ExportError(f"export-c: {what} is not exported")
@@ -132,6 +134,7 @@ def _tables(ctrl):
     flat = flat_params(v.mass)
     A_model, B_model = cached_model(st.Ts)
     N = st.N
+    jerk = st.rate_limit > 0.0
     if np.any(np.tril(A_model, -1) != 0):
         raise ExportError("export-c: the model's A (Eq. 10) is not upper triangular, as the C's recursions take it")
     lo, hi = mpc._accel_lo, mpc._accel_hi
@@ -140,7 +143,9 @@ def _tables(ctrl):
     rows = [
         _array("QM_HESSIAN", mpc.hessian, "H of Eq. (21) in 0.5 U' H U + q' U, (N, N) row by row (read by "
                "DAQP's setup on the host at export, not by the target)"),
-        _array("QM_PA", mpc._Pa, "a(k+1..k+N) = Pa U + a_free, Eq. (12): the general rows of the axis QP"),
+        _array("QM_PA", np.vstack([mpc._Pa, mpc._Pj]) if jerk else mpc._Pa,
+               "the general rows of the axis QP: a(k+1..k+N) = Pa U + a_free, Eq. (12)"
+               + ("; then the jerk box's rows j(k+1..k+N) = Pj U + j_free, (2N, N)" if jerk else "")),
         _array("QM_G1", mpc._g1, "Table 2's position weights g1 per stage, Eq. (15)"),
         _array("QM_Q_U", mpc._q_u, "q = -2 Pp' G1 (Gamma - Mp x(k)) + q_u u(k-1), Eq. (21)"),
         _array("QM_MODEL_A", A_model, "A of Eq. (10)"),
@@ -197,6 +202,9 @@ def _tables(ctrl):
         _scalar("QM_LEAD_DT", lead.dt, "s"),
         _array("QM_HOVER_RPM", np.full(4, v.hover_rpm), "the motor model's speeds after qm_reset, RPM"),
     ]
+    if jerk:
+        rows += [_scalar("QM_RATE_LIMIT", st.rate_limit, "jerk box: half-width rate_limit |c| per stage, 1/s"),
+                 _scalar("QM_JERK_FLOOR", v.thrust_min / v.mass, "jerk box: the floor of |c| in it, m/s^2")]
     rows = [r for r in rows if not r[0].startswith("const real_t QM_RELAXED_STAGES_R")]
     stages = relaxed_stages(N)
     rows.append((f"const int QM_RELAXED_STAGES[{len(stages)}]",
@@ -255,6 +263,11 @@ def export_c(controller, out_dir, float32=False):
     config += [f"#define QM_{k} {f}" for k, f in fns.items()]
     config += ["/* the acceleration box: 0 fixed (QM_ACCEL_LO, QM_ACCEL_HI), 1 adaptive (per plan and stage) */",
                f"#define QM_BOX_ADAPTIVE {int(controller.mpc.settings.box == 'adaptive')}"]
+    config += ["/* inverted flight (MPCSettings.inverted): flatness's continuous branch with the heading "
+               "transported, the box's c_z without the thrust floor */",
+               f"#define QM_INVERTED {int(controller.mpc.settings.inverted)}",
+               "/* the jerk box (MPCSettings.rate_limit > 0): N more rows per axis QP */",
+               f"#define QM_JERK_BOX {int(controller.mpc.settings.rate_limit > 0.0)}"]
     config += ["/* the smallest positive number the near-pi branch of log(R) divides by (so3.angle_log_nb) */",
                f"#define QM_TINY ((real_t){'1e-37' if float32 else '1e-300'})", "#endif", ""]
     put("qm_config.h", "\n".join(config))
@@ -278,16 +291,17 @@ def export_c(controller, out_dir, float32=False):
         shutil.copyfile(_DAQP / f, daqp / f)
         written.append(daqp / f)
     put_tables(rows)
-    rows += _daqp_tables(out, N)
+    rows += _daqp_tables(out, N, 3 * N if controller.mpc.settings.rate_limit > 0.0 else 2 * N)
     written = list(dict.fromkeys(written))
     put_tables(rows)
     return written
 
 
-def _daqp_tables(out, N):
-    """DAQP's setup of the axis QP run on the host in the export's number type
-    (qm_daqp_snapshot.c): the const rows of its LDP (M, R^-1, the scaling), the constraint
-    states and the workspace state after setup, as table rows."""
+def _daqp_tables(out, N, m):
+    """DAQP's setup of the axis QP (``m`` rows: the N simple bounds, then the general rows)
+    run on the host in the export's number type (qm_daqp_snapshot.c): the const rows of its LDP
+    (M, R^-1, the scaling), the constraint states and the workspace state after setup, as table
+    rows."""
     cc = find_cc()
     if cc is None:
         raise ExportError("export-c: no host C compiler found to run DAQP's setup at export (set CC or install gcc)")
@@ -314,12 +328,13 @@ def _daqp_tables(out, N):
 
     sense = [int(x) for x in got["SENSE"][1:]]
     return [
-        _array("QM_DAQP_M", values("M", N * N), "DAQP's M = A R^-1 of the acceleration rows, normalised, (N, N)"),
+        _array("QM_DAQP_M", values("M", (m - N) * N), "DAQP's M = A R^-1 of the general rows, normalised, "
+               f"({m - N}, N)"),
         _array("QM_DAQP_RINV", values("RINV", N * (N + 1) // 2),
                "DAQP's R^-1 (packed upper triangle, simple-bound rows normalised)"),
-        _array("QM_DAQP_SCALING", values("SCALING", 2 * N), "DAQP's row scaling: N simple bounds, N general rows"),
-        (f"const int QM_DAQP_SENSE0[{2 * N}]", "/* DAQP's constraint states after setup */\n"
-         f"const int QM_DAQP_SENSE0[{2 * N}] = {{{', '.join(map(str, sense))}}};\n"),
+        _array("QM_DAQP_SCALING", values("SCALING", m), f"DAQP's row scaling: N simple bounds, {m - N} general rows"),
+        (f"const int QM_DAQP_SENSE0[{m}]", "/* DAQP's constraint states after setup */\n"
+         f"const int QM_DAQP_SENSE0[{m}] = {{{', '.join(map(str, sense))}}};\n"),
         _scalar("QM_DAQP_STATE", int(got["STATE"][0]), "DAQP's workspace state after setup", "int"),
     ]
 

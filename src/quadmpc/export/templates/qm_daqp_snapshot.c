@@ -1,7 +1,7 @@
 /*
  * qm_daqp_snapshot.c -- run on the host by `quadmpc export-c`, never on the target: DAQP's own
  * setup of the axis QP (the Hessian of Eq. (21), the N simple bounds on U of Eq. (19), the N
- * acceleration rows of Eq. (17)) in the export's number type, printed so that the export
+ * acceleration rows of Eq. (17), with a jerk box its N jerk rows) in the export's number type, printed so that the export
  * keeps its constant part (M = A R^-1 normalised, R^-1, the row scaling, the constraint states
  * and the workspace state) as const tables in flash. The target never factorises H.
  * Written by quadmpc.export; do not edit.
@@ -16,7 +16,11 @@
 #include "utils.h"
 
 #define N QM_N
+#if QM_JERK_BOX
+#define NROWS (3 * QM_N)
+#else
 #define NROWS (2 * QM_N)
+#endif
 
 static void put(const char *name, const c_float *x, int n)
 {
@@ -58,7 +62,7 @@ int main(void)
     printf("SENSE %d", NROWS);
     for (k = 0; k < NROWS; k++) printf(" %d", w.sense[k]);
     printf("\n");
-    put("M", w.M, N * N);
+    put("M", w.M, (NROWS - N) * N);
     put("RINV", w.Rinv, N * (N + 1) / 2);
     put("SCALING", w.scaling, NROWS);
     return 0;

@@ -17,7 +17,11 @@
 #include "utils.h"
 
 #define N QM_N
-#define NROWS (2 * QM_N)
+#if QM_JERK_BOX
+#define NROWS (3 * QM_N)   /* quadmpc's rows: the acceleration box, the snap box, the jerk box */
+#else
+#define NROWS (2 * QM_N)   /* quadmpc's rows: the acceleration box (Eq. 17), the snap box (Eq. 19) */
+#endif
 
 /* ------------------------------------------------------------------------------------ */
 /* State (quadmpc's CascadeState and LinearMPC's memory), all static.                    */
@@ -45,14 +49,15 @@ static struct {
  * (M, R^-1, the scaling: DAQP's setup of the axis QP, run on the host at export) is in flash;
  * per axis only the constraint states are kept, from which the next solve of that axis starts
  * (the warm start of quadmpc's DAQPSolver, one daqp.Model per axis). Row order of the axis
- * QP in DAQP: the N simple bounds on U (Eq. 19) first, then the N acceleration rows (Eq. 17). */
+ * QP in DAQP: the N simple bounds on U (Eq. 19) first, then the N acceleration rows (Eq. 17),
+ * then (with a jerk box) the N jerk rows. */
 static DAQPWorkspace qp_work;
 static DAQPSettings qp_settings;
 static DAQPProblem qp_prob;
 static c_float qp_f[N], qp_bu[NROWS], qp_bl[NROWS];
 static c_float wk_lam[N + 1], wk_lam_star[N + 1], wk_D[N + 1], wk_xldl[N + 1], wk_zldl[N + 1];
 static c_float wk_L[(N + 1) * (N + 2) / 2];
-static c_float wk_u[N], wk_xold[N], wk_v[N], wk_Mu[N], wk_dupper[NROWS], wk_dlower[NROWS];
+static c_float wk_u[N], wk_xold[N], wk_v[N], wk_Mu[NROWS - N], wk_dupper[NROWS], wk_dlower[NROWS];
 static int wk_WS[N + 1], wk_prox_mask[N], wk_sense[NROWS];
 static unsigned short qp_axis_sense[3][NROWS];   /* DAQP's constraint states per axis */
 static c_float qp_x_out[N];
@@ -63,6 +68,17 @@ static real_t w_afree[N];        /* free response a(k+1..k+N) = Ma x(k) of the a
 static c_float w_l[NROWS], w_u[NROWS];
 static c_float w_ustar[N];       /* the unconstrained minimiser U* of the axis in hand */
 static real_t w_apred[N];        /* the accelerations a(k+1..k+N) of U*'s states */
+#if QM_JERK_BOX
+static real_t w_jlim[N];         /* the jerk box's half-widths per stage (the same on every axis), m/s^3 */
+static real_t w_jfree[N];        /* free response j(k+1..k+N) = Mj x(k) of the axis in hand */
+static real_t w_jpred[N];        /* the jerks j(k+1..k+N) of U*'s states */
+/* model_run's jerk output (NULL: none) and, with check, the jerk box w_jlim */
+#define QM_JERK_PARAM , real_t *j_out
+#define QM_JERK_ARG(p) , p
+#else
+#define QM_JERK_PARAM
+#define QM_JERK_ARG(p)
+#endif
 #if QM_BOX_ADAPTIVE
 /* constraints.adaptive_accel_box: the acceleration box per stage and axis, m/s^2 */
 static real_t w_alo[N][3], w_ahi[N][3];
@@ -186,6 +202,13 @@ static void ldp_d(DAQPWorkspace *w)
         wk_dlower[k] = (qp_bl[k] - w_ustar[k]) * s;
         wk_dupper[N + k] = (qp_bu[N + k] - au) * sg;
         wk_dlower[N + k] = (qp_bl[N + k] - au) * sg;
+#if QM_JERK_BOX
+        {   /* Pj U* = j(U*) - j_free on the jerk rows */
+            const c_float sj = QM_DAQP_SCALING[2 * N + k], ju = w_jpred[k] - w_jfree[k];
+            wk_dupper[2 * N + k] = (qp_bu[2 * N + k] - ju) * sj;
+            wk_dlower[2 * N + k] = (qp_bl[2 * N + k] - ju) * sj;
+        }
+#endif
     }
 }
 
@@ -207,7 +230,7 @@ static void qp_solution(DAQPWorkspace *w)
  * residual below that bound is indistinguishable from zero, so the step it would take is
  * round-off too, and it is skipped. The KKT conditions' other parts hold on exit of daqp_ldp
  * (stationarity by x = R^-1 (u - v), dual feasibility and the inactive rows by its last
- * iteration). Row order: DAQP's (N snap bounds, then the N acceleration rows of QM_PA). */
+ * iteration). Row order: DAQP's (N snap bounds, then the general rows of QM_PA). */
 static int active_rows_hold(const DAQPWorkspace *w)
 {
     const c_float u = (c_float)(sizeof(c_float) == sizeof(float) ? FLT_EPSILON : DBL_EPSILON) / 2;
@@ -248,6 +271,10 @@ static int qp_update_solve(int i, const c_float *l, const c_float *u, DAQPResult
         qp_bu[k] = rmin(u[N + k], (c_float)DAQP_INF);
         qp_bl[N + k] = rmax(l[k], -(c_float)DAQP_INF);
         qp_bu[N + k] = rmin(u[k], (c_float)DAQP_INF);
+#if QM_JERK_BOX
+        qp_bl[2 * N + k] = rmax(l[2 * N + k], -(c_float)DAQP_INF);   /* the jerk rows keep their place */
+        qp_bu[2 * N + k] = rmin(u[2 * N + k], (c_float)DAQP_INF);
+#endif
     }
     for (k = 0; k < NROWS; k++) wk_sense[k] = qp_axis_sense[i][k];
     reset_daqp_workspace(w);
@@ -313,9 +340,11 @@ static void model_step(const real_t *x, real_t u, real_t *y)
 /* N steps of Eq. (9) from x0 with the snaps U (NULL: zero), model_step's sums with A and B
  * held in registers: the positions into p_out, the accelerations into a_out[k * a_stride]
  * (either may be NULL); with check, 0 as soon as an acceleration leaves the box of Eq. (17),
- * [lo[k * box_stride], hi[k * box_stride]] at stage k + 1. */
+ * [lo[k * box_stride], hi[k * box_stride]] at stage k + 1. With a jerk box also the jerks into
+ * j_out (or NULL), and with check 0 as soon as a jerk leaves [-w_jlim[k], w_jlim[k]]
+ * (_kernel.unconstrained's jerk rows). */
 static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *a_out, int a_stride, int check,
-                     const real_t *lo, const real_t *hi, int box_stride)
+                     const real_t *lo, const real_t *hi, int box_stride QM_JERK_PARAM)
 {
     const real_t *A = QM_MODEL_A, *B = QM_MODEL_B;
     const real_t a00 = A[0], a01 = A[1], a02 = A[2], a03 = A[3], a11 = A[5], a12 = A[6], a13 = A[7];
@@ -337,6 +366,10 @@ static int model_run(const real_t *x0, const c_float *U, real_t *p_out, real_t *
         s2 = y2;
         if (p_out != NULL) p_out[k] = s0;
         if (a_out != NULL) a_out[k * a_stride] = s2;
+#if QM_JERK_BOX
+        if (j_out != NULL) j_out[k] = s3;
+        if (check && (s3 < 0 ? -s3 : s3) > w_jlim[k]) return 0;
+#endif
         if (check) {
 #if QM_BOX_ADAPTIVE
             if (s2 < lo[k * box_stride] || s2 > hi[k * box_stride]) return 0;
@@ -361,7 +394,7 @@ static void plan_state(int k, int i, real_t *s)
 static void store_axis(int i, const real_t (*x)[4], const c_float *U, int states)
 {
     int r;
-    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, NULL, NULL, 0);
+    if (states) model_run(x[i], U, NULL, &S.plan_accel[1][i], 3, 0, NULL, NULL, 0 QM_JERK_ARG(NULL));
     S.plan_accel[0][i] = x[i][2];
     for (r = 0; r < N; r++) S.plan_snaps[r][i] = U[r];
     S.u_prev[i] = U[0];
@@ -427,7 +460,7 @@ static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
     const real_t up = S.u_prev[i];
     real_t p_free[N], m0 = 0, m1 = 0, m2 = 0, m3 = 0;
     int k;
-    model_run(x[i], NULL, p_free, w_afree, 1, 0, NULL, NULL, 0);
+    model_run(x[i], NULL, p_free, w_afree, 1, 0, NULL, NULL, 0 QM_JERK_ARG(w_jfree));
     for (k = N - 1; k >= 0; k--) {                 /* mu = A' mu + e_p y, A upper triangular */
         real_t n3 = a03 * m0 + a13 * m1 + a23 * m2 + a33 * m3;
         real_t n2 = a02 * m0 + a12 * m1 + a22 * m2;
@@ -442,9 +475,9 @@ static void linear_term(int i, const real_t (*ref)[3], const real_t (*x)[4])
     rinv_apply_neg(wk_v, w_ustar);                 /* U* = -H^-1 q = -R^-1 v */
 }
 
-/* _kernel.unconstrained (no jerk box) for axis i: whether U* (linear_term) meets
- * every bound of Eq. (19), then of Eq. (17) (the accelerations of its states); if it does, it
- * is the axis's plan. */
+/* _kernel.unconstrained for axis i: whether U* (linear_term) meets every bound of Eq. (19),
+ * then of Eq. (17) (the accelerations of its states) and of the jerk box (its jerks); if it
+ * does, it is the axis's plan. */
 static int unconstrained_axis(int i, const real_t (*x)[4])
 {
     int r;
@@ -452,7 +485,8 @@ static int unconstrained_axis(int i, const real_t (*x)[4])
         real_t U = w_ustar[r];
         if ((U < 0 ? -U : U) > w_lim[r][i]) return 0;
     }
-    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_BOX_LO(i), QM_BOX_HI(i), QM_BOX_STRIDE))
+    if (!model_run(x[i], w_ustar, NULL, &S.plan_accel[1][i], 3, 1, QM_BOX_LO(i), QM_BOX_HI(i), QM_BOX_STRIDE
+                   QM_JERK_ARG(NULL)))
         return 0;
     store_axis(i, x, w_ustar, 0);
     return 1;
@@ -480,11 +514,41 @@ static void predicted_thrust_accel(const real_t (*ref)[3])
     }
 }
 
+#if QM_JERK_BOX
+/* LinearMPC.jerk_bounds: per stage rate_limit max(|c|, thrust_min / m), c the previous plan's
+ * thrust acceleration one step on (predicted_thrust_accel with use_ref=False), the reference's
+ * at the first solve; the same half-width on every axis. Before any axis of this plan is stored. */
+static void jerk_bounds(const real_t (*ref)[3])
+{
+    int r, i;
+    const real_t h2 = QM_TS * QM_TS;
+    for (r = 0; r < N; r++) {
+        int k = r < 1 ? 1 : r;
+        int kp = r + 2 < N ? r + 2 : N;
+        real_t c[3], n;
+        if (k > N - 2) k = N - 2;
+        for (i = 0; i < 3; i++) {
+            real_t ci;
+            if (S.have_prev_snaps) {
+                ci = S.plan_accel[kp][i] + (i == 2 ? QM_G : 0);
+            } else {
+                ci = (ref[k + 1][i] - 2 * ref[k][i] + ref[k - 1][i]) / h2;
+                if (i == 2) ci += QM_G;
+            }
+            c[i] = ci < 0 ? -ci : ci;
+        }
+        n = QM_SQRT(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        w_jlim[r] = QM_RATE_LIMIT * rmax(n, QM_JERK_FLOOR);
+    }
+}
+#endif
+
 #if QM_BOX_ADAPTIVE
-/* constraints.adaptive_accel_box (upright) from the predicted |c| per stage (w_lim, before
+/* constraints.adaptive_accel_box from the predicted |c| per stage (w_lim, before
  * thrust_aligned_limits overwrites it), in numpy's order of operations: d = |c| / Tm, scaled to
  * norm QM_ADAPTIVE_MAX_SHARE when larger; shares s_i = sqrt(d_i^2 + (1 - |d|^2) / 3); the box
- * [-s Tm, s Tm], its z bounds on c_z = a_z + g with c_z >= thrust_min / m. */
+ * [-s Tm, s Tm], its z bounds on c_z = a_z + g with c_z >= thrust_min / m upright (inverted:
+ * c_z in [-s_z Tm, s_z Tm]). */
 static void adaptive_box(void)
 {
     int r, i;
@@ -501,7 +565,9 @@ static void adaptive_box(void)
             w_ahi[r][i] = QM_SQRT(d[i] * d[i] + slack / 3) * QM_ADAPTIVE_TM;
             w_alo[r][i] = -w_ahi[r][i];
         }
+#if !QM_INVERTED
         w_alo[r][2] = QM_ADAPTIVE_CZ_MIN;
+#endif
         w_ahi[r][2] -= QM_G;
         w_alo[r][2] -= QM_G;
     }
@@ -540,8 +606,8 @@ static real_t snap_bound(const real_t *w, const real_t *wd)
     return rmax(rmax(hi, -lo), 0);
 }
 
-/* _kernel.qp_axis (no jerk box): the bounds of axis i, quadmpc's row order (Eq. 17, Eq. 19);
- * q in qp_f and the free response in w_afree (linear_term) */
+/* _kernel.qp_axis: the bounds of axis i, quadmpc's row order (Eq. 17, Eq. 19, the jerk box);
+ * q in qp_f and the free response in w_afree and w_jfree (linear_term) */
 static void qp_axis(int i)
 {
     int r;
@@ -551,6 +617,10 @@ static void qp_axis(int i)
         w_u[r] = QM_BOX_HI(i)[r * QM_BOX_STRIDE] - a_free;
         w_l[N + r] = -w_lim[r][i];                 /* Eq. (19) */
         w_u[N + r] = w_lim[r][i];
+#if QM_JERK_BOX
+        w_l[2 * N + r] = -w_jlim[r] - w_jfree[r];  /* the jerk box */
+        w_u[2 * N + r] = w_jlim[r] - w_jfree[r];
+#endif
     }
 }
 
@@ -580,6 +650,10 @@ static void recover_axis(int i, int relax, c_float *U)
             for (r = 0; r < m; r++) {
                 w_l[r] = -(c_float)INFINITY;
                 w_u[r] = (c_float)INFINITY;
+#if QM_JERK_BOX
+                w_l[2 * N + r] = -(c_float)INFINITY;   /* the jerk box goes with it */
+                w_u[2 * N + r] = (c_float)INFINITY;
+#endif
             }
             ok = qp_solve(i, w_l, w_u, U);
             for (r = 0; ok && r < N; r++)
@@ -667,6 +741,9 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
 
     Sb = snap_bound(S.rpm_pred, S.rpm_rate);                 /* Eq. (19) at the motors' state */
     predicted_thrust_accel(ref_positions);                   /* LinearMPC.stage_bounds */
+#if QM_JERK_BOX
+    jerk_bounds(ref_positions);
+#endif
 #if QM_BOX_ADAPTIVE
     adaptive_box();
 #endif
@@ -687,7 +764,7 @@ int qm_plan(real_t t, const qm_measurement_t *meas, const real_t ref_positions[]
             continue;
         }
         qp_axis(i);
-        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, NULL, NULL, 0);
+        model_run(x[i], w_ustar, NULL, w_apred, 1, 0, NULL, NULL, 0 QM_JERK_ARG(w_jpred));
         bad = !valid_qp();
         ok = 0;
         if (!bad) {
@@ -732,6 +809,18 @@ void qm_plan_box(real_t lo[][3], real_t hi[][3])
         }
 }
 
+void qm_plan_jerk_box(real_t J[])
+{
+    int r;
+    for (r = 0; r < N; r++) {
+#if QM_JERK_BOX
+        J[r] = w_jlim[r];
+#else
+        J[r] = (real_t)INFINITY;
+#endif
+    }
+}
+
 void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])
 {
     int i;
@@ -743,7 +832,8 @@ void qm_plan_info(int shortcut[3], int exitflag[3], int iterations[3])
 }
 
 /* ------------------------------------------------------------------------------------ */
-/* Flatness (Sec. 3.3): flatness.flat_core, upright branch (use_prev False).             */
+/* Flatness (Sec. 3.3): flatness.flat_core, upright branch (use_prev False); in inverted  */
+/* flight after the first step flat_transported_nb (the heading transported).            */
 /* ------------------------------------------------------------------------------------ */
 static real_t dot3(const real_t *u, const real_t *v) { return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]; }
 static void cross3(const real_t *u, const real_t *v, real_t *o)
@@ -766,6 +856,50 @@ typedef struct {
     real_t T, x_b[3], y_b[3], z_b[3], w[3], dw[3];
 } flat_t;
 
+#if QM_INVERTED
+/* flatness.flat_transported_nb after z_b and T (acrobatic flight, Eqs. 35-36 and 39-41 with the
+ * heading carried along): y_b the previous y_b made orthogonal to z_b, no turn about z_b
+ * (w_z = dw_z = 0). No division by cos(theta): pitch 90 degrees is a regular point here. */
+static void flat_transported(const real_t *j, const real_t *s, real_t T, flat_t *f)
+{
+    const real_t mass = QM_FLAT_MASS;
+    real_t nz, pz, yb[3], n, zj, mT, h[3], T_dot, w_W[3], mj[3], ms[3], T_ddot, wh[3], tT, zeta[3];
+    int k;
+    nz = norm3(f->z_b);
+    for (k = 0; k < 3; k++) f->z_b[k] = f->z_b[k] / nz;
+    pz = dot3(S.y_prev, f->z_b);
+    for (k = 0; k < 3; k++) yb[k] = S.y_prev[k] - pz * f->z_b[k];
+    n = norm3(yb);
+    if (n < QM_TRANSPORT_FLOOR) {   /* y_prev along the thrust: any y_b orthogonal to z_b continues */
+        const real_t e_x[3] = {1, 0, 0};
+        cross3(f->z_b, e_x, yb);
+        n = norm3(yb);
+    }
+    for (k = 0; k < 3; k++) f->y_b[k] = yb[k] / n;
+    cross3(f->y_b, f->z_b, f->x_b);
+    zj = dot3(f->z_b, j);                                          /* Eq. (36) */
+    mT = mass / T;
+    for (k = 0; k < 3; k++) h[k] = mT * (j[k] - zj * f->z_b[k]);
+    T_dot = mass * zj;
+    f->w[0] = -dot3(h, f->y_b);
+    f->w[1] = dot3(h, f->x_b);
+    f->w[2] = 0;
+    mat_cols_vec(f->x_b, f->y_b, f->z_b, f->w, w_W);
+    for (k = 0; k < 3; k++) {
+        mj[k] = mass * j[k];
+        ms[k] = mass * s[k];
+    }
+    T_ddot = dot3(h, mj) + dot3(f->z_b, ms);                       /* Eq. (40) */
+    cross3(w_W, h, wh);
+    tT = 2 * T_dot;
+    for (k = 0; k < 3; k++) zeta[k] = (ms[k] - T_ddot * f->z_b[k] - tT * h[k] - T * wh[k]) / T;
+    f->dw[0] = -dot3(zeta, f->y_b);                                /* Eq. (41) */
+    f->dw[1] = dot3(zeta, f->x_b);
+    f->dw[2] = 0;
+    f->T = T;
+}
+#endif
+
 static void flat_core(const real_t *a, const real_t *j, const real_t *s, const qm_yaw_t *Y, flat_t *f)
 {
     const real_t mass = QM_FLAT_MASS;
@@ -774,18 +908,34 @@ static void flat_core(const real_t *a, const real_t *j, const real_t *s, const q
     real_t zj, mT, h[3], T_dot, w_x, w_y, w_z, w_W[3], mj[3], ms[3], T_ddot, wh[3], tT, zeta[3];
     real_t dw_x, dw_y, w_x_ey[3], dy_b[3], r2, ddx_c[3], wc[3], Rwc[3], num;
     int k;
-    if (cz < QM_C_MIN) cz = QM_C_MIN;                              /* the upright clamp */
+#if QM_INVERTED
+    const int transport = S.have_prev;                            /* use_prev and transport */
+#else
+    const int transport = 0;
+#endif
+    if (!transport && cz < QM_C_MIN) cz = QM_C_MIN;                /* the upright clamp */
     c_norm = QM_SQRT(cx * cx + cy * cy + cz * cz);
     T = mass * rmax(c_norm, QM_C_MIN);
     if (c_norm > 0) {                                              /* Eq. (35) */
         f->z_b[0] = cx / c_norm;
         f->z_b[1] = cy / c_norm;
         f->z_b[2] = cz / c_norm;
-    } else {
+    } else if (!transport) {
         f->z_b[0] = 0;
         f->z_b[1] = 0;
         f->z_b[2] = 1;
+    } else {   /* no thrust direction: cross(cross(y_prev, e3), y_prev) */
+        const real_t e3[3] = {0, 0, 1};
+        real_t t1[3];
+        cross3(S.y_prev, e3, t1);
+        cross3(t1, S.y_prev, f->z_b);
     }
+#if QM_INVERTED
+    if (transport) {
+        flat_transported(j, s, T, f);
+        return;
+    }
+#endif
     cyaw = QM_COS(Y->yaw);
     syaw = QM_SIN(Y->yaw);
     x_c[0] = cyaw;

@@ -107,6 +107,10 @@ real_t qm_plan_snaps(real_t snaps[][3]);
  * per axis: the fixed box at every stage, or the adaptive box of that plan. */
 void qm_plan_box(real_t lo[][3], real_t hi[][3]);
 
+/* The jerk box's half-widths (m/s^3, the same on every axis) of the last plan's stages
+ * k + 1 ... k + QM_N (MPCSettings.rate_limit), or infinity in an export without a jerk box. */
+void qm_plan_jerk_box(real_t J[]);
+
 #ifdef __cplusplus
 }
 #endif
