@@ -164,11 +164,11 @@ def test_the_tables_are_the_python_objects(tmp_path):
 def test_settings_the_export_does_not_transcribe_are_refused_by_name(tmp_path):
     with pytest.raises(ExportError, match="mpc-pid"):
         export_c(make_controller("mpc-pid", PAPER), tmp_path)
-    # Table 5's controller: the adaptive box is exported, its inverted flight and jerk box are not
-    with pytest.raises(ExportError, match="inverted=True is not exported"):
-        export_c(scenario_controller(SCENARIOS["acrobatic"], "proposed", PAPER), tmp_path)
-    with pytest.raises(ExportError, match="rate_limit=10.0 is not exported"):
-        export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive", "rate_limit": 10.0}), tmp_path)
+    # Table 5's controller (inverted flight, the jerk box) is exported: tests/test_export_c_acrobatic.py
+    with pytest.raises(ExportError, match="snap_box='staged' is not exported"):
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"snap_box": "staged"}), tmp_path)
+    with pytest.raises(ExportError, match="cost='reference' is not exported"):
+        export_c(make_controller("proposed", PAPER, mpc_overrides={"cost": "reference"}), tmp_path)
     with pytest.raises(ExportError, match="box='ball' is not exported"):
         export_c(make_controller("proposed", PAPER, mpc_overrides={"box": "ball"}), tmp_path)
 
