@@ -46,7 +46,8 @@ def measure_mcu(controller="proposed", scenario="aggressive", seconds=20.0, vehi
                 check_host=True):
     """Sizes and instruction counts of ``controller``'s float32 export on the Cortex-M4F.
 
-    Flies ``scenario`` for ``seconds`` with the Python controller (the scenario's noise, seed
+    Flies ``scenario`` for ``seconds`` with the Python controller as the scenario builds it (its MPC
+    settings: Table 5's ``acrobatic`` plans inverted flight with a jerk box; the scenario's noise, seed
     ``seed``), replays its recorded inputs on qemu and, with ``check_host``, on the host float32
     build. Returns a dict: ``flash``, ``ram`` (bytes), ``plan``, ``plan_qp``, ``plan_shortcut``,
     ``update`` (``calls``, ``median``, ``max`` instructions), ``qp_axes`` (axis QPs solved),
@@ -57,8 +58,7 @@ def measure_mcu(controller="proposed", scenario="aggressive", seconds=20.0, vehi
     if missing:
         raise MCUToolchainMissing(f"needs {', '.join(missing)} (Debian: apt-get install gcc-arm-none-eabi "
                                   "libnewlib-arm-none-eabi qemu-system-arm)")
-    from ..control.registry import make_controller
-    from ..scenarios import SCENARIOS, _initial_state
+    from ..scenarios import SCENARIOS, _initial_state, scenario_controller
     from ..sim import SimConfig, simulate
     from ..vehicle import PAPER
     from .build import build_host_replay, build_m4, m4_size, run_qemu
@@ -66,13 +66,13 @@ def measure_mcu(controller="proposed", scenario="aggressive", seconds=20.0, vehi
     from .replay import InputRecorder, parse_replay_output, replay_ticks, write_replay
     vehicle = vehicle or PAPER
     out = Path(out or tempfile.mkdtemp(prefix="quadmpc-mcu-"))
-    ctrl = make_controller(controller, vehicle)
+    sc = SCENARIOS[scenario]
+    ctrl = scenario_controller(sc, controller, vehicle)
     export_c(ctrl, out, float32=True)
     flash, ram = m4_size(build_m4(out))
-    sc = SCENARIOS[scenario]
     ref = sc.make_reference()
     st = ctrl.mpc.settings
-    rec = InputRecorder(make_controller(controller, vehicle), st.Ts * np.arange(1, st.N + 1))
+    rec = InputRecorder(scenario_controller(sc, controller, vehicle), st.Ts * np.arange(1, st.N + 1))
     simulate(vehicle, rec, ref, _initial_state(sc, vehicle, ref), SimConfig(t_final=seconds, fast_loop=False),
              noise=sc.noise, seed=seed)
     events = [e for e in rec.events if e[1] < seconds - 1e-9]
