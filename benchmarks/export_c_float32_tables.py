@@ -59,7 +59,7 @@ def main():
                 failed += int((~ok).sum())
                 print(f"{table} ({name}) {w}: {against} {np.array2string(np.asarray(mse), precision=4)} "
                       f"float32 C {np.array2string(np.asarray(r.c.mse[w]), precision=4)} relative gap "
-                      f"{np.array2string(rel, precision=2)} {'ok' if ok.all() else 'OUT'}")
+                      f"{np.array2string(rel, formatter={'float_kind': lambda x: f'{x:.2e}'})} {'ok' if ok.all() else 'OUT'}")
             print(f"{table} ({name}) against {against}: status {ref.status}, float32 C {r.c.status}; largest "
                   f"relative MSE gap {worst:.2%}")
         print(f"{table} ({name}): largest commanded-speed difference float32 C - python {r.max_rpm_cmd_diff:.3g} RPM")
