@@ -8,7 +8,8 @@ rows per axis QP, in the unconstrained shortcut's check, in DAQP's d and in the 
 Step by step: the Python controller flies the loop's first T_STEP s (through pitch 90 degrees
 and upside down), its inputs are recorded and replayed into the double and the float32 build.
 
-Bounds (tests/test_export_c.py's model, docs/design/c-export.md): both solve the same QP with
+Bounds (tests/test_export_c.py's model; docs/design/c-export.md "Table 5 in float32: inverted
+flight and the jerk box"): both solve the same QP with
 the same active set (asserted per axis and plan), so the double build differs from Python by
 at most ``n kappa(H) gamma(N)`` relative over ``n`` plans; the transported flatness has no
 division by cos(theta) (pitch 90 degrees is a regular point of it) and divides only by |c|,
@@ -41,7 +42,7 @@ transported flatness's 1/|c| stays O(1)-conditioned."""
 
 FIRST_ORDER = 10 * 2.0 ** (53 - 24)
 """The float32 build's difference from Python as a multiple of the double build's
-(docs/design/c-export.md, "Float32": FLOAT32_FACTOR (U32 / U))."""
+(docs/design/c-export.md "C export": FLOAT32_FACTOR (U32 / U))."""
 
 
 @pytest.fixture(scope="module")
