@@ -146,18 +146,29 @@ def test_the_acrobatic_controller_in_c_is_the_python_law_step_by_step(acro_recor
         assert d32[key] <= FIRST_ORDER * max(d64[key], 2.0 ** -52 * scale), (key, d32[key], d64[key])
 
 
-T_LOOP = 1.5
-"""s of Eq. (47) in the closed loop: the climb into the loop and its first half, through pitch
-90 degrees."""
+T_LOOP = 1.0
+"""s of Eq. (47) in the closed loop: the climb into the loop, to pitch 90 degrees (0.98 s),
+with the largest float32 command difference of the 8 s flight (t = 0.945 s)."""
 
 
 def test_the_acrobatic_c_controller_flies_the_python_controllers_loop(tmp_path):
-    """Software in the loop over T_LOOP s, the double build in quadmpc's Python loop against the
-    Python controller: both flights "ok" and their commanded speeds within LOOP_RTOL (1e-8) of
-    omega_max, as on Eq. (45) (tests/test_export_c.py)."""
-    from quadmpc.export.sil import software_in_the_loop
-    r = software_in_the_loop(SCENARIOS["acrobatic"], "proposed", PAPER, config=SimConfig(t_final=T_LOOP),
-                             build_dir=tmp_path)
-    assert r.python.status == r.c.status == "ok"
-    assert r.max_rpm_cmd_diff <= 1e-8 * PAPER.omega_max, r.max_rpm_cmd_diff
-    assert r.c.log["solver_ok"].all()
+    """Software in the loop over T_LOOP s: the double and the float32 build in quadmpc's Python
+    loop against the Python controller, all three flights "ok". Double: the commanded speeds
+    within LOOP_RTOL (1e-8) of omega_max, as on Eq. (45) (tests/test_export_c.py). Float32:
+    within FIRST_ORDER times the double build's difference (the requirement's bound on the
+    motor commands, docs/design/c-export.md "C export")."""
+    from quadmpc.export.build import CController
+    from quadmpc.export.sil import RPM_CMD_COLUMNS
+    from quadmpc.scenarios import run_scenario
+    sc, cfg = SCENARIOS["acrobatic"], SimConfig(t_final=T_LOOP)
+    py = run_scenario(sc, "proposed", vehicle=PAPER, config=cfg)
+    diff = {}
+    for f32 in (False, True):
+        c_ctrl = CController(scenario_controller(sc, "proposed", PAPER), tmp_path / str(f32), float32=f32)
+        c = run_scenario(sc, c_ctrl, vehicle=PAPER, config=cfg)
+        assert py.status == c.status == "ok", (py.status, c.status)
+        assert c.log["solver_ok"].all()
+        n = min(len(py.log), len(c.log))
+        diff[f32] = max(float(np.max(np.abs(py.log[k][:n] - c.log[k][:n]))) for k in RPM_CMD_COLUMNS)
+    assert diff[False] <= 1e-8 * PAPER.omega_max, diff
+    assert diff[True] <= FIRST_ORDER * diff[False], diff
