@@ -32,6 +32,7 @@ prints the figures it quotes, next to the default they are compared with::
     python benchmarks/design_figures.py rotorpy-horizon    # rotorpy.md, the horizon reference table
     python benchmarks/design_figures.py rotorpy-se3        # rotorpy.md, against SE3Control, aerodynamics on/off
     python benchmarks/design_figures.py rotorpy-lemniscate # rotorpy.md, Eq. (46) in RotorPy's Environment
+    python benchmarks/design_figures.py torque-step        # robust.md, roll and pitch before the thrust
 
 MSE in m^2 per window, seed 0, the paper's vehicle (Table 1), as ``quadmpc run`` measures them.
 Run with the package importable (``pip install -e .`` or ``PYTHONPATH=src``).
@@ -738,6 +739,33 @@ def snap_box(_):
             print(f"  G2 x {g2_scale:g}  {scenario:<11} {window:>5} s  " + " -> ".join(cells), flush=True)
 
 
+def torque_step(_):
+    """robust holding the paper's vehicle in hover through a body-x torque step of 0.45 m g l at
+    1 s: with roll and pitch before the thrust (the default) and with the thrust first (the
+    readable path with the clip taken out); the status and the trace 1.0-1.2 s."""
+    from quadmpc.control.registry import make_controller
+    from quadmpc.plant import Disturbance, make_state
+    from quadmpc.references import WaypointReference
+    from quadmpc.sim import SimConfig, simulate
+    from quadmpc.vehicle import G, PAPER
+    torque = 0.45 * PAPER.mass * G * PAPER.arm
+    ref = WaypointReference([0.0, 10.0], [[0, 0, 1.0], [0, 0, 1.0]])
+    dist = Disturbance(torque_B=lambda t: np.array([torque, 0.0, 0.0]) * (t >= 1.0))
+    for label in ("roll and pitch first", "thrust first"):
+        ctrl = make_controller("robust", PAPER, compiled=label == "roll and pitch first")
+        if label == "thrust first":
+            ctrl._allocated_thrust = lambda tq, T: T
+        r = simulate(PAPER, ctrl, ref, make_state(p=(0, 0, 1)), SimConfig(t_final=4.0), disturbance=dist)
+        print(f"{label}: {r.status}")
+        L = r.log
+        print("   t     wx rad/s  roll rad  thrust N  motor cmd RPM (1-4)")
+        for k in range(200, min(len(L), 241), 4):
+            row = L.data[k]
+            get = lambda c: row[L._index[c]]  # noqa: E731
+            print(f"  {get('t'):.2f}  {get('wx'):8.3g}  {get('roll'):8.3g}  {get('thrust_cmd'):8.3g}  "
+                  + " ".join(f"{get(f'motor{i}_cmd_rpm'):7.0f}" for i in range(1, 5)))
+
+
 COMMANDS = {
     "motor-lead": motor_lead,
     "pid-feedforward": pid_feedforward,
@@ -768,6 +796,7 @@ COMMANDS = {
     "robust-weights": robust_weights,
     "robust-variants": robust_variants,
     "pid-rate-limit": pid_rate_limit,
+    "torque-step": torque_step,
 }
 
 

@@ -406,3 +406,54 @@ def test_per_motor_bounds_equal_to_the_motor_box_change_nothing(paper_alloc, ran
 def test_bad_per_motor_bounds_raise(paper_alloc, bounds):
     with pytest.raises(ValueError, match="bounds"):
         paper_alloc.solve([0.0, 0.0, 0.0], 10.0, bounds)
+
+
+# --- roll and pitch before the thrust ------------------------------------------------------
+
+def thrusts_giving_roll_pitch(D, lo, hi, tau_x, tau_y, grid):
+    """Brute force: the thrusts of ``grid`` at which D^-1 [tau_x, tau_y, 0, T] is inside the
+    box of squared speeds, and each thrust's largest relative distance to it."""
+    U = np.linalg.solve(D, np.stack([np.full_like(grid, tau_x), np.full_like(grid, tau_y), np.zeros_like(grid),
+                                     grid]))                                 # (4, n) squared speeds
+    excess = np.maximum(lo - U, U - hi).max(axis=0) / hi
+    return excess <= FEAS_RTOL, excess
+
+
+@pytest.mark.parametrize("vehicle", [PAPER, EGO_PLANNER, Vehicle(rotor_positions=x_layout(PAPER.arm)[0], name="x-frame")],
+                         ids=["paper", "ego-planner", "x-frame"])
+def test_roll_pitch_first_thrust_matches_a_brute_force_search(vehicle):
+    """The thrust is the demand's where the rotors give the roll and pitch torques at it; above
+    those thrusts the highest of them, below them the lowest but raised at most to the weight;
+    the demand's where no thrust gives them: against a dense search over thrusts, within the
+    search's spacing."""
+    from quadmpc.control.allocation import roll_pitch_thrust_nb
+    al = Allocator(vehicle).arrays
+    D = np.array(vehicle.mixer, dtype=float)
+    lo, hi = vehicle.omega_min ** 2, vehicle.omega_max ** 2
+    T_max, weight = vehicle.thrust_max, vehicle.mass * G
+    tau_max = np.abs(D[:2] * hi).sum(axis=1) / 2                                 # N m, about the largest
+    grid = np.linspace(-0.5 * T_max, 1.5 * T_max, 200_001)
+    step = grid[1] - grid[0]
+    rng = np.random.default_rng(SEED)
+    kinds = set()
+    for _ in range(400):
+        tx, ty = rng.uniform(-1.3, 1.3, 2) * tau_max
+        T = rng.uniform(-0.2, 1.2) * T_max
+        got = roll_pitch_thrust_nb(tx, ty, T, al, weight)
+        ok, _ = thrusts_giving_roll_pitch(D, lo, hi, tx, ty, grid)
+        if not ok.any():
+            kinds.add("beyond")
+            assert got == T
+            continue
+        first, last = grid[ok][0], grid[ok][-1]
+        if first + step <= T <= last - step:
+            kinds.add("kept")
+            assert got == T                                       # untouched where the rotors give it
+        elif T > last:
+            kinds.add("lowered")
+            assert abs(got - last) <= step * (1 + 1e-9)
+        elif T < first:
+            want = max(T, min(first, weight))
+            kinds.add("raised" if first <= weight else "raised to the weight")
+            assert abs(got - want) <= step * (1 + 1e-9)
+    assert kinds == {"kept", "lowered", "raised", "raised to the weight", "beyond"}   # every branch

@@ -744,6 +744,25 @@ def test_robust_is_offset_free_against_a_force_and_a_mass_error():
     assert np.max(offsets["proposed"]) > 10 * np.max(offsets["robust"]), offsets
 
 
+
+def test_robust_holds_a_hover_through_a_body_torque_step_beyond_its_thrust_priority():
+    """A body-x torque step of 0.45 m g l at 1 s (the arena's torque experiment): the motors'
+    lag lets the vehicle tilt before the counter-torque builds up, and with the thrust before
+    roll and pitch in Eq. (43) the falling thrust of the tilted vehicle took the torque with it
+    and it tumbled (body rate 200 rad/s at 1.66 s). Roll and pitch before the thrust
+    (docs/design/robust.md "Roll and pitch before the thrust"): it is back on the point."""
+    from quadmpc.references import WaypointReference
+    from quadmpc.sim import SimConfig, simulate
+    torque = 0.45 * PAPER.mass * G * PAPER.arm
+    ref = WaypointReference([0.0, 10.0], [[0, 0, 1.0], [0, 0, 1.0]])
+    dist = Disturbance(torque_B=lambda t: np.array([torque, 0.0, 0.0]) * (t >= 1.0))
+    r = simulate(PAPER, make_controller("robust", PAPER), ref, make_state(p=(0, 0, 1)), SimConfig(t_final=4.0),
+                 disturbance=dist)
+    assert r.status == "ok", r.status
+    late = r.log.t >= 3.0
+    err = np.linalg.norm(r.log.position()[late] - r.log.reference_position()[late], axis=1)
+    assert err.max() < 0.01, err.max()
+
 # --- campaigns ------------------------------------------------------------------------------
 
 CAMPAIGN_LIMITS = {"aggressive-disturbed": (100, "12-20", 5e-3), "acrobatic": (60, "4-8", 0.05)}

@@ -23,12 +23,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .._nbvec import NB, npclip, pymax, set4
+from .._nbvec import NB, npclip, pymax, pymin, set4
 from ..interfaces import AllocationError
 from ..vehicle import Vehicle
 
 __all__ = ["Allocator", "AllocationResult", "AllocationError", "AllocatorArrays", "DEFAULT_Q",
-           "allocate_core", "allocate_nb"]
+           "allocate_core", "allocate_nb", "roll_pitch_thrust_nb"]
 
 DEFAULT_Q = (5.0, 5.0, 5.0, 10.0)
 """Diagonal of Q in Eq. (43), Table 2: weights on the squared residuals of tau_x,
@@ -548,3 +548,33 @@ def allocate_nb(torque, thrust, al, out_omega):
     for i in range(4):
         out_omega[i] = om[i]
     return sat
+
+
+@njit(**NB)
+def roll_pitch_thrust_nb(tau_x, tau_y, thrust, al, raise_to):
+    """The collective thrust (N) Eq. (43) is asked for so that the rotors can give the roll and
+    pitch torques ``tau_x``, ``tau_y`` (N m; no yaw torque) with every squared speed within
+    [omega_min^2, omega_max^2]: ``thrust`` where they can; above the thrusts at which they can,
+    the highest of those; below them, the lowest, but raised at most to ``raise_to`` (N, the
+    weight for ``robust``). Where no thrust gives the torques (beyond the rotors), ``thrust``.
+
+    Motor i's squared speed at thrust T is u0_i + T d_i, u0 = D^-1 [tau_x, tau_y, 0, 0] and
+    d = D^-1 [0, 0, 0, 1]: an affine function of T, so each motor's range of thrusts is an
+    interval and the thrusts that give the torques are their intersection.
+    """
+    D = al.D_inv
+    lo, hi = -math.inf, math.inf
+    for i in range(4):
+        u0 = D[i, 0] * tau_x + D[i, 1] * tau_y
+        d = D[i, 3]
+        if d > 0.0:
+            lo = pymax(lo, (al.u_lo - u0) / d)
+            hi = pymin(hi, (al.u_hi - u0) / d)
+        elif d < 0.0:
+            lo = pymax(lo, (al.u_hi - u0) / d)
+            hi = pymin(hi, (al.u_lo - u0) / d)
+    if lo > hi:
+        return thrust
+    if thrust < lo:
+        return pymax(thrust, pymin(lo, raise_to))
+    return pymin(thrust, hi)

@@ -194,12 +194,17 @@ class _CascadeBase:
         torque = self.attitude.torque(meas.R_WB, meas.w_B, flat.R, flat.w, flat.dw)
         if not np.all(np.isfinite(torque)) or not math.isfinite(flat.thrust):
             raise ControllerError("attitude law produced a non-finite torque or thrust")
+        thrust = self._allocated_thrust(torque, flat.thrust)
         bounds = self.motors.reachable() if self.motors.reachable_allocation else None
-        alloc = self.allocator.solve(torque, flat.thrust, bounds)
+        alloc = self.allocator.solve(torque, thrust, bounds)
         rpm = self.motors.command(alloc.omega)
         logged = logged or flat
-        return Command(rpm=rpm, thrust=flat.thrust, torque_B=torque, R_WB_des=logged.R, w_B_des=logged.w,
+        return Command(rpm=rpm, thrust=thrust, torque_B=torque, R_WB_des=logged.R, w_B_des=logged.w,
                        dw_B_des=logged.dw, saturated=bool(alloc.saturated), **diag)
+
+    def _allocated_thrust(self, torque, thrust):
+        """The thrust (N) Eq. (43) is asked for with ``torque``: the attitude law's."""
+        return thrust
 
     continuous_branch = False  # True where inverted flight is planned (docs/design/flatness-and-attitude.md "Flatness singularities")
 

@@ -40,7 +40,7 @@ from .._nbvec import NB, NB_LOOP, dot, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_tuple
 from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
 from ..vehicle import G
-from .allocation import AllocatorArrays
+from .allocation import AllocatorArrays, roll_pitch_thrust_nb
 from .attitude import AttitudeGains, AttitudeLaw, LawParams, eq27_core
 from .controllers import HAVE_PREV, LeadParams, MPCController, finish_nb
 from .estimation import EstimatorParams, EstimatorSettings, StateEstimator, estimator_update_nb
@@ -503,6 +503,12 @@ class RobustController(MPCController):
                             solver_ok=self.plan_.status == "solved", solve_ms=1e3 * self.plan_.solve_time,
                             mpc_failures=self.mpc.n_failures)
 
+    def _allocated_thrust(self, torque, thrust):
+        """Roll and pitch before the thrust: the thrust nearest the attitude law's at which the
+        rotors give the roll and pitch torques (:func:`~.allocation.roll_pitch_thrust_nb`)."""
+        return roll_pitch_thrust_nb(float(torque[0]), float(torque[1]), float(thrust), self.allocator.arrays,
+                                    self.vehicle.mass * G)
+
     # the compiled step -----------------------------------------------------------------
     def compiled_step(self):
         if self._step is None:
@@ -736,4 +742,5 @@ def robust_step(t, meas, ref, k, s, out):
     tq = (tq[0] - (J[0, 0] * ad[0] + J[0, 1] * ad[1] + J[0, 2] * ad[2]),
           tq[1] - (J[1, 0] * ad[0] + J[1, 1] * ad[1] + J[1, 2] * ad[2]),
           tq[2] - (J[2, 0] * ad[0] + J[2, 1] * ad[1] + J[2, 2] * ad[2]))
+    T = roll_pitch_thrust_nb(tq[0], tq[1], T, k.alloc, k.flat.mass * k.flat.g)   # roll and pitch before the thrust
     return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
