@@ -275,3 +275,39 @@ def test_robusts_per_step_c_takes_only_the_named_libm_functions(lib):
 def test_robusts_per_step_export_refuses_another_controller(tmp_path):
     with pytest.raises(ExportError, match="is not robust"):
         export_robust_filters(make_controller("proposed", PAPER), tmp_path)
+
+
+def _ulps(got, exact):
+    """|got - exact| in units in the last place of the float32 result (exact in double)."""
+    ref = exact.astype(np.float32)
+    ulp = np.spacing(np.abs(ref)).astype(float)
+    return np.abs(got.astype(float) - exact) / ulp
+
+
+def test_the_float32_builds_own_atan2_and_hypot_are_accurate_to_three_ulp(tmp_path):
+    """qm_robust_mathf.c against numpy in double over every quadrant and the axes. Bound: Cephes'
+    atanf within 2 ulp, the quotient y/x's rounding (0.5 ulp, atan's relative condition <= 1)
+    and the quadrant's +-pi (0.5 ulp of a result at least as large): 3 ulp. hypot: three
+    roundings of sqrtf(x^2 + y^2), each at most 0.5 ulp relative: 1.5 ulp."""
+    from quadmpc.export.generator import _TEMPLATES
+    import ctypes
+    import subprocess
+    lib_path = tmp_path / "librobustmathf.so"
+    subprocess.run([find_cc(), "-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", f"-I{_TEMPLATES}",
+                    str(_TEMPLATES / "qm_robust_mathf.c"), "-o", str(lib_path), "-lm"], check=True)
+    lib = ctypes.CDLL(str(lib_path))
+    for f in (lib.qm_atan2f, lib.qm_hypotf):
+        f.restype, f.argtypes = ctypes.c_float, [ctypes.c_float, ctypes.c_float]
+    ang = np.linspace(-math.pi, math.pi, 4001)
+    r = np.array([1e-6, 1e-3, 0.3, 1.0, 7.0])
+    y = (np.sin(ang)[None, :] * r[:, None]).astype(np.float32).ravel()
+    x = (np.cos(ang)[None, :] * r[:, None]).astype(np.float32).ravel()
+    y = np.concatenate([y, np.float32([0, 0, 1, -1, 0])])
+    x = np.concatenate([x, np.float32([1, -1, 0, 0, 0])])
+    got = np.array([lib.qm_atan2f(float(a), float(b)) for a, b in zip(y, x)], dtype=np.float32)
+    exact = np.arctan2(y.astype(float), x.astype(float))
+    assert np.max(_ulps(got, exact)) <= 3.0
+    got = np.array([lib.qm_hypotf(float(a), float(b)) for a, b in zip(y, x)], dtype=np.float32)
+    exact = np.hypot(y.astype(float), x.astype(float))
+    ok = exact > 0
+    assert np.max(_ulps(got[ok], exact[ok])) <= 1.5
