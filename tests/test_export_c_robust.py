@@ -311,3 +311,17 @@ def test_the_float32_builds_own_atan2_and_hypot_are_accurate_to_three_ulp(tmp_pa
     exact = np.hypot(y.astype(float), x.astype(float))
     ok = exact > 0
     assert np.max(_ulps(got[ok], exact[ok])) <= 1.5
+
+
+def test_robusts_float32_per_step_c_on_a_cortex_m4_prints_the_host_builds_bits(tmp_path):
+    """The float32 per-step C cross-built for the Cortex-M4F and replayed on qemu (1 s of the
+    faulty flight) gives the host float32 build's torque and thrust bit for bit: IEEE single in
+    the same order and the build's own sine, cosine, arc cosine, tanh, atan2 and hypot."""
+    from quadmpc.export.mcu import have_mcu_toolchain
+    from quadmpc.export.robust_filters import measure_robust_filters_mcu
+    if have_mcu_toolchain():
+        pytest.skip(f"needs {', '.join(have_mcu_toolchain())}")
+    m = measure_robust_filters_mcu(seconds=1.0, faults=(FAULT,), out=tmp_path)
+    assert m["status"] == "ok" and m["codes"] == ["code=0"]
+    assert m["identical"] == m["calls"] == 201
+    assert m["step"]["max"] > 0
