@@ -208,13 +208,16 @@ def _tables(ctrl):
     return rows, N
 
 
-def export_c(controller, out_dir, float32=False):
+def export_c(controller, out_dir, float32=False, check=True):
     """Write the C library of ``controller`` (an :class:`~quadmpc.control.controllers.MPCController`
     built as ``proposed``) into ``out_dir`` (created); returns the list of files written.
 
-    Raises :class:`ExportError` naming what the export does not cover.
+    Raises :class:`ExportError` naming what the export does not cover. ``check=False`` skips
+    that refusal, for a caller that uses only the attitude step's functions and checks its own
+    settings (:func:`quadmpc.export.robust_filters.export_robust_attitude`).
     """
-    _check_exportable(controller)
+    if check:
+        _check_exportable(controller)
     rows, N = _tables(controller)
     if float32:
         rows = [_scalar("QM_LOG_NEAR_PI", LOG_NEAR_PI_FLOAT32, LOG_NEAR_PI_FLOAT32_WHY)

@@ -27,7 +27,8 @@ from .generator import _TEMPLATES, LOG_NEAR_PI_FLOAT32, MATHF, ExportError
 from .toolchain import C_FLAGS, find_cc
 
 __all__ = ["export_robust_filters", "build_robust_filters", "RobustFiltersLibrary", "ROBUST_LIBM_DOUBLE",
-           "ROBUST_LIBM_FLOAT", "robust_filters_sources"]
+           "ROBUST_LIBM_FLOAT", "robust_filters_sources", "export_robust_attitude", "build_robust_attitude",
+           "RobustAttitudeLibrary"]
 
 ROBUST_LIBM_DOUBLE = ("sqrt", "sin", "cos", "acos", "tanh", "atan2", "hypot")
 ROBUST_LIBM_FLOAT = ("sqrtf",)
@@ -196,13 +197,14 @@ def export_robust_filters(controller, out_dir, float32=False, config=True):
         for k, v in subst.items():
             text = text.replace(k, v)
         put(name, text)
+    own = ("qm_robust_mathf.c", "qm_robust_mathf.h") + (("qm_mathf.c", "qm_mathf.h") if config else ())
     if config:
         put("qm_config.h", _config(float32))
-        for name in ("qm_mathf.c", "qm_mathf.h", "qm_robust_mathf.c", "qm_robust_mathf.h"):
-            if float32:
-                put(name, (_TEMPLATES / name).read_text())
-            else:
-                (out / name).unlink(missing_ok=True)
+    for name in own:
+        if float32:
+            put(name, (_TEMPLATES / name).read_text())
+        else:
+            (out / name).unlink(missing_ok=True)
     decls = "\n".join(f"extern {d};" for d, _ in rows)
     f32 = float32
     put("qm_robust_tables.h",
@@ -518,3 +520,143 @@ def measure_robust_filters_mcu(scenario="aggressive-disturbed", seconds=20.0, fa
     return {"scenario": scenario, "seconds": float(seconds), "faults": list(faults), "status": res.status,
             "flash": flash, "ram": ram, "step": _stats(insn), "identical": identical, "calls": len(rec.rows),
             "codes": codes, "out": str(out)}
+
+
+# ---------------------------------------------------------------------------------------
+# The whole attitude step, given a plan: proposed's flatness, allocation and lead C compiled in
+# ---------------------------------------------------------------------------------------
+def export_robust_attitude(controller, out_dir, float32=False):
+    """Write robust's attitude step (``quadmpc_robust_update.c``/``.h``: :func:`~quadmpc.control.robust.robust_step`
+    given a plan) into ``out_dir``: ``proposed``'s export of the same controller object (its
+    flatness, Eq. (43) with ``robust``'s weights, the motor lead; its plan functions are there but
+    are not robust's and are not used), the per-step parts of :func:`export_robust_filters` and the
+    step. Returns the files written. Raises :class:`~.generator.ExportError` naming what is not
+    exported."""
+    from .. import __version__
+    from .generator import export_c
+    _check(controller)
+    if abs(controller.feedforward_lead - controller.dt) > 1e-12 * controller.dt:
+        raise ExportError("export-c: robust's attitude step: a feed-forward lead other than one attitude step is "
+                          "not exported")
+    if not controller.motors.reachable_allocation:
+        raise ExportError("export-c: robust's attitude step: allocation within the fixed speed limits is not exported")
+    written = export_c(controller, out_dir, float32=float32, check=False)
+    if float32:
+        _scale_mult_rtol(Path(out_dir), controller.allocator.arrays.mult_rtol)
+    written += export_robust_filters(controller, out_dir, float32=float32, config=False)
+    out = Path(out_dir)
+    subst = {"@VEHICLE@": controller.vehicle.name, "@QUADMPC_VERSION@": __version__}
+    for name in ("quadmpc_robust_update.h", "quadmpc_robust_update.c"):
+        text = (_TEMPLATES / name).read_text()
+        for k, v in subst.items():
+            text = text.replace(k, v)
+        (out / name).write_text(text)
+        written.append(out / name)
+    return written
+
+
+MULT_RTOL_FLOAT32_SCALE = 2.0 ** 29
+"""The float32 build's multiplier tolerance of Eq. (43)'s active set is the double one times
+2^-24 / 2^-53: the same multiple of the unit round-off (allocation._MULT_RTOL, 1e-12, is about
+9,000 u in double). With double's 1e-12 the float32 active set cycles on the reachable bounds'
+narrow boxes (measured at t = 0.025 s of aggressive-disturbed: 100 iterations without end)."""
+
+
+def _scale_mult_rtol(out, mult_rtol):
+    """Rewrite QM_MULT_RTOL in proposed's float32 tables as :data:`MULT_RTOL_FLOAT32_SCALE` times
+    ``mult_rtol`` (proposed's own export keeps its value)."""
+    path = out / "qm_tables.c"
+    text = path.read_text()
+    old = f"const real_t QM_MULT_RTOL = {_number(mult_rtol)};"
+    if old not in text:
+        raise ExportError("export-c: robust's attitude step: QM_MULT_RTOL not found in qm_tables.c")
+    path.write_text(text.replace(old, f"const real_t QM_MULT_RTOL = {_number(mult_rtol * MULT_RTOL_FLOAT32_SCALE)};"
+                                      "   /* float32: the same multiple of u (robust_filters.MULT_RTOL_FLOAT32_SCALE) */"))
+
+
+def robust_attitude_sources(out_dir):
+    """(our sources, DAQP's sources, include folders) of :func:`export_robust_attitude`'s export."""
+    from .generator import c_sources
+    ours, daqp, incs = c_sources(out_dir)
+    out = Path(out_dir)
+    ours = [out / "quadmpc_robust_update.c" if p.name == "quadmpc_proposed.c" else p for p in ours]
+    return ours + robust_filters_sources(out)[:2] + [p for p in robust_filters_sources(out)[2:] if p not in ours], \
+        daqp, incs
+
+
+def build_robust_attitude(src_dir, lib_path=None, cc=None):
+    """Compile :func:`export_robust_attitude`'s export into a shared library (``C_FLAGS``)."""
+    cc = cc or find_cc()
+    if cc is None:
+        raise RuntimeError("export-c: no C compiler found (set CC or install cc/gcc/clang)")
+    src_dir = Path(src_dir)
+    lib_path = Path(lib_path) if lib_path else src_dir / "libquadmpc_robust_update.so"
+    ours, daqp, incs = robust_attitude_sources(src_dir)
+    inc = [f"-I{p}" for p in incs]
+    build = src_dir / "build-robust"
+    build.mkdir(exist_ok=True)
+    objs = []
+    for src in ours + daqp:
+        obj = build / (src.stem + ".o")
+        forced = ["-include", "qm_daqp_alloc.h"] if src in daqp else []
+        done = subprocess.run([cc, *C_FLAGS, "-fPIC", *inc, *forced, "-c", str(src), "-o", str(obj)],
+                              capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"export-c: compiling {src.name} failed:\n{done.stderr}")
+        objs.append(str(obj))
+    done = subprocess.run([cc, "-shared", "-Wl,-Bsymbolic", "-o", str(lib_path), *objs, "-lm"], capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"export-c: linking failed:\n{done.stderr}")
+    return lib_path
+
+
+class RobustAttitudeLibrary(RobustFiltersLibrary):
+    """:func:`build_robust_attitude`'s library: the per-step parts and ``qm_robust_update``."""
+
+    def __init__(self, lib_path, hist, N, float32=False):
+        from .build import CLibrary
+        super().__init__(lib_path, hist, float32)
+        c = CLibrary.__new__(CLibrary)   # proposed's ctypes mirror of qm_yaw_t and qm_command_t
+        real = self.real
+        self.N = int(N)
+
+        class Yaw(ctypes.Structure):
+            _fields_ = [("yaw", real), ("yaw_rate", real), ("yaw_acc", real)]
+
+        class Cmd(ctypes.Structure):
+            _fields_ = [("rpm", real * 4), ("thrust", real), ("torque_B", real * 3), ("R_WB_des", real * 9),
+                        ("w_B_des", real * 3), ("dw_B_des", real * 3), ("p_W_des", real * 3),
+                        ("v_W_des", real * 3), ("a_W_des", real * 3), ("saturated", ctypes.c_int),
+                        ("solver_ok", ctypes.c_int), ("mpc_failures", ctypes.c_int)]
+
+        del c
+        self.Yaw, self.Cmd = Yaw, Cmd
+        lib = self.lib
+        lib.qm_init.restype = ctypes.c_int
+        lib.qm_robust_set_plan.restype = ctypes.c_int
+        lib.qm_robust_set_plan.argtypes = [real, real, ctypes.c_void_p, ctypes.c_void_p]
+        lib.qm_robust_update.restype = ctypes.c_int
+        lib.qm_robust_update.argtypes = [real, ctypes.POINTER(self.Meas), ctypes.POINTER(Yaw), ctypes.POINTER(Cmd),
+                                         ctypes.POINTER(real)]
+        code = lib.qm_init()
+        if code != 0:
+            raise RuntimeError(f"qm_init: code {code}")
+        self.reset()
+
+    def reset(self):
+        if hasattr(self, "Cmd"):
+            self.lib.qm_robust_reset()
+        else:
+            super().reset()
+
+    def set_plan(self, t0, Ts, x0, snaps):
+        x = np.ascontiguousarray(x0, dtype=self.dtype).reshape(3, 4)
+        u = np.ascontiguousarray(snaps, dtype=self.dtype).reshape(self.N, 3)
+        return int(self.lib.qm_robust_set_plan(t0, Ts, x.ctypes.data, u.ctypes.data))
+
+    def update(self, t, meas, yaw, yaw_rate, yaw_acc):
+        """qm_robust_update: (code, the qm_command_t, fault_since)."""
+        y, cmd, fs = self.Yaw(yaw, yaw_rate, yaw_acc), self.Cmd(), self.real(float("nan"))
+        code = self.lib.qm_robust_update(t, ctypes.byref(meas), ctypes.byref(y), ctypes.byref(cmd), ctypes.byref(fs))
+        return int(code), cmd, float(fs.value)
