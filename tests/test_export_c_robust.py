@@ -53,21 +53,26 @@ class _Recorder:
 
     def __init__(self, inner):
         self.inner, self.name, self.dt, self.plan_period = inner, inner.name, inner.dt, inner.plan_period
-        self.steps, self.plans = [], []
+        self.steps, self.plans, self.events = [], [], []
 
     def reset(self):
         self.inner.reset()
         self.steps.clear()
         self.plans.clear()
+        self.events.clear()
 
     def plan(self, t, meas, reference):
         self.plans.append(t)
         self.inner.plan(t, meas, reference)
+        p = self.inner.plan_
+        self.events.append(("plan", p.t0, p.Ts, np.array(p.states()[0]), np.array(p.snaps)))
 
     def update(self, t, meas, reference):
         rpm = np.array(self.inner.motors.rpm, dtype=float)
         cmd = self.inner.update(t, meas, reference)
         self.steps.append((t, meas, rpm, cmd))
+        y = reference.sample(t)
+        self.events.append(("update", t, meas, (y.yaw, y.yaw_rate, y.yaw_acc), cmd))
         return cmd
 
 
@@ -325,3 +330,48 @@ def test_robusts_float32_per_step_c_on_a_cortex_m4_prints_the_host_builds_bits(t
     assert m["status"] == "ok" and m["codes"] == ["code=0"]
     assert m["identical"] == m["calls"] == 201
     assert m["step"]["max"] > 0
+
+
+def test_robusts_attitude_step_in_c_is_robust_step_given_the_same_plans(flight, tmp_path):
+    """qm_robust_update (guard, filters, flatness of the plan less d at t and t + dt, the thrust
+    law, Eq. (27), Eq. (43) within the reachable speeds, the motor lead) fed the recorded
+    flight's plans and raw measurements, its own state carried from step to step, against the
+    commands robust_step gave (the flight was flown by the compiled step). Double. Bound: each
+    step adds at most K u S of round-off per quantity (the per-part bounds above, S <= omega_max
+    for the speeds), the lead multiplies a speed's error by at most 1 / (1 - decay) and the
+    filters, contractive, do not grow what they carry: over n steps n K u omega_max / (1 - decay),
+    7.4e-7 RPM for the 121 steps; measured 0 (the same IEEE operations in the same order)."""
+    from quadmpc.export.robust_filters import RobustAttitudeLibrary, build_robust_attitude, export_robust_attitude
+    ctrl = make_controller("robust", PAPER)
+    assert flight.inner.compiled
+    export_robust_attitude(ctrl, tmp_path)
+    lib = RobustAttitudeLibrary(build_robust_attitude(tmp_path), ctrl.estimator.params.accel_lag + 1,
+                                ctrl.mpc.settings.N)
+    decay = ctrl.motors.params.decay
+    n = sum(ev[0] == "update" for ev in flight.events)
+    bound = n * ERR_OPS * U64 * PAPER.omega_max / (1.0 - decay)
+    lib.reset()
+    worst = [0.0, 0.0, 0.0, 0.0]
+    for ev in flight.events:
+        if ev[0] == "plan":
+            assert lib.set_plan(*ev[1:]) == 0
+            continue
+        _, t, m, yaw, py = ev
+        code, cmd, _ = lib.update(t, lib.meas(m.p_W, m.v_W, m.a_W, m.R_WB, m.w_B, np.asarray(m.valid, dtype=float)), *yaw)
+        assert code == 0, (t, code)
+        worst[0] = max(worst[0], _diff(cmd.rpm[:], py.rpm))
+        worst[1] = max(worst[1], _diff(cmd.thrust, py.thrust))
+        worst[2] = max(worst[2], _diff(cmd.torque_B[:], py.torque_B))
+        worst[3] = max(worst[3], _diff(cmd.R_WB_des[:], py.R_WB_des))
+    assert worst[0] <= bound, (worst, bound)
+    # the thrust and torque likewise, n K u S: S the weighted thrust's m |c| (1 + kv) <= thrust_max (1 + kv),
+    # and Eq. (27)'s terms at the flight's largest rates W and desired angular acceleration DW
+    law = ctrl.attitude.params
+    ups = [ev for ev in flight.events if ev[0] == "update"]
+    W = max(_inf(ev[2].w_B) + _inf(ev[4].w_B_des) for ev in ups)
+    DW = max(_inf(ev[4].dw_B_des) for ev in ups)
+    s_tq = 3 * _inf(law.J) * (DW + law.h_max + (law.K1 + law.h_max / law.sign_boundary) * W + law.K_R * math.pi
+                              + W * W)
+    scale = n * ERR_OPS * U64
+    assert worst[1] <= scale * PAPER.thrust_max * (1.0 + ctrl.robust_settings.vertical_weight), worst
+    assert worst[2] <= scale * s_tq and worst[3] <= scale * 3.0, worst
