@@ -28,7 +28,7 @@ from .toolchain import C_FLAGS, find_cc
 
 __all__ = ["export_robust_filters", "build_robust_filters", "RobustFiltersLibrary", "ROBUST_LIBM_DOUBLE",
            "ROBUST_LIBM_FLOAT", "robust_filters_sources", "export_robust_attitude", "build_robust_attitude",
-           "RobustAttitudeLibrary"]
+           "RobustAttitudeLibrary", "CRobustAttitude"]
 
 ROBUST_LIBM_DOUBLE = ("sqrt", "sin", "cos", "acos", "tanh", "atan2", "hypot")
 ROBUST_LIBM_FLOAT = ("sqrtf",)
@@ -555,23 +555,27 @@ def export_robust_attitude(controller, out_dir, float32=False):
     return written
 
 
-MULT_RTOL_FLOAT32_SCALE = 2.0 ** 29
-"""The float32 build's multiplier tolerance of Eq. (43)'s active set is the double one times
-2^-24 / 2^-53: the same multiple of the unit round-off (allocation._MULT_RTOL, 1e-12, is about
-9,000 u in double). With double's 1e-12 the float32 active set cycles on the reachable bounds'
-narrow boxes (measured at t = 0.025 s of aggressive-disturbed: 100 iterations without end)."""
+MULT_RTOL_FLOAT32 = 16 * 2.0 ** -24
+"""The float32 build's relative tolerance on a negative multiplier of Eq. (43)'s active set
+(allocation._MULT_RTOL is 1e-12 in double). A multiplier is two 4-term sums, so its rounding is
+at most about gamma(8) |A| (|A| |x| + |c|), 8 u relative to the tolerance's scale: 16 u stops
+rounding from cycling with a margin of 2, as 1e-12 (1,000 gamma(8) in double) does in double.
+Measured 2026-12-20 on 3 s of aggressive-disturbed in the closed loop (benchmarks/export_c_robust_sil.py's
+flight): 1e-12 and 1e-9 cycle (100 iterations, at t = 0.02 s, the reachable speeds' narrow box
+in the start's saturation); 9000 u (double's multiple, 5.4e-4) ends on wrong active sets and
+the vehicle is lost at 2.4 s; 1e-6 flies."""
 
 
 def _scale_mult_rtol(out, mult_rtol):
-    """Rewrite QM_MULT_RTOL in proposed's float32 tables as :data:`MULT_RTOL_FLOAT32_SCALE` times
-    ``mult_rtol`` (proposed's own export keeps its value)."""
+    """Rewrite QM_MULT_RTOL in proposed's float32 tables as :data:`MULT_RTOL_FLOAT32` (proposed's
+    own export keeps its value)."""
     path = out / "qm_tables.c"
     text = path.read_text()
     old = f"const real_t QM_MULT_RTOL = {_number(mult_rtol)};"
     if old not in text:
         raise ExportError("export-c: robust's attitude step: QM_MULT_RTOL not found in qm_tables.c")
-    path.write_text(text.replace(old, f"const real_t QM_MULT_RTOL = {_number(mult_rtol * MULT_RTOL_FLOAT32_SCALE)};"
-                                      "   /* float32: the same multiple of u (robust_filters.MULT_RTOL_FLOAT32_SCALE) */"))
+    path.write_text(text.replace(old, f"const real_t QM_MULT_RTOL = {_number(MULT_RTOL_FLOAT32)};"
+                                      "   /* float32: 16 u (robust_filters.MULT_RTOL_FLOAT32) */"))
 
 
 def robust_attitude_sources(out_dir):
@@ -650,6 +654,12 @@ class RobustAttitudeLibrary(RobustFiltersLibrary):
         else:
             super().reset()
 
+    def motors(self):
+        """(predicted speeds, their rates) of the C's motor model, RPM and RPM/s."""
+        a, b = (self.real * 4)(), (self.real * 4)()
+        self.lib.qm_robust_motors(a, b)
+        return np.array(a[:], dtype=float), np.array(b[:], dtype=float)
+
     def set_plan(self, t0, Ts, x0, snaps):
         x = np.ascontiguousarray(x0, dtype=self.dtype).reshape(3, 4)
         u = np.ascontiguousarray(snaps, dtype=self.dtype).reshape(self.N, 3)
@@ -660,3 +670,64 @@ class RobustAttitudeLibrary(RobustFiltersLibrary):
         y, cmd, fs = self.Yaw(yaw, yaw_rate, yaw_acc), self.Cmd(), self.real(float("nan"))
         code = self.lib.qm_robust_update(t, ctypes.byref(meas), ctypes.byref(y), ctypes.byref(cmd), ctypes.byref(fs))
         return int(code), cmd, float(fs.value)
+
+
+class CRobustAttitude:
+    """``robust`` with its attitude step in C (:func:`export_robust_attitude`) and its plan in
+    Python, behind the :class:`~quadmpc.interfaces.Controller` protocol: before each plan the C's
+    filter and motor-model state is copied into the Python controller (the plan starts from the
+    C's estimate and predicted speeds, as robust's own plan starts from its filters'), the plan
+    is computed by :meth:`~quadmpc.control.robust.RobustController.plan` and handed to
+    ``qm_robust_set_plan``; each attitude step is ``qm_robust_update``.
+
+    Parameters
+    ----------
+    controller : RobustController
+    build_dir : path
+    float32 : bool
+    """
+
+    compiled = False
+
+    def __init__(self, controller, build_dir, float32=False):
+        build_dir = Path(build_dir)
+        export_robust_attitude(controller, build_dir, float32=float32)
+        lib = build_robust_attitude(build_dir, build_dir / f"libquadmpc_robust_{'f32' if float32 else 'f64'}.so")
+        self.py = controller
+        self.name = f"{controller.name} (C attitude step{', float32' if float32 else ''})"
+        self.dt, self.plan_period = controller.dt, controller.plan_period
+        self.lib = RobustAttitudeLibrary(lib, controller.estimator.params.accel_lag + 1, controller.mpc.settings.N,
+                                         float32)
+
+    def reset(self):
+        self.py.reset()
+        self.lib.reset()
+
+    def plan(self, t, meas, reference):
+        from ..interfaces import ControllerError
+        est = self.lib.estimator_state()
+        if est["initialised"][0] != 0.0:
+            es = self.py.estimator.state
+            for n in self.lib.EST:
+                getattr(es, n)[...] = est[n].reshape(np.shape(getattr(es, n)))
+            self.py.motors.rpm[:], self.py.motors.rate[:] = self.lib.motors()
+        self.py.plan(t, meas, reference)
+        p = self.py.plan_
+        code = self.lib.set_plan(p.t0, p.Ts, p.states()[0], p.snaps)
+        if code != 0:
+            raise ControllerError(f"qm_robust_set_plan code {code}")
+
+    def update(self, t, meas, reference):
+        from ..interfaces import Command, ControllerError, ControllerStop, kernel_status
+        y = reference.sample(t)
+        m = self.lib.meas(meas.p_W, meas.v_W, meas.a_W, meas.R_WB, meas.w_B, np.asarray(meas.valid, dtype=float))
+        code, c, since = self.lib.update(t, m, y.yaw, y.yaw_rate, y.yaw_acc)
+        if code >= SENSOR_FAULT_BASE:
+            raise ControllerStop(kernel_status(code, t, since))
+        if code != 0:
+            raise ControllerError(f"qm_robust_update code {code}")
+        a = lambda x, shape=None: np.array(x[:], dtype=float) if shape is None else np.array(x[:], dtype=float).reshape(shape)
+        return Command(rpm=a(c.rpm), thrust=float(c.thrust), torque_B=a(c.torque_B), R_WB_des=a(c.R_WB_des, (3, 3)),
+                       w_B_des=a(c.w_B_des), dw_B_des=a(c.dw_B_des), p_W_des=a(c.p_W_des), v_W_des=a(c.v_W_des),
+                       a_W_des=a(c.a_W_des), solver_ok=bool(c.solver_ok), solve_ms=float("nan"),
+                       saturated=bool(c.saturated), mpc_failures=int(c.mpc_failures))

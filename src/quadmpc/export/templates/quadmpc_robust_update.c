@@ -68,6 +68,15 @@ void qm_robust_reset(void)
     qm_estimator_reset();
 }
 
+void qm_robust_motors(real_t rpm_pred[4], real_t rpm_rate[4])
+{
+    int i;
+    for (i = 0; i < 4; i++) {
+        rpm_pred[i] = S.rpm_pred[i];
+        rpm_rate[i] = S.rpm_rate[i];
+    }
+}
+
 int qm_robust_set_plan(real_t t0, real_t Ts, const real_t x0[3][4], const real_t snaps[][3])
 {
     int i, c, k;

@@ -25,6 +25,9 @@ extern "C" {
 /* qm_init (once), then this: the guard, the filters, the motor model (at hover), no plan. */
 void qm_robust_reset(void);
 
+/* The motor model's predicted speeds (RPM) and their rates (RPM/s), which the plan reads. */
+void qm_robust_motors(real_t rpm_pred[4], real_t rpm_rate[4]);
+
 /* The plan the attitude steps follow: its start t0 (s), sample time Ts (s), the state x(k) per
  * axis [p, v, a, j] (m, m/s, m/s^2, m/s^3) and the snaps (m/s^4) of its QM_N intervals. */
 int qm_robust_set_plan(real_t t0, real_t Ts, const real_t x0[3][4], const real_t snaps[][3]);
