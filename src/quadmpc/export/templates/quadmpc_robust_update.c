@@ -61,6 +61,13 @@ static int allocate_within(const real_t *tq, real_t T, const real_t *u_lo, const
     return QM_OK;
 }
 
+int qm_robust_init(void)
+{
+    qm_robust_reset();
+    S.ready = 1;
+    return QM_OK;
+}
+
 void qm_robust_reset(void)
 {
     qm_reset();

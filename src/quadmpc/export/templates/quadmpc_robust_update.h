@@ -22,7 +22,11 @@ extern "C" {
 #include "quadmpc_proposed.h"
 #include "quadmpc_robust_filters.h"
 
-/* qm_init (once), then this: the guard, the filters, the motor model (at hover), no plan. */
+/* Ready the attitude step without proposed's plan (its QP workspace is not laid out, so a
+ * --gc-sections link keeps no MPC); QM_OK. Or qm_init, which also readies qm_plan. */
+int qm_robust_init(void);
+
+/* qm_init or qm_robust_init (once), then this: the guard, the filters, the motor model (at hover), no plan. */
 void qm_robust_reset(void);
 
 /* The motor model's predicted speeds (RPM) and their rates (RPM/s), which the plan reads. */
