@@ -214,7 +214,7 @@ def export_c(controller, out_dir, float32=False, check=True):
 
     Raises :class:`ExportError` naming what the export does not cover. ``check=False`` skips
     that refusal, for a caller that uses only the attitude step's functions and checks its own
-    settings (:func:`quadmpc.export.robust_filters.export_robust_attitude`).
+    settings (``quadmpc.export.robust_filters.export_robust_attitude``).
     """
     if check:
         _check_exportable(controller)
