@@ -332,7 +332,41 @@ def test_robusts_float32_per_step_c_on_a_cortex_m4_prints_the_host_builds_bits(t
     assert m["step"]["max"] > 0
 
 
-def test_robusts_attitude_step_in_c_is_robust_step_given_the_same_plans(flight, tmp_path):
+@pytest.fixture(scope="module")
+def torque_flight():
+    """robust holding the paper's vehicle at a point through a body-x torque step of 0.45 m g l
+    at 0.1 s: the motors' lag tilts it before the counter-torque builds up, and roll and pitch
+    come before the thrust (``roll_pitch_thrust_nb`` moves the thrust) in the steps that follow."""
+    from quadmpc.plant import Disturbance, make_state
+    from quadmpc.references import WaypointReference
+    torque = 0.45 * PAPER.mass * G * PAPER.arm
+    ref = WaypointReference([0.0, 10.0], [[0, 0, 1.0], [0, 0, 1.0]])
+    rec = _Recorder(make_controller("robust", PAPER))
+    res = simulate(PAPER, rec, ref, make_state(p=(0, 0, 1)), SimConfig(t_final=T_FLIGHT, fast_loop=False),
+                   disturbance=Disturbance(torque_B=lambda t: np.array([torque, 0.0, 0.0]) * (t >= 0.1)))
+    assert res.status == "ok", res.status
+    return rec
+
+
+def test_the_torque_flight_moves_the_thrust_for_roll_and_pitch(torque_flight):
+    """The flight the next test replays exercises roll and pitch before the thrust: at some steps
+    the commanded thrust is not the one Eq. (43) would have been asked for by the thrust law
+    (the commanded torque's roll and pitch need a thrust the law's is outside of)."""
+    from quadmpc.control.allocation import roll_pitch_thrust_nb
+    al = torque_flight.inner.allocator.arrays
+    weight = PAPER.mass * G
+    moved = 0
+    for _, _, _, cmd in torque_flight.steps:
+        tq = cmd.torque_B
+        # a thrust the clip leaves alone maps to itself; one it moved is at an end of the range
+        if roll_pitch_thrust_nb(tq[0], tq[1], 0.0, al, weight) == cmd.thrust or \
+                roll_pitch_thrust_nb(tq[0], tq[1], 1e9, al, weight) == cmd.thrust:
+            moved += 1
+    assert moved >= 5, moved
+
+
+@pytest.mark.parametrize("recorded", ["flight", "torque_flight"])
+def test_robusts_attitude_step_in_c_is_robust_step_given_the_same_plans(recorded, request, tmp_path):
     """qm_robust_update (guard, filters, flatness of the plan less d at t and t + dt, the thrust
     law, Eq. (27), Eq. (43) within the reachable speeds, the motor lead) fed the recorded
     flight's plans and raw measurements, its own state carried from step to step, against the
@@ -342,6 +376,7 @@ def test_robusts_attitude_step_in_c_is_robust_step_given_the_same_plans(flight, 
     filters, contractive, do not grow what they carry: over n steps n K u omega_max / (1 - decay),
     7.4e-7 RPM for the 121 steps; measured 0 (the same IEEE operations in the same order)."""
     from quadmpc.export.robust_filters import RobustAttitudeLibrary, build_robust_attitude, export_robust_attitude
+    flight = request.getfixturevalue(recorded)
     ctrl = make_controller("robust", PAPER)
     assert flight.inner.compiled
     export_robust_attitude(ctrl, tmp_path)

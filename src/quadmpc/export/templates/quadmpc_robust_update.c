@@ -3,7 +3,8 @@
  * quadmpc_proposed.c into this translation unit, so that flatness (flat_core), the plan's
  * evaluation (plan_core), Eq. (43)'s active set and the motor lead are that file's, unchanged;
  * build this file instead of quadmpc_proposed.c. Transcribed from robust.robust_step,
- * robust_desired_nb, controllers.finish_nb and reachable_core, allocation.allocate_core.
+ * robust_desired_nb, controllers.finish_nb and reachable_core, allocation.allocate_core and
+ * allocation.roll_pitch_thrust_nb.
  */
 #include "quadmpc_proposed.c"
 #include "quadmpc_robust_update.h"
@@ -25,6 +26,28 @@ static void reachable(real_t *lo, real_t *hi)
         lo[i] = a * a;
         hi[i] = b * b;
     }
+}
+
+/* allocation.roll_pitch_thrust_nb: the thrust (N) moved into the range at which Eq. (3) gives the
+ * roll and pitch torques tx, ty (N m) with every squared speed in [omega_min^2, omega_max^2];
+ * lowered to its top, raised to its bottom but at most to raise_to, kept where the range is empty */
+static real_t roll_pitch_thrust(real_t tx, real_t ty, real_t T, real_t raise_to)
+{
+    real_t lo = -(real_t)INFINITY, hi = (real_t)INFINITY;
+    int i;
+    for (i = 0; i < 4; i++) {
+        real_t u0 = QM_D_INV[4 * i] * tx + QM_D_INV[4 * i + 1] * ty, d = QM_D_INV[4 * i + 3];
+        if (d > 0) {
+            lo = rmax(lo, (QM_U_LO - u0) / d);
+            hi = rmin(hi, (QM_U_HI - u0) / d);
+        } else if (d < 0) {
+            lo = rmax(lo, (QM_U_HI - u0) / d);
+            hi = rmin(hi, (QM_U_LO - u0) / d);
+        }
+    }
+    if (lo > hi) return T;
+    if (T < lo) return rmax(T, rmin(lo, raise_to));
+    return rmin(T, hi);
 }
 
 /* allocation.allocate_core with per-motor bounds u_lo, u_hi (RPM^2) */
@@ -155,6 +178,7 @@ int qm_robust_update(real_t t, const qm_rf_meas_t *raw, const qm_yaw_t *yaw, qm_
     out->mpc_failures = S.n_failures;
     /* Eq. (27) on the estimate, minus J alpha_d (qm_robust_torque) */
     qm_robust_torque(e->R, e->w, R_des, f.w, fl.dw, e->alpha_d, tq);
+    T = roll_pitch_thrust(tq[0], tq[1], T, QM_FLAT_MASS * QM_FLAT_G);   /* roll and pitch before the thrust */
     /* controllers.finish_nb: Eq. (43) within the reachable speeds, the motor lead */
     if (!(finite(tq[0]) && finite(tq[1]) && finite(tq[2]) && finite(T))) return QM_ERR_NONFINITE;
     reachable(lo, hi);
