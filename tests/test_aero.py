@@ -145,10 +145,10 @@ def test_compiled_derivative_equals_the_readable_one(name):
     vehicle = _rotorpy_case(name)[1]
     pc, ac = plant_constants(vehicle), aero_constants(vehicle)
     rng = np.random.default_rng(11)
-    out, fm, zero = np.empty(17), np.empty(6), np.zeros(3)
+    out, zero = np.empty(17), np.zeros(3)
     for x, cmd, wind in _draws(vehicle, rng, N_STATES):
         dx = state_derivative(0.0, x, cmd, vehicle, wind=wind)
-        derivative_nb(x, cmd, zero, zero, pc.mass, pc.g, pc.J, pc.J_inv, pc.D, pc.k_m, out, wind, ac, fm)
+        derivative_nb(x, cmd, zero, zero, pc, out, wind, ac)
         _check((out[3:6], out[6:10], out[10:13], out[13:]), (dx[3:6], dx[6:10], dx[10:13], dx[13:]),
                _bounds(vehicle, x, cmd, wind), name)
 

@@ -375,9 +375,9 @@ class Plant:
         f, tau = self.disturbance_samples(t, n)
         if self.aero is None:
             return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
-                             f, tau, *self.constants)
+                             f, tau, self.constants)
         return rk4_steps(np.asarray(x, dtype=float), np.asarray(rpm_cmd, dtype=float), self.dt, n,
-                         f, tau, *self.constants, self.wind_samples(t, n), self.aero)
+                         f, tau, self.constants, self.wind_samples(t, n), self.aero)
 
     def derivative(self, t, x, rpm_cmd):
         wind = None if self.wind is None else self.wind(t)
@@ -438,15 +438,16 @@ def aero_constants(vehicle):
 
 
 @njit(inline="always", **NB)
-def _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac):
-    """:func:`aero_wrench_B` in scalars at state ``x`` (its rotation ``R = [r_ij]`` given, the
-    caller's) in the wind ``wind`` (3,) m/s, world: the force, world frame (R F_aero_B), N, and
+def _aero_core(R, x, wind, ac):
+    """:func:`aero_wrench_B` in scalars at state ``x`` (its rotation ``R``, row-major as a 9-tuple
+    r00 ... r22, given: the caller's) in the wind ``wind`` (3,) m/s, world: the force, world frame (R F_aero_B), N, and
     the moment, body frame, N m, as a 6-tuple.
 
     The four rotors' terms are summed before the coefficients multiply them: with the hub
     airspeed ``u_i = v_a + w x r_i`` and ``S = sum_i omega_i u_i``, the rotor drag is
     ``-diag(k_d, k_d, k_z) S``, the flapping moment ``-k_flap (S_y, -S_x, 0)``, and only the
     hub forces' moments ``r_i x f_i`` and the lift need each rotor (one pass, no array written)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     wx, wy, wz = x[10], x[11], x[12]
     ex, ey, ez = x[3] - wind[0], x[4] - wind[1], x[5] - wind[2]
     vx = r00 * ex + r10 * ey + r20 * ez       # R^T (v - wind)
@@ -500,15 +501,15 @@ def _rotation(qw, qx, qy, qz):
 def _aero_nb(x, wind, ac, fm):
     """:func:`aero_wrench_B` in scalars, at state ``x`` in the wind ``wind`` (3,) m/s, world:
     ``fm[0:3]`` the force, world frame (R F_aero_B), N; ``fm[3:6]`` the moment, body frame, N m."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(x[6], x[7], x[8], x[9])
-    fm[0], fm[1], fm[2], fm[3], fm[4], fm[5] = _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac)
+    fm[0], fm[1], fm[2], fm[3], fm[4], fm[5] = _aero_core(_rotation(x[6], x[7], x[8], x[9]), x, wind, ac)
 
 
 @njit(inline="always", **NB)   # inlined in the RK4 stages: a call passes AeroConstants' array by reference count
-def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm=None):
-    """The state derivative into ``out``; with ``ac`` (:class:`AeroConstants`), ``wind`` (3,)
-    and ``fm`` (6,) scratch, the aerodynamic wrench is added (without, numba compiles the
-    rigid-body arithmetic alone)."""
+def _deriv(x, cmd, f, tau, pc, out, wind=None, ac=None):
+    """The state derivative into ``out`` with the constants ``pc`` (:class:`PlantConstants`);
+    with ``ac`` (:class:`AeroConstants`) and ``wind`` (3,), the aerodynamic wrench is added
+    (without, numba compiles the rigid-body arithmetic alone)."""
+    mass, g, J, Jinv, D, k_m = pc.mass, pc.g, pc.J, pc.J_inv, pc.D, pc.k_m
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     wx, wy, wz = x[10], x[11], x[12]
     s0 = x[13] * x[13]
@@ -531,8 +532,7 @@ def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm
         out[4] = (T * zy + f[1]) / mass
         out[5] = (T * zz + f[2]) / mass - g
     else:   # the rotation once, shared with the aerodynamics (its third column is z_b above)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)
-        ax_, ay_, az_, mx_, my_, mz_ = _aero_core(r00, r01, r02, r10, r11, r12, r20, r21, r22, x, wind, ac)
+        ax_, ay_, az_, mx_, my_, mz_ = _aero_core(_rotation(qw, qx, qy, qz), x, wind, ac)
         out[3] = (T * zx + ax_ + f[0]) / mass
         out[4] = (T * zy + ay_ + f[1]) / mass
         out[5] = (T * zz + az_ + f[2]) / mass - g
@@ -557,15 +557,16 @@ def _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm
 
 
 @njit(**NB)
-def derivative_nb(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind=None, ac=None, fm=None):
+def derivative_nb(x, cmd, f, tau, pc, out, wind=None, ac=None):
     """The compiled state derivative (the RK4 stages' function) into ``out``, for tests: the
-    command ``cmd`` as given (unclipped); ``ac``, ``wind``, ``fm`` as :func:`_deriv`."""
-    _deriv(x, cmd, f, tau, mass, g, J, Jinv, D, k_m, out, wind, ac, fm)
+    command ``cmd`` as given (unclipped); ``pc``, ``ac``, ``wind`` as :func:`_deriv`."""
+    _deriv(x, cmd, f, tau, pc, out, wind, ac)
 
 
 @njit(**NB)
-def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, winds=None, ac=None):
-    """``n`` RK4 steps of length ``dt`` from ``x0`` under a held motor command.
+def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, pc, winds=None, ac=None):
+    """``n`` RK4 steps of length ``dt`` from ``x0`` under a held motor command, with the
+    constants ``pc`` (:class:`PlantConstants`, its mixer ``D`` the one flown: a motor fault's).
 
     ``forces`` and ``torques`` are (2 n + 1, 3): the disturbance at t0 + i dt / 2; so are
     ``winds`` (m/s, world frame), read only with ``ac`` (:class:`AeroConstants`, the
@@ -574,21 +575,20 @@ def rk4_steps(x0, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_m
     """
     x = x0.copy()
     if ac is None:
-        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, np.empty((6, 17)))
+        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, pc, np.empty((6, 17)))
     else:
-        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max,
-                    np.empty((6, 17)), winds, ac, np.empty(6))
+        rk4_inplace(x, rpm_cmd, dt, n, forces, torques, pc, np.empty((6, 17)), winds, ac)
     return x
 
 
 @njit(**NB)
-def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_min, w_max, work,
-                winds=None, ac=None, fm=None):
+def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, pc, work, winds=None, ac=None):
     """:func:`rk4_steps` on ``x`` in place, ``work`` (6, 17) its scratch (no allocation: the
     compiled loop's form). With ``ac`` (:class:`AeroConstants`), the aerodynamics in the winds
-    ``winds`` (2 n + 1, 3), m/s, world frame, at the RK4 stage times, ``fm`` (6,) scratch;
-    without (a vehicle without aerodynamics), numba compiles the rigid-body arithmetic alone."""
+    ``winds`` (2 n + 1, 3), m/s, world frame, at the RK4 stage times; without (a vehicle without
+    aerodynamics), numba compiles the rigid-body arithmetic alone."""
     cmd, k1, k2, k3, k4, y = work[0, :4], work[1], work[2], work[3], work[4], work[5]
+    w_min, w_max = pc.omega_min, pc.omega_max
     for i in range(4):
         cmd[i] = min(max(rpm_cmd[i], w_min), w_max)  # Eq. (2)
     h = 0.5 * dt
@@ -596,27 +596,27 @@ def rk4_inplace(x, rpm_cmd, dt, n, forces, torques, mass, g, J, Jinv, D, k_m, w_
         a, b, c = forces[2 * s], forces[2 * s + 1], forces[2 * s + 2]
         ta, tb, tc = torques[2 * s], torques[2 * s + 1], torques[2 * s + 2]
         if ac is None:
-            _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1)
+            _deriv(x, cmd, a, ta, pc, k1)
         else:
-            _deriv(x, cmd, a, ta, mass, g, J, Jinv, D, k_m, k1, winds[2 * s], ac, fm)
+            _deriv(x, cmd, a, ta, pc, k1, winds[2 * s], ac)
         for i in range(17):
             y[i] = x[i] + h * k1[i]
         if ac is None:
-            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2)
+            _deriv(y, cmd, b, tb, pc, k2)
         else:
-            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k2, winds[2 * s + 1], ac, fm)
+            _deriv(y, cmd, b, tb, pc, k2, winds[2 * s + 1], ac)
         for i in range(17):
             y[i] = x[i] + h * k2[i]
         if ac is None:
-            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3)
+            _deriv(y, cmd, b, tb, pc, k3)
         else:
-            _deriv(y, cmd, b, tb, mass, g, J, Jinv, D, k_m, k3, winds[2 * s + 1], ac, fm)
+            _deriv(y, cmd, b, tb, pc, k3, winds[2 * s + 1], ac)
         for i in range(17):
             y[i] = x[i] + dt * k3[i]
         if ac is None:
-            _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4)
+            _deriv(y, cmd, c, tc, pc, k4)
         else:
-            _deriv(y, cmd, c, tc, mass, g, J, Jinv, D, k_m, k4, winds[2 * s + 2], ac, fm)
+            _deriv(y, cmd, c, tc, pc, k4, winds[2 * s + 2], ac)
         for i in range(17):
             x[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         nq = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])

@@ -357,8 +357,8 @@ def env_step(action, k, c, s, tab):
     pc = c.plant
     fw = tab.fault_work
     plant_mixer_nb(k, tab.faults, pc.D, fw)
-    s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
-                       pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max, tab.WND[k], c.aero)
+    flown = PlantConstants(pc.mass, pc.g, pc.J, pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max)  # fw.D: faults'
+    s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], flown, tab.WND[k], c.aero)
     return env_observe(k + 1, c, s, tab)
 
 

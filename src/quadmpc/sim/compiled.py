@@ -61,7 +61,7 @@ from ..faults import fault_tables, fault_work, plant_mixer_nb
 from ..interfaces import (FAULT_SINCE, KERNEL_OK, MPC_FAILURES, SATURATED, SOLVE_MS, SOLVER_OK, STATUS_OK,
                           THRUST, AllocationError, ControllerStop, Measurement, ReferenceRow, command_buffers,
                           controller_stopped, kernel_status, measurement_buffers, plan_buffers)
-from ..plant import Plant, acceleration_nb, rk4_inplace
+from ..plant import Plant, PlantConstants, acceleration_nb, rk4_inplace
 from ..references import TabulatedReference
 from ..sensors import garbage_stream, measure_nb, rng_streams, sensor_faults_nb
 from ..so3 import euler_zxy_nb, quat_to_rot_nb
@@ -129,6 +129,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
     scratch.
     """
     mass, mixer, g = pc.mass, fw.D, pc.g         # fw.D starts as pc.D; a motor fault rescales it
+    flown = PlantConstants(pc.mass, pc.g, pc.J, pc.J_inv, mixer, pc.k_m, pc.omega_min, pc.omega_max)
     motor_faults, sensor_faults = len(ft.m_unit) > 0, len(ft.s_unit) > 0
     for k in range(n_steps + 1):
         prog[0] = k
@@ -202,8 +203,7 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
         r[L.SATURATED], r[L.MPC_FAILURES] = sc[SATURATED], sc[MPC_FAILURES]
         if k == n_steps:
             return OK
-        rk4_inplace(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], pc.mass, pc.g, pc.J, pc.J_inv,
-                    mixer, pc.k_m, pc.omega_min, pc.omega_max, work, WND[sw], ac, fm)
+        rk4_inplace(x, out.rpm, dt_phys, n_sub, F[s], TAU[s], flown, work, WND[sw], ac)
     return OK
 
 
