@@ -436,7 +436,7 @@ SENSOR_FAULT_BASE, MOTOR_FAULT_BASE, LOST_TRACKING_BASE, PLAN_NONFINITE_BASE = 1
 ``MOTOR_FAULT_BASE + 2 motor + reason`` (:func:`sensor_fault_code`, :func:`motor_fault_code`),
 ``LOST_TRACKING_BASE + channel`` (:func:`lost_tracking_status`), ``PLAN_NONFINITE_BASE + input``
 (a plan's non-finite input of :data:`PLAN_INPUTS`)."""
-PLAN_INPUTS = ("p", "v", "a", "j", "ref_positions", "motor_rpm", "motor_rate")
+PLAN_INPUTS = ("p", "v", "a", "j", "ref_positions", "motor_rpm", "motor_rate", "ref_derivatives")
 """The MPC's inputs, in the order a plan checks them and names the first non-finite one."""
 _SENSOR_BASE, _MOTOR_BASE = SENSOR_FAULT_BASE, MOTOR_FAULT_BASE
 MOTOR_REASONS = ("weak", "off")

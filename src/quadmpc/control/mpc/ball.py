@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["predicted_directions", "half_space_rows", "thrust_rate_rows", "tilt_rows", "violates", "solve_coupled",
-           "BALL_TOL"]
+           "BALL_TOL", "BallConstants", "BallWork", "ball_constants", "ball_work", "thrust_ball_nb"]
 
 BALL_TOL = 1e-9
 """Relative slack (of Tm) within which a per-axis plan counts as inside the half-spaces."""
@@ -210,3 +210,189 @@ def coupled_violation_nb(states, ref, prev_states, have_prev, Ts, g, off, Tm, ra
             if hn > 1e-6 and (n[0] * c0 + n[1] * c1) / hn > tan_tilt * c2 + tol:
                 return True
     return False
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): the coupled QP's rows and its solve, for both solves (LinearMPC.solve
+# and the compiled solve): the numpy functions above are their readable reference
+# (tests/test_compiled_plan.py compares them).
+# ---------------------------------------------------------------------------------------
+from typing import NamedTuple  # noqa: E402
+
+from ._kernel import propagate, qp_axis  # noqa: E402
+from .daqp_c import DAQP_INF, EXIT_SOLVED, daqp_one_shot, quadprog_nb  # noqa: E402
+
+
+class BallConstants(NamedTuple):
+    """What :func:`thrust_ball_nb` reads: the thrust ball's settings (``thrust_fraction``,
+    ``thrust_rate_share``, ``tan(max_tilt)`` and whether the tilt rows apply), the vehicle's
+    ``thrust_max`` (N), ``mass`` (kg), ``k_f``, ``k_m``, ``omega_min``, ``omega_max``, the step
+    ``Ts`` (s), ``g``, the MPC's Hessian (N, N) and the rows of its constraint matrix that are
+    not Eq. (19)'s identity (``general``, (mg, N), with their indices ``general_rows``)."""
+
+    thrust_fraction: float
+    thrust_max: float
+    mass: float
+    rate_share: float
+    tan_tilt: float
+    tilted: bool
+    k_f: float
+    k_m: float
+    omega_min: float
+    omega_max: float
+    Ts: float
+    g: float
+    hessian: np.ndarray
+    general: np.ndarray
+    general_rows: np.ndarray
+
+
+class BallWork(NamedTuple):
+    """Scratch of :func:`thrust_ball_nb`: the plan's states (N+1, 3, 4), the three axes' QP
+    vectors q (3, N), l and u (3, rows), the directions (N, 3) and magnitudes (N,) of the
+    predicted thrust, and the coupled QP's DAQP buffers (:class:`~.daqp_c.DAQPOneShot`)."""
+
+    states: np.ndarray
+    q: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    dirs: np.ndarray
+    mags: np.ndarray
+    qp: object
+
+
+def ball_constants(settings, vehicle, hessian, constraint_matrix, Ts, g):
+    """The :class:`BallConstants` of an MPC with these ``settings`` and matrices."""
+    st, v, N = settings, vehicle, settings.N
+    if not np.array_equal(constraint_matrix[N:2 * N], np.eye(N)):
+        raise ValueError("the thrust ball's coupled QP takes rows N ... 2N-1 as Eq. (19)'s identity")
+    rows = np.array([r for r in range(constraint_matrix.shape[0]) if not N <= r < 2 * N], dtype=np.int64)
+    tilted = st.max_tilt < 90.0 and not st.inverted
+    return BallConstants(float(st.thrust_fraction), float(v.thrust_max), float(v.mass), float(st.thrust_rate_share),
+                         float(np.tan(np.radians(st.max_tilt))) if tilted else 0.0, bool(tilted), float(v.k_f),
+                         float(v.k_m), float(v.omega_min), float(v.omega_max), float(Ts), float(g),
+                         np.ascontiguousarray(hessian), np.ascontiguousarray(constraint_matrix[rows]), rows)
+
+
+def ball_work(settings, n_rows):
+    """Fresh :class:`BallWork` for horizon ``settings.N`` and QPs of ``n_rows`` rows per axis."""
+    N = settings.N
+    mg = n_rows - N
+    n_coupled = 3 * N if settings.thrust_rate_share > 0.0 else 2 * N
+    n_coupled += N   # the tilt rows (unused upright at 90 degrees)
+    m = 3 * N + 3 * mg + n_coupled
+    return BallWork(np.zeros((N + 1, 3, 4)), np.zeros((3, N)), np.zeros((3, n_rows)), np.zeros((3, n_rows)),
+                    np.zeros((N, 3)), np.zeros(N), daqp_one_shot(3 * N, m, 3 * N, settings.max_iter))
+
+
+@njit(cache=True)
+def _free_rows(M, x, i, s):
+    """Row s of M @ x[i] (M (N, 4)), summed left to right."""
+    return M[s, 0] * x[i, 0] + M[s, 1] * x[i, 1] + M[s, 2] * x[i, 2] + M[s, 3] * x[i, 3]
+
+
+@njit(cache=True)
+def thrust_ball_nb(kb, w, fns, snaps, x, ref, off, cost_ref, u_prev, q_ref, q_x, q_u, Pa, Ma, Pj, Mj, lo, hi,
+                   S_stage, J_stage, prev_states, have_prev, A, B, scale):
+    """``LinearMPC._thrust_ball``: if the per-axis plan ``snaps`` (N, 3) leaves a half-space of
+    the thrust ball (or a thrust-rate or tilt row) beyond BALL_TOL, replace it in place by the
+    coupled QP's solution (:func:`solve_coupled` on the rows of :func:`half_space_rows`,
+    :func:`thrust_rate_rows`, :func:`tilt_rows`). Returns (ok, DAQP exit flag): ok False means
+    the coupled solve failed and the per-axis plan is kept (flag 1 with no violation)."""
+    N = snaps.shape[0]
+    Tm = scale * kb.thrust_fraction * kb.thrust_max / kb.mass
+    mass = kb.mass / scale
+    propagate(x, snaps, A, B, w.states)
+    if not coupled_violation_nb(w.states, ref, prev_states, have_prev, kb.Ts, kb.g, off, Tm, kb.rate_share, kb.k_f,
+                                mass, kb.k_m, kb.omega_min, kb.omega_max, kb.tan_tilt, kb.tilted, BALL_TOL * Tm):
+        return True, EXIT_SOLVED
+    b = w.qp
+    n3 = 3 * N
+    G = kb.general
+    mg = G.shape[0]
+    for s in range(N):    # predicted_directions, with magnitudes
+        d, n = direction_nb(ref, prev_states, have_prev, kb.Ts, kb.g, off, s)
+        w.dirs[s, 0], w.dirs[s, 1], w.dirs[s, 2] = d[0], d[1], d[2]
+        w.mags[s] = n
+    for i in range(3):    # each axis's QP vectors
+        qp_axis(i, x, cost_ref, u_prev, q_ref, q_x, q_u, Ma, lo, hi, S_stage, w.q[i], w.l[i], w.u[i], Mj, J_stage)
+    b.H[:, :] = 0.0
+    b.A[:, :] = 0.0
+    for i in range(3):    # block diagonal H, the axes' general rows
+        for r in range(N):
+            for c in range(N):
+                b.H[i * N + r, i * N + c] = kb.hessian[r, c]
+        for r in range(mg):
+            for c in range(N):
+                b.A[i * mg + r, i * N + c] = G[r, c]
+    # bounds: the simple bounds (Eq. 19's rows, x, y, z in U's order), then the general rows, clipped
+    for i in range(3):
+        for r in range(N):
+            hi_ = w.u[i, N + r]
+            lo_ = w.l[i, N + r]
+            b.bupper[i * N + r] = hi_ if hi_ < DAQP_INF else DAQP_INF
+            b.blower[i * N + r] = lo_ if lo_ > -DAQP_INF else -DAQP_INF
+        for r in range(mg):
+            row = kb.general_rows[r]
+            hi_ = w.u[i, row]
+            lo_ = w.l[i, row]
+            b.bupper[n3 + i * mg + r] = hi_ if hi_ < DAQP_INF else DAQP_INF
+            b.blower[n3 + i * mg + r] = lo_ if lo_ > -DAQP_INF else -DAQP_INF
+    row = 3 * mg          # the coupled rows: the half-spaces n_s . c_s <= Tm
+    m = n3 + row
+    for s in range(N):
+        free = 0.0
+        for i in range(3):
+            di = w.dirs[s, i]
+            for c in range(N):
+                b.A[row + s, i * N + c] = di * Pa[s, c]
+            free += di * (_free_rows(Ma, x, i, s) + (kb.g if i == 2 else 0.0) - off[i])
+        b.bupper[m + s] = Tm - free
+        b.blower[m + s] = -DAQP_INF
+    row += N
+    m += N
+    if kb.rate_share > 0.0:   # the motors' thrust rate
+        for s in range(N):
+            wv = min(max(np.sqrt(mass * w.mags[s] / (4.0 * kb.k_f)), kb.omega_min), kb.omega_max)
+            up = kb.rate_share * 8.0 * kb.k_f * wv * kb.k_m * (kb.omega_max - wv) / mass
+            down = kb.rate_share * 8.0 * kb.k_f * wv * kb.k_m * (wv - kb.omega_min) / mass
+            free = 0.0
+            for i in range(3):
+                di = w.dirs[s, i]
+                for c in range(N):
+                    b.A[row + s, i * N + c] = di * Pj[s, c]
+                free += di * _free_rows(Mj, x, i, s)
+            lo_ = -down - free
+            b.bupper[m + s] = up - free
+            b.blower[m + s] = lo_ if lo_ > -DAQP_INF else -DAQP_INF
+        row += N
+        m += N
+    if kb.tilted:             # the tilt half-spaces
+        t = kb.tan_tilt
+        for s in range(N):
+            d0, d1 = w.dirs[s, 0], w.dirs[s, 1]
+            hn = np.hypot(d0, d1)
+            h0, h1 = (d0 / max(hn, 1e-300), d1 / max(hn, 1e-300)) if hn > 1e-6 else (0.0, 0.0)
+            for c in range(N):
+                b.A[row + s, c] = h0 * Pa[s, c]
+                b.A[row + s, N + c] = h1 * Pa[s, c]
+                b.A[row + s, 2 * N + c] = -t * Pa[s, c]
+            free = (h0 * (_free_rows(Ma, x, 0, s) - off[0]) + h1 * (_free_rows(Ma, x, 1, s) - off[1])
+                    - t * (_free_rows(Ma, x, 2, s) + kb.g - off[2]))
+            b.bupper[m + s] = -free if hn > 1e-6 else np.inf
+            b.blower[m + s] = -DAQP_INF
+        row += N
+        m += N
+    for i in range(3):
+        for r in range(N):
+            b.f[i * N + r] = w.q[i, r]
+    flag = quadprog_nb(fns, b, m)
+    ok = flag == EXIT_SOLVED
+    for r in range(n3):
+        if not np.isfinite(b.x[r]):
+            ok = False
+    if ok:
+        for i in range(3):
+            for r in range(N):
+                snaps[r, i] = b.x[i * N + r]
+    return ok, flag

@@ -20,16 +20,20 @@ from numba import njit
 
 from ..._nbvec import NB
 from ._kernel import predicted_thrust_accel, propagate, qp_axis, snap_bounds, staged_limits, thrust_aligned_limits, \
-    unconstrained
+    tracking_vector_nb, unconstrained
+from .ball import BallConstants, BallWork, thrust_ball_nb
 from .daqp_c import DAQPFunctions, DAQPModels, clock_nb, new_model_nb, solve_nb
 
-__all__ = ["MPCConstants", "MPCSolveState", "solve_mpc_nb", "reset_mpc_nb", "compiled_solve_unsupported",
+__all__ = ["MPCConstants", "MPCSolveState", "solve_mpc_nb", "solve_mpc_full_nb", "reset_mpc_nb",
+           "reset_mpc_on_nb", "compiled_solve_unsupported",
            "SNAP_ISOTROPIC", "SNAP_THRUST_ALIGNED", "SNAP_STAGED", "SOLVE_OK"]
 
 SNAP_ISOTROPIC, SNAP_THRUST_ALIGNED, SNAP_STAGED = range(3)
 """``MPCSettings.snap_box`` as the compiled solve reads it."""
 SNAP_BOXES = {"isotropic": SNAP_ISOTROPIC, "thrust-aligned": SNAP_THRUST_ALIGNED, "staged": SNAP_STAGED}
 SOLVE_OK = -1
+REF_DERIVATIVES = 7
+"""Index of ``ref_derivatives`` in :data:`~quadmpc.interfaces.PLAN_INPUTS`."""
 """Return value of a solve whose inputs are finite; otherwise the index of the first non-finite
 input among :data:`~quadmpc.interfaces.PLAN_INPUTS`, as ``LinearMPC.solve`` names it."""
 
@@ -38,10 +42,8 @@ def compiled_solve_unsupported(settings):
     """Why :func:`solve_mpc_nb` cannot stand in for ``LinearMPC.solve`` with ``settings``, or ""."""
     if settings.solver != "daqp":
         return f"solver {settings.solver!r} (the compiled solve calls DAQP)"
-    if settings.box != "fixed":
+    if settings.box not in ("fixed", "ball"):
         return f"box {settings.box!r}"
-    if settings.cost != "increment":
-        return f"cost {settings.cost!r}"
     if settings.rate_limit > 0.0:
         return "a jerk box (rate_limit)"
     return ""
@@ -57,7 +59,9 @@ class MPCConstants(NamedTuple):
     ``mass``, ``k_m``, ``omega_min``, ``omega_max`` (Eq. 19); ``rot`` (rad/s^2) the snap box's
     rotation limit ``rotation_share * alpha_max``; ``snap_box`` (:data:`SNAP_BOXES`);
     ``shortcut``; ``relaxed`` the stages :func:`~.fallback.relaxed_stages` drops; ``fns`` DAQP's
-    C functions."""
+    C functions; ``tracking`` the reference feed-forward cost (``cost="reference"``: ``q_ref``
+    maps [R; U_ref], :meth:`~.linear_mpc.LinearMPC.tracking_vector`); ``ball`` the thrust ball
+    (``box="ball"``, :func:`~.ball.thrust_ball_nb` with ``ball_k``)."""
 
     K_ref: np.ndarray
     K_x: np.ndarray
@@ -86,6 +90,9 @@ class MPCConstants(NamedTuple):
     shortcut: bool
     relaxed: np.ndarray
     fns: DAQPFunctions
+    tracking: bool
+    ball: bool
+    ball_k: BallConstants
 
 
 class MPCSolveState(NamedTuple):
@@ -130,17 +137,31 @@ class MPCSolveState(NamedTuple):
     u_r: np.ndarray
     U: np.ndarray
     ts: np.ndarray
+    u_ref_prev: np.ndarray
+    has_u_ref: np.ndarray
+    cost: np.ndarray
+    d: np.ndarray
+    off: np.ndarray
+    no_D: np.ndarray
+    ball: BallWork
 
 
-def mpc_solve_state(models, N):
-    """A :class:`MPCSolveState` for horizon ``N`` around ``models`` (reset it before use)."""
+def mpc_solve_state(models, N, n_cost, ball):
+    """A :class:`MPCSolveState` for horizon ``N`` around ``models``, ``n_cost`` reference rows of
+    the linear term (N, or 5N with the feed-forward cost) and the thrust ball's scratch ``ball``
+    (reset it before use).
+
+    Besides :class:`MPCSolveState`'s: ``u_ref_prev`` (3,) the reference's snap before the next
+    solve (m/s^4) and ``has_u_ref`` (1,) whether there is one (the feed-forward cost's d =
+    u(k-1) - u_ref(k-1)); scratch ``cost`` (n_cost, 3), ``d`` (3,), ``off`` (3,), ``no_D``."""
     m = 2 * N
     return MPCSolveState(models, np.zeros(1), np.zeros((N, 3)), np.zeros(3), np.zeros((N + 1, 3, 4)),
                          np.zeros((N + 1, 3, 4)), np.zeros(3), np.full(1, np.nan), np.zeros((3, 4)),
                          np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)),
                          np.zeros(3, dtype=np.bool_),
                          np.zeros(N), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(N),
-                         np.zeros(2, dtype=np.int64))
+                         np.zeros(2, dtype=np.int64), np.zeros(3), np.zeros(1), np.zeros((n_cost, 3)), np.zeros(3),
+                         np.zeros(3), np.zeros((1, 1, 1)), ball)
 
 
 @njit(**NB)
@@ -149,10 +170,23 @@ def reset_mpc_nb(k, s):
     Returns the lowest setup flag (negative: a setup failed)."""
     s.have_prev[0] = 0.0
     s.u_prev[:] = 0.0
+    s.has_u_ref[0] = 0.0
     s.counts[:] = 0.0
     worst = 1
     for i in range(3):
         worst = min(worst, new_model_nb(k.fns, s.models, i))
+    return worst
+
+
+@njit(**NB)
+def reset_mpc_on_nb(k, s, u_prev):
+    """``LinearMPC.reset(u_prev)``: as :func:`reset_mpc_nb`, with the snap applied before the next
+    solve ``u_prev`` (3,), m/s^4, the reference's own (``u_ref_prev`` too)."""
+    worst = reset_mpc_nb(k, s)
+    for i in range(3):
+        s.u_prev[i] = u_prev[i]
+        s.u_ref_prev[i] = u_prev[i]
+    s.has_u_ref[0] = 1.0
     return worst
 
 
@@ -241,14 +275,35 @@ def _recover_axis(k, s, i, N, relax):
 @njit(**NB)
 def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
     """``LinearMPC.solve(t, p, v, a, j, ref, rpm, rate, accel_offset=offset if has_offset else
-    None)`` for the settings of ``k``: the plan's snaps into ``s.snaps``, its states into
-    ``s.states``, the counters into ``s.counts``. Returns SOLVE_OK or the index of the first
-    non-finite input (then nothing is changed)."""
+    None)`` for the settings of ``k`` (:func:`solve_mpc_full_nb` without ``ref_derivatives`` and
+    ``thrust_scale``)."""
+    return solve_mpc_full_nb(t, p, v, a, j, ref, s.no_D, rpm, rate, k, s, has_offset, offset, 1.0)
+
+
+@njit(**NB)
+def solve_mpc_full_nb(t, p, v, a, j, ref, D, rpm, rate, k, s, has_offset, offset, scale):
+    """``LinearMPC.solve(t, p, v, a, j, ref, rpm, rate, accel_offset=offset if has_offset else
+    None, ref_derivatives=D, thrust_scale=scale)`` for the settings of ``k``: the plan's snaps
+    into ``s.snaps``, its states into ``s.states``, the counters into ``s.counts``. Returns
+    SOLVE_OK or the index of the first non-finite input of
+    :data:`~quadmpc.interfaces.PLAN_INPUTS` (then nothing is changed); ``D`` (5, N+1, 3) is
+    read only with the feed-forward cost (``k.tracking``)."""
     t_start = clock_nb(k.fns, s.ts)
     N = s.snaps.shape[0]
     bad = _check_inputs(p, v, a, j, ref, rpm, rate)
     if bad != SOLVE_OK:
         return bad
+    if k.tracking:      # LinearMPC._cost_inputs: [R; U_ref] and d = u(k-1) - u_ref(k-1)
+        if not tracking_vector_nb(D, k.Ts, s.cost):
+            return REF_DERIVATIVES
+        cost_ref = s.cost
+        for i in range(3):
+            u_ref_prev = s.u_ref_prev[i] if s.has_u_ref[0] != 0.0 else s.cost[4 * N, i]
+            s.d[i] = s.u_prev[i] - u_ref_prev
+    else:
+        cost_ref = ref
+        for i in range(3):
+            s.d[i] = s.u_prev[i]
     x = s.x
     for i in range(3):
         x[i, 0], x[i, 1], x[i, 2], x[i, 3] = p[i], v[i], a[i], j[i]
@@ -266,15 +321,24 @@ def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
         else:
             thrust_aligned_limits(s.c, S_half, k.rot, S_stage)
     lo, hi, J = k.accel_lo, k.accel_hi, k.no_jerk
-    if has_offset:      # the bounds on c = a + g z_w - offset shift by the offset
+    scaled = scale != 1.0
+    if scaled or has_offset:     # the bounds on c = a + g z_w scale with the thrust, then shift by the offset
         for r in range(N):
             for i in range(3):
-                s.lo[r, i] = k.accel_lo[r, i] + offset[i]
-                s.hi[r, i] = k.accel_hi[r, i] + offset[i]
+                gz = k.g if i == 2 else 0.0
+                l_, h_ = k.accel_lo[r, i], k.accel_hi[r, i]
+                if scaled:
+                    l_, h_ = (l_ + gz) * scale - gz, (h_ + gz) * scale - gz
+                    S_stage[r, i] = S_stage[r, i] * scale
+                if has_offset:
+                    l_, h_ = l_ + offset[i], h_ + offset[i]
+                s.lo[r, i], s.hi[r, i] = l_, h_
         lo, hi = s.lo, s.hi
+    for i in range(3):
+        s.off[i] = offset[i] if has_offset else 0.0
     snaps, free = s.snaps, s.free
     if k.shortcut:      # without an active constraint the unconstrained minimiser is the exact solution
-        unconstrained(k.K_ref, k.K_x, k.K_u, k.Pa, k.Ma, lo, hi, S_stage, ref, x, s.u_prev, snaps, free, k.Pj,
+        unconstrained(k.K_ref, k.K_x, k.K_u, k.Pa, k.Ma, lo, hi, S_stage, cost_ref, x, s.d, snaps, free, k.Pj,
                       k.Mj, J, False)
     else:
         free[:] = False
@@ -282,7 +346,7 @@ def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
     for i in range(3):
         if free[i]:
             continue
-        qp_axis(i, x, ref, s.u_prev, k.q_ref, k.q_x, k.q_u, k.Ma, lo, hi, S_stage, s.q, s.l, s.u, k.Mj, J)
+        qp_axis(i, x, cost_ref, s.d, k.q_ref, k.q_x, k.q_u, k.Ma, lo, hi, S_stage, s.q, s.l, s.u, k.Mj, J)
         valid = _valid_qp(s.q, s.l, s.u)
         ok = False
         if valid:
@@ -294,6 +358,12 @@ def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
             continue
         _recover_axis(k, s, i, N, valid)
         n_failed += 1
+    if k.ball and n_failed == 0:     # LinearMPC._thrust_ball
+        ok, _ = thrust_ball_nb(k.ball_k, s.ball, k.fns, snaps, x, ref, s.off, cost_ref, s.d, k.q_ref, k.q_x, k.q_u,
+                               k.Pa, k.Ma, k.Pj, k.Mj, lo, hi, S_stage, J, s.states if have else s.no_states, have,
+                               k.A, k.B, scale)
+        if not ok:
+            n_failed += 1
     s.counts[0] += n_failed
     s.counts[1] += 1.0
     s.counts[2] = n_failed
@@ -302,6 +372,10 @@ def solve_mpc_nb(t, p, v, a, j, ref, rpm, rate, k, s, has_offset, offset):
             s.prev_snaps[r, i] = snaps[r, i]
     for i in range(3):
         s.u_prev[i] = snaps[0, i]
+    if k.tracking:
+        for i in range(3):
+            s.u_ref_prev[i] = s.cost[4 * N, i]
+        s.has_u_ref[0] = 1.0
     propagate(x, snaps, k.A, k.B, s.states)          # Eq. (9): the plan's states
     s.have_prev[0] = 1.0
     s.solve_time[0] = clock_nb(k.fns, s.ts) - t_start

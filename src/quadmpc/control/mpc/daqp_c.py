@@ -32,8 +32,9 @@ from numba.extending import intrinsic
 
 from ..._nbvec import NB
 
-__all__ = ["DAQPFunctions", "DAQPModels", "daqp_functions", "daqp_models", "new_model_nb", "solve_nb",
-           "free_models_nb", "clock_nb", "DAQP_INF", "EXIT_SOLVED", "EXIT_INFEASIBLE"]
+__all__ = ["DAQPFunctions", "DAQPModels", "DAQPOneShot", "daqp_functions", "daqp_models", "daqp_one_shot",
+           "new_model_nb", "solve_nb", "quadprog_nb", "free_models_nb", "clock_nb", "DAQP_INF", "EXIT_SOLVED",
+           "EXIT_INFEASIBLE"]
 
 DAQP_INF = 1e30
 """DAQP's "no bound" (the Python backend clips to it too)."""
@@ -94,6 +95,8 @@ class DAQPFunctions(NamedTuple):
     free_workspace: int
     free_ldp: int
     clock: int
+    quadprog: int
+    default_settings: int
 
 
 def _address(f):
@@ -121,7 +124,8 @@ def daqp_functions():
             clock = 0
         _FUNCTIONS = DAQPFunctions(_address(lib.setup_daqp_main), _address(lib.daqp_update_ldp),
                                    _address(lib.daqp_solve), _address(lib.allocate_daqp_settings),
-                                   _address(lib.free_daqp_workspace), _address(lib.free_daqp_ldp), clock)
+                                   _address(lib.free_daqp_workspace), _address(lib.free_daqp_ldp), clock,
+                                   _address(lib.daqp_quadprog), _address(lib.daqp_default_settings))
     return _FUNCTIONS
 
 
@@ -262,6 +266,7 @@ _call_pp = _caller("pp", False)           # void f(void*, void*)
 _call_ipp = _caller("ipp", True)          # int f(int, void*, void*)
 _call_pppi = _caller("pppi", True)        # int f(void*, void*, void*, int)
 _call_ip = _caller("ip", True)            # int f(int, void*)
+_call_ppp = _caller("ppp", False)         # void f(void*, void*, void*)
 
 
 @intrinsic
@@ -360,3 +365,76 @@ def free_models_nb(fns, md):
             _call_p(fns.free_ldp, w)
             md.has_model[i] = 0
             md.work[i, :] = 0
+
+
+# ---------------------------------------------------------------------------------------
+# One-shot solves: ``daqp.solve`` (``daqp_quadprog``) on caller-owned buffers
+# ---------------------------------------------------------------------------------------
+class DAQPOneShot(NamedTuple):
+    """The buffers of ``daqp.solve(H, f, A, bupper, blower, iter_limit=...)`` for problems of at
+    most ``n`` variables and ``m`` bounds (the first ``ms`` of them simple bounds on the
+    variables, the others rows of ``A``), set up once: ``daqp_quadprog`` builds its workspace
+    inside each call, as ``daqp.solve`` does.
+
+    Attributes
+    ----------
+    qp : int64 words, qp32 its int32 view
+        The ``DAQPProblem`` struct, pointing at ``H``, ``f``, ``A``, ``bupper``, ``blower``,
+        ``sense``; :func:`quadprog_nb` sets its ``m`` per call.
+    settings : int64 words
+        ``daqp_default_settings`` with ``eps_prox = 0`` and the ``iter_limit`` (the
+        settings ``daqp.solve`` passes by default).
+    res : int64 words, res32 its int32 view
+        The ``DAQPResult`` struct, pointing at ``x`` and ``lam``.
+    H : (n, n); f, x : (n,); A : (m - ms, n); bupper, blower, lam : (m,); sense : (m,) int32
+    """
+
+    qp: np.ndarray
+    qp32: np.ndarray
+    settings: np.ndarray
+    res: np.ndarray
+    res32: np.ndarray
+    H: np.ndarray
+    f: np.ndarray
+    A: np.ndarray
+    bupper: np.ndarray
+    blower: np.ndarray
+    sense: np.ndarray
+    x: np.ndarray
+    lam: np.ndarray
+
+
+_M_INT = DAQPProblem.m.offset // 4
+
+
+def daqp_one_shot(n, m, ms, iter_limit):
+    """Fresh :class:`DAQPOneShot` buffers (see there)."""
+    fns = daqp_functions()
+    qp = np.zeros(_QP_WORDS, np.int64)
+    settings = np.zeros((ctypes.sizeof(DAQPSettings) + 7) // 8, np.int64)
+    res = np.zeros(_RES_WORDS, np.int64)
+    b = DAQPOneShot(qp, qp.view(np.int32), settings, res, res.view(np.int32), np.zeros((n, n)), np.zeros(n),
+                    np.zeros((max(m - ms, 1), n)), np.zeros(m), np.zeros(m), np.zeros(m, np.int32), np.zeros(n),
+                    np.zeros(m))
+    ctypes.CFUNCTYPE(None, ctypes.c_void_p)(fns.default_settings)(settings.ctypes.data)
+    st = DAQPSettings.from_buffer(settings)
+    st.eps_prox, st.iter_limit = 0.0, int(iter_limit)
+    p = DAQPProblem.from_buffer(qp)
+    p.n, p.m, p.ms = n, m, ms
+    p.H, p.f, p.A = b.H.ctypes.data, b.f.ctypes.data, b.A.ctypes.data
+    p.bupper, p.blower, p.sense = b.bupper.ctypes.data, b.blower.ctypes.data, b.sense.ctypes.data
+    p.break_points, p.nh, p.problem_type = None, 0, 0
+    r = DAQPResult.from_buffer(res)
+    r.x, r.lam = b.x.ctypes.data, b.lam.ctypes.data
+    return b
+
+
+@njit(**NB)
+def quadprog_nb(fns, b, m):
+    """``daqp.solve`` on the first ``m`` bounds of ``b`` (H, f, A, bupper, blower as written by
+    the caller; ``sense`` zeroed here): the exit flag; the solution in ``b.x``."""
+    b.qp32[_M_INT] = m
+    for r in range(m):
+        b.sense[r] = 0
+    _call_ppp(fns.quadprog, b.res.ctypes.data, b.qp.ctypes.data, b.settings.ctypes.data)
+    return b.res32[_EXIT_INT]

@@ -22,8 +22,7 @@ from .backends import SOLVERS
 from .compiled_solve import (SNAP_BOXES, MPCConstants, compiled_solve_unsupported, mpc_solve_state,
                              reset_mpc_nb)
 from .daqp_c import daqp_functions, daqp_models
-from .ball import (BALL_TOL, coupled_violation_nb, half_space_rows, predicted_directions, solve_coupled,
-                   thrust_rate_rows, tilt_rows)
+from .ball import ball_constants, ball_work, thrust_ball_nb
 from .constraints import accel_box, adaptive_accel_box, snap_bound
 from .fallback import invalid_qp_data, recover_axis, relaxed_stages, shifted
 from .model import AXES, discretize, increment_matrices, prediction_matrices
@@ -126,6 +125,8 @@ class LinearMPC:
             backend = SOLVERS[settings.solver](settings)
             backend.setup(self.hessian, self.constraint_matrix)
             self._solvers.append(backend)
+        self._ball_k = ball_constants(settings, vehicle, self.hessian, self.constraint_matrix, settings.Ts, G)
+        self._ball_w = ball_work(settings, self.constraint_matrix.shape[0]) if settings.box == "ball" else None
         self.reset()
 
     def _reference_cost(self, st, g2):
@@ -206,8 +207,10 @@ class LinearMPC:
                          np.full((N, 3), np.inf), np.ascontiguousarray(self.A), self._B_flat, float(st.Ts), float(G),
                          float(v.k_f), float(v.mass), float(v.k_m), float(v.omega_min), float(v.omega_max),
                          float(st.rotation_share * self._alpha_max), SNAP_BOXES[st.snap_box], bool(st.shortcut),
-                         np.array(relaxed_stages(N), dtype=np.int64), fns)
-        s = mpc_solve_state(daqp_models(self.hessian, self.constraint_matrix, st.max_iter), N)
+                         np.array(relaxed_stages(N), dtype=np.int64), fns, bool(self._tracking), st.box == "ball",
+                         self._ball_k)
+        s = mpc_solve_state(daqp_models(self.hessian, self.constraint_matrix, st.max_iter), N,
+                            self._q_ref.shape[1], ball_work(st, self.constraint_matrix.shape[0]))
         if reset_mpc_nb(k, s) < 0:
             raise RuntimeError("DAQP setup failed for the compiled solve")
         return k, s
@@ -218,9 +221,10 @@ class LinearMPC:
         path's own); returns the last plan, made at ``t0`` (s), as a :class:`Plan` with
         ``status``, or None if there is none."""
         self.n_failures, self.n_solves = int(s.counts[0]), int(s.counts[1])
+        self._u_ref_prev = s.u_ref_prev.copy() if s.has_u_ref[0] else None
         if not s.have_prev[0]:
             self._prev_snaps = self._prev_states = None
-            self._u_prev = np.zeros(3)
+            self._u_prev = s.u_prev.copy()
             return None
         snaps = s.prev_snaps.copy()
         self._prev_snaps, self._u_prev = snaps.copy(), s.u_prev.copy()
@@ -427,40 +431,19 @@ class LinearMPC:
     def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale=1.0):
         """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball
         (or a thrust-rate or tilt row), replace it (in place) by the coupled QP's solution
-        (:mod:`.ball`). Returns "" or the status of a failed coupled solve (the per-axis plan is
-        kept)."""
-        st, v = self.settings, self.vehicle
-        Tm = scale * st.thrust_fraction * v.thrust_max / v.mass
-        mass = v.mass / scale   # the thrust-rate rows of a thrust ``scale`` times the model's
+        (:mod:`.ball`: :func:`~.ball.thrust_ball_nb`, the rows of :func:`~.ball.half_space_rows`,
+        :func:`~.ball.thrust_rate_rows`, :func:`~.ball.tilt_rows` solved as :func:`~.ball.solve_coupled`,
+        compiled, the same code as the compiled solve's). Returns "" or the status of a failed
+        coupled solve (the per-axis plan is kept)."""
         have = self._prev_states is not None
         prev = self._prev_states if have else self._no_states
-        tilted = st.max_tilt < 90.0 and not st.inverted
-        tan_tilt = float(np.tan(np.radians(st.max_tilt))) if tilted else 0.0
-        states = np.empty((st.N + 1, 3, 4))
-        propagate(x, snaps, self.A, self._B_flat, states)
-        if not coupled_violation_nb(states, ref, prev, have, st.Ts, G, off, Tm, st.thrust_rate_share, v.k_f, mass,
-                                    v.k_m, v.omega_min, v.omega_max, tan_tilt, tilted, BALL_TOL * Tm):
-            return ""
-        dirs, mags = predicted_directions(ref, prev if have else None, st.Ts, G, off, magnitudes=True)
-        A, b = half_space_rows(dirs, self._Pa, self._Ma, x, G, off, Tm)
-        lo_rows = np.full(A.shape[0], -np.inf)
-        if st.thrust_rate_share > 0.0:   # the motors' thrust rate (.ball.thrust_rate_rows)
-            Aj, lj, uj = thrust_rate_rows(dirs, mags, self._Pj, self._Mj, x, v, st.thrust_rate_share, mass)
-            A, b, lo_rows = np.vstack([A, Aj]), np.concatenate([b, uj]), np.concatenate([lo_rows, lj])
-        if tilted:   # the tilt half-spaces (.ball.tilt_rows)
-            At, bt = tilt_rows(ref, prev if have else None, st.Ts, G, off, self._Pa, self._Ma, x, tan_tilt)
-            A, b = np.vstack([A, At]), np.concatenate([b, bt])
-            lo_rows = np.concatenate([lo_rows, np.full(len(bt), -np.inf)])
-        N, n_rows = st.N, self.constraint_matrix.shape[0]
-        q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
-        for i in range(3):
-            qp_axis(i, x, cost_ref, u_prev, self._q_ref, self._q_x, self._q_u, self._Ma, lo, hi, S_stage, q[i],
-                    l[i], u[i], self._Mj, J_stage)
-        U, ok, text = solve_coupled(self.hessian, q, self.constraint_matrix, l, u, A, b, st.max_iter, lo_rows)
-        if not ok:
-            return f"thrust ball: {text} -> per-axis plan"
-        snaps[:] = U
-        return ""
+        ok, flag = thrust_ball_nb(self._ball_k, self._ball_w, daqp_functions(), snaps, x, ref,
+                                  np.ascontiguousarray(off, dtype=float), np.ascontiguousarray(cost_ref, dtype=float),
+                                  np.ascontiguousarray(u_prev, dtype=float), self._q_ref, self._q_x,
+                                  np.ascontiguousarray(self._q_u), self._Pa, self._Ma, self._Pj, self._Mj,
+                                  np.ascontiguousarray(lo), np.ascontiguousarray(hi), np.ascontiguousarray(S_stage),
+                                  np.ascontiguousarray(J_stage), prev, have, self.A, self._B_flat, float(scale))
+        return "" if ok else f"thrust ball: coupled QP exit flag {flag} -> per-axis plan"
 
 
 def _inputs(p, v, a, j, ref_positions, motor_rpm, motor_rate, N):

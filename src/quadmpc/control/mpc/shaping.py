@@ -162,3 +162,189 @@ class ReferenceShaper:
         out[4, N] = plan.snaps[N - 1]
         self._x = np.ascontiguousarray(states[1])     # the state the first snap reaches (Eq. 9)
         return out
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled form (numba): ReferenceShaper.shape over the compiled solve, step for step
+# ---------------------------------------------------------------------------------------
+import math  # noqa: E402
+from typing import NamedTuple  # noqa: E402
+
+from numba import njit  # noqa: E402
+
+from ..._nbvec import NB, pymax, pymin  # noqa: E402
+from .compiled_solve import (SOLVE_OK, MPCConstants, MPCSolveState, reset_mpc_nb, reset_mpc_on_nb,  # noqa: E402
+                             solve_mpc_full_nb)
+
+
+class ShaperConstants(NamedTuple):
+    """What :func:`shape_nb` reads: the shaping MPC's and the catch-up MPC's constants (the
+    shaping MPC's twice without a catch-up, ``has_catchup`` False), the thrust ball's
+    ``thrust_fraction``, the vehicle's ``thrust_max`` (N), ``mass`` (kg), ``k_f``, ``omega_min``,
+    ``omega_max`` (:func:`~.constraints.motor_inputs_for_thrust`), ``g``, ``far_share`` and
+    ``joined`` (m, m/s) of :class:`ReferenceShaper`."""
+
+    mpc: MPCConstants
+    catchup: MPCConstants
+    has_catchup: bool
+    thrust_fraction: float
+    thrust_max: float
+    mass: float
+    k_f: float
+    omega_min: float
+    omega_max: float
+    g: float
+    far_share: float
+    joined_p: float
+    joined_v: float
+
+
+class ShaperState(NamedTuple):
+    """:class:`ReferenceShaper`'s state as arrays: the two MPCs' compiled states, the model state
+    ``x`` (3, 4) [p, v, a, j], ``t`` (1,) the last plan's time (NaN: none since the reset),
+    ``flags`` (1,) catching up (0/1), ``engaged_at`` and ``joined_at`` (1,) each (NaN: None),
+    the shaped window ``out`` (5, N+1, 3) and scratch."""
+
+    mpc: MPCSolveState
+    catchup: MPCSolveState
+    x: np.ndarray
+    t: np.ndarray
+    flags: np.ndarray
+    engaged_at: np.ndarray
+    joined_at: np.ndarray
+    out: np.ndarray
+    rpm: np.ndarray
+    rate: np.ndarray
+    a: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    j: np.ndarray
+    refpos: np.ndarray
+
+
+def shaper_compiled(shaper):
+    """(ShaperConstants, ShaperState) of ``shaper`` (reset), or None where its MPCs' settings are
+    not covered by the compiled solve."""
+    main = shaper.mpc.compiled_solver()
+    catch = shaper.catchup_mpc.compiled_solver() if shaper.catchup_mpc is not None else None
+    if main is None or (shaper.catchup_mpc is not None and catch is None):
+        return None
+    if catch is None:
+        catch = shaper.mpc.compiled_solver()
+    v, st = shaper.vehicle, shaper.mpc.settings
+    N = st.N
+    k = ShaperConstants(main[0], catch[0], shaper.catchup_mpc is not None, float(st.thrust_fraction),
+                        float(v.thrust_max), float(v.mass), float(v.k_f), float(v.omega_min), float(v.omega_max),
+                        float(G), shaper.far_share, shaper.joined[0], shaper.joined[1])
+    s = ShaperState(main[1], catch[1], np.zeros((3, 4)), np.full(1, np.nan), np.zeros(1), np.full(1, np.nan),
+                    np.full(1, np.nan), np.zeros((5, N + 1, 3)), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3),
+                    np.zeros(3), np.zeros(3), np.zeros((N, 3)))
+    return k, s
+
+
+def adopt_compiled_shaper(shaper, s):
+    """After a flight whose plans :func:`shape_nb` shaped: ``shaper`` takes over their state."""
+    shaper.mpc.adopt_compiled(s.mpc, float(s.t[0]), "solved")
+    if shaper.catchup_mpc is not None:
+        shaper.catchup_mpc.adopt_compiled(s.catchup, float(s.t[0]), "solved")
+    none = lambda a: None if math.isnan(a[0]) else float(a[0])  # noqa: E731
+    shaper.catching_up = bool(s.flags[0])
+    shaper._t, shaper.engaged_at, shaper.joined_at = none(s.t), none(s.engaged_at), none(s.joined_at)
+    shaper._x = None if shaper._t is None else s.x.copy()
+
+
+@njit(**NB)
+def reset_shaper_nb(k, s):
+    """:meth:`ReferenceShaper.reset`. Returns the lowest DAQP setup flag."""
+    worst = reset_mpc_nb(k.mpc, s.mpc)
+    if k.has_catchup:
+        worst = min(worst, reset_mpc_nb(k.catchup, s.catchup))
+    s.flags[0] = 0.0
+    s.t[0] = np.nan
+    s.engaged_at[0] = np.nan
+    s.joined_at[0] = np.nan
+    return worst
+
+
+@njit(**NB)
+def _norm3(a0, a1, a2):
+    return math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+
+
+@njit(**NB)
+def shape_nb(t, D, off, scale, p, v, has_vehicle, k, s):
+    """:meth:`ReferenceShaper.shape(t, D, off, scale, column_stack([p, v]) if has_vehicle else
+    None) <ReferenceShaper.shape>`: returns (code, shaped): ``code`` SOLVE_OK or the index of a
+    non-finite input of the shaping solve; ``shaped`` whether the shaped window is ``s.out``
+    (else ``D`` passes unchanged)."""
+    Ts = k.mpc.Ts
+    N = s.out.shape[1] - 1
+    if not math.isnan(s.t[0]) and abs(t - (s.t[0] + Ts)) > 1e-9 * pymax(1.0, abs(t)):
+        reset_shaper_nb(k, s)
+    first = math.isnan(s.t[0])
+    s.t[0] = t
+    x = s.x
+    if s.flags[0] != 0.0:   # joined: on the reference from here
+        if (_norm3(x[0, 0] - D[0, 0, 0], x[1, 0] - D[0, 0, 1], x[2, 0] - D[0, 0, 2]) <= k.joined_p
+                and _norm3(x[0, 1] - D[1, 0, 0], x[1, 1] - D[1, 0, 1], x[2, 1] - D[1, 0, 2]) <= k.joined_v):
+            s.flags[0] = 0.0
+            s.engaged_at[0] = np.nan
+            s.joined_at[0] = t
+    radius = scale * k.thrust_fraction * k.thrust_max / k.mass
+    if math.isnan(s.engaged_at[0]):
+        # _feasible: the reference state inside the thrust ball
+        if not (_norm3(D[2, 0, 0] - off[0], D[2, 0, 1] - off[1], D[2, 0, 2] + k.g - off[2]) <= radius * (1.0 + 1e-12)):
+            return SOLVE_OK, False
+        if first and k.has_catchup and has_vehicle:
+            if _norm3(v[0] - D[1, 0, 0], v[1] - D[1, 0, 1], v[2] - D[1, 0, 2]) > k.far_share * Ts * radius:
+                reset_mpc_nb(k.catchup, s.catchup)     # from the vehicle: its p and v, no a or j
+                for i in range(3):
+                    x[i, 0], x[i, 1], x[i, 2], x[i, 3] = p[i], v[i], 0.0, 0.0
+                s.flags[0] = 1.0
+                s.engaged_at[0] = t
+    if math.isnan(s.engaged_at[0]):
+        # on the reference as if it had followed it: its state, and its snap before t
+        for i in range(3):
+            s.a[i] = D[4, 0, i]
+        reset_mpc_on_nb(k.mpc, s.mpc, s.a)
+        for i in range(3):
+            for c in range(4):
+                x[i, c] = D[c, 0, i]
+        s.engaged_at[0] = t
+    catching = s.flags[0] != 0.0
+    # motor_inputs_for_thrust(vehicle, x[:, 2] - off, x[:, 3])
+    c0, c1, c2 = x[0, 2] - off[0], x[1, 2] - off[1], (x[2, 2] - off[2]) + k.g
+    norm_c = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    T = k.mass * norm_c
+    w = pymin(pymax(math.sqrt(T / (4.0 * k.k_f)), k.omega_min), k.omega_max)
+    dT = k.mass * (c0 * x[0, 3] + c1 * x[1, 3] + c2 * x[2, 3]) / norm_c if norm_c > 0.0 else 0.0
+    wd = dT / (8.0 * k.k_f * w) if w > 0.0 else 0.0
+    for i in range(4):
+        s.rpm[i], s.rate[i] = w, wd
+    for i in range(3):
+        s.p[i], s.v[i], s.a[i], s.j[i] = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
+    for r in range(N):
+        for i in range(3):
+            s.refpos[r, i] = D[0, r + 1, i]
+    if catching:
+        code = solve_mpc_full_nb(t, s.p, s.v, s.a, s.j, s.refpos, D, s.rpm, s.rate, k.catchup, s.catchup, True, off,
+                                 scale)
+        ms = s.catchup
+    else:
+        code = solve_mpc_full_nb(t, s.p, s.v, s.a, s.j, s.refpos, D, s.rpm, s.rate, k.mpc, s.mpc, True, off, scale)
+        ms = s.mpc
+    if code != SOLVE_OK:
+        return code, False
+    out = s.out
+    for r in range(N + 1):
+        for i in range(3):
+            for c in range(4):
+                out[c, r, i] = ms.states[r, i, c]
+    for r in range(N):
+        for i in range(3):
+            out[4, r, i] = ms.snaps[r, i]
+    for i in range(3):
+        out[4, N, i] = ms.snaps[N - 1, i]
+        for c in range(4):
+            x[i, c] = ms.states[1, i, c]
+    return SOLVE_OK, True
