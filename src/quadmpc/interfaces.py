@@ -259,15 +259,21 @@ class PlanBuffers(NamedTuple):
     scalars : ndarray, shape (6,)
         As :attr:`CommandBuffers.scalars`: at :data:`FAULT_SINCE` the time (s) since which the
         fault a stop code names has lasted (read only with such a code).
+    ref_derivatives : ndarray, shape (5, m, 3)
+        The reference's position ... snap at ``t + CompiledStep.derivative_preview`` (world
+        frame, as ``reference.sample`` gives them), written by the loop before each call (one
+        unused sample without a derivative preview).
     """
 
     ref_positions: np.ndarray
     scalars: np.ndarray
+    ref_derivatives: np.ndarray
 
 
-def plan_buffers(n_preview):
-    """Fresh :class:`PlanBuffers` for ``n_preview`` previewed positions."""
-    return PlanBuffers(np.zeros((int(n_preview), 3)), np.full(6, np.nan))
+def plan_buffers(n_preview, n_derivatives=1):
+    """Fresh :class:`PlanBuffers` for ``n_preview`` previewed positions and ``n_derivatives``
+    previewed samples of the derivatives."""
+    return PlanBuffers(np.zeros((int(n_preview), 3)), np.full(6, np.nan), np.zeros((5, int(n_derivatives), 3)))
 
 
 def command_buffers():
@@ -351,6 +357,10 @@ class CompiledStep(NamedTuple):
     after : callable or None
         ``after()``, called by a loop once after a flight in which ``plan_kernel`` ran: the
         Python object takes over what the compiled plan kept (its last plan, its counters).
+    derivative_preview : ndarray or None
+        Offsets (s) at which ``plan_kernel`` reads the reference's position ... snap
+        (:attr:`PlanBuffers.ref_derivatives`, as ``reference.sample(t + offset)`` gives them);
+        None: it reads none.
     """
 
     kernel: Callable
@@ -365,6 +375,7 @@ class CompiledStep(NamedTuple):
     plan_consts: tuple | None = None
     plan_state: tuple | None = None
     after: Callable | None = None
+    derivative_preview: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------

@@ -38,7 +38,8 @@ from numba import njit
 
 from .._nbvec import NB, NB_LOOP, dot, pymax, pymin, vec3, write3, write_cols
 from ..so3 import exp_so3, exp_so3_tuple
-from ..interfaces import KERNEL_OK, MPC_FAILURES, SOLVE_MS, SOLVER_OK, CompiledStep, Measurement
+from ..interfaces import (KERNEL_OK, MPC_FAILURES, PLAN_NONFINITE_BASE, SOLVE_MS, SOLVER_OK, CompiledStep,
+                          Measurement)
 from ..vehicle import G
 from .allocation import AllocatorArrays
 from .attitude import AttitudeGains, AttitudeLaw, LawParams, eq27_core
@@ -48,10 +49,12 @@ from .flatness import FlatParams, FlatState, flat_core
 from .guard import GuardParams, GuardSettings, GuardState, guard_nb
 from .mpc.plan import plan_core
 from .mpc import MPCSettings
-from .mpc.shaping import ReferenceShaper
+from .mpc.compiled_solve import SOLVE_OK, MPCConstants, MPCSolveState, solve_mpc_full_nb
+from .mpc.shaping import (ReferenceShaper, ShaperConstants, ShaperState, adopt_compiled_shaper, reset_shaper_nb,
+                          shape_nb, shaper_compiled)
 
 __all__ = ["RobustSettings", "RobustController", "robust_mpc_settings", "shaping_mpc_settings", "robust_attitude_gains",
-           "robust_step"]
+           "robust_step", "robust_plan", "RobustPlanConstants", "RobustPlanState"]
 
 
 THRUST_MODES = ("flatness", "projected", "vertical", "weighted")
@@ -514,9 +517,53 @@ class RobustController(MPCController):
                                      float(self.robust_settings.vertical_weight),
                                      float(self.robust_settings.yaw_share))
             state = RobustState(*self.state, *self.estimator.state)
+            parts = self._compiled_plan(state)
+            fields = {} if parts is None else dict(plan_kernel=robust_plan, plan_consts=parts[0], plan_state=parts[1],
+                                                   after=self._after_compiled_plans,
+                                                   derivative_preview=st.Ts * np.arange(st.N + 1))
             self._step = CompiledStep(robust_step, consts, state, self.plan, self.plan_period, self.dt,
-                                      float(self.lead_time), st.Ts * np.arange(1, st.N + 1))
+                                      float(self.lead_time), st.Ts * np.arange(1, st.N + 1), **fields)
         return self._step
+
+    def _compiled_plan(self, state=None):
+        """(RobustPlanConstants, RobustPlanState) of :func:`robust_plan`, or None with
+        ``compiled_plan=False``, the Python step, or MPC settings the compiled solve does not cover."""
+        if not self.compiled_plan or not self.compiled:
+            return None
+        if type(self).plan is not RobustController.plan:
+            return None
+        solver = self.mpc.compiled_solver()
+        shaper = None if self.shaper is None else shaper_compiled(self.shaper)
+        if solver is None or (self.shaper is not None and shaper is None):
+            return None
+        if shaper is None:    # no shaping: a shaper's tuples all the same, never called
+            dummy = ReferenceShaper(self.vehicle, self.mpc.settings)
+            shaper = shaper_compiled(dummy)
+        N = self.mpc.settings.N
+        k = RobustPlanConstants(self.guard.params, solver[0], self.estimator.params, shaper[0], self.shaper is not None,
+                                self.accel_source == "plan")
+        s = RobustPlanState(state, solver[1], shaper[1], np.zeros((5, N + 1, 3)), np.full(1, np.nan),
+                            np.zeros((5, N + 1, 3)), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                            np.zeros((N, 3)))
+        self._plan_parts = (k, s)
+        return self._plan_parts
+
+    def _reset_compiled_plan(self):
+        super()._reset_compiled_plan()
+        k, s = self._plan_parts
+        if reset_shaper_nb(k.shaper, s.shaper) < 0:
+            raise RuntimeError("DAQP setup failed for the compiled shaper")
+        s.window_t0[0] = np.nan
+
+    def _after_compiled_plans(self):
+        """After a flight whose plans :func:`robust_plan` made: the MPC, the shaper take over
+        their state; ``plan_`` is the last plan. The reference window is sampled anew at the next
+        Python plan."""
+        super()._after_compiled_plans()
+        k, s = self._plan_parts
+        if self.shaper is not None:
+            adopt_compiled_shaper(self.shaper, s.shaper)
+        self._window = None
 
 
 ALIGNED_COS = (math.cos(math.radians(5.0)), math.cos(math.radians(10.0)))
@@ -737,3 +784,126 @@ def robust_step(t, meas, ref, k, s, out):
           tq[1] - (J[1, 0] * ad[0] + J[1, 1] * ad[1] + J[1, 2] * ad[2]),
           tq[2] - (J[2, 0] * ad[0] + J[2, 1] * ad[1] + J[2, 2] * ad[2]))
     return finish_nb(tq, T, k.alloc, k.lead, s.rpm_pred, s.rpm_rate, out)
+
+
+class RobustPlanConstants(NamedTuple):
+    """Constants of :func:`robust_plan`: the guard's, the tracking MPC's
+    (:class:`~.mpc.compiled_solve.MPCConstants`), the filters', the shaper's
+    (:class:`~.mpc.shaping.ShaperConstants`), whether the reference is shaped and whether the
+    MPC starts from the plan's acceleration (``accel_source="plan"``)."""
+
+    guard: GuardParams
+    mpc: MPCConstants
+    est: EstimatorParams
+    shaper: ShaperConstants
+    shaping: bool
+    accel_from_plan: bool
+
+
+class RobustPlanState(NamedTuple):
+    """State of :func:`robust_plan`: the attitude step's (:class:`RobustState`, the same arrays),
+    the tracking MPC's (:class:`~.mpc.compiled_solve.MPCSolveState`), the shaper's
+    (:class:`~.mpc.shaping.ShaperState`), the reference window (5, N+1, 3) of the last plan and
+    its time ``window_t0`` (1,) (NaN: none), and scratch: the window ``D``, the predicted ``p``,
+    ``v``, x(k)'s ``a0``, ``j0``, the offset ``off`` (3,) each, the positions ``refpos`` (N, 3)."""
+
+    robust: RobustState
+    mpc: MPCSolveState
+    shaper: ShaperState
+    window: np.ndarray
+    window_t0: np.ndarray
+    D: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    a0: np.ndarray
+    j0: np.ndarray
+    off: np.ndarray
+    refpos: np.ndarray
+
+
+@njit(**NB_LOOP)
+def robust_plan(t, meas, buffers, k, s):
+    """:meth:`RobustController.plan` compiled (the :attr:`~quadmpc.interfaces.CompiledStep.plan_kernel`
+    calling convention), step for step: before the filters' first update, the guard and the
+    update with ``meas``; the filters' prediction to ``t``; x(k)'s a and j (the estimated
+    acceleration and no jerk at the first plan, else the plan's at ``t``); the reference
+    window (5, N+1, 3) shifted from the last plan's when ``t`` is one Ts later (its new sample
+    the loop's ``buffers.ref_derivatives[:, N]``), else ``buffers.ref_derivatives`` whole; the
+    shaper (:func:`~.mpc.shaping.shape_nb`); :func:`~.mpc.compiled_solve.solve_mpc_full_nb`
+    with the estimated offset b and thrust scale 1 + eta; the plan into the state as
+    ``_store_plan`` writes it."""
+    r = s.robust
+    if r.initialised[0] == 0.0:       # _estimate
+        code = guard_nb(t, meas, k.guard, r.guard, r.rpm_pred, buffers.scalars)
+        if code != KERNEL_OK:
+            return code
+        g = r.guard
+        m = g.meas
+        for c in range(5):
+            m.valid[c] = meas.valid[c] if math.isnan(g.since[c]) else 0.0
+        estimator_update_nb(t, m.p_W, m.v_W, m.a_W, m.R_WB, m.w_B, m.valid, r.rpm_pred, k.est, r)
+    h = pymax(t - r.t_last[0], 0.0) if r.initialised[0] != 0.0 else 0.0     # StateEstimator.predict
+    for i in range(3):
+        acc = r.u_prev[i] + r.d[i]
+        s.p[i] = r.p[i] + h * (r.v[i] + 0.5 * h * acc)
+        s.v[i] = r.v[i] + h * acc
+    ms = s.mpc
+    if ms.have_prev[0] == 0.0:       # the first plan: the estimated acceleration, no jerk
+        for i in range(3):
+            s.a0[i] = r.u_prev[i] + r.d[i]
+            s.j0[i] = 0.0
+    else:
+        _, _, a, j, _ = plan_core(t, r.plan_t[0], r.plan_t[1], r.plan_states, r.plan_snaps)
+        for i in range(3):
+            s.a0[i] = a[i] if k.accel_from_plan else meas.a_W[i]
+            s.j0[i] = j[i]
+    D, W, B = s.D, s.window, buffers.ref_derivatives
+    N = W.shape[1] - 1
+    Ts = k.mpc.Ts
+    w0 = s.window_t0[0]
+    if not math.isnan(w0) and abs(t - (w0 + Ts)) <= 1e-9 * pymax(1.0, abs(t)):    # _reference_window
+        for c in range(5):
+            for q in range(N):
+                for i in range(3):
+                    D[c, q, i] = W[c, q + 1, i]
+            for i in range(3):
+                D[c, N, i] = B[c, N, i]
+    else:
+        for c in range(5):
+            for q in range(N + 1):
+                for i in range(3):
+                    D[c, q, i] = B[c, q, i]
+    for c in range(5):
+        for q in range(N + 1):
+            for i in range(3):
+                W[c, q, i] = D[c, q, i]
+    s.window_t0[0] = t
+    scale = 1.0 + r.eta[0]
+    for i in range(3):
+        s.off[i] = r.b[i]
+    Dm = D
+    if k.shaping:
+        code, shaped = shape_nb(t, D, s.off, scale, s.p, s.v, True, k.shaper, s.shaper)
+        if code != SOLVE_OK:
+            return PLAN_NONFINITE_BASE + code
+        if shaped:
+            Dm = s.shaper.out
+    for q in range(N):
+        for i in range(3):
+            s.refpos[q, i] = Dm[0, q + 1, i]
+    bad = solve_mpc_full_nb(t, s.p, s.v, s.a0, s.j0, s.refpos, Dm, r.rpm_pred, r.rpm_rate, k.mpc, ms, True, s.off,
+                            scale)
+    if bad != SOLVE_OK:
+        return PLAN_NONFINITE_BASE + bad
+    r.plan_t[0], r.plan_t[1] = t, Ts        # _store_plan
+    for q in range(N + 1):
+        for i in range(3):
+            for j in range(4):
+                r.plan_states[q, i, j] = ms.states[q, i, j]
+    for q in range(N):
+        for i in range(3):
+            r.plan_snaps[q, i] = ms.snaps[q, i]
+    r.info[0] = 1.0 if ms.counts[2] == 0.0 else 0.0
+    r.info[1] = 1e3 * ms.solve_time[0]
+    r.info[2] = ms.counts[0]
+    return KERNEL_OK

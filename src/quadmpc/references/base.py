@@ -141,6 +141,20 @@ class TabulatedReference:
     def positions(self, ts):
         return self.reference.positions(ts)
 
+    def derivatives(self, ts):
+        """(5, n, 3) position ... snap at the times ``ts`` (n,), each as :meth:`sample` gives
+        it: the stored sample at a grid time, the wrapped reference's ``sample`` at any other."""
+        ts = np.asarray(ts, dtype=float).ravel()
+        x = (ts - self.t0) / self.dt
+        k = np.rint(x).astype(np.int64)        # int(round(x)): both round half to even
+        on = (k >= 0) & (k < self.n) & (np.abs(x - k) < 1e-9)
+        out = np.empty((5, ts.size, 3))
+        out[:, on] = self.D[:, k[on]]
+        for i in np.flatnonzero(~on):
+            s = self.reference.sample(float(ts[i]))
+            out[0, i], out[1, i], out[2, i], out[3, i], out[4, i] = s.p, s.v, s.a, s.j, s.s
+        return out
+
     def yaws(self, ts):
         return self.reference.yaws(ts)
 

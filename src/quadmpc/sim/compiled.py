@@ -115,10 +115,11 @@ def _run_hook(hook_id, k):
 @njit(**NB_LOOP)
 def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_att, x, E, noisy, amp, D, Y, YL,
              F, TAU, quiet, lim, n_sub, dt_phys, pc, log, prog, value, ft, fw, R, a_true, work, WND, still, ac, fm,
-             plan_kernel, plan_consts, plan_state, pbuf, P, compiled_plan):
+             plan_kernel, plan_consts, plan_state, pbuf, P, compiled_plan, DP):
     """The whole flight: steps 0 .. n_steps; the plan at every n_plan-th step: the compiled
-    ``plan_kernel`` with the previewed positions ``P[k // n_plan]`` in ``pbuf`` if
-    ``compiled_plan``, else the plan hook (Python).
+    ``plan_kernel`` with the previewed positions ``P[k // n_plan]`` and derivatives
+    ``DP[k // n_plan]`` (where there are) in ``pbuf`` if ``compiled_plan``, else the plan hook
+    (Python).
 
     ``prog[0]`` is set to each step as it starts (the rows written are ``log[:prog[0]]``
     when it returns early); ``value[0]`` is the error, speed or rate a check reports, or the
@@ -147,6 +148,12 @@ def _segment(kernel, consts, state, mb, ref, out, hook_id, n_plan, n_steps, dt_a
                 for i in range(P.shape[1]):
                     for j in range(3):
                         pbuf.ref_positions[i, j] = P[ip, i, j]
+                if ip < DP.shape[0]:
+                    rd = pbuf.ref_derivatives
+                    for c in range(5):
+                        for i in range(DP.shape[2]):
+                            for j in range(3):
+                                rd[c, i, j] = DP[ip, c, i, j]
                 code = plan_kernel(k * dt_att, mb, pbuf, plan_consts, plan_state)
                 if code != KERNEL_OK:
                     value[0] = code
@@ -243,7 +250,7 @@ def _segment_for(args):
         return found
     plan_kernel = args[_PLAN_KERNEL]
     arg_types = [typeof(a) for a in args[1:_PLAN_KERNEL]]    # consts, state, mb, ref, out, k0, ...
-    plan_types = [typeof(a) for a in args[_PLAN_KERNEL + 1:]]   # plan_consts, plan_state, pbuf, P, flag
+    plan_types = [typeof(a) for a in args[_PLAN_KERNEL + 1:]]   # plan_consts, plan_state, pbuf, P, flag, DP
     consts, state, mb, ref, out = arg_types[:5]
     ksig = types.int64(types.float64, mb, ref, consts, state, out)   # kernel(t, mb, ref, consts, state, out)
     psig = types.int64(types.float64, mb, plan_types[2], plan_types[0], plan_types[1])   # plan(t, mb, pbuf, pc, ps)
@@ -375,9 +382,18 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
         preview = np.asarray(step.preview, dtype=float)
         ts = (plan_starts * dt)[:, None] + preview[None, :]    # as _PreviewReference: elementwise, the same floats
         P = np.ascontiguousarray(reference.positions(ts.ravel()).reshape(ts.shape + (3,)))
-        plan_args = (step.plan_kernel, step.plan_consts, step.plan_state, plan_buffers(len(preview)), P, True)
+        dpre = getattr(step, "derivative_preview", None)
+        if dpre is not None:   # the derivatives every plan reads, as reference.sample gives them
+            dpre = np.asarray(dpre, dtype=float)
+            tds = (plan_starts * dt)[:, None] + dpre[None, :]
+            DP = np.ascontiguousarray(reference.derivatives(tds.ravel()).reshape(5, len(plan_starts), len(dpre), 3)
+                                      .transpose(1, 0, 2, 3))
+        else:
+            DP = np.zeros((1, 5, 1, 3))
+        plan_args = (step.plan_kernel, step.plan_consts, step.plan_state,
+                     plan_buffers(len(preview), DP.shape[2]), P, True, DP)
     else:
-        plan_args = (_no_plan, _NO_PLAN, _NO_PLAN, plan_buffers(1), np.zeros((1, 1, 3)), False)
+        plan_args = (_no_plan, _NO_PLAN, _NO_PLAN, plan_buffers(1), np.zeros((1, 1, 3)), False, np.zeros((1, 5, 1, 3)))
     hook_id = id(hook)
     _HOOKS[hook_id] = hook
     has_plan = step.plan is not None or compiled_plan
