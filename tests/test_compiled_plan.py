@@ -235,7 +235,8 @@ def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     assert make_controller("proposed-tuned", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("mpc-pid", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("proposed-dob", PAPER).compiled_step().plan_kernel is not None
-    assert make_controller("robust", PAPER).compiled_step().plan_kernel is None     # its own plan
+    assert make_controller("robust", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("robust", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     assert make_controller("proposed", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None
@@ -260,3 +261,99 @@ def test_copied_workspaces_are_their_own_and_set_up_afresh():
     del md
     assert solve_nb(fns, twin, 0, q, l, u, V)[0]
     np.testing.assert_array_equal(U, V)
+
+
+# --- robust: the estimator's prediction, the reference window, the shaper and the thrust ball ------------
+
+def _robust_flight(scenario, compiled_plan, t_final, faults=(), reference=None, x0=None):
+    """``robust`` on ``scenario`` (its settings, noise, force and torque noise; ``reference`` and
+    ``x0`` replace its own) for ``t_final`` s in the compiled loop: (result, controller)."""
+    from quadmpc.faults import parse_faults
+    from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
+    sc = SCENARIOS[scenario]
+    ref = sc.make_reference() if reference is None else reference
+    x0 = _initial_state(sc, PAPER, ref) if x0 is None else x0
+    ctrl = make_controller("robust", PAPER, mpc_overrides=sc.mpc_overrides, compiled_plan=compiled_plan)
+    res = simulate(PAPER, ctrl, ref, x0, SimConfig(t_final=t_final), noise=sc.noise, seed=0,
+                   disturbance=_disturbance(sc, PAPER, ref, 0), faults=parse_faults(list(faults)))
+    return res, ctrl
+
+
+def _assert_robust_flights_equal(a, b):
+    """Two ``robust`` flights (result, controller) equal bit for bit: the log (the solve's wall time
+    aside), the status, the MPC's counters and last plan, and the state the shaper hands back."""
+    (ra, ca), (rb, cb) = a, b
+    assert ra.status == rb.status
+    np.testing.assert_array_equal(ra.log.data[:, OTHERS], rb.log.data[:, OTHERS])
+    assert (ca.mpc.n_solves, ca.mpc.n_failures) == (cb.mpc.n_solves, cb.mpc.n_failures)
+    assert ca.plan_.t0 == cb.plan_.t0
+    np.testing.assert_array_equal(ca.plan_.snaps, cb.plan_.snaps)
+    np.testing.assert_array_equal(ca.mpc._u_ref_prev, cb.mpc._u_ref_prev)
+    sa, sb = ca.shaper, cb.shaper
+    assert (sa.engaged_at, sa.joined_at, sa.catching_up, sa._t) == (sb.engaged_at, sb.joined_at, sb.catching_up, sb._t)
+    if sb._x is not None:
+        np.testing.assert_array_equal(sa._x, sb._x)
+    assert sa.mpc.n_solves == sb.mpc.n_solves
+    np.testing.assert_array_equal(ca.estimator.state.p, cb.estimator.state.p)
+
+
+@pytest.mark.parametrize("scenario, t_final, faults", [
+    ("aggressive", 2.0, ()),
+    ("aggressive-disturbed", 2.0, ("velocity:off@0.2-0.5", "motor3:weak@0.6")),
+    ("acrobatic", 2.5, ()),
+])
+def test_robust_flies_the_compiled_plan_as_its_python_plan_bit_for_bit(scenario, t_final, faults):
+    """The same compiled pieces and the same DAQP calls in the same order: the estimator's
+    prediction, the shifted reference window, the shaper (started on the reference once it is in
+    the thrust ball), the feed-forward cost with the estimated offset and thrust scale, the thrust
+    ball's coupled QP (the acrobatic loop leaves the per-axis plan's half-spaces from 1.3 s on)."""
+    fast = _robust_flight(scenario, True, t_final, faults)
+    slow = _robust_flight(scenario, False, t_final, faults)
+    assert fast[1].compiled_step().plan_kernel is not None and slow[1].compiled_step().plan_kernel is None
+    assert fast[0].status == "ok"
+    _assert_robust_flights_equal(fast, slow)
+    if scenario == "acrobatic":     # the coupled QP ran in both: its one-shot buffers hold a solution
+        assert np.any(fast[1].compiled_step().plan_state.mpc.ball.qp.x != 0.0)
+        assert np.any(slow[1].mpc._ball_w.qp.x != 0.0)
+        assert fast[1].shaper.engaged_at is not None
+
+
+def test_robust_at_rest_on_a_moving_reference_catches_up_in_the_compiled_plan_as_in_python():
+    """At rest on the first point of a circle at 6.8 m/s: the shaper's catch-up MPC starts from the
+    vehicle and joins the reference (at 3.15 s in tests/test_robust_start.py; here within 3.5 s)."""
+    from quadmpc.references import HelixReference
+    ref = HelixReference(radius=1.0, omega=6.8, climb=0.0, yaw_rate=0.0, z0=1.0)
+    x0 = make_state(p=(1.0, 0.0, 1.0), vehicle=PAPER)
+    fast = _robust_flight("aggressive", True, 3.5, reference=ref, x0=x0)
+    slow = _robust_flight("aggressive", False, 3.5, reference=ref, x0=x0)
+    _assert_robust_flights_equal(fast, slow)
+    assert fast[1].shaper.joined_at is not None and fast[1].shaper.engaged_at is not None
+
+
+def test_a_reset_robust_with_the_compiled_plan_flies_as_a_fresh_one():
+    ctrl = make_controller("robust", PAPER)
+    x0 = make_state(np.array([1.0, 0.0, 0.0]), vehicle=PAPER)
+    runs = [simulate(PAPER, c, AggressiveReference(), x0, SimConfig(t_final=1.0))
+            for c in (ctrl, ctrl, make_controller("robust", PAPER))]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.log.data[:, OTHERS], runs[0].log.data[:, OTHERS])
+    # the Python plan continues from what the compiled flight handed back
+    assert ctrl.plan_ is not None and ctrl.mpc.n_solves == 21 and ctrl.shaper.engaged_at == 0.0
+
+
+def test_a_non_finite_reference_derivative_stops_robusts_compiled_plan_with_the_python_plans_status():
+    from quadmpc.control.robust import _derivatives, robust_plan
+    a = make_controller("robust", PAPER)
+    a.reset()
+    step = a.compiled_step()
+    mb = measurement_buffers()
+    pbuf = plan_buffers(len(step.preview), len(step.derivative_preview))
+    D = _derivatives(AggressiveReference(), 0.1 + step.derivative_preview)
+    D[3, 7, 1] = np.nan    # a jerk: only the feed-forward cost reads it
+    pbuf.ref_derivatives[:] = D
+    code = robust_plan(0.1, mb, pbuf, step.plan_consts, step.plan_state)
+    assert code == PLAN_NONFINITE_BASE + 7
+    with pytest.raises(FloatingPointError) as e:
+        a.mpc.solve(0.1, mb.p_W, mb.v_W, mb.a_W, np.zeros(3), D[0, 1:], a.motors.rpm, a.motors.rate,
+                    ref_derivatives=D)
+    assert kernel_status(code, 0.1, np.nan) == f"controller stopped at t=0.100 s: {e.value}"
