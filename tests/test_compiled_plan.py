@@ -357,3 +357,64 @@ def test_a_non_finite_reference_derivative_stops_robusts_compiled_plan_with_the_
         a.mpc.solve(0.1, mb.p_W, mb.v_W, mb.a_W, np.zeros(3), D[0, 1:], a.motors.rpm, a.motors.rate,
                     ref_derivatives=D)
     assert kernel_status(code, 0.1, np.nan) == f"controller stopped at t=0.100 s: {e.value}"
+
+
+COUPLED_TOL = 1e-7
+"""Relative (to the largest snap) agreement of the compiled coupled QP and the numpy one. Their rows
+differ at most by the order of the sums in the free responses (left to right against numpy's BLAS
+products): a few units of round-off, ~1e-15 relative; DAQP's solution on the same active set carries
+that through the coupled QP's KKT system, times its condition number. 1e-7 leaves room for a
+condition number of 1e8. Measured 2026-12-20: 0.0 in both cases (this BLAS summed in the same order)."""
+
+
+@pytest.mark.parametrize("scenario, t, extra", [("acrobatic", 1.2, {}), ("lemniscate", 3.0, {"max_tilt": 30.0})])
+def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, extra):
+    """thrust_ball_nb's rows and solve against the readable forms (half_space_rows, thrust_rate_rows,
+    tilt_rows, solve_coupled with daqp.solve), with an offset and a thrust scale, on a per-axis plan
+    that leaves the ball."""
+    from quadmpc.control.mpc import LinearMPC
+    from quadmpc.control.mpc._kernel import qp_axis
+    from quadmpc.control.mpc.ball import (half_space_rows, predicted_directions, solve_coupled, thrust_ball_nb,
+                                          thrust_rate_rows, tilt_rows)
+    from quadmpc.control.mpc.constraints import snap_bound
+    from quadmpc.control.robust import robust_mpc_settings
+    from quadmpc.scenarios import SCENARIOS
+    from quadmpc.vehicle import G
+    sc = SCENARIOS[scenario]
+    mpc = LinearMPC(PAPER, robust_mpc_settings(PAPER, overrides={**sc.mpc_overrides, **extra}))
+    st, N = mpc.settings, mpc.settings.N
+    D = sc.make_reference().sample_many(t + st.Ts * np.arange(N + 1))[0]
+    x = np.ascontiguousarray(np.stack([D[0, 0], D[1, 0], D[2, 0], D[3, 0]], axis=1))
+    ref = np.ascontiguousarray(D[0, 1:])
+    vec, d, _ = mpc._cost_inputs(ref, D)
+    rpm, rate = np.full(4, PAPER.hover_rpm * 1.6), np.zeros(4)
+    S, _, _ = snap_bound(PAPER, rpm, rate)
+    lo, hi, S_stage = mpc.stage_bounds(ref, S)
+    off, scale, gz = np.array([0.3, -0.2, 0.1]), 1.05, np.array([0.0, 0.0, G])
+    lo, hi, S_stage = (lo + gz) * scale - gz + off, (hi + gz) * scale - gz + off, S_stage * scale
+    Tm, mass = scale * st.thrust_fraction * PAPER.thrust_max / PAPER.mass, PAPER.mass / scale
+    dirs, mags = predicted_directions(ref, None, st.Ts, G, off, magnitudes=True)
+    A, b = half_space_rows(dirs, mpc._Pa, mpc._Ma, x, G, off, Tm)
+    Aj, lj, uj = thrust_rate_rows(dirs, mags, mpc._Pj, mpc._Mj, x, PAPER, st.thrust_rate_share, mass)
+    rows, up, low = [A, Aj], [b, uj], [np.full(N, -np.inf), lj]
+    tilted = st.max_tilt < 90.0 and not st.inverted
+    assert tilted == ("max_tilt" in extra)
+    if tilted:
+        At, bt = tilt_rows(ref, None, st.Ts, G, off, mpc._Pa, mpc._Ma, x, np.tan(np.radians(st.max_tilt)))
+        rows, up, low = rows + [At], up + [bt], low + [np.full(N, -np.inf)]
+    n_rows = mpc.constraint_matrix.shape[0]
+    q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
+    for i in range(3):
+        qp_axis(i, x, vec, d, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S_stage, q[i], l[i], u[i], mpc._Mj,
+                mpc._no_jerk)
+    want, ok_np, _ = solve_coupled(mpc.hessian, q, mpc.constraint_matrix, l, u, np.vstack(rows), np.concatenate(up),
+                                   st.max_iter, np.concatenate(low))
+    u_ref = (D[3, 1:] - D[3, :-1]) / st.Ts
+    snaps = np.ascontiguousarray(3.0 * u_ref + 50.0)     # a per-axis plan far outside the ball
+    before = snaps.copy()
+    ok, flag = thrust_ball_nb(mpc._ball_k, mpc._ball_w, daqp_functions(), snaps, x, ref, off, vec, d, mpc._q_ref,
+                              mpc._q_x, np.ascontiguousarray(mpc._q_u), mpc._Pa, mpc._Ma, mpc._Pj, mpc._Mj, lo, hi,
+                              S_stage, mpc._no_jerk, mpc._no_states, False, mpc.A, mpc._B_flat, scale)
+    assert ok and ok_np and flag == 1
+    assert not np.array_equal(snaps, before)    # the coupled QP replaced the plan
+    np.testing.assert_allclose(snaps, want, rtol=0, atol=COUPLED_TOL * np.abs(want).max())
