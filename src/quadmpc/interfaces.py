@@ -361,6 +361,11 @@ class CompiledStep(NamedTuple):
         Offsets (s) at which ``plan_kernel`` reads the reference's position ... snap
         (:attr:`PlanBuffers.ref_derivatives`, as ``reference.sample(t + offset)`` gives them);
         None: it reads none.
+    derivative_shift : float or None
+        s: at a plan whose time is this after the previous plan's (within 1e-9 relative, as
+        ``abs(t - (t_prev + shift)) <= 1e-9 max(1, |t|)``) ``plan_kernel`` reads only the last
+        offset's sample (it shifts its window); at the others every offset's. None: always every
+        offset's. A sample a plan does not read may be NaN.
     """
 
     kernel: Callable
@@ -376,6 +381,7 @@ class CompiledStep(NamedTuple):
     plan_state: tuple | None = None
     after: Callable | None = None
     derivative_preview: np.ndarray | None = None
+    derivative_shift: float | None = None
 
 
 # ---------------------------------------------------------------------------------------

@@ -520,7 +520,8 @@ class RobustController(MPCController):
             parts = self._compiled_plan(state)
             fields = {} if parts is None else dict(plan_kernel=robust_plan, plan_consts=parts[0], plan_state=parts[1],
                                                    after=self._after_compiled_plans,
-                                                   derivative_preview=st.Ts * np.arange(st.N + 1))
+                                                   derivative_preview=st.Ts * np.arange(st.N + 1),
+                                                   derivative_shift=float(st.Ts))
             self._step = CompiledStep(robust_step, consts, state, self.plan, self.plan_period, self.dt,
                                       float(self.lead_time), st.Ts * np.arange(1, st.N + 1), **fields)
         return self._step

@@ -385,9 +385,16 @@ def simulate_compiled(vehicle, controller, reference, x0, config, noise, disturb
         dpre = getattr(step, "derivative_preview", None)
         if dpre is not None:   # the derivatives every plan reads, as reference.sample gives them
             dpre = np.asarray(dpre, dtype=float)
-            tds = (plan_starts * dt)[:, None] + dpre[None, :]
-            DP = np.ascontiguousarray(reference.derivatives(tds.ravel()).reshape(5, len(plan_starts), len(dpre), 3)
-                                      .transpose(1, 0, 2, 3))
+            tp = plan_starts * dt
+            tds = tp[:, None] + dpre[None, :]
+            read = np.ones(tds.shape, dtype=bool)
+            shift = getattr(step, "derivative_shift", None)
+            if shift is not None and len(tp) > 1:   # a plan that shifts its window reads its last sample only
+                shifted = np.abs(tp[1:] - (tp[:-1] + shift)) <= 1e-9 * np.maximum(1.0, np.abs(tp[1:]))
+                read[1:][shifted, :-1] = False
+            DPt = np.full((5,) + tds.shape + (3,), np.nan)
+            DPt[:, read] = reference.derivatives(tds[read])
+            DP = np.ascontiguousarray(DPt.transpose(1, 0, 2, 3))
         else:
             DP = np.zeros((1, 5, 1, 3))
         plan_args = (step.plan_kernel, step.plan_consts, step.plan_state,
