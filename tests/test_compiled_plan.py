@@ -241,6 +241,9 @@ def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None
     assert make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}).compiled_step().plan_kernel is None
+    # the feed-forward cost reads the reference's derivatives, which only robust's plan hands it
+    assert make_controller("proposed", PAPER, mpc_overrides={"cost": "reference"}).compiled_step().plan_kernel is None
+    assert make_controller("proposed", PAPER, mpc_overrides={"box": "ball"}).compiled_step().plan_kernel is not None
 
 
 
@@ -418,3 +421,19 @@ def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, extra)
     assert ok and ok_np and flag == 1
     assert not np.array_equal(snaps, before)    # the coupled QP replaced the plan
     np.testing.assert_allclose(snaps, want, rtol=0, atol=COUPLED_TOL * np.abs(want).max())
+
+
+def test_the_tabulated_references_derivatives_are_its_samples_bit_for_bit():
+    """TabulatedReference.derivatives, what the loop previews for a compiled plan, against sample(t)
+    one time at a time: the table on the grid, the wrapped reference off it (past its end, between
+    grid points, just off a grid point)."""
+    from quadmpc.references import TabulatedReference
+    tab = TabulatedReference(AggressiveReference(), 0.0, 0.005, 201)
+    ts = np.concatenate([0.05 * np.arange(30), 0.7 + 0.05 * np.arange(26), [0.0025, 0.3 + 1e-7, 2.0 - 1e-12]])
+    got = tab.derivatives(ts)
+    for i, t in enumerate(ts):
+        s = tab.sample(float(t))
+        np.testing.assert_array_equal(got[:, i], np.stack([s.p, s.v, s.a, s.j, s.s]))
+    x = ts / 0.005
+    on = (np.abs(x - np.rint(x)) < 1e-9) & (np.rint(x) < 201)
+    assert on.any() and (~on).any()     # both kinds of time were asked

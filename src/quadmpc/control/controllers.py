@@ -405,6 +405,8 @@ class MPCController(_CascadeBase):
         if (cls._accel_offset is not MPCController._accel_offset
                 and cls._compiled_offset is MPCController._compiled_offset):
             return None    # an offset the compiled plan cannot read
+        if self.mpc.settings.cost != "increment":
+            return None    # the feed-forward cost needs the reference's derivatives, which this plan does not read
         if self._plan_parts is None:
             solver = self.mpc.compiled_solver()
             if solver is None:
