@@ -370,11 +370,13 @@ that through the coupled QP's KKT system, times its condition number. 1e-7 leave
 condition number of 1e8. Measured 2026-12-20: 0.0 in both cases (this BLAS summed in the same order)."""
 
 
-@pytest.mark.parametrize("scenario, t, extra", [("acrobatic", 1.2, {}), ("lemniscate", 3.0, {"max_tilt": 30.0})])
-def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, extra):
+@pytest.mark.parametrize("scenario, t, scale, extra", [("acrobatic", 2.0, 0.8, {}),
+                                                     ("lemniscate", 3.0, 1.05, {"max_tilt": 30.0})])
+def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, scale, extra):
     """thrust_ball_nb's rows and solve against the readable forms (half_space_rows, thrust_rate_rows,
     tilt_rows, solve_coupled with daqp.solve), with an offset and a thrust scale, on a per-axis plan
-    that leaves the ball."""
+    that leaves the ball; at the solution the half-spaces and the thrust-rate rows bind (the loop's
+    bottom with 0.8 of the thrust: 5 and 2 of them), or the tilt rows (19 of 25)."""
     from quadmpc.control.mpc import LinearMPC
     from quadmpc.control.mpc._kernel import qp_axis
     from quadmpc.control.mpc.ball import (half_space_rows, predicted_directions, solve_coupled, thrust_ball_nb,
@@ -393,7 +395,7 @@ def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, extra)
     rpm, rate = np.full(4, PAPER.hover_rpm * 1.6), np.zeros(4)
     S, _, _ = snap_bound(PAPER, rpm, rate)
     lo, hi, S_stage = mpc.stage_bounds(ref, S)
-    off, scale, gz = np.array([0.3, -0.2, 0.1]), 1.05, np.array([0.0, 0.0, G])
+    off, gz = np.array([0.3, -0.2, 0.1]), np.array([0.0, 0.0, G])
     lo, hi, S_stage = (lo + gz) * scale - gz + off, (hi + gz) * scale - gz + off, S_stage * scale
     Tm, mass = scale * st.thrust_fraction * PAPER.thrust_max / PAPER.mass, PAPER.mass / scale
     dirs, mags = predicted_directions(ref, None, st.Ts, G, off, magnitudes=True)
@@ -420,6 +422,9 @@ def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, extra)
                               S_stage, mpc._no_jerk, mpc._no_states, False, mpc.A, mpc._B_flat, scale)
     assert ok and ok_np and flag == 1
     assert not np.array_equal(snaps, before)    # the coupled QP replaced the plan
+    U = np.concatenate([want[:, 0], want[:, 1], want[:, 2]])
+    binding = [int(np.sum(np.abs(R @ U - bound) < 1e-6 * Tm)) for R, bound in zip(rows, up)]
+    assert (binding[0] > 0 and binding[1] > 0) if not tilted else binding[2] > 0, binding
     np.testing.assert_allclose(snaps, want, rtol=0, atol=COUPLED_TOL * np.abs(want).max())
 
 
