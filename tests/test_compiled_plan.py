@@ -442,3 +442,27 @@ def test_the_tabulated_references_derivatives_are_its_samples_bit_for_bit():
     x = ts / 0.005
     on = (np.abs(x - np.rint(x)) < 1e-9) & (np.rint(x) < 201)
     assert on.any() and (~on).any()     # both kinds of time were asked
+
+
+def test_copied_one_shot_buffers_are_their_own():
+    """A copy (deepcopy, pickle) of the coupled QP's buffers points at its own arrays, with the same
+    sizes and settings, and solves as the original."""
+    import copy
+    import pickle
+
+    from quadmpc.control.mpc.daqp_c import DAQPProblem, DAQPResult, daqp_one_shot, quadprog_nb
+    rng = np.random.default_rng(5)
+    b = daqp_one_shot(6, 10, 6, 77)
+    for twin in (copy.deepcopy(b), pickle.loads(pickle.dumps(b))):
+        assert twin._sizes() == (6, 10, 6, 77)
+        qp = DAQPProblem.from_buffer(twin.qp)
+        assert qp.H == twin.H.ctypes.data and qp.bupper == twin.bupper.ctypes.data
+        assert DAQPResult.from_buffer(twin.res).x == twin.x.ctypes.data
+        L = rng.normal(size=(6, 6))
+        for o in (b, twin):
+            o.H[:] = L @ L.T + np.eye(6)
+            o.f[:] = np.arange(6.0)
+            o.A[:4] = np.ones((4, 6))
+            o.bupper[:], o.blower[:] = 1.0, -1.0
+        assert quadprog_nb(daqp_functions(), b, 10) == quadprog_nb(daqp_functions(), twin, 10) == 1
+        np.testing.assert_array_equal(b.x, twin.x)

@@ -403,8 +403,21 @@ class DAQPOneShot(NamedTuple):
     x: np.ndarray
     lam: np.ndarray
 
+    def _sizes(self):
+        return (self.H.shape[0], self.bupper.shape[0], int(self.qp32[_MS_INT]),
+                int(self.settings.view(np.int32)[_ITER_LIMIT_OFFSET // 4]))
+
+    def __deepcopy__(self, memo):
+        """A copy has buffers of its own (a copied byte image of the structs would point at the
+        original's arrays)."""
+        return daqp_one_shot(*self._sizes())
+
+    def __reduce__(self):
+        return daqp_one_shot, self._sizes()
+
 
 _M_INT = DAQPProblem.m.offset // 4
+_MS_INT = DAQPProblem.ms.offset // 4
 
 
 def daqp_one_shot(n, m, ms, iter_limit):
