@@ -235,11 +235,15 @@ def test_only_a_plan_the_compiled_kernel_covers_is_handed_to_the_loop():
     assert make_controller("proposed-tuned", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("mpc-pid", PAPER).compiled_step().plan_kernel is not None
     assert make_controller("proposed-dob", PAPER).compiled_step().plan_kernel is not None
-    assert make_controller("robust", PAPER).compiled_step().plan_kernel is None     # its own plan
+    assert make_controller("robust", PAPER).compiled_step().plan_kernel is not None
+    assert make_controller("robust", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     assert make_controller("proposed", PAPER, compiled_plan=False).compiled_step().plan_kernel is None
     osqp = make_controller("proposed", PAPER, mpc_overrides={"solver": "osqp"})
     assert osqp.compiled_step().plan_kernel is None and osqp.compiled_step().plan is not None
     assert make_controller("proposed", PAPER, mpc_overrides={"box": "adaptive"}).compiled_step().plan_kernel is None
+    # the feed-forward cost reads the reference's derivatives, which only robust's plan hands it
+    assert make_controller("proposed", PAPER, mpc_overrides={"cost": "reference"}).compiled_step().plan_kernel is None
+    assert make_controller("proposed", PAPER, mpc_overrides={"box": "ball"}).compiled_step().plan_kernel is not None
 
 
 
@@ -260,3 +264,205 @@ def test_copied_workspaces_are_their_own_and_set_up_afresh():
     del md
     assert solve_nb(fns, twin, 0, q, l, u, V)[0]
     np.testing.assert_array_equal(U, V)
+
+
+# --- robust: the estimator's prediction, the reference window, the shaper and the thrust ball ------------
+
+def _robust_flight(scenario, compiled_plan, t_final, faults=(), reference=None, x0=None):
+    """``robust`` on ``scenario`` (its settings, noise, force and torque noise; ``reference`` and
+    ``x0`` replace its own) for ``t_final`` s in the compiled loop: (result, controller)."""
+    from quadmpc.faults import parse_faults
+    from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
+    sc = SCENARIOS[scenario]
+    ref = sc.make_reference() if reference is None else reference
+    x0 = _initial_state(sc, PAPER, ref) if x0 is None else x0
+    ctrl = make_controller("robust", PAPER, mpc_overrides=sc.mpc_overrides, compiled_plan=compiled_plan)
+    res = simulate(PAPER, ctrl, ref, x0, SimConfig(t_final=t_final), noise=sc.noise, seed=0,
+                   disturbance=_disturbance(sc, PAPER, ref, 0), faults=parse_faults(list(faults)))
+    return res, ctrl
+
+
+def _assert_robust_flights_equal(a, b):
+    """Two ``robust`` flights (result, controller) equal bit for bit: the log (the solve's wall time
+    aside), the status, the MPC's counters and last plan, and the state the shaper hands back."""
+    (ra, ca), (rb, cb) = a, b
+    assert ra.status == rb.status
+    np.testing.assert_array_equal(ra.log.data[:, OTHERS], rb.log.data[:, OTHERS])
+    assert (ca.mpc.n_solves, ca.mpc.n_failures) == (cb.mpc.n_solves, cb.mpc.n_failures)
+    assert ca.plan_.t0 == cb.plan_.t0
+    np.testing.assert_array_equal(ca.plan_.snaps, cb.plan_.snaps)
+    np.testing.assert_array_equal(ca.mpc._u_ref_prev, cb.mpc._u_ref_prev)
+    sa, sb = ca.shaper, cb.shaper
+    assert (sa.engaged_at, sa.joined_at, sa.catching_up, sa._t) == (sb.engaged_at, sb.joined_at, sb.catching_up, sb._t)
+    if sb._x is not None:
+        np.testing.assert_array_equal(sa._x, sb._x)
+    assert sa.mpc.n_solves == sb.mpc.n_solves
+    np.testing.assert_array_equal(ca.estimator.state.p, cb.estimator.state.p)
+
+
+@pytest.mark.parametrize("scenario, t_final, faults", [
+    ("aggressive", 2.0, ()),
+    ("aggressive-disturbed", 2.0, ("velocity:off@0.2-0.5", "motor3:weak@0.6")),
+    ("acrobatic", 2.5, ()),
+])
+def test_robust_flies_the_compiled_plan_as_its_python_plan_bit_for_bit(scenario, t_final, faults):
+    """The same compiled pieces and the same DAQP calls in the same order: the estimator's
+    prediction, the shifted reference window, the shaper (started on the reference once it is in
+    the thrust ball), the feed-forward cost with the estimated offset and thrust scale, the thrust
+    ball's coupled QP (the acrobatic loop leaves the per-axis plan's half-spaces from 1.3 s on)."""
+    fast = _robust_flight(scenario, True, t_final, faults)
+    slow = _robust_flight(scenario, False, t_final, faults)
+    assert fast[1].compiled_step().plan_kernel is not None and slow[1].compiled_step().plan_kernel is None
+    assert fast[0].status == "ok"
+    _assert_robust_flights_equal(fast, slow)
+    if scenario == "acrobatic":     # the coupled QP ran in both: its one-shot buffers hold a solution
+        assert np.any(fast[1].compiled_step().plan_state.mpc.ball.qp.x != 0.0)
+        assert np.any(slow[1].mpc._ball_w.qp.x != 0.0)
+        assert fast[1].shaper.engaged_at is not None
+
+
+def test_robust_at_rest_on_a_moving_reference_catches_up_in_the_compiled_plan_as_in_python():
+    """At rest on the first point of a circle at 6.8 m/s: the shaper's catch-up MPC starts from the
+    vehicle and joins the reference (at 3.15 s in tests/test_robust_start.py; here within 3.5 s)."""
+    from quadmpc.references import HelixReference
+    ref = HelixReference(radius=1.0, omega=6.8, climb=0.0, yaw_rate=0.0, z0=1.0)
+    x0 = make_state(p=(1.0, 0.0, 1.0), vehicle=PAPER)
+    fast = _robust_flight("aggressive", True, 3.5, reference=ref, x0=x0)
+    slow = _robust_flight("aggressive", False, 3.5, reference=ref, x0=x0)
+    _assert_robust_flights_equal(fast, slow)
+    assert fast[1].shaper.joined_at is not None and fast[1].shaper.engaged_at is not None
+
+
+def test_a_reset_robust_with_the_compiled_plan_flies_as_a_fresh_one():
+    ctrl = make_controller("robust", PAPER)
+    x0 = make_state(np.array([1.0, 0.0, 0.0]), vehicle=PAPER)
+    runs = [simulate(PAPER, c, AggressiveReference(), x0, SimConfig(t_final=1.0))
+            for c in (ctrl, ctrl, make_controller("robust", PAPER))]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.log.data[:, OTHERS], runs[0].log.data[:, OTHERS])
+    # the Python plan continues from what the compiled flight handed back
+    assert ctrl.plan_ is not None and ctrl.mpc.n_solves == 21 and ctrl.shaper.engaged_at == 0.0
+
+
+def test_a_non_finite_reference_derivative_stops_robusts_compiled_plan_with_the_python_plans_status():
+    from quadmpc.control.robust import _derivatives, robust_plan
+    a = make_controller("robust", PAPER)
+    a.reset()
+    step = a.compiled_step()
+    mb = measurement_buffers()
+    pbuf = plan_buffers(len(step.preview), len(step.derivative_preview))
+    D = _derivatives(AggressiveReference(), 0.1 + step.derivative_preview)
+    D[3, 7, 1] = np.nan    # a jerk: only the feed-forward cost reads it
+    pbuf.ref_derivatives[:] = D
+    code = robust_plan(0.1, mb, pbuf, step.plan_consts, step.plan_state)
+    assert code == PLAN_NONFINITE_BASE + 7
+    with pytest.raises(FloatingPointError) as e:
+        a.mpc.solve(0.1, mb.p_W, mb.v_W, mb.a_W, np.zeros(3), D[0, 1:], a.motors.rpm, a.motors.rate,
+                    ref_derivatives=D)
+    assert kernel_status(code, 0.1, np.nan) == f"controller stopped at t=0.100 s: {e.value}"
+
+
+COUPLED_TOL = 1e-7
+"""Relative (to the largest snap) agreement of the compiled coupled QP and the numpy one. Their rows
+differ at most by the order of the sums in the free responses (left to right against numpy's BLAS
+products): a few units of round-off, ~1e-15 relative; DAQP's solution on the same active set carries
+that through the coupled QP's KKT system, times its condition number. 1e-7 leaves room for a
+condition number of 1e8. Measured 2026-12-20: 0.0 in both cases (this BLAS summed in the same order)."""
+
+
+@pytest.mark.parametrize("scenario, t, scale, extra", [("acrobatic", 2.0, 0.8, {}),
+                                                     ("lemniscate", 3.0, 1.05, {"max_tilt": 30.0})])
+def test_the_compiled_coupled_qp_solves_the_numpy_coupled_qp(scenario, t, scale, extra):
+    """thrust_ball_nb's rows and solve against the readable forms (half_space_rows, thrust_rate_rows,
+    tilt_rows, solve_coupled with daqp.solve), with an offset and a thrust scale, on a per-axis plan
+    that leaves the ball; at the solution the half-spaces and the thrust-rate rows bind (the loop's
+    bottom with 0.8 of the thrust: 5 and 2 of them), or the tilt rows (19 of 25)."""
+    from quadmpc.control.mpc import LinearMPC
+    from quadmpc.control.mpc._kernel import qp_axis
+    from quadmpc.control.mpc.ball import (half_space_rows, predicted_directions, solve_coupled, thrust_ball_nb,
+                                          thrust_rate_rows, tilt_rows)
+    from quadmpc.control.mpc.constraints import snap_bound
+    from quadmpc.control.robust import robust_mpc_settings
+    from quadmpc.scenarios import SCENARIOS
+    from quadmpc.vehicle import G
+    sc = SCENARIOS[scenario]
+    mpc = LinearMPC(PAPER, robust_mpc_settings(PAPER, overrides={**sc.mpc_overrides, **extra}))
+    st, N = mpc.settings, mpc.settings.N
+    D = sc.make_reference().sample_many(t + st.Ts * np.arange(N + 1))[0]
+    x = np.ascontiguousarray(np.stack([D[0, 0], D[1, 0], D[2, 0], D[3, 0]], axis=1))
+    ref = np.ascontiguousarray(D[0, 1:])
+    vec, d, _ = mpc._cost_inputs(ref, D)
+    rpm, rate = np.full(4, PAPER.hover_rpm * 1.6), np.zeros(4)
+    S, _, _ = snap_bound(PAPER, rpm, rate)
+    lo, hi, S_stage = mpc.stage_bounds(ref, S)
+    off, gz = np.array([0.3, -0.2, 0.1]), np.array([0.0, 0.0, G])
+    lo, hi, S_stage = (lo + gz) * scale - gz + off, (hi + gz) * scale - gz + off, S_stage * scale
+    Tm, mass = scale * st.thrust_fraction * PAPER.thrust_max / PAPER.mass, PAPER.mass / scale
+    dirs, mags = predicted_directions(ref, None, st.Ts, G, off, magnitudes=True)
+    A, b = half_space_rows(dirs, mpc._Pa, mpc._Ma, x, G, off, Tm)
+    Aj, lj, uj = thrust_rate_rows(dirs, mags, mpc._Pj, mpc._Mj, x, PAPER, st.thrust_rate_share, mass)
+    rows, up, low = [A, Aj], [b, uj], [np.full(N, -np.inf), lj]
+    tilted = st.max_tilt < 90.0 and not st.inverted
+    assert tilted == ("max_tilt" in extra)
+    if tilted:
+        At, bt = tilt_rows(ref, None, st.Ts, G, off, mpc._Pa, mpc._Ma, x, np.tan(np.radians(st.max_tilt)))
+        rows, up, low = rows + [At], up + [bt], low + [np.full(N, -np.inf)]
+    n_rows = mpc.constraint_matrix.shape[0]
+    q, l, u = np.empty((3, N)), np.empty((3, n_rows)), np.empty((3, n_rows))
+    for i in range(3):
+        qp_axis(i, x, vec, d, mpc._q_ref, mpc._q_x, mpc._q_u, mpc._Ma, lo, hi, S_stage, q[i], l[i], u[i], mpc._Mj,
+                mpc._no_jerk)
+    want, ok_np, _ = solve_coupled(mpc.hessian, q, mpc.constraint_matrix, l, u, np.vstack(rows), np.concatenate(up),
+                                   st.max_iter, np.concatenate(low))
+    u_ref = (D[3, 1:] - D[3, :-1]) / st.Ts
+    snaps = np.ascontiguousarray(3.0 * u_ref + 50.0)     # a per-axis plan far outside the ball
+    before = snaps.copy()
+    ok, flag = thrust_ball_nb(mpc._ball_k, mpc._ball_w, daqp_functions(), snaps, x, ref, off, vec, d, mpc._q_ref,
+                              mpc._q_x, np.ascontiguousarray(mpc._q_u), mpc._Pa, mpc._Ma, mpc._Pj, mpc._Mj, lo, hi,
+                              S_stage, mpc._no_jerk, mpc._no_states, False, mpc.A, mpc._B_flat, scale)
+    assert ok and ok_np and flag == 1
+    assert not np.array_equal(snaps, before)    # the coupled QP replaced the plan
+    U = np.concatenate([want[:, 0], want[:, 1], want[:, 2]])
+    binding = [int(np.sum(np.abs(R @ U - bound) < 1e-6 * Tm)) for R, bound in zip(rows, up)]
+    assert (binding[0] > 0 and binding[1] > 0) if not tilted else binding[2] > 0, binding
+    np.testing.assert_allclose(snaps, want, rtol=0, atol=COUPLED_TOL * np.abs(want).max())
+
+
+def test_the_tabulated_references_derivatives_are_its_samples_bit_for_bit():
+    """TabulatedReference.derivatives, what the loop previews for a compiled plan, against sample(t)
+    one time at a time: the table on the grid, the wrapped reference off it (past its end, between
+    grid points, just off a grid point)."""
+    from quadmpc.references import TabulatedReference
+    tab = TabulatedReference(AggressiveReference(), 0.0, 0.005, 201)
+    ts = np.concatenate([0.05 * np.arange(30), 0.7 + 0.05 * np.arange(26), [0.0025, 0.3 + 1e-7, 2.0 - 1e-12]])
+    got = tab.derivatives(ts)
+    for i, t in enumerate(ts):
+        s = tab.sample(float(t))
+        np.testing.assert_array_equal(got[:, i], np.stack([s.p, s.v, s.a, s.j, s.s]))
+    x = ts / 0.005
+    on = (np.abs(x - np.rint(x)) < 1e-9) & (np.rint(x) < 201)
+    assert on.any() and (~on).any()     # both kinds of time were asked
+
+
+def test_copied_one_shot_buffers_are_their_own():
+    """A copy (deepcopy, pickle) of the coupled QP's buffers points at its own arrays, with the same
+    sizes and settings, and solves as the original."""
+    import copy
+    import pickle
+
+    from quadmpc.control.mpc.daqp_c import DAQPProblem, DAQPResult, daqp_one_shot, quadprog_nb
+    rng = np.random.default_rng(5)
+    b = daqp_one_shot(6, 10, 6, 77)
+    for twin in (copy.deepcopy(b), pickle.loads(pickle.dumps(b))):
+        assert twin._sizes() == (6, 10, 6, 77)
+        qp = DAQPProblem.from_buffer(twin.qp)
+        assert qp.H == twin.H.ctypes.data and qp.bupper == twin.bupper.ctypes.data
+        assert DAQPResult.from_buffer(twin.res).x == twin.x.ctypes.data
+        L = rng.normal(size=(6, 6))
+        for o in (b, twin):
+            o.H[:] = L @ L.T + np.eye(6)
+            o.f[:] = np.arange(6.0)
+            o.A[:4] = np.ones((4, 6))
+            o.bupper[:], o.blower[:] = 1.0, -1.0
+        assert quadprog_nb(daqp_functions(), b, 10) == quadprog_nb(daqp_functions(), twin, 10) == 1
+        np.testing.assert_array_equal(b.x, twin.x)
