@@ -248,3 +248,50 @@ def test_a_reward_function_sees_each_worlds_own_info():
         assert _same(r1, r2), k
     vec.close()
     ref.close()
+
+
+def test_the_worlds_state_is_one_batch_and_compiled_rows_are_its_rows():
+    """Each field of the worlds' state is one (num_envs, ...) array; world i's arrays are its rows,
+    and the compiled row views (no reference count) address the same memory as numpy's."""
+    from numba import njit
+
+    from quadmpc.gym import _kernel as K
+
+    vec = gymnasium.make_vec(TRACK, num_envs=3, vectorization_mode="vector_entry_point", options={"t_final": 0.05})
+    raw = vec.unwrapped
+    raw.reset(seed=0)
+    c, S, tab = raw.batch
+    leaves = [S.x, *S.mb, S.obs, S.info, S.rk4, *S.cmd, tab.E, *tab.fault_work]
+    assert all(a.shape[0] == 3 and a.flags.c_contiguous for a in leaves)
+    for i, w in enumerate(raw.worlds):
+        assert np.shares_memory(w._state.x, S.x[i]) and np.array_equal(w.state, S.x[i])
+
+    @njit
+    def mark(tree, i, value):
+        r = K.world_row(tree, i)
+        r.mb.R_WB[2, 1] = value                 # a 2-d row of a 3-d field
+        r.info[K.I_REWARD] = value
+        b = K._borrowed(tree)
+        b.x[i, 16] = value
+        return r.x[5]
+
+    got = mark(S, 2, 7.5)
+    assert got == S.x[2, 5]
+    assert S.mb.R_WB[2, 2, 1] == 7.5 and S.info[2, K.I_REWARD] == 7.5 and S.x[2, 16] == 7.5
+    assert S.mb.R_WB[1, 2, 1] != 7.5 and S.info[1, K.I_REWARD] != 7.5 and S.x[1, 16] != 7.5
+    vec.close()
+
+
+def test_every_world_flies_one_task():
+    vec = gymnasium.make_vec(TRACK, num_envs=2, vectorization_mode="vector_entry_point", options={"t_final": 0.05})
+    with pytest.raises(ValueError, match="first reset starts every world"):
+        vec.reset(seed=0, options={"reset_mask": np.array([True, False])})
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match="one task"):
+        vec.reset(options={"reset_mask": np.array([True, False]), "t_final": 0.1})
+    obs, _ = vec.reset(options={"t_final": 0.1})        # every world at once: a new task
+    assert obs.shape == (2, vec.single_observation_space.shape[0])
+    raw = vec.unwrapped
+    # the new task's reference table: 20 steps of 5 ms, their end and 10 preview points 0.1 s apart
+    assert raw.worlds[1].n_steps == 20 and raw.batch[2].D.shape[1] == 20 + 1 + 10 * 20
+    vec.close()

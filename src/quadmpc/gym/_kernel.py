@@ -24,13 +24,16 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange, types
 from numba.experimental import structref
+from numba.core import cgutils
+from numba.extending import intrinsic, overload
+from numba.np.arrayobj import make_array, populate_array
 
-from .._nbvec import NB, cross, mat_vec, npclip, vec3
+from .._nbvec import NB, NB_LOOP, cross, mat_vec, npclip, vec3
 from ..control.allocation import AllocatorArrays
 from ..control.controllers import LeadParams, finish_nb
 from ..interfaces import KERNEL_ALLOCATION, KERNEL_OK, SATURATED, CommandBuffers, MeasurementBuffers
 from ..faults import FaultTables, FaultWork, plant_mixer_nb
-from ..plant import AeroConstants, PlantConstants, acceleration_nb, rk4_steps
+from ..plant import AeroConstants, PlantConstants, acceleration_nb, rk4_inplace
 from ..sensors import measure_nb, sensor_faults_nb
 from ..sim import check as C
 from ..sim.check import check_state_nb
@@ -38,7 +41,8 @@ from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
            "env_step", "env_observe",
-           "rate_loop_torque", "step_worlds", "step_worlds_serial", "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
+           "rate_loop_torque", "world_row", "batched", "step_worlds", "step_worlds_serial", "observe_worlds",
+           "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
            "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
 
 MOTORS, CTBR = 0, 1
@@ -166,6 +170,8 @@ class EnvState(NamedTuple):
         kernel's code.
     fm : ndarray, shape (6,)
         Scratch: the aerodynamic force (world) and moment (body) of the acceleration.
+    rk4 : ndarray, shape (6, 17)
+        Scratch of the RK4 substeps (``rk4_inplace``'s ``work``).
     """
 
     x: np.ndarray
@@ -179,6 +185,7 @@ class EnvState(NamedTuple):
     info: np.ndarray
     value: np.ndarray
     fm: np.ndarray
+    rk4: np.ndarray
 
 
 class EnvTables(NamedTuple):
@@ -190,8 +197,8 @@ class EnvTables(NamedTuple):
         The reference's position up to snap on the attitude grid, preview included.
     Y : ndarray, shape (3, n)
         Its yaw, yaw rate, yaw acceleration.
-    E : ndarray, shape (n_steps + 1, 15)
-        The sensor's uniforms, row k for step k.
+    E : ndarray, shape (n_steps + 1, 15), or (1, 15) without observation errors
+        The sensor's uniforms, row k for step k (read only with :attr:`EnvConstants.noisy`).
     F, TAU : ndarray, shape (n_steps + 1, 2 n_sub + 1, 3)
         External force (N, world) and torque (N m, body) at the RK4 stage times of each step.
     faults : FaultTables
@@ -213,7 +220,7 @@ class EnvTables(NamedTuple):
     WND: np.ndarray
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def rate_loop_torque(w, w_cmd, gain, J):
     """The ``ctbr`` inner rate loop: the body torque (N m, 3-tuple) that makes
     ``w' = gain * (w_cmd - w)`` under Eq. (22) without disturbance, ``tau = J (gain (w_cmd - w))
@@ -223,7 +230,7 @@ def rate_loop_torque(w, w_cmd, gain, J):
     return (d[0] + g[0], d[1] + g[1], d[2] + g[2])
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def _wrench(D, rpm, info):
     """[tau (N m), T (N)] of Eq. (3) for motor speeds ``rpm`` into the info's command slots."""
     s0, s1, s2, s3 = rpm[0] * rpm[0], rpm[1] * rpm[1], rpm[2] * rpm[2], rpm[3] * rpm[3]
@@ -232,7 +239,7 @@ def _wrench(D, rpm, info):
     info[I_THRUST] = D[3, 0] * s0 + D[3, 1] * s1 + D[3, 2] * s2 + D[3, 3] * s3
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def _command(action, c, s, rpm_cmd):
     """The motor command of ``action`` (clipped to [-1, 1]) into ``rpm_cmd`` and the info's
     command slots; returns a code (the state is untouched on an error)."""
@@ -280,13 +287,13 @@ def _command(action, c, s, rpm_cmd):
     return OK
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def _wrap(angle):
     """``angle`` wrapped into [-pi, pi)."""
     return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def env_observe(k, c, s, tab):
     """Step ``k``'s checks, measurement, observation, info numbers and reward terms; returns the
     check's code. The info's command slots are left as they are."""
@@ -298,7 +305,7 @@ def env_observe(k, c, s, tab):
     plant_mixer_nb(k, ft, pc.D, fw)
     acceleration_nb(x, tab.F[k, 0], pc.mass, fw.D, pc.g, a_true, tab.WND[k, 0], c.aero, s.fm)
     quat_to_rot_nb(x[6], x[7], x[8], x[9], R)
-    measure_nb(x, a_true, R, tab.E[k], c.noisy, c.amp, mb)
+    measure_nb(x, a_true, R, tab.E[k if c.noisy else 0], c.noisy, c.amp, mb)
     if len(ft.s_unit):
         sensor_faults_nb(k, mb, ft, fw.hold, fw.ring, fw.G[k if ft.garbage else 0], fw.vals)
     info[I_T], info[I_STEP] = k * c.dt, k
@@ -345,11 +352,15 @@ def env_observe(k, c, s, tab):
     return code
 
 
-@njit(**NB)
+@njit(**NB_LOOP)
 def env_step(action, k, c, s, tab):
     """One attitude step from step ``k``: the command of ``action``, the RK4 substeps, then
     :func:`env_observe` at step ``k + 1``. Returns a code; on :data:`BAD_COMMAND` or
-    :data:`ALLOCATION` nothing moved."""
+    :data:`ALLOCATION` nothing moved; on :data:`NONFINITE` the observation's non-finite entries
+    become 0 (a non-finite state's observation carries no information, and a NaN in a replay
+    buffer or a running normaliser poisons what learns from it). Compiled without numba's
+    reference counts (it allocates nothing): a world's arrays may be row views of arrays every
+    thread steps."""
     rpm_cmd = s.work[14:18]
     code = _command(action, c, s, rpm_cmd)
     if code != OK:
@@ -357,9 +368,15 @@ def env_step(action, k, c, s, tab):
     pc = c.plant
     fw = tab.fault_work
     plant_mixer_nb(k, tab.faults, pc.D, fw)
-    s.x[:] = rk4_steps(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J,
-                       pc.J_inv, fw.D, pc.k_m, pc.omega_min, pc.omega_max, tab.WND[k], c.aero)
-    return env_observe(k + 1, c, s, tab)
+    rk4_inplace(s.x, rpm_cmd, c.dt_physics, c.n_sub, tab.F[k], tab.TAU[k], pc.mass, pc.g, pc.J, pc.J_inv, fw.D,
+                pc.k_m, pc.omega_min, pc.omega_max, s.rk4, tab.WND[k], c.aero, s.fm)
+    code = env_observe(k + 1, c, s, tab)
+    if code == NONFINITE:
+        obs = s.obs
+        for i in range(obs.size):
+            if not math.isfinite(obs[i]):
+                obs[i] = 0.0
+    return code
 
 
 # ---------------------------------------------------------------------------------------
@@ -391,16 +408,8 @@ def make_handle(consts, state, tables):
 
 @njit(**NB)
 def step_handle(action, k, h):
-    """:func:`env_step` through a handle; on :data:`NONFINITE` the observation's non-finite
-    entries become 0 (a non-finite state's observation carries no information, and a NaN in a
-    replay buffer or a running normaliser poisons what learns from it)."""
-    code = env_step(action, k, h.consts, h.state, h.tables)
-    if code == NONFINITE:
-        obs = h.state.obs
-        for i in range(obs.size):
-            if not math.isfinite(obs[i]):
-                obs[i] = 0.0
-    return code
+    """:func:`env_step` through a handle."""
+    return env_step(action, k, h.consts, h.state, h.tables)
 
 
 @njit(**NB)
@@ -410,41 +419,158 @@ def observe_handle(k, h):
 
 
 # ---------------------------------------------------------------------------------------
-# Many worlds in one call
+# Many worlds in one call: the state with a leading world axis
 # ---------------------------------------------------------------------------------------
-@njit(**NB)
-def _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE):
-    """World ``i`` of :func:`step_worlds`."""
-    h = handles[i]
-    code = step_handle(actions[i], ks[i], h)
-    codes[i] = code
-    if code != BAD_COMMAND and code != ALLOCATION:
-        ks[i] += 1
-    s = h.state
-    for j in range(s.obs.size):
-        OBS[i, j] = s.obs[j]
-    for j in range(s.info.size):
-        INFO[i, j] = s.info[j]
-    VALUE[i] = s.value[0]
+def batched(proto, n):
+    """A batch of ``n`` worlds of ``proto`` (a named tuple of arrays, nested): every array
+    ``a`` becomes zeros of shape ``(n,) + a.shape``, one allocation per field, C-contiguous, so
+    that row ``i`` (:func:`world_row`) has the type of ``a`` in compiled code."""
+    if isinstance(proto, np.ndarray):
+        return np.zeros((n,) + proto.shape, proto.dtype)
+    if isinstance(proto, tuple) and hasattr(proto, "_fields"):
+        return type(proto)(*(batched(a, n) for a in proto))
+    raise TypeError(f"batched: expected arrays and named tuples of them, got {type(proto).__name__}")
+
+
+def world_row(tree, i):
+    """World ``i`` of a batch (:func:`batched`): the same named tuples over the row views
+    ``a[i]``. In Python numpy views; in compiled code (:func:`_rows`) views that hold no reference
+    count, valid while the batch lives (the kernels' calls)."""
+    if isinstance(tree, np.ndarray):
+        return tree[i]
+    return type(tree)(*(world_row(a, i) for a in tree))
+
+
+def _row_type(ty):
+    if isinstance(ty, types.Array) and ty.ndim >= 2 and ty.layout == "C":
+        return ty.copy(ndim=ty.ndim - 1)
+    if isinstance(ty, types.BaseNamedTuple):
+        items = [_row_type(t) for t in ty.types]
+        if all(t == items[0] for t in items):
+            return types.NamedUniTuple(items[0], len(items), ty.instance_class)
+        return types.NamedTuple(items, ty.instance_class)
+    raise TypeError(f"world_row: expected C-contiguous arrays of 2 or more dimensions and named tuples of them, "
+                    f"got {ty}")
+
+
+@intrinsic
+def _rows(typingctx, tree, i):
+    """:func:`world_row` in compiled code: each array's row ``i`` as a view with no meminfo, so
+    neither this kernel nor any function it hands the row to touches a reference count the
+    threads share (the batch's owner keeps the memory alive)."""
+    out = _row_type(tree)
+
+    def codegen(context, builder, sig, args):
+        idx = context.cast(builder, args[1], sig.args[1], types.intp)
+
+        def build(ty, rty, val):
+            if isinstance(ty, types.Array):
+                src = make_array(ty)(context, builder, val)
+                dst = make_array(rty)(context, builder)
+                shape = cgutils.unpack_tuple(builder, src.shape)
+                strides = cgutils.unpack_tuple(builder, src.strides)
+                data = cgutils.pointer_add(builder, src.data, builder.mul(idx, strides[0]))
+                populate_array(dst, data=data, shape=shape[1:], strides=strides[1:], itemsize=src.itemsize,
+                               meminfo=None)
+                return dst._getvalue()
+            items = [build(t, rt, builder.extract_value(val, j)) for j, (t, rt) in enumerate(zip(ty.types, rty.types))]
+            return context.make_tuple(builder, rty, items)
+
+        return build(sig.args[0], sig.return_type, args[0])
+
+    return out(tree, i), codegen
+
+
+def _borrowed_type(ty):
+    if isinstance(ty, types.BaseNamedTuple):
+        items = [_borrowed_type(t) for t in ty.types]
+        if all(t == items[0] for t in items):
+            return types.NamedUniTuple(items[0], len(items), ty.instance_class)
+        return types.NamedTuple(items, ty.instance_class)
+    return ty
+
+
+@intrinsic
+def _borrowed(typingctx, tree):
+    """``tree`` (named tuples of arrays and scalars, nested) with every array's meminfo cleared:
+    the same memory, and no reference count that the functions it is handed to update (the
+    threads share the constants and tables; their counts would bounce between the cores). Valid
+    while the caller's arguments live."""
+    out = _borrowed_type(tree)
+
+    def codegen(context, builder, sig, args):
+        def build(ty, val):
+            if isinstance(ty, types.Array):
+                src = make_array(ty)(context, builder, val)
+                dst = make_array(ty)(context, builder)
+                populate_array(dst, data=src.data, shape=cgutils.unpack_tuple(builder, src.shape),
+                               strides=cgutils.unpack_tuple(builder, src.strides), itemsize=src.itemsize, meminfo=None)
+                return dst._getvalue()
+            if isinstance(ty, types.BaseNamedTuple):
+                items = [build(t, builder.extract_value(val, j)) for j, t in enumerate(ty.types)]
+                return context.make_tuple(builder, _borrowed_type(ty), items)
+            return val
+
+        return build(sig.args[0], args[0])
+
+    return out(tree), codegen
+
+
+@overload(world_row)
+def _world_row_nb(tree, i):
+    return lambda tree, i: _rows(tree, i)
+
+
+@njit(inline="always", **NB_LOOP)
+def _row_tables(tab, i):
+    """World ``i``'s :class:`EnvTables` of the batch's: its own sensor uniforms ``E[i]`` and
+    fault buffers, the task's reference, disturbance, wind and fault tables shared (read only)."""
+    return EnvTables(tab.D, tab.Y, _rows(tab.E, i), tab.F, tab.TAU, tab.faults, _rows(tab.fault_work, i), tab.WND)
+
+
+@njit(**NB_LOOP)
+def _step_range(lo, hi, actions, ks, active, codes, c, S, tab):
+    """:func:`env_step` of worlds ``lo .. hi - 1`` on their rows of the batch."""
+    c, tab = _borrowed(c), _borrowed(tab)
+    for i in range(lo, hi):
+        if active[i]:
+            code = env_step(actions[i], ks[i], c, _rows(S, i), _row_tables(tab, i))
+            codes[i] = code
+            if code != BAD_COMMAND and code != ALLOCATION:
+                ks[i] += 1
 
 
 @njit(parallel=True, **NB)
-def step_worlds(actions, ks, handles, active, codes, OBS, INFO, VALUE):
-    """:func:`step_handle` for every world ``i`` with ``active[i]``, in parallel over the cores
-    (numba ``prange``): world ``i`` flies ``actions[i]`` from its step ``ks[i]`` through
-    ``handles[i]`` (a typed list of :class:`EnvHandle`), then its code goes to ``codes[i]``, its
-    observation, info numbers and check value to row ``i`` of ``OBS``, ``INFO``, ``VALUE``, and
-    ``ks[i]`` advances unless nothing moved. Worlds share no buffer they write and nothing is
-    summed across them, so each world's numbers do not depend on the number of threads."""
-    for w in prange(len(handles)):
-        i = np.int64(w)           # prange's index is unsigned; the typed list takes a signed one
-        if active[i]:
-            _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE)
+def step_worlds(actions, ks, active, codes, box, n_chunks):
+    """:func:`env_step` for every world ``i`` with ``active[i]``, in ``n_chunks`` contiguous
+    ranges of worlds in parallel over the cores (numba ``prange``): world ``i`` flies
+    ``actions[i]`` from its step ``ks[i]`` on row ``i`` of the batch, its code goes to
+    ``codes[i]``, its observation, info numbers and check value to its rows of the batch's
+    :class:`EnvState`, and ``ks[i]`` advances unless nothing moved. ``box`` is a typed list of
+    one ``(EnvConstants, EnvState, EnvTables)``, the state and the sensor and fault tables with a
+    leading world axis (:func:`batched`; a parallel loop takes no named tuple), opened once per
+    range. Worlds share no buffer they write and nothing is summed across them, so each world's
+    numbers do not depend on the number of threads."""
+    n = len(ks)
+    for ch in prange(n_chunks):
+        lo, hi = (ch * n) // n_chunks, ((ch + 1) * n) // n_chunks
+        c, S, tab = box[0]
+        _step_range(lo, hi, actions, ks, active, codes, c, S, tab)
 
 
 @njit(**NB)
-def step_worlds_serial(actions, ks, handles, active, codes, OBS, INFO, VALUE):
+def step_worlds_serial(actions, ks, active, codes, box, n_chunks):
     """:func:`step_worlds` on one thread (a parallel region's start costs more than a few worlds)."""
-    for i in range(len(handles)):
-        if active[i]:
-            _step_world(i, actions, ks, handles, codes, OBS, INFO, VALUE)
+    c, S, tab = box[0]
+    _step_range(0, len(ks), actions, ks, active, codes, c, S, tab)
+
+
+@njit(**NB)
+def observe_worlds(k, mask, codes, box):
+    """:func:`env_observe` at step ``k`` of every world ``i`` with ``mask[i]`` (a reset's first
+    observation), its code into ``codes[i]``."""
+    c, S, tab = box[0]
+    c, tab = _borrowed(c), _borrowed(tab)
+    for i in range(len(mask)):
+        if mask[i]:
+            codes[i] = env_observe(k, c, _rows(S, i), _row_tables(tab, i))

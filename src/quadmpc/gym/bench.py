@@ -211,12 +211,14 @@ def vector_steps_per_second(quick=False, sizes=VECTOR_SIZES, expert_envs=1024, c
         fn = K.step_worlds if parallel else K.step_worlds_serial
         a = np.ascontiguousarray(np.tile(hover, (big.num_envs, 1)), dtype=np.float64)
         on = np.ones(big.num_envs, bool)
-        fn(a, np.zeros(big.num_envs, np.int64), big.handles, on, *big.kernel_buffers)   # compiles
+        codes = np.zeros(big.num_envs, np.int64)
+        chunks = numba.get_num_threads() if parallel else 1
+        fn(a, np.zeros(big.num_envs, np.int64), on, codes, big.kernel_box, chunks)   # compiles
 
         def run():
             ks = np.zeros(big.num_envs, np.int64)     # from step 0: the episode's tables are not left
             for _ in range(calls):
-                fn(a, ks, big.handles, on, *big.kernel_buffers)
+                fn(a, ks, on, codes, big.kernel_box, chunks)
         return run
 
     runs["kernel serial"] = (kernel(False), calls * big.num_envs)

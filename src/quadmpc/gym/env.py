@@ -321,8 +321,33 @@ class QuadrotorEnv(gymnasium.Env):
         return self._obs.copy(), self._info(K.OK)
 
     def _start(self, seed, options):
-        """:meth:`reset` without its ``info`` (a vector environment's worlds start this way)."""
+        """:meth:`reset` without its ``info``."""
         self._done = True            # until this reset has succeeded
+        state, tables, same_task = self._episode(seed, options)
+        c = self._consts
+        # the same task and layout: the new episode's numbers go into the handle's arrays (typing a
+        # new handle's named tuples and looking up its entry point was most of a profiled reset)
+        if not (same_task and self._handle is not None and _refill((self._state, self._tables), (state, tables))):
+            self._state, self._tables = state, tables
+            self._handle = K.make_handle(c, state, tables)
+            self._step_kernel = _entry_point(K.step_handle, (np.zeros(4), 0, self._handle))
+            self._observe_kernel = _entry_point(K.observe_handle, (0, self._handle))
+        code = self._observe_kernel(0, self._handle)
+        if code != K.OK:
+            raise self._unflyable(code)
+        self._k, self._done = 0, False
+        self._obs = self._state.obs.copy()
+
+    def _unflyable(self, code):
+        """The error of a reset whose initial state fails the checks (code ``code``)."""
+        return ValueError(f"options: the initial state cannot be flown "
+                          f"({flight_status(code, 0.0, self._state.value, self._limits)})")
+
+    def _episode(self, seed, options):
+        """A new episode's draws and initial numbers: ``(EnvState, EnvTables, same_task)``, fresh
+        arrays (the observation not yet made), ``same_task`` whether the task's constants and
+        tables are those of the last episode (a vector environment's worlds start this way, then
+        copy the arrays into their rows)."""
         super().reset(seed=seed)
         merged = _merge(self._default_options, options)
         built = self._task_for(merged)
@@ -335,7 +360,7 @@ class QuadrotorEnv(gymnasium.Env):
             x = self.start_spread.draw(x, self.np_random)
         n_rows = self.n_steps + 1
         if not c.noisy:
-            E = np.zeros((n_rows, 15))
+            E = _NO_UNIFORMS                    # never read
         elif task.sensor_seed is not None:   # simulate(seed=sensor_seed)'s stream, drawn as the compiled loop does
             E = rng_streams(task.sensor_seed, 1)[0].uniform(-1.0, 1.0, size=(n_rows, 15))
         else:
@@ -349,27 +374,15 @@ class QuadrotorEnv(gymnasium.Env):
         action0 = self.normalize_action(self._holding_command(x), dtype=np.float64)
         info[K.I_ACTION:K.I_ACTION + 4] = action0
         state = K.EnvState(x, measurement_buffers(), action0.copy(), np.zeros(8), np.zeros(18), np.eye(3),
-                           command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1), np.zeros(6))
+                           command_buffers(), np.zeros(self.layout.size, np.float32), info, np.zeros(1), np.zeros(6),
+                           np.zeros((6, 17)))
         info[K.I_RPMCMD:K.I_RPMCMD + 4] = x[13:17]          # the command that holds the start
         wrench = task.vehicle.mixer @ (x[13:17] ** 2)
         info[K.I_TORQUE:K.I_TORQUE + 3], info[K.I_THRUST] = wrench[:3], wrench[3]
         if self._mode == K.CTBR:
             info[K.I_WCMD:K.I_WCMD + 3] = x[10:13]
-        # the same task and layout: the new episode's numbers go into the handle's arrays (typing a
-        # new handle's named tuples and looking up its entry point was most of a profiled reset)
-        if not (same_task and self._handle is not None and _refill((self._state, self._tables), (state, tables),
-                                                                   skip=() if c.noisy else (self._tables.E,))):
-            self._state, self._tables = state, tables
-            self._handle = K.make_handle(c, state, tables)
-            self._step_kernel = _entry_point(K.step_handle, (np.zeros(4), 0, self._handle))
-            self._observe_kernel = _entry_point(K.observe_handle, (0, self._handle))
-        code = self._observe_kernel(0, self._handle)
-        if code != K.OK:
-            raise ValueError(f"options: the initial state cannot be flown "
-                             f"({flight_status(code, 0.0, self._state.value, self._limits)})")
-        self._k, self._done = 0, False
         self.episode += 1
-        self._obs = self._state.obs.copy()
+        return state, tables, same_task
 
     def step(self, action):
         """One attitude step under ``action`` (4 numbers in [-1, 1], clipped; float64 actions are
@@ -490,6 +503,10 @@ class QuadrotorEnv(gymnasium.Env):
 
 
 _ENTRIES = {}
+
+_NO_UNIFORMS = np.zeros((1, 15))
+"""The sensor's uniforms of a task without observation errors (the kernel reads row 0 only with
+errors, as the compiled loop)."""
 
 
 def _entry_point(kernel, example):

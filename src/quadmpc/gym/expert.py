@@ -13,14 +13,17 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import numba
 from numba import njit, prange, typed, typeof, types
 
-from .._nbvec import NB, npclip
+from .._nbvec import NB, NB_LOOP, npclip
 from ..control.registry import controller_spec, make_controller
 from ..interfaces import FAULT_SINCE, KERNEL_OK, ReferenceRow, command_buffers, kernel_status
 from ..sim.loop import SimConfig
 from ..sim.schedule import plan_every
 from ..so3 import log_so3
+from . import _kernel as K
+from .env import _refill
 
 __all__ = ["ExpertPolicy", "VectorExpertPolicy", "CTBR_ATTITUDE_GAIN", "collect"]
 
@@ -137,44 +140,51 @@ def _build_controller(name, env, options):
     return controller, n_plan
 
 
-@njit(**NB)
-def _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes):
-    """World ``i`` of :func:`expert_worlds` (the named tuples stay out of the parallel loop, which
-    cannot hand them to its threads)."""
-    h, k, ref, out = handles[i], ks[i], refs[i], outs[i]
-    D, Y = h.tables.D, h.tables.Y
-    for a in range(5):
+@njit(**NB_LOOP)
+def _expert_range(lo, hi, kernel, consts, CS, OUT, REF, MB, D, Y, ks, active, dt, a_lo, a_hi, ACT, codes):
+    """:func:`expert_worlds` of worlds ``lo .. hi - 1``."""
+    consts, D, Y = K._borrowed(consts), K._borrowed(D), K._borrowed(Y)
+    for i in range(lo, hi):
+        if not active[i]:
+            continue
+        k, ref, out = ks[i], K._rows(REF, i), K._rows(OUT, i)
+        for a in range(5):
+            for j in range(3):
+                ref.D[a, j] = D[a, k, j]
         for j in range(3):
-            ref.D[a, j] = D[a, k, j]
-    for j in range(3):
-        ref.Y[j] = Y[j, k]
-        ref.Y_lead[j] = Y[j, k]
-    code = kernel(k * dt, h.state.mb, ref, consts_list[0], states[i], out)
-    codes[i] = code
-    for j in range(4):
-        ACT[i, j] = npclip(2.0 * (out.rpm[j] - lo[j]) / (hi[j] - lo[j]) - 1.0, -1.0, 1.0)
+            ref.Y[j] = Y[j, k]
+            ref.Y_lead[j] = Y[j, k]
+        codes[i] = kernel(k * dt, K._rows(MB, i), ref, consts, K._rows(CS, i), out)
+        for j in range(4):
+            ACT[i, j] = npclip(2.0 * (out.rpm[j] - a_lo[j]) / (a_hi[j] - a_lo[j]) - 1.0, -1.0, 1.0)
 
 
 @njit(parallel=True, **NB)
-def expert_worlds(kernel, consts_list, states, outs, refs, handles, ks, active, dt, lo, hi, ACT, codes):
+def expert_worlds(kernel, box, env_box, ks, active, dt, a_lo, a_hi, ACT, codes, n_chunks):
     """Each active world's controller step (``kernel``, the controller's compiled step) on its
-    environment's latest measurement and its reference row at step ``ks[i]``, in parallel over the
-    worlds; the motor command's action into ``ACT[i]`` (``normalize_action``'s map), the kernel's
-    code into ``codes[i]``. The reference row is the environment's table at step k, the floats
-    the single expert's ``TabulatedReference.sample`` returns. ``consts_list`` holds the
-    controller's constants as its one item (a parallel loop takes no named tuple of arrays)."""
-    for w in prange(len(handles)):
-        i = np.int64(w)
-        if active[i]:
-            _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes)
+    environment's latest measurement and its reference row at step ``ks[i]``, in ``n_chunks``
+    ranges of worlds in parallel over the cores; the motor command's action into ``ACT[i]``
+    (``normalize_action``'s map), the kernel's code into ``codes[i]``. ``box`` is a typed list of
+    one ``(consts, CS, OUT, REF)``: the controller's constants and, with a leading world axis, its
+    state, its command buffers and its reference rows; ``env_box`` the environment's batch
+    (:attr:`~quadmpc.gym.QuadrotorVectorEnv.kernel_box`), whose reference table at step k gives
+    the floats the single expert's ``TabulatedReference.sample`` returns."""
+    n = len(ks)
+    for ch in prange(n_chunks):
+        lo, hi = (ch * n) // n_chunks, ((ch + 1) * n) // n_chunks
+        consts, CS, OUT, REF = box[0]
+        S, tab = env_box[0][1], env_box[0][2]
+        _expert_range(lo, hi, kernel, consts, CS, OUT, REF, S.mb, tab.D, tab.Y, ks, active, dt, a_lo, a_hi, ACT,
+                      codes)
 
 
 @njit(**NB)
-def expert_worlds_serial(kernel, consts_list, states, outs, refs, handles, ks, active, dt, lo, hi, ACT, codes):
+def expert_worlds_serial(kernel, box, env_box, ks, active, dt, a_lo, a_hi, ACT, codes, n_chunks):
     """:func:`expert_worlds` on one thread (for a vector environment that steps on one)."""
-    for i in range(len(handles)):
-        if active[i]:
-            _expert_world(i, kernel, consts_list, states, outs, refs, handles, ks, dt, lo, hi, ACT, codes)
+    consts, CS, OUT, REF = box[0]
+    S, tab = env_box[0][1], env_box[0][2]
+    _expert_range(0, len(ks), kernel, consts, CS, OUT, REF, S.mb, tab.D, tab.Y, ks, active, dt, a_lo, a_hi, ACT,
+                  codes)
 
 
 class VectorExpertPolicy(ExpertPolicy):
@@ -183,10 +193,12 @@ class VectorExpertPolicy(ExpertPolicy):
 
     World ``i``'s actions are those :class:`ExpertPolicy` gives on a single environment seeded
     ``seed + i``, bit for bit: the same controller, reset at each of the world's episodes, its
-    compiled step on the same measurement and reference row. A controller with a slow-rate
-    ``plan`` (the MPC) has it called in Python, per world, at its plan period; those without one
-    (``pid-ff``, ``indi``) run in compiled code alone. ``motors`` mode only (``ctbr``'s attitude
-    correction is Python).
+    compiled step on the same measurement and reference row. The controllers' state is one batch
+    (each field with a leading world axis, row ``i`` world ``i``'s), as the environment's. A
+    controller with a slow-rate ``plan`` (the MPC) has it called in Python, per world, at its plan
+    period (on its own arrays, copied from and back to its rows); those without one (``pid-ff``,
+    ``indi``) run in compiled code alone. ``motors`` mode only (``ctbr``'s attitude correction is
+    Python).
 
     A world whose controller stops (a kernel error code: a fault it will not fly through) gets a
     NaN action, which ends its episode as the loops end a flight with a non-finite command;
@@ -207,7 +219,8 @@ class VectorExpertPolicy(ExpertPolicy):
         self._episodes = np.full(n, -1)
         self._keys = [None] * n
         self.controllers = [None] * n
-        self._states = self._outs = self._refs = None
+        self._steps = [None] * n
+        self._batch = None
         self._codes = np.zeros(n, np.int64)
         self.stops = [None] * n
 
@@ -219,45 +232,54 @@ class VectorExpertPolicy(ExpertPolicy):
             if step.lead_time:
                 raise ValueError(f"ExpertPolicy over a vector environment: controller {self.name!r} reads the "
                                  f"reference's yaw {step.lead_time:g} s ahead, which the batched step does not tabulate")
-            if self._states is None:
+            if self._batch is None:
+                n = self.base.num_envs
                 self._kernel, self._consts, self._n_plan = step.kernel, step.consts, n_plan
-                self._consts_list = typed.List([step.consts])
-                self._states = typed.List.empty_list(typeof(step.state))
-                self._outs = typed.List.empty_list(typeof(command_buffers()))
-                self._refs = typed.List.empty_list(typeof(_ref_row()))
-                for _ in range(self.base.num_envs):
-                    self._states.append(step.state)
-                    self._outs.append(command_buffers())
-                    self._refs.append(_ref_row())
+                self._batch = (step.consts, K.batched(step.state, n), K.batched(command_buffers(), n),
+                               K.batched(_ref_row(), n))
+                for j in range(n):
+                    _refill(K.world_row(self._batch[2], j), command_buffers())
+                self._box = typed.List([self._batch])
             elif step.kernel is not self._kernel or typeof(step.consts) != typeof(self._consts):
                 raise ValueError("ExpertPolicy over a vector environment: every world's controller must be "
                                  "the same kind (one vehicle model for all worlds)")
-            self._states[i] = step.state
-            self.controllers[i], self._keys[i] = c, key
+            self.controllers[i], self._steps[i], self._keys[i] = c, step, key
         self.controllers[i].reset()
+        self._store(i)
         self._episodes[i] = world.episode
         self.stops[i] = None
+
+    def _store(self, i):
+        """World ``i``'s controller state (its own arrays) into its rows of the batch."""
+        if not _refill(K.world_row(self._batch[1], i), self._steps[i].state):
+            raise ValueError("ExpertPolicy over a vector environment: every world's controller must have "
+                             "the same state layout (one vehicle model for all worlds)")
+
+    def _load(self, i):
+        """World ``i``'s rows of the batch into its controller's own arrays (before Python reads them)."""
+        _refill(self._steps[i].state, K.world_row(self._batch[1], i))
 
     def act_all(self, ks):
         """The actions (num_envs, 4) at each world's step ``ks``."""
         base = self.base
         worlds = base.worlds
-        for i, w in enumerate(worlds):
-            if w.episode != self._episodes[i]:
-                self._start_world(i, w)
+        for i in np.flatnonzero(base.episode_counts != self._episodes):
+            self._start_world(i, worlds[i])
         active = ~base.episodes_over
         if self._n_plan:
             for i in np.flatnonzero(active & (ks % self._n_plan == 0)):
                 meas = base.measurement(i)
+                self._load(i)
                 self.controllers[i].plan(meas.t, meas, worlds[i].reference)
+                self._store(i)
         w0 = worlds[0]
         lo, hi = w0.action_bounds
         act = np.zeros((base.num_envs, 4), np.float64)
         run, pointer = self._compiled(base.parallel)
-        run(pointer, self._consts_list, self._states, self._outs, self._refs, base.handles,
-                      ks, active, w0.dt, lo, hi, act, self._codes)
+        run(pointer, self._box, base.kernel_box, ks, active, w0.dt, lo, hi, act, self._codes,
+            numba.get_num_threads() if base.parallel else 1)
         for i in np.flatnonzero(active & (self._codes != KERNEL_OK)):
-            self.stops[i] = kernel_status(int(self._codes[i]), ks[i] * w0.dt, self._outs[i].scalars[FAULT_SINCE])
+            self.stops[i] = kernel_status(int(self._codes[i]), ks[i] * w0.dt, self._batch[2].scalars[i, FAULT_SINCE])
             act[i] = np.nan
         return act.astype(self.dtype)
 
@@ -266,16 +288,17 @@ class VectorExpertPolicy(ExpertPolicy):
         the kernel goes in as a function pointer of its signature, so the batched step is compiled
         once per signature and cached on disk whatever the controller (as the compiled loop's)."""
         base = self.base
-        args = (self._consts_list, self._states, self._outs, self._refs, base.handles, base.step_indices,
-                np.ones(base.num_envs, bool), 0.0, np.zeros(4), np.zeros(4), np.zeros((base.num_envs, 4)),
-                self._codes)
-        key = (self._kernel, bool(parallel))
+        n = base.num_envs
+        args = (self._box, base.kernel_box, base.step_indices, np.ones(n, bool), 0.0, np.zeros(4), np.zeros(4),
+                np.zeros((n, 4)), self._codes, 1)
+        key = (self._kernel, bool(parallel), typeof(self._box), typeof(base.kernel_box))
         found = _POINTERS.get(key)
         if found is None:
             arg_types = [typeof(a) for a in args]
-            mb = _mb_type(base)
-            ksig = types.int64(types.float64, mb, typeof(self._refs[0]), typeof(self._consts),
-                               typeof(self._states[0]), typeof(self._outs[0]))
+            row = lambda tree: typeof(K.world_row(tree, 0))  # noqa: E731  (numpy row views: C-contiguous)
+            S = base.batch[1]
+            ksig = types.int64(types.float64, row(S.mb), row(self._batch[3]), typeof(self._consts),
+                               row(self._batch[1]), row(self._batch[2]))
             fn = expert_worlds if parallel else expert_worlds_serial
             sig = (types.FunctionType(ksig), *arg_types)
             fn.compile(sig)
@@ -299,11 +322,6 @@ class VectorExpertPolicy(ExpertPolicy):
 
 
 _POINTERS = {}
-
-
-def _mb_type(vec):
-    """numba's type of a world's MeasurementBuffers."""
-    return typeof(vec.worlds[0]._state.mb)
 
 
 class _KernelPointer:

@@ -2,11 +2,13 @@
 
 ``gymnasium.make_vec("quadmpc/Track-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 (or ``"quadmpc/Hover-v0"``) gives a :class:`QuadrotorVectorEnv`: world ``i`` is a
-:class:`~quadmpc.gym.QuadrotorEnv` with the same arguments, reset with ``seed + i``, and one
-``step`` flies every world's attitude step in one call of ``_kernel.step_worlds``,
-the single environment's compiled step (``_kernel.step_handle``) in a
-``prange`` over the worlds. So world ``i``'s observations, rewards and infos are those of a single
-environment seeded ``seed + i`` flown with the same actions, bit for bit.
+:class:`~quadmpc.gym.QuadrotorEnv` with the same arguments, reset with ``seed + i``. The worlds'
+state is one batch: each field of ``_kernel.EnvState`` an array with a leading world axis
+(``_kernel.batched``), and one ``step`` flies every world's attitude step in one call of
+``_kernel.step_worlds``, the single environment's compiled step (``_kernel.env_step``) on row
+``i`` of each field, in a ``prange`` over ranges of worlds. So world ``i``'s observations, rewards
+and infos are those of a single environment seeded ``seed + i`` flown with the same actions, bit
+for bit.
 
 Autoreset: gymnasium's ``AutoresetMode.NEXT_STEP`` (``metadata["autoreset_mode"]``), as its
 own vector environments by default: the ``step`` after a world's episode ends resets that
@@ -23,18 +25,36 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from numba import typed, typeof
+import numba
+from numba import typed
 
 from ..interfaces import Measurement
 from ..sim.check import flight_status
 from . import _kernel as K
-from .env import QuadrotorEnv
+from .env import QuadrotorEnv, _entry_point, _refill
 
-__all__ = ["QuadrotorVectorEnv", "PARALLEL_FROM"]
+__all__ = ["QuadrotorVectorEnv", "PARALLEL_FROM", "THREADING_LAYER"]
 
 PARALLEL_FROM = 256
 """Worlds from which :class:`QuadrotorVectorEnv` steps them in parallel by default
 (docs/design/gymnasium.md "Vector environment")."""
+
+THREADING_LAYER = "workqueue"
+"""numba's threading layer a parallel vector environment selects when the process has not chosen
+one (no ``NUMBA_THREADING_LAYER``, no parallel kernel run yet): on a loaded machine OpenMP's
+waiting threads spin and took 3-4 times the CPU time of one thread for the same worlds
+(docs/design/gymnasium.md "Vector environment: batched state"). It does not take parallel
+kernels launched from two Python threads at once; set ``NUMBA_THREADING_LAYER`` to choose another."""
+
+
+def _select_threading_layer():
+    """:data:`THREADING_LAYER` unless the process chose a layer or already started one."""
+    import os
+
+    from numba.np.ufunc import parallel as P
+    if "NUMBA_THREADING_LAYER" in os.environ or P._is_initialized or numba.config.THREADING_LAYER != "default":
+        return
+    numba.config.THREADING_LAYER = THREADING_LAYER
 
 
 class QuadrotorVectorEnv(VectorEnv):
@@ -52,7 +72,8 @@ class QuadrotorVectorEnv(VectorEnv):
 
     Every world flies the same task (``reset(options=...)`` sets it for every world reset); the
     task's tables (the reference, disturbance and wind at the RK4 stage times) are computed once
-    and shared. Each world keeps its own state, its sensor uniforms and its generator.
+    and shared. Each world keeps its own state (its rows of the batch), its sensor uniforms and its
+    generator.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -71,21 +92,21 @@ class QuadrotorVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.action_mode, self.dt, self.dt_physics = first.action_mode, first.dt, first.dt_physics
         self.layout, self.reward_weights, self.reward_fn = first.layout, first.reward_weights, first.reward_fn
-        n, size = self.num_envs, first.layout.size
-        self._obs = np.zeros((n, size), np.float32)
-        self._info = np.zeros((n, K.INFO_SIZE))
-        self._value = np.zeros(n)
+        n = self.num_envs
+        self._batch = None                        # (EnvConstants, EnvState, EnvTables) of the worlds
+        self._box = None                          # the typed list of it the kernels open
         self._codes = np.zeros(n, np.int64)
         self._ks = np.zeros(n, np.int64)
         self._n_steps = np.zeros(n, np.int64)
+        self._episode_counts = np.zeros(n, np.int64)
         self._ended = np.zeros(n, bool)           # episodes that ended at the last step (NEXT_STEP)
         self._started = False
-        self._handles = None
-        self._entry = None
         self._keys = first._info_keys
         if parallel not in (None, True, False):
             raise ValueError(f"parallel: expected True, False or None, got {parallel!r}")
         self.parallel = self.num_envs >= PARALLEL_FROM if parallel is None else bool(parallel)
+        if self.parallel:
+            _select_threading_layer()
 
     # ------------------------------------------------------------------------------
     # The VectorEnv API
@@ -109,17 +130,20 @@ class QuadrotorVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != n:
                 raise ValueError(f"seed: expected an int, None or {n} seeds (one per world), got {len(seeds)}")
+        if not self._started and not mask.all():
+            raise ValueError("options['reset_mask']: the first reset starts every world")
         shared = None
+        self._resetting_all = bool(mask.all())
         for i in np.flatnonzero(mask):
             w = self._worlds[i]
             if shared is not None:
                 w._built = shared                  # the task's tables, computed once
             self._start_world(i, seeds[i], options or None)
             shared = w._built
-        self._codes[mask] = K.OK
+        self._observe(mask)
         self._ended[mask] = False
         self._started = True
-        return self._obs.copy(), self._infos(mask)
+        return self._S.obs.copy(), self._infos(mask)
 
     def step(self, actions):
         """One attitude step of every world (``actions`` (num_envs, 4) in [-1, 1], clipped; float64
@@ -131,14 +155,17 @@ class QuadrotorVectorEnv(VectorEnv):
             raise ValueError(f"actions: expected shape ({self.num_envs}, 4), got {a.shape}")
         restart = self._ended.copy()
         active = ~restart
-        self._entry(a, self._ks, self._handles, active, self._codes, self._obs, self._info, self._value)
-        for i in np.flatnonzero(restart):
-            self._start_world(i, None, None)
-            self._codes[i] = K.OK
+        self._entry(a, self._ks, active, self._codes, self._box, numba.get_num_threads() if self.parallel else 1)
+        if restart.any():
+            self._resetting_all = False
+            for i in np.flatnonzero(restart):
+                self._start_world(i, None, None)
+            self._observe(restart)
+        info = self._S.info
         terminated = active & (self._codes != K.OK)
         truncated = active & ~terminated & (self._ks == self._n_steps)
         if self.reward_fn is None:
-            rewards = np.where(terminated, -self.reward_weights.termination_penalty, self._info[:, K.I_REWARD])
+            rewards = np.where(terminated, -self.reward_weights.termination_penalty, info[:, K.I_REWARD])
         else:
             rewards = np.zeros(self.num_envs)
             for i in np.flatnonzero(active):
@@ -146,7 +173,7 @@ class QuadrotorVectorEnv(VectorEnv):
                 rewards[i] = float(self.reward_fn(w._info(int(self._codes[i])), bool(terminated[i])))
         rewards[restart] = 0.0
         self._ended = terminated | truncated
-        return self._obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, bool))
+        return self._S.obs.copy(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, bool))
 
     def close_extras(self, **kwargs):
         for w in self._worlds:
@@ -156,32 +183,48 @@ class QuadrotorVectorEnv(VectorEnv):
     # Worlds
     # ------------------------------------------------------------------------------
     def _start_world(self, i, seed, options):
-        """World ``i``'s reset (the single environment's), its handle into the list the kernel
-        reads and its first observation and info numbers into row ``i``."""
+        """World ``i``'s reset (the single environment's draws and initial numbers), copied into its
+        rows of the batch (allocated at the first reset, and again when a reset of every world
+        changes the task's layout)."""
         w = self._worlds[i]
-        w._start(seed, options)
-        h = w._handle
-        if self._handles is None:
-            self._handle_type = typeof(h)
-            self._handles = typed.List.empty_list(self._handle_type)
-            for _ in range(self.num_envs):
-                self._handles.append(h)          # placeholders until each world starts
-            self._entry = K.step_worlds if self.parallel else K.step_worlds_serial
-        elif typeof(h) != self._handle_type:
-            raise ValueError("options: every world of a vector environment flies one kind of task "
-                             "(the same vehicle model, aerodynamics and faults); reset them all together")
-        self._handles[i] = h
-        st = w._state
-        self._obs[i] = st.obs
-        self._info[i] = st.info
-        self._value[i] = st.value[0]
+        state, tables, _ = w._episode(seed, options)
+        if self._batch is None or not (w._in_use is self._task and _refill(w._state, state)
+                                       and _refill(w._tables_row, (tables.E, tables.fault_work))):
+            self._allocate(w, state, tables)
+            _refill(w._state, state)
+            _refill(w._tables_row, (tables.E, tables.fault_work))
         self._ks[i] = 0
         self._n_steps[i] = w.n_steps
+        self._episode_counts[i] = w.episode
+
+    def _allocate(self, w, state, tables):
+        """The batch of ``w``'s task: its state and its sensor and fault tables with a leading world
+        axis, one allocation per field; every world's ``_state`` becomes its rows."""
+        if self._batch is not None and not self._resetting_all:
+            raise ValueError("options: every world of a vector environment flies one task "
+                             "(the same reference, vehicle, disturbance and faults); reset them all together")
+        n = self.num_envs
+        S = K.batched(state, n)
+        tab = tables._replace(E=K.batched(tables.E, n), fault_work=K.batched(tables.fault_work, n))
+        self._task, self._S, self._batch = w._in_use, S, (w._consts, S, tab)
+        self._box = typed.List([self._batch])
+        for j, wj in enumerate(self._worlds):
+            wj._state = K.world_row(S, j)
+            wj._tables_row = (tab.E[j], K.world_row(tab.fault_work, j))
+        self._entry = _entry_point(K.step_worlds if self.parallel else K.step_worlds_serial,
+                                   (np.zeros((n, 4)), self._ks, self._ended, self._codes, self._box, 1))
+
+    def _observe(self, mask):
+        """The first observation of the worlds in ``mask`` (just reset), in one compiled call."""
+        K.observe_worlds(0, mask, self._codes, self._box)
+        bad = np.flatnonzero(mask & (self._codes != K.OK))
+        if len(bad):
+            raise self._worlds[bad[0]]._unflyable(int(self._codes[bad[0]]))
 
     def _infos(self, mask):
         """The info dict of the rows in ``mask`` (bool (num_envs,)): SyncVectorEnv's keys, dtypes
         and ``_key`` masks for the single environment's infos."""
-        buf, rows = self._info, mask
+        buf, rows = self._S.info, mask
         out = {}
         for k, s, scalar in self._keys:
             col = buf[:, s]
@@ -200,7 +243,7 @@ class QuadrotorVectorEnv(VectorEnv):
         reasons = np.full(self.num_envs, None, dtype=object)
         reasons[rows] = "ok"
         for i in np.flatnonzero(rows & (self._codes != K.OK)):
-            reasons[i] = flight_status(int(self._codes[i]), float(buf[i, K.I_T]), self._value[i:i + 1],
+            reasons[i] = flight_status(int(self._codes[i]), float(buf[i, K.I_T]), self._S.value[i],
                                        self._worlds[i]._limits)
         out["termination_reason"], out["_termination_reason"] = reasons, rows.copy()
         return out
@@ -220,16 +263,27 @@ class QuadrotorVectorEnv(VectorEnv):
         return self._ks.copy()
 
     @property
-    def handles(self):
-        """The typed list of the worlds' ``_kernel.EnvHandle`` the kernel steps."""
-        return self._handles
+    def batch(self):
+        """``(EnvConstants, EnvState, EnvTables)`` of the worlds: the state, the sensor's uniforms
+        and the fault buffers with a leading world axis (``_kernel.batched``), the rest shared."""
+        return self._batch
+
+    @property
+    def kernel_box(self):
+        """The typed list of :attr:`batch` that ``_kernel.step_worlds`` opens (for benchmarks)."""
+        return self._box
 
     def measurement(self, i):
         """World ``i``'s latest :class:`~quadmpc.interfaces.Measurement` (what a controller sees)."""
         w, k = self._worlds[i], int(self._ks[i])
-        mb = w._state.mb
+        mb = w._state.mb          # the world's rows of the batch
         return Measurement(k * w.dt, mb.p_W.copy(), mb.v_W.copy(), mb.a_W.copy(), mb.R_WB.copy(), mb.w_B.copy(),
                            mb.valid.astype(bool))
+
+    @property
+    def episode_counts(self):
+        """Episodes each world has started (its ``QuadrotorEnv.episode``; a copy)."""
+        return self._episode_counts.copy()
 
     @property
     def episodes_over(self):
@@ -237,12 +291,6 @@ class QuadrotorVectorEnv(VectorEnv):
         return self._ended.copy()
 
     @property
-    def kernel_buffers(self):
-        """``(codes, OBS, INFO, VALUE)``, the arrays ``_kernel.step_worlds`` writes
-        after its first four arguments (for benchmarks)."""
-        return self._codes, self._obs, self._info, self._value
-
-    @property
     def observations(self):
         """The latest observations (a copy)."""
-        return self._obs.copy()
+        return self._S.obs.copy()
