@@ -239,7 +239,7 @@ def _wrench(D, rpm, info):
     info[I_THRUST] = D[3, 0] * s0 + D[3, 1] * s1 + D[3, 2] * s2 + D[3, 3] * s3
 
 
-@njit(**NB_LOOP)
+@njit(inline="always", **NB_LOOP)
 def _command(action, c, s, rpm_cmd):
     """The motor command of ``action`` (clipped to [-1, 1]) into ``rpm_cmd`` and the info's
     command slots; returns a code (the state is untouched on an error)."""
@@ -293,7 +293,7 @@ def _wrap(angle):
     return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
 
 
-@njit(**NB_LOOP)
+@njit(inline="always", **NB_LOOP)
 def env_observe(k, c, s, tab):
     """Step ``k``'s checks, measurement, observation, info numbers and reward terms; returns the
     check's code. The info's command slots are left as they are."""
