@@ -217,54 +217,68 @@ class VectorExpertPolicy(ExpertPolicy):
         self.attitude_gain = float(attitude_gain)
         n = self.base.num_envs
         self._episodes = np.full(n, -1)
-        self._keys = [None] * n
+        self._key = None
         self.controllers = [None] * n
-        self._steps = [None] * n
         self._batch = None
         self._codes = np.zeros(n, np.int64)
         self.stops = [None] * n
 
-    def _start_world(self, i, world):
+    def _start_worlds(self, idx):
+        """New episodes of the worlds ``idx``: their controllers reset, their states into their rows.
+        Every world flies one task (the vector environment's rule), so one controller is built for
+        it; one without a slow part carries everything in its compiled state, and its reset state
+        is copied into the rows of every world that starts, in one numpy operation per field. One
+        with a plan keeps a controller per world (the plan's solver warm-starts from the world's
+        last plan), reset and copied per world."""
+        base = self.base
+        world = base.worlds[idx[0]]
         key = _task_key(world)
-        if key != self._keys[i]:
+        if key != self._key:
             c, n_plan = _build_controller(self.name, world, self.options)
             step = c.compiled_step()
             if step.lead_time:
                 raise ValueError(f"ExpertPolicy over a vector environment: controller {self.name!r} reads the "
                                  f"reference's yaw {step.lead_time:g} s ahead, which the batched step does not tabulate")
-            if self._batch is None:
-                n = self.base.num_envs
-                self._kernel, self._consts, self._n_plan = step.kernel, step.consts, n_plan
-                self._batch = (step.consts, K.batched(step.state, n), K.batched(command_buffers(), n),
-                               K.batched(_ref_row(), n))
-                for j in range(n):
-                    _refill(K.world_row(self._batch[2], j), command_buffers())
-                self._box = typed.List([self._batch])
-            elif step.kernel is not self._kernel or typeof(step.consts) != typeof(self._consts):
-                raise ValueError("ExpertPolicy over a vector environment: every world's controller must be "
-                                 "the same kind (one vehicle model for all worlds)")
-            self.controllers[i], self._steps[i], self._keys[i] = c, step, key
-        self.controllers[i].reset()
-        self._store(i)
-        self._episodes[i] = world.episode
-        self.stops[i] = None
+            n = base.num_envs
+            self._kernel, self._consts, self._n_plan, self._proto = step.kernel, step.consts, n_plan, (c, step)
+            self._batch = (step.consts, K.batched(step.state, n), K.batched(command_buffers(), n),
+                           K.batched(_ref_row(), n))
+            _set_rows(self._batch[2], np.arange(n), command_buffers())
+            self._box = typed.List([self._batch])
+            self._key = key
+            self.controllers = [None] * n
+        if self._n_plan:
+            for i in idx:
+                if self.controllers[i] is None:
+                    self.controllers[i] = _build_controller(self.name, base.worlds[i], self.options)[0]
+                c = self.controllers[i]
+                c.reset()
+                self._store(i)
+        else:
+            c, step = self._proto
+            c.reset()
+            _set_rows(self._batch[1], idx, step.state)
+        self._episodes[idx] = base.episode_counts[idx]
+        for i in idx:
+            self.stops[i] = None
 
     def _store(self, i):
         """World ``i``'s controller state (its own arrays) into its rows of the batch."""
-        if not _refill(K.world_row(self._batch[1], i), self._steps[i].state):
+        if not _refill(K.world_row(self._batch[1], i), self.controllers[i].compiled_step().state):
             raise ValueError("ExpertPolicy over a vector environment: every world's controller must have "
                              "the same state layout (one vehicle model for all worlds)")
 
     def _load(self, i):
         """World ``i``'s rows of the batch into its controller's own arrays (before Python reads them)."""
-        _refill(self._steps[i].state, K.world_row(self._batch[1], i))
+        _refill(self.controllers[i].compiled_step().state, K.world_row(self._batch[1], i))
 
     def act_all(self, ks):
         """The actions (num_envs, 4) at each world's step ``ks``."""
         base = self.base
         worlds = base.worlds
-        for i in np.flatnonzero(base.episode_counts != self._episodes):
-            self._start_world(i, worlds[i])
+        starting = np.flatnonzero(base.episode_counts != self._episodes)
+        if len(starting):
+            self._start_worlds(starting)
         active = ~base.episodes_over
         if self._n_plan:
             for i in np.flatnonzero(active & (ks % self._n_plan == 0)):
@@ -333,6 +347,18 @@ class _KernelPointer:
 
     def __wrapper_address__(self):
         return self.address
+
+
+def _set_rows(batch, idx, proto):
+    """Rows ``idx`` of ``batch`` (:func:`quadmpc.gym._kernel.batched`) set to ``proto``'s arrays."""
+    if isinstance(batch, np.ndarray):
+        if batch.shape[1:] != np.shape(proto):
+            raise ValueError("ExpertPolicy over a vector environment: every world's controller must have "
+                             "the same state layout (one vehicle model for all worlds)")
+        batch[idx] = proto
+        return
+    for b, p in zip(batch, proto):
+        _set_rows(b, idx, p)
 
 
 def _ref_row():
