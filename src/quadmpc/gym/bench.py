@@ -224,9 +224,19 @@ def vector_steps_per_second(quick=False, sizes=VECTOR_SIZES, expert_envs=1024, c
     runs["kernel serial"] = (kernel(False), calls * big.num_envs)
     runs["kernel parallel"] = (kernel(True), calls * big.num_envs)
     best = _fastest(runs, repeats)
+    cpu = {}                       # the process's CPU time of the same calls: what the threads did
+    for name in ("kernel serial", "kernel parallel"):
+        run, count = runs[name]
+        cpu[name] = np.inf
+        for _ in range(repeats):
+            c0 = time.process_time()
+            run()
+            cpu[name] = min(cpu[name], (time.process_time() - c0) / count)
     out = {"single_env_steps_per_s": 1.0 / best["single"],
            "kernel_us_per_world": {"one_thread": 1e6 * best["kernel serial"],
-                                   "parallel": 1e6 * best["kernel parallel"], "num_envs": big.num_envs},
+                                   "parallel": 1e6 * best["kernel parallel"], "num_envs": big.num_envs,
+                                   "one_thread_cpu": 1e6 * cpu["kernel serial"],
+                                   "parallel_cpu": 1e6 * cpu["kernel parallel"]},
            "vector_env_steps_per_s": {str(n): 1.0 / best[f"vector {n}"] for n in sizes}}
     out["vector_over_single"] = {k: v / out["single_env_steps_per_s"] for k, v in out["vector_env_steps_per_s"].items()}
     big = envs[max(sizes)]
@@ -249,8 +259,18 @@ def vector_steps_per_second(quick=False, sizes=VECTOR_SIZES, expert_envs=1024, c
         for _ in range(steps):
             obs, _, _, _, info = vec.step(expert(obs, info))
         best_rate = max(best_rate, expert_envs * steps / (time.perf_counter() - t0))
+    ks = vec.unwrapped.step_indices
+    expert.act_all(ks)
+    act_wall = act_cpu = np.inf           # the expert's step alone (no episode starts), wall and CPU
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(10):
+            expert.act_all(ks)
+        act_wall = min(act_wall, (time.perf_counter() - t0) / (10 * expert_envs))
+        act_cpu = min(act_cpu, (time.process_time() - c0) / (10 * expert_envs))
     vec.close()
-    out["expert"] = {"controller": controller, "num_envs": expert_envs, "steps_per_s": best_rate}
+    out["expert"] = {"controller": controller, "num_envs": expert_envs, "steps_per_s": best_rate,
+                     "act_us_per_world": 1e6 * act_wall, "act_cpu_us_per_world": 1e6 * act_cpu}
     out["crazyflow"] = crazyflow_steps_per_second(max(sizes), quick)
     if out["crazyflow"] is not None and "error" not in out["crazyflow"]:
         ours = out["vector_env_steps_per_s"][str(max(sizes))]
@@ -333,10 +353,12 @@ def format_vector_bench(v):
              f"single env {v['single_env_steps_per_s']:,.0f} steps/s",
              f"  step_worlds alone at {v['kernel_us_per_world']['num_envs']} worlds: "
              f"{v['kernel_us_per_world']['one_thread']:.2f} us per world on one thread, "
-             f"{v['kernel_us_per_world']['parallel']:.2f} in parallel",
+             f"{v['kernel_us_per_world']['parallel']:.2f} in parallel (process CPU time "
+             f"{v['kernel_us_per_world']['one_thread_cpu']:.2f} / {v['kernel_us_per_world']['parallel_cpu']:.2f})",
              f"  reset {v['reset_us_per_world']:.0f} us per world; {v['threads']} threads ({v['threading_layer']}); "
              f"load average {v['load_average'][0]:.1f}",
-             f"  batched expert ({e['controller']}, Hover-v0, {e['num_envs']} envs): {e['steps_per_s']:,.0f} steps/s"]
+             f"  batched expert ({e['controller']}, Hover-v0, {e['num_envs']} envs): {e['steps_per_s']:,.0f} steps/s; "
+             f"its step alone {e['act_us_per_world']:.2f} us per world (process CPU time {e['act_cpu_us_per_world']:.2f})"]
     c = v["crazyflow"]
     lines.append("  crazyflow: not installed (pip install crazyflow)" if c is None else
                  f"  crazyflow: failed ({c['error']})" if "error" in c else
