@@ -41,7 +41,7 @@ from ..so3 import euler_zxy_nb, quat_to_rot_nb, rot_to_quat_nb
 
 __all__ = ["EnvConstants", "EnvState", "EnvTables", "EnvHandle", "make_handle", "step_handle", "observe_handle",
            "env_step", "env_observe",
-           "rate_loop_torque", "world_row", "batched", "step_worlds", "step_worlds_serial", "observe_worlds",
+           "rate_loop_torque", "world_row", "batched", "leaves", "step_worlds", "step_worlds_serial", "observe_worlds",
            "INFO_LAYOUT", "INFO_SIZE", "OK", "NONFINITE", "POSITION", "SPEED", "RATE",
            "BAD_COMMAND", "ENVELOPE", "ALLOCATION", "MOTORS", "CTBR"]
 
@@ -430,6 +430,13 @@ def batched(proto, n):
     if isinstance(proto, tuple) and hasattr(proto, "_fields"):
         return type(proto)(*(batched(a, n) for a in proto))
     raise TypeError(f"batched: expected arrays and named tuples of them, got {type(proto).__name__}")
+
+
+def leaves(tree):
+    """The arrays of ``tree`` (named tuples and tuples of arrays, nested), depth first."""
+    if isinstance(tree, np.ndarray):
+        return [tree]
+    return [a for t in tree for a in leaves(t)]
 
 
 def world_row(tree, i):

@@ -31,7 +31,7 @@ from numba import typed
 from ..interfaces import Measurement
 from ..sim.check import flight_status
 from . import _kernel as K
-from .env import QuadrotorEnv, _entry_point, _refill
+from .env import QuadrotorEnv, _entry_point
 
 __all__ = ["QuadrotorVectorEnv", "PARALLEL_FROM", "THREADING_LAYER"]
 
@@ -188,11 +188,11 @@ class QuadrotorVectorEnv(VectorEnv):
         changes the task's layout)."""
         w = self._worlds[i]
         state, tables, _ = w._episode(seed, options)
-        if self._batch is None or not (w._in_use is self._task and _refill(w._state, state)
-                                       and _refill(w._tables_row, (tables.E, tables.fault_work))):
+        new = K.leaves((state, tables.E, tables.fault_work))
+        if self._batch is None or w._in_use is not self._task or _layout(new) != self._layout:
             self._allocate(w, state, tables)
-            _refill(w._state, state)
-            _refill(w._tables_row, (tables.E, tables.fault_work))
+        for row, a in zip(self._rows[i], new):
+            row[...] = a
         self._ks[i] = 0
         self._n_steps[i] = w.n_steps
         self._episode_counts[i] = w.episode
@@ -208,9 +208,11 @@ class QuadrotorVectorEnv(VectorEnv):
         tab = tables._replace(E=K.batched(tables.E, n), fault_work=K.batched(tables.fault_work, n))
         self._task, self._S, self._batch = w._in_use, S, (w._consts, S, tab)
         self._box = typed.List([self._batch])
+        self._rows = []                           # each world's rows, in K.leaves order
         for j, wj in enumerate(self._worlds):
             wj._state = K.world_row(S, j)
-            wj._tables_row = (tab.E[j], K.world_row(tab.fault_work, j))
+            self._rows.append(K.leaves((wj._state, tab.E[j], K.world_row(tab.fault_work, j))))
+        self._layout = _layout(self._rows[0])
         self._entry = _entry_point(K.step_worlds if self.parallel else K.step_worlds_serial,
                                    (np.zeros((n, 4)), self._ks, self._ended, self._codes, self._box, 1))
 
@@ -294,3 +296,8 @@ class QuadrotorVectorEnv(VectorEnv):
     def observations(self):
         """The latest observations (a copy)."""
         return self._S.obs.copy()
+
+
+def _layout(arrays):
+    """What a row must match to be copied into: each array's shape and dtype."""
+    return tuple((a.shape, a.dtype.str) for a in arrays)
