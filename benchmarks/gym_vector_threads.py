@@ -8,7 +8,9 @@ environment: batched state").
 Prints, per configuration, the fastest of 7 interleaved repeats of 10 calls from step 0 (hover
 actions, ``motors``, 200 Hz, RK4 at 1 kHz): wall and process CPU time per world-step (us), and the
 load average. CPU time above wall time means several threads ran; CPU time per world above the
-one-thread figure is work the threads added (spinning, contention)."""
+one-thread figure is work the threads added (spinning, contention). First, a probe of what the
+machine gives two threads now: a loop of sines in one range and in two ranges of half its length
+(wall time halves on two free cores)."""
 from __future__ import annotations
 
 import os
@@ -18,9 +20,35 @@ import time
 import numpy as np
 
 
+def probe():
+    """(wall s, CPU s) of the same work in one range and in two (numba prange)."""
+    import numba
+
+    @numba.njit(parallel=True)
+    def work(n, ranges):
+        out = np.zeros(ranges)
+        for r in numba.prange(ranges):
+            s = 0.0
+            for i in range(n):
+                s += np.sin(i * 1e-3 + r)
+            out[r] = s
+        return out
+
+    work(10, 2)
+    out = []
+    for ranges in (1, 2):
+        t0, c0 = time.perf_counter(), time.process_time()
+        work(20_000_000 // ranges, ranges)
+        out.append((time.perf_counter() - t0, time.process_time() - c0))
+    return out
+
+
 def main(n=1024):
     import gymnasium
     import numba
+
+    (w1, c1), (w2, c2) = probe()
+    print(f"probe: one range {w1:.3f} s wall ({c1:.3f} CPU), two ranges {w2:.3f} s wall ({c2:.3f} CPU)")
 
     import quadmpc.gym as qg
     from quadmpc.gym import _kernel as K
