@@ -352,7 +352,7 @@ def env_observe(k, c, s, tab):
     return code
 
 
-@njit(**NB_LOOP)
+@njit(inline="always", **NB_LOOP)
 def env_step(action, k, c, s, tab):
     """One attitude step from step ``k``: the command of ``action``, the RK4 substeps, then
     :func:`env_observe` at step ``k + 1``. Returns a code; on :data:`BAD_COMMAND` or
