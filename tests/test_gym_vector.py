@@ -295,3 +295,27 @@ def test_every_world_flies_one_task():
     # the new task's reference table: 20 steps of 5 ms, their end and 10 preview points 0.1 s apart
     assert raw.worlds[1].n_steps == 20 and raw.batch[2].D.shape[1] == 20 + 1 + 10 * 20
     vec.close()
+
+
+_LAYER = """
+import numpy as np, quadmpc.gym as qg, numba
+vec = qg.QuadrotorVectorEnv(num_envs=2, parallel=True, options={"t_final": 0.02})
+vec.reset(seed=0)
+vec.step(np.full((2, 4), -0.25))
+print(numba.threading_layer())
+"""
+
+
+@pytest.mark.parametrize("chosen", [None, "omp"])
+def test_a_parallel_vector_env_selects_workqueue_unless_the_process_chose_a_layer(chosen):
+    """OpenMP's spinning threads cost several times the CPU of the work on a shared machine: the
+    vector env selects workqueue, and leaves a layer the user set alone."""
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if chosen:
+        env["NUMBA_THREADING_LAYER"] = chosen
+    done = subprocess.run([sys.executable, "-c", _LAYER], capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-1] == (chosen or qg.vector.THREADING_LAYER)
