@@ -294,6 +294,12 @@ def test_every_world_flies_one_task():
     raw = vec.unwrapped
     # the new task's reference table: 20 steps of 5 ms, their end and 10 preview points 0.1 s apart
     assert raw.worlds[1].n_steps == 20 and raw.batch[2].D.shape[1] == 20 + 1 + 10 * 20
+    # an autoreset flies the constructor's options (t_final 0.05 s), not the reset's: refused, naming the fix
+    a = np.full((2, 4), -0.25, np.float32)
+    for _ in range(20):
+        vec.step(a)
+    with pytest.raises(ValueError, match=r"make_vec\(\.\.\., options=\.\.\.\)"):
+        vec.step(a)
     vec.close()
 
 

@@ -133,7 +133,7 @@ class QuadrotorVectorEnv(VectorEnv):
         if not self._started and not mask.all():
             raise ValueError("options['reset_mask']: the first reset starts every world")
         shared = None
-        self._resetting_all = bool(mask.all())
+        self._resetting_all, self._autoresetting = bool(mask.all()), False
         for i in np.flatnonzero(mask):
             w = self._worlds[i]
             if shared is not None:
@@ -157,7 +157,7 @@ class QuadrotorVectorEnv(VectorEnv):
         active = ~restart
         self._entry(a, self._ks, active, self._codes, self._box, numba.get_num_threads() if self.parallel else 1)
         if restart.any():
-            self._resetting_all = False
+            self._resetting_all, self._autoresetting = False, True
             for i in np.flatnonzero(restart):
                 self._start_world(i, None, None)
             self._observe(restart)
@@ -201,6 +201,10 @@ class QuadrotorVectorEnv(VectorEnv):
         """The batch of ``w``'s task: its state and its sensor and fault tables with a leading world
         axis, one allocation per field; every world's ``_state`` becomes its rows."""
         if self._batch is not None and not self._resetting_all:
+            if self._autoresetting:
+                raise ValueError("options: an autoreset flies the constructor's options (gymnasium resets without "
+                                 "options), and they differ from the task reset(options=...) gave every world; "
+                                 "a vector environment's worlds fly one task: give it to make_vec(..., options=...)")
             raise ValueError("options: every world of a vector environment flies one task "
                              "(the same reference, vehicle, disturbance and faults); reset them all together")
         n = self.num_envs
