@@ -231,6 +231,8 @@ class QuadrotorVectorEnv(VectorEnv):
         """The info dict of the rows in ``mask`` (bool (num_envs,)): SyncVectorEnv's keys, dtypes
         and ``_key`` masks for the single environment's infos."""
         buf, rows = self._S.info, mask
+        every = bool(rows.all())
+        masks = iter(np.repeat(rows[None], len(self._keys) + 3, axis=0))   # one array per key, in one call
         out = {}
         for k, s, scalar in self._keys:
             col = buf[:, s]
@@ -240,18 +242,19 @@ class QuadrotorVectorEnv(VectorEnv):
                 col = col != 0.0
             else:
                 col = col.copy()
-            if not rows.all():
+            if not every:
                 col[~rows] = 0
-            out[k], out["_" + k] = col, rows.copy()
+            out[k], out["_" + k] = col, next(masks)
         state = out["state"]
-        out["p"], out["_p"] = state[:, 0:3].copy(), rows.copy()
-        out["rpm"], out["_rpm"] = state[:, 13:17].copy(), rows.copy()
-        reasons = np.full(self.num_envs, None, dtype=object)
-        reasons[rows] = "ok"
+        out["p"], out["_p"] = state[:, 0:3].copy(), next(masks)
+        out["rpm"], out["_rpm"] = state[:, 13:17].copy(), next(masks)
+        reasons = np.full(self.num_envs, "ok", dtype=object)
+        if not every:
+            reasons[~rows] = None
         for i in np.flatnonzero(rows & (self._codes != K.OK)):
             reasons[i] = flight_status(int(self._codes[i]), float(buf[i, K.I_T]), self._S.value[i],
                                        self._worlds[i]._limits)
-        out["termination_reason"], out["_termination_reason"] = reasons, rows.copy()
+        out["termination_reason"], out["_termination_reason"] = reasons, next(masks)
         return out
 
     # ------------------------------------------------------------------------------
