@@ -99,6 +99,7 @@ class QuadrotorVectorEnv(VectorEnv):
         self._ks = np.zeros(n, np.int64)
         self._n_steps = np.zeros(n, np.int64)
         self._episode_counts = np.zeros(n, np.int64)
+        self._ok = np.full(n, "ok", dtype=object)    # termination_reason while the episodes run
         self._ended = np.zeros(n, bool)           # episodes that ended at the last step (NEXT_STEP)
         self._started = False
         self._keys = first._info_keys
@@ -248,7 +249,7 @@ class QuadrotorVectorEnv(VectorEnv):
         state = out["state"]
         out["p"], out["_p"] = state[:, 0:3].copy(), next(masks)
         out["rpm"], out["_rpm"] = state[:, 13:17].copy(), next(masks)
-        reasons = np.full(self.num_envs, "ok", dtype=object)
+        reasons = self._ok.copy()        # an object array filled element by element costs 20 us per 1024
         if not every:
             reasons[~rows] = None
         for i in np.flatnonzero(rows & (self._codes != K.OK)):
