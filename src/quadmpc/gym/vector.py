@@ -22,7 +22,6 @@ dtypes gymnasium's ``SyncVectorEnv`` builds from the single environment's infos.
 from __future__ import annotations
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 import numba
