@@ -6,7 +6,7 @@
    ``ctbr``, the collective thrust and body rates through the inner rate loop
    (:func:`rate_loop_torque`), the allocation of Eq. (43) (``allocate_core``) and the motor
    lead (``lead_core``, from the motors' speeds);
-2. the plant's RK4 substeps (``rk4_steps``, the one compiled plant, its aerodynamics in the
+2. the plant's RK4 substeps (``rk4_inplace``, the one compiled plant, its aerodynamics in the
    episode's wind when the vehicle has them);
 3. at the new time: the state check every loop makes (:func:`quadmpc.sim.check.check_state_nb`,
    its order and limits), the acceleration of Eq. (5)
