@@ -1,0 +1,150 @@
+"""robust's MPC solve in C (quadmpc.export.robust_plan) against ``LinearMPC.solve``, step by step.
+
+The recorded inputs: 0.3 s of ``aggressive`` flown by ``robust`` (the Python controller), every
+call of its tracking MPC's and its shaper's ``solve`` (state x(k), reference window D, offset,
+thrust scale) and ``reset``, with the MPC's memory before the call (previous snaps and states,
+u(k-1), u_ref(k-1)). Each solve is replayed into the C from that memory, the resets in order,
+so both DAQP models see the same QPs in the same order. The catch-up MPC (not engaged on this
+flight) gets the tracking MPC's inputs in a Python and a C solve of its own tables.
+
+The bound (the one tests/test_export_c.py uses for proposed's plan): the two solves differ by
+the round-off of their vectors and of DAQP's arithmetic, amplified by the QP's condition, at
+most kappa(H) gamma(N) relative per solve (the reduced Hessian of any active set, and the
+coupled QP's block-diagonal Hessian of three H, are no worse conditioned than H). With the
+same DAQP (the vendored sources are the Python package's version) and the same active sets,
+the iteration counts are equal.
+"""
+import numpy as np
+import pytest
+
+from quadmpc.control.registry import make_controller
+from quadmpc.export.build import find_cc
+from quadmpc.export.generator import ExportError
+from quadmpc.export.robust_plan import RobustPlanLibrary, build_robust_plan, export_robust_plan, robust_plan_mpcs
+from quadmpc.scenarios import SCENARIOS, _initial_state
+from quadmpc.sim import SimConfig, simulate
+from quadmpc.vehicle import PAPER
+
+from roundoff import gamma
+
+pytestmark = pytest.mark.skipif(find_cc() is None, reason="no host C compiler (cc, gcc or clang)")
+
+T_FLIGHT = 0.3
+"""s of the recorded flight: 7 plans, 14 solves (one of them replaced by the ball's coupled QP)."""
+
+
+def _memory(m):
+    copy = lambda a: None if a is None else np.array(a)   # noqa: E731
+    return copy(m._prev_snaps), copy(m._prev_states), m._u_prev.copy(), copy(m._u_ref_prev)
+
+
+def _wrap(m, which, events):
+    solve0, reset0 = m.solve, m.reset
+
+    def solve(t, p, v, a, j, ref_positions, rpm, rate, accel_offset=None, ref_derivatives=None, thrust_scale=None):
+        mem = _memory(m)
+        plan = solve0(t, p, v, a, j, ref_positions, rpm, rate, accel_offset=accel_offset,
+                      ref_derivatives=ref_derivatives, thrust_scale=thrust_scale)
+        events.append(dict(which=which, x=np.stack([p, v, a, j], axis=1), D=np.array(ref_derivatives),
+                           off=np.array(accel_offset), scale=float(thrust_scale), mem=mem, snaps=plan.snaps.copy(),
+                           iterations=tuple(plan.iterations), status=plan.status))
+        return plan
+
+    def reset(u_prev=None):
+        reset0(u_prev)
+        events.append(dict(reset=which, u_prev=None if u_prev is None else np.array(u_prev, dtype=float)))
+
+    m.solve, m.reset = solve, reset
+
+
+class _Memory:
+    def __init__(self, mem):
+        self._prev_snaps, self._prev_states, self._u_prev, self._u_ref_prev = mem
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    sc = SCENARIOS["aggressive"]
+    ref = sc.make_reference()
+    ctrl = make_controller("robust", PAPER)
+    events = []
+    track, shape, _ = robust_plan_mpcs(ctrl)
+    _wrap(track, 0, events)
+    _wrap(shape, 1, events)
+    res = simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=T_FLIGHT, fast_loop=False),
+                   noise=sc.noise, seed=3)
+    assert res.status == "ok", res.status
+    return ctrl, events
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    ctrl = make_controller("robust", PAPER)
+    out = tmp_path_factory.mktemp("robust_plan")
+    export_robust_plan(ctrl, out)
+    lib = RobustPlanLibrary(build_robust_plan(out), ctrl.mpc.settings.N)
+    assert lib.alloc_failures() == 0
+    return lib, ctrl
+
+
+def _bound(mpc, snaps):
+    return np.linalg.cond(mpc.hessian) * gamma(mpc.settings.N) * max(float(np.max(np.abs(snaps))), 1e-300)
+
+
+def test_the_tracking_and_shaping_solves_agree_with_linear_mpc_solve(recorded, lib):
+    """Every solve of the recorded flight: snaps within kappa(H) gamma(N) relative, equal DAQP
+    iterations per axis, the same failures (none), and the ball's coupled QP taken at least once."""
+    ctrl, events = recorded
+    c, c_ctrl = lib
+    mpcs = robust_plan_mpcs(c_ctrl)
+    solves = coupled = qps = 0
+    for e in events:
+        if "reset" in e:
+            c.reset(e["reset"], e["u_prev"])
+            continue
+        c.set_memory(e["which"], _Memory(e["mem"]))
+        snaps, info = c.solve(e["which"], e["x"], e["D"], e["off"], e["scale"])
+        assert info["failed_axes"] == 0 and e["status"] == "solved", (e["status"], info)
+        assert (info["iterations_x"], info["iterations_y"], info["iterations_z"]) == e["iterations"], (info, e)
+        err, tol = float(np.max(np.abs(snaps - e["snaps"]))), _bound(mpcs[e["which"]], e["snaps"])
+        assert err <= tol, (e["which"], err, tol)
+        solves += 1
+        coupled += info["coupled"] == 1
+        qps += sum(1 for k in e["iterations"] if k > 0)
+    assert solves >= 12 and coupled >= 1 and qps >= 5, (solves, coupled, qps)
+    assert c.alloc_failures() == 0
+
+
+def test_the_catchup_tables_solve_as_their_python_mpc(recorded, lib):
+    """The catch-up MPC's table set: the tracking MPC's recorded inputs into a Python and a C
+    solve of the catch-up MPC (each from its own previous solve), within kappa(H) gamma(N)."""
+    _, events = recorded
+    c, _ = lib
+    py = robust_plan_mpcs(make_controller("robust", PAPER))[2]
+    py.reset()
+    c.reset(2)
+    n = 0
+    for e in events:
+        if e.get("which") != 0:
+            continue
+        c.set_memory(2, py)
+        x = e["x"]
+        rpm, rate = np.full(4, 1e4), np.zeros(4)   # the staged Eq. (19) box does not read them
+        plan = py.solve(0.0, x[:, 0], x[:, 1], x[:, 2], x[:, 3], e["D"][0, 1:], rpm, rate, accel_offset=e["off"],
+                        ref_derivatives=e["D"], thrust_scale=e["scale"])
+        snaps, info = c.solve(2, x, e["D"], e["off"], e["scale"])
+        assert (info["iterations_x"], info["iterations_y"], info["iterations_z"]) == tuple(plan.iterations)
+        assert float(np.max(np.abs(snaps - plan.snaps))) <= _bound(py, plan.snaps)
+        n += 1
+    assert n >= 6
+
+
+def test_the_plan_export_refuses_settings_it_does_not_cover():
+    """An MPC setting the C does not implement is refused with a message naming it."""
+    from dataclasses import replace
+
+    from quadmpc.control.mpc import LinearMPC
+    ctrl = make_controller("robust", PAPER)
+    ctrl.mpc = LinearMPC(PAPER, replace(ctrl.mpc.settings, snap_box="isotropic"))
+    with pytest.raises(ExportError, match="snap_box 'isotropic'"):
+        export_robust_plan(ctrl, "unused-dir-never-written")
