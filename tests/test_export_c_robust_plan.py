@@ -21,7 +21,7 @@ from quadmpc.control.registry import make_controller
 from quadmpc.export.build import find_cc
 from quadmpc.export.generator import ExportError
 from quadmpc.export.robust_plan import RobustPlanLibrary, build_robust_plan, export_robust_plan, robust_plan_mpcs
-from quadmpc.scenarios import SCENARIOS, _initial_state
+from quadmpc.scenarios import SCENARIOS, _disturbance, _initial_state
 from quadmpc.sim import SimConfig, simulate
 from quadmpc.vehicle import PAPER
 
@@ -148,3 +148,34 @@ def test_the_plan_export_refuses_settings_it_does_not_cover():
     ctrl.mpc = LinearMPC(PAPER, replace(ctrl.mpc.settings, snap_box="isotropic"))
     with pytest.raises(ExportError, match="snap_box 'isotropic'"):
         export_robust_plan(ctrl, "unused-dir-never-written")
+
+
+T_LOOP = 3.0
+"""s of Eq. (45) in the closed loop: the start error's saturated transient and its settling."""
+
+
+@pytest.fixture(scope="module")
+def sil_robust(tmp_path_factory):
+    from quadmpc.export.sil import software_in_the_loop
+    return software_in_the_loop(SCENARIOS["aggressive"], "robust", PAPER, config=SimConfig(t_final=T_LOOP),
+                                build_dir=tmp_path_factory.mktemp("sil_robust"))
+
+
+def test_robusts_whole_c_step_flies_the_python_controllers_flight_in_the_closed_loop(sil_robust):
+    """Software in the loop: robust's whole step in C (qm_robust_plan, qm_robust_update) in quadmpc's
+    Python loop against the Python controller in the compiled loop; the logs agree within
+    test_loop.py's bound (LOOP_RTOL of each column's scale, or SENSITIVITY_FACTOR times the loop's
+    own amplification of a 4 ulp change of the start, measured here as it is there)."""
+    from test_loop import SENSITIVITY_FACTOR, _assert_same_log, perturbed_start
+    r, sc = sil_robust, SCENARIOS["aggressive"]
+    assert r.python.status == r.c.status == "ok"
+    assert r.c.controller.startswith("robust (C)")
+    ref = sc.make_reference()
+    x0 = _initial_state(sc, PAPER, ref)
+    perturbed = [simulate(PAPER, make_controller("robust", PAPER), ref, perturbed_start(x0, k), SimConfig(t_final=T_LOOP),
+                          noise=sc.noise, disturbance=_disturbance(sc, PAPER, ref, 0), seed=0) for k in range(2)]
+    _assert_same_log(r.python, r.c, perturbed=perturbed)
+    amplified = max(float(np.max(np.abs(r.python.log[k] - p.log[k]))) for p in perturbed
+                    for k in ("motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm"))
+    assert r.max_rpm_cmd_diff <= max(1e-8 * PAPER.omega_max, SENSITIVITY_FACTOR * amplified)
+    assert r.c.log["mpc_failures"][-1] == r.python.log["mpc_failures"][-1]

@@ -488,6 +488,10 @@ def _bench_mcu(args):
     seconds = 2.0 if args.quick else 20.0
     results = []
     for name in ("proposed", "robust"):
+        if name == "robust" and name in EXPORTABLE:   # its plan is exported in double; the M4F build is float32
+            if not (args.quiet or args.json):
+                print("robust: its whole step is exported in double only; the Cortex-M4F build is float32 (not measured)")
+            continue
         if name not in EXPORTABLE:
             if not (args.quiet or args.json):
                 print(f"{name}: not exported to C yet (quadmpc export-c takes {', '.join(EXPORTABLE)})")
@@ -628,11 +632,14 @@ def _export_controller(name, vehicle_spec, scenario=None):
 
 def cmd_export_c(args):
     from .export import export_c
+    from .export.robust_plan import export_robust
     ctrl, vehicle = _export_controller(args.controller, args.vehicle)
     out = _out_dir(args.out)
-    files = export_c(ctrl, out, float32=args.float32)
+    robust = args.controller == "robust"
+    files = (export_robust if robust else export_c)(ctrl, out, float32=args.float32)
     print(f"wrote {len(files)} files of {ctrl.name} for {vehicle.name} "
-          f"({'float' if args.float32 else 'double'}) into {out}; API: {out / 'quadmpc_proposed.h'}")
+          f"({'float' if args.float32 else 'double'}) into {out}; API: "
+          f"{out / ('quadmpc_robust.h' if robust else 'quadmpc_proposed.h')}")
     return 0
 
 

@@ -30,7 +30,7 @@ __all__ = ["export_c", "ExportError", "DAQP_VERSION", "EXPORTABLE", "LIBM_DOUBLE
 DAQP_VERSION = "0.11.0"
 """The vendored DAQP (vendor/daqp/VENDORED.md); the same version as the Python package's."""
 
-EXPORTABLE = ("proposed",)
+EXPORTABLE = ("proposed", "robust")
 """Controllers :func:`export_c` can export."""
 
 LIBM_DOUBLE = ("sqrt", "sin", "cos", "acos", "tanh", "floor", "fabs", "fmax")

@@ -79,7 +79,14 @@ def software_in_the_loop(scenario, controller="proposed", vehicle=None, float32=
     cfg = config or SimConfig(t_final=sc.t_final)
     py = run_scenario(sc, controller, seed=seed, vehicle=vehicle, config=cfg)
     with tempfile.TemporaryDirectory(prefix="quadmpc-sil-") as tmp:
-        c_ctrl = CController(scenario_controller(sc, controller, vehicle), build_dir or tmp, float32=float32)
+        inner = scenario_controller(sc, controller, vehicle)
+        if controller == "robust":   # robust's whole step (export_robust): plan and attitude step in C
+            from .robust_plan import CRobust, export_robust
+            if float32:
+                export_robust(inner, build_dir or tmp, float32=True)   # refused, naming why
+            c_ctrl = CRobust(inner, build_dir or tmp)
+        else:
+            c_ctrl = CController(inner, build_dir or tmp, float32=float32)
         c = run_scenario(sc, c_ctrl, seed=seed, vehicle=vehicle, config=cfg)
     n = min(len(py.log), len(c.log))
     diff = max(float(np.nanmax(np.abs(py.log[k][:n] - c.log[k][:n]))) for k in RPM_CMD_COLUMNS)
