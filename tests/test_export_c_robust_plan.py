@@ -179,3 +179,17 @@ def test_robusts_whole_c_step_flies_the_python_controllers_flight_in_the_closed_
                     for k in ("motor1_cmd_rpm", "motor2_cmd_rpm", "motor3_cmd_rpm", "motor4_cmd_rpm"))
     assert r.max_rpm_cmd_diff <= max(1e-8 * PAPER.omega_max, SENSITIVITY_FACTOR * amplified)
     assert r.c.log["mpc_failures"][-1] == r.python.log["mpc_failures"][-1]
+
+
+def test_export_c_writes_robusts_whole_step_and_refuses_float32_in_one_line(tmp_path, capsys):
+    """``export-c --controller robust`` writes the whole step's header and the three MPCs' tables;
+    with ``--float32`` it exits 2 with one line naming what is not exported."""
+    from quadmpc.cli import main
+    assert main(["export-c", "--controller", "robust", "--out", str(tmp_path / "c")]) == 0
+    assert "quadmpc_robust.h" in capsys.readouterr().out
+    tables = (tmp_path / "c" / "qm_rp_tables.c").read_text()
+    assert all(f"const qm_lmpc_tables_t QM_RP_{t}" in tables for t in ("TRACK", "SHAPE", "CATCH"))
+    assert "int qm_robust_plan(" in (tmp_path / "c" / "quadmpc_robust.h").read_text()
+    assert main(["export-c", "--controller", "robust", "--float32", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "float32" in err
