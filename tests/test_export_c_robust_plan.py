@@ -193,3 +193,26 @@ def test_export_c_writes_robusts_whole_step_and_refuses_float32_in_one_line(tmp_
     assert main(["export-c", "--controller", "robust", "--float32", "--out", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "float32" in err
+
+
+def test_the_c_shaper_catches_up_and_joins_as_the_python_one(tmp_path):
+    """A start 7 m/s slower than the reference along its velocity (beyond far_share Ts times the
+    ball's radius, 5.8 m/s): the shaper's catch-up MPC plans the way onto the reference and joins
+    it (Python: at 2.45 s); the C whole step flies the same flight, every log column within
+    test_loop.py's LOOP_RTOL of its scale."""
+    from quadmpc.export.robust_plan import CRobust
+    from quadmpc.plant import make_state
+    from test_loop import _assert_same_log
+    ref = SCENARIOS["aggressive"].make_reference()
+    s0 = ref.sample(0.0)
+    x0 = make_state(p=s0.p, v=s0.v - 7.0 * s0.v / np.linalg.norm(s0.v), vehicle=PAPER)
+    ctrl = make_controller("robust", PAPER)
+    n = []
+    solve0 = ctrl.shaper.catchup_mpc.solve
+    ctrl.shaper.catchup_mpc.solve = lambda *a, **k: n.append(1) or solve0(*a, **k)
+    cfg = SimConfig(t_final=3.0)
+    py = simulate(PAPER, ctrl, ref, x0, cfg, seed=0)
+    assert len(n) >= 10 and ctrl.shaper.joined_at is not None, (len(n), ctrl.shaper.joined_at)
+    c = simulate(PAPER, CRobust(make_controller("robust", PAPER), tmp_path), ref, x0, cfg, seed=0)
+    assert py.status == c.status == "ok"
+    _assert_same_log(py, c)
