@@ -77,13 +77,14 @@ def software_in_the_loop(scenario, controller="proposed", vehicle=None, float32=
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     vehicle = vehicle or PAPER
     cfg = config or SimConfig(t_final=sc.t_final)
+    if controller == "robust" and float32:
+        from .generator import ExportError
+        raise ExportError("export-c: robust's plan in float32 is not exported (its MPC solve is double only)")
     py = run_scenario(sc, controller, seed=seed, vehicle=vehicle, config=cfg)
     with tempfile.TemporaryDirectory(prefix="quadmpc-sil-") as tmp:
         inner = scenario_controller(sc, controller, vehicle)
         if controller == "robust":   # robust's whole step (export_robust): plan and attitude step in C
-            from .robust_plan import CRobust, export_robust
-            if float32:
-                export_robust(inner, build_dir or tmp, float32=True)   # refused, naming why
+            from .robust_plan import CRobust
             c_ctrl = CRobust(inner, build_dir or tmp)
         else:
             c_ctrl = CController(inner, build_dir or tmp, float32=float32)
