@@ -7,6 +7,7 @@ and the loop's own amplification of round-off (the Python flight against the sam
     python benchmarks/export_c_robust_plan_sil.py [--scenario aggressive] [--seconds 20] [--seed 0]
 """
 import argparse
+import ctypes
 import tempfile
 
 import numpy as np
@@ -29,8 +30,10 @@ def main():
     sc = SCENARIOS[a.scenario]
     cfg = SimConfig(t_final=a.seconds or sc.t_final)
     py = run_scenario(sc, "robust", seed=a.seed, vehicle=PAPER, config=cfg)
-    c = run_scenario(sc, CRobust(scenario_controller(sc, "robust", PAPER), tempfile.mkdtemp(prefix="quadmpc-rp-")),
-                     seed=a.seed, vehicle=PAPER, config=cfg)
+    c_ctrl = CRobust(scenario_controller(sc, "robust", PAPER), tempfile.mkdtemp(prefix="quadmpc-rp-"))
+    c = run_scenario(sc, c_ctrl, seed=a.seed, vehicle=PAPER, config=cfg)
+    use = (ctypes.c_ulong * 4)()
+    c_ctrl.lib.lib.qm_rp_arena_use(use)
     print(f"{a.scenario} {cfg.t_final:g} s seed {a.seed}: Python robust {py.status}, C robust {c.status}")
     for w in py.mse:
         f = lambda m: None if m is None else np.array2string(np.asarray(m), precision=4)  # noqa: E731
@@ -49,6 +52,7 @@ def main():
         amp = max(amp, max(float(np.nanmax(np.abs(py.log[k2][:m] - pp.log[k2][:m]))) for k2 in RPM_CMD_COLUMNS))
     print(f"  largest commanded-speed difference C - Python: {diff:.3g} RPM; the loop's amplification of a 4 ulp "
           f"start change: {amp:.3g} RPM (bound: max(1e-8 omega_max = {1e-8 * PAPER.omega_max:.3g}, 10 x {amp:.3g}))")
+    print(f"  DAQP's arenas: an axis setup drew at most {use[0]} of {use[1]} B, a coupled solve {use[2]} of {use[3]} B")
 
 
 if __name__ == "__main__":

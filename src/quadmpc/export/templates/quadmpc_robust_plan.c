@@ -19,6 +19,14 @@
 #define N QM_RP_N
 #define M QM_RP_ROWS
 
+static unsigned long arena_high[2];   /* the most bytes an axis setup and a coupled solve drew from their arenas */
+
+static void arena_mark(int which, size_t capacity)
+{
+    unsigned long used = (unsigned long)(capacity - qm_daqp_arena_left());
+    if (used > arena_high[which]) arena_high[which] = used;
+}
+
 static int finite(double x) { return x == x && x - x == 0; }
 static double dmax(double a, double b) { return b > a ? b : a; }   /* Python's max(a, b) */
 static double dmin(double a, double b) { return b < a ? b : a; }
@@ -49,6 +57,7 @@ static int new_model(const qm_lmpc_tables_t *T, qm_lmpc_state_t *s, int i)
     qm_daqp_arena(s->arena[i], sizeof(s->arena[i]));   /* a fresh model reuses the axis's arena whole */
     allocate_daqp_settings(w);
     flag = setup_daqp_main(qp, w, NULL, 0);
+    arena_mark(0, sizeof(s->arena[i]));
     qm_daqp_arena(NULL, 0);
     if (flag < 0) return flag;
     if (w->settings == NULL) return -100;
@@ -405,6 +414,7 @@ static int thrust_ball(const qm_lmpc_tables_t *T, qm_lmpc_state_t *s, const doub
     before = qm_daqp_alloc_failures();
     qm_daqp_arena(cq_arena, sizeof(cq_arena));
     daqp_quadprog(&res, &prob, &st);
+    arena_mark(1, sizeof(cq_arena));
     qm_daqp_arena(NULL, 0);
     if (qm_daqp_alloc_failures() != before) res.exitflag = -100;   /* the arena was short: a failed solve */
     s->coupled_flag = res.exitflag;
@@ -631,4 +641,14 @@ int qm_rp_set_memory(int which, int have, const double *prev_snaps, const double
         s->u_ref_prev[k] = s->have_uref ? u_ref_prev[k] : 0.0;
     }
     return 0;
+}
+
+/* The most bytes DAQP drew from an axis arena (one setup) and from the coupled arena (one solve)
+ * since load, against their sizes: out = {axis used, axis size, coupled used, coupled size}. */
+void qm_rp_arena_use(unsigned long out[4])
+{
+    out[0] = arena_high[0];
+    out[1] = (unsigned long)sizeof(rp_states[0].arena[0]);
+    out[2] = arena_high[1];
+    out[3] = (unsigned long)sizeof(cq_arena);
 }

@@ -68,6 +68,7 @@ extern const qm_lmpc_tables_t QM_RP_TRACK, QM_RP_SHAPE, QM_RP_CATCH;
 qm_lmpc_state_t *qm_rp_state(int which);                 /* 0 track, 1 shape, 2 catch-up */
 const qm_lmpc_tables_t *qm_rp_tables(int which);
 int qm_rp_init(void);
+void qm_rp_arena_use(unsigned long out[4]);
 int qm_rp_solve(int which, const double *x, const double *D, const double *off, double scale);
 int qm_rp_reset(int which, const double *u_prev);
 int qm_rp_result(int which, double *snaps, int *info);
