@@ -216,3 +216,19 @@ def test_the_c_shaper_catches_up_and_joins_as_the_python_one(tmp_path):
     c = simulate(PAPER, CRobust(make_controller("robust", PAPER), tmp_path), ref, x0, cfg, seed=0)
     assert py.status == c.status == "ok"
     _assert_same_log(py, c)
+
+
+def test_robusts_whole_c_step_takes_only_named_libm_functions_and_no_heap(tmp_path):
+    """The whole step's library (plan and attitude step, DAQP included) calls only the named libm
+    functions (robust's and proposed's, sincos fused by gcc) and memcpy, memmove, memset: no
+    malloc, free or printf."""
+    from quadmpc.export.build import undefined_symbols
+    from quadmpc.export.generator import LIBM_DOUBLE
+    from quadmpc.export.robust_filters import ROBUST_LIBM_DOUBLE
+    from quadmpc.export.robust_plan import build_robust, export_robust
+    export_robust(make_controller("robust", PAPER), tmp_path)
+    path = build_robust(tmp_path)
+    allowed = set(LIBM_DOUBLE) | set(ROBUST_LIBM_DOUBLE) | {"sincos", "memcpy", "memmove", "memset"}
+    toolchain = {"_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable", "__cxa_finalize", "__gmon_start__"}
+    extra = set(undefined_symbols(path)) - allowed - toolchain
+    assert not extra, extra
