@@ -206,7 +206,7 @@ def test_the_c_shaper_catches_up_and_joins_as_the_python_one(tmp_path):
     ref = SCENARIOS["aggressive"].make_reference()
     s0 = ref.sample(0.0)
     x0 = make_state(p=s0.p, v=s0.v - 7.0 * s0.v / np.linalg.norm(s0.v), vehicle=PAPER)
-    ctrl = make_controller("robust", PAPER)
+    ctrl = make_controller("robust", PAPER, compiled_plan=False)    # the Python plan, whose solves are counted
     n = []
     solve0 = ctrl.shaper.catchup_mpc.solve
     ctrl.shaper.catchup_mpc.solve = lambda *a, **k: n.append(1) or solve0(*a, **k)
