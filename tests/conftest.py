@@ -11,10 +11,19 @@ Numba's on-disk cache needs no coordination between workers: numba writes each c
 unique temporary file and moves it into place, and treats a missing file or index entry as a
 miss (numba's documentation, "Notes on Caching", cache sharing); two workers that compile one
 function at once both compile it, and either file is a valid cache.
+
+Before the first test of a large run (:data:`WARM_MIN_MODULES` modules or more), each worker
+flies :func:`warm_flights`, one very short flight per controller and scenario kind, so the
+kernels the suite's flights share are compiled (or loaded from numba's cache) once per worker,
+early: the workers take the flights in opposite orders and hold a file lock per flight, so on a
+clean checkout each kernel is compiled by one worker while the other compiles another, and the
+subprocesses the later tests start (CLI runs, examples, Dask workers) load them from the cache.
 """
 from __future__ import annotations
 
 import ast
+import fcntl
+import os
 from functools import lru_cache
 
 import pytest
@@ -45,3 +54,59 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("xdist_group") is None and shared_setups(str(item.path)) & set(item.fixturenames):
             item.add_marker(pytest.mark.xdist_group(item.path.name))
+
+
+WARM_MIN_MODULES = 10
+"""A session with tests from at least this many modules (the README's whole suite has 65) flies
+:func:`warm_flights` first; a run of a few modules compiles only what its tests use."""
+
+WARM_T_FINAL = 0.05
+"""s: the warm-up flights' length. Compilation depends on the argument types only, not on the
+flight's length; 10 control steps (5 ms) and one MPC plan (50 ms) run every kernel once."""
+
+
+def warm_flights():
+    """(scenario, controller, plan_only) of the warm-up: what ``quadmpc reproduce`` flies (every
+    scenario with each compiled controller it flies there, and the plan-only floors), in
+    controller order, so that a worker's share holds whole controller families."""
+    from quadmpc.control.registry import REGISTRY
+    from quadmpc.report import report_controllers
+    from quadmpc.scenarios import SCENARIOS
+    jobs = [(sc, c, False) for sc in SCENARIOS for c in report_controllers(SCENARIOS[sc], peers=True)
+            if REGISTRY[c].compiled]
+    jobs += [(sc, c, True) for sc in SCENARIOS if not SCENARIOS[sc].attitude_only for c in ("proposed",)]
+    return sorted(jobs, key=lambda j: (j[1], j[2], j[0]))
+
+
+def worker_share(jobs, worker, workers):
+    """``jobs`` in the order worker ``worker`` (0 ... ``workers`` - 1) takes them: starting at its
+    own slice of the list and going round, so that each worker first compiles a different part."""
+    start = (len(jobs) * worker) // max(workers, 1)
+    return jobs[start:] + jobs[:start]
+
+
+def _fly_warm(job):
+    from dataclasses import replace
+
+    from quadmpc.scenarios import get_scenario, run_scenario
+    name, controller, plan_only = job
+    sc = replace(get_scenario(name), t_final=WARM_T_FINAL)
+    run_scenario(sc, controller, plan_only=plan_only)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels(request, tmp_path_factory):
+    """Compile (or load) the kernels of :func:`warm_flights` before this worker's first test
+    when the session is large (:data:`WARM_MIN_MODULES`)."""
+    if len({item.path for item in request.session.items}) < WARM_MIN_MODULES:
+        return
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    # the workers' base temporary folders share a parent (pytest-xdist); a lone process locks in its own
+    locks = tmp_path_factory.getbasetemp().parent if "PYTEST_XDIST_WORKER" in os.environ \
+        else tmp_path_factory.getbasetemp()
+    jobs = warm_flights()
+    for job in worker_share(jobs, int(worker.lstrip("gw") or 0), workers):
+        with open(locks / f"warm-{jobs.index(job)}.lock", "w") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)   # the other worker compiling it: wait, then load its cache
+            _fly_warm(job)

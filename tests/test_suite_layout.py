@@ -65,3 +65,28 @@ def test_a_test_using_its_modules_shared_setup_is_grouped_with_the_module(reques
 
 def test_a_test_using_no_shared_setup_is_free(request):
     assert request.node.get_closest_marker("xdist_group") is None
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_each_worker_warms_every_kernel_starting_on_its_own_share(workers):
+    """Every worker takes every warm-up flight once; the first len/workers flights of the workers
+    are disjoint, so on a clean checkout they compile different kernels at once."""
+    from conftest import worker_share
+    jobs = list(range(11))
+    orders = [worker_share(jobs, w, workers) for w in range(workers)]
+    for order in orders:
+        assert sorted(order) == jobs
+    firsts = [set(order[:len(jobs) // workers]) for order in orders]
+    assert sum(len(f) for f in firsts) == len(set().union(*firsts))
+
+
+def test_the_warm_up_flies_every_compiled_controller_reproduce_flies():
+    from conftest import warm_flights
+    from quadmpc.control.registry import REGISTRY
+    from quadmpc.report import report_controllers
+    from quadmpc.scenarios import SCENARIOS
+    jobs = warm_flights()
+    flown = {c for sc in SCENARIOS.values() for c in report_controllers(sc, peers=True) if REGISTRY[c].compiled}
+    assert {c for _, c, plan_only in jobs if not plan_only} == flown
+    assert {sc for sc, _, _ in jobs} == set(SCENARIOS)
+    assert any(plan_only for _, _, plan_only in jobs)
