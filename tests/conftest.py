@@ -24,6 +24,7 @@ from __future__ import annotations
 import ast
 import fcntl
 import os
+import pickle
 from functools import lru_cache
 
 import pytest
@@ -85,6 +86,13 @@ def worker_share(jobs, worker, workers):
     return jobs[start:] + jobs[:start]
 
 
+def _shared_dir(tmp_path_factory):
+    """A folder every worker of this run sees: the parent of the workers' base temporary folders
+    (pytest-xdist gives each worker one below a common parent); a lone process's own."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if "PYTEST_XDIST_WORKER" in os.environ else base
+
+
 def _fly_warm(job):
     from dataclasses import replace
 
@@ -102,11 +110,43 @@ def compiled_kernels(request, tmp_path_factory):
         return
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    # the workers' base temporary folders share a parent (pytest-xdist); a lone process locks in its own
-    locks = tmp_path_factory.getbasetemp().parent if "PYTEST_XDIST_WORKER" in os.environ \
-        else tmp_path_factory.getbasetemp()
     jobs = warm_flights()
     for job in worker_share(jobs, int(worker.lstrip("gw") or 0), workers):
-        with open(locks / f"warm-{jobs.index(job)}.lock", "w") as f:
+        with open(_shared_dir(tmp_path_factory) / f"warm-{jobs.index(job)}.lock", "w") as f:
             fcntl.flock(f, fcntl.LOCK_EX)   # the other worker compiling it: wait, then load its cache
             _fly_warm(job)
+
+
+@pytest.fixture(scope="session")
+def paper_flight(tmp_path_factory):
+    """``paper_flight(name, controller, seed=0, plan_only=False)``: ``run_scenario`` of the paper's
+    scenario ``name`` as the package defines it (its length, windows, noise, force and vehicle),
+    flown once per test run. Several modules assert on the same flights (test_scenarios,
+    test_attitude, test_dob): the first test that asks flies it and stores the result (pickle)
+    in :func:`_shared_dir` under a file lock, the others, on any worker, load it. A flight is a
+    function of these arguments alone (seeded noise and draws), so a loaded result is the flight
+    the test would have flown (the solver's wall-clock times aside). The log is read-only, so a
+    test cannot change what another one reads."""
+    from quadmpc.scenarios import run_scenario
+    folder = _shared_dir(tmp_path_factory) / "paper-flights"
+    folder.mkdir(exist_ok=True)
+    memo = {}
+
+    def fly(name, controller="proposed", seed=0, plan_only=False):
+        key = (str(name), str(controller), int(seed), bool(plan_only))
+        if key not in memo:
+            path = folder / ("-".join(map(str, key)) + ".pickle")
+            with open(path.with_suffix(".lock"), "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if path.exists():
+                    result = pickle.loads(path.read_bytes())
+                else:
+                    result = run_scenario(name, controller, seed, plan_only=plan_only)
+                    part = path.with_suffix(".part")
+                    part.write_bytes(pickle.dumps(result))
+                    os.replace(part, path)
+            if result.log is not None:
+                result.log.data.setflags(write=False)
+            memo[key] = result
+        return memo[key]
+    return fly

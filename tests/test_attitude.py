@@ -4,7 +4,7 @@ import pytest
 
 from quadmpc.control.attitude import (PROPOSED_GAINS, AttitudeGains,
                                       AttitudeLaw, lyapunov)
-from quadmpc.scenarios import attitude_errors, run_scenario
+from quadmpc.scenarios import attitude_errors
 from quadmpc.so3 import euler_zxy_to_rot, exp_so3, quat_to_rot
 from quadmpc.vehicle import PAPER
 
@@ -12,9 +12,9 @@ SETTLE_TOL = 0.01   # rad, Fig. 3's settling
 SETTLE_TIME = 2.0   # s
 
 
-@pytest.fixture(scope="module")
-def runs():
-    return {c: run_scenario("attitude", c) for c in ("proposed", "paper-literal")}
+@pytest.fixture
+def runs(paper_flight):
+    return {c: paper_flight("attitude", c) for c in ("proposed", "paper-literal")}
 
 
 def test_proposed_settles_within_two_seconds_and_stays(runs):

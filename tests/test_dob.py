@@ -4,7 +4,6 @@ import pytest
 
 from quadmpc.control.dob import DisturbanceObserver, ObserverSettings
 from quadmpc.plant import Disturbance, Plant, make_state
-from quadmpc.scenarios import run_scenario
 from quadmpc.sensors import TABLE6, Sensor, rng_streams
 from quadmpc.vehicle import PAPER
 
@@ -50,9 +49,9 @@ def test_estimate_stays_bounded_under_table6_noise_alone():
     assert np.max(np.abs(tau)) < 2e-3, np.max(np.abs(tau))
 
 
-@pytest.fixture(scope="module")
-def disturbed():
-    return run_scenario("aggressive-disturbed", "proposed"), run_scenario("aggressive-disturbed", "proposed-dob")
+@pytest.fixture
+def disturbed(paper_flight):
+    return paper_flight("aggressive-disturbed", "proposed"), paper_flight("aggressive-disturbed", "proposed-dob")
 
 
 def test_dob_rejects_the_sec424_force(disturbed):
@@ -64,10 +63,10 @@ def test_dob_rejects_the_sec424_force(disturbed):
         assert np.all(dob.mse[w] <= plain.mse[w]), (w, dob.mse[w], plain.mse[w])
 
 
-def test_dob_leaves_undisturbed_flights_as_they_were():
+def test_dob_leaves_undisturbed_flights_as_they_were(paper_flight):
     """Issue 8: no worse than proposed by more than 10 % without disturbance."""
     for name in ("aggressive", "lemniscate"):
-        plain, dob = run_scenario(name, "proposed"), run_scenario(name, "proposed-dob")
+        plain, dob = paper_flight(name, "proposed"), paper_flight(name, "proposed-dob")
         for w in plain.mse:
             assert np.all(dob.mse[w] <= 1.1 * plain.mse[w]), (name, w, dob.mse[w], plain.mse[w])
 
