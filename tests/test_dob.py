@@ -81,7 +81,8 @@ def test_dob_estimate_follows_the_true_force_in_the_log():
     seen = []
     update = ctrl.observer.update
     ctrl.observer.update = lambda meas, rpm: seen.append(update(meas, rpm)[0].copy()) or (seen[-1], ctrl.observer.torque)
-    res = simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=12.0), noise=sc.noise,
+    # to the end of the last window read below (the force acts 9-11 s)
+    res = simulate(PAPER, ctrl, ref, _initial_state(sc, PAPER, ref), SimConfig(t_final=11.0), noise=sc.noise,
                    disturbance=_disturbance(sc, PAPER, ref, 0), seed=0)
     f_hat = np.array(seen)[:len(res.log)]
     f_true = res.log[["f_ext_x", "f_ext_y", "f_ext_z"]]
