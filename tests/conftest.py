@@ -51,10 +51,24 @@ def shared_setups(path):
     return frozenset(names)
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "long: a test that takes a large share of the suite's time (measured in "
+                            "docs/design/test-suite.md); the suite starts it first")
+
+
+def long_first(items):
+    """``items`` with the tests marked ``long`` first, each part in its collection order (stable,
+    so every worker collects the same order, as pytest-xdist requires): the workers start the
+    longest tests at once, and the many short ones fill the cores at the end, instead of one long
+    test collected late running alone while the other core idles."""
+    return sorted(items, key=lambda item: item.get_closest_marker("long") is None)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("xdist_group") is None and shared_setups(str(item.path)) & set(item.fixturenames):
             item.add_marker(pytest.mark.xdist_group(item.path.name))
+    items[:] = long_first(items)
 
 
 WARM_MIN_MODULES = 10

@@ -90,3 +90,23 @@ def test_the_warm_up_flies_every_compiled_controller_reproduce_flies():
     assert {c for _, c, plan_only in jobs if not plan_only} == flown
     assert {sc for sc, _, _ in jobs} == set(SCENARIOS)
     assert any(plan_only for _, _, plan_only in jobs)
+
+
+def test_long_tests_are_started_first_in_collection_order():
+    class Item:
+        def __init__(self, name, long):
+            self.name, self.long = name, long
+
+        def get_closest_marker(self, mark):
+            return object() if mark == "long" and self.long else None
+
+    from conftest import long_first
+    items = [Item("a", False), Item("b", True), Item("c", False), Item("d", True)]
+    assert [i.name for i in long_first(items)] == ["b", "d", "a", "c"]
+
+
+@pytest.mark.long
+def test_a_test_marked_long_runs_before_the_unmarked_tests_of_the_session(request):
+    session_items = request.session.items
+    first_unmarked = next(i for i, item in enumerate(session_items) if item.get_closest_marker("long") is None)
+    assert session_items.index(request.node) < first_unmarked
