@@ -418,6 +418,7 @@ def _traced(fn):
         tracemalloc.stop()
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 def test_a_campaign_much_larger_than_its_window_streams_and_stores_each_seed_once(cluster, tmp_path):
     """20000 flights (that fly nothing, :func:`null_flight`) through a window of 4 batches of 50:
     whenever a batch arrives the scheduler (in this process) knows at most the window's 4 tasks

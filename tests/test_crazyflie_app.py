@@ -117,6 +117,7 @@ def _hover_setpoint(p=(0.0, 0.0, 1.0), yaw_deg=0.0):
     return np.concatenate([p, [0, 0, 0], [0, 0, 0], [yaw_deg, 0.0], [0, 0, 0, 1]])
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 def test_measurement_converts_units_quaternion_order_and_legacy_pitch(app):
     h, tol = app
     rng = np.random.default_rng(3)

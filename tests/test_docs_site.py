@@ -38,6 +38,7 @@ def _build(tmp_path):
     return proc, tmp_path / "html"
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 @pytest.mark.skipif(bool(_missing_docs_tools()),
                     reason=f"the docs extra is not installed (pip install -e '.[docs]'): missing {_missing_docs_tools()}")
 def test_the_site_builds_with_warnings_as_errors_and_holds_every_part(tmp_path):

@@ -479,6 +479,7 @@ def test_bench_mcu_without_the_arm_toolchain_is_a_one_line_error(monkeypatch, ca
     assert err.count("\n") == 1 and "arm-none-eabi-gcc" in err and "qemu-system-arm" in err
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 @pytest.mark.skipif(not HAVE_M4, reason="arm-none-eabi-gcc or qemu-system-arm not installed")
 def test_mcu_measurement_counts_every_call_and_says_counts_are_not_timings(tmp_path):
     """measure_mcu on 0.3 s of aggressive (6 plans, 2 of them with a QP on one axis, 60
@@ -532,6 +533,7 @@ def _box_differences(lib, events):
     return np.array(box), plan, rpm, qp
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 def test_the_adaptive_box_in_c_is_the_python_law_step_by_step(adaptive_recorded, adaptive_built):
     """The adaptive box of every replayed plan, C against Python. Bound, double: the box is a
     function of the predicted |c| (the reference's, exact in both, and the previous plan's,

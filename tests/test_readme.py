@@ -115,6 +115,7 @@ def test_every_readme_command_is_run_or_skipped_for_a_stated_reason():
     assert all(why for _, argv, why in steps if argv is None)
 
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 @pytest.mark.parametrize("command, argv, why", [pytest.param(*s, id=s[0]) for s in shell_steps()])
 def test_readme_command_runs(command, argv, why, scratch):
     if argv is None:

@@ -797,6 +797,7 @@ def test_robust_builds_its_settings_for_the_vehicle():
 
 # --- RotorPy ------------------------------------------------------------------------------------
 
+@pytest.mark.long   # among the slowest (docs/design/test-suite.md "Measurements")
 def test_robust_halves_se3controls_error_in_rotorpy():
     """RotorPy's Crazyflie and Hummingbird (its Multirotor defaults: aerodynamics on), on
     ThreeDCircularTraj and TwoDLissajous (their defaults), 100 Hz, 10 s, started on the
