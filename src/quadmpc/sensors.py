@@ -17,7 +17,6 @@ after its errors, in :meth:`Sensor.measure` (the readable form) and in
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit

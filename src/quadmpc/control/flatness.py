@@ -114,7 +114,7 @@ def flat_to_attitude_transported(a, j, s, mass, y_prev, g=G, c_min=1e-3):
     return FlatState(T, T_dot, T_ddot, R, w_B, dw, euler)
 
 
-def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, y_prev=None,
+def flat_to_attitude(a, j, s, yaw, yaw_rate, yaw_acc, mass, g=G, *, y_prev=None,
                      eps_axis=1e-6, eps_cos=1e-4, c_min=1e-3):
     """Map flat-output derivatives to thrust, R^d, w^d and dw^d.
 

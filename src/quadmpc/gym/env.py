@@ -196,7 +196,7 @@ class QuadrotorEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, action_mode="motors", options=None, dt_attitude=5e-3, dt_physics=1e-3, preview_points=10,
+    def __init__(self, action_mode="motors", options=None, *, dt_attitude=5e-3, dt_physics=1e-3, preview_points=10,
                  preview_dt=0.1, rate_limits=DEFAULT_RATE_LIMITS, rate_gain=DEFAULT_RATE_GAIN,
                  start_spread=StartSpread(), envelope=ENVELOPE, max_position=1e3, max_speed=100.0, max_rate=200.0,
                  reward_weights=RewardWeights(), reward_fn: Callable | None = None, render_mode=None):

@@ -16,7 +16,7 @@ import scipy.linalg
 
 from quadmpc.vehicle import G
 
-from ._kernel import (all_finite, predicted_thrust_accel, propagate, qp_axis, staged_limits, thrust_aligned_limits,
+from ._kernel import (all_finite, predicted_thrust_accel, qp_axis, staged_limits, thrust_aligned_limits,
                       tracking_vector_nb, unconstrained)
 from .backends import SOLVERS
 from .compiled_solve import (SNAP_BOXES, MPCConstants, compiled_solve_unsupported, mpc_solve_state,
@@ -229,9 +229,11 @@ class LinearMPC:
         snaps = s.prev_snaps.copy()
         self._prev_snaps, self._u_prev = snaps.copy(), s.u_prev.copy()
         N = self.settings.N
-        plan = Plan._owned(float(t0), self.settings.Ts, np.ascontiguousarray(s.states[0]), snaps, status,
-                           int(s.counts[2]), ("",) * 3, (0,) * 3, float(s.solve_time[0]),
-                           self._accel_lo.copy(), self._accel_hi.copy(), float("nan"), np.full((N, 3), np.nan))
+        plan = Plan._owned(float(t0), self.settings.Ts, np.ascontiguousarray(s.states[0]), snaps, status=status,
+                           n_failed_axes=int(s.counts[2]), axis_status=("",) * 3, iterations=(0,) * 3,
+                           solve_time=float(s.solve_time[0]), accel_lo=self._accel_lo.copy(),
+                           accel_hi=self._accel_hi.copy(), snap_bound=float("nan"),
+                           snap_limits=np.full((N, 3), np.nan))
         self._prev_states = plan._states
         return plan
 
@@ -288,7 +290,7 @@ class LinearMPC:
         u_ref_prev = u_ref[0] if self._u_ref_prev is None else self._u_ref_prev
         return vec, self._u_prev - u_ref_prev, u_ref[0].copy()
 
-    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None,
+    def qp_vectors(self, p, v, a, j, ref_positions, snap_half_width, accel_lo=None, accel_hi=None, *,
                    jerk_half_width=None, ref_derivatives=None):
         """q (3, N), l (3, 2N), u (3, 2N) of the three axis QPs at the current state.
 
@@ -320,7 +322,7 @@ class LinearMPC:
         u[:, 2 * N:] = J - j_free
         return q, l, u
 
-    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, accel_offset=None,
+    def solve(self, t, p, v, a, j, ref_positions, motor_rpm, motor_rate, *, accel_offset=None,
               ref_derivatives=None, thrust_scale=None):
         """Plan the next N snaps per axis from the current state.
 
@@ -410,7 +412,8 @@ class LinearMPC:
             snaps[:, i] = U
             failed.append(status)
         if self.settings.box == "ball" and not failed:
-            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale)
+            status = self._thrust_ball(snaps, x, ref, off, cost_ref, u_prev, lo=lo, hi=hi, S_stage=S_stage,
+                                       J_stage=J_stage, scale=scale)
             if status:
                 failed.append(status)
 
@@ -420,15 +423,15 @@ class LinearMPC:
         self._u_prev = snaps[0].copy()
         if self._tracking:
             self._u_ref_prev = u_ref0
-        plan = Plan._owned(float(t), self.settings.Ts, x, snaps, "; ".join(failed) if failed else "solved",
-                           len(failed), tuple(axis_status), tuple(iterations),
-                           time.perf_counter() - t_start, lo, hi, S_half, S_stage,
-                           J_stage if self._has_jerk else None)
+        plan = Plan._owned(float(t), self.settings.Ts, x, snaps, status="; ".join(failed) if failed else "solved",
+                           n_failed_axes=len(failed), axis_status=tuple(axis_status), iterations=tuple(iterations),
+                           solve_time=time.perf_counter() - t_start, accel_lo=lo, accel_hi=hi, snap_bound=S_half,
+                           snap_limits=S_stage, jerk_limits=J_stage if self._has_jerk else None)
         self._prev_states = plan._states   # its c one step on bounds the next solve's stages
         return plan
 
 
-    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, lo, hi, S_stage, J_stage, scale=1.0):
+    def _thrust_ball(self, snaps, x, ref, off, cost_ref, u_prev, *, lo, hi, S_stage, J_stage, scale=1.0):
         """``box="ball"``: if the per-axis plan ``snaps`` leaves a half-space of the thrust ball
         (or a thrust-rate or tilt row), replace it (in place) by the coupled QP's solution
         (:mod:`.ball`: :func:`~.ball.thrust_ball_nb`, the rows of :func:`~.ball.half_space_rows`,

@@ -69,7 +69,7 @@ class Plan:
     _states: np.ndarray = field(init=False, repr=False, compare=False)
 
     @classmethod
-    def _owned(cls, t0, Ts, x0, snaps, status, n_failed_axes, axis_status, iterations, solve_time,
+    def _owned(cls, t0, Ts, x0, snaps, *, status, n_failed_axes, axis_status, iterations, solve_time,
                accel_lo, accel_hi, snap_bound, snap_limits, jerk_limits=None):
         """A plan from arrays the caller hands over (no copies; the MPC's fast path)."""
         plan = object.__new__(cls)
